@@ -1,0 +1,175 @@
+"""Map files: multi-layer EXR (through the OpenEXR package) and 16-bit PNG.
+
+Maps are ``(h, w, 3)`` arrays with row 0 at the bottom (v = 0); files store the top row
+first, so rows are flipped on the way out. Every file is written to a hidden temporary name
+beside the target and moved into place with :func:`os.replace`, so a failed or interrupted
+write leaves either the old file or the complete new one, and no temporary behind.
+"""
+
+import os
+import struct
+import tempfile
+import zlib
+
+import numpy as np
+
+EXTENSIONS = (".exr", ".png")
+
+
+class OutputError(OSError):
+    """The output cannot be written (folder missing, not writable, disk full...)."""
+
+
+def check_output_path(path):
+    """Refuse an output path before any baking: bad extension, missing or read-only folder.
+
+    Returns the absolute path.
+    """
+    path = os.path.abspath(os.path.expanduser(str(path)))
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in EXTENSIONS:
+        raise OutputError(f"unsupported output type '{ext or path}': use .exr or .png")
+    folder = os.path.dirname(path)
+    if not os.path.isdir(folder):
+        raise OutputError(f"the output folder does not exist: {folder}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(f"the output folder is not writable: {folder}")
+    if os.path.isdir(path):
+        raise OutputError(f"the output path is a folder: {path}")
+    return path
+
+
+def atomic_write(path, write):
+    """Call ``write(tmp_path)`` then move the temporary file onto ``path``.
+
+    The temporary file sits in the same folder (so the move is atomic) and keeps the
+    target's extension. On any failure it is removed and the target is left untouched.
+    """
+    folder, name = os.path.split(os.path.abspath(path))
+    ext = os.path.splitext(name)[1]
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise
+
+
+def _rows_top_first(a):
+    return np.ascontiguousarray(a[::-1])
+
+
+def exr_available():
+    try:
+        import OpenEXR  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_exr(path, layers, coverage=None, half=False):
+    """Write maps as layers of one EXR file: channels ``<name>.R``, ``.G``, ``.B``.
+
+    Parameters
+    ----------
+    path : str
+    layers : dict of name -> (h, w, 3) float array
+    coverage : (h, w) bool or None, written as the single channel ``coverage.Y``
+    half : bool, 16-bit half floats instead of 32-bit floats
+    """
+    try:
+        import OpenEXR
+    except ImportError:
+        raise OutputError("EXR output needs the OpenEXR Python package") from None
+    dtype = np.float16 if half else np.float32
+    channels = {}
+    for name, data in layers.items():
+        data = _rows_top_first(np.asarray(data))
+        for i, c in enumerate("RGB"):
+            channels[f"{name}.{c}"] = np.ascontiguousarray(data[..., i], dtype=dtype)
+    if coverage is not None:
+        channels["coverage.Y"] = _rows_top_first(np.asarray(coverage, dtype=dtype))
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+
+    def write(tmp):
+        with OpenEXR.File(header, channels) as f:
+            f.write(tmp)
+
+    atomic_write(path, write)
+
+
+def read_exr(path):
+    """Read an EXR written by :func:`write_exr`; returns dict of layer name -> (h, w, k) float32,
+    rows bottom first."""
+    import OpenEXR
+    with OpenEXR.File(path, separate_channels=True) as f:
+        channels = {k: np.array(v.pixels) for k, v in f.channels().items()}
+    layers = {}
+    for key in sorted(channels):
+        name, _, comp = key.rpartition(".")
+        layers.setdefault(name, {})[comp] = channels[key]
+    out = {}
+    for name, comps in layers.items():
+        order = [c for c in "RGBAY" if c in comps] or sorted(comps)
+        out[name] = np.stack([comps[c] for c in order], axis=-1)[::-1].astype(np.float32)
+    return out
+
+
+def encode_png16(rgb):
+    """Bytes of a 16-bit RGB PNG of ``rgb`` ((h, w, 3) floats in [0, 1], row 0 at the bottom)."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    h, w = rgb.shape[:2]
+    data = np.rint(np.clip(_rows_top_first(rgb), 0.0, 1.0) * 65535.0).astype(">u2")
+    raw = np.zeros((h, 1 + w * 6), dtype=np.uint8)
+    raw[:, 1:] = data.reshape(h, w * 3).view(np.uint8).reshape(h, w * 6)
+
+    def chunk(kind, payload):
+        body = kind + payload
+        return struct.pack(">I", len(payload)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+            + chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + chunk(b"IEND", b""))
+
+
+def write_png16(path, rgb):
+    """Write one map as a 16-bit RGB PNG, atomically."""
+    payload = encode_png16(rgb)
+
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            f.write(payload)
+
+    atomic_write(path, write)
+
+
+def read_png16(path):
+    """Read a PNG written by :func:`write_png16`; returns (h, w, 3) float64 in [0, 1], row 0 at the bottom."""
+    with open(path, "rb") as f:
+        data = f.read()
+    pos = 8
+    idat = b""
+    w = h = 0
+    while pos < len(data):
+        n = struct.unpack(">I", data[pos:pos + 4])[0]
+        kind = data[pos + 4:pos + 8]
+        body = data[pos + 8:pos + 8 + n]
+        if kind == b"IHDR":
+            w, h = struct.unpack(">II", body[:8])
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    raw = np.frombuffer(zlib.decompress(idat), dtype=np.uint8).reshape(h, 1 + w * 6)
+    if raw[:, 0].any():
+        raise ValueError("only unfiltered PNG rows are supported")
+    px = raw[:, 1:].copy().view(">u2").reshape(h, w, 3).astype(np.float64) / 65535.0
+    return px[::-1]

@@ -1,0 +1,342 @@
+"""The bake: the paper's four steps, tile by tile.
+
+1. rasterize the triangle soup into UV space; per texel the undisplaced position, the
+   displacement evaluated on that texel, and the shading normal;
+2. geometric displaced normals from the displaced position map (the Figure 1 fan kernel);
+3. geometric normals the same way from the undisplaced (optionally blurred) position map;
+4. displaced normal = normalize(shading + (2) - (3)), then tangent or object space.
+
+The map is cut into tiles; each tile is rasterized with a halo (one texel for the kernel,
+plus twice the blur radius) so tiles are independent: they run on a thread pool (numpy
+releases the GIL) and memory stays bounded at any resolution. Margins follow in a second
+tiled pass.
+"""
+
+import os
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import margin as _margin
+from .normals import blur_positions, displaced_normals, fan_normals, normalize
+from .raster import RasterSetup, rasterize
+from .soup import MeshError, TriangleSoup
+from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, encode, to_tangent_space
+
+NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
+POSITION_MAPS = ("position", "displaced_position")
+ALL_MAPS = NORMAL_MAPS + POSITION_MAPS
+SPACES = ("TANGENT", "OBJECT")
+GREENS = ("OPENGL", "DIRECTX")
+MAP_SETS = ("DISPLACED", "ALL")
+MAX_SIZE = 32768
+MAX_MARGIN = 1024
+MAX_BLUR = 64
+# bytes per texel for each (h, w, 3) float32 output map, and for the coverage mask
+_MAP_BYTES = 12
+# rough bytes per texel of a tile's float64 temporaries, per worker thread
+_TILE_BYTES = 1200
+
+
+class SettingsError(ValueError):
+    """A bake setting is out of range."""
+
+
+class DisplacementError(ValueError):
+    """The displacement gave values of the wrong shape or non-finite values."""
+
+
+class BakeCancelled(Exception):
+    """The bake was cancelled through its ``cancelled`` callback."""
+
+
+@dataclass
+class BakeSettings:
+    """What to bake. Sizes in texels; ``space``, ``green`` and ``maps`` are upper-case names."""
+
+    width: int = 1024
+    height: int = 1024
+    scale: float = 1.0
+    space: str = "TANGENT"
+    green: str = "OPENGL"
+    margin: int = 16
+    blur: int = 0
+    maps: str = "DISPLACED"
+    tile: int = 256
+    threads: int = 0  # 0: one per core
+
+    def validate(self):
+        for name in ("width", "height", "margin", "blur", "tile", "threads"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise SettingsError(f"{name} must be a whole number, got {value!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not 1 <= value <= MAX_SIZE:
+                raise SettingsError(f"{name} must be between 1 and {MAX_SIZE} texels, got {value}")
+        if not 0 <= self.margin <= MAX_MARGIN:
+            raise SettingsError(f"margin must be between 0 and {MAX_MARGIN} texels, got {self.margin}")
+        if not 0 <= self.blur <= MAX_BLUR:
+            raise SettingsError(f"blur must be between 0 and {MAX_BLUR} texels, got {self.blur}")
+        if self.tile < 16:
+            raise SettingsError(f"tile must be at least 16 texels, got {self.tile}")
+        try:
+            scale = float(self.scale)
+        except (TypeError, ValueError):
+            raise SettingsError(f"scale must be a number, got {self.scale!r}") from None
+        if not np.isfinite(scale):
+            raise SettingsError("scale must be finite")
+        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS)):
+            value = getattr(self, name)
+            if value not in allowed:
+                raise SettingsError(f"{name} must be one of {', '.join(a.lower() for a in allowed)}, got {value!r}")
+        return self
+
+    @property
+    def map_names(self):
+        return ALL_MAPS if self.maps == "ALL" else ("displaced_normal",)
+
+    @property
+    def worker_count(self):
+        return self.threads or os.cpu_count() or 1
+
+
+def estimate_memory(settings):
+    """Bytes the bake will allocate at its peak (outputs plus the tiles in flight)."""
+    texels = settings.width * settings.height
+    halo = 1 + 2 * settings.blur
+    tile = min(settings.tile, max(settings.width, settings.height)) + 2 * halo
+    return (texels * (_MAP_BYTES * len(settings.map_names) + 1)
+            + settings.worker_count * tile * tile * _TILE_BYTES)
+
+
+@dataclass
+class BakeResult:
+    """Baked maps.
+
+    Attributes
+    ----------
+    maps : dict of name -> (h, w, 3) float32; normal maps hold colours ``n * 0.5 + 0.5``
+        (tangent or object space), position maps hold object-space positions
+    coverage : (h, w) bool, texels covered by a triangle
+    timings : dict of stage -> seconds, summed over worker threads
+    skipped : int, triangles with zero UV area
+    """
+
+    maps: dict
+    coverage: np.ndarray
+    settings: BakeSettings
+    timings: dict = field(default_factory=dict)
+    skipped: int = 0
+
+    @property
+    def covered(self):
+        return int(self.coverage.sum())
+
+
+class _Clock:
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.totals = {}
+
+    def add(self, stage, seconds):
+        with self.lock:
+            self.totals[stage] = self.totals.get(stage, 0.0) + seconds
+
+
+def _tiles(width, height, size):
+    return [(x, y, min(x + size, width), min(y + size, height))
+            for y in range(0, height, size) for x in range(0, width, size)]
+
+
+def _interp(weights, corners):
+    """weights (k, 3), corners (k, 3, d) -> (k, d)."""
+    return np.einsum("kc,kcd->kd", weights, corners)
+
+
+def _displacement_values(displacement, P, N, uv, scale):
+    out = displacement(P, N, uv[:, 0], uv[:, 1])
+    out = np.asarray(out, dtype=np.float64)
+    k = P.shape[0]
+    if out.ndim == 0:
+        out = np.full(k, float(out))
+    if out.shape == (k,):
+        return out[:, None] * N * scale
+    if out.shape == (k, 3):
+        return out * scale
+    raise DisplacementError(f"the displacement gave values of shape {out.shape} for {k} texels; "
+                            f"expected ({k},) heights or ({k}, 3) offsets")
+
+
+class _Baker:
+    def __init__(self, soup, displacement, settings, clock):
+        self.soup = soup
+        self.displacement = displacement
+        self.s = settings
+        self.clock = clock
+        self.halo = 1 + 2 * settings.blur
+        t0 = time.perf_counter()
+        self.setup = RasterSetup(soup.uvs, settings.width, settings.height)
+        clock.add("raster", time.perf_counter() - t0)
+        names = settings.map_names
+        self.maps = {n: np.zeros((settings.height, settings.width, 3), dtype=np.float32) for n in names}
+        self.coverage = np.zeros((settings.height, settings.width), dtype=bool)
+        self.nonfinite = 0
+        self.lock = threading.Lock()
+
+    def tile(self, box):
+        s, soup, clock = self.s, self.soup, self.clock
+        x0, y0, x1, y1 = box
+        rx0, ry0 = max(x0 - self.halo, 0), max(y0 - self.halo, 0)
+        rx1, ry1 = min(x1 + self.halo, s.width), min(y1 + self.halo, s.height)
+        t0 = time.perf_counter()
+        tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
+        cov = tri >= 0
+        t1 = time.perf_counter()
+        clock.add("raster", t1 - t0)
+        if not cov.any():
+            return
+        t = tri[cov]
+        w = bary[cov]
+        P = _interp(w, soup.positions[t])
+        n_raw = _interp(w, soup.normals[t])
+        N = normalize(n_raw)
+        uv = _interp(w, soup.uvs[t])
+        t2 = time.perf_counter()
+        clock.add("interpolate", t2 - t1)
+        D = _displacement_values(self.displacement, P, N, uv, float(s.scale))
+        bad = ~np.isfinite(D).all(axis=1)
+        if bad.any():
+            inner = np.zeros(cov.shape, dtype=bool)
+            inner[y0 - ry0:y1 - ry0, x0 - rx0:x1 - rx0] = True
+            count = int((bad & inner[cov]).sum())
+            with self.lock:
+                self.nonfinite += count
+            D[bad] = 0.0
+        t3 = time.perf_counter()
+        clock.add("displace", t3 - t2)
+
+        shape = cov.shape + (3,)
+        Pg = np.zeros(shape)
+        Pg[cov] = P
+        Ng = np.zeros(shape)
+        Ng[cov] = N
+        winding = np.zeros(cov.shape)
+        winding[cov] = self.setup.winding[t]
+        base = blur_positions(Pg, cov, s.blur) if s.blur else Pg
+        Dg = np.zeros(shape)
+        Dg[cov] = D
+        G, _ = fan_normals(base, cov, winding, Ng)
+        Gd, _ = fan_normals(base + Dg, cov, winding, Ng)
+        t4 = time.perf_counter()
+        clock.add("kernel", t4 - t3)
+
+        iy, ix = slice(y0 - ry0, y1 - ry0), slice(x0 - rx0, x1 - rx0)
+        c = cov[iy, ix]
+        ns, g, gd = Ng[iy, ix][c], G[iy, ix][c], Gd[iy, ix][c]
+        vectors = {"displaced_normal": displaced_normals(ns, g, gd)}
+        if s.maps == "ALL":
+            vectors.update(normal=ns, geometric_normal=g, geometric_displaced_normal=gd)
+        if s.space == "TANGENT":
+            ti = tri[iy, ix][c]
+            wi = bary[iy, ix][c]
+            tan = _interp(wi, soup.tangents[ti])
+            nr = np.zeros(shape)
+            nr[cov] = n_raw
+            nr = nr[iy, ix][c]
+            sign = np.where(tan[:, 3] < 0, -1.0, 1.0)
+            for name, vec in vectors.items():
+                ts = to_tangent_space(vec, nr, tan[:, :3], sign)
+                if s.green == "DIRECTX":
+                    ts[:, 1] = -ts[:, 1]
+                vectors[name] = ts
+        out_view = (slice(y0, y1), slice(x0, x1))
+        for name, vec in vectors.items():
+            self.maps[name][out_view][c] = encode(vec)
+        if s.maps == "ALL":
+            self.maps["position"][out_view][c] = Pg[iy, ix][c]
+            self.maps["displaced_position"][out_view][c] = (base + Dg)[iy, ix][c] if s.blur else (Pg + Dg)[iy, ix][c]
+        self.coverage[out_view] = c
+        clock.add("encode", time.perf_counter() - t4)
+
+    def margin_tile(self, box):
+        t0 = time.perf_counter()
+        names = list(self.maps)
+        neutral = NEUTRAL_TANGENT if self.s.space == "TANGENT" else NEUTRAL_OBJECT
+        backgrounds = [neutral if n in NORMAL_MAPS else np.zeros(3) for n in names]
+        _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.s.margin,
+                            *box, backgrounds)
+        self.clock.add("margin", time.perf_counter() - t0)
+
+
+def _run(tasks, fn, workers, progress, done, total, cancelled):
+    """Run fn over tasks on a pool, reporting progress and honouring cancellation."""
+    if workers <= 1:
+        for task in tasks:
+            if cancelled is not None and cancelled():
+                raise BakeCancelled()
+            fn(task)
+            done += 1
+            if progress:
+                progress(done, total)
+        return done
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(fn, task) for task in tasks]
+        try:
+            for f in futures:
+                while True:
+                    try:
+                        f.result(timeout=0.1)
+                        break
+                    except TimeoutError:
+                        if cancelled is not None and cancelled():
+                            raise BakeCancelled() from None
+                done += 1
+                if progress:
+                    progress(done, total)
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+    return done
+
+
+def bake(soup, displacement, settings, progress=None, cancelled=None):
+    """Bake the displaced normal map (and, with ``maps='ALL'``, the other maps).
+
+    Parameters
+    ----------
+    soup : TriangleSoup
+    displacement : callable ``(P (k, 3), N (k, 3), u (k,), v (k,)) -> (k,) heights or (k, 3)
+        offsets``; an attribute ``thread_safe = False`` keeps every call on the calling thread
+    settings : BakeSettings
+    progress : callable ``(done, total)`` or None
+    cancelled : callable returning True to stop (raises BakeCancelled) or None
+
+    Returns
+    -------
+    BakeResult
+    """
+    if not isinstance(soup, TriangleSoup):
+        raise TypeError("soup must be a TriangleSoup")
+    settings.validate()
+    if settings.space == "TANGENT" and soup.tangents is None:
+        raise MeshError("tangent space needs tangents; bake in object space or supply them")
+    clock = _Clock()
+    baker = _Baker(soup, displacement, settings, clock)
+    if baker.setup.active.size == 0:
+        raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside 0..1")
+    tiles = _tiles(settings.width, settings.height, settings.tile)
+    workers = settings.worker_count if getattr(displacement, "thread_safe", True) else 1
+    workers = min(workers, len(tiles))
+    total = 2 * len(tiles)
+    done = _run(tiles, baker.tile, workers, progress, 0, total, cancelled)
+    if baker.nonfinite:
+        raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
+    if not baker.coverage.any():
+        raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square")
+    _run(tiles, baker.margin_tile, min(settings.worker_count, len(tiles)), progress, done, total, cancelled)
+    return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped)

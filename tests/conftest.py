@@ -1,0 +1,40 @@
+"""Test set-up: the repository is loaded as the package ``displaced_normals`` whatever its
+folder is called, and Blender tests get a fresh file."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load_package():
+    if "displaced_normals" in sys.modules:
+        return sys.modules["displaced_normals"]
+    spec = importlib.util.spec_from_file_location(
+        "displaced_normals", ROOT / "__init__.py", submodule_search_locations=[str(ROOT)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["displaced_normals"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+_load_package()
+if str(ROOT / "tests") not in sys.path:
+    sys.path.insert(0, str(ROOT / "tests"))
+
+_registered = False
+
+
+@pytest.fixture
+def blender():
+    """bpy with the extension registered and the file reset to the default scene."""
+    global _registered
+    bpy = pytest.importorskip("bpy")
+    bpy.ops.wm.read_homefile(app_template="")
+    if not _registered:
+        sys.modules["displaced_normals"].register()
+        _registered = True
+    return bpy
