@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from .errors import BakeError
+
 VARIABLES = ("Px", "Py", "Pz", "Nx", "Ny", "Nz", "u", "v")
 CONSTANTS = {"pi": math.pi}
 MAX_LENGTH = 10_000
@@ -24,7 +26,7 @@ MAX_NODES = 2_000
 MAX_DEPTH = 64
 
 
-class ExpressionError(ValueError):
+class ExpressionError(BakeError, ValueError):
     """An expression that cannot be compiled; ``column`` is 1-based or None."""
 
     def __init__(self, message, column=None):

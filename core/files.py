@@ -13,11 +13,9 @@ import zlib
 
 import numpy as np
 
+from .errors import OutputError
+
 EXTENSIONS = (".exr", ".png")
-
-
-class OutputError(OSError):
-    """The output cannot be written (folder missing, not writable, disk full...)."""
 
 
 def check_output_path(path):

@@ -23,7 +23,8 @@ import numpy as np
 from . import margin as _margin
 from .normals import blur_positions, displaced_normals, fan_normals, normalize
 from .raster import RasterSetup, rasterize
-from .soup import MeshError, TriangleSoup
+from .errors import BakeCancelled, DisplacementError, MeshError, SettingsError
+from .soup import TriangleSoup
 from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, encode, to_tangent_space
 
 NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
@@ -39,18 +40,6 @@ MAX_BLUR = 64
 _MAP_BYTES = 12
 # rough bytes per texel of a tile's float64 temporaries, per worker thread
 _TILE_BYTES = 1200
-
-
-class SettingsError(ValueError):
-    """A bake setting is out of range."""
-
-
-class DisplacementError(ValueError):
-    """The displacement gave values of the wrong shape or non-finite values."""
-
-
-class BakeCancelled(Exception):
-    """The bake was cancelled through its ``cancelled`` callback."""
 
 
 @dataclass

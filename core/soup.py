@@ -10,9 +10,7 @@ Every array is indexed ``[triangle, corner, component]``:
 
 import numpy as np
 
-
-class MeshError(ValueError):
-    """The mesh cannot be baked (bad shapes, non-finite values, nothing to bake)."""
+from .errors import MeshError
 
 
 def _coerce(name, array, width, count=None):
