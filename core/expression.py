@@ -281,3 +281,9 @@ class _Compiler:
             self.fail(node, "a group of values is only allowed as the whole expression")
         what = _DESCRIBE.get(type(node), type(node).__name__)
         self.fail(node, f"{what} not allowed")
+
+
+# The displacement of the paper's benchmark, with its sin(600uv) read as sin(600*u*v).
+PAPER_EXPRESSION = ("(2*sin(17*Nx) + sin(1*Px) - Nx*sin(600*u*v))/80, "
+                    "(2*sin(23*Ny) + sin(2*Py) - Ny*sin(600*u*v))/80, "
+                    "(2*sin(31*Nz) + sin(3*Pz) - Nz*sin(600*u*v))/80")

@@ -18,6 +18,15 @@ from .errors import OutputError
 EXTENSIONS = (".exr", ".png")
 
 
+def _default_mode():
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_FILE_MODE = _default_mode()
+
+
 def check_output_path(path):
     """Refuse an output path before any baking: bad extension, missing or read-only folder.
 
@@ -51,6 +60,11 @@ def atomic_write(path, write):
         write(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        try:
+            mode = os.stat(path).st_mode & 0o777
+        except OSError:
+            mode = _FILE_MODE
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException as exc:
         try:
@@ -122,26 +136,34 @@ def read_exr(path):
     return out
 
 
-def encode_png16(rgb):
-    """Bytes of a 16-bit RGB PNG of ``rgb`` ((h, w, 3) floats in [0, 1], row 0 at the bottom)."""
+def encode_png(rgb, bits=16):
+    """Bytes of an RGB PNG of ``rgb`` ((h, w, 3) floats in [0, 1], row 0 at the bottom),
+    16 or 8 bits per channel."""
     rgb = np.asarray(rgb, dtype=np.float64)
     h, w = rgb.shape[:2]
-    data = np.rint(np.clip(_rows_top_first(rgb), 0.0, 1.0) * 65535.0).astype(">u2")
-    raw = np.zeros((h, 1 + w * 6), dtype=np.uint8)
-    raw[:, 1:] = data.reshape(h, w * 3).view(np.uint8).reshape(h, w * 6)
+    top = np.clip(_rows_top_first(rgb), 0.0, 1.0)
+    step = 3 * bits // 8
+    if bits == 16:
+        data = np.rint(top * 65535.0).astype(">u2").reshape(h, w * 3).view(np.uint8)
+    elif bits == 8:
+        data = np.rint(top * 255.0).astype(np.uint8).reshape(h, w * 3)
+    else:
+        raise ValueError("bits must be 8 or 16")
+    raw = np.zeros((h, 1 + w * step), dtype=np.uint8)
+    raw[:, 1:] = data.reshape(h, w * step)
 
     def chunk(kind, payload):
         body = kind + payload
         return struct.pack(">I", len(payload)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
 
-    ihdr = struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0)
+    ihdr = struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0)
     return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
             + chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + chunk(b"IEND", b""))
 
 
-def write_png16(path, rgb):
-    """Write one map as a 16-bit RGB PNG, atomically."""
-    payload = encode_png16(rgb)
+def write_png16(path, rgb, bits=16):
+    """Write one map as a 16-bit (or 8-bit) RGB PNG, atomically."""
+    payload = encode_png(rgb, bits)
 
     def write(tmp):
         with open(tmp, "wb") as f:

@@ -1,0 +1,204 @@
+"""Bake displaced normals without the user interface.
+
+    blender -b scene.blend --python-exit-code 1 -P bake.py -- [options]
+    python bake.py -- [options]            (with the bpy module installed)
+
+Exit status: 0 on success, 2 (with one line "error: ..." on stderr) for bad input,
+1 for an internal failure. Settings not given on the command line come from the scene's
+Displaced Normals panel settings (or their defaults).
+"""
+
+import argparse
+import importlib.util
+import os
+import sys
+import time
+import traceback
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_PACKAGE = "displaced_normals"
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(message)
+
+
+def _parser():
+    p = _Parser(prog="bake.py", description="Bake displaced normal maps in texture space.",
+                epilog="Options go after '--': blender -b file.blend -P bake.py -- --output out.exr")
+    p.add_argument("--blend", metavar="FILE", help="open this .blend file first")
+    p.add_argument("--object", metavar="NAME", help="object to bake (default: the active object)")
+    p.add_argument("--demo", action="store_true",
+                   help="bake the paper's example: a 38,016-triangle sphere with its displacement, 1024x1024")
+    p.add_argument("--expr", metavar="EXPR", help="displacement expression (height, or 'x, y, z' offset)")
+    p.add_argument("--node-group", metavar="NAME", help="Geometry Nodes group giving Height or Offset")
+    p.add_argument("--scale", metavar="S", help="displacement scale factor")
+    p.add_argument("--size", metavar="N|WxH", help="map size in texels, e.g. 2048 or 2048x1024")
+    p.add_argument("--uv-map", metavar="NAME", help="UV map (default: the active render UV map)")
+    p.add_argument("--space", choices=("tangent", "object"), help="normal space (default tangent)")
+    p.add_argument("--green", choices=("opengl", "directx"), help="green channel convention (default opengl)")
+    p.add_argument("--margin", metavar="N", help="margin in texels (default 16)")
+    p.add_argument("--blur", metavar="R", help="blur radius of the undisplaced positions, texels (default 0)")
+    p.add_argument("--maps", choices=("displaced", "all"), help="bake only the displaced normal map, or all maps")
+    p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced normal)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def _number(text, name, kind):
+    try:
+        return kind(text)
+    except ValueError:
+        raise UsageError(f"--{name} must be a {'whole number' if kind is int else 'number'}, got '{text}'") from None
+
+
+def parse_size(text):
+    """'N' or 'WxH' -> (w, h)."""
+    parts = text.lower().split("x")
+    if len(parts) not in (1, 2) or not all(p.strip().lstrip("-").isdigit() for p in parts):
+        raise UsageError(f"--size must be N or WxH (like 2048 or 2048x1024), got '{text}'")
+    values = [int(p) for p in parts]
+    return (values[0], values[0]) if len(values) == 1 else (values[0], values[1])
+
+
+def parse(argv):
+    args = _parser().parse_args(argv)
+    if args.expr is not None and args.node_group is not None:
+        raise UsageError("give --expr or --node-group, not both")
+    if args.size is not None:
+        args.size = parse_size(args.size)
+    if args.scale is not None:
+        args.scale = _number(args.scale, "scale", float)
+    for name in ("margin", "blur"):
+        if getattr(args, name) is not None:
+            setattr(args, name, _number(getattr(args, name), name, int))
+    return args
+
+
+def load_package():
+    """This folder as the package 'displaced_normals' (whatever the folder is called)."""
+    if _PACKAGE in sys.modules:
+        return sys.modules[_PACKAGE]
+    spec = importlib.util.spec_from_file_location(_PACKAGE, os.path.join(_HERE, "__init__.py"),
+                                                  submodule_search_locations=[_HERE])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[_PACKAGE] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _argv():
+    argv = sys.argv
+    return argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
+
+
+class _Progress:
+    def __init__(self, quiet):
+        self.quiet = quiet
+        self.shown = -1
+        self.start = time.perf_counter()
+
+    def __call__(self, done, total):
+        if self.quiet:
+            return
+        tenth = int(10 * done / max(total, 1))
+        if tenth > self.shown:
+            self.shown = tenth
+            print(f"bake: {10 * tenth:3d}%  ({done}/{total} tiles, {time.perf_counter() - self.start:.1f} s)",
+                  flush=True)
+
+
+def main(argv=None):
+    try:
+        args = parse(_argv() if argv is None else argv)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        import bpy
+    except ImportError:
+        print("error: bake.py runs inside Blender (blender -b -P bake.py -- ...) or with the bpy module",
+              file=sys.stderr)
+        return 2
+    try:
+        return _bake(bpy, args)
+    except Exception:
+        traceback.print_exc()
+        print("error: internal failure (the traceback above is a bug; please report it)", file=sys.stderr)
+        return 1
+
+
+def _bake(bpy, args):
+    package = load_package()
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators import demo, job as job_module
+
+    def refuse(message):
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+
+    if args.blend:
+        path = os.path.abspath(args.blend)
+        if not os.path.isfile(path):
+            return refuse(f"no such .blend file: {args.blend}")
+        try:
+            bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+        except RuntimeError as exc:
+            return refuse(f"cannot open {args.blend}: {str(exc).strip().splitlines()[-1]}")
+    if not hasattr(bpy.types.Scene, "displaced_normals"):
+        package.register()
+    context = bpy.context
+    scene = context.scene
+    job = job_module.Job.from_settings(scene.displaced_normals)
+    if args.demo:
+        obj = demo.build_demo_object(context)
+        job.source, job.expression = 'EXPRESSION', PAPER_EXPRESSION
+        job.width = job.height = demo.DEMO_SIZE
+    elif args.object:
+        obj = bpy.data.objects.get(args.object)
+        if obj is None:
+            return refuse(f"no object named '{args.object}' in the file")
+    else:
+        obj = context.view_layer.objects.active
+        if obj is None:
+            return refuse("no active object: name one with --object NAME")
+    if args.expr is not None:
+        job.source, job.expression = 'EXPRESSION', args.expr
+    if args.node_group is not None:
+        job.source, job.node_group = 'NODE_GROUP', args.node_group
+    if args.size is not None:
+        job.width, job.height = args.size
+    for name in ("scale", "margin", "blur", "uv_map"):
+        if getattr(args, name) is not None:
+            setattr(job, name, getattr(args, name))
+    for name in ("space", "green", "maps"):
+        if getattr(args, name) is not None:
+            setattr(job, name, getattr(args, name).upper())
+    job.filepath = os.path.abspath(args.output) if args.output else ""
+    job.apply_material = False
+    progress = _Progress(args.quiet)
+    try:
+        outcome = job_module.run(obj, context.evaluated_depsgraph_get(), job, progress=progress)
+    except BakeError as exc:
+        return refuse(str(exc))
+    r = outcome.result
+    if not args.quiet:
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in r.timings.items())
+        print(f"baked '{obj.name}' {r.settings.width}x{r.settings.height} ({r.covered} texels, "
+              f"UV map '{outcome.uv_map}') in {sum(outcome.seconds.values()):.2f} s")
+        print(f"  steps (s): mesh {outcome.seconds['mesh']:.2f}, bake {outcome.seconds['bake']:.2f}, "
+              f"file {outcome.seconds['file']:.2f}, images {outcome.seconds['images']:.2f}")
+        print(f"  bake stages (s, summed over threads): {stages}")
+        if outcome.filepath:
+            print(f"  wrote {outcome.filepath}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""One bake of one object, shared by the operator and ``bake.py``.
+
+Everything a user can get wrong is checked before anything is baked or written; then the
+maps are baked, the file (if any) is written atomically, and only then are Blender images
+created or replaced. A failure at any step leaves the user's images and files as they were.
+"""
+
+import os
+import time
+from dataclasses import dataclass, fields
+
+import bpy
+import numpy as np
+
+from ..core import files
+from ..core.errors import BakeError, SettingsError
+from ..core.expression import compile_expression
+from ..core.pipeline import BakeSettings, NORMAL_MAPS, bake, estimate_memory
+from . import images
+from .mesh_data import extract_soup
+from .settings import DEFAULT_EXPRESSION
+
+
+@dataclass
+class Job:
+    """Plain copy of the settings (see ``DisplacedNormalsSettings`` for their meaning)."""
+
+    source: str = 'EXPRESSION'
+    expression: str = DEFAULT_EXPRESSION
+    node_group: str = ""
+    scale: float = 1.0
+    width: int = 1024
+    height: int = 1024
+    uv_map: str = ""
+    space: str = 'TANGENT'
+    green: str = 'OPENGL'
+    margin: int = 16
+    blur: int = 0
+    maps: str = 'DISPLACED'
+    filepath: str = ""
+    image_name: str = ""
+    apply_material: bool = False
+
+    @classmethod
+    def from_settings(cls, props):
+        values = {}
+        for f in fields(cls):
+            value = getattr(props, f.name)
+            if f.name == "node_group":
+                value = value.name if value is not None else ""
+            elif f.name == "filepath" and value:
+                value = bpy.path.abspath(value)
+            values[f.name] = value
+        return cls(**values)
+
+    def core_settings(self):
+        return BakeSettings(width=self.width, height=self.height, scale=self.scale,
+                            space=self.space, green=self.green, margin=self.margin,
+                            blur=self.blur, maps=self.maps)
+
+
+@dataclass
+class Outcome:
+    result: object
+    images: list
+    filepath: str
+    uv_map: str
+    seconds: dict
+
+
+def available_memory():
+    """Bytes of memory available to the process, or None where it cannot be read."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def displacement_for(job):
+    """The displacement callable of a job (an expression, or a node group evaluator)."""
+    if job.source == 'EXPRESSION':
+        return compile_expression(job.expression)
+    if job.source == 'NODE_GROUP':
+        from . import node_eval
+        return node_eval.NodeGroupDisplacement.from_name(job.node_group)
+    raise SettingsError(f"unknown displacement source {job.source!r}")
+
+
+def check(job):
+    """Every refusal that needs no baking. Returns (core settings, displacement, output path)."""
+    settings = job.core_settings().validate()
+    displacement = displacement_for(job)
+    path = files.check_output_path(job.filepath) if job.filepath else ""
+    need = estimate_memory(settings) + settings.width * settings.height * 16 * 2 * (
+        len([n for n in settings.map_names if n in NORMAL_MAPS]))
+    free = available_memory()
+    if free is not None and need > free:
+        raise SettingsError(
+            f"a {settings.width}x{settings.height} bake needs about {need / 2**30:.1f} GB of memory "
+            f"and {free / 2**30:.1f} GB are available: bake smaller or with fewer maps")
+    return settings, displacement, path
+
+
+def run(obj, depsgraph, job, progress=None, cancelled=None, log=None):
+    """Bake ``obj`` with ``job``; returns an :class:`Outcome`. Raises BakeError for a user's
+    mistake and BakeCancelled when ``cancelled()`` turns true."""
+    seconds = {}
+    t0 = time.perf_counter()
+    settings, displacement, path = check(job)
+    soup, uv_name = extract_soup(obj, depsgraph, job.uv_map, need_tangents=settings.space == 'TANGENT')
+    if hasattr(displacement, "prepare"):
+        displacement.prepare(obj)
+    t1 = time.perf_counter()
+    seconds["mesh"] = t1 - t0
+    try:
+        result = bake(soup, displacement, settings, progress=progress, cancelled=cancelled)
+    finally:
+        if hasattr(displacement, "release"):
+            displacement.release()
+    t2 = time.perf_counter()
+    seconds["bake"] = t2 - t1
+    if path:
+        write_file(path, result)
+    t3 = time.perf_counter()
+    seconds["file"] = t3 - t2
+    made = images.store_result(obj.name, result, job.image_name)
+    seconds["images"] = time.perf_counter() - t3
+    if job.apply_material:
+        from . import material
+        material.apply(obj, made[0], settings.space, uv_name)
+    return Outcome(result, made, path, uv_name, seconds)
+
+
+def write_file(path, result):
+    """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map."""
+    if path.lower().endswith(".exr"):
+        files.write_exr(path, result.maps, result.coverage)
+    else:
+        files.write_png16(path, result.maps["displaced_normal"])
+
+
+__all__ = ["Job", "Outcome", "run", "check", "BakeError"]

@@ -1,0 +1,108 @@
+"""The active object's evaluated mesh as a triangle soup (object space)."""
+
+import bpy
+import numpy as np
+
+from ..core.errors import MeshError
+from ..core.soup import TriangleSoup
+
+_NORMAL_ATTR = ".dnb_corner_normal"
+
+
+def check_object(obj):
+    """Raise MeshError when ``obj`` cannot be baked at all (cheap checks for poll and refusals)."""
+    if obj is None:
+        raise MeshError("no active object: select the mesh to bake")
+    if obj.type != 'MESH':
+        raise MeshError(f"'{obj.name}' is a {obj.type.lower().replace('_', ' ')}, not a mesh")
+    mesh = obj.data
+    if len(mesh.polygons) == 0 and not obj.modifiers:
+        raise MeshError(f"'{obj.name}' has no faces")
+    if len(mesh.uv_layers) == 0 and not obj.modifiers:
+        raise MeshError(f"'{obj.name}' has no UV map: unwrap it first (UV > Unwrap)")
+
+
+def _read(collection, attr, count, width, dtype=np.float32):
+    buf = np.empty(count * width, dtype=dtype)
+    collection.foreach_get(attr, buf)
+    return buf.reshape(count, width) if width > 1 else buf
+
+
+def _resolve_uv(mesh, name, obj_name):
+    layers = mesh.uv_layers
+    if len(layers) == 0:
+        raise MeshError(f"'{obj_name}' has no UV map: unwrap it first (UV > Unwrap)")
+    if name:
+        if name not in layers:
+            have = ", ".join(f"'{l.name}'" for l in layers)
+            raise MeshError(f"'{obj_name}' has no UV map named '{name}' (it has {have})")
+        return name
+    for layer in layers:
+        if layer.active_render:
+            return layer.name
+    return layers.active.name if layers.active else layers[0].name
+
+
+def _triangulate_ngons(mesh, corner_normals):
+    """Triangulate the n-gons (faces of more than four corners) so tangents can be computed,
+    carrying the corner normals along as a temporary corner attribute."""
+    import bmesh
+    attr = mesh.attributes.new(_NORMAL_ATTR, 'FLOAT_VECTOR', 'CORNER')
+    attr.data.foreach_set("vector", corner_normals.ravel())
+    bm = bmesh.new()
+    try:
+        bm.from_mesh(mesh)
+        ngons = [f for f in bm.faces if len(f.verts) > 4]
+        bmesh.ops.triangulate(bm, faces=ngons, quad_method='BEAUTY', ngon_method='BEAUTY')
+        bm.to_mesh(mesh)
+    finally:
+        bm.free()
+    attr = mesh.attributes[_NORMAL_ATTR]
+    normals = _read(attr.data, "vector", len(mesh.loops), 3)
+    mesh.attributes.remove(attr)
+    return normals
+
+
+def extract_soup(obj, depsgraph, uv_map="", need_tangents=True):
+    """Read ``obj``'s evaluated mesh (modifiers applied) in object space.
+
+    Returns
+    -------
+    soup : TriangleSoup with corner normals (sharp edges, flat faces and custom normals
+        respected), the chosen UV map (default: the active render one) and MikkTSpace tangents
+    uv_name : str, the UV map used
+    """
+    check_object(obj)
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = bpy.data.meshes.new_from_object(evaluated, preserve_all_data_layers=True, depsgraph=depsgraph)
+    try:
+        if len(mesh.polygons) == 0:
+            raise MeshError(f"'{obj.name}' has no faces")
+        uv_name = _resolve_uv(mesh, uv_map, obj.name)
+        # the evaluated UV layer of that name must stay active for tangents
+        n_loops = len(mesh.loops)
+        normals = _read(mesh.corner_normals, "vector", n_loops, 3)
+        sizes = _read(mesh.polygons, "loop_total", len(mesh.polygons), 1, np.int32)
+        if (sizes > 4).any():
+            normals = _triangulate_ngons(mesh, normals)
+            n_loops = len(mesh.loops)
+        tangents = None
+        if need_tangents:
+            try:
+                mesh.calc_tangents(uvmap=uv_name)
+            except RuntimeError as exc:
+                raise MeshError(f"cannot compute tangents of '{obj.name}': {exc}") from None
+            tangents = np.empty((n_loops, 4), dtype=np.float32)
+            tangents[:, :3] = _read(mesh.loops, "tangent", n_loops, 3)
+            tangents[:, 3] = _read(mesh.loops, "bitangent_sign", n_loops, 1)
+        mesh.calc_loop_triangles()
+        n_tris = len(mesh.loop_triangles)
+        corners = _read(mesh.loop_triangles, "loops", n_tris, 3, np.int32)
+        verts = _read(mesh.vertices, "co", len(mesh.vertices), 3)
+        loop_vert = _read(mesh.loops, "vertex_index", n_loops, 1, np.int32)
+        uvs = _read(mesh.uv_layers[uv_name].uv, "vector", n_loops, 2)
+        soup = TriangleSoup(verts[loop_vert[corners]], normals[corners], uvs[corners],
+                            None if tangents is None else tangents[corners])
+    finally:
+        bpy.data.meshes.remove(mesh)
+    return soup, uv_name
