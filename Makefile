@@ -1,0 +1,41 @@
+# Displaced Normal Baker: set-up, demo, tests, benchmark.
+#   make demo    bake the paper's example into out/ (sets up .venv on first use)
+#   make test    run the test suite (Blender 5.3 as the bpy module)
+#   make bench   benchmark against Blender's own Cycles bake
+
+VENV    := .venv
+PY      := $(VENV)/bin/python
+PY313   := $(shell PYENV_VERSION=3.13.0 python3.13 -c 'import sys; print(sys.executable)' 2>/dev/null)
+
+.PHONY: all venv demo test bench clean
+
+all: test
+
+$(VENV)/.installed: requirements.txt
+	@if [ -z "$(PY313)" ]; then \
+	  if command -v pyenv >/dev/null; then pyenv install -s 3.13.0; \
+	  else echo "error: Python 3.13 is needed (bpy 5.3 is built for it): install python3.13 or pyenv"; exit 1; fi; fi
+	@py="$(PY313)"; [ -n "$$py" ] || py=$$(PYENV_VERSION=3.13.0 python3.13 -c 'import sys; print(sys.executable)'); \
+	  [ -x $(PY) ] || "$$py" -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	@touch $@
+
+venv: $(VENV)/.installed
+
+demo: venv
+	@mkdir -p out
+	$(PY) bake.py -- --demo --maps all --output out/demo.exr
+	$(PY) bake.py -- --demo --maps all --space object --output out/demo_object.exr --quiet
+	$(PY) tools/figure.py out/demo_object.exr out/
+	@echo "out/demo.exr: tangent-space maps (layers displaced_normal, normal, geometric_normal, geometric_displaced_normal, position, displaced_position, coverage)"
+	@echo "out/maps.png: the four object-space maps side by side (the paper's Figure 2, bottom row)"
+
+test: venv
+	$(PY) -m pytest -q tests
+
+bench: venv
+	$(PY) tests/benchmark.py
+
+clean:
+	rm -rf out build dist .pytest_cache

@@ -1,0 +1,85 @@
+"""bake.py end to end, as a user runs it: `python bake.py -- ...` in a subprocess."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytest.importorskip("bpy")
+
+
+def run(*args, cwd=None):
+    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_demo_all_maps_exr(tmp_path):
+    from displaced_normals.core.files import read_exr
+    out = tmp_path / "demo.exr"
+    code, stdout, stderr = run("--demo", "--size", "128", "--maps", "all", "--output", str(out))
+    assert code == 0, stderr
+    assert "bake: 100%" in stdout and "baked 'DemoSphere' 128x128" in stdout
+    layers = read_exr(str(out))
+    assert {"displaced_normal", "normal", "geometric_normal", "geometric_displaced_normal",
+            "position", "displaced_position", "coverage"} <= set(layers)
+    cov = layers["coverage"][..., 0] > 0.5
+    assert cov.mean() > 0.95  # the UV sphere's single island fills the square
+    # the paper's displacement moves points by at most (2 + 1 + 1) / 80 = 0.05
+    move = np.linalg.norm(layers["displaced_position"] - layers["position"], axis=-1)[cov]
+    assert 0.01 < move.max() <= 0.05 * np.sqrt(3) + 1e-6
+    v = layers["displaced_normal"][cov] * 2 - 1
+    assert np.allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-4)
+
+
+def test_png_output_is_16_bit_displaced_normal(tmp_path):
+    from displaced_normals.core.files import read_exr, read_png16
+    png, exr = tmp_path / "n.png", tmp_path / "n.exr"
+    assert run("--demo", "--size", "64x32", "--output", str(png), "--quiet")[0] == 0
+    assert run("--demo", "--size", "64x32", "--output", str(exr), "--quiet")[0] == 0
+    data = png.read_bytes()
+    assert data[24] == 16 and data[25] == 2  # IHDR bit depth 16, colour type RGB
+    a, b = read_png16(str(png)), read_exr(str(exr))["displaced_normal"]
+    assert a.shape == (32, 64, 3)
+    assert np.abs(a - b).max() < 1.0 / 65535 + 1e-6
+
+
+def test_blend_file_and_named_object(tmp_path):
+    import bpy
+    bpy.ops.wm.read_homefile(app_template="")
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)
+    bpy.context.active_object.name = "Rock"
+    bpy.ops.mesh.primitive_cube_add()  # active, but not the one we ask for
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    out = tmp_path / "rock.exr"
+    code, stdout, stderr = run("--blend", str(blend), "--object", "Rock", "--expr", "0.01*sin(30*u)",
+                               "--size", "32", "--output", str(out))
+    assert code == 0, stderr
+    assert "baked 'Rock'" in stdout and out.exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--size", "abc"], "--size must be N or WxH"),
+    (["--size", "0"], "width must be between 1 and"),
+    (["--space", "world"], "invalid choice: 'world'"),
+    (["--margin", "-1"], "margin must be between 0"),
+    (["--scale", "big"], "--scale must be a number"),
+    (["--expr", "Px + foo"], "unknown name 'foo' at column 6"),
+    (["--expr", "Px.__class__"], "attribute access not allowed"),
+    (["--blend", "/nonexistent/x.blend"], "no such .blend file"),
+    (["--object", "Nothing"], "no object named 'Nothing'"),
+    (["--output", "/nonexistent/folder/x.exr"], "the output folder does not exist"),
+    (["--output", "x.jpg"], "unsupported output type '.jpg'"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
+    code, stdout, stderr = run(*args, "--size", "16", cwd=tmp_path) if "--size" not in args else run(*args, cwd=tmp_path)
+    assert code == 2, (stdout, stderr)
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], stderr
+    assert "Traceback" not in stderr
+    assert list(tmp_path.iterdir()) == []
