@@ -177,6 +177,14 @@ class _Baker:
         self.lock = threading.Lock()
 
     def tile(self, box):
+        """All of one tile's work, on whichever thread runs it."""
+        state = self.prepare(box)
+        if state is not None:
+            self.displace(state)
+            self.finish(state)
+
+    def prepare(self, box):
+        """Rasterize a tile with its halo and interpolate the texel values. None if empty."""
         s, soup, clock = self.s, self.soup, self.clock
         x0, y0, x1, y1 = box
         rx0, ry0 = max(x0 - self.halo, 0), max(y0 - self.halo, 0)
@@ -187,39 +195,50 @@ class _Baker:
         t1 = time.perf_counter()
         clock.add("raster", t1 - t0)
         if not cov.any():
-            return
+            return None
         t = tri[cov]
         w = bary[cov]
-        P = _interp(w, soup.positions[t])
         n_raw = _interp(w, soup.normals[t])
-        N = normalize(n_raw)
-        uv = _interp(w, soup.uvs[t])
-        t2 = time.perf_counter()
-        clock.add("interpolate", t2 - t1)
-        D = _displacement_values(self.displacement, P, N, uv, float(s.scale))
+        state = dict(box=box, region=(rx0, ry0, rx1, ry1), tri=tri, bary=bary, cov=cov, t=t,
+                     P=_interp(w, soup.positions[t]), n_raw=n_raw, N=normalize(n_raw),
+                     uv=_interp(w, soup.uvs[t]))
+        clock.add("interpolate", time.perf_counter() - t1)
+        return state
+
+    def displace(self, state):
+        """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
+        t0 = time.perf_counter()
+        D = _displacement_values(self.displacement, state["P"], state["N"], state["uv"], float(self.s.scale))
         bad = ~np.isfinite(D).all(axis=1)
         if bad.any():
-            inner = np.zeros(cov.shape, dtype=bool)
+            (x0, y0, x1, y1), (rx0, ry0, _, _) = state["box"], state["region"]
+            inner = np.zeros(state["cov"].shape, dtype=bool)
             inner[y0 - ry0:y1 - ry0, x0 - rx0:x1 - rx0] = True
-            count = int((bad & inner[cov]).sum())
+            count = int((bad & inner[state["cov"]]).sum())
             with self.lock:
                 self.nonfinite += count
             D[bad] = 0.0
-        t3 = time.perf_counter()
-        clock.add("displace", t3 - t2)
+        state["D"] = D
+        self.clock.add("displace", time.perf_counter() - t0)
 
+    def finish(self, state):
+        """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
+        s, soup, clock = self.s, self.soup, self.clock
+        t3 = time.perf_counter()
+        (x0, y0, x1, y1), (rx0, ry0, _, _) = state["box"], state["region"]
+        cov, t, tri, bary = state["cov"], state["t"], state["tri"], state["bary"]
         shape = cov.shape + (3,)
         Pg = np.zeros(shape)
-        Pg[cov] = P
+        Pg[cov] = state["P"]
         Ng = np.zeros(shape)
-        Ng[cov] = N
+        Ng[cov] = state["N"]
         winding = np.zeros(cov.shape)
         winding[cov] = self.setup.winding[t]
         base = blur_positions(Pg, cov, s.blur) if s.blur else Pg
-        Dg = np.zeros(shape)
-        Dg[cov] = D
+        displaced = base.copy()
+        displaced[cov] += state["D"]
         G, _ = fan_normals(base, cov, winding, Ng)
-        Gd, _ = fan_normals(base + Dg, cov, winding, Ng)
+        Gd, _ = fan_normals(displaced, cov, winding, Ng)
         t4 = time.perf_counter()
         clock.add("kernel", t4 - t3)
 
@@ -234,7 +253,7 @@ class _Baker:
             wi = bary[iy, ix][c]
             tan = _interp(wi, soup.tangents[ti])
             nr = np.zeros(shape)
-            nr[cov] = n_raw
+            nr[cov] = state["n_raw"]
             nr = nr[iy, ix][c]
             sign = np.where(tan[:, 3] < 0, -1.0, 1.0)
             for name, vec in vectors.items():
@@ -247,7 +266,7 @@ class _Baker:
             self.maps[name][out_view][c] = encode(vec)
         if s.maps == "ALL":
             self.maps["position"][out_view][c] = Pg[iy, ix][c]
-            self.maps["displaced_position"][out_view][c] = (base + Dg)[iy, ix][c] if s.blur else (Pg + Dg)[iy, ix][c]
+            self.maps["displaced_position"][out_view][c] = displaced[iy, ix][c]
         self.coverage[out_view] = c
         clock.add("encode", time.perf_counter() - t4)
 
@@ -261,36 +280,83 @@ class _Baker:
         self.clock.add("margin", time.perf_counter() - t0)
 
 
-def _run(tasks, fn, workers, progress, done, total, cancelled):
-    """Run fn over tasks on a pool, reporting progress and honouring cancellation."""
+def _wait(future, cancelled):
+    while True:
+        try:
+            return future.result(timeout=0.1)
+        except TimeoutError:
+            if cancelled is not None and cancelled():
+                raise BakeCancelled() from None
+
+
+class _Progress:
+    def __init__(self, progress, total, cancelled):
+        self.progress, self.total, self.cancelled = progress, total, cancelled
+        self.done = 0
+
+    def check(self):
+        if self.cancelled is not None and self.cancelled():
+            raise BakeCancelled()
+
+    def step(self):
+        self.done += 1
+        if self.progress:
+            self.progress(self.done, self.total)
+
+
+def _run(tasks, fn, workers, report):
+    """Run fn over tasks on a pool of ``workers`` threads, reporting progress."""
     if workers <= 1:
         for task in tasks:
-            if cancelled is not None and cancelled():
-                raise BakeCancelled()
+            report.check()
             fn(task)
-            done += 1
-            if progress:
-                progress(done, total)
-        return done
+            report.step()
+        return
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = [pool.submit(fn, task) for task in tasks]
         try:
             for f in futures:
-                while True:
-                    try:
-                        f.result(timeout=0.1)
-                        break
-                    except TimeoutError:
-                        if cancelled is not None and cancelled():
-                            raise BakeCancelled() from None
-                done += 1
-                if progress:
-                    progress(done, total)
+                _wait(f, report.cancelled)
+                report.step()
         except BaseException:
             for f in futures:
                 f.cancel()
             raise
-    return done
+
+
+def _run_split(baker, tiles, workers, report):
+    """Tiles whose displacement must stay on this thread: the pool rasterizes and finishes
+    tiles while this thread evaluates the displacement, a bounded number of tiles ahead."""
+    if workers <= 1:
+        _run(tiles, baker.tile, 1, report)
+        return
+    ahead = workers + 1
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        prepared = [pool.submit(baker.prepare, box) for box in tiles[:ahead]]
+        finishing = []
+        try:
+            for i in range(len(tiles)):
+                report.check()
+                state = _wait(prepared[i], report.cancelled)
+                prepared[i] = None
+                if i + ahead < len(tiles):
+                    prepared.append(pool.submit(baker.prepare, tiles[i + ahead]))
+                if state is not None:
+                    baker.displace(state)
+                    finishing.append(pool.submit(baker.finish, state))
+                else:
+                    report.step()
+                while finishing and (finishing[0].done() or len(finishing) > ahead):
+                    _wait(finishing.pop(0), report.cancelled)
+                    report.step()
+            for f in finishing:
+                _wait(f, report.cancelled)
+                report.step()
+        except BaseException:
+            for f in prepared + finishing:
+                if f is not None:
+                    f.cancel()
+            raise
 
 
 def bake(soup, displacement, settings, progress=None, cancelled=None):
@@ -319,13 +385,15 @@ def bake(soup, displacement, settings, progress=None, cancelled=None):
     if baker.setup.active.size == 0:
         raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside 0..1")
     tiles = _tiles(settings.width, settings.height, settings.tile)
-    workers = settings.worker_count if getattr(displacement, "thread_safe", True) else 1
-    workers = min(workers, len(tiles))
-    total = 2 * len(tiles)
-    done = _run(tiles, baker.tile, workers, progress, 0, total, cancelled)
+    workers = min(settings.worker_count, len(tiles))
+    report = _Progress(progress, 2 * len(tiles), cancelled)
+    if getattr(displacement, "thread_safe", True):
+        _run(tiles, baker.tile, workers, report)
+    else:
+        _run_split(baker, tiles, workers, report)
     if baker.nonfinite:
         raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
     if not baker.coverage.any():
         raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square")
-    _run(tiles, baker.margin_tile, min(settings.worker_count, len(tiles)), progress, done, total, cancelled)
+    _run(tiles, baker.margin_tile, workers, report)
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped)
