@@ -4,10 +4,12 @@ import bpy
 
 from . import settings
 from .bake_displaced_normals import OBJECT_OT_bake_displaced_normals
+from .new_displacement_group import NODE_OT_dnb_new_displacement_group
 
 classes = (
     settings.DisplacedNormalsSettings,
     OBJECT_OT_bake_displaced_normals,
+    NODE_OT_dnb_new_displacement_group,
 )
 
 

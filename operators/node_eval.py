@@ -113,7 +113,9 @@ class NodeGroupDisplacement:
     def from_name(cls, name):
         if not name:
             raise NodeGroupError("no node group chosen: pick a Geometry Nodes group or use an expression")
-        return cls(bpy.data.node_groups.get(name))
+        group = bpy.data.node_groups.get(name)
+        check_group(group, name)
+        return cls(group)
 
     def prepare(self, obj=None):
         """Make the temporary data-blocks (called once before baking)."""

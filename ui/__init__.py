@@ -19,7 +19,9 @@ class VIEW3D_PT_displaced_normals(bpy.types.Panel):
         if props.source == 'EXPRESSION':
             layout.prop(props, "expression", text="")
         else:
-            layout.prop(props, "node_group")
+            row = layout.row(align=True)
+            row.prop(props, "node_group")
+            row.operator("node.dnb_new_displacement_group", text="", icon='ADD')
         layout.prop(props, "scale")
         col = layout.column(align=True)
         col.prop(props, "width")

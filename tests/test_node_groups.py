@@ -1,0 +1,245 @@
+"""Displacement from Geometry Nodes groups, evaluated by Blender on the texels."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from blender_util import add_sphere, angles_deg
+
+ROOT = Path(__file__).resolve().parents[1]
+# groups and expressions computing the same function agree to float32 evaluation noise
+SAME_FUNCTION_DEG = 0.01
+
+
+def bake(bpy, obj, **job):
+    from displaced_normals.operators import job as J
+    j = J.Job(**{"width": 96, "height": 48, "margin": 0, **job})
+    return J.run(obj, bpy.context.evaluated_depsgraph_get(), j).result
+
+
+def new_group(bpy, name, inputs=("Position", "Normal", "UV"), output=("Height", 'NodeSocketFloat')):
+    g = bpy.data.node_groups.new(name, 'GeometryNodeTree')
+    for n in inputs:
+        g.interface.new_socket(n, in_out='INPUT', socket_type='NodeSocketVector')
+    g.interface.new_socket(output[0], in_out='OUTPUT', socket_type=output[1])
+    return g, g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
+
+
+def math(g, op, a, b=None, value=None):
+    n = g.nodes.new('ShaderNodeMath')
+    n.operation = op
+    for i, x in enumerate((a, b)):
+        if x is None:
+            continue
+        if isinstance(x, (int, float)):
+            n.inputs[i].default_value = x
+        else:
+            g.links.new(x, n.inputs[i])
+    return n.outputs[0]
+
+
+def xyz(g, vector_socket):
+    sep = g.nodes.new('ShaderNodeSeparateXYZ')
+    g.links.new(vector_socket, sep.inputs[0])
+    return sep.outputs
+
+
+def height_group(bpy, name="Wave"):
+    """Height = 0.02 * sin(10 Px) * cos(7 Py) + 0.01 * sin(20 u) * Nz"""
+    g, gin, gout = new_group(bpy, name)
+    p = xyz(g, gin.outputs["Position"])
+    uv = xyz(g, gin.outputs["UV"])
+    n = xyz(g, gin.outputs["Normal"])
+    a = math(g, 'MULTIPLY', math(g, 'SINE', math(g, 'MULTIPLY', p[0], 10.0)),
+             math(g, 'COSINE', math(g, 'MULTIPLY', p[1], 7.0)))
+    b = math(g, 'MULTIPLY', math(g, 'SINE', math(g, 'MULTIPLY', uv[0], 20.0)), n[2])
+    total = math(g, 'ADD', math(g, 'MULTIPLY', a, 0.02), math(g, 'MULTIPLY', b, 0.01))
+    g.links.new(total, gout.inputs["Height"])
+    return g
+
+
+HEIGHT_EXPR = "0.02 * sin(10 * Px) * cos(7 * Py) + 0.01 * sin(20 * u) * Nz"
+
+
+def test_height_group_matches_expression(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    height_group(bpy)
+    for space in ('TANGENT', 'OBJECT'):
+        a = bake(bpy, obj, source='NODE_GROUP', node_group="Wave", space=space, scale=2.0)
+        b = bake(bpy, obj, expression=HEIGHT_EXPR, space=space, scale=2.0)
+        err = angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+        assert err.max() < SAME_FUNCTION_DEG, err.max()
+        # and the displacement is real: far from the undisplaced normal
+        flat = bake(bpy, obj, expression="0", space=space)
+        assert angles_deg(a.maps["displaced_normal"], flat.maps["displaced_normal"])[b.coverage].max() > 5
+
+
+def test_offset_group_matches_expression(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    g, gin, gout = new_group(bpy, "Shift", inputs=("Position",), output=("Offset", 'NodeSocketVector'))
+    p = xyz(g, gin.outputs["Position"])
+    comb = g.nodes.new('ShaderNodeCombineXYZ')
+    g.links.new(math(g, 'MULTIPLY', math(g, 'SINE', math(g, 'MULTIPLY', p[2], 9.0)), 0.01), comb.inputs[0])
+    g.links.new(math(g, 'MULTIPLY', math(g, 'COSINE', math(g, 'MULTIPLY', p[0], 5.0)), 0.02), comb.inputs[2])
+    g.links.new(comb.outputs[0], gout.inputs["Offset"])
+    a = bake(bpy, obj, source='NODE_GROUP', node_group="Shift", maps='ALL')
+    b = bake(bpy, obj, expression="0.01 * sin(9 * Pz), 0, 0.02 * cos(5 * Px)", maps='ALL')
+    assert angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage].max() < SAME_FUNCTION_DEG
+    assert np.abs(a.maps["displaced_position"] - b.maps["displaced_position"]).max() < 1e-6
+
+
+def test_nested_group(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    inner = height_group(bpy, "Inner")
+    g, gin, gout = new_group(bpy, "Outer")
+    node = g.nodes.new('GeometryNodeGroup')
+    node.node_tree = inner
+    for name in ("Position", "Normal", "UV"):
+        g.links.new(gin.outputs[name], node.inputs[name])
+    g.links.new(node.outputs["Height"], gout.inputs["Height"])
+    a = bake(bpy, obj, source='NODE_GROUP', node_group="Outer")
+    b = bake(bpy, obj, expression=HEIGHT_EXPR)
+    assert angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage].max() < SAME_FUNCTION_DEG
+
+
+def test_noise_group_against_blenders_own_displaced_mesh(blender):
+    """The starter group (a Noise Texture) on our texels equals Blender displacing a mesh whose
+    vertices sit on the texel centres with the same group."""
+    bpy = blender
+    from displaced_normals.operators.node_eval import new_displacement_group
+    group = new_displacement_group("Noise")
+    w = h = 48
+    xs = (np.arange(w) + 0.5) / w
+    X, Y = np.meshgrid(xs, xs)
+    verts = np.stack([X.ravel(), Y.ravel(), np.zeros(w * h)], 1).astype(np.float32)
+    idx = np.arange(w * h).reshape(h, w)
+    quads = np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]], -1).reshape(-1, 4)
+    mesh = bpy.data.meshes.new("Sheet")
+    mesh.from_pydata(verts.tolist(), [], quads.tolist())
+    uv = mesh.uv_layers.new(name="UVMap")
+    loop_vert = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", loop_vert)
+    uv.uv.foreach_set("vector", verts[loop_vert, :2].ravel())
+    obj = bpy.data.objects.new("Sheet", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    ours = bake(bpy, obj, source='NODE_GROUP', node_group="Noise", width=w, height=h, maps='ALL')
+    # Blender's own: Set Position with offset Normal * Height, fields fed the same way
+    mod_group = bpy.data.node_groups.new("Apply", 'GeometryNodeTree')
+    mod_group.interface.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
+    mod_group.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+    n = mod_group.nodes
+    gin, gout = n.new('NodeGroupInput'), n.new('NodeGroupOutput')
+    user = n.new('GeometryNodeGroup')
+    user.node_tree = group
+    mod_group.links.new(n.new('GeometryNodeInputPosition').outputs[0], user.inputs["Position"])
+    scale = n.new('ShaderNodeVectorMath')
+    scale.operation = 'SCALE'
+    scale.inputs[0].default_value = (0.0, 0.0, 1.0)
+    mod_group.links.new(user.outputs["Height"], scale.inputs["Scale"])
+    setpos = n.new('GeometryNodeSetPosition')
+    mod_group.links.new(gin.outputs[0], setpos.inputs["Geometry"])
+    mod_group.links.new(scale.outputs[0], setpos.inputs["Offset"])
+    mod_group.links.new(setpos.outputs[0], gout.inputs[0])
+    obj.modifiers.new("Apply", 'NODES').node_group = mod_group
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(dg).data
+    theirs = np.empty(len(ev.vertices) * 3, dtype=np.float32)
+    ev.vertices.foreach_get("co", theirs)
+    theirs = theirs.reshape(h, w, 3)
+    # texel centres on the sheet's right and top edges belong to no triangle (top-left rule)
+    cov = ours.coverage
+    assert cov[:-1, :-1].all()
+    assert theirs[..., 2].std() > 1e-3  # the noise displaces
+    assert np.abs(ours.maps["displaced_position"][cov] - theirs[cov]).max() < 1e-5
+
+
+def test_starter_group_operator(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    assert bpy.ops.node.dnb_new_displacement_group() == {'FINISHED'}
+    props = bpy.context.scene.displaced_normals
+    assert props.source == 'NODE_GROUP' and props.node_group.name == "Displacement"
+    props.width = props.height = 32
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+
+
+def _refusal_groups(bpy):
+    bpy.data.node_groups.new("Shader", 'ShaderNodeTree')
+    new_group(bpy, "NoOutput", output=("Result", 'NodeSocketFloat'))
+    new_group(bpy, "HeightVector", output=("Height", 'NodeSocketVector'))
+    new_group(bpy, "OffsetFloat", output=("Offset", 'NodeSocketFloat'))
+    g, _, _ = new_group(bpy, "Both")
+    g.interface.new_socket("Offset", in_out='OUTPUT', socket_type='NodeSocketVector')
+    g = bpy.data.node_groups.new("FloatPosition", 'GeometryNodeTree')
+    g.interface.new_socket("Position", in_out='INPUT', socket_type='NodeSocketFloat')
+    g.interface.new_socket("Height", in_out='OUTPUT', socket_type='NodeSocketFloat')
+
+
+@pytest.mark.parametrize("name, message", [
+    ("Missing", "no node group named 'Missing'"),
+    ("", "no node group chosen"),
+    ("Shader", "'Shader' is a shader node group: displacement needs a Geometry Nodes group"),
+    ("NoOutput", "'NoOutput' needs an output named 'Height' (Float) or 'Offset' (Vector)"),
+    ("HeightVector", "the 'Height' output of 'HeightVector' must be a Float socket, not Vector"),
+    ("OffsetFloat", "the 'Offset' output of 'OffsetFloat' must be a Vector socket, not Float"),
+    ("Both", "has both a 'Height' and an 'Offset' output"),
+    ("FloatPosition", "the 'Position' input of 'FloatPosition' must be a Vector socket, not Float"),
+])
+def test_refusals(blender, name, message):
+    bpy = blender
+    from displaced_normals.core.errors import BakeError
+    obj = add_sphere(bpy)
+    _refusal_groups(bpy)
+    before = {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "node_groups", "images")}
+    with pytest.raises(BakeError) as info:
+        bake(bpy, obj, source='NODE_GROUP', node_group=name)
+    assert message in str(info.value)
+    assert {k: len(getattr(bpy.data, k)) for k in before} == before
+
+
+def test_nothing_left_behind_after_success_and_cancel(blender):
+    bpy = blender
+    from displaced_normals.core.errors import BakeCancelled
+    from displaced_normals.operators import job as J
+    obj = add_sphere(bpy)
+    height_group(bpy)
+    bake(bpy, obj, expression="0")  # make the target image first
+    before = {k: sorted(x.name for x in getattr(bpy.data, k)) for k in ("objects", "meshes", "node_groups", "images")}
+    bake(bpy, obj, source='NODE_GROUP', node_group="Wave", width=512, height=512)
+    calls = []
+
+    def cancel_after_two():
+        calls.append(1)
+        return len(calls) > 2
+
+    with pytest.raises(BakeCancelled):
+        J.run(obj, bpy.context.evaluated_depsgraph_get(),
+              J.Job(source='NODE_GROUP', node_group="Wave", width=512, height=512), cancelled=cancel_after_two)
+    after = {k: sorted(x.name for x in getattr(bpy.data, k)) for k in before}
+    assert after == before
+
+
+def test_bake_script_node_group(tmp_path):
+    import bpy
+    bpy.ops.wm.read_homefile(app_template="")
+    sys.modules["displaced_normals"].register() if not hasattr(bpy.types.Scene, "displaced_normals") else None
+    add_sphere(bpy)
+    height_group(bpy).use_fake_user = True
+    blend = tmp_path / "g.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+
+    def run(*args):
+        p = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", "--blend", str(blend), *args],
+                           capture_output=True, text=True, timeout=300)
+        return p.returncode, p.stderr
+    code, err = run("--node-group", "Wave", "--size", "32", "--output", str(tmp_path / "g.exr"))
+    assert code == 0, err
+    code, err = run("--node-group", "Nope", "--size", "32")
+    assert code == 2 and err.strip() == "error: no node group named 'Nope'"
