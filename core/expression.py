@@ -158,14 +158,15 @@ def compile_expression(text):
         raise ExpressionError("the expression is empty")
     if "\n" in text.strip() or "\r" in text:
         raise ExpressionError("the expression must be on one line")
+    offset = len(text) - len(text.lstrip())
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         msg = (exc.msg or "invalid syntax").split(" (")[0]
-        raise ExpressionError(f"syntax error: {msg}", exc.offset) from None
+        # exc.offset is 1-based in the stripped text, or 0/None when Python gives no position
+        raise ExpressionError(f"syntax error: {msg}", exc.offset + offset if exc.offset else None) from None
     except (ValueError, RecursionError, MemoryError, OverflowError) as exc:
         raise ExpressionError(f"the expression cannot be read: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
-    offset = len(text) - len(text.lstrip())
     compiler = _Compiler(offset)
     body = tree.body
     try:
