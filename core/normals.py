@@ -18,18 +18,6 @@ FAN_OFFSETS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, 
 DEGENERATE_FAN = 1e-12
 
 
-def _shifted(a, dx, dy):
-    """a[y + dy, x + dx], zero outside. a : (h, w, ...) array."""
-    out = np.zeros_like(a)
-    h, w = a.shape[:2]
-    if abs(dx) >= w or abs(dy) >= h:
-        return out
-    ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
-    xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
-    out[yd, xd] = a[ys, xs]
-    return out
-
-
 def fan_normals(positions, covered, winding, fallback):
     """Geometric normals with the Figure 1 kernel.
 
@@ -45,24 +33,53 @@ def fan_normals(positions, covered, winding, fallback):
     normals : (h, w, 3) float64, unit normals (zero where not covered)
     valid : (h, w) bool, texels whose fan gave a normal
     """
-    positions = np.asarray(positions, dtype=np.float64)
-    mask = covered[..., None]
+    positions = np.pad(np.asarray(positions, dtype=np.float64), ((1, 1), (1, 1), (0, 0)))
+    covered = np.pad(np.asarray(covered, dtype=bool), 1)
+    return fan_normals_padded(positions, covered, winding, fallback)
+
+
+def fan_normals_padded(positions, covered, winding, fallback):
+    """:func:`fan_normals` of the inner texels of maps carrying a one-texel border.
+
+    Parameters
+    ----------
+    positions : (h + 2, w + 2, 3) float64
+    covered : (h + 2, w + 2) bool
+    winding : (h, w) float64
+    fallback : (h, w, 3) float64
+
+    Returns
+    -------
+    normals : (h, w, 3) float64, valid : (h, w) bool, for the inner texels
+    """
+    H, W = covered.shape
+    h, w = H - 2, W - 2
+    chans = [np.ascontiguousarray(positions[..., i]) for i in range(3)]
+    weight = covered.astype(np.float64)
+    centre = [c[1:-1, 1:-1] for c in chans]
     arms = []
+    scale = np.zeros((h, w))
     for dx, dy in FAN_OFFSETS:
-        p = _shifted(positions, dx, dy)
-        m = _shifted(mask, dx, dy)
-        arms.append(np.where(m, p - positions, 0.0))
-    total = np.zeros_like(positions)
-    scale = np.zeros(positions.shape[:2])
+        ys, xs = slice(1 + dy, 1 + dy + h), slice(1 + dx, 1 + dx + w)
+        m = weight[ys, xs]
+        arm = [(c[ys, xs] - cc) * m for c, cc in zip(chans, centre)]
+        scale += arm[0] * arm[0] + arm[1] * arm[1] + arm[2] * arm[2]
+        arms.append(arm)
+    nx = np.zeros((h, w))
+    ny = np.zeros((h, w))
+    nz = np.zeros((h, w))
     for i in range(8):
-        total += np.cross(arms[i], arms[(i + 1) % 8])
-        scale += np.einsum("ijk,ijk->ij", arms[i], arms[i])
-    length = np.linalg.norm(total, axis=2)
-    valid = covered & (length > DEGENERATE_FAN * scale) & (length > 0)
-    safe = np.where(valid, length, 1.0)
-    normals = total * (winding / safe)[..., None]
-    normals = np.where(valid[..., None], normals, fallback)
-    normals[~covered] = 0.0
+        (ax, ay, az), (bx, by, bz) = arms[i], arms[(i + 1) % 8]
+        nx += ay * bz - az * by
+        ny += az * bx - ax * bz
+        nz += ax * by - ay * bx
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    inner = covered[1:-1, 1:-1]
+    valid = inner & (length > DEGENERATE_FAN * scale) & (length > 0)
+    factor = np.where(valid, winding / np.where(valid, length, 1.0), 0.0)
+    normals = np.stack([nx * factor, ny * factor, nz * factor], axis=-1)
+    fill = inner & ~valid
+    normals[fill] = fallback[fill]
     return normals, valid
 
 

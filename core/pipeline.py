@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import margin as _margin
-from .normals import blur_positions, displaced_normals, fan_normals, normalize
+from .normals import blur_positions, displaced_normals, fan_normals_padded, normalize
 from .raster import RasterSetup, rasterize
 from .errors import BakeCancelled, DisplacementError, MeshError, SettingsError
 from .soup import TriangleSoup
@@ -184,22 +184,31 @@ class _Baker:
             self.finish(state)
 
     def prepare(self, box):
-        """Rasterize a tile with its halo and interpolate the texel values. None if empty."""
+        """Rasterize a tile with its halo and interpolate the texel values. None if empty.
+
+        The region is always the tile plus a full halo on every side; the parts beyond the
+        map are uncovered, so the kernels never need to special-case the map's border.
+        """
         s, soup, clock = self.s, self.soup, self.clock
         x0, y0, x1, y1 = box
-        rx0, ry0 = max(x0 - self.halo, 0), max(y0 - self.halo, 0)
-        rx1, ry1 = min(x1 + self.halo, s.width), min(y1 + self.halo, s.height)
+        hl = self.halo
+        rx0, ry0 = max(x0 - hl, 0), max(y0 - hl, 0)
+        rx1, ry1 = min(x1 + hl, s.width), min(y1 + hl, s.height)
         t0 = time.perf_counter()
         tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
+        pad = ((ry0 - (y0 - hl), (y1 + hl) - ry1), (rx0 - (x0 - hl), (x1 + hl) - rx1))
+        if any(pad[0] + pad[1]):
+            tri = np.pad(tri, pad, constant_values=-1)
+            bary = np.pad(bary, pad + ((0, 0),))
         cov = tri >= 0
         t1 = time.perf_counter()
         clock.add("raster", t1 - t0)
-        if not cov.any():
+        if not cov[hl:-hl, hl:-hl].any():
             return None
         t = tri[cov]
         w = bary[cov]
         n_raw = _interp(w, soup.normals[t])
-        state = dict(box=box, region=(rx0, ry0, rx1, ry1), tri=tri, bary=bary, cov=cov, t=t,
+        state = dict(box=box, tri=tri, bary=bary, cov=cov, t=t,
                      P=_interp(w, soup.positions[t]), n_raw=n_raw, N=normalize(n_raw),
                      uv=_interp(w, soup.uvs[t]))
         clock.add("interpolate", time.perf_counter() - t1)
@@ -211,9 +220,9 @@ class _Baker:
         D = _displacement_values(self.displacement, state["P"], state["N"], state["uv"], float(self.s.scale))
         bad = ~np.isfinite(D).all(axis=1)
         if bad.any():
-            (x0, y0, x1, y1), (rx0, ry0, _, _) = state["box"], state["region"]
+            hl = self.halo
             inner = np.zeros(state["cov"].shape, dtype=bool)
-            inner[y0 - ry0:y1 - ry0, x0 - rx0:x1 - rx0] = True
+            inner[hl:-hl, hl:-hl] = True
             count = int((bad & inner[state["cov"]]).sum())
             with self.lock:
                 self.nonfinite += count
@@ -225,36 +234,38 @@ class _Baker:
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         s, soup, clock = self.s, self.soup, self.clock
         t3 = time.perf_counter()
-        (x0, y0, x1, y1), (rx0, ry0, _, _) = state["box"], state["region"]
-        cov, t, tri, bary = state["cov"], state["t"], state["tri"], state["bary"]
+        x0, y0, x1, y1 = state["box"]
+        hl = self.halo
+        cov, t = state["cov"], state["t"]
         shape = cov.shape + (3,)
-        Pg = np.zeros(shape)
-        Pg[cov] = state["P"]
-        Ng = np.zeros(shape)
-        Ng[cov] = state["N"]
-        winding = np.zeros(cov.shape)
-        winding[cov] = self.setup.winding[t]
-        base = blur_positions(Pg, cov, s.blur) if s.blur else Pg
+        base = np.zeros(shape)
+        base[cov] = state["P"]
+        if s.blur:
+            base = blur_positions(base, cov, s.blur)
         displaced = base.copy()
         displaced[cov] += state["D"]
-        G, _ = fan_normals(base, cov, winding, Ng)
-        Gd, _ = fan_normals(displaced, cov, winding, Ng)
+        # the kernels need the tile plus one texel
+        k = (slice(hl - 1, cov.shape[0] - hl + 1), slice(hl - 1, cov.shape[1] - hl + 1))
+        inner = (slice(hl, cov.shape[0] - hl), slice(hl, cov.shape[1] - hl))
+        c = cov[inner]
+        Ng = np.zeros(shape)
+        Ng[cov] = state["N"]
+        ns_grid = Ng[inner]
+        winding = np.where(c, self.setup.winding[np.maximum(state["tri"][inner], 0)], 0.0)
+        G, _ = fan_normals_padded(base[k], cov[k], winding, ns_grid)
+        Gd, _ = fan_normals_padded(displaced[k], cov[k], winding, ns_grid)
         t4 = time.perf_counter()
         clock.add("kernel", t4 - t3)
 
-        iy, ix = slice(y0 - ry0, y1 - ry0), slice(x0 - rx0, x1 - rx0)
-        c = cov[iy, ix]
-        ns, g, gd = Ng[iy, ix][c], G[iy, ix][c], Gd[iy, ix][c]
+        ns, g, gd = ns_grid[c], G[c], Gd[c]
         vectors = {"displaced_normal": displaced_normals(ns, g, gd)}
         if s.maps == "ALL":
             vectors.update(normal=ns, geometric_normal=g, geometric_displaced_normal=gd)
         if s.space == "TANGENT":
-            ti = tri[iy, ix][c]
-            wi = bary[iy, ix][c]
+            ti = state["tri"][inner][c]
+            wi = state["bary"][inner][c]
             tan = _interp(wi, soup.tangents[ti])
-            nr = np.zeros(shape)
-            nr[cov] = state["n_raw"]
-            nr = nr[iy, ix][c]
+            nr = _interp(wi, soup.normals[ti])
             sign = np.where(tan[:, 3] < 0, -1.0, 1.0)
             for name, vec in vectors.items():
                 ts = to_tangent_space(vec, nr, tan[:, :3], sign)
@@ -265,8 +276,10 @@ class _Baker:
         for name, vec in vectors.items():
             self.maps[name][out_view][c] = encode(vec)
         if s.maps == "ALL":
-            self.maps["position"][out_view][c] = Pg[iy, ix][c]
-            self.maps["displaced_position"][out_view][c] = displaced[iy, ix][c]
+            P = np.zeros(shape)
+            P[cov] = state["P"]
+            self.maps["position"][out_view][c] = P[inner][c]
+            self.maps["displaced_position"][out_view][c] = displaced[inner][c]
         self.coverage[out_view] = c
         clock.add("encode", time.perf_counter() - t4)
 

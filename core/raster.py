@@ -64,16 +64,32 @@ class RasterSetup:
         empty = area2 == 0
         x1 = np.where(empty, x0 - 1, x1)
         self.box = np.stack([x0, x1, y0, y1], axis=1)
+        # Edge functions of the counter-clockwise-oriented triangle, E(p) = A px + B py + C,
+        # one per edge (opposite corner 0, 1, 2), each proportional to that corner's weight.
+        # The top-left rule: a texel on an edge belongs to the triangle that owns the edge.
+        # Integers make it a bias: C holds -1 on edges not owned, so inside is E' = E - bias >= 0.
+        sign = np.where(area2 < 0, -1, 1)
+        coef = np.empty((3, fixed.shape[0], 3), dtype=np.int64)
+        unbias = np.empty((3, fixed.shape[0]), dtype=np.int64)
+        for i, (s_, e_) in enumerate(((1, 2), (2, 0), (0, 1))):
+            sx, sy = fixed[:, s_, 0], fixed[:, s_, 1]
+            ex, ey = fixed[:, e_, 0], fixed[:, e_, 1]
+            dx, dy = (ex - sx) * sign, (ey - sy) * sign
+            own = (dy < 0) | ((dy == 0) & (dx > 0))
+            coef[i, :, 0] = -dy
+            coef[i, :, 1] = dx
+            # E(p) = dx (py - sy) - dy (px - sx); owned edges accept E == 0
+            unbias[i] = np.where(own, 0, 1)
+            coef[i, :, 2] = dy * sx - dx * sy - unbias[i]
+        self.coef = coef
+        self.unbias = unbias
+        self.oriented_area2 = area2 * sign
         self.active = np.nonzero((x1 >= x0) & (y1 >= y0))[0]
 
     @property
     def skipped(self):
         """Number of triangles with zero (or broken) UV area."""
         return int((self.area2 == 0).sum())
-
-
-def _edge(ax, ay, bx, by, px, py):
-    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
 
 
 def rasterize(setup, x0, y0, x1, y1):
@@ -127,32 +143,22 @@ def _rasterize_chunk(setup, ids, bx0, by0, bw, counts, x0, y0, tri, bary):
     bwo = bw[owner]
     px = bx0[owner] + local % bwo
     py = by0[owner] + local // bwo
-    t = ids[owner]
     fx = px * _ONE + _HALF
     fy = py * _ONE + _HALF
-    f = setup.fixed[t]
-    ax, ay = f[:, 0, 0], f[:, 0, 1]
-    bxx, byy = f[:, 1, 0], f[:, 1, 1]
-    cx, cy = f[:, 2, 0], f[:, 2, 1]
-    sign = np.where(setup.area2[t] < 0, -1, 1)
     inside = np.ones(total, dtype=bool)
-    weights = []
-    # edge opposite corner a is b->c, and so on; its value is proportional to a's weight
-    for (sx, sy, ex, ey) in ((bxx, byy, cx, cy), (cx, cy, ax, ay), (ax, ay, bxx, byy)):
-        e = _edge(sx, sy, ex, ey, fx, fy) * sign
-        dx = (ex - sx) * sign
-        dy = (ey - sy) * sign
-        # top-left rule on the counter-clockwise-oriented edge: exactly one of d and -d passes
-        owns = (dy < 0) | ((dy == 0) & (dx > 0))
-        inside &= (e > 0) | ((e == 0) & owns)
-        weights.append(e)
+    values = []
+    for i in range(3):
+        c = setup.coef[i][ids]
+        e = c[owner, 0] * fx + c[owner, 1] * fy + c[owner, 2]
+        inside &= e >= 0
+        values.append(e)
     if not inside.any():
         return
     keep = np.nonzero(inside)[0]
-    area = (setup.area2[t[keep]] * sign[keep]).astype(np.float64)
-    w = np.stack([weights[0][keep], weights[1][keep], weights[2][keep]], axis=1).astype(np.float64)
-    w /= area[:, None]
-    ry = py[keep] - y0
-    rx = px[keep] - x0
-    tri[ry, rx] = t[keep]
-    bary[ry, rx] = w
+    t = ids[owner[keep]]
+    w = np.empty((keep.size, 3), dtype=np.float64)
+    for i in range(3):
+        w[:, i] = values[i][keep] + setup.unbias[i, t]
+    w /= setup.oriented_area2[t].astype(np.float64)[:, None]
+    tri[py[keep] - y0, px[keep] - x0] = t
+    bary[py[keep] - y0, px[keep] - x0] = w
