@@ -293,55 +293,44 @@ class _Baker:
         self.clock.add("margin", time.perf_counter() - t0)
 
 
-def _wait(future, cancelled):
+# how long a worker future is waited on before the generator yields a "still working" tick
+_TICK = 0.05
+
+
+def _wait(future):
+    """Generator: wait for a future, yielding False at every tick; returns its result."""
     while True:
         try:
-            return future.result(timeout=0.1)
+            return future.result(timeout=_TICK)
         except TimeoutError:
-            if cancelled is not None and cancelled():
-                raise BakeCancelled() from None
+            yield False
 
 
-class _Progress:
-    def __init__(self, progress, total, cancelled):
-        self.progress, self.total, self.cancelled = progress, total, cancelled
-        self.done = 0
-
-    def check(self):
-        if self.cancelled is not None and self.cancelled():
-            raise BakeCancelled()
-
-    def step(self):
-        self.done += 1
-        if self.progress:
-            self.progress(self.done, self.total)
-
-
-def _run(tasks, fn, workers, report):
-    """Run fn over tasks on a pool of ``workers`` threads, reporting progress."""
+def _run(tasks, fn, workers):
+    """Generator: run fn over tasks on a pool of ``workers`` threads; yields True per task done
+    and False while waiting. Closing it cancels the tasks not yet started."""
     if workers <= 1:
         for task in tasks:
-            report.check()
             fn(task)
-            report.step()
+            yield True
         return
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futures = [pool.submit(fn, task) for task in tasks]
         try:
             for f in futures:
-                _wait(f, report.cancelled)
-                report.step()
+                yield from _wait(f)
+                yield True
         except BaseException:
             for f in futures:
                 f.cancel()
             raise
 
 
-def _run_split(baker, tiles, workers, report):
-    """Tiles whose displacement must stay on this thread: the pool rasterizes and finishes
-    tiles while this thread evaluates the displacement, a bounded number of tiles ahead."""
+def _run_split(baker, tiles, workers):
+    """Generator for tiles whose displacement must stay on this thread: the pool rasterizes
+    and finishes tiles while this thread evaluates the displacement, a few tiles ahead."""
     if workers <= 1:
-        _run(tiles, baker.tile, 1, report)
+        yield from _run(tiles, baker.tile, 1)
         return
     ahead = workers + 1
     with ThreadPoolExecutor(max_workers=workers) as pool:
@@ -349,8 +338,7 @@ def _run_split(baker, tiles, workers, report):
         finishing = []
         try:
             for i in range(len(tiles)):
-                report.check()
-                state = _wait(prepared[i], report.cancelled)
+                state = yield from _wait(prepared[i])
                 prepared[i] = None
                 if i + ahead < len(tiles):
                     prepared.append(pool.submit(baker.prepare, tiles[i + ahead]))
@@ -358,18 +346,76 @@ def _run_split(baker, tiles, workers, report):
                     baker.displace(state)
                     finishing.append(pool.submit(baker.finish, state))
                 else:
-                    report.step()
+                    yield True
                 while finishing and (finishing[0].done() or len(finishing) > ahead):
-                    _wait(finishing.pop(0), report.cancelled)
-                    report.step()
+                    yield from _wait(finishing.pop(0))
+                    yield True
             for f in finishing:
-                _wait(f, report.cancelled)
-                report.step()
+                yield from _wait(f)
+                yield True
         except BaseException:
             for f in prepared + finishing:
                 if f is not None:
                     f.cancel()
             raise
+
+
+def iter_bake(soup, displacement, settings):
+    """The bake as a generator, for front ends with their own event loop.
+
+    Yields ``(done, total)`` steps, repeating the last one while workers are busy (about
+    every 50 ms), and returns the :class:`BakeResult` (``StopIteration.value``). Closing the
+    generator stops the bake; nothing outside it has been changed. Arguments as :func:`bake`.
+    """
+    if not isinstance(soup, TriangleSoup):
+        raise TypeError("soup must be a TriangleSoup")
+    settings.validate()
+    if settings.space == "TANGENT" and soup.tangents is None:
+        raise MeshError("tangent space needs tangents; bake in object space or supply them")
+    clock = _Clock()
+    baker = _Baker(soup, displacement, settings, clock)
+    if baker.setup.active.size == 0:
+        raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside 0..1")
+    tiles = _tiles(settings.width, settings.height, settings.tile)
+    workers = min(settings.worker_count, len(tiles))
+    total = 2 * len(tiles)
+    done = 0
+    yield done, total
+    if getattr(displacement, "thread_safe", True):
+        steps = _run(tiles, baker.tile, workers)
+    else:
+        steps = _run_split(baker, tiles, workers)
+    for finished in steps:
+        done += finished
+        yield done, total
+    if baker.nonfinite:
+        raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
+    if not baker.coverage.any():
+        raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square")
+    for finished in _run(tiles, baker.margin_tile, workers):
+        done += finished
+        yield done, total
+    return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped)
+
+
+def drive(steps, progress=None, cancelled=None):
+    """Run an :func:`iter_bake` generator to the end; returns its result.
+
+    ``progress(done, total)`` is called when a step completes; ``cancelled()`` is polled at
+    every step and tick, and a true answer closes the generator and raises BakeCancelled.
+    """
+    last = None
+    while True:
+        try:
+            step = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        if cancelled is not None and cancelled():
+            steps.close()
+            raise BakeCancelled()
+        if progress is not None and step != last:
+            progress(*step)
+        last = step
 
 
 def bake(soup, displacement, settings, progress=None, cancelled=None):
@@ -388,25 +434,4 @@ def bake(soup, displacement, settings, progress=None, cancelled=None):
     -------
     BakeResult
     """
-    if not isinstance(soup, TriangleSoup):
-        raise TypeError("soup must be a TriangleSoup")
-    settings.validate()
-    if settings.space == "TANGENT" and soup.tangents is None:
-        raise MeshError("tangent space needs tangents; bake in object space or supply them")
-    clock = _Clock()
-    baker = _Baker(soup, displacement, settings, clock)
-    if baker.setup.active.size == 0:
-        raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside 0..1")
-    tiles = _tiles(settings.width, settings.height, settings.tile)
-    workers = min(settings.worker_count, len(tiles))
-    report = _Progress(progress, 2 * len(tiles), cancelled)
-    if getattr(displacement, "thread_safe", True):
-        _run(tiles, baker.tile, workers, report)
-    else:
-        _run_split(baker, tiles, workers, report)
-    if baker.nonfinite:
-        raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
-    if not baker.coverage.any():
-        raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square")
-    _run(tiles, baker.margin_tile, workers, report)
-    return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped)
+    return drive(iter_bake(soup, displacement, settings), progress, cancelled)

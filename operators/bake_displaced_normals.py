@@ -1,8 +1,21 @@
-"""OBJECT_OT_bake_displaced_normals: bake the active object into a Blender image."""
+"""OBJECT_OT_bake_displaced_normals: bake the active object into a Blender image.
+
+In the user interface the bake runs as a modal operator: the thread pool works while
+Blender stays responsive, the status bar shows progress and Esc cancels, leaving the
+previous image as it was. In background mode (no event loop) it runs synchronously and
+prints progress on long bakes.
+"""
+
+import time
 
 import bpy
 
 from ..core.errors import BakeCancelled, BakeError
+
+# background bakes longer than this print progress lines
+_PRINT_AFTER = 1.0
+# time slice of one timer event of the modal bake
+_SLICE = 0.05
 
 
 def cannot_bake(obj):
@@ -13,6 +26,27 @@ def cannot_bake(obj):
     except BakeError as exc:
         return str(exc)
     return None
+
+
+def _sentence(text):
+    return text[:1].upper() + text[1:]
+
+
+class _Printer:
+    """Progress lines for background bakes that take a while."""
+
+    def __init__(self):
+        self.start = time.perf_counter()
+        self.shown = -1
+
+    def __call__(self, done, total):
+        if time.perf_counter() - self.start < _PRINT_AFTER:
+            return
+        tenth = int(10 * done / max(total, 1))
+        if tenth > self.shown:
+            self.shown = tenth
+            print(f"Bake Displaced Normals: {10 * tenth}% ({time.perf_counter() - self.start:.1f} s)",
+                  flush=True)
 
 
 class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
@@ -26,32 +60,91 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
     def poll(cls, context):
         reason = cannot_bake(context.active_object)
         if reason:
-            cls.poll_message_set(reason[0].upper() + reason[1:])
+            cls.poll_message_set(_sentence(reason))
             return False
         return True
 
-    def execute(self, context):
+    def _start(self, context):
         from . import job as job_module
-        obj = context.active_object
         job = job_module.Job.from_settings(context.scene.displaced_normals)
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
+        return job_module.Run(context.active_object, context.evaluated_depsgraph_get(), job)
 
-        def progress(done, total):
-            wm.progress_update(int(1000 * done / max(total, 1)))
-
-        try:
-            outcome = job_module.run(obj, context.evaluated_depsgraph_get(), job, progress=progress)
-        except BakeCancelled:
-            self.report({'WARNING'}, "Bake cancelled; the previous image is unchanged")
-            return {'CANCELLED'}
-        except BakeError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
-        finally:
-            wm.progress_end()
+    def _finish(self, context, run, result):
+        outcome = run.complete(result)
         r = outcome.result
         where = f", saved {bpy.path.basename(outcome.filepath)}" if outcome.filepath else ""
         self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}, "
                               f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}")
         return {'FINISHED'}
+
+    def execute(self, context):
+        from ..core.pipeline import drive
+        wm = context.window_manager
+        printer = _Printer() if bpy.app.background else None
+
+        def progress(done, total):
+            wm.progress_update(int(1000 * done / max(total, 1)))
+            if printer:
+                printer(done, total)
+
+        wm.progress_begin(0, 1000)
+        try:
+            run = self._start(context)
+            result = drive(run.steps(), progress)
+            return self._finish(context, run, result)
+        except BakeError as exc:
+            self.report({'ERROR'}, _sentence(str(exc)))
+            return {'CANCELLED'}
+        finally:
+            wm.progress_end()
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            self._run = self._start(context)
+        except BakeError as exc:
+            self.report({'ERROR'}, _sentence(str(exc)))
+            return {'CANCELLED'}
+        self._steps = self._run.steps()
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.02, window=context.window)
+        wm.modal_handler_add(self)
+        context.workspace.status_text_set("Baking displaced normals... (Esc to cancel)")
+        return {'RUNNING_MODAL'}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            self._steps.close()
+            self._end(context)
+            self.report({'WARNING'}, "Bake cancelled; the previous image is unchanged")
+            return {'CANCELLED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        until = time.perf_counter() + _SLICE
+        try:
+            while time.perf_counter() < until:
+                done, total = next(self._steps)
+                context.window_manager.progress_update(int(1000 * done / max(total, 1)))
+        except StopIteration as stop:
+            self._end(context)
+            try:
+                return self._finish(context, self._run, stop.value)
+            except BakeError as exc:
+                self.report({'ERROR'}, _sentence(str(exc)))
+                return {'CANCELLED'}
+        except BakeError as exc:
+            self._end(context)
+            self.report({'ERROR'}, _sentence(str(exc)))
+            return {'CANCELLED'}
+        except BaseException:
+            self._end(context)
+            raise
+        return {'RUNNING_MODAL'}

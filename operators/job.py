@@ -10,12 +10,11 @@ import time
 from dataclasses import dataclass, fields
 
 import bpy
-import numpy as np
 
 from ..core import files
-from ..core.errors import BakeError, SettingsError
+from ..core.errors import SettingsError
 from ..core.expression import compile_expression
-from ..core.pipeline import BakeSettings, NORMAL_MAPS, bake, estimate_memory
+from ..core.pipeline import NORMAL_MAPS, BakeSettings, drive, estimate_memory, iter_bake
 from . import images
 from .mesh_data import extract_soup
 from .settings import DEFAULT_EXPRESSION
@@ -101,34 +100,55 @@ def check(job):
     return settings, displacement, path
 
 
-def run(obj, depsgraph, job, progress=None, cancelled=None, log=None):
+class Run:
+    """One bake in three phases, so that a modal operator can drive the middle one:
+
+    ``Run(...)`` checks everything and reads the mesh; ``steps()`` is the bake generator
+    (see ``core.pipeline.iter_bake``); ``complete(result)`` writes the file and the images.
+    """
+
+    def __init__(self, obj, depsgraph, job):
+        t0 = time.perf_counter()
+        self.obj, self.job = obj, job
+        self.settings, self.displacement, self.path = check(job)
+        self.soup, self.uv_name = extract_soup(obj, depsgraph, job.uv_map,
+                                               need_tangents=self.settings.space == 'TANGENT')
+        self.seconds = {"mesh": time.perf_counter() - t0}
+
+    def steps(self):
+        t0 = time.perf_counter()
+        d = self.displacement
+        try:
+            if hasattr(d, "prepare"):
+                d.prepare(self.obj)
+            result = yield from iter_bake(self.soup, d, self.settings)
+        finally:
+            if hasattr(d, "release"):
+                d.release()
+        self.seconds["bake"] = time.perf_counter() - t0
+        return result
+
+    def complete(self, result):
+        t0 = time.perf_counter()
+        if self.path:
+            write_file(self.path, result)
+        t1 = time.perf_counter()
+        self.seconds["file"] = t1 - t0
+        made = images.store_result(self.obj.name, result, self.job.image_name)
+        if self.job.apply_material:
+            from . import material
+            material.apply(self.obj, made[0], self.settings.space, self.uv_name)
+        self.seconds["images"] = time.perf_counter() - t1
+        return Outcome(result, made, self.path, self.uv_name, self.seconds)
+
+
+def run(obj, depsgraph, job, progress=None, cancelled=None):
     """Bake ``obj`` with ``job``; returns an :class:`Outcome`. Raises BakeError for a user's
-    mistake and BakeCancelled when ``cancelled()`` turns true."""
-    seconds = {}
-    t0 = time.perf_counter()
-    settings, displacement, path = check(job)
-    soup, uv_name = extract_soup(obj, depsgraph, job.uv_map, need_tangents=settings.space == 'TANGENT')
-    if hasattr(displacement, "prepare"):
-        displacement.prepare(obj)
-    t1 = time.perf_counter()
-    seconds["mesh"] = t1 - t0
-    try:
-        result = bake(soup, displacement, settings, progress=progress, cancelled=cancelled)
-    finally:
-        if hasattr(displacement, "release"):
-            displacement.release()
-    t2 = time.perf_counter()
-    seconds["bake"] = t2 - t1
-    if path:
-        write_file(path, result)
-    t3 = time.perf_counter()
-    seconds["file"] = t3 - t2
-    made = images.store_result(obj.name, result, job.image_name)
-    seconds["images"] = time.perf_counter() - t3
-    if job.apply_material:
-        from . import material
-        material.apply(obj, made[0], settings.space, uv_name)
-    return Outcome(result, made, path, uv_name, seconds)
+    mistake and BakeCancelled when ``cancelled()`` turns true; either way nothing of the
+    user's has changed."""
+    r = Run(obj, depsgraph, job)
+    result = drive(r.steps(), progress, cancelled)
+    return r.complete(result)
 
 
 def write_file(path, result):
@@ -139,4 +159,3 @@ def write_file(path, result):
         files.write_png16(path, result.maps["displaced_normal"])
 
 
-__all__ = ["Job", "Outcome", "run", "check", "BakeError"]

@@ -158,6 +158,6 @@ def test_bad_expression_is_refused_and_changes_nothing(blender):
     image = bpy.data.images[f"{obj.name}_displaced_normal"]
     before = image_rgb(image).copy()
     settings(bpy, expression="sin(Px) + foo")
-    with pytest.raises(RuntimeError, match="unknown name 'foo' at column 11"):
+    with pytest.raises(RuntimeError, match="Unknown name 'foo' at column 11"):
         bpy.ops.object.bake_displaced_normals()
     assert np.array_equal(image_rgb(image), before)
