@@ -1,0 +1,454 @@
+"""Benchmark: our bake of the paper's demo against Blender's own way of getting the same map.
+
+    .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
+
+Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
+baked as the operator bakes by default (tangent space, the displaced normal map only, 16-texel
+margin, into a Blender image) through ``operators.job.run``.
+
+Blender's alternative: a copy of the demo sphere with a Subdivision Surface modifier (3 levels,
+Catmull-Clark), applied through ``bpy.data.meshes.new_from_object`` of the evaluated object;
+its vertices are then displaced in numpy by the paper's expression evaluated on the subdivided
+vertex positions, vertex normals and UVs (a vertex on the UV seam takes the UV of one of its
+corners), and the result is baked by Cycles on the CPU, 1 sample, "Selected to Active" onto
+the demo sphere into a float Non-Color image of the same size (margin 16, tangent space).
+Building the high-poly and the bake step are timed separately.
+
+Every measurement runs in a fresh subprocess (one per size and method). Memory: the baseline
+is the resident set (VmRSS) after importing bpy and building the scene; the peak is
+``resource.getrusage(RUSAGE_SELF).ru_maxrss`` after the work; the report is the difference.
+Timings of ours are the median of ``--repeats`` bakes in the same process (the first one
+included); the table's peak is the first bake's, and the peak over all of them (baking again
+over the existing image) is noted. Cycles is run once per size, and skipped at a size where
+its bake step, extrapolated by texel count, would exceed CYCLES_BUDGET_SECONDS.
+
+The machine is whatever runs it: on a shared one, run it twice and compare.
+
+The output is Markdown, ready to paste into the README.
+"""
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+PACKAGE = "displaced_normals"
+SUBDIVISION_LEVELS = 3
+UV_SMOOTH = 'NONE'
+CAGE_EXTRUSION = 0.1  # the paper's displacement moves points by at most 0.05
+MAX_RAY_DISTANCE = 0.25
+MARGIN = 16
+# skip a Cycles size when the bake step, extrapolated from the previous size by texel count,
+# would take longer than this
+CYCLES_BUDGET_SECONDS = 300.0
+# targets of the product spec
+TARGET_SPEEDUP_1024 = 5.0
+AIM_SPEEDUP_1024 = 10.0
+TARGET_PEAK_MB_4096 = 1536.0
+# per-megatexel time may wobble this much between sizes and still count as "no faster
+# than texel count" (timing noise on a shared machine)
+GROWTH_SLACK = 1.10
+
+
+# ----------------------------------------------------------------------------- workers
+
+def _rss_mb():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def _maxrss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kilobytes
+
+
+def _load_package():
+    import importlib.util
+    if PACKAGE in sys.modules:
+        return sys.modules[PACKAGE]
+    spec = importlib.util.spec_from_file_location(PACKAGE, os.path.join(ROOT, "__init__.py"),
+                                                  submodule_search_locations=[ROOT])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[PACKAGE] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _scene():
+    """bpy with the extension registered, a clean file and the demo sphere (active)."""
+    import bpy
+    package = _load_package()
+    bpy.ops.wm.read_homefile(app_template="")
+    package.register()
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+    from displaced_normals.operators.demo import build_demo_object
+    obj = build_demo_object(bpy.context)
+    bpy.context.evaluated_depsgraph_get()
+    return bpy, obj
+
+
+def worker_ours(size, repeats, save=None, expression=None):
+    import gc
+    import numpy as np
+    bpy, obj = _scene()
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators import job as J
+    expression = expression or PAPER_EXPRESSION
+    baseline = _rss_mb()
+    peak_before = _maxrss_mb()
+    runs = []
+    for _ in range(repeats):
+        job = J.Job(expression=expression, width=size, height=size)
+        t0 = time.perf_counter()
+        out = J.run(obj, bpy.context.evaluated_depsgraph_get(), job)
+        wall = time.perf_counter() - t0
+        runs.append({"wall": wall, "steps": dict(out.seconds), "stages": dict(out.result.timings),
+                     "covered": out.result.covered})
+        last = out.result.maps["displaced_normal"], out.result.coverage
+        if not runs[1:]:
+            peak_first = _maxrss_mb()
+        del out
+        gc.collect()
+    peak = _maxrss_mb()
+    if save:
+        np.savez(save, colours=last[0], coverage=last[1])
+    return {"method": "ours", "size": size, "baseline_mb": baseline, "peak_before_mb": peak_before,
+            "peak_first_mb": peak_first, "peak_mb": peak, "runs": runs}
+
+
+def _enable_cycles(bpy):
+    import addon_utils
+    if "cycles" not in bpy.context.preferences.addons:
+        addon_utils.enable("cycles", default_set=True)
+
+
+def build_high_poly(bpy, low, levels=SUBDIVISION_LEVELS, expression=None):
+    """The displaced Catmull-Clark copy of ``low`` (see the module docstring).
+
+    Returns the object and the seconds of its two parts: 'subdivide' (modifier evaluated and
+    applied) and 'displace' (expression evaluated, vertices written)."""
+    import numpy as np
+    t0 = time.perf_counter()
+    from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
+    copy = low.copy()
+    copy.data = low.data.copy()
+    bpy.context.scene.collection.objects.link(copy)
+    mod = copy.modifiers.new("Subdivision", 'SUBSURF')
+    mod.levels = levels
+    mod.render_levels = levels
+    mod.uv_smooth = UV_SMOOTH
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    mesh = bpy.data.meshes.new_from_object(copy.evaluated_get(depsgraph), preserve_all_data_layers=True,
+                                           depsgraph=depsgraph)
+    old = copy.data
+    copy.modifiers.clear()
+    copy.data = mesh
+    bpy.data.meshes.remove(old)
+    copy.name = mesh.name = "DemoSphereHighPoly"
+    t1 = time.perf_counter()
+    n = len(mesh.vertices)
+    co = np.empty(n * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    co = co.reshape(n, 3).astype(np.float64)
+    normals = np.empty(n * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("normal", normals)
+    normals = normals.reshape(n, 3).astype(np.float64)
+    loops = len(mesh.loops)
+    loop_vert = np.empty(loops, dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", loop_vert)
+    loop_uv = np.empty(loops * 2, dtype=np.float32)
+    mesh.uv_layers.active.uv.foreach_get("vector", loop_uv)
+    uv = np.zeros((n, 2))
+    uv[loop_vert] = loop_uv.reshape(loops, 2)  # on the seam, one corner's UV wins
+    offset = compile_expression(expression or PAPER_EXPRESSION).evaluate(co, normals, uv[:, 0], uv[:, 1])
+    if offset.ndim == 1:  # a height along the normal
+        offset = offset[:, None] * normals
+    mesh.vertices.foreach_set("co", (co + offset).astype(np.float32).ravel())
+    mesh.update()
+    return copy, {"subdivide": t1 - t0, "displace": time.perf_counter() - t1}
+
+
+def triangle_count(mesh):
+    import numpy as np
+    sizes = np.empty(len(mesh.polygons), dtype=np.int32)
+    mesh.polygons.foreach_get("loop_total", sizes)
+    return int((sizes - 2).sum())
+
+
+def _bake_target(bpy, obj, size):
+    image = bpy.data.images.new("cycles_bake", width=size, height=size, alpha=False, float_buffer=True)
+    image.colorspace_settings.name = 'Non-Color'
+    mat = bpy.data.materials.new("cycles_bake")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = image
+    mat.node_tree.nodes.active = node
+    obj.data.materials.clear()
+    obj.data.materials.append(mat)
+    return image
+
+
+def worker_cycles(size, save=None, expression=None):
+    import numpy as np
+    bpy, low = _scene()
+    _enable_cycles(bpy)
+    scene = bpy.context.scene
+    scene.render.engine = 'CYCLES'
+    scene.cycles.device = 'CPU'
+    scene.cycles.samples = 1
+    image = _bake_target(bpy, low, size)
+    bpy.context.evaluated_depsgraph_get()
+    baseline = _rss_mb()
+    peak_before = _maxrss_mb()
+    t0 = time.perf_counter()
+    high, parts = build_high_poly(bpy, low, expression=expression)
+    build = time.perf_counter() - t0
+    triangles = triangle_count(high.data)
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(False)
+    high.select_set(True)
+    low.select_set(True)
+    bpy.context.view_layer.objects.active = low
+    t0 = time.perf_counter()
+    bpy.ops.object.bake(type='NORMAL', normal_space='TANGENT', use_selected_to_active=True, use_cage=False,
+                        cage_extrusion=CAGE_EXTRUSION, max_ray_distance=MAX_RAY_DISTANCE, margin=MARGIN,
+                        target='IMAGE_TEXTURES', use_clear=True)
+    bake = time.perf_counter() - t0
+    peak = _maxrss_mb()
+    if save:
+        pixels = np.empty(size * size * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+        np.savez(save, colours=pixels.reshape(size, size, 4)[..., :3])
+    return {"method": "cycles", "size": size, "baseline_mb": baseline, "peak_before_mb": peak_before,
+            "peak_mb": peak, "build": build, "build_parts": parts, "bake": bake,
+            "triangles": triangles, "image": list(image.size)}
+
+
+# ----------------------------------------------------------------------------- driver
+
+def run_worker(args, expression=None):
+    """Run one measurement in a fresh interpreter; returns its JSON result."""
+    cmd = [sys.executable, os.path.abspath(__file__)]
+    if expression:
+        cmd += ["--expression", expression]
+    cmd += ["--worker"] + args
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith("RESULT "):
+            return json.loads(line[len("RESULT "):])
+    sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
+    raise RuntimeError(f"benchmark worker {' '.join(args)} failed (exit {proc.returncode})")
+
+
+def agreement(ours_file, cycles_file):
+    """Angles (degrees) between our map and Cycles' on covered texels two texels from an island
+    border: median and 90th percentile."""
+    import numpy as np
+    o = np.load(ours_file)
+    c = np.load(cycles_file)["colours"]
+    mask = o["coverage"].copy()
+    for _ in range(2):
+        p = np.pad(mask, 1)
+        h, w = mask.shape
+        mask = np.logical_and.reduce([p[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)])
+    a = o["colours"][mask].astype(np.float64) * 2 - 1
+    b = c[mask].astype(np.float64) * 2 - 1
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
+    angles = np.degrees(np.arccos(np.clip((a * b).sum(1), -1, 1)))
+    return {"median": float(np.median(angles)), "p90": float(np.percentile(angles, 90))}
+
+
+def _median(values):
+    return statistics.median(values)
+
+
+def summarize_ours(r):
+    runs = r["runs"]
+    stages = sorted({k for run in runs for k in run["stages"]})
+    steps = sorted({k for run in runs for k in run["steps"]})
+    return {
+        "total": _median([run["wall"] for run in runs]),
+        "first": runs[0]["wall"],
+        "stages": {k: _median([run["stages"].get(k, 0.0) for run in runs]) for k in stages},
+        "steps": {k: _median([run["steps"].get(k, 0.0) for run in runs]) for k in steps},
+        "peak": r["peak_first_mb"] - r["baseline_mb"],
+        "peak_rebake": r["peak_mb"] - r["baseline_mb"],
+        "baseline": r["baseline_mb"],
+        "covered": runs[0]["covered"],
+    }
+
+
+def fmt(x, digits=2):
+    return "–" if x is None else f"{x:.{digits}f}"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", default=None, help="comma-separated map sizes (default 1024,2048,4096)")
+    p.add_argument("--no-cycles", action="store_true", help="only time our bake")
+    p.add_argument("--quick", action="store_true",
+                   help="a smoke run: sizes 256,512 (unless --sizes), one bake each, Cycles at the smallest only")
+    p.add_argument("--repeats", type=int, default=None, help="bakes per size for our timings (default 3, 1 with --quick)")
+    p.add_argument("--expression", default=None,
+                   help="another displacement for both bakers (default: the paper's); a height moves along the normal")
+    p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+
+    if args.worker:
+        kind, size, save = args.worker[0], int(args.worker[1]), args.worker[2]
+        if kind == "ours":
+            result = worker_ours(size, int(args.worker[3]), save, args.expression)
+        else:
+            result = worker_cycles(size, save, args.expression)
+        print("RESULT " + json.dumps(result), flush=True)
+        return 0
+
+    sizes = [int(s) for s in (args.sizes or ("256,512" if args.quick else "1024,2048,4096")).split(",")]
+    repeats = args.repeats or (1 if args.quick else 3)
+    started = time.perf_counter()
+    ours, cycles = {}, {}
+    tmp = tempfile.mkdtemp(prefix="dnb_bench_")
+    saved = lambda kind, size: os.path.join(tmp, f"{kind}_{size}.npz")
+    for size in sizes:
+        print(f"# ours {size}x{size} ({repeats} bakes)...", file=sys.stderr, flush=True)
+        ours[size] = summarize_ours(run_worker(["ours", str(size), saved("ours", size), str(repeats)], args.expression))
+    if not args.no_cycles:
+        previous = None
+        for size in (sizes[:1] if args.quick else sizes):
+            if previous is not None:
+                estimate = cycles[previous]["bake"] * (size / previous) ** 2
+                if estimate > CYCLES_BUDGET_SECONDS:
+                    print(f"# Cycles {size}x{size} skipped: about {estimate:.0f} s expected", file=sys.stderr)
+                    continue
+            print(f"# Cycles {size}x{size}...", file=sys.stderr, flush=True)
+            cycles[size] = run_worker(["cycles", str(size), saved("cycles", size)], args.expression)
+            cycles[size]["agreement"] = agreement(saved("ours", size), saved("cycles", size))
+            previous = size
+    shutil.rmtree(tmp, ignore_errors=True)
+    elapsed = time.perf_counter() - started
+    print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
+    return 0
+
+
+def report(sizes, ours, cycles, repeats, elapsed, expression=None):
+    import platform
+    lines = []
+    cpu = os.cpu_count()
+    what = f"the displacement `{expression}`" if expression else "the paper's displacement"
+    lines.append(f"Demo: 192 x 100 UV sphere (38,016 triangles), {what}, tangent space, "
+                 f"margin {MARGIN}; {cpu} CPU cores, Python {platform.python_version()}, "
+                 f"{_bpy_version()}. Ours: median of {repeats} bake(s) through the operator's code path. "
+                 f"Cycles: CPU, 1 sample, Selected to Active from a {SUBDIVISION_LEVELS}-level "
+                 f"Subdivision Surface copy displaced in numpy"
+                 + (f" ({next(iter(cycles.values()))['triangles']:,} triangles)" if cycles else "") + ".")
+    lines.append("")
+    lines.append("| size | ours (s) | Cycles bake step (s) | Cycles end to end (s) | bake-step ratio "
+                 "| end-to-end ratio | our peak MB above baseline | Cycles peak MB above baseline |")
+    lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for s in sizes:
+        o = ours[s]
+        c = cycles.get(s)
+        bake = c["bake"] if c else None
+        e2e = c["bake"] + c["build"] if c else None
+        lines.append(f"| {s} | {fmt(o['total'])} | {fmt(bake)} | {fmt(e2e)} | "
+                     f"{fmt(bake / o['total'], 1) + 'x' if c else '–'} | {fmt(e2e / o['total'], 1) + 'x' if c else '–'} | "
+                     f"{o['peak']:.0f} | {fmt(c['peak_mb'] - c['baseline_mb'], 0) if c else '–'} |")
+    lines.append("")
+    note = "- Our peak is the first bake's, the Blender image included"
+    if repeats > 1:
+        rebakes = ", ".join(f"{ours[s]['peak_rebake']:.0f} MB at {s}" for s in sizes)
+        note += f"; baking again over the existing image ({repeats} bakes in one process) peaks at {rebakes}"
+    lines.append(note + ".")
+    if cycles:
+        builds = "; ".join(f"at {s} {fmt(cycles[s]['build'])} s: subdivide {fmt(cycles[s]['build_parts']['subdivide'])}, "
+                           f"displace {fmt(cycles[s]['build_parts']['displace'])}" for s in sizes if s in cycles)
+        lines.append(f"- Cycles end to end = building the displaced high-poly ({builds}) + the bake step. "
+                     "Cycles' peak covers both.")
+        agree = "; ".join(f"median {c['agreement']['median']:.2f} deg, 90th percentile {c['agreement']['p90']:.2f} deg at {s}"
+                          for s, c in cycles.items())
+        lines.append(f"- Ours against Cycles' map, 2 texels in from island borders: {agree}. "
+                     "For a displacement with tangential parts, as the paper's has (up to 0.05 units, many "
+                     "periods of its sin(600uv) term), these are different maps by construction: we give each "
+                     "texel the normal at its own displaced point, as the paper does, while Cycles casts the "
+                     "texel's ray along the low-poly normal and meets some other displaced point. For heights "
+                     "the two agree (tests/test_cycles_reference.py; or try --expression with a height).")
+    if len(cycles) < len(sizes) and cycles:
+        lines.append("- Cycles was not run at " + ", ".join(str(s) for s in sizes if s not in cycles) + ".")
+
+    stage_names = sorted({k for s in sizes for k in ours[s]["stages"]})
+    step_names = ["mesh", "bake", "file", "images"]
+    lines.append("")
+    lines.append("Our time by step (s, wall) and by bake stage (s, summed over the worker threads):")
+    lines.append("")
+    lines.append("| size | " + " | ".join(step_names) + " | " + " | ".join(stage_names) + " |")
+    lines.append("|---:|" + "---:|" * (len(step_names) + len(stage_names)))
+    for s in sizes:
+        o = ours[s]
+        lines.append(f"| {s} | " + " | ".join(fmt(o["steps"].get(k, 0.0)) for k in step_names) + " | "
+                     + " | ".join(fmt(o["stages"].get(k, 0.0)) for k in stage_names) + " |")
+
+    lines.append("")
+    lines.append("Growth with texel count (s per megatexel):")
+    lines.append("")
+    lines.append("| size | megatexels | ours s/Mtexel | Cycles bake s/Mtexel |")
+    lines.append("|---:|---:|---:|---:|")
+    base = None
+    growth_ok = True
+    for s in sizes:
+        mt = s * s / 1e6
+        per = ours[s]["total"] / mt
+        if base is None:
+            base = per
+        elif per > base * GROWTH_SLACK:
+            growth_ok = False
+        c = cycles.get(s)
+        lines.append(f"| {s} | {mt:.2f} | {per:.3f} | {fmt(c['bake'] / mt, 3) if c else '–'} |")
+
+    lines.append("")
+    lines.append("Targets:")
+    lines.append("")
+    if 1024 in ours and 1024 in cycles:
+        ratio = cycles[1024]["bake"] / ours[1024]["total"]
+        verdict = "met" if ratio >= TARGET_SPEEDUP_1024 else "NOT met"
+        aim = "aim of 10x reached" if ratio >= AIM_SPEEDUP_1024 else "aim of 10x not reached"
+        lines.append(f"- ours at 1024 at least {TARGET_SPEEDUP_1024:.0f}x faster than the Cycles bake step: "
+                     f"{ratio:.1f}x, {verdict} ({aim})")
+    else:
+        lines.append("- speed-up at 1024: not measured (needs size 1024 with Cycles)")
+    if len(sizes) > 1:
+        lines.append(f"- time grows no faster than texel count (s/Mtexel within {GROWTH_SLACK:.2f}x of the "
+                     f"smallest size): {'met' if growth_ok else 'NOT met'}")
+    if 4096 in ours:
+        peak = ours[4096]["peak"]
+        lines.append(f"- peak memory at 4096 under {TARGET_PEAK_MB_4096:.0f} MB above Blender's own: "
+                     f"{peak:.0f} MB, {'met' if peak < TARGET_PEAK_MB_4096 else 'NOT met'}")
+    lines.append("")
+    load = os.getloadavg()
+    lines.append(f"Benchmark wall time: {elapsed:.0f} s (load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}).")
+    return "\n".join(lines)
+
+
+def _bpy_version():
+    try:
+        out = subprocess.run([sys.executable, "-c", "import bpy; print(bpy.app.version_string)"],
+                             capture_output=True, text=True, timeout=120)
+        return "Blender " + out.stdout.strip().splitlines()[-1]
+    except Exception:
+        return "Blender (version unknown)"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
