@@ -1,4 +1,4 @@
-"""Benchmark: our bake of the paper's demo against Blender's own way of getting the same map.
+"""Benchmark: our bake of the paper's demo against Blender's own way of baking a displaced normal map.
 
     .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
 
