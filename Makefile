@@ -2,12 +2,15 @@
 #   make demo    bake the paper's example into out/ (sets up .venv on first use)
 #   make test    run the test suite (Blender 5.3 as the bpy module)
 #   make bench   benchmark against Blender's own Cycles bake
+#   make test-lts  the test suite on Blender 4.2 LTS and 4.5 LTS (bpy on Python 3.11)
 
 VENV    := .venv
 PY      := $(VENV)/bin/python
 PY313   := $(shell PYENV_VERSION=3.13.0 python3.13 -c 'import sys; print(sys.executable)' 2>/dev/null)
+PY311   := $(shell PYENV_VERSION=3.11.7 python3.11 -c 'import sys; print(sys.executable)' 2>/dev/null)
+LTS     := 4.2 4.5
 
-.PHONY: all venv demo test bench clean
+.PHONY: all venv demo test test-lts bench build clean
 
 all: test
 
@@ -33,6 +36,19 @@ demo: venv
 
 test: venv
 	$(PY) -m pytest -q tests
+
+# Blender 4.2 and 4.5 LTS: their bpy wheels are built for Python 3.11
+$(VENV)-%/.installed: requirements-%.txt
+	@py="$(PY311)"; if [ -z "$$py" ]; then \
+	  if command -v pyenv >/dev/null; then pyenv install -s 3.11.7; py=$$(PYENV_VERSION=3.11.7 python3.11 -c 'import sys; print(sys.executable)'); \
+	  else echo "error: Python 3.11 is needed for the LTS bpy modules: install python3.11 or pyenv"; exit 1; fi; fi; \
+	  [ -x $(VENV)-$*/bin/python ] || "$$py" -m venv $(VENV)-$*
+	$(VENV)-$*/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)-$*/bin/python -m pip install --quiet -r requirements-$*.txt
+	@touch $@
+
+test-lts: $(foreach v,$(LTS),$(VENV)-$(v)/.installed)
+	@for v in $(LTS); do echo "== Blender $$v"; $(VENV)-$$v/bin/python -m pytest -q tests || exit 1; done
 
 bench: venv
 	$(PY) tests/benchmark.py

@@ -9,6 +9,7 @@ Displaced Normals panel settings (or their defaults).
 """
 
 import argparse
+import atexit
 import importlib.util
 import os
 import sys
@@ -153,6 +154,8 @@ def _bake(bpy, args):
             return refuse(f"cannot open {args.blend}: {str(exc).strip().splitlines()[-1]}")
     if not hasattr(bpy.types.Scene, "displaced_normals"):
         package.register()
+        # the bpy module of Blender 4.2 and 4.5 crashes at exit with classes still registered
+        atexit.register(package.unregister)
     context = bpy.context
     scene = context.scene
     job = job_module.Job.from_settings(scene.displaced_normals)
@@ -200,5 +203,16 @@ def _bake(bpy, args):
     return 0
 
 
+def _exit(code):
+    """Exit with ``code``; where the bpy module's teardown would crash, skip it."""
+    if "bpy" in sys.modules and _PACKAGE in sys.modules:
+        from displaced_normals.operators import compat
+        if compat.teardown_crashes():
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    _exit(main())

@@ -2,6 +2,7 @@
 folder is called, and Blender tests get a fresh file."""
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -38,3 +39,25 @@ def blender():
         sys.modules["displaced_normals"].register()
         _registered = True
     return bpy
+
+
+_exit_status = 0
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # the bpy module of Blender 4.5 hangs at exit while Python classes are still registered
+    global _registered, _exit_status
+    _exit_status = int(exitstatus)
+    if _registered:
+        sys.modules["displaced_normals"].unregister()
+        _registered = False
+
+
+def pytest_unconfigure(config):
+    # ...and the one of Blender 4.2 crashes at exit whatever we do: leave once all is reported
+    if "bpy" in sys.modules:
+        from displaced_normals.operators import compat
+        if compat.teardown_crashes():
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(_exit_status)

@@ -226,10 +226,8 @@ def test_nothing_left_behind_after_success_and_cancel(blender):
     assert after == before
 
 
-def test_bake_script_node_group(tmp_path):
-    import bpy
-    bpy.ops.wm.read_homefile(app_template="")
-    sys.modules["displaced_normals"].register() if not hasattr(bpy.types.Scene, "displaced_normals") else None
+def test_bake_script_node_group(blender, tmp_path):
+    bpy = blender
     add_sphere(bpy)
     height_group(bpy).use_fake_user = True
     blend = tmp_path / "g.blend"

@@ -1,0 +1,15 @@
+"""Differences between the Blender versions we support (4.2 LTS, 4.5 LTS, 5.x), in one place."""
+
+import bpy
+
+
+def is_module():
+    """True when running as the ``bpy`` Python module rather than inside the Blender program."""
+    return not bpy.app.binary_path
+
+
+def teardown_crashes():
+    """True for the bpy module of Blender 4.2, whose interpreter teardown crashes once a
+    PointerProperty with a poll function has been registered, even after unregistering.
+    Front ends then leave with ``os._exit`` once their work is done and flushed."""
+    return is_module() and bpy.app.version < (4, 3, 0)
