@@ -74,22 +74,28 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds):
     backgrounds : list of (3,) colours beyond the margin, one per map
     """
     H, W = coverage.shape
-    hx0, hy0 = max(x0 - margin, 0), max(y0 - margin, 0)
-    hx1, hy1 = min(x1 + margin, W), min(y1 + margin, H)
     tile_cov = coverage[y0:y1, x0:x1]
     if tile_cov.all():
         return
     empty = ~tile_cov
-    region = coverage[hy0:hy1, hx0:hx1]
-    if margin > 0 and region.any():
-        sy, sx, d2 = nearest_covered(region, margin)
-        ty, tx = slice(y0 - hy0, y1 - hy0), slice(x0 - hx0, x1 - hx0)
-        fill = empty & (d2[ty, tx] <= margin * margin)
-        src_y = sy[ty, tx][fill] + hy0
-        src_x = sx[ty, tx][fill] + hx0
-    else:
-        fill = np.zeros_like(empty)
-        src_y = src_x = None
+    fill = np.zeros_like(empty)
+    src_y = src_x = None
+    if margin > 0:
+        # only the uncovered part of the tile, plus the margin around it, matters
+        rows = np.flatnonzero(empty.any(axis=1))
+        cols = np.flatnonzero(empty.any(axis=0))
+        ey0, ey1 = y0 + rows[0], y0 + rows[-1] + 1
+        ex0, ex1 = x0 + cols[0], x0 + cols[-1] + 1
+        hx0, hy0 = max(ex0 - margin, 0), max(ey0 - margin, 0)
+        hx1, hy1 = min(ex1 + margin, W), min(ey1 + margin, H)
+        region = coverage[hy0:hy1, hx0:hx1]
+        if region.any():
+            sy, sx, d2 = nearest_covered(region, margin)
+            ty, tx = slice(ey0 - hy0, ey1 - hy0), slice(ex0 - hx0, ex1 - hx0)
+            sub = (slice(ey0 - y0, ey1 - y0), slice(ex0 - x0, ex1 - x0))
+            fill[sub] = empty[sub] & (d2[ty, tx] <= margin * margin)
+            src_y = sy[ty, tx][fill[sub]] + hy0
+            src_x = sx[ty, tx][fill[sub]] + hx0
     rest = empty & ~fill
     for m, bg in zip(maps, backgrounds):
         view = m[y0:y1, x0:x1]

@@ -23,64 +23,98 @@ def fan_normals(positions, covered, winding, fallback):
 
     Parameters
     ----------
-    positions : (h, w, 3) float64, position map
+    positions : (h, w, 3) float, position map
     covered : (h, w) bool, coverage mask (texels outside the array count as uncovered)
-    winding : (h, w) float64, +1 or -1, UV winding of the texel's triangle
-    fallback : (h, w, 3) float64, unit normals used where the fan has no covered pair
+    winding : (h, w) float, +1 or -1, UV winding of the texel's triangle
+    fallback : (h, w, 3) float, unit normals used where the fan has no covered pair
 
     Returns
     -------
     normals : (h, w, 3) float64, unit normals (zero where not covered)
     valid : (h, w) bool, texels whose fan gave a normal
     """
-    positions = np.pad(np.asarray(positions, dtype=np.float64), ((1, 1), (1, 1), (0, 0)))
-    covered = np.pad(np.asarray(covered, dtype=bool), 1)
-    return fan_normals_padded(positions, covered, winding, fallback)
+    positions = np.asarray(positions, dtype=np.float64)
+    chans = [np.pad(positions[..., i], 1) for i in range(3)]
+    weight = np.pad(np.asarray(covered, dtype=np.float64), 1)
+    fb = [np.asarray(fallback, dtype=np.float64)[..., i] for i in range(3)]
+    normals, valid = fan_normals_soa(chans, weight, np.asarray(winding, dtype=np.float64), fb)
+    out = np.stack(normals, axis=-1)
+    out[~np.asarray(covered, dtype=bool)] = 0.0
+    return out, valid
 
 
-def fan_normals_padded(positions, covered, winding, fallback):
-    """:func:`fan_normals` of the inner texels of maps carrying a one-texel border.
+def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None):
+    """The Figure 1 kernel on channel arrays with a one-texel border (the fast path).
 
     Parameters
     ----------
-    positions : (h + 2, w + 2, 3) float64
-    covered : (h + 2, w + 2) bool
-    winding : (h, w) float64
-    fallback : (h, w, 3) float64
+    chans : 3 arrays (h + 2, w + 2), float32 or float64, the x, y and z of the position map
+    weight : (h + 2, w + 2) same dtype, coverage as 1 or 0
+    winding : (h, w), +1 or -1 (0 where uncovered)
+    fallback : 3 arrays (h, w), unit normals where the fan has no covered pair
+    full : bool or None, whether every texel is covered (skips the masking); None: test it
+    dtype : dtype of the fan sums (default: that of ``weight``); the arms P_i - P_c are
+        differenced in the dtype of ``chans`` first, so float64 positions with float32 sums
+        keep the precision of the differences at float32 speed
 
     Returns
     -------
-    normals : (h, w, 3) float64, valid : (h, w) bool, for the inner texels
+    normals : 3 arrays (h, w), unit normals of the inner texels (fallback where invalid,
+        undefined where uncovered)
+    valid : (h, w) bool
     """
-    H, W = covered.shape
+    H, W = weight.shape
     h, w = H - 2, W - 2
-    chans = [np.ascontiguousarray(positions[..., i]) for i in range(3)]
-    weight = covered.astype(np.float64)
+    if full is None:
+        full = bool(weight.min() > 0)
+    dtype = np.dtype(dtype or weight.dtype)
+    weight = weight.astype(dtype, copy=False)
     centre = [c[1:-1, 1:-1] for c in chans]
     arms = []
-    scale = np.zeros((h, w))
     for dx, dy in FAN_OFFSETS:
         ys, xs = slice(1 + dy, 1 + dy + h), slice(1 + dx, 1 + dx + w)
-        m = weight[ys, xs]
-        arm = [(c[ys, xs] - cc) * m for c, cc in zip(chans, centre)]
-        scale += arm[0] * arm[0] + arm[1] * arm[1] + arm[2] * arm[2]
+        arm = [(c[ys, xs] - cc).astype(dtype, copy=False) for c, cc in zip(chans, centre)]
+        if not full:
+            m = weight[ys, xs]
+            for a in arm:
+                a *= m
         arms.append(arm)
-    nx = np.zeros((h, w))
-    ny = np.zeros((h, w))
-    nz = np.zeros((h, w))
+    nx, ny, nz = (np.zeros((h, w), dtype=dtype) for _ in range(3))
     for i in range(8):
         (ax, ay, az), (bx, by, bz) = arms[i], arms[(i + 1) % 8]
-        nx += ay * bz - az * by
-        ny += az * bx - ax * bz
-        nz += ax * by - ay * bx
+        nx += ay * bz
+        nx -= az * by
+        ny += az * bx
+        ny -= ax * bz
+        nz += ax * by
+        nz -= ay * bx
+    # degenerate when the fan's area is negligible against its (axis) arm lengths
+    scale = sum(a * a for i in (0, 2, 4, 6) for a in arms[i])
     length = np.sqrt(nx * nx + ny * ny + nz * nz)
-    inner = covered[1:-1, 1:-1]
-    valid = inner & (length > DEGENERATE_FAN * scale) & (length > 0)
-    factor = np.where(valid, winding / np.where(valid, length, 1.0), 0.0)
-    normals = np.stack([nx * factor, ny * factor, nz * factor], axis=-1)
-    fill = inner & ~valid
-    normals[fill] = fallback[fill]
-    return normals, valid
+    valid = (weight[1:-1, 1:-1] > 0) & (length > DEGENERATE_FAN * scale) & (length > 0)
+    factor = winding / np.where(valid, length, 1)
+    out = []
+    for n, fb in zip((nx, ny, nz), fallback):
+        n *= factor
+        out.append(np.where(valid, n, fb))
+    return out, valid
+
+
+def normalize_soa(v, fallback=None):
+    """Unit vectors from 3 channel arrays; zero-length ones become ``fallback`` (or stay 0)."""
+    length = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    ok = length > 0
+    inv = 1 / np.where(ok, length, 1)
+    out = [c * inv for c in v]
+    if fallback is not None:
+        out = [np.where(ok, c, f) for c, f in zip(out, fallback)]
+    return out
+
+
+def displaced_normals_soa(shading, geometric, geometric_displaced):
+    """Step 4 on channel arrays: normalize(shading + geometric_displaced - geometric)."""
+    return normalize_soa([s + gd - g for s, g, gd in zip(shading, geometric, geometric_displaced)],
+                         geometric_displaced)
 
 
 def normalize(v, fallback=None):
@@ -128,6 +162,22 @@ def blur_positions(positions, covered, radius):
     w = weight[covered]
     out[covered] = acc[covered] / w[:, None]
     return out
+
+
+def blur_soa(chans, weight, radius):
+    """:func:`blur_positions` on channel arrays (h, w) with coverage ``weight`` as 1 or 0.
+    Returns new channel arrays, blurred where covered and unchanged elsewhere."""
+    if radius <= 0:
+        return chans
+    wsum = weight
+    acc = [c * weight for c in chans]
+    for _ in range(2):
+        for axis in (0, 1):
+            acc = [_box(a, radius, axis) for a in acc]
+            wsum = _box(wsum, radius, axis)
+    covered = weight > 0
+    inv = 1 / np.where(covered, wsum, 1)
+    return [np.where(covered, a * inv, c) for a, c in zip(acc, chans)]
 
 
 def _box(a, r, axis):

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import margin as _margin
-from .normals import blur_positions, displaced_normals, fan_normals_padded, normalize
+from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize
 from .errors import BakeCancelled, DisplacementError, MeshError, SettingsError
 from .soup import TriangleSoup
-from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, encode, to_tangent_space
+from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame
 
 NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
 POSITION_MAPS = ("position", "displaced_position")
@@ -38,6 +38,9 @@ MAX_MARGIN = 1024
 MAX_BLUR = 64
 # bytes per texel for each (h, w, 3) float32 output map, and for the coverage mask
 _MAP_BYTES = 12
+# Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
+# float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
+KERNEL_DTYPE = np.float32
 # rough bytes per texel of a tile's float64 temporaries, per worker thread
 _TILE_BYTES = 1200
 
@@ -113,6 +116,8 @@ class BakeResult:
     coverage : (h, w) bool, texels covered by a triangle
     timings : dict of stage -> seconds, summed over worker threads
     skipped : int, triangles with zero UV area
+    rgba : dict of name -> (h, w, 4) float32, the normal maps' storage with alpha 1 (the
+        arrays in ``maps`` are views of these)
     """
 
     maps: dict
@@ -120,6 +125,7 @@ class BakeResult:
     settings: BakeSettings
     timings: dict = field(default_factory=dict)
     skipped: int = 0
+    rgba: dict = field(default_factory=dict)
 
     @property
     def covered(self):
@@ -141,26 +147,44 @@ def _tiles(width, height, size):
             for y in range(0, height, size) for x in range(0, width, size)]
 
 
-def _interp(weights, corners):
-    """weights (k, 3), corners (k, 3, d) -> (k, d)."""
-    return np.einsum("kc,kcd->kd", weights, corners)
+def _corner_tables(corners, dtype):
+    """(t, 3, c) corner data -> [[(t,) array per channel] per corner], contiguous."""
+    return [[np.ascontiguousarray(corners[:, k, c], dtype=dtype) for c in range(corners.shape[2])]
+            for k in range(3)]
 
 
-def _displacement_values(displacement, P, N, uv, scale):
-    out = displacement(P, N, uv[:, 0], uv[:, 1])
+def _interp(tables, tri, weights):
+    """Interpolate corner tables at texels: tri (h, w) intp, weights 3 arrays (h, w).
+    Returns one (h, w) array per channel."""
+    out = []
+    for c in range(len(tables[0])):
+        v = np.take(tables[0][c], tri) * weights[0]
+        v += np.take(tables[1][c], tri) * weights[1]
+        v += np.take(tables[2][c], tri) * weights[2]
+        out.append(v)
+    return out
+
+
+def _displacement_values(displacement, P, N, u, v, scale):
+    """Call the displacement on k texels; returns (k, 3) float64 offsets (heights along N)."""
+    out = displacement(P, N, u, v)
     out = np.asarray(out, dtype=np.float64)
     k = P.shape[0]
     if out.ndim == 0:
         out = np.full(k, float(out))
-    if out.shape == (k,):
-        return out[:, None] * N * scale
-    if out.shape == (k, 3):
-        return out * scale
+    with np.errstate(invalid="ignore", over="ignore"):
+        if out.shape == (k,):
+            return out[:, None] * N * scale
+        if out.shape == (k, 3):
+            return out * scale
     raise DisplacementError(f"the displacement gave values of shape {out.shape} for {k} texels; "
                             f"expected ({k},) heights or ({k}, 3) offsets")
 
 
 class _Baker:
+    """One bake's shared state; its tile methods may run on several threads at once, each
+    writing only its own tile of the outputs."""
+
     def __init__(self, soup, displacement, settings, clock):
         self.soup = soup
         self.displacement = displacement
@@ -169,10 +193,24 @@ class _Baker:
         self.halo = 1 + 2 * settings.blur
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, settings.width, settings.height)
+        self.winding = self.setup.winding.astype(np.float32)
+        self.positions = _corner_tables(soup.positions, np.float64)
+        self.uvs = _corner_tables(soup.uvs, np.float64)
+        self.normals = _corner_tables(soup.normals, np.float32)
+        self.tangents = (_corner_tables(soup.tangents, np.float32)
+                         if settings.space == "TANGENT" else None)
         clock.add("raster", time.perf_counter() - t0)
-        names = settings.map_names
-        self.maps = {n: np.zeros((settings.height, settings.width, 3), dtype=np.float32) for n in names}
-        self.coverage = np.zeros((settings.height, settings.width), dtype=bool)
+        h, w = settings.height, settings.width
+        self.rgba = {}
+        self.maps = {}
+        for name in settings.map_names:
+            if name in NORMAL_MAPS:
+                # RGBA, so that Blender images take the pixels without another copy
+                self.rgba[name] = np.ones((h, w, 4), dtype=np.float32)
+                self.maps[name] = self.rgba[name][..., :3]
+            else:
+                self.maps[name] = np.zeros((h, w, 3), dtype=np.float32)
+        self.coverage = np.zeros((h, w), dtype=bool)
         self.nonfinite = 0
         self.lock = threading.Lock()
 
@@ -188,8 +226,9 @@ class _Baker:
 
         The region is always the tile plus a full halo on every side; the parts beyond the
         map are uncovered, so the kernels never need to special-case the map's border.
+        Texel values are channel arrays over the region (garbage where uncovered).
         """
-        s, soup, clock = self.s, self.soup, self.clock
+        s, clock = self.s, self.clock
         x0, y0, x1, y1 = box
         hl = self.halo
         rx0, ry0 = max(x0 - hl, 0), max(y0 - hl, 0)
@@ -205,83 +244,100 @@ class _Baker:
         clock.add("raster", t1 - t0)
         if not cov[hl:-hl, hl:-hl].any():
             return None
-        t = tri[cov]
-        w = bary[cov]
-        n_raw = _interp(w, soup.normals[t])
-        state = dict(box=box, tri=tri, bary=bary, cov=cov, t=t,
-                     P=_interp(w, soup.positions[t]), n_raw=n_raw, N=normalize(n_raw),
-                     uv=_interp(w, soup.uvs[t]))
+        tri0 = np.where(cov, tri, 0).astype(np.intp)
+        b64 = [np.ascontiguousarray(bary[..., k]) for k in range(3)]
+        b32 = [b.astype(np.float32) for b in b64]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n_raw = _interp(self.normals, tri0, b32)
+            state = dict(box=box, cov=cov, tri=tri0, b32=b32, n_raw=n_raw,
+                         P=_interp(self.positions, tri0, b64), uv=_interp(self.uvs, tri0, b64),
+                         N=normalize_soa(n_raw))
         clock.add("interpolate", time.perf_counter() - t1)
         return state
 
     def displace(self, state):
         """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
         t0 = time.perf_counter()
-        D = _displacement_values(self.displacement, state["P"], state["N"], state["uv"], float(self.s.scale))
+        cov = state["cov"]
+        P = np.stack([c[cov] for c in state["P"]], axis=1)
+        N = np.stack([c[cov] for c in state["N"]], axis=1).astype(np.float64)
+        D = _displacement_values(self.displacement, P, N, state["uv"][0][cov], state["uv"][1][cov],
+                                 float(self.s.scale))
         bad = ~np.isfinite(D).all(axis=1)
         if bad.any():
             hl = self.halo
-            inner = np.zeros(state["cov"].shape, dtype=bool)
+            inner = np.zeros(cov.shape, dtype=bool)
             inner[hl:-hl, hl:-hl] = True
-            count = int((bad & inner[state["cov"]]).sum())
+            count = int((bad & inner[cov]).sum())
             with self.lock:
                 self.nonfinite += count
             D[bad] = 0.0
-        state["D"] = D
+        grids = []
+        for c in range(3):
+            g = np.zeros(cov.shape)
+            g[cov] = D[:, c]
+            grids.append(g)
+        state["D"] = grids
         self.clock.add("displace", time.perf_counter() - t0)
 
     def finish(self, state):
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
-        s, soup, clock = self.s, self.soup, self.clock
-        t3 = time.perf_counter()
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            self._finish(state)
+
+    def _finish(self, state):
+        s, clock = self.s, self.clock
+        t0 = time.perf_counter()
         x0, y0, x1, y1 = state["box"]
         hl = self.halo
-        cov, t = state["cov"], state["t"]
-        shape = cov.shape + (3,)
-        base = np.zeros(shape)
-        base[cov] = state["P"]
+        cov, tri = state["cov"], state["tri"]
+        H, W = cov.shape
+        # positions relative to a point of the tile keep float32 exact enough anywhere
+        ref = [c[cov][0] for c in state["P"]]
+        weight = cov.astype(KERNEL_DTYPE)
+        base = [c - r for c, r in zip(state["P"], ref)]
         if s.blur:
-            base = blur_positions(base, cov, s.blur)
-        displaced = base.copy()
-        displaced[cov] += state["D"]
-        # the kernels need the tile plus one texel
-        k = (slice(hl - 1, cov.shape[0] - hl + 1), slice(hl - 1, cov.shape[1] - hl + 1))
-        inner = (slice(hl, cov.shape[0] - hl), slice(hl, cov.shape[1] - hl))
+            base = blur_soa(base, cov.astype(np.float64), s.blur)
+        displaced = [b + d for b, d in zip(base, state["D"])]
+        k = (slice(hl - 1, H - hl + 1), slice(hl - 1, W - hl + 1))
+        inner = (slice(hl, H - hl), slice(hl, W - hl))
         c = cov[inner]
-        Ng = np.zeros(shape)
-        Ng[cov] = state["N"]
-        ns_grid = Ng[inner]
-        winding = np.where(c, self.setup.winding[np.maximum(state["tri"][inner], 0)], 0.0)
-        G, _ = fan_normals_padded(base[k], cov[k], winding, ns_grid)
-        Gd, _ = fan_normals_padded(displaced[k], cov[k], winding, ns_grid)
-        t4 = time.perf_counter()
-        clock.add("kernel", t4 - t3)
+        full = bool(weight[k].min() > 0)
+        winding = np.where(c, np.take(self.winding, tri[inner]), 0).astype(np.float32)
+        ns = [n[inner] for n in state["N"]]
+        g, _ = fan_normals_soa([b[k] for b in base], weight[k], winding, ns, full)
+        gd, _ = fan_normals_soa([d[k] for d in displaced], weight[k], winding, ns, full)
+        g = [x.astype(np.float32, copy=False) for x in g]
+        gd = [x.astype(np.float32, copy=False) for x in gd]
+        t1 = time.perf_counter()
+        clock.add("kernel", t1 - t0)
 
-        ns, g, gd = ns_grid[c], G[c], Gd[c]
-        vectors = {"displaced_normal": displaced_normals(ns, g, gd)}
+        vectors = {"displaced_normal": displaced_normals_soa(ns, g, gd)}
         if s.maps == "ALL":
             vectors.update(normal=ns, geometric_normal=g, geometric_displaced_normal=gd)
         if s.space == "TANGENT":
-            ti = state["tri"][inner][c]
-            wi = state["bary"][inner][c]
-            tan = _interp(wi, soup.tangents[ti])
-            nr = _interp(wi, soup.normals[ti])
-            sign = np.where(tan[:, 3] < 0, -1.0, 1.0)
+            b32 = [b[inner] for b in state["b32"]]
+            tan = _interp(self.tangents, tri[inner], b32)
+            sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
+            frame = TangentFrame([n[inner] for n in state["n_raw"]], tan[:3], sign)
             for name, vec in vectors.items():
-                ts = to_tangent_space(vec, nr, tan[:, :3], sign)
+                ts = frame.encode(vec)
                 if s.green == "DIRECTX":
-                    ts[:, 1] = -ts[:, 1]
+                    ts[1] = -ts[1]
                 vectors[name] = ts
-        out_view = (slice(y0, y1), slice(x0, x1))
+        out = (slice(y0, y1), slice(x0, x1))
         for name, vec in vectors.items():
-            self.maps[name][out_view][c] = encode(vec)
+            view = self.maps[name][out]
+            for i in range(3):
+                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=c)
         if s.maps == "ALL":
-            P = np.zeros(shape)
-            P[cov] = state["P"]
-            self.maps["position"][out_view][c] = P[inner][c]
-            self.maps["displaced_position"][out_view][c] = displaced[inner][c]
-        self.coverage[out_view] = c
-        clock.add("encode", time.perf_counter() - t4)
+            for name, chans in (("position", [p[inner] for p in state["P"]]),
+                                ("displaced_position", [d[inner] + r for d, r in zip(displaced, ref)])):
+                view = self.maps[name][out]
+                for i in range(3):
+                    np.copyto(view[..., i], chans[i], where=c, casting="unsafe")
+        self.coverage[out] = c
+        clock.add("encode", time.perf_counter() - t1)
 
     def margin_tile(self, box):
         t0 = time.perf_counter()
@@ -395,7 +451,8 @@ def iter_bake(soup, displacement, settings):
     for finished in _run(tiles, baker.margin_tile, workers):
         done += finished
         yield done, total
-    return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped)
+    return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
+                      baker.rgba)
 
 
 def drive(steps, progress=None, cancelled=None):

@@ -24,33 +24,52 @@ def to_tangent_space(vectors, normals, tangents, signs):
 
     Parameters
     ----------
-    vectors : (k, 3) float64, object-space unit normals to encode
-    normals : (k, 3) float64, interpolated corner normals (unnormalized)
-    tangents : (k, 3) float64, interpolated tangents (unnormalized)
-    signs : (k,) float64, bitangent signs (+1 or -1)
+    vectors : (k, 3) float, object-space unit normals to encode
+    normals : (k, 3) float, interpolated corner normals (unnormalized)
+    tangents : (k, 3) float, interpolated tangents (unnormalized)
+    signs : (k,) float, bitangent signs (+1 or -1)
 
     Returns
     -------
     (k, 3) float64 unit tangent-space vectors; texels with a degenerate frame get (0, 0, 1)
     """
-    b = bitangents(normals, tangents, signs)
-    t, n = tangents, normals
-    bxn = np.cross(b, n)
-    nxt = np.cross(n, t)
-    txb = np.cross(t, b)
-    det = np.einsum("ij,ij->i", t, bxn)
-    scale = np.einsum("ij,ij->i", t, t) * np.einsum("ij,ij->i", n, n)
-    ok = np.abs(det) > DEGENERATE_FRAME * np.maximum(scale, 1e-300)
-    # inverse of the column matrix [T B N] has rows (B x N, N x T, T x B) / det
-    ts = np.stack([np.einsum("ij,ij->i", bxn, vectors),
-                   np.einsum("ij,ij->i", nxt, vectors),
-                   np.einsum("ij,ij->i", txb, vectors)], axis=1)
-    ts /= np.where(ok, det, 1.0)[:, None]
-    length = np.linalg.norm(ts, axis=1, keepdims=True)
-    ok &= length[:, 0] > 0
-    ts = ts / np.where(length > 0, length, 1.0)
-    ts[~ok] = (0.0, 0.0, 1.0)
-    return ts
+    cols = lambda a: [np.asarray(a, dtype=np.float64)[:, i] for i in range(3)]  # noqa: E731
+    frame = TangentFrame(cols(normals), cols(tangents), np.asarray(signs, dtype=np.float64))
+    return np.stack(frame.encode(cols(vectors)), axis=1)
+
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+class TangentFrame:
+    """Per-texel tangent frames on channel arrays (any shape, float32 or float64).
+
+    ``normals`` and ``tangents`` are 3 arrays each (interpolated, unnormalized), ``signs``
+    one array of +1 / -1. :meth:`encode` inverts ``[T B N]`` as Blender's decoder applies it.
+    """
+
+    def __init__(self, normals, tangents, signs):
+        n, t = normals, tangents
+        b = [signs * c for c in _cross(n, t)]
+        self.rows = (_cross(b, n), _cross(n, t), _cross(t, b))
+        det = _dot(t, self.rows[0])
+        scale = _dot(t, t) * _dot(n, n)
+        self.ok = np.abs(det) > DEGENERATE_FRAME * np.maximum(scale, np.finfo(det.dtype).tiny)
+        self.inv_det = 1 / np.where(self.ok, det, 1)
+
+    def encode(self, vectors):
+        """Unit tangent-space vectors (3 arrays) of object-space ``vectors``; (0, 0, 1) where
+        the frame is degenerate."""
+        ts = [_dot(r, vectors) * self.inv_det for r in self.rows]
+        length = np.sqrt(_dot(ts, ts))
+        ok = self.ok & (length > 0)
+        inv = 1 / np.where(ok, length, 1)
+        return [np.where(ok, c * inv, z) for c, z in zip(ts, (0.0, 0.0, 1.0))]
 
 
 def from_tangent_space(ts, normals, tangents, signs):

@@ -28,8 +28,10 @@ from analytic import (angle_deg, boundary_mask, central_difference_normal, decod
                       plane_mesh, rotation_matrix, sphere_mesh, sphere_point, texel_centres)
 
 FAN_CONSTANT = 5.0 / 12.0
-# float32 colours: 6e-8 per component, ~1e-5 degree on the angle
-FLOAT32_DEG = 1e-4
+# The tiles compute in float32 (positions relative to a point of the tile): the fan's cross
+# products of texel-sized differences carry ~20 float32 epsilons (1.2e-7) of relative error,
+# about 1.5e-4 degree; the colours add 6e-8 per component.
+FLOAT32_DEG = 3e-4
 # the leading-order prediction is not an exact bound once several frequencies mix
 PREDICTION_SLACK = 1.1
 
@@ -408,9 +410,9 @@ def determinism_disp(P, N, u, v):
 @pytest.mark.parametrize("blur", [0, 3])
 def test_threads_and_tiles_give_identical_maps(blur):
     """threads 1 or 2, tiles 16 to 256 (with blur the halo must be 1 + 2 blur texels: with
-    a 16-texel tile most texels are near a tile edge). Without blur the maps are bit-equal;
-    with blur the box filter's running sums round differently per tile, so allow a few
-    float32 ulps (a missing halo shows as errors of order 0.1)."""
+    a 16-texel tile most texels are near a tile edge). Tiles compute in float32 relative to a
+    point of their own, so maps agree to a few float32 ulps, not bit for bit (a missing halo
+    shows as errors of order 0.1)."""
     soup = determinism_soup()
     ref = None
     for tile, threads in ((256, 1), (256, 2), (16, 1), (16, 2), (40, 2), (100, 1)):
@@ -421,11 +423,8 @@ def test_threads_and_tiles_give_identical_maps(blur):
             continue
         np.testing.assert_array_equal(r.coverage, ref.coverage)
         for name in ref.maps:
-            if blur == 0:
-                np.testing.assert_array_equal(r.maps[name], ref.maps[name], err_msg=f"{name} tile {tile}")
-            else:
-                np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=5e-7, rtol=0,
-                                           err_msg=f"{name} tile {tile}")
+            np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0,
+                                       err_msg=f"{name} tile {tile}")
 
 
 def test_blur_changes_the_map():
