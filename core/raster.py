@@ -133,32 +133,54 @@ def rasterize(setup, x0, y0, x1, y1):
     return tri, bary
 
 
-def _rasterize_chunk(setup, ids, bx0, by0, bw, counts, x0, y0, tri, bary):
+def _segments(counts):
+    """For segments of the given lengths: (owner of each element, its index in its segment)."""
     total = int(counts.sum())
-    if total == 0:
+    owner = np.repeat(np.arange(counts.size), counts)
+    index = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, index
+
+
+def _rasterize_chunk(setup, ids, bx0, by0, bw, counts, x0, y0, tri, bary):
+    """Scanline spans: for each (triangle, row) the exact range of texel columns whose centre
+    passes all three edge tests, solved in integers, so only covered texels are generated."""
+    if int(counts.sum()) == 0:
         return
-    owner = np.repeat(np.arange(ids.size), counts)
-    offsets = np.cumsum(counts) - counts
-    local = np.arange(total, dtype=np.int64) - offsets[owner]
-    bwo = bw[owner]
-    px = bx0[owner] + local % bwo
-    py = by0[owner] + local // bwo
+    rows = counts // bw
+    r_owner, r_index = _segments(rows)
+    ry = by0[r_owner] + r_index
+    fy = ry * _ONE + _HALF
+    lo = bx0[r_owner].copy()
+    hi = lo + bw[r_owner] - 1
+    t_rows = ids[r_owner]
+    a_rows, rb_rows = [], []
+    for i in range(3):
+        c = setup.coef[i]
+        a = c[t_rows, 0]
+        rb = c[t_rows, 1] * fy + c[t_rows, 2]
+        # inside: a * (ONE x + HALF) + rb >= 0  <=>  a * ONE * x >= r
+        r = -rb - a * _HALF
+        d = a * _ONE
+        pos, neg, flat = a > 0, a < 0, a == 0
+        safe = np.where(a == 0, 1, d)
+        lo = np.where(pos, np.maximum(lo, -((-r) // safe)), lo)
+        hi = np.where(neg, np.minimum(hi, r // safe), hi)
+        hi = np.where(flat & (rb < 0), lo - 1, hi)
+        a_rows.append(a)
+        rb_rows.append(rb)
+    length = np.maximum(hi - lo + 1, 0)
+    if not length.any():
+        return
+    t_owner, t_index = _segments(length)
+    px = lo[t_owner] + t_index
+    py = ry[t_owner]
+    t = t_rows[t_owner]
     fx = px * _ONE + _HALF
-    fy = py * _ONE + _HALF
-    inside = np.ones(total, dtype=bool)
-    values = []
-    for i in range(3):
-        c = setup.coef[i][ids]
-        e = c[owner, 0] * fx + c[owner, 1] * fy + c[owner, 2]
-        inside &= e >= 0
-        values.append(e)
-    if not inside.any():
-        return
-    keep = np.nonzero(inside)[0]
-    t = ids[owner[keep]]
-    w = np.empty((keep.size, 3), dtype=np.float64)
-    for i in range(3):
-        w[:, i] = values[i][keep] + setup.unbias[i, t]
-    w /= setup.oriented_area2[t].astype(np.float64)[:, None]
-    tri[py[keep] - y0, px[keep] - x0] = t
-    bary[py[keep] - y0, px[keep] - x0] = w
+    area = setup.oriented_area2[t].astype(np.float64)
+    w = np.empty((px.size, 3), dtype=np.float64)
+    for i in (0, 1):
+        e = a_rows[i][t_owner] * fx + rb_rows[i][t_owner] + setup.unbias[i, t]
+        w[:, i] = e / area
+    w[:, 2] = 1.0 - w[:, 0] - w[:, 1]
+    tri[py - y0, px - x0] = t
+    bary[py - y0, px - x0] = w
