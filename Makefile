@@ -2,6 +2,7 @@
 #   make demo    bake the paper's example into out/ (sets up .venv on first use)
 #   make test    run the test suite (Blender 5.3 as the bpy module)
 #   make bench   benchmark against Blender's own Cycles bake
+#   make build   the extension zip (dist/), OpenEXR wheels included
 #   make test-lts  the test suite on Blender 4.2 LTS and 4.5 LTS (bpy on Python 3.11)
 
 VENV    := .venv
@@ -31,8 +32,14 @@ demo: venv
 	$(PY) bake.py -- --demo --maps all --output out/demo.exr
 	$(PY) bake.py -- --demo --maps all --space object --output out/demo_object.exr --quiet
 	$(PY) tools/figure.py out/demo_object.exr out/
+	$(PY) tools/render_figure.py out/figure.png
 	@echo "out/demo.exr: tangent-space maps (layers displaced_normal, normal, geometric_normal, geometric_displaced_normal, position, displaced_position, coverage)"
 	@echo "out/maps.png: the four object-space maps side by side (the paper's Figure 2, bottom row)"
+	@echo "out/figure.png: Cycles renders with the original normals, the geometric displaced and the displaced normal maps, over the four maps"
+
+# the extension zip, as Blender installs it, with the OpenEXR wheels for every platform
+build: venv
+	$(PY) tools/build.py --output-dir dist
 
 test: venv
 	$(PY) -m pytest -q tests
