@@ -13,3 +13,11 @@ def teardown_crashes():
     PointerProperty with a poll function has been registered, even after unregistering.
     Front ends then leave with ``os._exit`` once their work is done and flushed."""
     return is_module() and bpy.app.version < (4, 3, 0)
+
+
+def material_node_tree(material):
+    """The material's node tree, turning nodes on where Blender still has that switch
+    (4.x; from 5.0 every material has a tree and ``use_nodes`` is deprecated)."""
+    if material.node_tree is None or (bpy.app.version < (5, 0, 0) and not material.use_nodes):
+        material.use_nodes = True
+    return material.node_tree

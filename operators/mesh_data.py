@@ -14,7 +14,9 @@ def check_object(obj):
     if obj is None:
         raise MeshError("no active object: select the mesh to bake")
     if obj.type != 'MESH':
-        raise MeshError(f"'{obj.name}' is a {obj.type.lower().replace('_', ' ')}, not a mesh")
+        kind = obj.type.lower().replace('_', ' ')
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise MeshError(f"'{obj.name}' is {article} {kind}, not a mesh")
     mesh = obj.data
     if len(mesh.polygons) == 0 and not obj.modifiers:
         raise MeshError(f"'{obj.name}' has no faces")

@@ -161,3 +161,66 @@ def test_bad_expression_is_refused_and_changes_nothing(blender):
     with pytest.raises(RuntimeError, match="Unknown name 'foo' at column 11"):
         bpy.ops.object.bake_displaced_normals()
     assert np.array_equal(image_rgb(image), before)
+
+
+def test_apply_to_material_wires_the_map(blender):
+    bpy = blender
+    from displaced_normals.operators.material import NORMAL_MAP_NODE, TEXTURE_NODE
+    obj = add_sphere(bpy)
+    # a user's material with a tree of its own: an emission mixed in, a value feeding roughness
+    from displaced_normals.operators.compat import material_node_tree
+    mat = bpy.data.materials.new("Stone")
+    tree = material_node_tree(mat)
+    bsdf = tree.nodes["Principled BSDF"]
+    value = tree.nodes.new('ShaderNodeValue')
+    tree.links.new(value.outputs[0], bsdf.inputs["Roughness"])
+    obj.data.materials.append(mat)
+    links_before = {(l.from_node.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    settings(bpy, width=32, height=32, apply_material=True, space='TANGENT')
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    tex, nmap = tree.nodes[TEXTURE_NODE], tree.nodes[NORMAL_MAP_NODE]
+    assert tex.image == bpy.data.images[f"{obj.name}_displaced_normal"]
+    assert tex.image.colorspace_settings.name == 'Non-Color'
+    assert nmap.space == 'TANGENT' and nmap.uv_map == "UVMap"
+    assert bsdf.inputs["Normal"].links[0].from_node == nmap
+    assert nmap.inputs["Color"].links[0].from_node == tex
+    links_after = {(l.from_node.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    assert links_before <= links_after  # nothing of the user's was unlinked
+    # baking again (object space now) reuses the same nodes
+    settings(bpy, space='OBJECT')
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert len([n for n in tree.nodes if n.bl_idname == 'ShaderNodeNormalMap']) == 1
+    assert nmap.space == 'OBJECT'
+
+
+def test_apply_to_material_makes_a_material_when_there_is_none(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    settings(bpy, width=16, height=16, apply_material=True)
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert len(obj.material_slots) == 1
+    tree = obj.material_slots[0].material.node_tree
+    out = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
+    shader = out.inputs["Surface"].links[0].from_node
+    assert shader.inputs["Normal"].links[0].from_node.bl_idname == 'ShaderNodeNormalMap'
+
+
+def test_user_images_are_never_touched(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    mine = bpy.data.images.new("Mine", 8, 8)
+    before = image_rgb(mine).copy()
+    settings(bpy, width=16, height=16, image_name="Baked")
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert "Baked" in bpy.data.images and f"{obj.name}_displaced_normal" not in bpy.data.images
+    assert np.array_equal(image_rgb(mine), before) and tuple(mine.size) == (8, 8)
+
+
+def test_panels_are_registered_and_poll_explains(blender):
+    bpy = blender
+    for name in ("VIEW3D_PT_displaced_normals", "VIEW3D_PT_displaced_normals_output",
+                 "VIEW3D_PT_displaced_normals_quality"):
+        assert hasattr(bpy.types, name)
+    from displaced_normals.operators.bake_displaced_normals import cannot_bake
+    bpy.ops.object.empty_add()
+    assert cannot_bake(bpy.context.active_object) == "'Empty' is an empty, not a mesh"
