@@ -47,6 +47,7 @@ def _parser():
     p.add_argument("--blur", metavar="R", help="blur radius of the undisplaced positions, texels (default 0)")
     p.add_argument("--maps", choices=("displaced", "all"), help="bake only the displaced normal map, or all maps")
     p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced normal)")
+    p.add_argument("--half", action="store_true", help="EXR layers as 16-bit half floats (default 32-bit)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -185,6 +186,8 @@ def _bake(bpy, args):
             setattr(job, name, getattr(args, name).upper())
     job.filepath = os.path.abspath(args.output) if args.output else ""
     job.apply_material = False
+    if args.half:
+        job.half = True
     progress = _Progress(args.quiet)
     try:
         outcome = job_module.run(obj, context.evaluated_depsgraph_get(), job, progress=progress)

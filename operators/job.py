@@ -37,6 +37,7 @@ class Job:
     blur: int = 0
     maps: str = 'DISPLACED'
     filepath: str = ""
+    half: bool = False
     image_name: str = ""
     apply_material: bool = False
 
@@ -131,7 +132,7 @@ class Run:
     def complete(self, result):
         t0 = time.perf_counter()
         if self.path:
-            write_file(self.path, result)
+            write_file(self.path, result, self.job.half)
         t1 = time.perf_counter()
         self.seconds["file"] = t1 - t0
         made = images.store_result(self.obj.name, result, self.job.image_name)
@@ -151,10 +152,10 @@ def run(obj, depsgraph, job, progress=None, cancelled=None):
     return r.complete(result)
 
 
-def write_file(path, result):
+def write_file(path, result, half=False):
     """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map."""
     if path.lower().endswith(".exr"):
-        files.write_exr(path, result.maps, result.coverage)
+        files.write_exr(path, result.maps, result.coverage, half=half)
     else:
         files.write_png16(path, result.maps["displaced_normal"])
 

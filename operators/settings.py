@@ -59,6 +59,9 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
         name="File", description="Also save to this .exr (every map as a layer) or .png (16-bit "
                                  "displaced normal map); empty: no file",
         default="", subtype='FILE_PATH')
+    half: BoolProperty(
+        name="Half Float", description="Write EXR layers as 16-bit half floats instead of 32-bit floats",
+        default=False)
     image_name: StringProperty(
         name="Image", description="Image to bake into; empty: '<object>_displaced_normal'", default="")
     apply_material: BoolProperty(

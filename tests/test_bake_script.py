@@ -83,3 +83,12 @@ def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], stderr
     assert "Traceback" not in stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_half_float_exr(tmp_path):
+    import OpenEXR
+    out = tmp_path / "h.exr"
+    assert run("--demo", "--size", "32", "--half", "--output", str(out), "--quiet")[0] == 0
+    with OpenEXR.File(str(out), separate_channels=True) as f:
+        pixels = f.channels()["displaced_normal.R"].pixels
+    assert pixels.dtype == np.float16 and pixels.shape == (32, 32)

@@ -65,6 +65,9 @@ class VIEW3D_PT_displaced_normals_output(bpy.types.Panel):
         layout.prop(props, "maps")
         layout.prop_search(props, "image_name", bpy.data, "images", text="Image")
         layout.prop(props, "filepath")
+        row = layout.row()
+        row.active = props.filepath.lower().endswith(".exr")
+        row.prop(props, "half")
         layout.prop(props, "apply_material")
 
 
