@@ -127,6 +127,38 @@ def worker_ours(size, repeats, save=None, expression=None):
             "peak_first_mb": peak_first, "peak_mb": peak, "runs": runs}
 
 
+def worker_nodes(size):
+    """The starter displacement group (a Noise Texture into Height) evaluated by Blender on
+    the texels, against the same bake with a constant expression: the difference is the
+    cost of evaluating the group."""
+    bpy, obj = _scene()
+    from displaced_normals.operators import job as J
+    from displaced_normals.operators.node_eval import new_displacement_group
+    group = new_displacement_group()
+    out = {}
+    for label, job in (("nodes", J.Job(source='NODE_GROUP', node_group=group.name, width=size, height=size)),
+                       ("constant", J.Job(expression="0.01", width=size, height=size))):
+        J.run(obj, bpy.context.evaluated_depsgraph_get(), job)  # warm up
+        t0 = time.perf_counter()
+        r = J.run(obj, bpy.context.evaluated_depsgraph_get(), job)
+        out[label] = {"wall": time.perf_counter() - t0, "stages": dict(r.result.timings),
+                      "covered": r.result.covered}
+    return {"method": "nodes", "size": size, **out}
+
+
+def report_nodes(results):
+    lines = ["", "Node-group displacement (the starter group: a Noise Texture into Height), evaluated by "
+             "Blender on the texels, against the same bake with a constant expression:", "",
+             "| size | group bake (s) | constant bake (s) | group evaluation (s, displace stage) | "
+             "evaluation s per million texels |", "|---:|---:|---:|---:|---:|"]
+    for size, r in sorted(results.items()):
+        ev = r["nodes"]["stages"]["displace"]
+        mt = r["nodes"]["covered"] / 1e6
+        lines.append(f"| {size} | {r['nodes']['wall']:.2f} | {r['constant']['wall']:.2f} | {ev:.2f} | "
+                     f"{ev / mt:.2f} |")
+    return "\n".join(lines)
+
+
 def _enable_cycles(bpy):
     import addon_utils
     if "cycles" not in bpy.context.preferences.addons:
@@ -304,6 +336,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=None, help="bakes per size for our timings (default 3, 1 with --quick)")
     p.add_argument("--expression", default=None,
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
+    p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -311,6 +344,8 @@ def main(argv=None):
         kind, size, save = args.worker[0], int(args.worker[1]), args.worker[2]
         if kind == "ours":
             result = worker_ours(size, int(args.worker[3]), save, args.expression)
+        elif kind == "nodes":
+            result = worker_nodes(size)
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -337,9 +372,16 @@ def main(argv=None):
             cycles[size] = run_worker(["cycles", str(size), saved("cycles", size)], args.expression)
             cycles[size]["agreement"] = agreement(saved("ours", size), saved("cycles", size))
             previous = size
+    nodes = {}
+    if not args.no_nodes:
+        for size in sizes[:2]:
+            print(f"# node group {size}x{size}...", file=sys.stderr, flush=True)
+            nodes[size] = run_worker(["nodes", str(size), "-"])
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
+    if nodes:
+        print(report_nodes(nodes))
     return 0
 
 
