@@ -79,9 +79,13 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None):
             for a in arm:
                 a *= m
         arms.append(arm)
+    # sum_i a_i x a_(i+1) over the ring E NE N NW W SW S SE, regrouped (by antisymmetry
+    # alone, so it holds for masked arms too) as NE x (N - E) + NW x (W - N) + SW x (S - W)
+    # + SE x (E - S): four cross products instead of eight
     nx, ny, nz = (np.zeros((h, w), dtype=dtype) for _ in range(3))
-    for i in range(8):
-        (ax, ay, az), (bx, by, bz) = arms[i], arms[(i + 1) % 8]
+    for corner, (p, q) in ((1, (2, 0)), (3, (4, 2)), (5, (6, 4)), (7, (0, 6))):
+        ax, ay, az = arms[corner]
+        bx, by, bz = (u - v for u, v in zip(arms[p], arms[q]))
         nx += ay * bz
         nx -= az * by
         ny += az * bx
