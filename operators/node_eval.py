@@ -194,7 +194,7 @@ def new_displacement_group(name="Displacement"):
     centre.location = (0, 0)
     mul = nodes.new('ShaderNodeMath')
     mul.operation = 'MULTIPLY'
-    mul.location = (200, 0)
+    mul.location = (200, -40)
     gout = nodes.new('NodeGroupOutput')
     gout.location = (400, 0)
     links.new(gin.outputs["Position"], noise.inputs["Vector"])
