@@ -43,7 +43,7 @@ def fan_normals(positions, covered, winding, fallback):
     return out, valid
 
 
-def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None):
+def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None, labels=None):
     """The Figure 1 kernel on channel arrays with a one-texel border (the fast path).
 
     Parameters
@@ -56,6 +56,9 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None):
     dtype : dtype of the fan sums (default: that of ``weight``); the arms P_i - P_c are
         differenced in the dtype of ``chans`` first, so float64 positions with float32 sums
         keep the precision of the differences at float32 speed
+    labels : (h + 2, w + 2) int array or None: UV island of each texel; a neighbour from
+        another island than the centre's counts as uncovered (islands that touch in UV space
+        are usually far apart on the surface)
 
     Returns
     -------
@@ -69,6 +72,9 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None):
         full = bool(weight.min() > 0)
     dtype = np.dtype(dtype or weight.dtype)
     weight = weight.astype(dtype, copy=False)
+    if labels is not None:
+        full = False
+        centre_label = labels[1:-1, 1:-1]
     centre = [c[1:-1, 1:-1] for c in chans]
     arms = []
     for dx, dy in FAN_OFFSETS:
@@ -76,6 +82,8 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None):
         arm = [(c[ys, xs] - cc).astype(dtype, copy=False) for c, cc in zip(chans, centre)]
         if not full:
             m = weight[ys, xs]
+            if labels is not None:
+                m = m * (labels[ys, xs] == centre_label)
             for a in arm:
                 a *= m
         arms.append(arm)

@@ -194,6 +194,7 @@ class _Baker:
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, settings.width, settings.height)
         self.winding = self.setup.winding.astype(np.float32)
+        self.islands = self.setup.islands
         self.positions = _corner_tables(soup.positions, np.float64)
         self.uvs = _corner_tables(soup.uvs, np.float64)
         self.normals = _corner_tables(soup.normals, np.float32)
@@ -305,8 +306,13 @@ class _Baker:
         full = bool(weight[k].min() > 0)
         winding = np.where(c, np.take(self.winding, tri[inner]), 0).astype(np.float32)
         ns = [n[inner] for n in state["N"]]
-        g, _ = fan_normals_soa([b[k] for b in base], weight[k], winding, ns, full)
-        gd, _ = fan_normals_soa([d[k] for d in displaced], weight[k], winding, ns, full)
+        labels = None
+        isl = np.take(self.islands, tri[k])
+        seen = isl[cov[k]]
+        if seen.min() != seen.max():
+            labels = isl
+        g, _ = fan_normals_soa([b[k] for b in base], weight[k], winding, ns, full, labels=labels)
+        gd, _ = fan_normals_soa([d[k] for d in displaced], weight[k], winding, ns, full, labels=labels)
         g = [x.astype(np.float32, copy=False) for x in g]
         gd = [x.astype(np.float32, copy=False) for x in gd]
         t1 = time.perf_counter()

@@ -87,9 +87,60 @@ class RasterSetup:
         self.active = np.nonzero((x1 >= x0) & (y1 >= y0))[0]
 
     @property
+    def islands(self):
+        """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
+        snapped UV points) are in the same island. Computed on first use."""
+        if getattr(self, "_islands", None) is None:
+            self._islands = uv_islands(self.fixed)
+        return self._islands
+
+    @property
     def skipped(self):
         """Number of triangles with zero (or broken) UV area."""
         return int((self.area2 == 0).sum())
+
+
+def uv_islands(fixed):
+    """Connected components of triangles over shared UV edges.
+
+    Parameters
+    ----------
+    fixed : (t, 3, 2) int64, snapped corner UVs
+
+    Returns
+    -------
+    (t,) int32 labels, the smallest triangle index of each island
+    """
+    t = fixed.shape[0]
+    labels = np.arange(t, dtype=np.int64)
+    if t < 2:
+        return labels.astype(np.int32)
+    # one row per triangle edge: its two UV points in a fixed order, and its triangle
+    a = fixed[:, [0, 1, 2]].reshape(-1, 2)
+    b = fixed[:, [1, 2, 0]].reshape(-1, 2)
+    swap = (a[:, 0] > b[:, 0]) | ((a[:, 0] == b[:, 0]) & (a[:, 1] > b[:, 1]))
+    lo = np.where(swap[:, None], b, a)
+    hi = np.where(swap[:, None], a, b)
+    keys = np.concatenate([lo, hi], axis=1)
+    owner = np.repeat(np.arange(t), 3)
+    order = np.lexsort(keys.T[::-1])
+    keys, owner = keys[order], owner[order]
+    same = (keys[1:] == keys[:-1]).all(axis=1)
+    pa, pb = owner[:-1][same], owner[1:][same]
+    if pa.size == 0:
+        return labels.astype(np.int32)
+    while True:
+        m = np.minimum(labels[pa], labels[pb])
+        before = labels.copy()
+        np.minimum.at(labels, pa, m)
+        np.minimum.at(labels, pb, m)
+        while True:  # pointer jumping
+            jumped = labels[labels]
+            if np.array_equal(jumped, labels):
+                break
+            labels = jumped
+        if np.array_equal(labels, before):
+            return labels.astype(np.int32)
 
 
 def rasterize(setup, x0, y0, x1, y1):
