@@ -1,4 +1,4 @@
-"""Map files: multi-layer EXR (through the OpenEXR package) and 16-bit PNG.
+"""Map files: multi-layer EXR (OpenEXR package, or core/exr_writer.py without it), 16-bit PNG.
 
 Maps are ``(h, w, 3)`` arrays with row 0 at the bottom (v = 0); files store the top row
 first, so rows are flipped on the way out. Every file is written to a hidden temporary name
@@ -97,11 +97,14 @@ def write_exr(path, layers, coverage=None, half=False):
     layers : dict of name -> (h, w, 3) float array
     coverage : (h, w) bool or None, written as the single channel ``coverage.Y``
     half : bool, 16-bit half floats instead of 32-bit floats
+
+    Written with the OpenEXR package where it is installed, otherwise with
+    :mod:`core.exr_writer` (numpy and zlib), ZIP-compressed either way.
     """
     try:
         import OpenEXR
     except ImportError:
-        raise OutputError("EXR output needs the OpenEXR Python package") from None
+        OpenEXR = None
     dtype = np.float16 if half else np.float32
     channels = {}
     for name, data in layers.items():
@@ -110,11 +113,17 @@ def write_exr(path, layers, coverage=None, half=False):
             channels[f"{name}.{c}"] = np.ascontiguousarray(data[..., i], dtype=dtype)
     if coverage is not None:
         channels["coverage.Y"] = _rows_top_first(np.asarray(coverage, dtype=dtype))
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if OpenEXR is None:
+        from . import exr_writer
 
-    def write(tmp):
-        with OpenEXR.File(header, channels) as f:
-            f.write(tmp)
+        def write(tmp):
+            exr_writer.write_exr(tmp, channels, compression="zip")
+    else:
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+
+        def write(tmp):
+            with OpenEXR.File(header, channels) as f:
+                f.write(tmp)
 
     atomic_write(path, write)
 
