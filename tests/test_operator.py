@@ -224,3 +224,16 @@ def test_panels_are_registered_and_poll_explains(blender):
     from displaced_normals.operators.bake_displaced_normals import cannot_bake
     bpy.ops.object.empty_add()
     assert cannot_bake(bpy.context.active_object) == "'Empty' is an empty, not a mesh"
+
+
+def test_background_bake_is_synchronous_and_prints_progress(blender, monkeypatch, capfd):
+    bpy = blender
+    from displaced_normals.operators import bake_displaced_normals as op
+    monkeypatch.setattr(op, "_PRINT_AFTER", 0.0)  # every bake counts as long
+    obj = add_sphere(bpy)
+    settings(bpy, width=64, height=64)
+    # 'INVOKE_DEFAULT' would start the modal bake in the interface; without one it runs at once
+    assert bpy.ops.object.bake_displaced_normals('INVOKE_DEFAULT') == {'FINISHED'}
+    assert f"{obj.name}_displaced_normal" in bpy.data.images
+    out = capfd.readouterr().out
+    assert "Bake Displaced Normals: 100%" in out
