@@ -9,11 +9,19 @@ The text is parsed with :mod:`ast` and every node is checked against a whitelist
 checked tree is then compiled into a tree of numpy closures. Nothing is ever ``eval``-ed
 as Python, so an expression cannot reach attributes, imports, builtins or any other code.
 All arithmetic is float64 numpy; errors from bad values (division by zero, ``sqrt(-1)``)
-become non-finite numbers, which the baker refuses and counts.
+become non-finite numbers, which the baker refuses and counts. Parts made only of numbers
+and ``pi`` are computed once, at compile time, the same way; one that overflows or is not
+finite (``9**9**9``, ``exp(1000)``, ``0/0``) is refused there, with its column.
+
+Limits: MAX_LENGTH characters, MAX_NODES parts and MAX_DEPTH levels of nesting. Evaluation
+is elementwise over the texels and holds a few arrays per level (min/max arguments and
+chained comparisons are taken one at a time), so time and memory stay bounded by
+parts x texels and levels x texels.
 """
 
 import ast
 import math
+import warnings
 
 import numpy as np
 
@@ -24,6 +32,8 @@ CONSTANTS = {"pi": math.pi}
 MAX_LENGTH = 10_000
 MAX_NODES = 2_000
 MAX_DEPTH = 64
+# longest piece of the text quoted in a message
+_QUOTE = 40
 
 
 class ExpressionError(BakeError, ValueError):
@@ -49,6 +59,7 @@ def _variadic(fn):
         for a in args[1:]:
             out = fn(out, a)
         return out
+    reduce.pairwise = fn
     return reduce
 
 
@@ -159,15 +170,22 @@ def compile_expression(text):
     if "\n" in text.strip() or "\r" in text:
         raise ExpressionError("the expression must be on one line")
     offset = len(text) - len(text.lstrip())
+    source = text.strip()
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        # Python's parser warns (SyntaxWarning) about texts like '1if u else 2': nothing may print
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            tree = ast.parse(source, mode="eval")
     except SyntaxError as exc:
-        msg = (exc.msg or "invalid syntax").split(" (")[0]
+        msg = (exc.msg or "invalid syntax").split(" (")[0].splitlines()[0]
         # exc.offset is 1-based in the stripped text, or 0/None when Python gives no position
-        raise ExpressionError(f"syntax error: {msg}", exc.offset + offset if exc.offset else None) from None
+        column = exc.offset + offset if exc.offset and exc.lineno in (None, 1) else None
+        if column is not None:
+            column = min(column, len(text) + 1)
+        raise ExpressionError(f"syntax error: {msg}", column) from None
     except (ValueError, RecursionError, MemoryError, OverflowError) as exc:
         raise ExpressionError(f"the expression cannot be read: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
-    compiler = _Compiler(offset)
+    compiler = _Compiler(source, offset)
     body = tree.body
     try:
         if isinstance(body, ast.Tuple):
@@ -184,20 +202,61 @@ def compile_expression(text):
     return Expression(text, len(parts), parts, compiler.names)
 
 
+def _constant(value):
+    return lambda env: value
+
+
 class _Compiler:
-    def __init__(self, offset):
+    """Checks a parsed tree and turns it into numpy closures.
+
+    :meth:`node` returns ``(closure, value)``: ``value`` is the float64 number of a subtree
+    made only of constants (folded at compile time, and refused there if it overflows or is
+    not finite), None otherwise.
+    """
+
+    def __init__(self, source, offset):
+        self.source = source
+        self.encoded = source.encode("utf-8")
         self.offset = offset
         self.nodes = 0
         self.names = set()
 
     def column(self, node):
         col = getattr(node, "col_offset", None)
-        return None if col is None else col + 1 + self.offset
+        if col is None:
+            return None
+        # ast offsets count UTF-8 bytes; columns count characters
+        chars = len(self.encoded[:col].decode("utf-8", errors="ignore"))
+        return chars + 1 + self.offset
 
     def fail(self, node, message):
         raise ExpressionError(message, self.column(node))
 
+    def text_of(self, node):
+        try:
+            text = ast.get_source_segment(self.source, node) or ""
+        except Exception:  # noqa: BLE001 - a position Python cannot map back: describe without it
+            text = ""
+        text = " ".join(text.split())
+        if not text:
+            return "a constant part"
+        return f"'{text}'" if len(text) <= _QUOTE else f"'{text[:_QUOTE - 3]}...'"
+
+    def fold(self, node, compute):
+        """The value of a constant subtree, computed in float64 as evaluation would."""
+        try:
+            with np.errstate(over="raise", divide="ignore", invalid="ignore", under="ignore"):
+                value = np.float64(np.asarray(compute(), dtype=np.float64))
+        except FloatingPointError:
+            self.fail(node, f"{self.text_of(node)} overflows (too large for a number)")
+        if not np.isfinite(value):
+            self.fail(node, f"{self.text_of(node)} is not finite (NaN or infinite)")
+        return _constant(value), value
+
     def compile(self, node, depth):
+        return self.node(node, depth)[0]
+
+    def node(self, node, depth):
         self.nodes += 1
         if self.nodes > MAX_NODES:
             self.fail(node, f"the expression has more than {MAX_NODES} parts")
@@ -214,34 +273,38 @@ class _Compiler:
                 number = math.inf
             if not math.isfinite(number):
                 self.fail(node, "number too large")
-            return lambda env: number
+            return _constant(number), np.float64(number)
         if isinstance(node, ast.Name):
             name = node.id
             if name.startswith("__"):
                 self.fail(node, f"names starting with '__' are not allowed: '{name}'")
             if name in VARIABLES:
                 self.names.add(name)
-                return lambda env: env[name]
+                return (lambda env: env[name]), None
             if name in CONSTANTS:
                 value = CONSTANTS[name]
-                return lambda env: value
+                return _constant(value), np.float64(value)
             if name in FUNCTIONS:
                 self.fail(node, f"'{name}' is a function: call it as {name}(...)")
             self.fail(node, f"unknown name '{name}'")
         if isinstance(node, ast.UnaryOp):
-            operand = self.compile(node.operand, d)
+            operand, value = self.node(node.operand, d)
             if isinstance(node.op, ast.USub):
-                return lambda env: np.negative(operand(env))
+                if value is not None:
+                    return self.fold(node, lambda: np.negative(value))
+                return (lambda env: np.negative(operand(env))), None
             if isinstance(node.op, ast.UAdd):
-                return operand
+                return operand, value
             self.fail(node, f"operator '{'not' if isinstance(node.op, ast.Not) else '~'}' is not allowed")
         if isinstance(node, ast.BinOp):
             op = _BINARY.get(type(node.op))
             if op is None:
                 self.fail(node, f"operator '{_BINARY_TEXT.get(type(node.op), '?')}' is not allowed")
-            left = self.compile(node.left, d)
-            right = self.compile(node.right, d)
-            return lambda env: op(left(env), right(env))
+            left, a = self.node(node.left, d)
+            right, b = self.node(node.right, d)
+            if a is not None and b is not None:
+                return self.fold(node, lambda: op(a, b))
+            return (lambda env: op(left(env), right(env))), None
         if isinstance(node, ast.Compare):
             ops = []
             for o in node.ops:
@@ -249,20 +312,31 @@ class _Compiler:
                 if fn is None:
                     self.fail(node, "only the comparisons < <= > >= are allowed")
                 ops.append(fn)
-            terms = [self.compile(node.left, d)] + [self.compile(c, d) for c in node.comparators]
+            compiled = [self.node(node.left, d)] + [self.node(c, d) for c in node.comparators]
+            terms = [t for t, _ in compiled]
 
             def compare(env):
-                values = [t(env) for t in terms]
-                out = ops[0](values[0], values[1])
-                for i in range(1, len(ops)):
-                    out = out & ops[i](values[i], values[i + 1])
+                # pairwise, so that a long chain holds two terms at a time
+                previous = terms[0](env)
+                out = None
+                for i, fn in enumerate(ops):
+                    current = terms[i + 1](env)
+                    step = fn(previous, current)
+                    out = step if out is None else out & step
+                    previous = current
                 return np.asarray(out, dtype=np.float64)
-            return compare
+            if all(v is not None for _, v in compiled):
+                return self.fold(node, lambda: compare(None))
+            return compare, None
         if isinstance(node, ast.IfExp):
-            test = self.compile(node.test, d)
-            yes = self.compile(node.body, d)
-            no = self.compile(node.orelse, d)
-            return lambda env: np.where(np.asarray(test(env)) != 0, yes(env), no(env))
+            (test, t), (yes, a), (no, b) = (self.node(node.test, d), self.node(node.body, d),
+                                            self.node(node.orelse, d))
+
+            def choose(env):
+                return np.where(np.asarray(test(env)) != 0, yes(env), no(env))
+            if t is not None and a is not None and b is not None:
+                return self.fold(node, lambda: choose(None))
+            return choose, None
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name):
                 self.fail(node, "only the listed functions can be called")
@@ -276,8 +350,22 @@ class _Compiler:
             if n < lo or (hi is not None and n > hi):
                 want = f"{lo}" if lo == hi else (f"at least {lo}" if hi is None else f"{lo} to {hi}")
                 self.fail(node, f"{name}() takes {want} argument{'s' if want != '1' else ''}, got {n}")
-            args = [self.compile(a, d) for a in node.args]
-            return lambda env: fn(*[a(env) for a in args])
+            compiled = [self.node(a, d) for a in node.args]
+            args = [a for a, _ in compiled]
+            pairwise = getattr(fn, "pairwise", None)
+            if pairwise is not None:
+                # min/max of many arguments: one argument at a time, not all of them at once
+                def call(env):
+                    out = args[0](env)
+                    for a in args[1:]:
+                        out = pairwise(out, a(env))
+                    return out
+            else:
+                def call(env):
+                    return fn(*[a(env) for a in args])
+            if all(v is not None for _, v in compiled):
+                return self.fold(node, lambda: call(None))
+            return call, None
         if isinstance(node, ast.Tuple):
             self.fail(node, "a group of values is only allowed as the whole expression")
         what = _DESCRIBE.get(type(node), type(node).__name__)
