@@ -54,8 +54,11 @@ def atomic_write(path, write):
     """
     folder, name = os.path.split(os.path.abspath(path))
     ext = os.path.splitext(name)[1]
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
-    os.close(fd)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
+        os.close(fd)
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
         write(tmp)
         with open(tmp, "rb+") as f:
@@ -73,7 +76,21 @@ def atomic_write(path, write):
             pass
         if isinstance(exc, OSError) and not isinstance(exc, OutputError):
             raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        if type(exc) is RuntimeError and tmp in str(exc):
+            # the OpenEXR library reports a failed write (disk full, file too large) as
+            # RuntimeError('Failed to write ... file "<tmp>". No space left on device.')
+            raise OutputError(f"cannot write {path}: {_library_reason(exc, tmp, path)}") from None
         raise
+
+
+def _library_reason(exc, tmp, path):
+    """The system's reason at the end of a library's message about ``tmp``, else the
+    message with ``path`` for ``tmp``."""
+    text = " ".join(str(exc).split())
+    head, sep, reason = text.rpartition('". ')
+    if sep and tmp in head and reason.strip(" ."):
+        return reason.strip(" .")
+    return text.replace(tmp, path)
 
 
 def _rows_top_first(a):
