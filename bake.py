@@ -62,7 +62,8 @@ def _number(text, name, kind):
 def parse_size(text):
     """'N' or 'WxH' -> (w, h)."""
     parts = text.lower().split("x")
-    if len(parts) not in (1, 2) or not all(p.strip().lstrip("-").isdigit() for p in parts):
+    # isdecimal, not isdigit: int() refuses digits such as '²' that isdigit accepts
+    if len(parts) not in (1, 2) or not all(p.strip().lstrip("-").isdecimal() for p in parts):
         raise UsageError(f"--size must be N or WxH (like 2048 or 2048x1024), got '{text}'")
     values = [int(p) for p in parts]
     return (values[0], values[0]) if len(values) == 1 else (values[0], values[1])
@@ -70,6 +71,9 @@ def parse_size(text):
 
 def parse(argv):
     args = _parser().parse_args(argv)
+    for name, what in (("blend", "a .blend file"), ("object", "an object name"), ("output", "an .exr or .png file")):
+        if getattr(args, name) == "":
+            raise UsageError(f"--{name} needs {what}, got ''")
     if args.expr is not None and args.node_group is not None:
         raise UsageError("give --expr or --node-group, not both")
     if args.size is not None:
@@ -115,11 +119,16 @@ class _Progress:
                   flush=True)
 
 
+def _one_line(message):
+    """Messages quote names and paths as given, which may hold line breaks: keep one line."""
+    return str(message).replace("\r", "\\r").replace("\n", "\\n")
+
+
 def main(argv=None):
     try:
         args = parse(_argv() if argv is None else argv)
     except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
         return 2
     try:
         import bpy
@@ -142,7 +151,7 @@ def _bake(bpy, args):
     from displaced_normals.operators import demo, job as job_module
 
     def refuse(message):
-        print(f"error: {message}", file=sys.stderr)
+        print(f"error: {_one_line(message)}", file=sys.stderr)
         return 2
 
     if args.blend:
@@ -152,7 +161,8 @@ def _bake(bpy, args):
         try:
             bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
         except RuntimeError as exc:
-            return refuse(f"cannot open {args.blend}: {str(exc).strip().splitlines()[-1]}")
+            detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
+            return refuse(f"cannot open {args.blend}: {detail}")
     if not hasattr(bpy.types.Scene, "displaced_normals"):
         package.register()
         # the bpy module of Blender 4.2 and 4.5 crashes at exit with classes still registered
