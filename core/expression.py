@@ -32,6 +32,9 @@ CONSTANTS = {"pi": math.pi}
 MAX_LENGTH = 10_000
 MAX_NODES = 2_000
 MAX_DEPTH = 64
+# sub-expressions occurring more than once are evaluated once; at most this many are kept
+MAX_SHARED = 32
+_CACHE = object()
 # longest piece of the text quoted in a message
 _QUOTE = 40
 
@@ -187,6 +190,11 @@ def compile_expression(text):
         raise ExpressionError(f"the expression cannot be read: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     compiler = _Compiler(source, offset)
     body = tree.body
+    if sum(1 for _ in _walk(tree)) <= MAX_NODES:
+        try:
+            compiler.count_repeats(tree)
+        except RecursionError:
+            pass  # nested too deeply: compiling says so
     try:
         if isinstance(body, ast.Tuple):
             elements = body.elts
@@ -200,6 +208,15 @@ def compile_expression(text):
     except RecursionError:
         raise ExpressionError("the expression is nested too deeply") from None
     return Expression(text, len(parts), parts, compiler.names)
+
+
+def _walk(tree):
+    """Every node of ``tree`` (like ast.walk, which imports collections when first used)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        stack.extend(ast.iter_child_nodes(node))
+        yield node
 
 
 def _constant(value):
@@ -220,6 +237,15 @@ class _Compiler:
         self.offset = offset
         self.nodes = 0
         self.names = set()
+        self.shared = {}
+        self.repeats = {}
+
+    def count_repeats(self, tree):
+        """How often each sub-expression occurs (by structure, positions aside)."""
+        for n in _walk(tree):
+            if isinstance(n, (ast.BinOp, ast.Call, ast.UnaryOp, ast.Compare, ast.IfExp)):
+                key = ast.dump(n)
+                self.repeats[key] = self.repeats.get(key, 0) + 1
 
     def column(self, node):
         col = getattr(node, "col_offset", None)
@@ -257,6 +283,28 @@ class _Compiler:
         return self.node(node, depth)[0]
 
     def node(self, node, depth):
+        """:meth:`_node`, evaluating a sub-expression that occurs more than once only once per
+        evaluation (the paper's function has sin(600*u*v) three times)."""
+        fn, value = self._node(node, depth)
+        if value is not None or isinstance(node, (ast.Name, ast.Constant)):
+            return fn, value
+        key = ast.dump(node)
+        if self.repeats.get(key, 0) < 2:
+            return fn, value
+        if key in self.shared:
+            return self.shared[key], None
+        if len(self.shared) >= MAX_SHARED:
+            return fn, value
+
+        def shared(env, fn=fn, key=key):
+            cache = env.setdefault(_CACHE, {})
+            if key not in cache:
+                cache[key] = fn(env)
+            return cache[key]
+        self.shared[key] = shared
+        return shared, None
+
+    def _node(self, node, depth):
         self.nodes += 1
         if self.nodes > MAX_NODES:
             self.fail(node, f"the expression has more than {MAX_NODES} parts")

@@ -270,3 +270,25 @@ def test_expressions_cannot_run_code(tmp_path):
             e.evaluate(P, N, U, V)
         assert not target.exists(), text
     assert sorted(os.listdir(tmp_path)) == ["probe"]
+
+
+def test_repeated_sub_expressions_are_evaluated_once(monkeypatch):
+    from displaced_normals.core import expression as ex
+    calls = []
+
+    def counting_sin(x):
+        calls.append(1)
+        return np.sin(x)
+    monkeypatch.setitem(ex.FUNCTIONS, "sin", (1, 1, counting_sin))
+    e = ex.compile_expression("sin(600*u*v) + Nx*sin(600 * u * v), 0, -sin(600*u*v) + sin(u)")
+    rng = np.random.default_rng(1)
+    P, N = rng.random((50, 3)), rng.random((50, 3))
+    u, v = rng.random(50), rng.random(50)
+    out = e.evaluate(P, N, u, v)
+    assert len(calls) == 2  # sin(600*u*v) once, sin(u) once
+    s = np.sin(600 * u * v)
+    np.testing.assert_allclose(out[:, 0], s + N[:, 0] * s, rtol=1e-15)
+    np.testing.assert_allclose(out[:, 2], -s + np.sin(u), rtol=1e-15)
+    calls.clear()
+    e.evaluate(P, N, u, v)  # the cache lives for one evaluation only
+    assert len(calls) == 2
