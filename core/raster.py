@@ -115,32 +115,32 @@ def uv_islands(fixed):
     labels = np.arange(t, dtype=np.int64)
     if t < 2:
         return labels.astype(np.int32)
-    # one row per triangle edge: its two UV points in a fixed order, and its triangle
-    a = fixed[:, [0, 1, 2]].reshape(-1, 2)
-    b = fixed[:, [1, 2, 0]].reshape(-1, 2)
-    swap = (a[:, 0] > b[:, 0]) | ((a[:, 0] == b[:, 0]) & (a[:, 1] > b[:, 1]))
-    lo = np.where(swap[:, None], b, a)
-    hi = np.where(swap[:, None], a, b)
-    keys = np.concatenate([lo, hi], axis=1)
+    # every UV point as one integer (snapped coordinates are below 2**29 in magnitude)
+    point = ((fixed[..., 0] + (1 << 29)) << 30) | (fixed[..., 1] + (1 << 29))
+    a = point[:, [0, 1, 2]].ravel()
+    b = point[:, [1, 2, 0]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
     owner = np.repeat(np.arange(t), 3)
-    order = np.lexsort(keys.T[::-1])
-    keys, owner = keys[order], owner[order]
-    same = (keys[1:] == keys[:-1]).all(axis=1)
+    order = np.lexsort((hi, lo))
+    lo, hi, owner = lo[order], hi[order], owner[order]
+    same = (lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1])
     pa, pb = owner[:-1][same], owner[1:][same]
     if pa.size == 0:
         return labels.astype(np.int32)
+    # union-find by hooking roots onto smaller roots, then full path compression: every
+    # round at least halves the number of trees that still have to merge
     while True:
-        m = np.minimum(labels[pa], labels[pb])
-        before = labels.copy()
-        np.minimum.at(labels, pa, m)
-        np.minimum.at(labels, pb, m)
-        while True:  # pointer jumping
+        ra, rb = labels[pa], labels[pb]
+        differ = ra != rb
+        if not differ.any():
+            return labels.astype(np.int32)
+        pa, pb, ra, rb = pa[differ], pb[differ], ra[differ], rb[differ]
+        np.minimum.at(labels, np.maximum(ra, rb), np.minimum(ra, rb))
+        while True:
             jumped = labels[labels]
             if np.array_equal(jumped, labels):
                 break
             labels = jumped
-        if np.array_equal(labels, before):
-            return labels.astype(np.int32)
 
 
 def rasterize(setup, x0, y0, x1, y1):

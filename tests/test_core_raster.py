@@ -401,3 +401,25 @@ def test_uvs_outside_unit_square_are_clipped():
         assert setup.active.size == 0
         assert setup.skipped == 0  # not degenerate, only off the map
         assert (tri == -1).all()
+
+
+def test_uv_islands_match_a_brute_force_flood_fill():
+    from displaced_normals.core.raster import uv_islands
+    rng = np.random.default_rng(3)
+    for trial in range(30):
+        n = int(rng.integers(2, 60))
+        pts = rng.integers(0, 12, (n, 3, 2)).astype(np.int64)
+        labels = uv_islands(pts)
+        edges = [{frozenset((tuple(p[a]), tuple(p[b]))) for a, b in ((0, 1), (1, 2), (2, 0))} for p in pts]
+        comp = list(range(n))
+        changed = True
+        while changed:
+            changed = False
+            for i in range(n):
+                for j in range(n):
+                    if comp[i] != comp[j] and edges[i] & edges[j]:
+                        old, new = max(comp[i], comp[j]), min(comp[i], comp[j])
+                        comp = [new if c == old else c for c in comp]
+                        changed = True
+        for i in range(n):
+            assert labels[i] == min(k for k in range(n) if comp[k] == comp[i]), trial
