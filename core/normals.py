@@ -75,33 +75,52 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None, lab
     if labels is not None:
         full = False
         centre_label = labels[1:-1, 1:-1]
-    centre = [c[1:-1, 1:-1] for c in chans]
-    arms = []
-    for dx, dy in FAN_OFFSETS:
-        ys, xs = slice(1 + dy, 1 + dy + h), slice(1 + dx, 1 + dx + w)
-        arm = [(c[ys, xs] - cc).astype(dtype, copy=False) for c, cc in zip(chans, centre)]
-        if not full:
+    # The arms P_i - P_c, from four difference maps (horizontal, vertical and the two
+    # diagonals) shared by neighbouring texels: the west arm of a texel is minus the east arm
+    # of its west neighbour, and so on. W, S, SW and SE below hold minus their arm.
+    def cast(a):
+        return a.astype(dtype, copy=False)
+    dx = [cast(c[:, 1:] - c[:, :-1]) for c in chans]
+    dy = [cast(c[1:, :] - c[:-1, :]) for c in chans]
+    dne = [cast(c[1:, 1:] - c[:-1, :-1]) for c in chans]
+    dnw = [cast(c[1:, :-1] - c[:-1, 1:]) for c in chans]
+    arms = {"E": [d[1:-1, 1:w + 1] for d in dx], "W": [d[1:-1, 0:w] for d in dx],
+            "N": [d[1:h + 1, 1:-1] for d in dy], "S": [d[0:h, 1:-1] for d in dy],
+            "NE": [d[1:h + 1, 1:w + 1] for d in dne], "SW": [d[0:h, 0:w] for d in dne],
+            "NW": [d[1:h + 1, 0:w] for d in dnw], "SE": [d[0:h, 1:w + 1] for d in dnw]}
+    if not full:
+        for name, (ddx, ddy) in zip(("E", "NE", "N", "NW", "W", "SW", "S", "SE"), FAN_OFFSETS):
+            ys, xs = slice(1 + ddy, 1 + ddy + h), slice(1 + ddx, 1 + ddx + w)
             m = weight[ys, xs]
             if labels is not None:
                 m = m * (labels[ys, xs] == centre_label)
-            for a in arm:
-                a *= m
-        arms.append(arm)
+            arms[name] = [a * m for a in arms[name]]
+    E, N, W, S = arms["E"], arms["N"], arms["W"], arms["S"]
     # sum_i a_i x a_(i+1) over the ring E NE N NW W SW S SE, regrouped (by antisymmetry
     # alone, so it holds for masked arms too) as NE x (N - E) + NW x (W - N) + SW x (S - W)
-    # + SE x (E - S): four cross products instead of eight
+    # + SE x (E - S), written with the negated W, S, SW, SE held above
     nx, ny, nz = (np.zeros((h, w), dtype=dtype) for _ in range(3))
-    for corner, (p, q) in ((1, (2, 0)), (3, (4, 2)), (5, (6, 4)), (7, (0, 6))):
-        ax, ay, az = arms[corner]
-        bx, by, bz = (u - v for u, v in zip(arms[p], arms[q]))
-        nx += ay * bz
-        nx -= az * by
-        ny += az * bx
-        ny -= ax * bz
-        nz += ax * by
-        nz -= ay * bx
+    terms = ((1, arms["NE"], [n - e for n, e in zip(N, E)]),
+             (-1, arms["NW"], [a + n for a, n in zip(W, N)]),
+             (1, arms["SW"], [a - b for a, b in zip(S, W)]),
+             (-1, arms["SE"], [e + a for e, a in zip(E, S)]))
+    for sign, (ax, ay, az), (bx, by, bz) in terms:
+        if sign > 0:
+            nx += ay * bz
+            nx -= az * by
+            ny += az * bx
+            ny -= ax * bz
+            nz += ax * by
+            nz -= ay * bx
+        else:
+            nx -= ay * bz
+            nx += az * by
+            ny -= az * bx
+            ny += ax * bz
+            nz -= ax * by
+            nz += ay * bx
     # degenerate when the fan's area is negligible against its (axis) arm lengths
-    scale = sum(a * a for i in (0, 2, 4, 6) for a in arms[i])
+    scale = sum(a * a for arm in (E, N, W, S) for a in arm)
     length = np.sqrt(nx * nx + ny * ny + nz * nz)
     valid = (weight[1:-1, 1:-1] > 0) & (length > DEGENERATE_FAN * scale) & (length > 0)
     factor = winding / np.where(valid, length, 1)
