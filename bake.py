@@ -13,7 +13,6 @@ import atexit
 import importlib.util
 import os
 import sys
-import time
 import traceback
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -103,22 +102,6 @@ def _argv():
     return argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
 
 
-class _Progress:
-    def __init__(self, quiet):
-        self.quiet = quiet
-        self.shown = -1
-        self.start = time.perf_counter()
-
-    def __call__(self, done, total):
-        if self.quiet:
-            return
-        tenth = int(10 * done / max(total, 1))
-        if tenth > self.shown:
-            self.shown = tenth
-            print(f"bake: {10 * tenth:3d}%  ({done}/{total} tiles, {time.perf_counter() - self.start:.1f} s)",
-                  flush=True)
-
-
 def _one_line(message):
     """Messages quote names and paths as given, which may hold line breaks: keep one line."""
     return str(message).replace("\r", "\\r").replace("\n", "\\n")
@@ -138,6 +121,8 @@ def main(argv=None):
         return 2
     try:
         return _bake(bpy, args)
+    except BrokenPipeError:
+        return 1  # the reader of our output went away (bake.py ... | head): nothing to report
     except Exception:
         traceback.print_exc()
         print("error: internal failure (the traceback above is a bug; please report it)", file=sys.stderr)
@@ -148,6 +133,7 @@ def _bake(bpy, args):
     package = load_package()
     from displaced_normals.core.errors import BakeError
     from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.core.progress import ProgressPrinter
     from displaced_normals.operators import demo, job as job_module
 
     def refuse(message):
@@ -198,7 +184,7 @@ def _bake(bpy, args):
     job.apply_material = False
     if args.half:
         job.half = True
-    progress = _Progress(args.quiet)
+    progress = None if args.quiet else ProgressPrinter("bake:")
     try:
         outcome = job_module.run(obj, context.evaluated_depsgraph_get(), job, progress=progress)
     except BakeError as exc:

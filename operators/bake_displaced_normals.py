@@ -11,6 +11,7 @@ import time
 import bpy
 
 from ..core.errors import BakeCancelled, BakeError
+from ..core.progress import ProgressPrinter
 
 # background bakes longer than this print progress lines
 _PRINT_AFTER = 1.0
@@ -30,23 +31,6 @@ def cannot_bake(obj):
 
 def _sentence(text):
     return text[:1].upper() + text[1:]
-
-
-class _Printer:
-    """Progress lines for background bakes that take a while."""
-
-    def __init__(self):
-        self.start = time.perf_counter()
-        self.shown = -1
-
-    def __call__(self, done, total):
-        if time.perf_counter() - self.start < _PRINT_AFTER:
-            return
-        tenth = int(10 * done / max(total, 1))
-        if tenth > self.shown:
-            self.shown = tenth
-            print(f"Bake Displaced Normals: {10 * tenth}% ({time.perf_counter() - self.start:.1f} s)",
-                  flush=True)
 
 
 class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
@@ -80,7 +64,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
     def execute(self, context):
         from ..core.pipeline import drive
         wm = context.window_manager
-        printer = _Printer() if bpy.app.background else None
+        printer = ProgressPrinter("Bake Displaced Normals:", after=_PRINT_AFTER) if bpy.app.background else None
 
         def progress(done, total):
             wm.progress_update(int(1000 * done / max(total, 1)))

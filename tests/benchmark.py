@@ -73,15 +73,9 @@ def _maxrss_mb():
 
 
 def _load_package():
-    import importlib.util
-    if PACKAGE in sys.modules:
-        return sys.modules[PACKAGE]
-    spec = importlib.util.spec_from_file_location(PACKAGE, os.path.join(ROOT, "__init__.py"),
-                                                  submodule_search_locations=[ROOT])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[PACKAGE] = module
-    spec.loader.exec_module(module)
-    return module
+    sys.path.insert(0, ROOT)
+    import bake  # noqa: E402  (the repository's bake.py loads this folder as 'displaced_normals')
+    return bake.load_package()
 
 
 def _scene():

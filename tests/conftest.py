@@ -12,14 +12,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _load_package():
-    if "displaced_normals" in sys.modules:
-        return sys.modules["displaced_normals"]
-    spec = importlib.util.spec_from_file_location(
-        "displaced_normals", ROOT / "__init__.py", submodule_search_locations=[str(ROOT)])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["displaced_normals"] = module
-    spec.loader.exec_module(module)
-    return module
+    """bake.py's loader: the folder as the package 'displaced_normals'."""
+    spec = importlib.util.spec_from_file_location("_dnb_bake_loader", ROOT / "bake.py")
+    loader = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(loader)
+    return loader.load_package()
 
 
 _load_package()

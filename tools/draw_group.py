@@ -8,7 +8,6 @@ unlinked inputs and the links.
 """
 
 import html
-import importlib.util
 import os
 import sys
 
@@ -22,12 +21,9 @@ HEADS = {"GROUP_INPUT": "#3b3b3b", "GROUP_OUTPUT": "#3b3b3b", "TEX_NOISE": "#794
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("displaced_normals", os.path.join(ROOT, "__init__.py"),
-                                                  submodule_search_locations=[ROOT])
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["displaced_normals"] = module
-    spec.loader.exec_module(module)
-    return module
+    sys.path.insert(0, ROOT)
+    import bake  # noqa: E402  (the repository's bake.py loads this folder as 'displaced_normals')
+    return bake.load_package()
 
 
 def _value(socket):
