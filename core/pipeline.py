@@ -437,7 +437,8 @@ def iter_bake(soup, displacement, settings):
     clock = _Clock()
     baker = _Baker(soup, displacement, settings, clock)
     if baker.setup.active.size == 0:
-        raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside 0..1")
+        raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside "
+                        "the 0..1 UV square; unwrap the mesh into that square")
     tiles = _tiles(settings.width, settings.height, settings.tile)
     workers = min(settings.worker_count, len(tiles))
     total = 2 * len(tiles)
@@ -453,7 +454,8 @@ def iter_bake(soup, displacement, settings):
     if baker.nonfinite:
         raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
     if not baker.coverage.any():
-        raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square")
+        raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square; "
+                        "unwrap the mesh into that square")
     for finished in _run(tiles, baker.margin_tile, workers):
         done += finished
         yield done, total
