@@ -36,8 +36,10 @@ MAP_SETS = ("DISPLACED", "ALL")
 MAX_SIZE = 32768
 MAX_MARGIN = 1024
 MAX_BLUR = 64
-# bytes per texel for each (h, w, 3) float32 output map, and for the coverage mask
-_MAP_BYTES = 12
+# bytes per texel of an output map: normal maps are float32 RGBA (so that Blender images take
+# them without a copy), position maps float32 RGB
+_NORMAL_MAP_BYTES = 16
+_POSITION_MAP_BYTES = 12
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
 KERNEL_DTYPE = np.float32
@@ -101,7 +103,9 @@ def estimate_memory(settings):
     texels = settings.width * settings.height
     halo = 1 + 2 * settings.blur
     tile = min(settings.tile, max(settings.width, settings.height)) + 2 * halo
-    return (texels * (_MAP_BYTES * len(settings.map_names) + 1)
+    per_texel = sum(_NORMAL_MAP_BYTES if n in NORMAL_MAPS else _POSITION_MAP_BYTES
+                    for n in settings.map_names) + 1  # + the coverage mask
+    return (texels * per_texel
             + settings.worker_count * tile * tile * _TILE_BYTES)
 
 

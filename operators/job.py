@@ -91,7 +91,8 @@ def check(job):
     settings = job.core_settings().validate()
     displacement = displacement_for(job)
     path = files.check_output_path(job.filepath) if job.filepath else ""
-    need = estimate_memory(settings) + settings.width * settings.height * 16 * 2 * (
+    # and Blender's float RGBA image of each normal map
+    need = estimate_memory(settings) + settings.width * settings.height * 16 * (
         len([n for n in settings.map_names if n in NORMAL_MAPS]))
     free = available_memory()
     if free is not None and need > free:
