@@ -40,9 +40,11 @@ def enable_cycles(bpy):
         addon_utils.enable("cycles", default_set=True)
 
 
-def build_low_poly(bpy, segments=32, rings=16, radial_normals=True, name=LOW_POLY_NAME):
+def build_low_poly(bpy, segments=32, rings=16, radial_normals=True, name=LOW_POLY_NAME, mirror_u=False):
     """Add a smooth unit UV sphere; with ``radial_normals`` its corner normals are set to the
-    exact radial directions (custom normals), so the smooth surface they describe is the sphere."""
+    exact radial directions (custom normals), so the smooth surface they describe is the sphere.
+    ``mirror_u`` flips its UVs to 1 - u: every triangle then winds clockwise in UV space, as on
+    a mirrored island, and MikkTSpace's bitangent sign turns negative."""
     bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=rings, radius=1.0,
                                          calc_uvs=True, location=(0.0, 0.0, 0.0))
     obj = bpy.context.active_object
@@ -56,6 +58,12 @@ def build_low_poly(bpy, segments=32, rings=16, radial_normals=True, name=LOW_POL
         co = co.reshape(-1, 3).astype(np.float64)
         radial = co / np.linalg.norm(co, axis=1, keepdims=True)
         mesh.normals_split_custom_set_from_vertices(radial.astype(np.float32))
+    if mirror_u:
+        uv = obj.data.uv_layers.active.uv
+        values = np.empty(len(uv) * 2, dtype=np.float32)
+        uv.foreach_get("vector", values)
+        values[0::2] = 1.0 - values[0::2]
+        uv.foreach_set("vector", values)
     return obj
 
 
@@ -300,7 +308,7 @@ def format_stats(label, s):
 
 
 def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SPHERE",
-            extrusion=0.1, max_distance=0.3, erode_by=2, v_margin=0.0, u_margin=0.0):
+            extrusion=0.1, max_distance=0.3, erode_by=2, v_margin=0.0, u_margin=0.0, mirror_u=False):
     """Bake the height ``expression`` on a low-poly sphere both ways.
 
     Ours is baked as the operator bakes (tangent space, displaced map only, margin 0); a second
@@ -319,7 +327,7 @@ def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SP
     if height.components != 1:
         raise ValueError("the reference displaces along the normal: give a height expression")
     t0 = time.perf_counter()
-    low = build_low_poly(bpy, segments, rings, radial_normals=True)
+    low = build_low_poly(bpy, segments, rings, radial_normals=True, mirror_u=mirror_u)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     job = J.Job(expression=expression, width=size, height=size, space='TANGENT', maps='DISPLACED', margin=0)
     out = J.run(low, depsgraph, job)

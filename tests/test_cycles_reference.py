@@ -82,6 +82,18 @@ def test_smooth_height_matches_cycles(scene):
     assert s["max"] < ABS_MAX
 
 
+def test_mirrored_uvs_match_cycles(scene):
+    """The whole sphere's UVs mirrored (u -> 1 - u): clockwise UV triangles, negative
+    bitangent signs. Our fans are oriented by the UV winding and our frames use Blender's
+    sign, so the map still agrees with Cycles' as closely as unmirrored."""
+    r = ref.compare(scene, SMOOTH_HEIGHT, size=SIZE, mirror_u=True)
+    s = r["stats"]
+    report(f"mirrored UVs, height {SMOOTH_HEIGHT}, ours vs Cycles", s)
+    assert s["mean"] < MEAN_MAX
+    assert s["p99"] < P99_MAX
+    assert s["max"] < ABS_MAX
+
+
 def test_uv_height_matches_cycles_inside_triangles(scene):
     """A UV-driven height is creased on the surface along the low-poly edges (see
     ``cycles_reference.affine_interior``); both bakers bake the crease, filtered differently,
