@@ -38,8 +38,12 @@ SMOOTH_HEIGHT = f"{AMPLITUDE}*sin(10*Nx+1)*sin(9*Ny+2)*sin(8*Nz+3)"
 # a height written in UV; the sin(pi*v) taper keeps the slope in u bounded toward the poles
 UV_HEIGHT = f"{AMPLITUDE}*sin(16*pi*u)*sin(8*pi*v)*sin(pi*v)"
 
-# degrees; see the module docstring
-ZERO_MAX = 0.05
+# degrees; see the module docstring. With no displacement Cycles' map is the sphere's own
+# normals almost everywhere (99th percentile 0.014, max 0.018 usually), but in about one run
+# in ten a few texels of Cycles' bake come out up to 0.3 degree off (ours is bit-identical
+# between runs): the maximum gets room for that, the percentile keeps the test tight.
+ZERO_P99 = 0.05
+ZERO_MAX = 0.5
 MEAN_MAX = 0.15
 P99_MAX = 0.4
 ABS_MAX = 0.75
@@ -66,6 +70,7 @@ def test_no_displacement_is_the_neutral_normal(scene):
     s = r["stats"]
     report("no displacement, ours vs Cycles", s)
     assert s["count"] > 0.8 * covered.sum()
+    assert s["p99"] < ZERO_P99
     assert s["max"] < ZERO_MAX
 
 
