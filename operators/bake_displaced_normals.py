@@ -19,6 +19,11 @@ _PRINT_AFTER = 1.0
 _SLICE = 0.05
 
 
+def synchronous(context):
+    """True where no event loop will drive a modal bake (background mode, no window)."""
+    return bpy.app.background or context.window is None
+
+
 def cannot_bake(obj):
     """Why ``obj`` cannot be baked, in a user's words, or None when it can."""
     from .mesh_data import check_object
@@ -83,7 +88,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             wm.progress_end()
 
     def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
+        if synchronous(context):
             return self.execute(context)
         try:
             self._run = self._start(context)
