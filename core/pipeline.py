@@ -200,7 +200,6 @@ class _Baker:
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
         self.positions = _corner_tables(soup.positions, np.float64)
-        self.uvs = _corner_tables(soup.uvs, np.float64)
         self.normals = _corner_tables(soup.normals, np.float32)
         self.tangents = (_corner_tables(soup.tangents, np.float32)
                          if settings.space == "TANGENT" else None)
@@ -254,9 +253,14 @@ class _Baker:
         b32 = [b.astype(np.float32) for b in b64]
         with np.errstate(invalid="ignore", divide="ignore"):
             n_raw = _interp(self.normals, tri0, b32)
+            # a covered texel's UV is its centre (interpolating the snapped corners would
+            # only add the snapping's error)
+            rows, cols = cov.shape
+            u = (np.arange(x0 - hl, x0 - hl + cols) + 0.5) / s.width
+            v = (np.arange(y0 - hl, y0 - hl + rows) + 0.5) / s.height
             state = dict(box=box, cov=cov, tri=tri0, b32=b32, n_raw=n_raw,
-                         P=_interp(self.positions, tri0, b64), uv=_interp(self.uvs, tri0, b64),
-                         N=normalize_soa(n_raw))
+                         P=_interp(self.positions, tri0, b64),
+                         uv=np.broadcast_arrays(u[None, :], v[:, None]), N=normalize_soa(n_raw))
         clock.add("interpolate", time.perf_counter() - t1)
         return state
 
