@@ -21,3 +21,14 @@ def material_node_tree(material):
     if material.node_tree is None or (bpy.app.version < (5, 0, 0) and not material.use_nodes):
         material.use_nodes = True
     return material.node_tree
+
+
+def max_name_bytes():
+    """Longest data-block name in bytes: 63 before Blender 5.0, 255 from 5.0 on."""
+    return 255 if bpy.app.version >= (5, 0, 0) else 63
+
+
+def clip_name(name, reserve=0):
+    """``name`` cut (on a character boundary) so that ``reserve`` more bytes still fit in a
+    data-block name, as Blender would otherwise cut the whole name itself."""
+    return name.encode("utf-8")[:max_name_bytes() - reserve].decode("utf-8", "ignore")

@@ -3,13 +3,46 @@
 import bpy
 import numpy as np
 
+from ..core.errors import BakeError
 from ..core.pipeline import NORMAL_MAPS
+from .compat import clip_name
+
+
+class ImageError(BakeError, ValueError):
+    """A target image cannot take the baked map."""
 
 
 def target_name(object_name, map_name, image_name=""):
+    """The image a map is baked into; names fit Blender's limit, so that the next bake finds
+    the same image again."""
     if map_name == "displaced_normal" and image_name:
-        return image_name
-    return f"{object_name}_{map_name}"
+        return clip_name(image_name)
+    suffix = f"_{map_name}"
+    return clip_name(object_name, reserve=len(suffix.encode("utf-8"))) + suffix
+
+
+def target_names(object_name, settings, image_name=""):
+    names = ["displaced_normal"] + [n for n in NORMAL_MAPS
+                                    if n != "displaced_normal" and n in settings.map_names]
+    return {n: target_name(object_name, n, image_name) for n in names}
+
+
+def check_targets(names):
+    """Refuse, before baking, an existing target image that cannot take a float map."""
+    for name in names:
+        image = bpy.data.images.get(name)
+        if image is None or image.source == 'GENERATED':
+            continue
+        if image.source != 'FILE':
+            kind = image.source.lower().replace("_", " ")
+            raise ImageError(f"the image '{name}' is a {kind} image, not one to bake into: "
+                             "choose another image name")
+        if image.size[0] == 0:
+            raise ImageError(f"the image '{name}' cannot be loaded from its file "
+                             f"({image.filepath or 'no file'}): choose another image name")
+        if not image.is_float:
+            raise ImageError(f"the image '{name}' holds 8-bit pixels from its file and would lose "
+                             "the map's precision: choose another image name, or a float (EXR) image")
 
 
 def store(name, rgb):
@@ -19,14 +52,16 @@ def store(name, rgb):
     image = bpy.data.images.get(name)
     if image is None:
         image = bpy.data.images.new(name, width=w, height=h, alpha=False, float_buffer=True)
-    elif image.source == 'GENERATED':
+    # setting the colour space of a file image reloads it from its file: first, and only if needed
+    if image.colorspace_settings.name != 'Non-Color':
+        image.colorspace_settings.name = 'Non-Color'
+    if image.source == 'GENERATED':
         if tuple(image.size) != (w, h) or not image.use_generated_float:
             image.generated_width = w
             image.generated_height = h
             image.use_generated_float = True
     elif tuple(image.size) != (w, h):
         image.scale(w, h)
-    image.colorspace_settings.name = 'Non-Color'
     if rgb.shape[2] == 4 and rgb.dtype == np.float32 and rgb.flags.c_contiguous:
         rgba = rgb
     else:
@@ -40,5 +75,5 @@ def store(name, rgb):
 
 def store_result(object_name, result, image_name=""):
     """Store every baked normal map; the displaced normal map's image comes first."""
-    names = ["displaced_normal"] + [n for n in NORMAL_MAPS if n != "displaced_normal" and n in result.maps]
-    return [store(target_name(object_name, n, image_name), result.rgba.get(n, result.maps[n])) for n in names]
+    names = target_names(object_name, result.settings, image_name)
+    return [store(name, result.rgba.get(n, result.maps[n])) for n, name in names.items()]

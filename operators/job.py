@@ -16,7 +16,7 @@ from ..core.errors import SettingsError
 from ..core.expression import compile_expression
 from ..core.pipeline import NORMAL_MAPS, BakeSettings, drive, estimate_memory, iter_bake
 from . import images
-from .mesh_data import extract_soup
+from .mesh_data import check_object, extract_soup
 from .settings import DEFAULT_EXPRESSION
 
 
@@ -113,6 +113,11 @@ class Run:
         t0 = time.perf_counter()
         self.obj, self.job = obj, job
         self.settings, self.displacement, self.path = check(job)
+        check_object(obj)
+        images.check_targets(images.target_names(obj.name, self.settings, job.image_name).values())
+        if job.apply_material and self.settings.green == 'DIRECTX':
+            raise SettingsError("Apply to Material needs OpenGL green, the convention of Blender's "
+                                "Normal Map node: bake DirectX maps without it")
         self.soup, self.uv_name = extract_soup(obj, depsgraph, job.uv_map,
                                                need_tangents=self.settings.space == 'TANGENT')
         self.seconds = {"mesh": time.perf_counter() - t0}

@@ -237,3 +237,58 @@ def test_background_bake_is_synchronous_and_prints_progress(blender, monkeypatch
     assert f"{obj.name}_displaced_normal" in bpy.data.images
     out = capfd.readouterr().out
     assert "Bake Displaced Normals: 100%" in out
+
+
+def test_images_that_cannot_take_the_map_are_refused_before_baking(blender, tmp_path):
+    bpy = blender
+    obj = add_sphere(bpy)
+    # an 8-bit image saved to a file and loaded back under the target's name
+    png = tmp_path / "old.png"
+    old = bpy.data.images.new("Old", 16, 16)
+    old.filepath_raw = str(png)
+    old.file_format = 'PNG'
+    old.save()
+    bpy.data.images.remove(old)
+    loaded = bpy.data.images.load(str(png))
+    loaded.name = f"{obj.name}_displaced_normal"
+    out = tmp_path / "maps.exr"
+    settings(bpy, width=32, height=32, filepath=str(out))
+    with pytest.raises(RuntimeError, match="holds 8-bit pixels"):
+        bpy.ops.object.bake_displaced_normals()
+    assert not out.exists() and tuple(loaded.size) == (16, 16)
+    # a float EXR image from a file, of another size, is baked into and resized
+    exr = tmp_path / "float.exr"
+    f = bpy.data.images.new("Float", 8, 8, float_buffer=True)
+    f.filepath_raw = str(exr)
+    f.file_format = 'OPEN_EXR'
+    f.save()
+    bpy.data.images.remove(f)
+    bpy.data.images.remove(loaded)
+    target = bpy.data.images.load(str(exr))
+    target.name = f"{obj.name}_displaced_normal"
+    settings(bpy, filepath="")
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert bpy.data.images[f"{obj.name}_displaced_normal"] == target
+    assert tuple(target.size) == (32, 32) and target.colorspace_settings.name == 'Non-Color'
+    v = image_rgb(target) * 2 - 1
+    assert np.allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-3)
+
+
+def test_long_object_names_find_their_image_again(blender):
+    bpy = blender
+    obj = add_sphere(bpy, name="R" * 60)
+    settings(bpy, width=16, height=16)
+    for _ in range(3):
+        assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert len([i for i in bpy.data.images if i.name.startswith("R" * 20)]) == 1
+
+
+def test_directx_green_is_not_wired_into_materials(blender):
+    bpy = blender
+    obj = add_sphere(bpy)
+    materials = len(bpy.data.materials)
+    settings(bpy, width=16, height=16, green='DIRECTX', apply_material=True)
+    with pytest.raises(RuntimeError, match="Apply to Material needs OpenGL green"):
+        bpy.ops.object.bake_displaced_normals()
+    assert len(bpy.data.materials) == materials and len(obj.material_slots) == 0
+    assert f"{obj.name}_displaced_normal" not in bpy.data.images
