@@ -69,12 +69,20 @@ def parse_size(text):
 
 
 def parse(argv):
+    # an expression may start with a minus ("-0.02*sin(u)"), which argparse takes for an option
+    argv = list(argv)
+    for i in range(len(argv) - 1):
+        if argv[i] == "--expr":
+            argv[i:i + 2] = [f"--expr={argv[i + 1]}"]
+            break
     args = _parser().parse_args(argv)
     for name, what in (("blend", "a .blend file"), ("object", "an object name"), ("output", "an .exr or .png file")):
         if getattr(args, name) == "":
             raise UsageError(f"--{name} needs {what}, got ''")
     if args.expr is not None and args.node_group is not None:
         raise UsageError("give --expr or --node-group, not both")
+    if args.half and not (args.output or "").lower().endswith(".exr"):
+        raise UsageError("--half applies to .exr output: give --output FILE.exr")
     if args.size is not None:
         args.size = parse_size(args.size)
     if args.scale is not None:

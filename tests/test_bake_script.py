@@ -92,3 +92,15 @@ def test_half_float_exr(tmp_path):
     with OpenEXR.File(str(out), separate_channels=True) as f:
         pixels = f.channels()["displaced_normal.R"].pixels
     assert pixels.dtype == np.float16 and pixels.shape == (32, 32)
+
+
+def test_expression_starting_with_a_minus(tmp_path):
+    out = tmp_path / "m.png"
+    code, _, err = run("--demo", "--size", "16", "--expr", "-0.02*sin(40*u)", "--output", str(out), "--quiet")
+    assert code == 0, err
+    assert out.exists()
+
+
+def test_half_needs_an_exr_output(tmp_path):
+    code, _, err = run("--demo", "--size", "16", "--half", "--output", str(tmp_path / "x.png"))
+    assert code == 2 and err.strip() == "error: --half applies to .exr output: give --output FILE.exr"
