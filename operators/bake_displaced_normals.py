@@ -20,8 +20,23 @@ _SLICE = 0.05
 
 
 def synchronous(context):
-    """True where no event loop will drive a modal bake (background mode, no window)."""
+    """True where no event loop will drive a modal bake (background mode, no window), and for
+    node groups: their evaluation needs a temporary object in the scene, which must not live
+    on while the interface lets the user edit, undo or load files."""
+    return no_event_loop(context) or context.scene.displaced_normals.source == 'NODE_GROUP'
+
+
+def no_event_loop(context):
     return bpy.app.background or context.window is None
+
+
+def _alive(datablock):
+    """False once Blender has freed the data-block behind a Python reference."""
+    try:
+        datablock.name
+    except ReferenceError:
+        return False
+    return True
 
 
 def cannot_bake(obj):
@@ -117,6 +132,11 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             return {'CANCELLED'}
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
+        if not _alive(self._run.obj):
+            self._steps.close()
+            self._end(context)
+            self.report({'ERROR'}, "The object being baked was deleted; the bake was stopped")
+            return {'CANCELLED'}
         until = time.perf_counter() + _SLICE
         try:
             while time.perf_counter() < until:

@@ -128,3 +128,34 @@ def test_modal_start_refuses_bad_input(blender, monkeypatch):
     assert op.invoke(ctx, _event('LEFTMOUSE')) == {'CANCELLED'}
     assert ctx.window_manager.timers == 0
     assert any("Syntax error" in text for kinds, text in op.reports if 'ERROR' in kinds)
+
+
+def test_deleting_the_object_stops_the_modal_bake(blender, monkeypatch):
+    bpy = blender
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj = add_sphere(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.width = props.height = 2048
+    ctx, op = _Context(bpy), _operator(bpy)
+    monkeypatch.setattr(module, "synchronous", lambda context: False)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+    name = obj.name
+    bpy.data.objects.remove(obj)
+    assert op.modal(ctx, _event('TIMER')) == {'CANCELLED'}
+    assert ctx.window_manager.timers == 0
+    assert f"{name}_displaced_normal" not in bpy.data.images
+    assert any("deleted" in text for kinds, text in op.reports if 'ERROR' in kinds)
+
+
+def test_node_group_bakes_run_synchronously(blender, monkeypatch):
+    bpy = blender
+    from displaced_normals.operators import bake_displaced_normals as module
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    synchronous = module.synchronous
+    ctx = _Context(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.source = 'EXPRESSION'
+    assert not synchronous(ctx)
+    props.source = 'NODE_GROUP'
+    assert synchronous(ctx)
