@@ -162,40 +162,61 @@ def read_exr(path):
     return out
 
 
+# rows encoded at a time: memory stays a few megabytes whatever the map's size
+_PNG_ROWS = 128
+
+
+def _png_chunk(kind, payload):
+    body = kind + payload
+    return struct.pack(">I", len(payload)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
+
+
+def _png_pieces(rgb, bits):
+    """The bytes of an RGB PNG of ``rgb``, piece by piece (the image data a block of rows at
+    a time, each compressed piece its own IDAT chunk)."""
+    if bits not in (8, 16):
+        raise ValueError("bits must be 8 or 16")
+    rgb = np.asarray(rgb)
+    h, w = rgb.shape[:2]
+    yield b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0))
+    scale, kind = (65535.0, ">u2") if bits == 16 else (255.0, np.uint8)
+    z = zlib.compressobj(6)
+    for top in range(0, h, _PNG_ROWS):
+        # file row `top` is array row h - 1 - top: the file stores the image's top row first
+        block = rgb[h - 1 - top::-1][:_PNG_ROWS]
+        values = np.rint(np.clip(np.asarray(block, dtype=np.float32), 0.0, 1.0) * np.float32(scale))
+        data = values.astype(kind).reshape(block.shape[0], -1).view(np.uint8)
+        raw = np.zeros((block.shape[0], 1 + data.shape[1]), dtype=np.uint8)  # filter 0 per row
+        raw[:, 1:] = data
+        piece = z.compress(raw.tobytes())
+        if piece:
+            yield _png_chunk(b"IDAT", piece)
+    yield _png_chunk(b"IDAT", z.flush()) + _png_chunk(b"IEND", b"")
+
+
 def encode_png(rgb, bits=16):
     """Bytes of an RGB PNG of ``rgb`` ((h, w, 3) floats in [0, 1], row 0 at the bottom),
     16 or 8 bits per channel."""
-    rgb = np.asarray(rgb, dtype=np.float64)
-    h, w = rgb.shape[:2]
-    top = np.clip(_rows_top_first(rgb), 0.0, 1.0)
-    step = 3 * bits // 8
-    if bits == 16:
-        data = np.rint(top * 65535.0).astype(">u2").reshape(h, w * 3).view(np.uint8)
-    elif bits == 8:
-        data = np.rint(top * 255.0).astype(np.uint8).reshape(h, w * 3)
-    else:
-        raise ValueError("bits must be 8 or 16")
-    raw = np.zeros((h, 1 + w * step), dtype=np.uint8)
-    raw[:, 1:] = data.reshape(h, w * step)
-
-    def chunk(kind, payload):
-        body = kind + payload
-        return struct.pack(">I", len(payload)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
-
-    ihdr = struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
-            + chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + chunk(b"IEND", b""))
+    return b"".join(_png_pieces(rgb, bits))
 
 
 def write_png16(path, rgb, bits=16):
-    """Write one map as a 16-bit (or 8-bit) RGB PNG, atomically."""
-    payload = encode_png(rgb, bits)
+    """Write one map as a 16-bit (or 8-bit) RGB PNG, atomically, a block of rows at a time."""
+    if bits not in (8, 16):
+        raise ValueError("bits must be 8 or 16")
 
     def write(tmp):
         with open(tmp, "wb") as f:
-            f.write(payload)
+            for piece in _png_pieces(rgb, bits):
+                f.write(piece)
 
     atomic_write(path, write)
+
+
+def exr_bytes(width, height, channels, half=False):
+    """Memory :func:`write_exr` needs besides the maps themselves: a contiguous copy of every
+    channel, and about as much again for the library's compressed blocks."""
+    return 2 * width * height * channels * (2 if half else 4)
 
 
 def read_png16(path):

@@ -91,9 +91,11 @@ def check(job):
     settings = job.core_settings().validate()
     displacement = displacement_for(job)
     path = files.check_output_path(job.filepath) if job.filepath else ""
-    # and Blender's float RGBA image of each normal map
+    # and Blender's float RGBA image of each normal map, and the EXR writer's copies
     need = estimate_memory(settings) + settings.width * settings.height * 16 * (
         len([n for n in settings.map_names if n in NORMAL_MAPS]))
+    if path.lower().endswith(".exr"):
+        need += files.exr_bytes(settings.width, settings.height, 3 * len(settings.map_names) + 1, job.half)
     free = available_memory()
     if free is not None and need > free:
         raise SettingsError(
