@@ -97,6 +97,8 @@ _BINARY = {
 }
 _BINARY_TEXT = {ast.FloorDiv: "//", ast.MatMult: "@", ast.LShift: "<<", ast.RShift: ">>",
                 ast.BitOr: "|", ast.BitAnd: "&", ast.BitXor: "^"}
+# operators of one precedence, whose left-nested runs are compiled as chains
+_CHAINS = {ast.Add: "add", ast.Sub: "add", ast.Mult: "mul", ast.Div: "mul"}
 _COMPARE = {
     ast.Lt: np.less,
     ast.LtE: np.less_equal,
@@ -282,13 +284,50 @@ class _Compiler:
     def compile(self, node, depth):
         return self.node(node, depth)[0]
 
+    def chain(self, node, depth):
+        """A left-nested run of + and - (or of * and /), like a + b - c + d: compiled as one
+        level evaluated left to right, so that a long sum neither counts one nesting level per
+        term nor recurses per term. Same operations in the same order as the nested form."""
+        group = _CHAINS[type(node.op)]
+        spine = []
+        cur = node
+        while type(cur) is ast.BinOp and _CHAINS.get(type(cur.op)) == group:
+            spine.append(cur)
+            cur = cur.left
+        spine.reverse()  # innermost first
+        self.nodes += len(spine) - 1  # the spine's other BinOps are parts too
+        if self.nodes > MAX_NODES:
+            self.fail(node, f"the expression has more than {MAX_NODES} parts")
+        acc, value = self.node(cur, depth)
+        steps = []
+        for part in spine:
+            op = _BINARY[type(part.op)]
+            fn, b = self.node(part.right, depth)
+            if not steps and value is not None and b is not None:
+                acc, value = self.fold(part, lambda op=op, a=value, b=b: op(a, b))  # constant prefix
+                continue
+            steps.append((op, fn))
+        if not steps:
+            return acc, value
+        first = acc
+
+        def run(env):
+            out = first(env)
+            for op, fn in steps:
+                out = op(out, fn(env))
+            return out
+        return run, None
+
     def node(self, node, depth):
         """:meth:`_node`, evaluating a sub-expression that occurs more than once only once per
         evaluation (the paper's function has sin(600*u*v) three times)."""
         fn, value = self._node(node, depth)
-        if value is not None or isinstance(node, (ast.Name, ast.Constant)):
+        if value is not None or isinstance(node, (ast.Name, ast.Constant)) or not self.repeats:
             return fn, value
-        key = ast.dump(node)
+        try:
+            key = ast.dump(node)
+        except RecursionError:  # a long chain: ast.dump recurses along it
+            return fn, value
         if self.repeats.get(key, 0) < 2:
             return fn, value
         if key in self.shared:
@@ -348,6 +387,9 @@ class _Compiler:
             op = _BINARY.get(type(node.op))
             if op is None:
                 self.fail(node, f"operator '{_BINARY_TEXT.get(type(node.op), '?')}' is not allowed")
+            if type(node.op) in _CHAINS and type(node.left) is ast.BinOp \
+                    and _CHAINS.get(type(node.left.op)) == _CHAINS[type(node.op)]:
+                return self.chain(node, d)
             left, a = self.node(node.left, d)
             right, b = self.node(node.right, d)
             if a is not None and b is not None:

@@ -457,9 +457,13 @@ def test_node_limit():
     compile_expression("min(" + ",".join(["u"] * (n - 1)) + ")")
     with pytest.raises(ExpressionError, match=f"more than {n} parts"):
         compile_expression("min(" + ",".join(["u"] * n) + ")")
-    # a chain of + is as deep as it is long: the depth limit comes first
-    with pytest.raises(ExpressionError, match="nested more than"):
-        compile_expression("+".join(["u"] * 100))
+    # a chain of + and - is one level however long; its k terms are 2k - 1 parts
+    k = (n + 1) // 2
+    e = compile_expression("-".join(["u"] * k))
+    np.testing.assert_allclose(e.evaluate(np.zeros((2, 3)), np.zeros((2, 3)), np.ones(2), np.ones(2)),
+                               [2 - k, 2 - k])
+    with pytest.raises(ExpressionError, match=f"more than {n} parts"):
+        compile_expression("-".join(["u"] * (k + 1)))
 
 
 def _balanced(terms):
