@@ -306,7 +306,7 @@ class _Baker:
         weight = cov.astype(KERNEL_DTYPE)
         base = [c - r for c, r in zip(state["P"], ref)]
         if s.blur:
-            base = blur_soa(base, cov.astype(np.float64), s.blur)
+            base = self._blur(base, cov, tri)
         displaced = [b + d for b, d in zip(base, state["D"])]
         k = (slice(hl - 1, H - hl + 1), slice(hl - 1, W - hl + 1))
         inner = (slice(hl, H - hl), slice(hl, W - hl))
@@ -352,6 +352,21 @@ class _Baker:
                     np.copyto(view[..., i], chans[i], where=c, casting="unsafe")
         self.coverage[out] = c
         clock.add("encode", time.perf_counter() - t1)
+
+    def _blur(self, chans, cov, tri):
+        """Blur the undisplaced positions within each UV island of the region separately, so
+        that islands touching in UV space do not mix."""
+        isl = np.take(self.islands, tri)
+        present = np.unique(isl[cov])
+        if present.size == 1:
+            return blur_soa(chans, cov.astype(np.float64), self.s.blur)
+        out = [c.copy() for c in chans]
+        for label in present:
+            mine = cov & (isl == label)
+            blurred = blur_soa(chans, mine.astype(np.float64), self.s.blur)
+            for o, b in zip(out, blurred):
+                o[mine] = b[mine]
+        return out
 
     def margin_tile(self, box):
         t0 = time.perf_counter()

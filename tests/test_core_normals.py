@@ -279,7 +279,8 @@ def test_displaced_normals_fold_falls_back_to_geometric_displaced():
 
 def test_islands_touching_in_uv_space_do_not_mix():
     """Two UV islands side by side in UV space, far apart on the surface: the texels along
-    their common border must get their own island's normal, not a mix of both."""
+    their common border must get their own island's normal, not a mix of both, also when the
+    undisplaced positions are blurred."""
     from displaced_normals.core.pipeline import BakeSettings, bake
     from displaced_normals.core.raster import RasterSetup
     from displaced_normals.core.soup import TriangleSoup
@@ -301,12 +302,13 @@ def test_islands_touching_in_uv_space_do_not_mix():
     # B a hair to the right, as two islands packed edge to edge are
     soup.uvs[2:, :, 0] += 1e-3
     assert len(set(RasterSetup(soup.uvs, 32, 16).islands)) == 2
-    r = bake(soup, lambda P, N, u, v: np.zeros(len(P)), BakeSettings(width=32, height=16, space="OBJECT",
-                                                                          maps="ALL", margin=0))
-    g = decode(r.maps["geometric_normal"])
-    g /= np.linalg.norm(g, axis=-1, keepdims=True)
-    cov = r.coverage
-    left = np.zeros_like(cov)
-    left[:, :16] = True
-    assert np.abs(g[cov & left] - (0, 0, 1)).max() < 1e-5
-    assert np.abs(g[cov & ~left] - nb).max() < 1e-5
+    for blur in (0, 2):
+        r = bake(soup, lambda P, N, u, v: np.zeros(len(P)),
+                 BakeSettings(width=32, height=16, space="OBJECT", maps="ALL", margin=0, blur=blur))
+        g = decode(r.maps["geometric_normal"])
+        g /= np.linalg.norm(g, axis=-1, keepdims=True)
+        cov = r.coverage
+        left = np.zeros_like(cov)
+        left[:, :16] = True
+        assert np.abs(g[cov & left] - (0, 0, 1)).max() < 1e-5, blur
+        assert np.abs(g[cov & ~left] - nb).max() < 1e-5, blur
