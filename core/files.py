@@ -171,43 +171,72 @@ def _png_chunk(kind, payload):
     return struct.pack(">I", len(payload)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
 
 
-def _png_pieces(rgb, bits):
+def _png_filter(rows, above, step):
+    """PNG rows with, per row, the filter (none, sub, up, average, Paeth) that leaves the
+    smallest sum. rows : (n, k) uint8, above : (k,) uint8 (the row before, zeros at the top),
+    step : bytes per pixel. Returns (n, 1 + k) uint8, the filter type first."""
+    x = rows.astype(np.int16)
+    b = np.vstack([above[None, :].astype(np.int16), x[:-1]])
+    a = np.zeros_like(x)
+    a[:, step:] = x[:, :-step]
+    c = np.zeros_like(x)
+    c[:, step:] = b[:, :-step]
+    p = a + b - c
+    pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+    paeth = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
+    candidates = np.stack([x, x - a, x - b, x - (a + b) // 2, x - paeth]) & 0xFF
+    cost = np.minimum(candidates, 256 - candidates).sum(axis=2)
+    best = cost.argmin(axis=0)
+    out = np.empty((x.shape[0], 1 + x.shape[1]), dtype=np.uint8)
+    out[:, 0] = best
+    out[:, 1:] = candidates[best, np.arange(x.shape[0])]
+    return out
+
+
+def _png_pieces(rgb, bits, small=False):
     """The bytes of an RGB PNG of ``rgb``, piece by piece (the image data a block of rows at
-    a time, each compressed piece its own IDAT chunk)."""
+    a time, each compressed piece its own IDAT chunk). ``small`` picks each row's PNG filter
+    and compresses harder: smaller files, more time (for pictures, not for maps)."""
     if bits not in (8, 16):
         raise ValueError("bits must be 8 or 16")
     rgb = np.asarray(rgb)
     h, w = rgb.shape[:2]
     yield b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0))
     scale, kind = (65535.0, ">u2") if bits == 16 else (255.0, np.uint8)
-    z = zlib.compressobj(6)
+    z = zlib.compressobj(9 if small else 6)
+    above = None
     for top in range(0, h, _PNG_ROWS):
         # file row `top` is array row h - 1 - top: the file stores the image's top row first
         block = rgb[h - 1 - top::-1][:_PNG_ROWS]
         values = np.rint(np.clip(np.asarray(block, dtype=np.float32), 0.0, 1.0) * np.float32(scale))
         data = values.astype(kind).reshape(block.shape[0], -1).view(np.uint8)
-        raw = np.zeros((block.shape[0], 1 + data.shape[1]), dtype=np.uint8)  # filter 0 per row
-        raw[:, 1:] = data
+        if small:
+            raw = _png_filter(data, data[0] * 0 if above is None else above, 3 * bits // 8)
+            above = data[-1]
+        else:
+            raw = np.zeros((block.shape[0], 1 + data.shape[1]), dtype=np.uint8)  # filter 0 per row
+            raw[:, 1:] = data
         piece = z.compress(raw.tobytes())
         if piece:
             yield _png_chunk(b"IDAT", piece)
     yield _png_chunk(b"IDAT", z.flush()) + _png_chunk(b"IEND", b"")
 
 
-def encode_png(rgb, bits=16):
+def encode_png(rgb, bits=16, small=False):
     """Bytes of an RGB PNG of ``rgb`` ((h, w, 3) floats in [0, 1], row 0 at the bottom),
     16 or 8 bits per channel."""
-    return b"".join(_png_pieces(rgb, bits))
+    return b"".join(_png_pieces(rgb, bits, small))
 
 
-def write_png16(path, rgb, bits=16):
-    """Write one map as a 16-bit (or 8-bit) RGB PNG, atomically, a block of rows at a time."""
+def write_png16(path, rgb, bits=16, small=False):
+    """Write one map as a 16-bit (or 8-bit) RGB PNG, atomically, a block of rows at a time;
+    ``small``: per-row filters and harder compression, for pictures."""
     if bits not in (8, 16):
         raise ValueError("bits must be 8 or 16")
 
     def write(tmp):
         with open(tmp, "wb") as f:
-            for piece in _png_pieces(rgb, bits):
+            for piece in _png_pieces(rgb, bits, small):
                 f.write(piece)
 
     atomic_write(path, write)

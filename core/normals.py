@@ -161,10 +161,11 @@ def normalize(v, fallback=None):
 def displaced_normals(shading, geometric, geometric_displaced):
     """Step 4 of the paper: normalize(shading + geometric_displaced - geometric).
 
-    All arrays (..., 3) float64 unit vectors. Where the sum vanishes (a fold turning the
-    surface around) the geometric displaced normal is used.
+    All arrays (..., 3) unit vectors; :func:`displaced_normals_soa` on their channels.
     """
-    return normalize(shading + geometric_displaced - geometric, geometric_displaced)
+    split = [np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+             for a in (shading, geometric, geometric_displaced)]
+    return np.stack(displaced_normals_soa(*split), axis=-1)
 
 
 def blur_positions(positions, covered, radius):
@@ -179,25 +180,20 @@ def blur_positions(positions, covered, radius):
 
     Returns
     -------
-    (h, w, 3) float64, blurred at covered texels, unchanged elsewhere
+    (h, w, 3) float64, blurred at covered texels, unchanged elsewhere; :func:`blur_soa` on
+    the channels
     """
+    positions = np.asarray(positions, dtype=np.float64)
     if radius <= 0:
         return positions
-    weight = covered.astype(np.float64)
-    acc = positions * weight[..., None]
-    for _ in range(2):
-        for axis in (0, 1):
-            acc = _box(acc, radius, axis)
-            weight = _box(weight, radius, axis)
-    out = positions.copy()
-    w = weight[covered]
-    out[covered] = acc[covered] / w[:, None]
-    return out
+    chans = [positions[..., i] for i in range(3)]
+    return np.stack(blur_soa(chans, np.asarray(covered, dtype=np.float64), radius), axis=-1)
 
 
 def blur_soa(chans, weight, radius):
-    """:func:`blur_positions` on channel arrays (h, w) with coverage ``weight`` as 1 or 0.
-    Returns new channel arrays, blurred where covered and unchanged elsewhere."""
+    """The blur of :func:`blur_positions` on channel arrays (h, w), coverage ``weight`` 1 or 0
+    (float64: the box filter's running sums need it). Returns new channel arrays, blurred
+    where covered and unchanged elsewhere."""
     if radius <= 0:
         return chans
     wsum = weight

@@ -250,3 +250,45 @@ def test_check_output_path_read_only_folder(tmp_path):
             check_output_path(ro / "a.exr")
     finally:
         os.chmod(ro, 0o700)
+
+
+def test_small_png_is_the_same_picture_in_a_smaller_file(tmp_path):
+    """The per-row PNG filters (none, sub, up, average, Paeth) undone by a PNG reader give
+    back the same pixels; a smooth picture compresses better with them."""
+    import zlib as _zlib
+    from displaced_normals.core.files import encode_png
+    y, x = np.mgrid[0:300, 0:200] / 300.0
+    rgb = np.stack([x, y, 0.5 + 0.5 * np.sin(8 * x + 5 * y)], axis=-1)
+    plain, small = encode_png(rgb, bits=8), encode_png(rgb, bits=8, small=True)
+    assert len(small) < len(plain)
+
+    def decode(data):  # a minimal PNG reader that undoes every filter type
+        pos, idat, w, h = 8, b"", 0, 0
+        while pos < len(data):
+            n = int.from_bytes(data[pos:pos + 4], "big")
+            kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
+            if kind == b"IHDR":
+                w, h = int.from_bytes(body[:4], "big"), int.from_bytes(body[4:8], "big")
+            elif kind == b"IDAT":
+                idat += body
+            pos += 12 + n
+        raw = np.frombuffer(_zlib.decompress(idat), dtype=np.uint8).reshape(h, 1 + 3 * w)
+        out = np.zeros((h, 3 * w), dtype=np.int32)
+        for r in range(h):
+            f, line = raw[r, 0], raw[r, 1:].astype(np.int32)
+            up = out[r - 1] if r else np.zeros(3 * w, dtype=np.int32)
+            row = np.zeros(3 * w, dtype=np.int32)
+            for i in range(3 * w):
+                a = row[i - 3] if i >= 3 else 0
+                b = up[i]
+                c = up[i - 3] if i >= 3 else 0
+                p = a + b - c
+                pred = [0, a, b, (a + b) // 2,
+                        a if abs(p - a) <= abs(p - b) and abs(p - a) <= abs(p - c) else (b if abs(p - b) <= abs(p - c) else c)][f]
+                row[i] = (line[i] + pred) & 0xFF
+            out[r] = row
+        return out.reshape(h, w, 3)[::-1]
+
+    expected = np.rint(np.clip(rgb, 0, 1) * 255)
+    got = decode(small)
+    assert np.array_equal(got, expected)

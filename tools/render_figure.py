@@ -50,8 +50,6 @@ import os
 import sys
 import tempfile
 import time
-import zlib
-import struct
 
 import numpy as np
 
@@ -160,37 +158,6 @@ def resize(img, w, h):
     top = img[y0][:, x0] * (1 - fx) + img[y0][:, x1] * fx
     bottom = img[y1][:, x0] * (1 - fx) + img[y1][:, x1] * fx
     return (top * (1 - fy) + bottom * fy).astype(np.float32)
-
-
-def encode_png8(rgb):
-    """An 8-bit RGB PNG of ``rgb`` ((h, w, 3) in [0, 1], row 0 at the bottom), each row with the
-    PNG filter (none, sub, up, average, Paeth) that leaves the smallest sum, for a small file."""
-    img = np.rint(np.clip(rgb[::-1], 0.0, 1.0) * 255.0).astype(np.uint8)
-    h, w = img.shape[:2]
-    x = img.reshape(h, w * 3).astype(np.int16)
-    a = np.zeros_like(x)
-    a[:, 3:] = x[:, :-3]
-    b = np.zeros_like(x)
-    b[1:] = x[:-1]
-    c = np.zeros_like(x)
-    c[1:, 3:] = x[:-1, :-3]
-    p = a + b - c
-    pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
-    paeth = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
-    candidates = np.stack([x, x - a, x - b, x - (a + b) // 2, x - paeth]).astype(np.int16) & 0xFF
-    cost = np.minimum(candidates, 256 - candidates).sum(axis=2)
-    best = cost.argmin(axis=0)
-    raw = np.empty((h, 1 + w * 3), dtype=np.uint8)
-    raw[:, 0] = best
-    raw[:, 1:] = candidates[best, np.arange(h)]
-
-    def chunk(kind, payload):
-        body = kind + payload
-        return struct.pack(">I", len(payload)) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
-
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
-            + chunk(b"IDAT", zlib.compress(raw.tobytes(), 9)) + chunk(b"IEND", b""))
 
 
 def compose(renders, maps, render_labels=RENDER_LABELS, gap=8):
@@ -424,12 +391,9 @@ def _run(bpy, args, t_start):
     figure = compose(renders, maps, labels)
     out = os.path.abspath(args.output)
     os.makedirs(os.path.dirname(out), exist_ok=True)
-    payload = encode_png8(figure)
-    tmp_path = out + ".tmp"
-    with open(tmp_path, "wb") as f:
-        f.write(payload)
-    os.replace(tmp_path, out)
-    print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}, {len(payload) / 1024:.0f} KB) "
+    from displaced_normals.core.files import write_png16
+    write_png16(out, figure, bits=8, small=True)
+    print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}, {os.path.getsize(out) / 1024:.0f} KB) "
           f"in {time.perf_counter() - t_start:.1f} s", flush=True)
     return 0
 
