@@ -137,45 +137,76 @@ def main(argv=None):
         return 1
 
 
+def _refuse(message):
+    print(f"error: {_one_line(message)}", file=sys.stderr)
+    return 2
+
+
 def _bake(bpy, args):
+    """The bake of the command line; returns the exit status."""
     package = load_package()
     from displaced_normals.core.errors import BakeError
-    from displaced_normals.core.expression import PAPER_EXPRESSION
     from displaced_normals.core.progress import ProgressPrinter
-    from displaced_normals.operators import demo, job as job_module
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    try:
+        _open_blend(bpy, args.blend)
+        if not hasattr(bpy.types.Scene, "displaced_normals"):
+            package.register()
+            # the bpy module of Blender 4.2 and 4.5 crashes at exit with classes still registered
+            atexit.register(package.unregister)
+        context = bpy.context
+        job = Job.from_settings(context.scene.displaced_normals)
+        obj = _target_object(bpy, args, job)
+        _apply_args(job, args)
+        progress = None if args.quiet else ProgressPrinter("bake:")
+        outcome = bake_object(obj, context.evaluated_depsgraph_get(), job, progress=progress)
+    except BakeError as exc:
+        return _refuse(exc)
+    for warning in outcome.warnings:
+        print(f"warning: {_one_line(warning)}", file=sys.stderr)
+    if not args.quiet:
+        _print_summary(obj, outcome)
+    return 0
 
-    def refuse(message):
-        print(f"error: {_one_line(message)}", file=sys.stderr)
-        return 2
 
-    if args.blend:
-        path = os.path.abspath(args.blend)
-        if not os.path.isfile(path):
-            return refuse(f"no such .blend file: {args.blend}")
-        try:
-            bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
-        except RuntimeError as exc:
-            detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
-            return refuse(f"cannot open {args.blend}: {detail}")
-    if not hasattr(bpy.types.Scene, "displaced_normals"):
-        package.register()
-        # the bpy module of Blender 4.2 and 4.5 crashes at exit with classes still registered
-        atexit.register(package.unregister)
-    context = bpy.context
-    scene = context.scene
-    job = job_module.Job.from_settings(scene.displaced_normals)
+def _open_blend(bpy, blend):
+    """Open the .blend file of ``--blend`` (nothing when not given)."""
+    from displaced_normals.core.errors import BakeError
+    if not blend:
+        return
+    path = os.path.abspath(blend)
+    if not os.path.isfile(path):
+        raise BakeError(f"no such .blend file: {blend}")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    except RuntimeError as exc:
+        detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
+        raise BakeError(f"cannot open {blend}: {detail}") from None
+
+
+def _target_object(bpy, args, job):
+    """The object to bake: the demo sphere (which also sets the demo's job), the one named by
+    ``--object``, or the active object."""
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators.bridge import demo
     if args.demo:
-        obj = demo.build_demo_object(context)
         job.source, job.expression = 'EXPRESSION', PAPER_EXPRESSION
         job.width = job.height = demo.DEMO_SIZE
-    elif args.object:
+        return demo.build_demo_object(bpy.context)
+    if args.object:
         obj = bpy.data.objects.get(args.object)
         if obj is None:
-            return refuse(f"no object named '{args.object}' in the file")
-    else:
-        obj = context.view_layer.objects.active
-        if obj is None:
-            return refuse("no active object: name one with --object NAME")
+            raise BakeError(f"no object named '{args.object}' in the file")
+        return obj
+    obj = bpy.context.view_layer.objects.active
+    if obj is None:
+        raise BakeError("no active object: name one with --object NAME")
+    return obj
+
+
+def _apply_args(job, args):
+    """The command line's settings over the job's (the scene's panel settings)."""
     if args.expr is not None:
         job.source, job.expression = 'EXPRESSION', args.expr
     if args.node_group is not None:
@@ -192,28 +223,25 @@ def _bake(bpy, args):
     job.apply_material = False
     if args.half:
         job.half = True
-    progress = None if args.quiet else ProgressPrinter("bake:")
-    try:
-        outcome = job_module.run(obj, context.evaluated_depsgraph_get(), job, progress=progress)
-    except BakeError as exc:
-        return refuse(str(exc))
+
+
+def _print_summary(obj, outcome):
     r = outcome.result
-    if not args.quiet:
-        stages = ", ".join(f"{k} {v:.2f}" for k, v in r.timings.items())
-        print(f"baked '{obj.name}' {r.settings.width}x{r.settings.height} ({r.covered} texels, "
-              f"UV map '{outcome.uv_map}') in {sum(outcome.seconds.values()):.2f} s")
-        print(f"  steps (s): mesh {outcome.seconds['mesh']:.2f}, bake {outcome.seconds['bake']:.2f}, "
-              f"file {outcome.seconds['file']:.2f}, images {outcome.seconds['images']:.2f}")
-        print(f"  bake stages (s, summed over threads): {stages}")
-        if outcome.filepath:
-            print(f"  wrote {outcome.filepath}")
-    return 0
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in r.timings.items())
+    seconds = outcome.seconds
+    print(f"baked '{obj.name}' {r.settings.width}x{r.settings.height} ({r.covered} texels, "
+          f"UV map '{outcome.uv_map}') in {sum(seconds.values()):.2f} s")
+    print(f"  steps (s): mesh {seconds['mesh']:.2f}, bake {seconds['bake']:.2f}, "
+          f"file {seconds['file']:.2f}, images {seconds['images']:.2f}")
+    print(f"  bake stages (s, summed over threads): {stages}")
+    if outcome.filepath:
+        print(f"  wrote {outcome.filepath}")
 
 
 def _exit(code):
     """Exit with ``code``; where the bpy module's teardown would crash, skip it."""
     if "bpy" in sys.modules and _PACKAGE in sys.modules:
-        from displaced_normals.operators import compat
+        from displaced_normals.operators.bridge import compat
         if compat.teardown_crashes():
             sys.stdout.flush()
             sys.stderr.flush()

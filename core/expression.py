@@ -161,7 +161,10 @@ class Expression:
             return np.array(values[0], dtype=np.float64)
         return np.stack(values, axis=1)
 
-    __call__ = evaluate
+    def __call__(self, points):
+        """The displacement protocol (core.displacement): heights or offsets at ``points``,
+        a record with ``position`` (k, 3), ``normal`` (k, 3) and ``uv`` (k, 2) float64."""
+        return self.evaluate(points.position, points.normal, points.uv[:, 0], points.uv[:, 1])
 
 
 def compile_expression(text):
@@ -189,7 +192,8 @@ def compile_expression(text):
             column = min(column, len(text) + 1)
         raise ExpressionError(f"syntax error: {msg}", column) from None
     except (ValueError, RecursionError, MemoryError, OverflowError) as exc:
-        raise ExpressionError(f"the expression cannot be read: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ExpressionError(f"the expression cannot be read: {reason}") from None
     compiler = _Compiler(source, offset)
     body = tree.body
     if sum(1 for _ in _walk(tree)) <= MAX_NODES:
@@ -226,11 +230,21 @@ def _constant(value):
 
 
 class _Compiler:
-    """Checks a parsed tree and turns it into numpy closures.
+    """Checks a parsed tree and turns it into numpy closures, ``closure(env) -> array``, where
+    ``env`` maps each variable name to its (k,) float64 values.
 
-    :meth:`node` returns ``(closure, value)``: ``value`` is the float64 number of a subtree
-    made only of constants (folded at compile time, and refused there if it overflows or is
-    not finite), None otherwise.
+    - :meth:`compile` ``(node, depth) -> closure``: the entry point of compile_expression.
+    - :meth:`visit` ``(node, depth) -> (closure, value)``: ``value`` is the float64 number of a
+      subtree made only of constants (folded at compile time, and refused there if it overflows
+      or is not finite), None otherwise. A sub-expression that occurs more than once gets one
+      closure, shared by its occurrences and run once per evaluation.
+    - :meth:`_dispatch` ``(node, depth) -> (closure, value)``: counts the node against MAX_NODES,
+      checks its depth against MAX_DEPTH and hands it to the method for its type,
+      ``_compile_<type>`` (``_compile_BinOp`` for an ast.BinOp), or :meth:`_not_allowed`.
+
+    Each ``_compile_<type>(node, depth)`` checks its node, visits the children at ``depth + 1``
+    and returns ``(closure, value)`` as :meth:`visit` does. Every refusal is an
+    :class:`ExpressionError` raised by :meth:`fail`, with the node's column.
     """
 
     def __init__(self, source, offset):
@@ -281,13 +295,113 @@ class _Compiler:
             self.fail(node, f"{self.text_of(node)} is not finite (NaN or infinite)")
         return _constant(value), value
 
+    def count_parts(self, node, parts):
+        """Count ``parts`` more parts (at ``node``) against MAX_NODES."""
+        self.nodes += parts
+        if self.nodes > MAX_NODES:
+            self.fail(node, f"the expression has more than {MAX_NODES} parts")
+
+    # ------------------------------------------------------------------ traversal
+
     def compile(self, node, depth):
-        return self.node(node, depth)[0]
+        """The closure of ``node`` at nesting level ``depth``."""
+        return self.visit(node, depth)[0]
+
+    def visit(self, node, depth):
+        """``(closure, value)`` of ``node`` at nesting level ``depth``; a sub-expression that
+        occurs more than once is evaluated only once per evaluation (the paper's function has
+        sin(600*u*v) three times)."""
+        fn, value = self._dispatch(node, depth)
+        if value is not None or isinstance(node, (ast.Name, ast.Constant)) or not self.repeats:
+            return fn, value
+        return self._shared(node, fn), None
+
+    def _shared(self, node, fn):
+        """The closure to use for ``node``, compiled as ``fn``: for a repeated sub-expression
+        (while fewer than MAX_SHARED are kept) one that caches its result in ``env``."""
+        try:
+            key = ast.dump(node)
+        except RecursionError:  # a long chain: ast.dump recurses along it
+            return fn
+        if self.repeats.get(key, 0) < 2:
+            return fn
+        if key in self.shared:
+            return self.shared[key]
+        if len(self.shared) >= MAX_SHARED:
+            return fn
+
+        def shared(env, fn=fn, key=key):
+            cache = env.setdefault(_CACHE, {})
+            if key not in cache:
+                cache[key] = fn(env)
+            return cache[key]
+        self.shared[key] = shared
+        return shared
+
+    def _dispatch(self, node, depth):
+        """Count ``node``, check ``depth`` and compile ``node`` with the method for its type."""
+        self.count_parts(node, 1)
+        if depth > MAX_DEPTH:
+            self.fail(node, f"the expression is nested more than {MAX_DEPTH} levels deep")
+        method = getattr(self, "_compile_" + type(node).__name__, self._not_allowed)
+        return method(node, depth)
+
+    # ------------------------------------------------------------------ node types
+
+    def _compile_Constant(self, node, depth):
+        value = node.value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(node, f"only numbers are allowed, not {type(value).__name__} {value!r:.20}")
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            self.fail(node, "number too large")
+        return _constant(number), np.float64(number)
+
+    def _compile_Name(self, node, depth):
+        name = node.id
+        if name.startswith("__"):
+            self.fail(node, f"names starting with '__' are not allowed: '{name}'")
+        if name in VARIABLES:
+            self.names.add(name)
+            return (lambda env: env[name]), None
+        if name in CONSTANTS:
+            value = CONSTANTS[name]
+            return _constant(value), np.float64(value)
+        if name in FUNCTIONS:
+            self.fail(node, f"'{name}' is a function: call it as {name}(...)")
+        self.fail(node, f"unknown name '{name}'")
+
+    def _compile_UnaryOp(self, node, depth):
+        operand, value = self.visit(node.operand, depth + 1)
+        if isinstance(node.op, ast.USub):
+            if value is not None:
+                return self.fold(node, lambda: np.negative(value))
+            return (lambda env: np.negative(operand(env))), None
+        if isinstance(node.op, ast.UAdd):
+            return operand, value
+        self.fail(node, f"operator '{'not' if isinstance(node.op, ast.Not) else '~'}' is not allowed")
+
+    def _compile_BinOp(self, node, depth):
+        op = _BINARY.get(type(node.op))
+        if op is None:
+            self.fail(node, f"operator '{_BINARY_TEXT.get(type(node.op), '?')}' is not allowed")
+        group = _CHAINS.get(type(node.op))
+        if group is not None and type(node.left) is ast.BinOp and _CHAINS.get(type(node.left.op)) == group:
+            return self.chain(node, depth + 1)
+        left, a = self.visit(node.left, depth + 1)
+        right, b = self.visit(node.right, depth + 1)
+        if a is not None and b is not None:
+            return self.fold(node, lambda: op(a, b))
+        return (lambda env: op(left(env), right(env))), None
 
     def chain(self, node, depth):
         """A left-nested run of + and - (or of * and /), like a + b - c + d: compiled as one
         level evaluated left to right, so that a long sum neither counts one nesting level per
-        term nor recurses per term. Same operations in the same order as the nested form."""
+        term nor recurses per term. Same operations in the same order as the nested form.
+        ``depth`` is the level of the terms."""
         group = _CHAINS[type(node.op)]
         spine = []
         cur = node
@@ -295,14 +409,12 @@ class _Compiler:
             spine.append(cur)
             cur = cur.left
         spine.reverse()  # innermost first
-        self.nodes += len(spine) - 1  # the spine's other BinOps are parts too
-        if self.nodes > MAX_NODES:
-            self.fail(node, f"the expression has more than {MAX_NODES} parts")
-        acc, value = self.node(cur, depth)
+        self.count_parts(node, len(spine) - 1)  # the spine's other BinOps are parts too
+        acc, value = self.visit(cur, depth)
         steps = []
         for part in spine:
             op = _BINARY[type(part.op)]
-            fn, b = self.node(part.right, depth)
+            fn, b = self.visit(part.right, depth)
             if not steps and value is not None and b is not None:
                 acc, value = self.fold(part, lambda op=op, a=value, b=b: op(a, b))  # constant prefix
                 continue
@@ -318,146 +430,79 @@ class _Compiler:
             return out
         return run, None
 
-    def node(self, node, depth):
-        """:meth:`_node`, evaluating a sub-expression that occurs more than once only once per
-        evaluation (the paper's function has sin(600*u*v) three times)."""
-        fn, value = self._node(node, depth)
-        if value is not None or isinstance(node, (ast.Name, ast.Constant)) or not self.repeats:
-            return fn, value
-        try:
-            key = ast.dump(node)
-        except RecursionError:  # a long chain: ast.dump recurses along it
-            return fn, value
-        if self.repeats.get(key, 0) < 2:
-            return fn, value
-        if key in self.shared:
-            return self.shared[key], None
-        if len(self.shared) >= MAX_SHARED:
-            return fn, value
+    def _compile_Compare(self, node, depth):
+        ops = [_COMPARE.get(type(op)) for op in node.ops]
+        if any(op is None for op in ops):
+            self.fail(node, "only the comparisons < <= > >= are allowed")
+        compiled = [self.visit(term, depth + 1) for term in [node.left, *node.comparators]]
+        terms = [fn for fn, _ in compiled]
 
-        def shared(env, fn=fn, key=key):
-            cache = env.setdefault(_CACHE, {})
-            if key not in cache:
-                cache[key] = fn(env)
-            return cache[key]
-        self.shared[key] = shared
-        return shared, None
+        def compare(env):
+            # pairwise, so that a long chain holds two terms at a time
+            previous = terms[0](env)
+            out = None
+            for op, term in zip(ops, terms[1:]):
+                current = term(env)
+                step = op(previous, current)
+                out = step if out is None else out & step
+                previous = current
+            return np.asarray(out, dtype=np.float64)
+        if all(value is not None for _, value in compiled):
+            return self.fold(node, lambda: compare(None))
+        return compare, None
 
-    def _node(self, node, depth):
-        self.nodes += 1
-        if self.nodes > MAX_NODES:
-            self.fail(node, f"the expression has more than {MAX_NODES} parts")
-        if depth > MAX_DEPTH:
-            self.fail(node, f"the expression is nested more than {MAX_DEPTH} levels deep")
-        d = depth + 1
-        if isinstance(node, ast.Constant):
-            value = node.value
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                self.fail(node, f"only numbers are allowed, not {type(value).__name__} {value!r:.20}")
-            try:
-                number = float(value)
-            except OverflowError:
-                number = math.inf
-            if not math.isfinite(number):
-                self.fail(node, "number too large")
-            return _constant(number), np.float64(number)
-        if isinstance(node, ast.Name):
-            name = node.id
-            if name.startswith("__"):
-                self.fail(node, f"names starting with '__' are not allowed: '{name}'")
-            if name in VARIABLES:
-                self.names.add(name)
-                return (lambda env: env[name]), None
-            if name in CONSTANTS:
-                value = CONSTANTS[name]
-                return _constant(value), np.float64(value)
-            if name in FUNCTIONS:
-                self.fail(node, f"'{name}' is a function: call it as {name}(...)")
-            self.fail(node, f"unknown name '{name}'")
-        if isinstance(node, ast.UnaryOp):
-            operand, value = self.node(node.operand, d)
-            if isinstance(node.op, ast.USub):
-                if value is not None:
-                    return self.fold(node, lambda: np.negative(value))
-                return (lambda env: np.negative(operand(env))), None
-            if isinstance(node.op, ast.UAdd):
-                return operand, value
-            self.fail(node, f"operator '{'not' if isinstance(node.op, ast.Not) else '~'}' is not allowed")
-        if isinstance(node, ast.BinOp):
-            op = _BINARY.get(type(node.op))
-            if op is None:
-                self.fail(node, f"operator '{_BINARY_TEXT.get(type(node.op), '?')}' is not allowed")
-            if type(node.op) in _CHAINS and type(node.left) is ast.BinOp \
-                    and _CHAINS.get(type(node.left.op)) == _CHAINS[type(node.op)]:
-                return self.chain(node, d)
-            left, a = self.node(node.left, d)
-            right, b = self.node(node.right, d)
-            if a is not None and b is not None:
-                return self.fold(node, lambda: op(a, b))
-            return (lambda env: op(left(env), right(env))), None
-        if isinstance(node, ast.Compare):
-            ops = []
-            for o in node.ops:
-                fn = _COMPARE.get(type(o))
-                if fn is None:
-                    self.fail(node, "only the comparisons < <= > >= are allowed")
-                ops.append(fn)
-            compiled = [self.node(node.left, d)] + [self.node(c, d) for c in node.comparators]
-            terms = [t for t, _ in compiled]
+    def _compile_IfExp(self, node, depth):
+        test, t = self.visit(node.test, depth + 1)
+        yes, a = self.visit(node.body, depth + 1)
+        no, b = self.visit(node.orelse, depth + 1)
 
-            def compare(env):
-                # pairwise, so that a long chain holds two terms at a time
-                previous = terms[0](env)
-                out = None
-                for i, fn in enumerate(ops):
-                    current = terms[i + 1](env)
-                    step = fn(previous, current)
-                    out = step if out is None else out & step
-                    previous = current
-                return np.asarray(out, dtype=np.float64)
-            if all(v is not None for _, v in compiled):
-                return self.fold(node, lambda: compare(None))
-            return compare, None
-        if isinstance(node, ast.IfExp):
-            (test, t), (yes, a), (no, b) = (self.node(node.test, d), self.node(node.body, d),
-                                            self.node(node.orelse, d))
+        def choose(env):
+            return np.where(np.asarray(test(env)) != 0, yes(env), no(env))
+        if t is not None and a is not None and b is not None:
+            return self.fold(node, lambda: choose(None))
+        return choose, None
 
-            def choose(env):
-                return np.where(np.asarray(test(env)) != 0, yes(env), no(env))
-            if t is not None and a is not None and b is not None:
-                return self.fold(node, lambda: choose(None))
-            return choose, None
-        if isinstance(node, ast.Call):
-            if not isinstance(node.func, ast.Name):
-                self.fail(node, "only the listed functions can be called")
-            name = node.func.id
-            if name not in FUNCTIONS:
-                self.fail(node, f"unknown function '{name}'")
-            if node.keywords:
-                self.fail(node, f"{name}() takes no keyword arguments")
-            lo, hi, fn = FUNCTIONS[name]
-            n = len(node.args)
-            if n < lo or (hi is not None and n > hi):
-                want = f"{lo}" if lo == hi else (f"at least {lo}" if hi is None else f"{lo} to {hi}")
-                self.fail(node, f"{name}() takes {want} argument{'s' if want != '1' else ''}, got {n}")
-            compiled = [self.node(a, d) for a in node.args]
-            args = [a for a, _ in compiled]
-            pairwise = getattr(fn, "pairwise", None)
-            if pairwise is not None:
-                # min/max of many arguments: one argument at a time, not all of them at once
-                def call(env):
-                    out = args[0](env)
-                    for a in args[1:]:
-                        out = pairwise(out, a(env))
-                    return out
-            else:
-                def call(env):
-                    return fn(*[a(env) for a in args])
-            if all(v is not None for _, v in compiled):
-                return self.fold(node, lambda: call(None))
-            return call, None
-        if isinstance(node, ast.Tuple):
-            self.fail(node, "a group of values is only allowed as the whole expression")
+    def _compile_Call(self, node, depth):
+        fn = self._function(node)
+        compiled = [self.visit(arg, depth + 1) for arg in node.args]
+        args = [closure for closure, _ in compiled]
+        pairwise = getattr(fn, "pairwise", None)
+        if pairwise is not None:
+            # min/max of many arguments: one argument at a time, not all of them at once
+            def call(env):
+                out = args[0](env)
+                for arg in args[1:]:
+                    out = pairwise(out, arg(env))
+                return out
+        else:
+            def call(env):
+                return fn(*[arg(env) for arg in args])
+        if all(value is not None for _, value in compiled):
+            return self.fold(node, lambda: call(None))
+        return call, None
+
+    def _function(self, node):
+        """The implementation of the function a call names, once the name and the number of
+        arguments are checked."""
+        if not isinstance(node.func, ast.Name):
+            self.fail(node, "only the listed functions can be called")
+        name = node.func.id
+        if name not in FUNCTIONS:
+            self.fail(node, f"unknown function '{name}'")
+        if node.keywords:
+            self.fail(node, f"{name}() takes no keyword arguments")
+        lo, hi, fn = FUNCTIONS[name]
+        n = len(node.args)
+        if n < lo or (hi is not None and n > hi):
+            want = f"{lo}" if lo == hi else (f"at least {lo}" if hi is None else f"{lo} to {hi}")
+            self.fail(node, f"{name}() takes {want} argument{'s' if want != '1' else ''}, got {n}")
+        return fn
+
+    def _compile_Tuple(self, node, depth):
+        self.fail(node, "a group of values is only allowed as the whole expression")
+
+    def _not_allowed(self, node, depth):
+        """Any other type of node: attributes, subscripts, lambdas, strings..."""
         what = _DESCRIBE.get(type(node), type(node).__name__)
         self.fail(node, f"{what} not allowed")
 

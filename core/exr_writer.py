@@ -112,7 +112,7 @@ def zip_block(raw):
     return packed if len(packed) < raw.size else raw.tobytes()
 
 
-def write_exr(path, channels, compression="zip"):
+def write_channels(path, channels, compression="zip"):
     """Write ``channels`` as a single-part scanline EXR file at ``path``.
 
     Parameters

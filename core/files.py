@@ -97,14 +97,6 @@ def _rows_top_first(a):
     return np.ascontiguousarray(a[::-1])
 
 
-def exr_available():
-    try:
-        import OpenEXR  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def write_exr(path, layers, coverage=None, half=False):
     """Write maps as layers of one EXR file: channels ``<name>.R``, ``.G``, ``.B``.
 
@@ -134,7 +126,7 @@ def write_exr(path, layers, coverage=None, half=False):
         from . import exr_writer
 
         def write(tmp):
-            exr_writer.write_exr(tmp, channels, compression="zip")
+            exr_writer.write_channels(tmp, channels, compression="zip")
     else:
         header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
 
@@ -228,9 +220,9 @@ def encode_png(rgb, bits=16, small=False):
     return b"".join(_png_pieces(rgb, bits, small))
 
 
-def write_png16(path, rgb, bits=16, small=False):
-    """Write one map as a 16-bit (or 8-bit) RGB PNG, atomically, a block of rows at a time;
-    ``small``: per-row filters and harder compression, for pictures."""
+def write_png(path, rgb, bits=16, small=False):
+    """Write one map as an RGB PNG of 16 (maps) or 8 (pictures) bits per channel, atomically,
+    a block of rows at a time; ``small``: per-row filters and harder compression, for pictures."""
     if bits not in (8, 16):
         raise ValueError("bits must be 8 or 16")
 
@@ -248,24 +240,70 @@ def exr_bytes(width, height, channels, half=False):
     return 2 * width * height * channels * (2 if half else 4)
 
 
-def read_png16(path):
-    """Read a PNG written by :func:`write_png16`; returns (h, w, 3) float64 in [0, 1], row 0 at the bottom."""
+def read_png(path):
+    """Read an RGB PNG as :func:`write_png` writes it (8 or 16 bits, any row filter, not
+    interlaced); returns (h, w, 3) float64 in [0, 1], row 0 at the bottom."""
     with open(path, "rb") as f:
         data = f.read()
-    pos = 8
-    idat = b""
-    w = h = 0
-    while pos < len(data):
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError(f"{path} is not a PNG file")
+    pos, idat, header = 8, [], None
+    while pos + 8 <= len(data):
         n = struct.unpack(">I", data[pos:pos + 4])[0]
-        kind = data[pos + 4:pos + 8]
-        body = data[pos + 8:pos + 8 + n]
+        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
         if kind == b"IHDR":
-            w, h = struct.unpack(">II", body[:8])
+            header = struct.unpack(">IIBBBBB", body[:13])
         elif kind == b"IDAT":
-            idat += body
+            idat.append(body)
         pos += 12 + n
-    raw = np.frombuffer(zlib.decompress(idat), dtype=np.uint8).reshape(h, 1 + w * 6)
-    if raw[:, 0].any():
-        raise ValueError("only unfiltered PNG rows are supported")
-    px = raw[:, 1:].copy().view(">u2").reshape(h, w, 3).astype(np.float64) / 65535.0
+    if header is None:
+        raise ValueError(f"{path} has no PNG header")
+    w, h, bits, colour, _, _, interlace = header
+    if colour != 2 or bits not in (8, 16) or interlace:
+        raise ValueError(f"{path}: only non-interlaced 8- or 16-bit RGB PNG files can be read")
+    step = 3 * bits // 8
+    raw = np.frombuffer(zlib.decompress(b"".join(idat)), dtype=np.uint8).reshape(h, 1 + w * step)
+    rows = _png_unfilter(raw, step)
+    kind = ">u2" if bits == 16 else np.uint8
+    px = rows.view(kind).reshape(h, w, 3).astype(np.float64) / (2 ** bits - 1)
     return px[::-1]
+
+
+def _png_unfilter(raw, step):
+    """Undo the PNG row filters. raw : (h, 1 + k) uint8, the filter type first; step : bytes
+    per pixel. Returns (h, k) uint8."""
+    h, k = raw.shape[0], raw.shape[1] - 1
+    out = np.zeros((h, k), dtype=np.uint8)
+    above = np.zeros(k, dtype=np.int32)
+    for r in range(h):
+        kind, line = int(raw[r, 0]), raw[r, 1:].astype(np.int32)
+        if kind == 0:
+            row = line
+        elif kind == 1:  # sub: a running sum per byte of the pixel
+            row = line.reshape(-1, step).cumsum(axis=0).ravel()
+        elif kind == 2:
+            row = line + above
+        elif kind in (3, 4):
+            row = _png_unfilter_serial(line, above, step, kind)
+        else:
+            raise ValueError(f"unknown PNG filter type {kind}")
+        out[r] = row & 0xFF
+        above = out[r].astype(np.int32)
+    return out
+
+
+def _png_unfilter_serial(line, above, step, kind):
+    """The average (3) and Paeth (4) filters, pixel after pixel (each needs its left one)."""
+    row = np.zeros_like(line)
+    for i in range(0, line.size, step):
+        a = row[i - step:i] if i else np.zeros(step, dtype=np.int32)
+        b = above[i:i + step]
+        if kind == 3:
+            pred = (a + b) // 2
+        else:
+            c = above[i - step:i] if i else np.zeros(step, dtype=np.int32)
+            p = a + b - c
+            pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+            pred = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
+        row[i:i + step] = (line[i:i + step] + pred) & 0xFF
+    return row

@@ -12,7 +12,6 @@ releases the GIL) and memory stays bounded at any resolution. Margins follow in 
 tiled pass.
 """
 
-import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -20,93 +19,30 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import displacement as _displacement
 from . import margin as _margin
+from .errors import BakeCancelled, DisplacementError, MeshError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize
-from .errors import BakeCancelled, DisplacementError, MeshError, SettingsError
+from .settings import (ALL_MAPS, GREENS, MAP_SETS, MAX_BLUR, MAX_MARGIN, MAX_SIZE,  # noqa: F401 (re-exported)
+                       NORMAL_MAPS, POSITION_MAPS, SPACES, BakeSettings)
 from .soup import TriangleSoup
 from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame
 
-NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
-POSITION_MAPS = ("position", "displaced_position")
-ALL_MAPS = NORMAL_MAPS + POSITION_MAPS
-SPACES = ("TANGENT", "OBJECT")
-GREENS = ("OPENGL", "DIRECTX")
-MAP_SETS = ("DISPLACED", "ALL")
-MAX_SIZE = 32768
-MAX_MARGIN = 1024
-MAX_BLUR = 64
-# bytes per texel of an output map: normal maps are float32 RGBA (so that Blender images take
-# them without a copy), position maps float32 RGB
-_NORMAL_MAP_BYTES = 16
-_POSITION_MAP_BYTES = 12
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
 KERNEL_DTYPE = np.float32
 # rough bytes per texel of a tile's float64 temporaries, per worker thread
-_TILE_BYTES = 1200
-
-
-@dataclass
-class BakeSettings:
-    """What to bake. Sizes in texels; ``space``, ``green`` and ``maps`` are upper-case names."""
-
-    width: int = 1024
-    height: int = 1024
-    scale: float = 1.0
-    space: str = "TANGENT"
-    green: str = "OPENGL"
-    margin: int = 16
-    blur: int = 0
-    maps: str = "DISPLACED"
-    tile: int = 256
-    threads: int = 0  # 0: one per core
-
-    def validate(self):
-        for name in ("width", "height", "margin", "blur", "tile", "threads"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise SettingsError(f"{name} must be a whole number, got {value!r}")
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if not 1 <= value <= MAX_SIZE:
-                raise SettingsError(f"{name} must be between 1 and {MAX_SIZE} texels, got {value}")
-        if not 0 <= self.margin <= MAX_MARGIN:
-            raise SettingsError(f"margin must be between 0 and {MAX_MARGIN} texels, got {self.margin}")
-        if not 0 <= self.blur <= MAX_BLUR:
-            raise SettingsError(f"blur must be between 0 and {MAX_BLUR} texels, got {self.blur}")
-        if self.tile < 16:
-            raise SettingsError(f"tile must be at least 16 texels, got {self.tile}")
-        try:
-            scale = float(self.scale)
-        except (TypeError, ValueError):
-            raise SettingsError(f"scale must be a number, got {self.scale!r}") from None
-        if not np.isfinite(scale):
-            raise SettingsError("scale must be finite")
-        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS)):
-            value = getattr(self, name)
-            if value not in allowed:
-                raise SettingsError(f"{name} must be one of {', '.join(a.lower() for a in allowed)}, got {value!r}")
-        return self
-
-    @property
-    def map_names(self):
-        return ALL_MAPS if self.maps == "ALL" else ("displaced_normal",)
-
-    @property
-    def worker_count(self):
-        return self.threads or os.cpu_count() or 1
+TILE_BYTES = 1200
+NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies outside the "
+            "0..1 UV square; unwrap the mesh into that square")
 
 
 def estimate_memory(settings):
     """Bytes the bake will allocate at its peak (outputs plus the tiles in flight)."""
-    texels = settings.width * settings.height
     halo = 1 + 2 * settings.blur
     tile = min(settings.tile, max(settings.width, settings.height)) + 2 * halo
-    per_texel = sum(_NORMAL_MAP_BYTES if n in NORMAL_MAPS else _POSITION_MAP_BYTES
-                    for n in settings.map_names) + 1  # + the coverage mask
-    return (texels * per_texel
-            + settings.worker_count * tile * tile * _TILE_BYTES)
+    return settings.output_bytes() + settings.worker_count * tile * tile * TILE_BYTES
 
 
 @dataclass
@@ -118,10 +54,12 @@ class BakeResult:
     maps : dict of name -> (h, w, 3) float32; normal maps hold colours ``n * 0.5 + 0.5``
         (tangent or object space), position maps hold object-space positions
     coverage : (h, w) bool, texels covered by a triangle
+    settings : BakeSettings, as baked
     timings : dict of stage -> seconds, summed over worker threads
     skipped : int, triangles with zero UV area
     rgba : dict of name -> (h, w, 4) float32, the normal maps' storage with alpha 1 (the
         arrays in ``maps`` are views of these)
+    warnings : list of str, what the user should know about a bake that succeeded
     """
 
     maps: dict
@@ -130,6 +68,7 @@ class BakeResult:
     timings: dict = field(default_factory=dict)
     skipped: int = 0
     rgba: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
 
     @property
     def covered(self):
@@ -169,20 +108,37 @@ def _interp(tables, tri, weights):
     return out
 
 
-def _displacement_values(displacement, P, N, u, v, scale):
-    """Call the displacement on k texels; returns (k, 3) float64 offsets (heights along N)."""
-    out = displacement(P, N, u, v)
-    out = np.asarray(out, dtype=np.float64)
-    k = P.shape[0]
-    if out.ndim == 0:
-        out = np.full(k, float(out))
-    with np.errstate(invalid="ignore", over="ignore"):
-        if out.shape == (k,):
-            return out[:, None] * N * scale
-        if out.shape == (k, 3):
-            return out * scale
-    raise DisplacementError(f"the displacement gave values of shape {out.shape} for {k} texels; "
-                            f"expected ({k},) heights or ({k}, 3) offsets")
+@dataclass
+class _Tile:
+    """One tile's texel values on its region: the tile plus a halo of ``halo`` texels on
+    every side, ``(H, W) = (y1 - y0 + 2 halo, x1 - x0 + 2 halo)``. Lists are channel arrays
+    (one (H, W) array per component); values where ``covered`` is False are undefined.
+
+    Attributes
+    ----------
+    box : (x0, y0, x1, y1) int, the tile in the map
+    covered : (H, W) bool
+    triangle : (H, W) intp, covering triangle (0 where uncovered)
+    bary : 3 arrays (H, W) float64, barycentric weights
+    bary32 : the same, float32
+    normal_raw : 3 arrays (H, W) float32, interpolated (unnormalized) corner normals
+    normal : 3 arrays (H, W) float32, unit shading normals
+    position : 3 arrays (H, W) float64, undisplaced object-space positions
+    uv : 2 arrays (H, W) float64, texel-centre UVs
+    offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
+        before :meth:`_Baker.displace`
+    """
+
+    box: tuple
+    covered: np.ndarray
+    triangle: np.ndarray
+    bary: list
+    bary32: list
+    normal_raw: list
+    normal: list
+    position: list
+    uv: list
+    offset: list = None
 
 
 class _Baker:
@@ -192,7 +148,7 @@ class _Baker:
     def __init__(self, soup, displacement, settings, clock):
         self.soup = soup
         self.displacement = displacement
-        self.s = settings
+        self.settings = settings
         self.clock = clock
         self.halo = 1 + 2 * settings.blur
         t0 = time.perf_counter()
@@ -220,150 +176,179 @@ class _Baker:
 
     def tile(self, box):
         """All of one tile's work, on whichever thread runs it."""
-        state = self.prepare(box)
-        if state is not None:
-            self.displace(state)
-            self.finish(state)
+        tile = self.prepare(box)
+        if tile is not None:
+            self.displace(tile)
+            self.finish(tile)
 
     def prepare(self, box):
-        """Rasterize a tile with its halo and interpolate the texel values. None if empty.
+        """Rasterize a tile with its halo and interpolate the texel values: a :class:`_Tile`,
+        or None when no texel of the tile is covered.
 
         The region is always the tile plus a full halo on every side; the parts beyond the
         map are uncovered, so the kernels never need to special-case the map's border.
-        Texel values are channel arrays over the region (garbage where uncovered).
         """
-        s, clock = self.s, self.clock
+        settings, halo = self.settings, self.halo
         x0, y0, x1, y1 = box
-        hl = self.halo
-        rx0, ry0 = max(x0 - hl, 0), max(y0 - hl, 0)
-        rx1, ry1 = min(x1 + hl, s.width), min(y1 + hl, s.height)
+        rx0, ry0 = max(x0 - halo, 0), max(y0 - halo, 0)
+        rx1, ry1 = min(x1 + halo, settings.width), min(y1 + halo, settings.height)
         t0 = time.perf_counter()
         tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
-        pad = ((ry0 - (y0 - hl), (y1 + hl) - ry1), (rx0 - (x0 - hl), (x1 + hl) - rx1))
+        pad = ((ry0 - (y0 - halo), (y1 + halo) - ry1), (rx0 - (x0 - halo), (x1 + halo) - rx1))
         if any(pad[0] + pad[1]):
             tri = np.pad(tri, pad, constant_values=-1)
             bary = np.pad(bary, pad + ((0, 0),))
-        cov = tri >= 0
+        covered = tri >= 0
         t1 = time.perf_counter()
-        clock.add("raster", t1 - t0)
-        if not cov[hl:-hl, hl:-hl].any():
+        self.clock.add("raster", t1 - t0)
+        if not covered[halo:-halo, halo:-halo].any():
             return None
-        tri0 = np.where(cov, tri, 0).astype(np.intp)
+        triangle = np.where(covered, tri, 0).astype(np.intp)
         b64 = [np.ascontiguousarray(bary[..., k]) for k in range(3)]
         b32 = [b.astype(np.float32) for b in b64]
         with np.errstate(invalid="ignore", divide="ignore"):
-            n_raw = _interp(self.normals, tri0, b32)
+            n_raw = _interp(self.normals, triangle, b32)
             # a covered texel's UV is its centre (interpolating the snapped corners would
             # only add the snapping's error)
-            rows, cols = cov.shape
-            u = (np.arange(x0 - hl, x0 - hl + cols) + 0.5) / s.width
-            v = (np.arange(y0 - hl, y0 - hl + rows) + 0.5) / s.height
-            state = dict(box=box, cov=cov, tri=tri0, b32=b32, n_raw=n_raw,
-                         P=_interp(self.positions, tri0, b64),
-                         uv=np.broadcast_arrays(u[None, :], v[:, None]), N=normalize_soa(n_raw))
-        clock.add("interpolate", time.perf_counter() - t1)
-        return state
+            rows, cols = covered.shape
+            u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / settings.width
+            v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / settings.height
+            tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
+                         normal_raw=n_raw, normal=normalize_soa(n_raw),
+                         position=_interp(self.positions, triangle, b64),
+                         uv=list(np.broadcast_arrays(u[None, :], v[:, None])))
+        self.clock.add("interpolate", time.perf_counter() - t1)
+        return tile
 
-    def displace(self, state):
+    def points(self, tile):
+        """The covered texels of a tile as a :class:`~core.displacement.SurfacePoints` record."""
+        covered = tile.covered
+        return _displacement.SurfacePoints(
+            triangle=tile.triangle[covered],
+            barycentric=np.stack([b[covered] for b in tile.bary], axis=1),
+            position=np.stack([c[covered] for c in tile.position], axis=1),
+            normal=np.stack([c[covered] for c in tile.normal], axis=1).astype(np.float64),
+            uv=np.stack([c[covered] for c in tile.uv], axis=1),
+            soup=self.soup)
+
+    def displace(self, tile):
         """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
         t0 = time.perf_counter()
-        cov = state["cov"]
-        P = np.stack([c[cov] for c in state["P"]], axis=1)
-        N = np.stack([c[cov] for c in state["N"]], axis=1).astype(np.float64)
-        D = _displacement_values(self.displacement, P, N, state["uv"][0][cov], state["uv"][1][cov],
-                                 float(self.s.scale))
-        bad = ~np.isfinite(D).all(axis=1)
+        covered = tile.covered
+        offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
+        bad = ~np.isfinite(offsets).all(axis=1)
         if bad.any():
-            hl = self.halo
-            inner = np.zeros(cov.shape, dtype=bool)
-            inner[hl:-hl, hl:-hl] = True
-            count = int((bad & inner[cov]).sum())
+            halo = self.halo
+            inner = np.zeros(covered.shape, dtype=bool)
+            inner[halo:-halo, halo:-halo] = True
+            count = int((bad & inner[covered]).sum())
             with self.lock:
                 self.nonfinite += count
-            D[bad] = 0.0
+            offsets[bad] = 0.0
         grids = []
         for c in range(3):
-            g = np.zeros(cov.shape)
-            g[cov] = D[:, c]
+            g = np.zeros(covered.shape)
+            g[covered] = offsets[:, c]
             grids.append(g)
-        state["D"] = grids
+        tile.offset = grids
         self.clock.add("displace", time.perf_counter() - t0)
 
-    def finish(self, state):
+    def finish(self, tile):
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            self._finish(state)
+            t0 = time.perf_counter()
+            vectors, origin, displaced = self._kernels(tile)
+            t1 = time.perf_counter()
+            self.clock.add("kernel", t1 - t0)
+            if self.settings.space == "TANGENT":
+                vectors = self._to_tangent_space(tile, vectors)
+            self._store(tile, vectors, origin, displaced)
+            self.clock.add("encode", time.perf_counter() - t1)
 
-    def _finish(self, state):
-        s, clock = self.s, self.clock
-        t0 = time.perf_counter()
-        x0, y0, x1, y1 = state["box"]
-        hl = self.halo
-        cov, tri = state["cov"], state["tri"]
-        H, W = cov.shape
+    def _inner(self, tile):
+        """Slices of the tile itself within its region."""
+        H, W = tile.covered.shape
+        return slice(self.halo, H - self.halo), slice(self.halo, W - self.halo)
+
+    def _kernels(self, tile):
+        """Steps 2 to 4: the object-space normals of the tile's texels.
+
+        Returns the dict of map name -> 3 channel arrays (h, w) of unit vectors, the point
+        the positions are relative to, and the displaced positions (relative to it)."""
+        halo, covered = self.halo, tile.covered
+        H, W = covered.shape
         # positions relative to a point of the tile keep float32 exact enough anywhere
-        ref = [c[cov][0] for c in state["P"]]
-        weight = cov.astype(KERNEL_DTYPE)
-        base = [c - r for c, r in zip(state["P"], ref)]
-        if s.blur:
-            base = self._blur(base, cov, tri)
-        displaced = [b + d for b, d in zip(base, state["D"])]
-        k = (slice(hl - 1, H - hl + 1), slice(hl - 1, W - hl + 1))
-        inner = (slice(hl, H - hl), slice(hl, W - hl))
-        c = cov[inner]
-        full = bool(weight[k].min() > 0)
-        winding = np.where(c, np.take(self.winding, tri[inner]), 0).astype(np.float32)
-        ns = [n[inner] for n in state["N"]]
-        labels = None
-        isl = np.take(self.islands, tri[k])
-        seen = isl[cov[k]]
-        if seen.min() != seen.max():
-            labels = isl
-        g, _ = fan_normals_soa([b[k] for b in base], weight[k], winding, ns, full, labels=labels)
-        gd, _ = fan_normals_soa([d[k] for d in displaced], weight[k], winding, ns, full, labels=labels)
-        g = [x.astype(np.float32, copy=False) for x in g]
-        gd = [x.astype(np.float32, copy=False) for x in gd]
-        t1 = time.perf_counter()
-        clock.add("kernel", t1 - t0)
+        origin = [c[covered][0] for c in tile.position]
+        weight = covered.astype(KERNEL_DTYPE)
+        base = [c - r for c, r in zip(tile.position, origin)]
+        if self.settings.blur:
+            base = self._blur(base, covered, tile.triangle)
+        displaced = [b + d for b, d in zip(base, tile.offset)]
+        # the inner region plus the one-texel ring the fans read
+        ring = (slice(halo - 1, H - halo + 1), slice(halo - 1, W - halo + 1))
+        inner = self._inner(tile)
+        inner_covered = covered[inner]
+        full = bool(weight[ring].min() > 0)
+        winding = np.where(inner_covered, np.take(self.winding, tile.triangle[inner]), 0).astype(np.float32)
+        shading = [n[inner] for n in tile.normal]
+        islands = np.take(self.islands, tile.triangle[ring])
+        seen = islands[covered[ring]]
+        labels = islands if seen.min() != seen.max() else None
+        geometric, _ = fan_normals_soa([b[ring] for b in base], weight[ring], winding, shading, full,
+                                       labels=labels)
+        geometric_displaced, _ = fan_normals_soa([d[ring] for d in displaced], weight[ring], winding,
+                                                 shading, full, labels=labels)
+        geometric = [x.astype(np.float32, copy=False) for x in geometric]
+        geometric_displaced = [x.astype(np.float32, copy=False) for x in geometric_displaced]
+        vectors = {"displaced_normal": displaced_normals_soa(shading, geometric, geometric_displaced)}
+        if self.settings.maps == "ALL":
+            vectors.update(normal=shading, geometric_normal=geometric,
+                           geometric_displaced_normal=geometric_displaced)
+        return vectors, origin, displaced
 
-        vectors = {"displaced_normal": displaced_normals_soa(ns, g, gd)}
-        if s.maps == "ALL":
-            vectors.update(normal=ns, geometric_normal=g, geometric_displaced_normal=gd)
-        if s.space == "TANGENT":
-            b32 = [b[inner] for b in state["b32"]]
-            tan = _interp(self.tangents, tri[inner], b32)
-            sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
-            frame = TangentFrame([n[inner] for n in state["n_raw"]], tan[:3], sign)
-            for name, vec in vectors.items():
-                ts = frame.encode(vec)
-                if s.green == "DIRECTX":
-                    ts[1] = -ts[1]
-                vectors[name] = ts
+    def _to_tangent_space(self, tile, vectors):
+        """Object-space unit vectors into each texel's tangent frame (and the DirectX flip)."""
+        inner = self._inner(tile)
+        tan = _interp(self.tangents, tile.triangle[inner], [b[inner] for b in tile.bary32])
+        sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
+        frame = TangentFrame([n[inner] for n in tile.normal_raw], tan[:3], sign)
+        out = {}
+        for name, vec in vectors.items():
+            ts = frame.to_tangent(vec)
+            if self.settings.green == "DIRECTX":
+                ts[1] = -ts[1]
+            out[name] = ts
+        return out
+
+    def _store(self, tile, vectors, origin, displaced):
+        """Colours of the normal maps and the positions into the tile of the output maps."""
+        x0, y0, x1, y1 = tile.box
+        inner = self._inner(tile)
+        inner_covered = tile.covered[inner]
         out = (slice(y0, y1), slice(x0, x1))
         for name, vec in vectors.items():
             view = self.maps[name][out]
             for i in range(3):
-                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=c)
-        if s.maps == "ALL":
-            for name, chans in (("position", [p[inner] for p in state["P"]]),
-                                ("displaced_position", [d[inner] + r for d, r in zip(displaced, ref)])):
+                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=inner_covered)
+        if self.settings.maps == "ALL":
+            for name, chans in (("position", [p[inner] for p in tile.position]),
+                                ("displaced_position", [d[inner] + r for d, r in zip(displaced, origin)])):
                 view = self.maps[name][out]
                 for i in range(3):
-                    np.copyto(view[..., i], chans[i], where=c, casting="unsafe")
-        self.coverage[out] = c
-        clock.add("encode", time.perf_counter() - t1)
+                    np.copyto(view[..., i], chans[i], where=inner_covered, casting="unsafe")
+        self.coverage[out] = inner_covered
 
-    def _blur(self, chans, cov, tri):
+    def _blur(self, chans, covered, triangle):
         """Blur the undisplaced positions within each UV island of the region separately, so
         that islands touching in UV space do not mix."""
-        isl = np.take(self.islands, tri)
-        present = np.unique(isl[cov])
+        islands = np.take(self.islands, triangle)
+        present = np.unique(islands[covered])
         if present.size == 1:
-            return blur_soa(chans, cov.astype(np.float64), self.s.blur)
+            return blur_soa(chans, covered.astype(np.float64), self.settings.blur)
         out = [c.copy() for c in chans]
         for label in present:
-            mine = cov & (isl == label)
-            blurred = blur_soa(chans, mine.astype(np.float64), self.s.blur)
+            mine = covered & (islands == label)
+            blurred = blur_soa(chans, mine.astype(np.float64), self.settings.blur)
             for o, b in zip(out, blurred):
                 o[mine] = b[mine]
         return out
@@ -371,9 +356,9 @@ class _Baker:
     def margin_tile(self, box):
         t0 = time.perf_counter()
         names = list(self.maps)
-        neutral = NEUTRAL_TANGENT if self.s.space == "TANGENT" else NEUTRAL_OBJECT
+        neutral = NEUTRAL_TANGENT if self.settings.space == "TANGENT" else NEUTRAL_OBJECT
         backgrounds = [neutral if n in NORMAL_MAPS else np.zeros(3) for n in names]
-        _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.s.margin,
+        _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.settings.margin,
                             *box, backgrounds)
         self.clock.add("margin", time.perf_counter() - t0)
 
@@ -423,13 +408,13 @@ def _run_split(baker, tiles, workers):
         finishing = []
         try:
             for i in range(len(tiles)):
-                state = yield from _wait(prepared[i])
+                tile = yield from _wait(prepared[i])
                 prepared[i] = None
                 if i + ahead < len(tiles):
                     prepared.append(pool.submit(baker.prepare, tiles[i + ahead]))
-                if state is not None:
-                    baker.displace(state)
-                    finishing.append(pool.submit(baker.finish, state))
+                if tile is not None:
+                    baker.displace(tile)
+                    finishing.append(pool.submit(baker.finish, tile))
                 else:
                     yield True
                 while finishing and (finishing[0].done() or len(finishing) > ahead):
@@ -460,14 +445,13 @@ def iter_bake(soup, displacement, settings):
     clock = _Clock()
     baker = _Baker(soup, displacement, settings, clock)
     if baker.setup.active.size == 0:
-        raise MeshError("the UV map covers no texel: every triangle has zero UV area or lies outside "
-                        "the 0..1 UV square; unwrap the mesh into that square")
+        raise MeshError(NO_TEXEL)
     tiles = _tiles(settings.width, settings.height, settings.tile)
     workers = min(settings.worker_count, len(tiles))
     total = 2 * len(tiles)
     done = 0
     yield done, total
-    if getattr(displacement, "thread_safe", True):
+    if _displacement.is_thread_safe(displacement):
         steps = _run(tiles, baker.tile, workers)
     else:
         steps = _run_split(baker, tiles, workers)
@@ -477,13 +461,22 @@ def iter_bake(soup, displacement, settings):
     if baker.nonfinite:
         raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
     if not baker.coverage.any():
-        raise MeshError("the UV map covers no texel: every triangle lies outside the 0..1 UV square; "
-                        "unwrap the mesh into that square")
+        raise MeshError(NO_TEXEL)
     for finished in _run(tiles, baker.margin_tile, workers):
         done += finished
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
-                      baker.rgba)
+                      baker.rgba, _warnings(baker))
+
+
+def _warnings(baker):
+    """What the user should know about a bake that succeeded."""
+    out = []
+    skipped = baker.setup.skipped
+    if skipped:
+        out.append(f"{skipped} triangle{'s' if skipped != 1 else ''} with no UV area (zero or broken UVs) "
+                   f"{'were' if skipped != 1 else 'was'} not baked")
+    return out
 
 
 def drive(steps, progress=None, cancelled=None):
@@ -512,8 +505,10 @@ def bake(soup, displacement, settings, progress=None, cancelled=None):
     Parameters
     ----------
     soup : TriangleSoup
-    displacement : callable ``(P (k, 3), N (k, 3), u (k,), v (k,)) -> (k,) heights or (k, 3)
-        offsets``; an attribute ``thread_safe = False`` keeps every call on the calling thread
+    displacement : a :class:`~core.displacement.Displacement`, called on
+        :class:`~core.displacement.SurfacePoints` records, returning (k,) heights or (k, 3)
+        offsets (a plain ``fn(P, N, u, v)`` becomes one through
+        :class:`~core.displacement.PointFunction`)
     settings : BakeSettings
     progress : callable ``(done, total)`` or None
     cancelled : callable returning True to stop (raises BakeCancelled) or None

@@ -6,6 +6,8 @@ Every array is indexed ``[triangle, corner, component]``:
 - ``normals``   : (t, 3, 3) float64, shading (corner) normals, not necessarily unit
 - ``uvs``       : (t, 3, 2) float64, texture coordinates
 - ``tangents``  : (t, 3, 4) float64, MikkTSpace tangent xyz and bitangent sign (w)
+- ``attributes``: dict of name -> (t, 3, c) float64, further corner data a displacement
+  source may interpolate (other UV maps, colours); empty unless the front end reads some
 """
 
 import numpy as np
@@ -13,13 +15,13 @@ import numpy as np
 from .errors import MeshError
 
 
-def _coerce(name, array, width, count=None):
+def _coerce(name, array, width=None, count=None):
     try:
         arr = np.asarray(array, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise MeshError(f"{name} must be numeric: {exc}") from None
-    if arr.ndim != 3 or arr.shape[1] != 3 or arr.shape[2] != width:
-        raise MeshError(f"{name} must have shape (t, 3, {width}), got {arr.shape}")
+    if arr.ndim != 3 or arr.shape[1] != 3 or (width is not None and arr.shape[2] != width):
+        raise MeshError(f"{name} must have shape (t, 3, {width or 'c'}), got {arr.shape}")
     if count is not None and arr.shape[0] != count:
         raise MeshError(f"{name} has {arr.shape[0]} triangles, positions have {count}")
     if not np.isfinite(arr).all():
@@ -34,7 +36,7 @@ class TriangleSoup:
     ``tangents`` may be None, in which case only object-space output is possible.
     """
 
-    def __init__(self, positions, normals, uvs, tangents=None):
+    def __init__(self, positions, normals, uvs, tangents=None, attributes=None):
         self.positions = _coerce("positions", positions, 3)
         count = self.positions.shape[0]
         if count == 0:
@@ -42,6 +44,8 @@ class TriangleSoup:
         self.normals = _coerce("normals", normals, 3, count)
         self.uvs = _coerce("uvs", uvs, 2, count)
         self.tangents = None if tangents is None else _coerce("tangents", tangents, 4, count)
+        self.attributes = {str(k): _coerce(f"attribute '{k}'", v, None, count)
+                           for k, v in (attributes or {}).items()}
 
     def __len__(self):
         return self.positions.shape[0]

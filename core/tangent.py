@@ -15,7 +15,9 @@ DEGENERATE_FRAME = 1e-12
 
 
 def bitangents(normals, tangents, signs):
-    """B = sign * cross(N, T). normals, tangents : (k, 3); signs : (k,). Returns (k, 3)."""
+    """B = sign * cross(N, T). normals, tangents : (k, 3); signs : (k,). Returns (k, 3).
+
+    A test oracle: the bake itself works on channel arrays through :class:`TangentFrame`."""
     return signs[:, None] * np.cross(normals, tangents)
 
 
@@ -32,10 +34,12 @@ def to_tangent_space(vectors, normals, tangents, signs):
     Returns
     -------
     (k, 3) float64 unit tangent-space vectors; texels with a degenerate frame get (0, 0, 1)
+
+    A test oracle and convenience wrapper: the bake calls :meth:`TangentFrame.to_tangent`.
     """
     cols = lambda a: [np.asarray(a, dtype=np.float64)[:, i] for i in range(3)]  # noqa: E731
     frame = TangentFrame(cols(normals), cols(tangents), np.asarray(signs, dtype=np.float64))
-    return np.stack(frame.encode(cols(vectors)), axis=1)
+    return np.stack(frame.to_tangent(cols(vectors)), axis=1)
 
 
 def _cross(a, b):
@@ -50,7 +54,7 @@ class TangentFrame:
     """Per-texel tangent frames on channel arrays (any shape, float32 or float64).
 
     ``normals`` and ``tangents`` are 3 arrays each (interpolated, unnormalized), ``signs``
-    one array of +1 / -1. :meth:`encode` inverts ``[T B N]`` as Blender's decoder applies it.
+    one array of +1 / -1. :meth:`to_tangent` inverts ``[T B N]`` as Blender's decoder applies it.
     """
 
     def __init__(self, normals, tangents, signs):
@@ -62,7 +66,7 @@ class TangentFrame:
         self.ok = np.abs(det) > DEGENERATE_FRAME * np.maximum(scale, np.finfo(det.dtype).tiny)
         self.inv_det = 1 / np.where(self.ok, det, 1)
 
-    def encode(self, vectors):
+    def to_tangent(self, vectors):
         """Unit tangent-space vectors (3 arrays) of object-space ``vectors``; (0, 0, 1) where
         the frame is degenerate."""
         ts = [_dot(r, vectors) * self.inv_det for r in self.rows]
@@ -73,17 +77,19 @@ class TangentFrame:
 
 
 def from_tangent_space(ts, normals, tangents, signs):
-    """Decode tangent-space vectors (k, 3) as Blender does; returns (k, 3) unit object-space."""
+    """Decode tangent-space vectors (k, 3) as Blender does; returns (k, 3) unit object-space.
+
+    A test oracle (the bake never decodes)."""
     b = bitangents(normals, tangents, signs)
     v = ts[:, 0:1] * tangents + ts[:, 1:2] * b + ts[:, 2:3] * normals
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
 
 
-def encode(vectors):
+def to_colour(vectors):
     """Unit vectors to colours: n * 0.5 + 0.5."""
     return vectors * 0.5 + 0.5
 
 
-def decode(colours):
+def from_colour(colours):
     """Colours back to vectors: c * 2 - 1."""
     return np.asarray(colours, dtype=np.float64) * 2.0 - 1.0

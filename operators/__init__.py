@@ -1,13 +1,15 @@
-"""Everything that touches bpy: mesh extraction, node-group evaluation, images, the operator."""
+"""Everything that touches bpy. The modules here are the operators, one per file;
+``bridge/`` is what they stand on: mesh extraction, displacement evaluation by Blender,
+images, materials, the Scene settings and the one bake path shared with ``bake.py``."""
 
 import bpy
 
-from . import settings
 from .bake_displaced_normals import OBJECT_OT_bake_displaced_normals
+from .bridge import settings
 from .new_displacement_group import NODE_OT_dnb_new_displacement_group
 
 classes = (
-    settings.DisplacedNormalsSettings,
+    *settings.classes,
     OBJECT_OT_bake_displaced_normals,
     NODE_OT_dnb_new_displacement_group,
 )

@@ -10,8 +10,11 @@ import time
 
 import bpy
 
-from ..core.errors import BakeCancelled, BakeError
+from ..core.errors import BakeError
 from ..core.progress import ProgressPrinter
+from .bridge import status
+from .bridge.status import sentence
+from .bridge.mesh_data import cannot_bake
 
 # background bakes longer than this print progress lines
 _PRINT_AFTER = 1.0
@@ -39,20 +42,6 @@ def _alive(datablock):
     return True
 
 
-def cannot_bake(obj):
-    """Why ``obj`` cannot be baked, in a user's words, or None when it can."""
-    from .mesh_data import check_object
-    try:
-        check_object(obj)
-    except BakeError as exc:
-        return str(exc)
-    return None
-
-
-def _sentence(text):
-    return text[:1].upper() + text[1:]
-
-
 class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
     bl_idname = "object.bake_displaced_normals"
     bl_label = "Bake Displaced Normals"
@@ -64,19 +53,28 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
     def poll(cls, context):
         reason = cannot_bake(context.active_object)
         if reason:
-            cls.poll_message_set(_sentence(reason))
+            cls.poll_message_set(sentence(reason))
             return False
         return True
 
     def _start(self, context):
-        from . import job as job_module
-        job = job_module.Job.from_settings(context.scene.displaced_normals)
-        return job_module.Run(context.active_object, context.evaluated_depsgraph_get(), job)
+        from .bridge.job import BakeRun, Job
+        status.clear(context.scene)
+        job = Job.from_settings(context.scene.displaced_normals)
+        return BakeRun(context.active_object, context.evaluated_depsgraph_get(), job)
+
+    def _refuse(self, exc):
+        """The one way a bake ends on a user's mistake: an error report, nothing changed."""
+        self.report({'ERROR'}, sentence(str(exc)))
+        return {'CANCELLED'}
 
     def _finish(self, context, run, result):
         outcome = run.complete(result)
         r = outcome.result
         where = f", saved {bpy.path.basename(outcome.filepath)}" if outcome.filepath else ""
+        for warning in outcome.warnings:
+            self.report({'WARNING'}, sentence(warning))
+        status.set_warnings(context.scene, outcome.warnings)
         self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}, "
                               f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}")
         return {'FINISHED'}
@@ -97,8 +95,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             result = drive(run.steps(), progress)
             return self._finish(context, run, result)
         except BakeError as exc:
-            self.report({'ERROR'}, _sentence(str(exc)))
-            return {'CANCELLED'}
+            return self._refuse(exc)
         finally:
             wm.progress_end()
 
@@ -108,8 +105,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         try:
             self._run = self._start(context)
         except BakeError as exc:
-            self.report({'ERROR'}, _sentence(str(exc)))
-            return {'CANCELLED'}
+            return self._refuse(exc)
         self._steps = self._run.steps()
         wm = context.window_manager
         wm.progress_begin(0, 1000)
@@ -124,19 +120,20 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         wm.progress_end()
         context.workspace.status_text_set(None)
 
+    def _stop(self, context, level, message):
+        """End the modal bake early (cancelled, or its object deleted): nothing changed."""
+        self._steps.close()
+        self._end(context)
+        self.report({level}, message)
+        return {'CANCELLED'}
+
     def modal(self, context, event):
         if event.type == 'ESC':
-            self._steps.close()
-            self._end(context)
-            self.report({'WARNING'}, "Bake cancelled; the previous image is unchanged")
-            return {'CANCELLED'}
+            return self._stop(context, 'WARNING', "Bake cancelled; the previous image is unchanged")
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
         if not _alive(self._run.obj):
-            self._steps.close()
-            self._end(context)
-            self.report({'ERROR'}, "The object being baked was deleted; the bake was stopped")
-            return {'CANCELLED'}
+            return self._stop(context, 'ERROR', "The object being baked was deleted; the bake was stopped")
         until = time.perf_counter() + _SLICE
         try:
             while time.perf_counter() < until:
@@ -147,12 +144,10 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             try:
                 return self._finish(context, self._run, stop.value)
             except BakeError as exc:
-                self.report({'ERROR'}, _sentence(str(exc)))
-                return {'CANCELLED'}
+                return self._refuse(exc)
         except BakeError as exc:
             self._end(context)
-            self.report({'ERROR'}, _sentence(str(exc)))
-            return {'CANCELLED'}
+            return self._refuse(exc)
         except BaseException:
             self._end(context)
             raise

@@ -15,7 +15,7 @@ class NODE_OT_dnb_new_displacement_group(bpy.types.Operator):
         return context.scene is not None
 
     def execute(self, context):
-        from .node_eval import new_displacement_group
+        from .bridge.node_eval import new_displacement_group
         group = new_displacement_group()
         props = context.scene.displaced_normals
         props.source = 'NODE_GROUP'

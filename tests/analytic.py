@@ -118,7 +118,7 @@ def angle_deg(a, b):
 
 
 def decode_colours(colours):
-    """Map colours back to unit vectors (independent of core.tangent.decode)."""
+    """Map colours back to unit vectors (independent of core.tangent.from_colour)."""
     n = np.asarray(colours, dtype=np.float64) * 2.0 - 1.0
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 

@@ -4,7 +4,7 @@
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (tangent space, the displaced normal map only, 16-texel
-margin, into a Blender image) through ``operators.job.run``.
+margin, into a Blender image) through ``operators.bridge.job.bake_object``.
 
 Blender's alternative: a copy of the demo sphere with a Subdivision Surface modifier (3 levels,
 Catmull-Clark), applied through ``bpy.data.meshes.new_from_object`` of the evaluated object;
@@ -86,7 +86,7 @@ def _scene():
     package.register()
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj)
-    from displaced_normals.operators.demo import build_demo_object
+    from displaced_normals.operators.bridge.demo import build_demo_object
     obj = build_demo_object(bpy.context)
     bpy.context.evaluated_depsgraph_get()
     return bpy, obj
@@ -97,7 +97,7 @@ def worker_ours(size, repeats, save=None, expression=None):
     import numpy as np
     bpy, obj = _scene()
     from displaced_normals.core.expression import PAPER_EXPRESSION
-    from displaced_normals.operators import job as J
+    from displaced_normals.operators.bridge import job as J
     expression = expression or PAPER_EXPRESSION
     baseline = _rss_mb()
     peak_before = _maxrss_mb()
@@ -105,7 +105,7 @@ def worker_ours(size, repeats, save=None, expression=None):
     for _ in range(repeats):
         job = J.Job(expression=expression, width=size, height=size)
         t0 = time.perf_counter()
-        out = J.run(obj, bpy.context.evaluated_depsgraph_get(), job)
+        out = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
         wall = time.perf_counter() - t0
         runs.append({"wall": wall, "steps": dict(out.seconds), "stages": dict(out.result.timings),
                      "covered": out.result.covered})
@@ -126,15 +126,15 @@ def worker_nodes(size):
     the texels, against the same bake with a constant expression: the difference is the
     cost of evaluating the group."""
     bpy, obj = _scene()
-    from displaced_normals.operators import job as J
-    from displaced_normals.operators.node_eval import new_displacement_group
+    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
     group = new_displacement_group()
     out = {}
     for label, job in (("nodes", J.Job(source='NODE_GROUP', node_group=group.name, width=size, height=size)),
                        ("constant", J.Job(expression="0.01", width=size, height=size))):
-        J.run(obj, bpy.context.evaluated_depsgraph_get(), job)  # warm up
+        J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)  # warm up
         t0 = time.perf_counter()
-        r = J.run(obj, bpy.context.evaluated_depsgraph_get(), job)
+        r = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
         out[label] = {"wall": time.perf_counter() - t0, "stages": dict(r.result.timings),
                       "covered": r.result.covered}
     return {"method": "nodes", "size": size, **out}

@@ -53,7 +53,7 @@ def pytest_sessionfinish(session, exitstatus):
 def pytest_unconfigure(config):
     # ...and the one of Blender 4.2 crashes at exit whatever we do: leave once all is reported
     if "bpy" in sys.modules:
-        from displaced_normals.operators import compat
+        from displaced_normals.operators.bridge import compat
         if compat.teardown_crashes():
             sys.stdout.flush()
             sys.stderr.flush()

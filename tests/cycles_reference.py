@@ -134,13 +134,13 @@ def subdivide_soup(soup, level):
 def displaced_vertices(P, N, uv, height, base="SPHERE"):
     """Vertex positions of the displaced high-poly: ``S + h(P, N, u, v) N``.
 
-    ``height`` is a callable like a compiled expression (one value per point, or a constant).
+    ``height`` is a compiled expression (its ``evaluate(P, N, u, v)``: one value per point, or a constant).
     ``base`` 'SPHERE' takes ``S = N`` (the unit sphere; needs radial shading normals),
     'FLAT' takes ``S = P`` (the low-poly's flat triangles).
     """
     if base not in ("SPHERE", "FLAT"):
         raise ValueError(f"base must be 'SPHERE' or 'FLAT', got {base!r}")
-    h = np.broadcast_to(np.asarray(height(P, N, uv[:, 0], uv[:, 1]), dtype=np.float64), (P.shape[0],))
+    h = np.broadcast_to(np.asarray(height.evaluate(P, N, uv[:, 0], uv[:, 1]), dtype=np.float64), (P.shape[0],))
     S = N if base == "SPHERE" else P
     return S + h[:, None] * N
 
@@ -166,7 +166,7 @@ def add_mesh_object(bpy, name, vertices, faces, smooth=True):
 
 def build_high_poly(bpy, low, height, level, base="SPHERE", name=HIGH_POLY_NAME):
     """The displaced high-poly copy of ``low`` (see the module docstring). Returns the object."""
-    from displaced_normals.operators.mesh_data import extract_soup
+    from displaced_normals.operators.bridge.mesh_data import extract_soup
     soup, _ = extract_soup(low, bpy.context.evaluated_depsgraph_get(), need_tangents=False)
     P, N, uv, faces = subdivide_soup(soup, level)
     verts = displaced_vertices(P, N, uv, height, base)
@@ -322,7 +322,7 @@ def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SP
     errors inside ``mask``; ``seconds`` of each step.
     """
     from displaced_normals.core.expression import compile_expression
-    from displaced_normals.operators import job as J
+    from displaced_normals.operators.bridge import job as J
     height = compile_expression(expression)
     if height.components != 1:
         raise ValueError("the reference displaces along the normal: give a height expression")
@@ -330,11 +330,11 @@ def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SP
     low = build_low_poly(bpy, segments, rings, radial_normals=True, mirror_u=mirror_u)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     job = J.Job(expression=expression, width=size, height=size, space='TANGENT', maps='DISPLACED', margin=0)
-    out = J.run(low, depsgraph, job)
+    out = J.bake_object(low, depsgraph, job)
     t1 = time.perf_counter()
     job.maps = 'ALL'
     job.image_name = "cycles_reference_all"
-    everything = J.run(low, depsgraph, job).result.maps
+    everything = J.bake_object(low, depsgraph, job).result.maps
     t2 = time.perf_counter()
     high = build_high_poly(bpy, low, height, level, base)
     t3 = time.perf_counter()

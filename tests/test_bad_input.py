@@ -120,9 +120,9 @@ def bake_py(args, cwd=None, rss_file=None):
 def memory_case():
     """True where a 30000x30000 bake cannot fit in this machine's memory (the case applies)."""
     from displaced_normals.core.errors import SettingsError
-    from displaced_normals.operators.job import Job, check
+    from displaced_normals.operators.bridge.job import Job, check_job
     try:
-        check(Job(width=30000, height=30000, expression="0"))
+        check_job(Job(width=30000, height=30000, expression="0"))
     except SettingsError as exc:
         return "memory" in str(exc)
     return False
@@ -340,8 +340,8 @@ def baked(blender, tmp_path):
 
 def expected_count(bpy, obj_name, width, height, where):
     """Independent count of texels for the non-finite cases: zero-displacement maps."""
-    from displaced_normals.operators import job as J
-    result = J.run(bpy.data.objects[obj_name], bpy.context.evaluated_depsgraph_get(),
+    from displaced_normals.operators.bridge import job as J
+    result = J.bake_object(bpy.data.objects[obj_name], bpy.context.evaluated_depsgraph_get(),
                    J.Job(expression="0", width=width, height=height, maps='ALL', space='OBJECT', margin=0)).result
     return int((result.coverage & where(result)).sum())
 

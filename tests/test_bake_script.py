@@ -37,13 +37,13 @@ def test_demo_all_maps_exr(tmp_path):
 
 
 def test_png_output_is_16_bit_displaced_normal(tmp_path):
-    from displaced_normals.core.files import read_exr, read_png16
+    from displaced_normals.core.files import read_exr, read_png
     png, exr = tmp_path / "n.png", tmp_path / "n.exr"
     assert run("--demo", "--size", "64x32", "--output", str(png), "--quiet")[0] == 0
     assert run("--demo", "--size", "64x32", "--output", str(exr), "--quiet")[0] == 0
     data = png.read_bytes()
     assert data[24] == 16 and data[25] == 2  # IHDR bit depth 16, colour type RGB
-    a, b = read_png16(str(png)), read_exr(str(exr))["displaced_normal"]
+    a, b = read_png(str(png)), read_exr(str(exr))["displaced_normal"]
     assert a.shape == (32, 64, 3)
     assert np.abs(a - b).max() < 1.0 / 65535 + 1e-6
 

@@ -21,6 +21,7 @@ about d |second derivative|.
 import numpy as np
 import pytest
 
+from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.raster import RasterSetup, rasterize
 
@@ -105,7 +106,7 @@ def bake_plane(disp, size=PLANE_SIZE, space="OBJECT", **kw):
     kw.setdefault("mirrored", False)
     soup = plane_mesh(8, mirrored=kw.pop("mirrored"), rotation=kw.pop("rotation", None))
     s = BakeSettings(width=size, height=size, space=space, margin=0, **kw)
-    return bake(soup, disp, s)
+    return bake(soup, PointFunction(disp), s)
 
 
 def plane_masks(size):
@@ -224,7 +225,7 @@ def test_zero_displacement_returns_the_shading_normal():
 
     soup = plane_mesh(8, normals=shading)
     s = BakeSettings(width=64, height=64, space="OBJECT", margin=0, maps="ALL")
-    r = bake(soup, lambda P, N, u, v: np.zeros(len(P)), s)
+    r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))), s)
     u, v = texel_centres(64, 64)
     exact = shading(u, v)
     exact /= np.linalg.norm(exact, axis=-1, keepdims=True)
@@ -233,7 +234,7 @@ def test_zero_displacement_returns_the_shading_normal():
     np.testing.assert_allclose(r.maps["displaced_normal"], r.maps["normal"], atol=1.2e-7)
     # a curved, faceted mesh too: the sphere
     soup = sphere_mesh(12, 6)
-    r = bake(soup, lambda P, N, u, v: np.zeros(len(P)), BakeSettings(width=64, height=32, space="OBJECT",
+    r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))), BakeSettings(width=64, height=32, space="OBJECT",
                                                                          margin=0, maps="ALL"))
     assert np.abs(r.maps["geometric_normal"] - r.maps["normal"]).max() > 0.01  # G really differs from Ns
     np.testing.assert_allclose(r.maps["displaced_normal"], r.maps["normal"], atol=1.2e-7)
@@ -306,7 +307,7 @@ def sphere_errors(case, n, blur=0, space="OBJECT", geometric=False):
     """(max, mean) error of the displaced normal map; with ``geometric`` also that of the
     geometric displaced normal map (step 2 alone, before the correction of step 4)."""
     soup = sphere_mesh(2 * n, n)
-    r = bake(soup, SPHERE_CASES[case][0], BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0,
+    r = bake(soup, PointFunction(SPHERE_CASES[case][0]), BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0,
                                                          blur=blur, maps="ALL" if geometric else "DISPLACED"))
     mask = sphere_mask() & r.coverage
     out = errors(r.maps["displaced_normal"], sphere_exact(case), mask)
@@ -352,8 +353,8 @@ def test_sphere_tangent_space_decodes_to_the_object_space_bake():
     soup = sphere_mesh(128, 64)
     disp = SPHERE_CASES["height"][0]
     s = dict(width=SPHERE_W, height=SPHERE_H, margin=0)
-    ts = bake(soup, disp, BakeSettings(space="TANGENT", **s))
-    obj = bake(soup, disp, BakeSettings(space="OBJECT", **s))
+    ts = bake(soup, PointFunction(disp), BakeSettings(space="TANGENT", **s))
+    obj = bake(soup, PointFunction(disp), BakeSettings(space="OBJECT", **s))
     tri, bary = rasterize(RasterSetup(soup.uvs, SPHERE_W, SPHERE_H), 0, 0, SPHERE_W, SPHERE_H)
     cov = tri >= 0
     np.testing.assert_array_equal(cov, ts.coverage)
@@ -416,7 +417,7 @@ def test_threads_and_tiles_give_identical_maps(blur):
     soup = determinism_soup()
     ref = None
     for tile, threads in ((256, 1), (256, 2), (16, 1), (16, 2), (40, 2), (100, 1)):
-        r = bake(soup, determinism_disp, BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
+        r = bake(soup, PointFunction(determinism_disp), BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
                                                        threads=threads, blur=blur, tile=tile, maps="ALL"))
         if ref is None:
             ref = r
@@ -431,6 +432,6 @@ def test_blur_changes_the_map():
     """The blur tests above are meaningful only if blur changes the result."""
     soup = determinism_soup()
     s = dict(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=0)
-    a = bake(soup, determinism_disp, BakeSettings(blur=0, **s)).maps["displaced_normal"]
-    b = bake(soup, determinism_disp, BakeSettings(blur=3, **s)).maps["displaced_normal"]
+    a = bake(soup, PointFunction(determinism_disp), BakeSettings(blur=0, **s)).maps["displaced_normal"]
+    b = bake(soup, PointFunction(determinism_disp), BakeSettings(blur=3, **s)).maps["displaced_normal"]
     assert np.abs(a - b).max() > 0.01

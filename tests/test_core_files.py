@@ -8,8 +8,8 @@ import zlib
 import numpy as np
 import pytest
 
-from displaced_normals.core.files import (OutputError, atomic_write, check_output_path, read_exr, read_png16,
-                                         write_exr, write_png16)
+from displaced_normals.core.files import (OutputError, atomic_write, check_output_path, read_exr, read_png,
+                                         write_exr, write_png)
 
 OpenEXR = pytest.importorskip("OpenEXR")
 
@@ -104,13 +104,13 @@ def test_png16_round_trip_and_row_order(tmp_path):
     rgb = ramp(h, w, 5).astype(np.float64)
     rgb[0, 0] = (0.0, 1.0, 0.25)
     path = tmp_path / "map.png"
-    write_png16(str(path), rgb)
+    write_png(str(path), rgb)
     info, top_first = parse_png(path.read_bytes())
     assert info == dict(w=w, h=h, depth=16, colour=2, interlace=0)
     # the file's first row is the top of the image: the array's last row
     np.testing.assert_allclose(top_first[0], rgb[-1], atol=PNG16_ATOL)
     np.testing.assert_allclose(top_first[::-1], rgb, atol=PNG16_ATOL)
-    back = read_png16(str(path))
+    back = read_png(str(path))
     np.testing.assert_allclose(back, rgb, atol=PNG16_ATOL)
     np.testing.assert_array_equal(back[0, 0], (0.0, 1.0, np.rint(0.25 * 65535) / 65535))
 
@@ -118,7 +118,7 @@ def test_png16_round_trip_and_row_order(tmp_path):
 def test_png_clips_out_of_range(tmp_path):
     rgb = np.array([[[-0.5, 1.5, 0.5]]])
     path = tmp_path / "clip.png"
-    write_png16(str(path), rgb)
+    write_png(str(path), rgb)
     _, px = parse_png(path.read_bytes())
     np.testing.assert_allclose(px[0, 0], [0.0, 1.0, 0.5], atol=PNG16_ATOL)
 
@@ -126,10 +126,11 @@ def test_png_clips_out_of_range(tmp_path):
 def test_png8(tmp_path):
     rgb = ramp(5, 3, 6).astype(np.float64)
     path = tmp_path / "map8.png"
-    write_png16(str(path), rgb, bits=8)
+    write_png(str(path), rgb, bits=8)
     info, px = parse_png(path.read_bytes())
     assert info["depth"] == 8
     np.testing.assert_allclose(px[::-1], rgb, atol=PNG8_ATOL)
+    np.testing.assert_allclose(read_png(str(path)), rgb, atol=PNG8_ATOL)
 
 
 # --------------------------------------------------------------------------- atomic write
@@ -199,7 +200,7 @@ def test_failed_exr_and_png_writes_keep_old_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(builtins, "open", failing_open)
     with pytest.raises(OutputError, match="No space left"):
-        write_png16(str(png), np.zeros((2, 2, 3)))
+        write_png(str(png), np.zeros((2, 2, 3)))
     monkeypatch.undo()
     assert exr.read_bytes() == b"old exr" and png.read_bytes() == b"old png"
     assert listing(tmp_path) == before
@@ -209,7 +210,7 @@ def test_successful_write_replaces_and_keeps_permissions(tmp_path):
     path = tmp_path / "map.png"
     path.write_bytes(b"old")
     os.chmod(path, 0o640)
-    write_png16(str(path), np.full((2, 3, 3), 0.5))
+    write_png(str(path), np.full((2, 3, 3), 0.5))
     assert path.read_bytes() != b"old"
     assert os.stat(path).st_mode & 0o777 == 0o640
     assert listing(tmp_path) == ["map.png"]
@@ -292,3 +293,7 @@ def test_small_png_is_the_same_picture_in_a_smaller_file(tmp_path):
     expected = np.rint(np.clip(rgb, 0, 1) * 255)
     got = decode(small)
     assert np.array_equal(got, expected)
+    # and the core's own reader reads it back too
+    path = tmp_path / "small.png"
+    path.write_bytes(small)
+    assert np.array_equal(np.rint(read_png(str(path)) * 255), expected)

@@ -5,6 +5,7 @@ untouched; tiles give the same result as one tile."""
 import numpy as np
 import pytest
 
+from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.margin import extend_tile, nearest_covered
 from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT
@@ -132,7 +133,7 @@ def test_bake_margins(space, neutral):
     w = h = 64
     margin = 5
     disp = lambda P, N, u, v: 0.02 * np.sin(20 * P[:, 0]) * np.cos(15 * P[:, 1])  # noqa: E731
-    results = [bake(soup, disp, BakeSettings(width=w, height=h, space=space, margin=margin, tile=t, maps="ALL",
+    results = [bake(soup, PointFunction(disp), BakeSettings(width=w, height=h, space=space, margin=margin, tile=t, maps="ALL",
                                              threads=1)) for t in (256, 16)]
     r = results[0]
     cov = r.coverage

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.normals import blur_positions, displaced_normals, fan_normals, normalize
 
 # A plane is reproduced by any fan: every fan triangle of an affine position map has the
@@ -284,7 +285,7 @@ def test_islands_touching_in_uv_space_do_not_mix():
     from displaced_normals.core.pipeline import BakeSettings, bake
     from displaced_normals.core.raster import RasterSetup
     from displaced_normals.core.soup import TriangleSoup
-    from displaced_normals.core.tangent import decode
+    from displaced_normals.core.tangent import from_colour
     # island A: u in [0, 0.5], the plane z = 0; island B: u in [0.5, 1], a plane at x = 5
     def quad(p00, p10, p11, p01, uvs):
         pos = np.array([[p00, p10, p11], [p00, p11, p01]], dtype=float)
@@ -303,9 +304,9 @@ def test_islands_touching_in_uv_space_do_not_mix():
     soup.uvs[2:, :, 0] += 1e-3
     assert len(set(RasterSetup(soup.uvs, 32, 16).islands)) == 2
     for blur in (0, 2):
-        r = bake(soup, lambda P, N, u, v: np.zeros(len(P)),
+        r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))),
                  BakeSettings(width=32, height=16, space="OBJECT", maps="ALL", margin=0, blur=blur))
-        g = decode(r.maps["geometric_normal"])
+        g = from_colour(r.maps["geometric_normal"])
         g /= np.linalg.norm(g, axis=-1, keepdims=True)
         cov = r.coverage
         left = np.zeros_like(cov)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from displaced_normals.core.tangent import (NEUTRAL_OBJECT, NEUTRAL_TANGENT, bitangents, decode, encode,
+from displaced_normals.core.tangent import (NEUTRAL_OBJECT, NEUTRAL_TANGENT, bitangents, from_colour, to_colour,
                                            from_tangent_space, to_tangent_space)
 
 # the round trips are a 3x3 solve and a normalization on well-conditioned frames
@@ -102,8 +102,8 @@ def test_degenerate_frames_give_straight_up():
 
 def test_colours():
     v = np.array([[-1.0, 0.0, 1.0], [0.6, -0.8, 0.0]])
-    c = encode(v)
+    c = to_colour(v)
     np.testing.assert_allclose(c, [[0.0, 0.5, 1.0], [0.8, 0.1, 0.5]], atol=1e-15)
-    np.testing.assert_allclose(decode(c), v, atol=1e-15)
-    np.testing.assert_array_equal(NEUTRAL_TANGENT, encode(np.array([0.0, 0.0, 1.0])))
-    np.testing.assert_array_equal(NEUTRAL_OBJECT, encode(np.zeros(3)))
+    np.testing.assert_allclose(from_colour(c), v, atol=1e-15)
+    np.testing.assert_array_equal(NEUTRAL_TANGENT, to_colour(np.array([0.0, 0.0, 1.0])))
+    np.testing.assert_array_equal(NEUTRAL_OBJECT, to_colour(np.zeros(3)))

@@ -55,7 +55,7 @@ def assert_same_bits(a, b):
 def test_openexr_reads_back_every_bit(tmp_path, h, w, dtype, compression):
     data = channel_data(h, w, dtype)
     path = tmp_path / "t.exr"
-    exr_writer.write_exr(str(path), data, compression=compression)
+    exr_writer.write_channels(str(path), data, compression=compression)
     channels, header = read_back(path)
     assert set(channels) == set(data)
     for name in data:
@@ -75,7 +75,7 @@ def test_openexr_reads_back_every_bit(tmp_path, h, w, dtype, compression):
 def test_channels_are_stored_sorted(tmp_path):
     data = channel_data(4, 3, np.float32)
     path = tmp_path / "t.exr"
-    exr_writer.write_exr(str(path), dict(reversed(list(data.items()))))
+    exr_writer.write_channels(str(path), dict(reversed(list(data.items()))))
     raw = path.read_bytes()
     chlist = raw[raw.index(b"chlist\0"):raw.index(b"compression\0")]
     positions = [chlist.index(name.encode() + b"\0") for name in sorted(data)]
@@ -90,7 +90,7 @@ def test_zip_compresses_flat_maps_and_matches_the_library(tmp_path):
               for i, c in enumerate("RGB")}
     ours = tmp_path / "ours.exr"
     theirs = tmp_path / "theirs.exr"
-    exr_writer.write_exr(str(ours), smooth)
+    exr_writer.write_channels(str(ours), smooth)
     with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
                       dict(smooth)) as f:  # the library turns the dict's arrays into Channels
         f.write(str(theirs))
@@ -107,7 +107,7 @@ def test_long_channel_names(tmp_path):
     name = "a_very_long_layer_name_beyond_31_bytes.R"
     data = {name: np.arange(6, dtype=np.float32).reshape(2, 3)}
     path = tmp_path / "long.exr"
-    exr_writer.write_exr(str(path), data)
+    exr_writer.write_channels(str(path), data)
     version = int.from_bytes(path.read_bytes()[4:8], "little")
     assert version == exr_writer.VERSION | exr_writer.LONG_NAMES
     channels, _ = read_back(path)
@@ -124,9 +124,9 @@ def test_long_channel_names(tmp_path):
 ])
 def test_bad_channels_are_refused(tmp_path, channels, message):
     with pytest.raises(ValueError, match=message):
-        exr_writer.write_exr(str(tmp_path / "bad.exr"), channels)
+        exr_writer.write_channels(str(tmp_path / "bad.exr"), channels)
     with pytest.raises(ValueError, match="compression"):
-        exr_writer.write_exr(str(tmp_path / "bad.exr"), {"R": np.zeros((1, 1), np.float32)}, compression="rle")
+        exr_writer.write_channels(str(tmp_path / "bad.exr"), {"R": np.zeros((1, 1), np.float32)}, compression="rle")
 
 
 # --------------------------------------------------------------------------- files.write_exr
@@ -173,7 +173,7 @@ def test_fallback_failure_leaves_the_old_file(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setitem(sys.modules, "OpenEXR", None)
-    monkeypatch.setattr(exr_writer, "write_exr", broken)
+    monkeypatch.setattr(exr_writer, "write_channels", broken)
     with pytest.raises(OutputError, match="No space left"):
         files.write_exr(str(path), {"displaced_normal": np.zeros((2, 2, 3))})
     assert path.read_bytes() == b"old exr"
@@ -201,12 +201,12 @@ def test_blender_loads_single_layer_files(tmp_path, h, w, dtype):
     rng = np.random.default_rng(h * w)
     rgba = (rng.random((h, w, 4)) * 4 - 1).astype(dtype)  # row 0: the top, the file's first scanline
     path = tmp_path / "single.exr"
-    exr_writer.write_exr(str(path), {c: rgba[..., i] for i, c in enumerate("RGBA")})
+    exr_writer.write_channels(str(path), {c: rgba[..., i] for i, c in enumerate("RGBA")})
     kind, size, px = blender_pixels(bpy, path)
     assert kind == 'IMAGE' and size == (w, h)
     # Blender's row 0 is the bottom: the file's last scanline
     np.testing.assert_array_equal(px, rgba[::-1].astype(np.float32))
-    exr_writer.write_exr(str(path), {c: rgba[..., i] for i, c in enumerate("RGB")})
+    exr_writer.write_channels(str(path), {c: rgba[..., i] for i, c in enumerate("RGB")})
     _, _, px = blender_pixels(bpy, path)
     np.testing.assert_array_equal(px[..., :3], rgba[::-1, :, :3].astype(np.float32))
     assert (px[..., 3] == 1.0).all()

@@ -132,7 +132,7 @@ class _Filling:
 
 
 def writers():
-    out = [("png", lambda p, m: files.write_png16(p, m)),
+    out = [("png", lambda p, m: files.write_png(p, m)),
            ("exr", lambda p, m: files.write_exr(p, {"displaced_normal": m, "normal": m}, coverage=m[..., 0] > 0.5))]
     return out
 
@@ -201,7 +201,7 @@ def test_no_room_for_the_temporary_file(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, NO_SPACE)
     monkeypatch.setattr(files.tempfile, "mkstemp", mkstemp)
     with pytest.raises(OutputError, match=f"^cannot write {path}: {NO_SPACE}$"):
-        files.write_png16(str(path), a_map())
+        files.write_png(str(path), a_map())
     assert path.read_bytes() == OLD
     assert listing(tmp_path) == ["map.png"]
 
@@ -217,7 +217,7 @@ FSIZE_SCRIPT = textwrap.dedent("""
     folder, limit = sys.argv[2], int(sys.argv[3])
     old = b"the previous map, which must survive\\n" * 40
     m = np.random.default_rng(0).random((128, 128, 3)).astype(np.float32)
-    writers = {"map.png": lambda p: files.write_png16(p, m),
+    writers = {"map.png": lambda p: files.write_png(p, m),
                "map.exr": lambda p: files.write_exr(p, {"displaced_normal": m, "position": m})}
     for name in writers:
         with open(os.path.join(folder, name), "wb") as f:
@@ -300,13 +300,13 @@ def test_operator_on_a_full_disk(name, baked, blender, tmp_path, monkeypatch):
 
 
 def test_job_on_a_full_disk(baked, blender, tmp_path, monkeypatch):
-    from displaced_normals.operators import job as J
+    from displaced_normals.operators.bridge import job as J
     bpy = blender
     baked.filepath = str(tmp_path / "old.exr")
     before = state(bpy, baked, tmp_path)
     FullDisk(monkeypatch, free=200)
     with pytest.raises(OutputError, match=f"cannot write .*old.exr: {NO_SPACE}$"):
-        J.run(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), J.Job.from_settings(baked))
+        J.bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), J.Job.from_settings(baked))
     monkeypatch.undo()
     assert state(bpy, baked, tmp_path) == before
 
@@ -338,7 +338,7 @@ def test_bake_script_on_a_full_disk(baked, blender, tmp_path, monkeypatch, capsy
 @pytest.mark.parametrize("after", [0, 3])
 def test_cancelled_bake_changes_nothing(after, baked, blender, tmp_path):
     """A bake cancelled at once, or after a few steps of a several-tile bake."""
-    from displaced_normals.operators import job as J
+    from displaced_normals.operators.bridge import job as J
     bpy = blender
     baked.filepath = str(tmp_path / "old.exr")
     baked.width = baked.height = 600  # 3x3 tiles of 256
@@ -350,7 +350,7 @@ def test_cancelled_bake_changes_nothing(after, baked, blender, tmp_path):
         return len(polls) > after
 
     with pytest.raises(BakeCancelled):
-        J.run(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), J.Job.from_settings(baked),
+        J.bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), J.Job.from_settings(baked),
               progress=lambda done, total: seen.append((done, total)), cancelled=cancelled)
     assert len(polls) == after + 1
     assert all(done < total for done, total in seen)  # stopped before the end

@@ -62,7 +62,7 @@ def _operator(bpy):
     cls = bpy.types.OBJECT_OT_bake_displaced_normals
     op = types.SimpleNamespace(reports=[])
     op.report = lambda kind, text: op.reports.append((set(kind), text))
-    for name in ("invoke", "modal", "execute", "_start", "_finish", "_end"):
+    for name in ("invoke", "modal", "execute", "_start", "_finish", "_end", "_refuse", "_stop"):
         setattr(op, name, types.MethodType(getattr(cls, name), op))
     return op
 

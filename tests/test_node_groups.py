@@ -15,9 +15,9 @@ SAME_FUNCTION_DEG = 0.01
 
 
 def bake(bpy, obj, **job):
-    from displaced_normals.operators import job as J
+    from displaced_normals.operators.bridge import job as J
     j = J.Job(**{"width": 96, "height": 48, "margin": 0, **job})
-    return J.run(obj, bpy.context.evaluated_depsgraph_get(), j).result
+    return J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), j).result
 
 
 def new_group(bpy, name, inputs=("Position", "Normal", "UV"), output=("Height", 'NodeSocketFloat')):
@@ -112,7 +112,7 @@ def test_noise_group_against_blenders_own_displaced_mesh(blender):
     """The starter group (a Noise Texture) on our texels equals Blender displacing a mesh whose
     vertices sit on the texel centres with the same group."""
     bpy = blender
-    from displaced_normals.operators.node_eval import new_displacement_group
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
     group = new_displacement_group("Noise")
     w = h = 48
     xs = (np.arange(w) + 0.5) / w
@@ -207,7 +207,7 @@ def test_refusals(blender, name, message):
 def test_nothing_left_behind_after_success_and_cancel(blender):
     bpy = blender
     from displaced_normals.core.errors import BakeCancelled
-    from displaced_normals.operators import job as J
+    from displaced_normals.operators.bridge import job as J
     obj = add_sphere(bpy)
     height_group(bpy)
     bake(bpy, obj, expression="0")  # make the target image first
@@ -220,7 +220,7 @@ def test_nothing_left_behind_after_success_and_cancel(blender):
         return len(calls) > 2
 
     with pytest.raises(BakeCancelled):
-        J.run(obj, bpy.context.evaluated_depsgraph_get(),
+        J.bake_object(obj, bpy.context.evaluated_depsgraph_get(),
               J.Job(source='NODE_GROUP', node_group="Wave", width=512, height=512), cancelled=cancel_after_two)
     after = {k: sorted(x.name for x in getattr(bpy.data, k)) for k in before}
     assert after == before

@@ -165,10 +165,10 @@ def test_bad_expression_is_refused_and_changes_nothing(blender):
 
 def test_apply_to_material_wires_the_map(blender):
     bpy = blender
-    from displaced_normals.operators.material import NORMAL_MAP_NODE, TEXTURE_NODE
+    from displaced_normals.operators.bridge.material import NORMAL_MAP_NODE, TEXTURE_NODE
     obj = add_sphere(bpy)
     # a user's material with a tree of its own: an emission mixed in, a value feeding roughness
-    from displaced_normals.operators.compat import material_node_tree
+    from displaced_normals.operators.bridge.compat import material_node_tree
     mat = bpy.data.materials.new("Stone")
     tree = material_node_tree(mat)
     bsdf = tree.nodes["Principled BSDF"]
@@ -221,7 +221,7 @@ def test_panels_are_registered_and_poll_explains(blender):
     for name in ("VIEW3D_PT_displaced_normals", "VIEW3D_PT_displaced_normals_output",
                  "VIEW3D_PT_displaced_normals_quality"):
         assert hasattr(bpy.types, name)
-    from displaced_normals.operators.bake_displaced_normals import cannot_bake
+    from displaced_normals.operators.bridge.mesh_data import cannot_bake
     bpy.ops.object.empty_add()
     assert cannot_bake(bpy.context.active_object) == "'Empty' is an empty, not a mesh"
 

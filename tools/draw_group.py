@@ -110,7 +110,7 @@ def main(path):
     bpy.ops.wm.read_homefile(app_template="")
     package.register()
     try:
-        from displaced_normals.operators.node_eval import new_displacement_group
+        from displaced_normals.operators.bridge.node_eval import new_displacement_group
         draw(new_displacement_group(), path)
         print(f"wrote {path}")
     finally:

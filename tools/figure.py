@@ -36,11 +36,11 @@ def main(exr, folder, thumb=0):
             print(f"error: {exr} has no '{name}' layer (bake with --maps all)", file=sys.stderr)
             return 2
         rgb = layers[name][..., :3]
-        files.write_png16(os.path.join(folder, f"{name}.png"), rgb)
+        files.write_png(os.path.join(folder, f"{name}.png"), rgb)
         row.append(rgb)
     gap = np.ones((row[0].shape[0], max(row[0].shape[1] // 64, 2), 3), dtype=np.float32)
     sheet = np.concatenate(sum(([m, gap] for m in row), [])[:-1], axis=1)
-    files.write_png16(os.path.join(folder, "maps.png"), sheet, bits=8, small=True)
+    files.write_png(os.path.join(folder, "maps.png"), sheet, bits=8, small=True)
     print(f"wrote {len(row)} maps and maps.png into {folder}")
     return 0
 

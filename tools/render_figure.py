@@ -340,7 +340,7 @@ def main(argv=None):
 
 def _run(bpy, args, t_start):
     from displaced_normals.core.expression import PAPER_EXPRESSION
-    from displaced_normals.operators import demo, job as J
+    from displaced_normals.operators.bridge import demo, job as J
 
     context = bpy.context
     scene = context.scene
@@ -348,7 +348,7 @@ def _run(bpy, args, t_start):
 
     def bake(space, maps):
         t0 = time.perf_counter()
-        outcome = J.run(obj, context.evaluated_depsgraph_get(),
+        outcome = J.bake_object(obj, context.evaluated_depsgraph_get(),
                         J.Job(expression=PAPER_EXPRESSION, width=args.size, height=args.size,
                               maps=maps, space=space))
         images = {im.name[len(obj.name) + 1:]: im for im in outcome.images}
@@ -391,8 +391,8 @@ def _run(bpy, args, t_start):
     figure = compose(renders, maps, labels)
     out = os.path.abspath(args.output)
     os.makedirs(os.path.dirname(out), exist_ok=True)
-    from displaced_normals.core.files import write_png16
-    write_png16(out, figure, bits=8, small=True)
+    from displaced_normals.core.files import write_png
+    write_png(out, figure, bits=8, small=True)
     print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}, {os.path.getsize(out) / 1024:.0f} KB) "
           f"in {time.perf_counter() - t_start:.1f} s", flush=True)
     return 0

@@ -8,18 +8,26 @@ def _settings(context):
     return context.scene.displaced_normals
 
 
-class VIEW3D_PT_displaced_normals(bpy.types.Panel):
-    bl_idname = "VIEW3D_PT_displaced_normals"
-    bl_label = "Displaced Normals"
+class DisplacedNormalsPanel:
+    """Where every panel of the extension sits (Blender's own panels share such a mixin)."""
+
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "Displaced Normals"
 
-    def draw(self, context):
-        from ..operators.bake_displaced_normals import cannot_bake
+    def _layout(self):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
+        return layout
+
+
+class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
+    bl_idname = "VIEW3D_PT_displaced_normals"
+    bl_label = "Displaced Normals"
+
+    def draw(self, context):
+        layout = self._layout()
         props = _settings(context)
         layout.prop(props, "source")
         if props.source == 'EXPRESSION':
@@ -30,30 +38,36 @@ class VIEW3D_PT_displaced_normals(bpy.types.Panel):
             row.operator("node.dnb_new_displacement_group", text="", icon='ADD')
         layout.prop(props, "scale")
         layout.separator()
-        obj = context.active_object
-        reason = cannot_bake(obj)
         col = layout.column()
         col.scale_y = 1.4
         col.operator("object.bake_displaced_normals", icon='RENDER_STILL')
-        if reason:
-            layout.label(text=reason[:1].upper() + reason[1:], icon='ERROR')
-        else:
-            layout.label(text=f"Bakes '{obj.name}' into '{props.image_name or obj.name + '_displaced_normal'}'",
-                         icon='IMAGE_DATA')
+        for text, icon in status_lines(context):
+            layout.label(text=text, icon=icon)
 
 
-class VIEW3D_PT_displaced_normals_output(bpy.types.Panel):
+def status_lines(context):
+    """(text, icon) lines under the bake button: why the active object cannot be baked, or
+    which image it bakes into; then the last bake's warnings."""
+    from ..operators.bridge import status
+    from ..operators.bridge.images import target_name
+    from ..operators.bridge.mesh_data import cannot_bake
+    obj = context.active_object
+    reason = cannot_bake(obj)
+    if reason:
+        lines = [(status.sentence(reason), 'ERROR')]
+    else:
+        image = target_name(obj.name, "displaced_normal", _settings(context).image_name)
+        lines = [(f"Bakes '{obj.name}' into '{image}'", 'IMAGE_DATA')]
+    return lines + [(status.sentence(w), 'ERROR') for w in status.warnings(context.scene)]
+
+
+class VIEW3D_PT_displaced_normals_output(DisplacedNormalsPanel, bpy.types.Panel):
     bl_idname = "VIEW3D_PT_displaced_normals_output"
     bl_label = "Output"
     bl_parent_id = "VIEW3D_PT_displaced_normals"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "Displaced Normals"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self._layout()
         props = _settings(context)
         col = layout.column(align=True)
         col.prop(props, "width", text="Size X")
@@ -71,19 +85,14 @@ class VIEW3D_PT_displaced_normals_output(bpy.types.Panel):
         layout.prop(props, "apply_material")
 
 
-class VIEW3D_PT_displaced_normals_quality(bpy.types.Panel):
+class VIEW3D_PT_displaced_normals_quality(DisplacedNormalsPanel, bpy.types.Panel):
     bl_idname = "VIEW3D_PT_displaced_normals_quality"
     bl_label = "Quality"
     bl_parent_id = "VIEW3D_PT_displaced_normals"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "Displaced Normals"
     bl_options = {'DEFAULT_CLOSED'}
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self._layout()
         props = _settings(context)
         obj = context.active_object
         if obj is not None and obj.type == 'MESH':

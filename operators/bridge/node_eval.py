@@ -14,7 +14,7 @@ them to the user's group and stores its output as an attribute, which is read ba
 import bpy
 import numpy as np
 
-from ..core.errors import BakeError
+from ...core.errors import BakeError
 
 INPUTS = {"Position": 'NodeSocketVector', "Normal": 'NodeSocketVector', "UV": 'NodeSocketVector'}
 OUTPUTS = {"Height": 'NodeSocketFloat', "Offset": 'NodeSocketVector'}
@@ -95,7 +95,7 @@ def _build_wrapper(group, output):
 
 
 class NodeGroupDisplacement:
-    """Displacement callable ``(P, N, u, v) -> heights or offsets`` evaluated by Blender.
+    """A displacement source (``core.displacement.Displacement``) evaluated by Blender.
 
     Not thread safe: the baker calls it from the thread that made it.
     """
@@ -117,7 +117,7 @@ class NodeGroupDisplacement:
         check_group(group, name)
         return cls(group)
 
-    def prepare(self, obj=None):
+    def prepare(self):
         """Make the temporary data-blocks (called once before baking)."""
         if self._object is not None:
             return
@@ -143,9 +143,11 @@ class NodeGroupDisplacement:
             bpy.data.node_groups.remove(self._wrapper)
         self._object = self._mesh = self._wrapper = None
 
-    def __call__(self, positions, normals, u, v):
+    def __call__(self, points):
+        """Heights (k,) or offsets (k, 3) at a ``core.displacement.SurfacePoints`` record."""
         if self._object is None:
             self.prepare()
+        positions, normals, u, v = points.position, points.normal, points.uv[:, 0], points.uv[:, 1]
         k = positions.shape[0]
         mesh = self._mesh
         mesh.clear_geometry()

@@ -7,35 +7,39 @@ created or replaced. A failure at any step leaves the user's images and files as
 
 import os
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import bpy
 
-from ..core import files
-from ..core.errors import SettingsError
-from ..core.expression import compile_expression
-from ..core.pipeline import NORMAL_MAPS, BakeSettings, drive, estimate_memory, iter_bake
+from ...core import displacement as core_displacement
+from ...core import files
+from ...core.errors import SettingsError
+from ...core.expression import compile_expression
+from ...core.pipeline import drive, estimate_memory, iter_bake
+from ...core.settings import DEFAULT_EXPRESSION, IMAGE_BYTES, BakeSettings
 from . import images
 from .mesh_data import check_object, extract_soup
-from .settings import DEFAULT_EXPRESSION
+
+_DEFAULTS = BakeSettings()
 
 
 @dataclass
 class Job:
-    """Plain copy of the settings (see ``DisplacedNormalsSettings`` for their meaning)."""
+    """Plain copy of the settings (see ``DisplacedNormalsSettings`` for their meaning); the
+    defaults of the bake's own settings are those of ``core.settings.BakeSettings``."""
 
     source: str = 'EXPRESSION'
     expression: str = DEFAULT_EXPRESSION
     node_group: str = ""
-    scale: float = 1.0
-    width: int = 1024
-    height: int = 1024
+    scale: float = _DEFAULTS.scale
+    width: int = _DEFAULTS.width
+    height: int = _DEFAULTS.height
     uv_map: str = ""
-    space: str = 'TANGENT'
-    green: str = 'OPENGL'
-    margin: int = 16
-    blur: int = 0
-    maps: str = 'DISPLACED'
+    space: str = _DEFAULTS.space
+    green: str = _DEFAULTS.green
+    margin: int = _DEFAULTS.margin
+    blur: int = _DEFAULTS.blur
+    maps: str = _DEFAULTS.maps
     filepath: str = ""
     half: bool = False
     image_name: str = ""
@@ -61,11 +65,24 @@ class Job:
 
 @dataclass
 class Outcome:
+    """What a finished bake made.
+
+    Attributes
+    ----------
+    result : core.pipeline.BakeResult
+    images : list of bpy.types.Image, the displaced normal map's first
+    filepath : str, the file written ("" when none)
+    uv_map : str, the UV map baked
+    seconds : dict of step ("mesh", "bake", "file", "images") -> seconds
+    warnings : list of str, the bake's warnings (see ``BakeResult.warnings``)
+    """
+
     result: object
     images: list
     filepath: str
     uv_map: str
     seconds: dict
+    warnings: list = field(default_factory=list)
 
 
 def available_memory():
@@ -86,14 +103,14 @@ def displacement_for(job):
     raise SettingsError(f"unknown displacement source {job.source!r}")
 
 
-def check(job):
+def check_job(job):
     """Every refusal that needs no baking. Returns (core settings, displacement, output path)."""
     settings = job.core_settings().validate()
     displacement = displacement_for(job)
     path = files.check_output_path(job.filepath) if job.filepath else ""
     # and Blender's float RGBA image of each normal map, and the EXR writer's copies
-    need = estimate_memory(settings) + settings.width * settings.height * 16 * (
-        len([n for n in settings.map_names if n in NORMAL_MAPS]))
+    need = estimate_memory(settings) + settings.width * settings.height * IMAGE_BYTES * len(
+        settings.normal_map_names)
     if path.lower().endswith(".exr"):
         need += files.exr_bytes(settings.width, settings.height, 3 * len(settings.map_names) + 1, job.half)
     free = available_memory()
@@ -104,17 +121,18 @@ def check(job):
     return settings, displacement, path
 
 
-class Run:
+class BakeRun:
     """One bake in three phases, so that a modal operator can drive the middle one:
 
-    ``Run(...)`` checks everything and reads the mesh; ``steps()`` is the bake generator
-    (see ``core.pipeline.iter_bake``); ``complete(result)`` writes the file and the images.
+    ``BakeRun(...)`` checks everything and reads the mesh (raising BakeError, with nothing
+    changed, for any mistake); :meth:`steps` is the bake generator; :meth:`complete` writes
+    the file and the images.
     """
 
     def __init__(self, obj, depsgraph, job):
         t0 = time.perf_counter()
         self.obj, self.job = obj, job
-        self.settings, self.displacement, self.path = check(job)
+        self.settings, self.displacement, self.path = check_job(job)
         check_object(obj)
         images.check_targets(images.target_names(obj.name, self.settings, job.image_name).values())
         if job.apply_material and self.settings.green == 'DIRECTX':
@@ -125,19 +143,20 @@ class Run:
         self.seconds = {"mesh": time.perf_counter() - t0}
 
     def steps(self):
+        """The bake generator (``core.pipeline.iter_bake``): yields ``(done, total)`` and
+        returns the BakeResult. The displacement's temporary data lives only while it runs."""
         t0 = time.perf_counter()
-        d = self.displacement
         try:
-            if hasattr(d, "prepare"):
-                d.prepare(self.obj)
-            result = yield from iter_bake(self.soup, d, self.settings)
+            core_displacement.prepare(self.displacement)
+            result = yield from iter_bake(self.soup, self.displacement, self.settings)
         finally:
-            if hasattr(d, "release"):
-                d.release()
+            core_displacement.release(self.displacement)
         self.seconds["bake"] = time.perf_counter() - t0
         return result
 
     def complete(self, result):
+        """Write the file (atomically), then the images, then the material; returns an
+        :class:`Outcome`. A failed write raises OutputError before any image changes."""
         t0 = time.perf_counter()
         if self.path:
             write_file(self.path, result, self.job.half)
@@ -148,16 +167,16 @@ class Run:
             from . import material
             material.apply(self.obj, made[0], self.settings.space, self.uv_name)
         self.seconds["images"] = time.perf_counter() - t1
-        return Outcome(result, made, self.path, self.uv_name, self.seconds)
+        return Outcome(result, made, self.path, self.uv_name, self.seconds, list(result.warnings))
 
 
-def run(obj, depsgraph, job, progress=None, cancelled=None):
+def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
     """Bake ``obj`` with ``job``; returns an :class:`Outcome`. Raises BakeError for a user's
     mistake and BakeCancelled when ``cancelled()`` turns true; either way nothing of the
     user's has changed."""
-    r = Run(obj, depsgraph, job)
-    result = drive(r.steps(), progress, cancelled)
-    return r.complete(result)
+    run = BakeRun(obj, depsgraph, job)
+    result = drive(run.steps(), progress, cancelled)
+    return run.complete(result)
 
 
 def write_file(path, result, half=False):
@@ -165,6 +184,6 @@ def write_file(path, result, half=False):
     if path.lower().endswith(".exr"):
         files.write_exr(path, result.maps, result.coverage, half=half)
     else:
-        files.write_png16(path, result.maps["displaced_normal"])
+        files.write_png(path, result.maps["displaced_normal"])
 
 

@@ -3,8 +3,8 @@
 import bpy
 import numpy as np
 
-from ..core.errors import MeshError
-from ..core.soup import TriangleSoup
+from ...core.errors import BakeError, MeshError
+from ...core.soup import TriangleSoup
 
 _NORMAL_ATTR = ".dnb_corner_normal"
 
@@ -22,6 +22,15 @@ def check_object(obj):
         raise MeshError(f"'{obj.name}' has no faces")
     if len(mesh.uv_layers) == 0 and not obj.modifiers:
         raise MeshError(f"'{obj.name}' has no UV map: unwrap it first (UV > Unwrap)")
+
+
+def cannot_bake(obj):
+    """Why ``obj`` cannot be baked, in a user's words, or None when it can."""
+    try:
+        check_object(obj)
+    except BakeError as exc:
+        return str(exc)
+    return None
 
 
 def _read(collection, attr, count, width, dtype=np.float32):

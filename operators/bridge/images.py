@@ -3,8 +3,8 @@
 import bpy
 import numpy as np
 
-from ..core.errors import BakeError
-from ..core.pipeline import NORMAL_MAPS
+from ...core.errors import BakeError
+from ...core.pipeline import NORMAL_MAPS
 from .compat import clip_name
 
 

@@ -4,7 +4,8 @@ import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
 
-DEFAULT_EXPRESSION = "0.02 * sin(60 * u) * sin(60 * v)"
+from ...core.settings import (DEFAULT_EXPRESSION, DEFAULT_MARGIN, DEFAULT_SIZE, MAX_BLUR, MAX_MARGIN,
+                              MAX_SIZE)
 
 
 def _is_geometry_group(self, tree):
@@ -28,10 +29,10 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
     scale: FloatProperty(
         name="Scale", description="Multiplies the displacement", default=1.0, soft_min=-10.0,
         soft_max=10.0)
-    width: IntProperty(name="Width", description="Map width in texels", default=1024, min=1,
-                       max=32768, soft_max=8192)
-    height: IntProperty(name="Height", description="Map height in texels", default=1024, min=1,
-                        max=32768, soft_max=8192)
+    width: IntProperty(name="Width", description="Map width in texels", default=DEFAULT_SIZE, min=1,
+                       max=MAX_SIZE, soft_max=8192)
+    height: IntProperty(name="Height", description="Map height in texels", default=DEFAULT_SIZE, min=1,
+                        max=MAX_SIZE, soft_max=8192)
     uv_map: StringProperty(
         name="UV Map", description="UV map to bake into; empty: the active render UV map", default="")
     space: EnumProperty(
@@ -45,11 +46,11 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
                ('DIRECTX', "DirectX (Y-)", "Green flipped: Unreal, 3ds Max")),
         default='OPENGL')
     margin: IntProperty(name="Margin", description="Texels to extend the map beyond the UV islands",
-                        default=16, min=0, max=1024, soft_max=64)
+                        default=DEFAULT_MARGIN, min=0, max=MAX_MARGIN, soft_max=64)
     blur: IntProperty(
         name="Blur", description="Blur radius in texels of the undisplaced positions, against "
                                  "faceting on coarse meshes (0: off)",
-        default=0, min=0, max=64, soft_max=16)
+        default=0, min=0, max=MAX_BLUR, soft_max=16)
     maps: EnumProperty(
         name="Maps", description="Which maps to bake",
         items=(('DISPLACED', "Displaced Normal", "Only the displaced normal map"),

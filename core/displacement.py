@@ -1,0 +1,135 @@
+"""The displacement protocol: what the bake asks of a displacement source, stated once.
+
+A source (an expression, a Geometry Nodes group, a material) is called on a
+:class:`SurfacePoints` record of ``k`` points on the mesh and returns, per point, a height
+along the shading normal, ``(k,)``, or an object-space offset, ``(k, 3)``. The bake calls it
+on the texels of a tile today; the record does not assume that: points need not be texel
+centres, nor one per texel, nor in any order (sub-samples of a texel, points continued
+across a UV seam, points offset to take derivatives are points like any other). A source
+that needs more than position, normal and UV interpolates it from the mesh's corners with
+:meth:`SurfacePoints.interpolate` (a second UV map, a colour attribute, the tangents).
+"""
+
+from dataclasses import dataclass, field
+from typing import Optional, Protocol, runtime_checkable
+
+import numpy as np
+
+from .errors import DisplacementError
+
+
+@runtime_checkable
+class Displacement(Protocol):
+    """A displacement source.
+
+    ``thread_safe`` : bool. False keeps every call on the thread that started the bake (the
+    pool then rasterizes and finishes tiles around it); True lets worker threads call it.
+
+    Optional methods, called by the front ends when present: ``prepare()`` once before the
+    first call (make temporary data), ``release()`` once after the last, also when the bake
+    fails or is cancelled (remove it).
+    """
+
+    thread_safe: bool
+
+    def __call__(self, points: "SurfacePoints") -> np.ndarray:
+        """(k,) heights or (k, 3) offsets, float, at ``points``."""
+
+
+@dataclass
+class SurfacePoints:
+    """``k`` points on a triangle soup's surface.
+
+    Attributes
+    ----------
+    triangle : (k,) intp, index of the point's triangle in the soup
+    barycentric : (k, 3) float64, the point's weights of that triangle's corners
+    position : (k, 3) float64, undisplaced object-space position
+    normal : (k, 3) float64, unit shading normal
+    uv : (k, 2) float64, texture coordinates in the baked UV map
+    soup : the :class:`~core.soup.TriangleSoup` the points lie on, or None
+    extra : dict of name -> (k, ...) arrays a later stage adds (for instance the texel a
+        sub-sample belongs to); sources ignore names they do not know
+    """
+
+    triangle: np.ndarray
+    barycentric: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+    uv: np.ndarray
+    soup: Optional[object] = None
+    extra: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return self.position.shape[0]
+
+    def interpolate(self, corners):
+        """Interpolate per-corner data at the points.
+
+        Parameters
+        ----------
+        corners : (t, 3, c) float array indexed like the soup's, or the name of one of the
+            soup's ``attributes``
+
+        Returns
+        -------
+        (k, c) float64
+        """
+        if isinstance(corners, str):
+            if self.soup is None or corners not in self.soup.attributes:
+                raise KeyError(f"the mesh has no corner attribute named {corners!r}")
+            corners = self.soup.attributes[corners]
+        corners = np.asarray(corners)
+        values = corners[self.triangle]  # (k, 3, c)
+        return np.einsum("kj,kjc->kc", self.barycentric, values, dtype=np.float64)
+
+
+def evaluate(displacement, points, scale=1.0):
+    """Call ``displacement`` on ``points``; returns (k, 3) float64 object-space offsets
+    (heights are turned into offsets along the normal), times ``scale``.
+
+    Raises DisplacementError when the source answers with values of another shape. Values
+    that are not finite are kept (the caller counts and refuses them).
+    """
+    out = np.asarray(displacement(points), dtype=np.float64)
+    k = len(points)
+    if out.ndim == 0:
+        out = np.full(k, float(out))
+    with np.errstate(invalid="ignore", over="ignore"):
+        if out.shape == (k,):
+            return out[:, None] * points.normal * scale
+        if out.shape == (k, 3):
+            return out * scale
+    raise DisplacementError(f"the displacement gave values of shape {out.shape} for {k} points; "
+                            f"expected ({k},) heights or ({k}, 3) offsets")
+
+
+class PointFunction:
+    """A displacement source from a plain function ``fn(P, N, u, v)`` of (k, 3), (k, 3), (k,)
+    and (k,) float64 arrays (positions, unit normals, u, v), returning heights or offsets."""
+
+    def __init__(self, fn, thread_safe=True):
+        self.fn = fn
+        self.thread_safe = thread_safe
+
+    def __call__(self, points):
+        return self.fn(points.position, points.normal, points.uv[:, 0], points.uv[:, 1])
+
+
+def prepare(displacement):
+    """Call the source's optional ``prepare()``."""
+    method = getattr(displacement, "prepare", None)
+    if method is not None:
+        method()
+
+
+def release(displacement):
+    """Call the source's optional ``release()``."""
+    method = getattr(displacement, "release", None)
+    if method is not None:
+        method()
+
+
+def is_thread_safe(displacement):
+    """Whether worker threads may call the source (sources say so with ``thread_safe``)."""
+    return bool(getattr(displacement, "thread_safe", True))
