@@ -1,6 +1,6 @@
 # Displaced Normal Baker: set-up, demo, tests, benchmark.
 #   make demo    bake the paper's example into out/ (sets up .venv on first use)
-#   make test    run the test suite (Blender 5.3 as the bpy module)
+#   make test    lint (ruff.toml) and run the test suite (Blender 5.3 as the bpy module)
 #   make bench   benchmark against Blender's own Cycles bake
 #   make build   the extension zip (dist/), OpenEXR wheels included
 #   make test-lts  the test suite on Blender 4.2 LTS and 4.5 LTS (bpy on Python 3.11)
@@ -42,6 +42,7 @@ build: venv
 	$(PY) tools/build.py --output-dir dist
 
 test: venv
+	$(PY) -m ruff check --no-cache .
 	$(PY) -m pytest -q tests
 
 # Blender 4.2 and 4.5 LTS: their bpy wheels are built for Python 3.11

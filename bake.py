@@ -131,7 +131,7 @@ def main(argv=None):
         return _bake(bpy, args)
     except BrokenPipeError:
         return 1  # the reader of our output went away (bake.py ... | head): nothing to report
-    except Exception:
+    except Exception:  # noqa: BLE001 - the last resort: a traceback and exit status 1
         traceback.print_exc()
         print("error: internal failure (the traceback above is a bug; please report it)", file=sys.stderr)
         return 1

@@ -14,6 +14,8 @@ import numpy as np
 
 # neighbours (dx, dy) counter-clockwise, starting east; y grows with the row index (v up)
 FAN_OFFSETS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
+# the arms in the order of FAN_OFFSETS
+_RING = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
 # a fan whose summed area is below this fraction of its squared arm lengths is degenerate
 DEGENERATE_FAN = 1e-12
 
@@ -66,61 +68,16 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None, lab
         undefined where uncovered)
     valid : (h, w) bool
     """
-    H, W = weight.shape
-    h, w = H - 2, W - 2
     if full is None:
         full = bool(weight.min() > 0)
     dtype = np.dtype(dtype or weight.dtype)
     weight = weight.astype(dtype, copy=False)
-    if labels is not None:
-        full = False
-        centre_label = labels[1:-1, 1:-1]
-    # The arms P_i - P_c, from four difference maps (horizontal, vertical and the two
-    # diagonals) shared by neighbouring texels: the west arm of a texel is minus the east arm
-    # of its west neighbour, and so on. W, S, SW and SE below hold minus their arm.
-    def cast(a):
-        return a.astype(dtype, copy=False)
-    dx = [cast(c[:, 1:] - c[:, :-1]) for c in chans]
-    dy = [cast(c[1:, :] - c[:-1, :]) for c in chans]
-    dne = [cast(c[1:, 1:] - c[:-1, :-1]) for c in chans]
-    dnw = [cast(c[1:, :-1] - c[:-1, 1:]) for c in chans]
-    arms = {"E": [d[1:-1, 1:w + 1] for d in dx], "W": [d[1:-1, 0:w] for d in dx],
-            "N": [d[1:h + 1, 1:-1] for d in dy], "S": [d[0:h, 1:-1] for d in dy],
-            "NE": [d[1:h + 1, 1:w + 1] for d in dne], "SW": [d[0:h, 0:w] for d in dne],
-            "NW": [d[1:h + 1, 0:w] for d in dnw], "SE": [d[0:h, 1:w + 1] for d in dnw]}
-    if not full:
-        for name, (ddx, ddy) in zip(("E", "NE", "N", "NW", "W", "SW", "S", "SE"), FAN_OFFSETS):
-            ys, xs = slice(1 + ddy, 1 + ddy + h), slice(1 + ddx, 1 + ddx + w)
-            m = weight[ys, xs]
-            if labels is not None:
-                m = m * (labels[ys, xs] == centre_label)
-            arms[name] = [a * m for a in arms[name]]
-    E, N, W, S = arms["E"], arms["N"], arms["W"], arms["S"]
-    # sum_i a_i x a_(i+1) over the ring E NE N NW W SW S SE, regrouped (by antisymmetry
-    # alone, so it holds for masked arms too) as NE x (N - E) + NW x (W - N) + SW x (S - W)
-    # + SE x (E - S), written with the negated W, S, SW, SE held above
-    nx, ny, nz = (np.zeros((h, w), dtype=dtype) for _ in range(3))
-    terms = ((1, arms["NE"], [n - e for n, e in zip(N, E)]),
-             (-1, arms["NW"], [a + n for a, n in zip(W, N)]),
-             (1, arms["SW"], [a - b for a, b in zip(S, W)]),
-             (-1, arms["SE"], [e + a for e, a in zip(E, S)]))
-    for sign, (ax, ay, az), (bx, by, bz) in terms:
-        if sign > 0:
-            nx += ay * bz
-            nx -= az * by
-            ny += az * bx
-            ny -= ax * bz
-            nz += ax * by
-            nz -= ay * bx
-        else:
-            nx -= ay * bz
-            nx += az * by
-            ny -= az * bx
-            ny += ax * bz
-            nz -= ax * by
-            nz += ay * bx
+    arms = fan_arms(chans, dtype)
+    if labels is not None or not full:
+        arms = mask_arms(arms, weight, labels)
+    nx, ny, nz = fan_sum(arms)
     # degenerate when the fan's area is negligible against its (axis) arm lengths
-    scale = sum(a * a for arm in (E, N, W, S) for a in arm)
+    scale = sum(a * a for name in ("E", "N", "W", "S") for a in arms[name])
     length = np.sqrt(nx * nx + ny * ny + nz * nz)
     valid = (weight[1:-1, 1:-1] > 0) & (length > DEGENERATE_FAN * scale) & (length > 0)
     factor = winding / np.where(valid, length, 1)
@@ -129,6 +86,73 @@ def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None, lab
         n *= factor
         out.append(np.where(valid, n, fb))
     return out, valid
+
+
+def fan_arms(chans, dtype):
+    """The eight arms P_i - P_c of every inner texel, from four difference maps (horizontal,
+    vertical and the two diagonals) shared by neighbouring texels: the west arm of a texel is
+    minus the east arm of its west neighbour, and so on.
+
+    Parameters
+    ----------
+    chans : 3 arrays (h + 2, w + 2), positions
+    dtype : dtype of the arms (differences are taken in the dtype of ``chans`` first)
+
+    Returns
+    -------
+    dict of arm name (E, NE, N, NW, W, SW, S, SE) -> 3 arrays (h, w); W, S, SW and SE hold
+    minus their arm (views of the shared difference maps)
+    """
+    H, W = chans[0].shape
+    h, w = H - 2, W - 2
+
+    def cast(a):
+        return a.astype(dtype, copy=False)
+    dx = [cast(c[:, 1:] - c[:, :-1]) for c in chans]
+    dy = [cast(c[1:, :] - c[:-1, :]) for c in chans]
+    dne = [cast(c[1:, 1:] - c[:-1, :-1]) for c in chans]
+    dnw = [cast(c[1:, :-1] - c[:-1, 1:]) for c in chans]
+    return {"E": [d[1:-1, 1:w + 1] for d in dx], "W": [d[1:-1, 0:w] for d in dx],
+            "N": [d[1:h + 1, 1:-1] for d in dy], "S": [d[0:h, 1:-1] for d in dy],
+            "NE": [d[1:h + 1, 1:w + 1] for d in dne], "SW": [d[0:h, 0:w] for d in dne],
+            "NW": [d[1:h + 1, 0:w] for d in dnw], "SE": [d[0:h, 1:w + 1] for d in dnw]}
+
+
+def mask_arms(arms, weight, labels=None):
+    """Zero the arms to uncovered neighbours (and, with ``labels``, to neighbours of another UV
+    island than the centre's). weight, labels : (h + 2, w + 2). Returns new arms."""
+    h, w = weight.shape[0] - 2, weight.shape[1] - 2
+    centre_label = None if labels is None else labels[1:-1, 1:-1]
+    out = {}
+    for name, (ddx, ddy) in zip(_RING, FAN_OFFSETS):
+        ys, xs = slice(1 + ddy, 1 + ddy + h), slice(1 + ddx, 1 + ddx + w)
+        m = weight[ys, xs]
+        if centre_label is not None:
+            m = m * (labels[ys, xs] == centre_label)
+        out[name] = [a * m for a in arms[name]]
+    return out
+
+
+def fan_sum(arms):
+    """sum_i a_i x a_(i+1) over the ring E NE N NW W SW S SE, regrouped (by antisymmetry alone,
+    so it holds for masked arms too) as NE x (N - E) + NW x (W - N) + SW x (S - W) + SE x (E - S),
+    written with the negated W, S, SW, SE of :func:`fan_arms`. Returns 3 arrays (h, w)."""
+    E, N, W, S = arms["E"], arms["N"], arms["W"], arms["S"]
+    nx, ny, nz = (np.zeros_like(E[0]) for _ in range(3))
+    terms = ((True, arms["NE"], [n - e for n, e in zip(N, E)]),
+             (False, arms["NW"], [a + n for a, n in zip(W, N)]),
+             (True, arms["SW"], [a - b for a, b in zip(S, W)]),
+             (False, arms["SE"], [e + a for e, a in zip(E, S)]))
+    for positive, (ax, ay, az), (bx, by, bz) in terms:
+        # nx += ay bz - az by, and so on; minus that for the negative terms
+        add, sub = (np.add, np.subtract) if positive else (np.subtract, np.add)
+        add(nx, ay * bz, out=nx)
+        sub(nx, az * by, out=nx)
+        add(ny, az * bx, out=ny)
+        sub(ny, ax * bz, out=ny)
+        add(nz, ax * by, out=nz)
+        sub(nz, ay * bx, out=nz)
+    return nx, ny, nz
 
 
 def normalize_soa(v, fallback=None):

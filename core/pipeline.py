@@ -24,8 +24,7 @@ from . import margin as _margin
 from .errors import BakeCancelled, DisplacementError, MeshError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize
-from .settings import (ALL_MAPS, GREENS, MAP_SETS, MAX_BLUR, MAX_MARGIN, MAX_SIZE,  # noqa: F401 (re-exported)
-                       NORMAL_MAPS, POSITION_MAPS, SPACES, BakeSettings)
+from .settings import NORMAL_MAPS, BakeSettings
 from .soup import TriangleSoup
 from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame
 

@@ -13,8 +13,8 @@ import bpy
 from ..core.errors import BakeError
 from ..core.progress import ProgressPrinter
 from .bridge import status
-from .bridge.status import sentence
 from .bridge.mesh_data import cannot_bake
+from .bridge.status import sentence
 
 # background bakes longer than this print progress lines
 _PRINT_AFTER = 1.0
@@ -36,7 +36,7 @@ def no_event_loop(context):
 def _alive(datablock):
     """False once Blender has freed the data-block behind a Python reference."""
     try:
-        datablock.name
+        datablock.name  # noqa: B018 - reading the name is the test
     except ReferenceError:
         return False
     return True

@@ -63,7 +63,7 @@ def draw(group, path):
     where = {}
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width:.0f}" height="{height:.0f}" '
              f'viewBox="0 0 {width:.0f} {height:.0f}" font-family="sans-serif" font-size="12">',
-             f'<rect width="100%" height="100%" fill="#1d1d1d"/>']
+             '<rect width="100%" height="100%" fill="#1d1d1d"/>']
     nodes, links = [], []
     for node in group.nodes:
         x, y, w, h, rows = boxes[node.name]
@@ -72,9 +72,12 @@ def draw(group, path):
         if node.type == 'MATH':
             title = node.operation.title()
         head = HEADS.get(node.type, "#3b3b3b")
-        nodes.append(f'<rect x="{x:.0f}" y="{y:.0f}" width="{w:.0f}" height="{h:.0f}" rx="5" fill="#303030" stroke="#111"/>')
-        nodes.append(f'<path d="M{x:.0f},{y + HEADER:.0f} v-{HEADER - 5} q0,-5 5,-5 h{w - 10:.0f} q5,0 5,5 v{HEADER - 5}z" fill="{head}"/>')
-        nodes.append(f'<text x="{x + 10:.0f}" y="{y + 17:.0f}" fill="#eee" font-weight="bold">{html.escape(title)}</text>')
+        nodes.append(f'<rect x="{x:.0f}" y="{y:.0f}" width="{w:.0f}" height="{h:.0f}" rx="5" '
+                         'fill="#303030" stroke="#111"/>')
+        nodes.append(f'<path d="M{x:.0f},{y + HEADER:.0f} v-{HEADER - 5} q0,-5 5,-5 h{w - 10:.0f} '
+                         f'q5,0 5,5 v{HEADER - 5}z" fill="{head}"/>')
+        nodes.append(f'<text x="{x + 10:.0f}" y="{y + 17:.0f}" fill="#eee" font-weight="bold">'
+                         f'{html.escape(title)}</text>')
         for i, (side, s) in enumerate(rows):
             sy = y + HEADER + ROW * i + ROW / 2 + 4
             colour = COLOURS.get(s.bl_idname.replace("Float", "Float").split("Factor")[0], "#a1a1a1")
@@ -84,7 +87,8 @@ def draw(group, path):
                 colour = COLOURS["NodeSocketVector"]
             if side == "out":
                 cx = x + w
-                nodes.append(f'<text x="{cx - 12:.0f}" y="{sy + 4:.0f}" fill="#ddd" text-anchor="end">{html.escape(s.name)}</text>')
+                nodes.append(f'<text x="{cx - 12:.0f}" y="{sy + 4:.0f}" fill="#ddd" text-anchor="end">'
+                             f'{html.escape(s.name)}</text>')
             else:
                 cx = x
                 label = s.name + (f": {_value(s)}" if _value(s) else "")

@@ -340,7 +340,8 @@ def main(argv=None):
 
 def _run(bpy, args, t_start):
     from displaced_normals.core.expression import PAPER_EXPRESSION
-    from displaced_normals.operators.bridge import demo, job as J
+    from displaced_normals.operators.bridge import demo
+    from displaced_normals.operators.bridge import job as J
 
     context = bpy.context
     scene = context.scene

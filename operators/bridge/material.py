@@ -48,7 +48,7 @@ def _wire(material, image, space, uv_map):
     nmap.location = (shader.location.x - 240, shader.location.y - 420)
     nmap.space = space
     nmap.uv_map = uv_map
-    if not any(l.to_node == nmap for l in tex.outputs["Color"].links):
+    if not any(link.to_node == nmap for link in tex.outputs["Color"].links):
         tree.links.new(tex.outputs["Color"], nmap.inputs["Color"])
     tree.links.new(nmap.outputs["Normal"], shader.inputs["Normal"])
 

@@ -45,7 +45,7 @@ def _resolve_uv(mesh, name, obj_name):
         raise MeshError(f"'{obj_name}' has no UV map: unwrap it first (UV > Unwrap)")
     if name:
         if name not in layers:
-            have = ", ".join(f"'{l.name}'" for l in layers)
+            have = ", ".join(f"'{layer.name}'" for layer in layers)
             raise MeshError(f"'{obj_name}' has no UV map named '{name}' (it has {have})")
         return name
     for layer in layers:

@@ -1,11 +1,9 @@
 """The bake settings: ``bpy.types.Scene.displaced_normals``."""
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from ...core.settings import (DEFAULT_EXPRESSION, DEFAULT_MARGIN, DEFAULT_SIZE, MAX_BLUR, MAX_MARGIN,
-                              MAX_SIZE)
+from ...core.settings import DEFAULT_EXPRESSION, DEFAULT_MARGIN, DEFAULT_SIZE, MAX_BLUR, MAX_MARGIN, MAX_SIZE
 
 
 def _is_geometry_group(self, tree):
