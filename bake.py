@@ -45,6 +45,11 @@ def _parser():
     p.add_argument("--margin", metavar="N", help="margin in texels (default 16)")
     p.add_argument("--blur", metavar="R", help="blur radius of the undisplaced positions, texels (default 0)")
     p.add_argument("--maps", choices=("displaced", "all"), help="bake only the displaced normal map, or all maps")
+    p.add_argument("--samples", metavar="N", help="samples per texel, a square grid: 1, 4, 9, 16, 25, 36, 49 "
+                                                  "or 64 (default 1)")
+    p.add_argument("--bitangent", choices=("pixel", "vertex"),
+                   help="tangent space of an engine with per-pixel (Blender, Unreal) or per-vertex (Unity "
+                        "built-in, xNormal) bitangents (default pixel)")
     p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced normal)")
     p.add_argument("--half", action="store_true", help="EXR layers as 16-bit half floats (default 32-bit)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -87,7 +92,7 @@ def parse(argv):
         args.size = parse_size(args.size)
     if args.scale is not None:
         args.scale = _number(args.scale, "scale", float)
-    for name in ("margin", "blur"):
+    for name in ("margin", "blur", "samples"):
         if getattr(args, name) is not None:
             setattr(args, name, _number(getattr(args, name), name, int))
     return args
@@ -213,10 +218,10 @@ def _apply_args(job, args):
         job.source, job.node_group = 'NODE_GROUP', args.node_group
     if args.size is not None:
         job.width, job.height = args.size
-    for name in ("scale", "margin", "blur", "uv_map"):
+    for name in ("scale", "margin", "blur", "uv_map", "samples"):
         if getattr(args, name) is not None:
             setattr(job, name, getattr(args, name))
-    for name in ("space", "green", "maps"):
+    for name in ("space", "green", "maps", "bitangent"):
         if getattr(args, name) is not None:
             setattr(job, name, getattr(args, name).upper())
     job.filepath = os.path.abspath(args.output) if args.output else ""

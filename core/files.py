@@ -104,7 +104,8 @@ def write_exr(path, layers, coverage=None, half=False):
     ----------
     path : str
     layers : dict of name -> (h, w, 3) float array
-    coverage : (h, w) bool or None, written as the single channel ``coverage.Y``
+    coverage : (h, w) bool or float or None, written as the single channel ``coverage.Y`` (1 or 0,
+        or the covered fraction of a texel's sub-samples)
     half : bool, 16-bit half floats instead of 32-bit floats
 
     Written with the OpenEXR package where it is installed, otherwise with

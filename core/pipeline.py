@@ -26,7 +26,7 @@ from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize
 from .raster import RasterSetup, rasterize
 from .settings import NORMAL_MAPS, BakeSettings
 from .soup import TriangleSoup
-from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame
+from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame, corner_bitangents
 
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
@@ -40,7 +40,8 @@ NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies
 def estimate_memory(settings):
     """Bytes the bake will allocate at its peak (outputs plus the tiles in flight)."""
     halo = 1 + 2 * settings.blur
-    tile = min(settings.tile, max(settings.width, settings.height)) + 2 * halo
+    grid = settings.grid
+    tile = min(max(settings.tile // grid, 1), max(settings.width, settings.height)) * grid + 2 * halo
     return settings.output_bytes() + settings.worker_count * tile * tile * TILE_BYTES
 
 
@@ -59,6 +60,8 @@ class BakeResult:
     rgba : dict of name -> (h, w, 4) float32, the normal maps' storage with alpha 1 (the
         arrays in ``maps`` are views of these)
     warnings : list of str, what the user should know about a bake that succeeded
+    fraction : (h, w) float32, the covered fraction of each texel's sub-samples, or None for
+        one sample per texel (where it equals ``coverage``)
     """
 
     maps: dict
@@ -68,6 +71,12 @@ class BakeResult:
     skipped: int = 0
     rgba: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    fraction: np.ndarray = None
+
+    @property
+    def coverage_values(self):
+        """(h, w) float32 coverage as files store it: the covered fraction of each texel."""
+        return self.coverage.astype(np.float32) if self.fraction is None else self.fraction
 
     @property
     def covered(self):
@@ -110,12 +119,14 @@ def _interp(tables, tri, weights):
 @dataclass
 class _Tile:
     """One tile's texel values on its region: the tile plus a halo of ``halo`` texels on
-    every side, ``(H, W) = (y1 - y0 + 2 halo, x1 - x0 + 2 halo)``. Lists are channel arrays
-    (one (H, W) array per component); values where ``covered`` is False are undefined.
+    every side, ``(H, W) = (y1 - y0 + 2 halo, x1 - x0 + 2 halo)``, in sub-sample units: with
+    ``samples = n * n`` a tile of the map is a tile n times as large of the sub-sample grid, and
+    "texel" below means sub-sample. Lists are channel arrays (one (H, W) array per component);
+    values where ``covered`` is False are undefined.
 
     Attributes
     ----------
-    box : (x0, y0, x1, y1) int, the tile in the map
+    box : (x0, y0, x1, y1) int, the tile in the map (in map texels)
     covered : (H, W) bool
     triangle : (H, W) intp, covering triangle (0 where uncovered)
     bary : 3 arrays (H, W) float64, barycentric weights
@@ -150,14 +161,20 @@ class _Baker:
         self.settings = settings
         self.clock = clock
         self.halo = 1 + 2 * settings.blur
+        # the sub-sample grid: ``grid`` x ``grid`` points in every texel, baked as a map that
+        # many times as large (fans and blur then work at the sub-sample spacing)
+        self.grid = settings.grid
+        self.size = (settings.width * self.grid, settings.height * self.grid)
         t0 = time.perf_counter()
-        self.setup = RasterSetup(soup.uvs, settings.width, settings.height)
+        self.setup = RasterSetup(soup.uvs, *self.size)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
         self.positions = _corner_tables(soup.positions, np.float64)
         self.normals = _corner_tables(soup.normals, np.float32)
         self.tangents = (_corner_tables(soup.tangents, np.float32)
                          if settings.space == "TANGENT" else None)
+        self.bitangents = (_corner_tables(corner_bitangents(soup.normals, soup.tangents), np.float32)
+                           if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else None)
         clock.add("raster", time.perf_counter() - t0)
         h, w = settings.height, settings.width
         self.rgba = {}
@@ -170,6 +187,7 @@ class _Baker:
             else:
                 self.maps[name] = np.zeros((h, w, 3), dtype=np.float32)
         self.coverage = np.zeros((h, w), dtype=bool)
+        self.fraction = np.zeros((h, w), dtype=np.float32) if self.grid > 1 else None
         self.nonfinite = 0
         self.lock = threading.Lock()
 
@@ -187,10 +205,10 @@ class _Baker:
         The region is always the tile plus a full halo on every side; the parts beyond the
         map are uncovered, so the kernels never need to special-case the map's border.
         """
-        settings, halo = self.settings, self.halo
-        x0, y0, x1, y1 = box
+        halo, width, height = self.halo, *self.size
+        x0, y0, x1, y1 = (c * self.grid for c in box)
         rx0, ry0 = max(x0 - halo, 0), max(y0 - halo, 0)
-        rx1, ry1 = min(x1 + halo, settings.width), min(y1 + halo, settings.height)
+        rx1, ry1 = min(x1 + halo, width), min(y1 + halo, height)
         t0 = time.perf_counter()
         tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
         pad = ((ry0 - (y0 - halo), (y1 + halo) - ry1), (rx0 - (x0 - halo), (x1 + halo) - rx1))
@@ -210,8 +228,8 @@ class _Baker:
             # a covered texel's UV is its centre (interpolating the snapped corners would
             # only add the snapping's error)
             rows, cols = covered.shape
-            u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / settings.width
-            v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / settings.height
+            u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / width
+            v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / height
             tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
                          normal_raw=n_raw, normal=normalize_soa(n_raw),
                          position=_interp(self.positions, triangle, b64),
@@ -308,9 +326,11 @@ class _Baker:
     def _to_tangent_space(self, tile, vectors):
         """Object-space unit vectors into each texel's tangent frame (and the DirectX flip)."""
         inner = self._inner(tile)
-        tan = _interp(self.tangents, tile.triangle[inner], [b[inner] for b in tile.bary32])
+        triangle, bary = tile.triangle[inner], [b[inner] for b in tile.bary32]
+        tan = _interp(self.tangents, triangle, bary)
         sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
-        frame = TangentFrame([n[inner] for n in tile.normal_raw], tan[:3], sign)
+        bitangents = None if self.bitangents is None else _interp(self.bitangents, triangle, bary)
+        frame = TangentFrame([n[inner] for n in tile.normal_raw], tan[:3], sign, bitangents)
         out = {}
         for name, vec in vectors.items():
             ts = frame.to_tangent(vec)
@@ -320,22 +340,45 @@ class _Baker:
         return out
 
     def _store(self, tile, vectors, origin, displaced):
-        """Colours of the normal maps and the positions into the tile of the output maps."""
+        """Colours of the normal maps and the positions into the tile of the output maps (with
+        sub-samples, the normalized average of each texel's covered sub-samples)."""
         x0, y0, x1, y1 = tile.box
         inner = self._inner(tile)
-        inner_covered = tile.covered[inner]
+        covered = tile.covered[inner]
         out = (slice(y0, y1), slice(x0, x1))
+        positions = {}
+        if self.settings.maps == "ALL":
+            positions = {"position": [p[inner] for p in tile.position],
+                         "displaced_position": [d[inner] + r for d, r in zip(displaced, origin)]}
+        if self.grid > 1:
+            vectors, positions, covered = self._average(vectors, positions, covered, out)
         for name, vec in vectors.items():
             view = self.maps[name][out]
             for i in range(3):
-                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=inner_covered)
-        if self.settings.maps == "ALL":
-            for name, chans in (("position", [p[inner] for p in tile.position]),
-                                ("displaced_position", [d[inner] + r for d, r in zip(displaced, origin)])):
-                view = self.maps[name][out]
-                for i in range(3):
-                    np.copyto(view[..., i], chans[i], where=inner_covered, casting="unsafe")
-        self.coverage[out] = inner_covered
+                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=covered)
+        for name, chans in positions.items():
+            view = self.maps[name][out]
+            for i in range(3):
+                np.copyto(view[..., i], chans[i], where=covered, casting="unsafe")
+        self.coverage[out] = covered
+
+    def _average(self, vectors, positions, covered, out):
+        """Sub-samples to texels: unit vectors become the normalized average of the covered
+        sub-samples of each texel, positions their average; returns them with the texels'
+        coverage (any sub-sample covered), and stores the covered fraction."""
+        g = self.grid
+        h, w = covered.shape[0] // g, covered.shape[1] // g
+
+        def block_sum(a):
+            return a.reshape(h, g, w, g).sum(axis=(1, 3), dtype=np.float64)
+        count = block_sum(covered)
+        self.fraction[out] = count / (g * g)
+        inv = 1 / np.maximum(count, 1)
+        averaged = {name: normalize_soa([block_sum(np.where(covered, c, 0)) for c in vec])
+                    for name, vec in vectors.items()}
+        means = {name: [block_sum(np.where(covered, c, 0)) * inv for c in chans]
+                 for name, chans in positions.items()}
+        return averaged, means, count > 0
 
     def _blur(self, chans, covered, triangle):
         """Blur the undisplaced positions within each UV island of the region separately, so
@@ -445,7 +488,8 @@ def iter_bake(soup, displacement, settings):
     baker = _Baker(soup, displacement, settings, clock)
     if baker.setup.active.size == 0:
         raise MeshError(NO_TEXEL)
-    tiles = _tiles(settings.width, settings.height, settings.tile)
+    # a tile of the map holds grid**2 sub-samples per texel: as many points as ``tile``**2
+    tiles = _tiles(settings.width, settings.height, max(settings.tile // settings.grid, 1))
     workers = min(settings.worker_count, len(tiles))
     total = 2 * len(tiles)
     done = 0
@@ -458,14 +502,15 @@ def iter_bake(soup, displacement, settings):
         done += finished
         yield done, total
     if baker.nonfinite:
-        raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
+        where = "sub-samples" if settings.grid > 1 else "texels"
+        raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} {where}")
     if not baker.coverage.any():
         raise MeshError(NO_TEXEL)
     for finished in _run(tiles, baker.margin_tile, workers):
         done += finished
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
-                      baker.rgba, _warnings(baker))
+                      baker.rgba, _warnings(baker), baker.fraction)
 
 
 def _warnings(baker):

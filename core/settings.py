@@ -17,6 +17,9 @@ ALL_MAPS = NORMAL_MAPS + POSITION_MAPS
 SPACES = ("TANGENT", "OBJECT")
 GREENS = ("OPENGL", "DIRECTX")
 MAP_SETS = ("DISPLACED", "ALL")
+BITANGENTS = ("PIXEL", "VERTEX")
+# samples per texel: a square grid of n x n in each texel
+SAMPLE_COUNTS = (1, 4, 9, 16, 25, 36, 49, 64)
 
 DEFAULT_EXPRESSION = "0.02 * sin(60 * u) * sin(60 * v)"
 DEFAULT_SIZE = 1024
@@ -47,6 +50,8 @@ class BakeSettings:
     margin: int = DEFAULT_MARGIN
     blur: int = 0
     maps: str = "DISPLACED"
+    samples: int = 1
+    bitangent: str = "PIXEL"
     tile: int = DEFAULT_TILE
     threads: int = 0  # 0: one per core
 
@@ -70,7 +75,9 @@ class BakeSettings:
             raise SettingsError(f"scale must be a number, got {self.scale!r}") from None
         if not np.isfinite(scale):
             raise SettingsError("scale must be finite")
-        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS)):
+        if self.samples not in SAMPLE_COUNTS:
+            raise SettingsError(f"samples must be one of {', '.join(map(str, SAMPLE_COUNTS))}, got {self.samples}")
+        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS), ("bitangent", BITANGENTS)):
             value = getattr(self, name)
             if value not in allowed:
                 raise SettingsError(f"{name} must be one of {', '.join(a.lower() for a in allowed)}, "
@@ -78,7 +85,7 @@ class BakeSettings:
         return self
 
     def _check_whole_numbers(self):
-        for name in ("width", "height", "margin", "blur", "tile", "threads"):
+        for name in ("width", "height", "margin", "blur", "samples", "tile", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise SettingsError(f"{name} must be a whole number, got {value!r}")
@@ -93,11 +100,16 @@ class BakeSettings:
         return tuple(n for n in self.map_names if n in NORMAL_MAPS)
 
     @property
+    def grid(self):
+        """Sub-samples per texel along each axis (sqrt of ``samples``)."""
+        return int(round(self.samples ** 0.5))
+
+    @property
     def worker_count(self):
         return self.threads or os.cpu_count() or 1
 
     def output_bytes(self):
         """Bytes of the baked maps and the coverage mask."""
         per_texel = sum(NORMAL_MAP_BYTES if n in NORMAL_MAPS else POSITION_MAP_BYTES
-                        for n in self.map_names) + 1
+                        for n in self.map_names) + 1 + (4 if self.samples > 1 else 0)  # + coverage
         return self.width * self.height * per_texel

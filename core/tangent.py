@@ -21,6 +21,23 @@ def bitangents(normals, tangents, signs):
     return signs[:, None] * np.cross(normals, tangents)
 
 
+def corner_bitangents(normals, tangents):
+    """Per-corner bitangents ``sign * cross(N, T)``, for per-vertex decoders.
+
+    Parameters
+    ----------
+    normals : (t, 3, 3) float, corner normals
+    tangents : (t, 3, 4) float, corner tangents and bitangent signs
+
+    Returns
+    -------
+    (t, 3, 3) float64
+    """
+    normals = np.asarray(normals, dtype=np.float64)
+    tangents = np.asarray(tangents, dtype=np.float64)
+    return np.where(tangents[..., 3:] < 0, -1.0, 1.0) * np.cross(normals, tangents[..., :3])
+
+
 def to_tangent_space(vectors, normals, tangents, signs):
     """Express object-space unit vectors in each texel's tangent frame.
 
@@ -54,12 +71,15 @@ class TangentFrame:
     """Per-texel tangent frames on channel arrays (any shape, float32 or float64).
 
     ``normals`` and ``tangents`` are 3 arrays each (interpolated, unnormalized), ``signs``
-    one array of +1 / -1. :meth:`to_tangent` inverts ``[T B N]`` as Blender's decoder applies it.
+    one array of +1 / -1. The bitangent is ``signs * cross(N, T)`` per texel (Blender's
+    decoder), or the given ``bitangents`` (3 arrays: corner bitangents interpolated like N and
+    T, for decoders that take the bitangent per vertex). :meth:`to_tangent` inverts
+    ``[T B N]`` as the decoder applies it: ``normalize(x T + y B + z N)``.
     """
 
-    def __init__(self, normals, tangents, signs):
+    def __init__(self, normals, tangents, signs, bitangents=None):
         n, t = normals, tangents
-        b = [signs * c for c in _cross(n, t)]
+        b = [signs * c for c in _cross(n, t)] if bitangents is None else bitangents
         self.rows = (_cross(b, n), _cross(n, t), _cross(t, b))
         det = _dot(t, self.rows[0])
         scale = _dot(t, t) * _dot(n, n)

@@ -9,7 +9,6 @@ import types
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.pipeline import BakeSettings, bake

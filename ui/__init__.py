@@ -76,6 +76,9 @@ class VIEW3D_PT_displaced_normals_output(DisplacedNormalsPanel, bpy.types.Panel)
         row = layout.row()
         row.active = props.space == 'TANGENT'
         row.prop(props, "green")
+        row = layout.row()
+        row.active = props.space == 'TANGENT'
+        row.prop(props, "bitangent")
         layout.prop(props, "maps")
         layout.prop_search(props, "image_name", bpy.data, "images", text="Image")
         layout.prop(props, "filepath")
@@ -101,6 +104,7 @@ class VIEW3D_PT_displaced_normals_quality(DisplacedNormalsPanel, bpy.types.Panel
             layout.prop(props, "uv_map")
         layout.prop(props, "margin")
         layout.prop(props, "blur")
+        layout.prop(props, "samples")
 
 
 classes = (

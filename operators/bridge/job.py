@@ -40,6 +40,8 @@ class Job:
     margin: int = _DEFAULTS.margin
     blur: int = _DEFAULTS.blur
     maps: str = _DEFAULTS.maps
+    samples: int = _DEFAULTS.samples
+    bitangent: str = _DEFAULTS.bitangent
     filepath: str = ""
     half: bool = False
     image_name: str = ""
@@ -54,13 +56,16 @@ class Job:
                 value = value.name if value is not None else ""
             elif f.name == "filepath" and value:
                 value = bpy.path.abspath(value)
+            elif f.name == "samples":
+                value = int(value)  # an enum of counts
             values[f.name] = value
         return cls(**values)
 
     def core_settings(self):
         return BakeSettings(width=self.width, height=self.height, scale=self.scale,
                             space=self.space, green=self.green, margin=self.margin,
-                            blur=self.blur, maps=self.maps)
+                            blur=self.blur, maps=self.maps, samples=self.samples,
+                            bitangent=self.bitangent)
 
 
 @dataclass
@@ -182,7 +187,7 @@ def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
 def write_file(path, result, half=False):
     """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map."""
     if path.lower().endswith(".exr"):
-        files.write_exr(path, result.maps, result.coverage, half=half)
+        files.write_exr(path, result.maps, result.coverage_values, half=half)
     else:
         files.write_png(path, result.maps["displaced_normal"])
 

@@ -3,7 +3,15 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from ...core.settings import DEFAULT_EXPRESSION, DEFAULT_MARGIN, DEFAULT_SIZE, MAX_BLUR, MAX_MARGIN, MAX_SIZE
+from ...core.settings import (
+    DEFAULT_EXPRESSION,
+    DEFAULT_MARGIN,
+    DEFAULT_SIZE,
+    MAX_BLUR,
+    MAX_MARGIN,
+    MAX_SIZE,
+    SAMPLE_COUNTS,
+)
 
 
 def _is_geometry_group(self, tree):
@@ -54,6 +62,19 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
         items=(('DISPLACED', "Displaced Normal", "Only the displaced normal map"),
                ('ALL', "All Maps", "Also the normal, geometric normal and geometric displaced normal maps")),
         default='DISPLACED')
+    samples: EnumProperty(
+        name="Samples", description="Samples per texel, a square grid in each: the map holds their normalized "
+                                    "average (anti-aliasing; time grows with the count)",
+        items=[(str(n), f"{n}" if n == 1 else f"{n} ({int(n ** 0.5)}x{int(n ** 0.5)})", f"{n} per texel")
+               for n in SAMPLE_COUNTS],
+        default='1')
+    bitangent: EnumProperty(
+        name="Bitangent", description="How the engine that reads the tangent-space map forms its bitangent",
+        items=(('PIXEL', "Per Pixel", "sign x cross(N, T) per pixel from the interpolated normal and tangent: "
+                                      "Blender, Unreal, MikkTSpace's recommendation"),
+               ('VERTEX', "Per Vertex", "Per-vertex bitangents interpolated like N and T: Unity's built-in "
+                                        "pipeline, xNormal")),
+        default='PIXEL')
     filepath: StringProperty(
         name="File", description="Also save to this .exr (every map as a layer) or .png (16-bit "
                                  "displaced normal map); empty: no file",
