@@ -58,10 +58,12 @@ def test_samples_are_a_larger_bake_box_filtered():
 def test_samples_come_closer_to_the_footprint_average():
     reference = footprint_average(plane_bake(SIZE * 12).maps["displaced_normal"], 12)
     errors = {}
-    for samples in (1, 9):
+    for samples in (1, 4, 9, 16):
         got = plane_bake(SIZE, samples=samples).maps["displaced_normal"]
         err = angle_deg(decode_colours(got), decode_colours(reference))[2:-2, 2:-2]
         errors[samples] = (err.mean(), np.percentile(err, 99))
+        print(f"samples {samples:2d}: {errors[samples][0]:.3f} mean, {errors[samples][1]:.3f} p99 degrees "
+              "from the footprint average")
     (mean1, p99_1), (mean9, p99_9) = errors[1], errors[9]
     assert mean1 > 1.0  # the one-sample map really aliases
     assert mean1 / mean9 >= MIN_GAIN and p99_1 / p99_9 >= MIN_GAIN, errors
