@@ -91,7 +91,15 @@ class Outcome:
 
 
 def available_memory():
-    """Bytes of memory available to the process, or None where it cannot be read."""
+    """Bytes of memory the system can give the process, or None where it cannot be read:
+    Linux's MemAvailable (free pages plus the caches it can drop), else the free pages."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
