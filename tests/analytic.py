@@ -108,21 +108,6 @@ def central_difference_normal(surface, u, v, step=1e-5):
     return normal_from_partials(xu, xv)
 
 
-def angle_deg(a, b):
-    """Angle in degrees between vectors along the last axis (atan2 form: accurate near 0)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    s = np.linalg.norm(np.cross(a, b), axis=-1)
-    c = np.einsum("...k,...k->...", a, b)
-    return np.degrees(np.arctan2(s, c))
-
-
-def decode_colours(colours):
-    """Map colours back to unit vectors (independent of core.tangent.from_colour)."""
-    n = np.asarray(colours, dtype=np.float64) * 2.0 - 1.0
-    return n / np.linalg.norm(n, axis=-1, keepdims=True)
-
-
 def boundary_mask(covered):
     """Covered texels with an uncovered (or off-map) 8-neighbour: where the fan is one-sided."""
     h, w = covered.shape

@@ -31,8 +31,8 @@ import argparse
 import json
 import os
 import resource
-import statistics
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -94,18 +94,19 @@ def _scene():
 
 def worker_ours(size, repeats, save=None, expression=None):
     import gc
+
     import numpy as np
     bpy, obj = _scene()
     from displaced_normals.core.expression import PAPER_EXPRESSION
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     expression = expression or PAPER_EXPRESSION
     baseline = _rss_mb()
     peak_before = _maxrss_mb()
     runs = []
     for _ in range(repeats):
-        job = J.Job(expression=expression, width=size, height=size)
+        job = Job(expression=expression, width=size, height=size)
         t0 = time.perf_counter()
-        out = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
+        out = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
         wall = time.perf_counter() - t0
         runs.append({"wall": wall, "steps": dict(out.seconds), "stages": dict(out.result.timings),
                      "covered": out.result.covered})
@@ -126,15 +127,15 @@ def worker_nodes(size):
     the texels, against the same bake with a constant expression: the difference is the
     cost of evaluating the group."""
     bpy, obj = _scene()
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     from displaced_normals.operators.bridge.node_eval import new_displacement_group
     group = new_displacement_group()
     out = {}
-    for label, job in (("nodes", J.Job(source='NODE_GROUP', node_group=group.name, width=size, height=size)),
-                       ("constant", J.Job(expression="0.01", width=size, height=size))):
-        J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)  # warm up
+    for label, job in (("nodes", Job(source='NODE_GROUP', node_group=group.name, width=size, height=size)),
+                       ("constant", Job(expression="0.01", width=size, height=size))):
+        bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)  # warm up
         t0 = time.perf_counter()
-        r = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
+        r = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
         out[label] = {"wall": time.perf_counter() - t0, "stages": dict(r.result.timings),
                       "covered": r.result.covered}
     return {"method": "nodes", "size": size, **out}
@@ -153,14 +154,10 @@ def report_nodes(results):
     return "\n".join(lines)
 
 
-def _enable_cycles(bpy):
-    import addon_utils
-    if "cycles" not in bpy.context.preferences.addons:
-        addon_utils.enable("cycles", default_set=True)
-
-
-def build_high_poly(bpy, low, levels=SUBDIVISION_LEVELS, expression=None):
-    """The displaced Catmull-Clark copy of ``low`` (see the module docstring).
+def subdivided_high_poly(bpy, low, levels=SUBDIVISION_LEVELS, expression=None):
+    """The displaced high-poly as Blender's own workflow makes it: a copy of ``low`` subdivided
+    by Blender (Catmull-Clark, a Subdivision Surface modifier applied), its vertices displaced
+    in numpy (see the module docstring).
 
     Returns the object and the seconds of its two parts: 'subdivide' (modifier evaluated and
     applied) and 'displace' (expression evaluated, vertices written)."""
@@ -212,34 +209,22 @@ def triangle_count(mesh):
     return int((sizes - 2).sum())
 
 
-def _bake_target(bpy, obj, size):
-    image = bpy.data.images.new("cycles_bake", width=size, height=size, alpha=False, float_buffer=True)
-    image.colorspace_settings.name = 'Non-Color'
-    mat = bpy.data.materials.new("cycles_bake")
-    if mat.node_tree is None:
-        mat.use_nodes = True
-    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
-    node.image = image
-    mat.node_tree.nodes.active = node
-    obj.data.materials.clear()
-    obj.data.materials.append(mat)
-    return image
-
-
 def worker_cycles(size, save=None, expression=None):
     import numpy as np
+
+    from helpers import bake_target, enable_cycles
     bpy, low = _scene()
-    _enable_cycles(bpy)
+    enable_cycles(bpy)
     scene = bpy.context.scene
     scene.render.engine = 'CYCLES'
     scene.cycles.device = 'CPU'
     scene.cycles.samples = 1
-    image = _bake_target(bpy, low, size)
+    image = bake_target(bpy, low, size, "cycles_bake")
     bpy.context.evaluated_depsgraph_get()
     baseline = _rss_mb()
     peak_before = _maxrss_mb()
     t0 = time.perf_counter()
-    high, parts = build_high_poly(bpy, low, expression=expression)
+    high, parts = subdivided_high_poly(bpy, low, expression=expression)
     build = time.perf_counter() - t0
     triangles = triangle_count(high.data)
     for obj in bpy.context.view_layer.objects:
@@ -282,6 +267,8 @@ def agreement(ours_file, cycles_file):
     """Angles (degrees) between our map and Cycles' on covered texels two texels from an island
     border: median and 90th percentile."""
     import numpy as np
+
+    from helpers import colour_angle_deg
     o = np.load(ours_file)
     c = np.load(cycles_file)["colours"]
     mask = o["coverage"].copy()
@@ -289,11 +276,7 @@ def agreement(ours_file, cycles_file):
         p = np.pad(mask, 1)
         h, w = mask.shape
         mask = np.logical_and.reduce([p[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)])
-    a = o["colours"][mask].astype(np.float64) * 2 - 1
-    b = c[mask].astype(np.float64) * 2 - 1
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    b /= np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
-    angles = np.degrees(np.arccos(np.clip((a * b).sum(1), -1, 1)))
+    angles = colour_angle_deg(o["colours"][mask], c[mask])
     return {"median": float(np.median(angles)), "p90": float(np.percentile(angles, 90))}
 
 
@@ -327,7 +310,8 @@ def main(argv=None):
     p.add_argument("--no-cycles", action="store_true", help="only time our bake")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: sizes 256,512 (unless --sizes), one bake each, Cycles at the smallest only")
-    p.add_argument("--repeats", type=int, default=None, help="bakes per size for our timings (default 3, 1 with --quick)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="bakes per size for our timings (default 3, 1 with --quick)")
     p.add_argument("--expression", default=None,
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
     p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
@@ -350,7 +334,10 @@ def main(argv=None):
     started = time.perf_counter()
     ours, cycles = {}, {}
     tmp = tempfile.mkdtemp(prefix="dnb_bench_")
-    saved = lambda kind, size: os.path.join(tmp, f"{kind}_{size}.npz")
+
+    def saved(kind, size):
+        return os.path.join(tmp, f"{kind}_{size}.npz")
+
     for size in sizes:
         print(f"# ours {size}x{size} ({repeats} bakes)...", file=sys.stderr, flush=True)
         ours[size] = summarize_ours(run_worker(["ours", str(size), saved("ours", size), str(repeats)], args.expression))
@@ -400,7 +387,8 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
         bake = c["bake"] if c else None
         e2e = c["bake"] + c["build"] if c else None
         lines.append(f"| {s} | {fmt(o['total'])} | {fmt(bake)} | {fmt(e2e)} | "
-                     f"{fmt(bake / o['total'], 1) + 'x' if c else '–'} | {fmt(e2e / o['total'], 1) + 'x' if c else '–'} | "
+                     f"{fmt(bake / o['total'], 1) + 'x' if c else '–'} | "
+                     f"{fmt(e2e / o['total'], 1) + 'x' if c else '–'} | "
                      f"{o['peak']:.0f} | {fmt(c['peak_mb'] - c['baseline_mb'], 0) if c else '–'} |")
     lines.append("")
     note = "- Our peak is the first bake's, the Blender image included"
@@ -409,12 +397,13 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
         note += f"; baking again over the existing image ({repeats} bakes in one process) peaks at {rebakes}"
     lines.append(note + ".")
     if cycles:
-        builds = "; ".join(f"at {s} {fmt(cycles[s]['build'])} s: subdivide {fmt(cycles[s]['build_parts']['subdivide'])}, "
+        builds = "; ".join(f"at {s} {fmt(cycles[s]['build'])} s: "
+                           f"subdivide {fmt(cycles[s]['build_parts']['subdivide'])}, "
                            f"displace {fmt(cycles[s]['build_parts']['displace'])}" for s in sizes if s in cycles)
         lines.append(f"- Cycles end to end = building the displaced high-poly ({builds}) + the bake step. "
                      "Cycles' peak covers both.")
-        agree = "; ".join(f"median {c['agreement']['median']:.2f} deg, 90th percentile {c['agreement']['p90']:.2f} deg at {s}"
-                          for s, c in cycles.items())
+        agree = "; ".join(f"median {c['agreement']['median']:.2f} deg, "
+                          f"90th percentile {c['agreement']['p90']:.2f} deg at {s}" for s, c in cycles.items())
         lines.append(f"- Ours against Cycles' map, 2 texels in from island borders: {agree}. "
                      "For a displacement with tangential parts, as the paper's has (up to 0.05 units, many "
                      "periods of its sin(600uv) term), these are different maps by construction: we give each "
@@ -473,7 +462,8 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
                      f"{peak:.0f} MB, {'met' if peak < TARGET_PEAK_MB_4096 else 'NOT met'}")
     lines.append("")
     load = os.getloadavg()
-    lines.append(f"Benchmark wall time: {elapsed:.0f} s (load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}).")
+    lines.append(f"Benchmark wall time: {elapsed:.0f} s "
+                 f"(load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}).")
     return "\n".join(lines)
 
 
@@ -482,7 +472,7 @@ def _bpy_version():
         out = subprocess.run([sys.executable, "-c", "import bpy; print(bpy.app.version_string)"],
                              capture_output=True, text=True, timeout=120)
         return "Blender " + out.stdout.strip().splitlines()[-1]
-    except Exception:
+    except (OSError, subprocess.SubprocessError, IndexError):  # no interpreter, a timeout, no output
         return "Blender (version unknown)"
 
 

@@ -27,15 +27,17 @@ _registered = False
 
 
 @pytest.fixture
-def blender():
-    """bpy with the extension registered and the file reset to the default scene."""
+def bpy():
+    """The bpy module with the extension registered and the file reset to the default scene;
+    without bpy the test is skipped. Tests take ``bpy`` as a parameter, and test modules keep no
+    module-level ``bpy``: a test that forgot the parameter would silently use it, unreset."""
     global _registered
-    bpy = pytest.importorskip("bpy")
-    bpy.ops.wm.read_homefile(app_template="")
+    module = pytest.importorskip("bpy")
+    module.ops.wm.read_homefile(app_template="")
     if not _registered:
         sys.modules["displaced_normals"].register()
         _registered = True
-    return bpy
+    return module
 
 
 _exit_status = 0

@@ -28,16 +28,11 @@ import time
 
 import numpy as np
 
+from helpers import bake_target, colour_angle_deg, enable_cycles
+
 HIGH_POLY_NAME = "ReferenceHighPoly"
 LOW_POLY_NAME = "ReferenceLowPoly"
 BAKE_IMAGE_NAME = "cycles_reference_bake"
-
-
-def enable_cycles(bpy):
-    """Enable the bundled Cycles add-on (read_homefile(app_template='') may leave it off)."""
-    import addon_utils
-    if "cycles" not in bpy.context.preferences.addons:
-        addon_utils.enable("cycles", default_set=True)
 
 
 def build_low_poly(bpy, segments=32, rings=16, radial_normals=True, name=LOW_POLY_NAME, mirror_u=False):
@@ -164,8 +159,9 @@ def add_mesh_object(bpy, name, vertices, faces, smooth=True):
     return obj
 
 
-def build_high_poly(bpy, low, height, level, base="SPHERE", name=HIGH_POLY_NAME):
-    """The displaced high-poly copy of ``low`` (see the module docstring). Returns the object."""
+def barycentric_high_poly(bpy, low, height, level, base="SPHERE", name=HIGH_POLY_NAME):
+    """The displaced high-poly copy of ``low``: its loop triangles cut barycentrically ``level``
+    times per edge, welded, displaced to ``S + h N`` (see the module docstring). Returns the object."""
     from displaced_normals.operators.bridge.mesh_data import extract_soup
     soup, _ = extract_soup(low, bpy.context.evaluated_depsgraph_get(), need_tangents=False)
     P, N, uv, faces = subdivide_soup(soup, level)
@@ -173,26 +169,6 @@ def build_high_poly(bpy, low, height, level, base="SPHERE", name=HIGH_POLY_NAME)
     high = add_mesh_object(bpy, name, verts, faces)
     high.matrix_world = low.matrix_world.copy()
     return high
-
-
-def bake_target(bpy, obj, size, name=BAKE_IMAGE_NAME):
-    """Give ``obj`` a material whose active node is an Image Texture with a float Non-Color
-    ``size`` x ``size`` image (the Cycles bake target). Returns the image."""
-    image = bpy.data.images.get(name)
-    if image is not None:
-        bpy.data.images.remove(image)
-    image = bpy.data.images.new(name, width=size, height=size, alpha=False, float_buffer=True)
-    image.colorspace_settings.name = 'Non-Color'
-    mat = bpy.data.materials.new(name + "_material")
-    if mat.node_tree is None:  # Blender before 5.0 makes node-less materials
-        mat.use_nodes = True
-    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
-    node.image = image
-    mat.node_tree.nodes.active = node
-    node.select = True
-    obj.data.materials.clear()
-    obj.data.materials.append(mat)
-    return image
 
 
 def cycles_bake(bpy, low, high, size, extrusion, max_distance, samples=1):
@@ -216,7 +192,7 @@ def cycles_bake(bpy, low, high, size, extrusion, max_distance, samples=1):
     scene.render.bake.normal_space = 'TANGENT'
     scene.render.bake.normal_r, scene.render.bake.normal_g, scene.render.bake.normal_b = 'POS_X', 'POS_Y', 'POS_Z'
     scene.render.bake.target = 'IMAGE_TEXTURES'
-    image = bake_target(bpy, low, size)
+    image = bake_target(bpy, low, size, BAKE_IMAGE_NAME)
     for obj in bpy.context.view_layer.objects:
         obj.select_set(False)
     high.select_set(True)
@@ -244,15 +220,6 @@ def erode(mask, steps):
                 out &= p[dy:dy + h, dx:dx + w]
         m = out
     return m
-
-
-def angle_degrees(a, b):
-    """Angles in degrees between the vectors decoded from colour arrays a, b (k, 3)."""
-    va = np.asarray(a, dtype=np.float64) * 2.0 - 1.0
-    vb = np.asarray(b, dtype=np.float64) * 2.0 - 1.0
-    va /= np.maximum(np.linalg.norm(va, axis=1, keepdims=True), 1e-300)
-    vb /= np.maximum(np.linalg.norm(vb, axis=1, keepdims=True), 1e-300)
-    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", va, vb), -1.0, 1.0)))
 
 
 def comparison_mask(coverage, erode_by=2, v_margin=0.0, u_margin=0.0):
@@ -322,28 +289,28 @@ def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SP
     errors inside ``mask``; ``seconds`` of each step.
     """
     from displaced_normals.core.expression import compile_expression
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     height = compile_expression(expression)
     if height.components != 1:
         raise ValueError("the reference displaces along the normal: give a height expression")
     t0 = time.perf_counter()
     low = build_low_poly(bpy, segments, rings, radial_normals=True, mirror_u=mirror_u)
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    job = J.Job(expression=expression, width=size, height=size, space='TANGENT', maps='DISPLACED', margin=0)
-    out = J.bake_object(low, depsgraph, job)
+    job = Job(expression=expression, width=size, height=size, space='TANGENT', maps='DISPLACED', margin=0)
+    out = bake_object(low, depsgraph, job)
     t1 = time.perf_counter()
     job.maps = 'ALL'
     job.image_name = "cycles_reference_all"
-    everything = J.bake_object(low, depsgraph, job).result.maps
+    everything = bake_object(low, depsgraph, job).result.maps
     t2 = time.perf_counter()
-    high = build_high_poly(bpy, low, height, level, base)
+    high = barycentric_high_poly(bpy, low, height, level, base)
     t3 = time.perf_counter()
     ref, bake_seconds = cycles_bake(bpy, low, high, size, extrusion, max_distance)
     ours = out.result.maps["displaced_normal"]
     coverage = out.result.coverage
     mask = comparison_mask(coverage, erode_by, v_margin, u_margin)
     errors = np.zeros(coverage.shape)
-    errors[mask] = angle_degrees(ours[mask], ref[mask])
+    errors[mask] = colour_angle_deg(ours[mask], ref[mask])
     return {"ours": ours, "cycles": ref, "maps": everything, "coverage": coverage, "mask": mask,
             "errors": errors, "stats": stats(errors[mask]),
             "seconds": {"ours": t1 - t0, "ours_all_maps": t2 - t1, "high_poly": t3 - t2,

@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from blender_util import add_grid, add_sphere, image_rgb
+from helpers import add_grid, add_sphere, image_rgb
 
 ROOT = Path(__file__).resolve().parents[1]
-bpy = pytest.importorskip("bpy")
+pytest.importorskip("bpy")  # both front ends need it; the tests get it from the bpy fixture
 
 # the baseline bake.py run, before a case's own arguments (argparse: the last value wins)
 BASE_EXPR = "0.01 * sin(20 * u)"
@@ -88,6 +88,7 @@ def build_scene(bpy):
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     """The scene as a .blend file, a corrupt and a truncated one, and an old output map."""
+    import bpy  # module scope: the bpy fixture is per test
     folder = tmp_path_factory.mktemp("inputs")
     bpy.ops.wm.read_homefile(app_template="")
     build_scene(bpy)
@@ -153,7 +154,8 @@ CASES = {
     "constant-log-zero": (["--expr", "log(0)"], r"'log\(0\)' is not finite.* at column 1$"),
     # Python's parser warns (SyntaxWarning) about '1if': still exactly one line
     "parser-warning-text": (["--expr", "1if u < 0.5 else foo"], r"unknown name 'foo' at column 18$"),
-    "code-injection": (["--expr", "__import__('os').system('touch pwned')"], r"only the listed functions can be called at column 1$"),
+    "code-injection": (["--expr", "__import__('os').system('touch pwned')"],
+                       r"only the listed functions can be called at column 1$"),
     "expr-and-node-group": (["--node-group", "ShaderGroup"], r"give --expr or --node-group, not both$"),
     "non-finite-column": (["--object", "Quad", "--size", "15x9", "--expr", "1/(u-0.5)"],
                           r"the displacement is not finite \(NaN or infinite\) at (\d+) texels$"),
@@ -307,7 +309,7 @@ def test_refusal_for_memory_allocates_nothing(results):
 
 # --------------------------------------------------------------------------- the operator
 
-def snapshot_settings(props):
+def snapshot_settings(bpy, props):
     out = {}
     for prop in props.bl_rna.properties:
         if prop.identifier == "rna_type":
@@ -317,32 +319,32 @@ def snapshot_settings(props):
     return out
 
 
-def data_blocks():
+def data_blocks(bpy):
     return {kind: sorted(b.name for b in getattr(bpy.data, kind))
             for kind in ("objects", "meshes", "images", "node_groups", "materials", "collections")}
 
 
 @pytest.fixture
-def baked(blender, tmp_path):
+def baked_scene(bpy, tmp_path):
     """The scene, baked once with good settings into the image 'Target' and old.exr."""
-    build_scene(blender)
-    props = blender.context.scene.displaced_normals
+    build_scene(bpy)
+    props = bpy.context.scene.displaced_normals
     props.image_name = "Target"
     props.width = props.height = 16
     props.margin = 2
     props.expression = BASE_EXPR
     props.filepath = str(tmp_path / "old.exr")
-    blender.context.view_layer.objects.active = blender.data.objects["Sphere"]
-    assert blender.ops.object.bake_displaced_normals() == {'FINISHED'}
+    bpy.context.view_layer.objects.active = bpy.data.objects["Sphere"]
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     (tmp_path / "folder.png").mkdir()
     return props
 
 
 def expected_count(bpy, obj_name, width, height, where):
     """Independent count of texels for the non-finite cases: zero-displacement maps."""
-    from displaced_normals.operators.bridge import job as J
-    result = J.bake_object(bpy.data.objects[obj_name], bpy.context.evaluated_depsgraph_get(),
-                   J.Job(expression="0", width=width, height=height, maps='ALL', space='OBJECT', margin=0)).result
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    result = bake_object(bpy.data.objects[obj_name], bpy.context.evaluated_depsgraph_get(),
+                         Job(expression="0", width=width, height=height, maps='ALL', space='OBJECT', margin=0)).result
     return int((result.coverage & where(result)).sum())
 
 
@@ -383,8 +385,7 @@ EXPECTED = {"non-finite-column": ("Quad", 15, 9, _column),
 
 
 @pytest.mark.parametrize("name", list(OPERATOR_CASES))
-def test_operator_refuses_and_changes_nothing(name, baked, blender, tmp_path):
-    bpy = blender
+def test_operator_refuses_and_changes_nothing(name, baked_scene, bpy, tmp_path):
     active, values, pattern = OPERATOR_CASES[name]
     if name == "size-out-of-memory" and not memory_case():
         pytest.skip("this machine has the memory for a 30000x30000 bake")
@@ -400,12 +401,12 @@ def test_operator_refuses_and_changes_nothing(name, baked, blender, tmp_path):
             value = bpy.data.node_groups[value]
         elif isinstance(value, str):
             value = value.format(tmp=str(tmp_path))
-        setattr(baked, key, value)
+        setattr(baked_scene, key, value)
     image = bpy.data.images["Target"]
     pixels = image_rgb(image).copy()
     size = tuple(image.size)
-    settings = snapshot_settings(baked)
-    blocks = data_blocks()
+    settings = snapshot_settings(bpy, baked_scene)
+    blocks = data_blocks(bpy)
     old = (tmp_path / "old.exr").read_bytes()
     before = listing(tmp_path)
 
@@ -421,19 +422,18 @@ def test_operator_refuses_and_changes_nothing(name, baked, blender, tmp_path):
 
     assert tuple(image.size) == size
     assert np.array_equal(image_rgb(image), pixels)
-    assert snapshot_settings(baked) == settings
-    assert data_blocks() == blocks
+    assert snapshot_settings(bpy, baked_scene) == settings
+    assert data_blocks(bpy) == blocks
     assert (tmp_path / "old.exr").read_bytes() == old
     assert listing(tmp_path) == before
 
 
-def test_operator_baseline_does_change_the_image(baked, blender, tmp_path):
+def test_operator_baseline_does_change_the_image(baked_scene, bpy, tmp_path):
     """The invariants above are not vacuous: a good second bake changes image and file."""
-    bpy = blender
     image = bpy.data.images["Target"]
     pixels = image_rgb(image).copy()
     old = (tmp_path / "old.exr").read_bytes()
-    baked.expression = "0.02 * sin(30 * v)"
+    baked_scene.expression = "0.02 * sin(30 * v)"
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     assert not np.array_equal(image_rgb(image), pixels)
     assert (tmp_path / "old.exr").read_bytes() != old

@@ -24,9 +24,20 @@ import pytest
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.raster import RasterSetup, rasterize
+from displaced_normals.core.soup import TriangleSoup
+from displaced_normals.core.tangent import from_colour
 
-from analytic import (angle_deg, boundary_mask, central_difference_normal, decode_colours, normal_from_partials,
-                      plane_mesh, rotation_matrix, sphere_mesh, sphere_point, texel_centres)
+from analytic import (
+    boundary_mask,
+    central_difference_normal,
+    normal_from_partials,
+    plane_mesh,
+    rotation_matrix,
+    sphere_mesh,
+    sphere_point,
+    texel_centres,
+)
+from helpers import angle_deg, decode_colours
 
 FAN_CONSTANT = 5.0 / 12.0
 # The tiles compute in float32 (positions relative to a point of the tile): the fan's cross
@@ -307,8 +318,9 @@ def sphere_errors(case, n, blur=0, space="OBJECT", geometric=False):
     """(max, mean) error of the displaced normal map; with ``geometric`` also that of the
     geometric displaced normal map (step 2 alone, before the correction of step 4)."""
     soup = sphere_mesh(2 * n, n)
-    r = bake(soup, PointFunction(SPHERE_CASES[case][0]), BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0,
-                                                         blur=blur, maps="ALL" if geometric else "DISPLACED"))
+    r = bake(soup, PointFunction(SPHERE_CASES[case][0]),
+             BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0, blur=blur,
+                          maps="ALL" if geometric else "DISPLACED"))
     mask = sphere_mask() & r.coverage
     out = errors(r.maps["displaced_normal"], sphere_exact(case), mask)
     if geometric:
@@ -378,7 +390,8 @@ def test_blur_reduces_faceting_on_a_coarse_sphere(case):
     for n in (8, 16):
         for blur in (0, 2, 4):
             table[n, blur] = sphere_errors(case, n, blur)
-            rows.append(f"{2 * n:3d} x {n:2d}  blur {blur}   max {table[n, blur][0]:.4f}   mean {table[n, blur][1]:.4f}")
+            rows.append(f"{2 * n:3d} x {n:2d}  blur {blur}   max {table[n, blur][0]:.4f}"
+                        f"   mean {table[n, blur][1]:.4f}")
     report(f"sphere, {case}: blur vs faceting (degrees)", rows)
     for n in (8, 16):
         for blur in (2, 4):
@@ -396,6 +409,41 @@ def test_blur_reduces_max_error_for_normal_dependent_offsets():
            [f"blur {b}  max {e[0]:.4f}  mean {e[1]:.4f}" for b, e in table.items()])
     assert table[2][1] < table[0][1] and table[4][1] < table[0][1]  # the mean does improve
     assert table[2][0] < table[0][0] and table[4][0] < table[0][0]
+
+
+# =========================================================================== UV islands
+
+def test_islands_touching_in_uv_space_do_not_mix():
+    """Two UV islands side by side in UV space, far apart on the surface: the texels along
+    their common border must get their own island's normal, not a mix of both, also when the
+    undisplaced positions are blurred."""
+    # island A: u in [0, 0.5], the plane z = 0; island B: u in [0.5, 1], a plane at x = 5
+    def quad(p00, p10, p11, p01, uvs):
+        pos = np.array([[p00, p10, p11], [p00, p11, p01]], dtype=float)
+        uv = np.array([[uvs[0], uvs[1], uvs[2]], [uvs[0], uvs[2], uvs[3]]], dtype=float)
+        return pos, uv
+    pa, ua = quad((0, 0, 0), (1, 0, 0), (1, 2, 0), (0, 2, 0), [(0, 0), (0.5, 0), (0.5, 1), (0, 1)])
+    pb, ub = quad((5, 0, 0), (5, 0, 1), (5, 2, 1), (5, 2, 0), [(0.5, 0), (1, 0), (1, 1), (0.5, 1)])
+    nb = np.cross(pb[0, 1] - pb[0, 0], pb[0, 2] - pb[0, 0])
+    nb /= np.linalg.norm(nb)
+    pos = np.concatenate([pa, pb])
+    uvs = np.concatenate([ua, ub])
+    normals = np.concatenate([np.broadcast_to((0, 0, 1.0), (2, 3, 3)), np.broadcast_to(nb, (2, 3, 3))])
+    soup = TriangleSoup(pos, normals, uvs)
+    # as given, both islands have the UV edge (0.5, 0)-(0.5, 1) and would count as one: move
+    # B a hair to the right, as two islands packed edge to edge are
+    soup.uvs[2:, :, 0] += 1e-3
+    assert len(set(RasterSetup(soup.uvs, 32, 16).islands)) == 2
+    for blur in (0, 2):
+        r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))),
+                 BakeSettings(width=32, height=16, space="OBJECT", maps="ALL", margin=0, blur=blur))
+        g = from_colour(r.maps["geometric_normal"])
+        g /= np.linalg.norm(g, axis=-1, keepdims=True)
+        cov = r.coverage
+        left = np.zeros_like(cov)
+        left[:, :16] = True
+        assert np.abs(g[cov & left] - (0, 0, 1)).max() < 1e-5, blur
+        assert np.abs(g[cov & ~left] - nb).max() < 1e-5, blur
 
 
 # =========================================================================== determinism
@@ -417,8 +465,9 @@ def test_threads_and_tiles_give_identical_maps(blur):
     soup = determinism_soup()
     ref = None
     for tile, threads in ((256, 1), (256, 2), (16, 1), (16, 2), (40, 2), (100, 1)):
-        r = bake(soup, PointFunction(determinism_disp), BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
-                                                       threads=threads, blur=blur, tile=tile, maps="ALL"))
+        r = bake(soup, PointFunction(determinism_disp),
+                 BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
+                              threads=threads, blur=blur, tile=tile, maps="ALL"))
         if ref is None:
             ref = r
             continue

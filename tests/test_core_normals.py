@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.normals import blur_positions, displaced_normals, fan_normals, normalize
 
 # A plane is reproduced by any fan: every fan triangle of an affine position map has the
@@ -276,40 +275,3 @@ def test_displaced_normals_fold_falls_back_to_geometric_displaced():
     gd = g - ns
     np.testing.assert_array_equal(ns + gd - g, 0.0)  # exactly zero in floating point
     np.testing.assert_array_equal(displaced_normals(ns, g, gd), gd)
-
-
-def test_islands_touching_in_uv_space_do_not_mix():
-    """Two UV islands side by side in UV space, far apart on the surface: the texels along
-    their common border must get their own island's normal, not a mix of both, also when the
-    undisplaced positions are blurred."""
-    from displaced_normals.core.pipeline import BakeSettings, bake
-    from displaced_normals.core.raster import RasterSetup
-    from displaced_normals.core.soup import TriangleSoup
-    from displaced_normals.core.tangent import from_colour
-    # island A: u in [0, 0.5], the plane z = 0; island B: u in [0.5, 1], a plane at x = 5
-    def quad(p00, p10, p11, p01, uvs):
-        pos = np.array([[p00, p10, p11], [p00, p11, p01]], dtype=float)
-        uv = np.array([[uvs[0], uvs[1], uvs[2]], [uvs[0], uvs[2], uvs[3]]], dtype=float)
-        return pos, uv
-    pa, ua = quad((0, 0, 0), (1, 0, 0), (1, 2, 0), (0, 2, 0), [(0, 0), (0.5, 0), (0.5, 1), (0, 1)])
-    pb, ub = quad((5, 0, 0), (5, 0, 1), (5, 2, 1), (5, 2, 0), [(0.5, 0), (1, 0), (1, 1), (0.5, 1)])
-    nb = np.cross(pb[0, 1] - pb[0, 0], pb[0, 2] - pb[0, 0])
-    nb /= np.linalg.norm(nb)
-    pos = np.concatenate([pa, pb])
-    uvs = np.concatenate([ua, ub])
-    normals = np.concatenate([np.broadcast_to((0, 0, 1.0), (2, 3, 3)), np.broadcast_to(nb, (2, 3, 3))])
-    soup = TriangleSoup(pos, normals, uvs)
-    # as given, both islands have the UV edge (0.5, 0)-(0.5, 1) and would count as one: move
-    # B a hair to the right, as two islands packed edge to edge are
-    soup.uvs[2:, :, 0] += 1e-3
-    assert len(set(RasterSetup(soup.uvs, 32, 16).islands)) == 2
-    for blur in (0, 2):
-        r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))),
-                 BakeSettings(width=32, height=16, space="OBJECT", maps="ALL", margin=0, blur=blur))
-        g = from_colour(r.maps["geometric_normal"])
-        g /= np.linalg.norm(g, axis=-1, keepdims=True)
-        cov = r.coverage
-        left = np.zeros_like(cov)
-        left[:, :16] = True
-        assert np.abs(g[cov & left] - (0, 0, 1)).max() < 1e-5, blur
-        assert np.abs(g[cov & ~left] - nb).max() < 1e-5, blur

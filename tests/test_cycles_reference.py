@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 
 import cycles_reference as ref
+from helpers import colour_angle_deg, enable_cycles
 
 SIZE = 256
 AMPLITUDE = 0.03
@@ -54,9 +55,9 @@ FACETING_MEAN_MIN = 2.0
 
 
 @pytest.fixture
-def scene(blender):
-    ref.enable_cycles(blender)
-    return blender
+def scene(bpy):
+    enable_cycles(bpy)
+    return bpy
 
 
 def report(label, stats):
@@ -79,7 +80,7 @@ def test_smooth_height_matches_cycles(scene):
     s = r["stats"]
     report(f"height {SMOOTH_HEIGHT}, ours vs Cycles", s)
     # the map is not trivially neutral: the displacement tilts normals by up to ~20 degrees
-    tilt = ref.angle_degrees(r["cycles"][r["mask"]], np.broadcast_to((0.5, 0.5, 1.0), (s["count"], 3)))
+    tilt = colour_angle_deg(r["cycles"][r["mask"]], np.broadcast_to((0.5, 0.5, 1.0), (s["count"], 3)))
     print(f"tilt of the Cycles normals from neutral: max {tilt.max():.1f} deg, mean {tilt.mean():.1f} deg")
     assert tilt.max() > 10.0
     assert s["mean"] < MEAN_MAX
@@ -120,7 +121,7 @@ def test_flat_base_is_the_faceted_low_poly(scene):
     so from our displaced normal map, where step 4 removes the faceting) by degrees."""
     r = ref.compare(scene, "0", size=SIZE, base="FLAT")
     inside = ref.affine_interior(r["maps"]["position"], r["coverage"]) & r["mask"]
-    face = ref.stats(ref.angle_degrees(r["maps"]["geometric_normal"][inside], r["cycles"][inside]))
+    face = ref.stats(colour_angle_deg(r["maps"]["geometric_normal"][inside], r["cycles"][inside]))
     report("flat base, our geometric normal vs Cycles inside triangles", face)
     report("flat base, our displaced normal vs Cycles (the faceting)", r["stats"])
     assert face["max"] < FLAT_MAX

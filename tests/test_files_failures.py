@@ -22,6 +22,8 @@ import pytest
 from displaced_normals.core import files
 from displaced_normals.core.errors import BakeCancelled, OutputError
 
+from helpers import add_sphere, image_rgb
+
 ROOT = Path(__file__).resolve().parents[1]
 NO_SPACE = os.strerror(errno.ENOSPC)  # "No space left on device"
 OLD = b"the previous map, which must survive\n" * 40
@@ -259,10 +261,8 @@ def test_real_file_size_limit_of_the_system(tmp_path):
 # --------------------------------------------------------------------------- in Blender
 
 @pytest.fixture
-def baked(blender, tmp_path):
+def baked_sphere(bpy, tmp_path):
     """A sphere baked once into the image 'Target' and tmp_path/old.exr (and old.png)."""
-    from blender_util import add_sphere
-    bpy = blender
     add_sphere(bpy, name="Rock")
     props = bpy.context.scene.displaced_normals
     props.image_name = "Target"
@@ -276,7 +276,6 @@ def baked(blender, tmp_path):
 
 
 def state(bpy, props, tmp_path):
-    from blender_util import image_rgb
     settings = {p.identifier: getattr(props, p.identifier) for p in props.bl_rna.properties
                 if p.identifier not in ("rna_type", "node_group")}
     return dict(pixels=image_rgb(bpy.data.images["Target"]).tobytes(), settings=settings,
@@ -285,10 +284,9 @@ def state(bpy, props, tmp_path):
 
 
 @pytest.mark.parametrize("name", ["old.exr", "old.png"])
-def test_operator_on_a_full_disk(name, baked, blender, tmp_path, monkeypatch):
-    bpy = blender
-    baked.filepath = str(tmp_path / name)
-    before = state(bpy, baked, tmp_path)
+def test_operator_on_a_full_disk(name, baked_sphere, bpy, tmp_path, monkeypatch):
+    baked_sphere.filepath = str(tmp_path / name)
+    before = state(bpy, baked_sphere, tmp_path)
     disk = FullDisk(monkeypatch, free=200)  # bytes: less than either file needs
     with pytest.raises(RuntimeError) as info:
         bpy.ops.object.bake_displaced_normals()
@@ -296,19 +294,18 @@ def test_operator_on_a_full_disk(name, baked, blender, tmp_path, monkeypatch):
     assert disk.written == 200
     report = str(info.value).strip()
     assert report == f"Error: Cannot write {tmp_path / name}: {NO_SPACE}", report
-    assert state(bpy, baked, tmp_path) == before
+    assert state(bpy, baked_sphere, tmp_path) == before
 
 
-def test_job_on_a_full_disk(baked, blender, tmp_path, monkeypatch):
-    from displaced_normals.operators.bridge import job as J
-    bpy = blender
-    baked.filepath = str(tmp_path / "old.exr")
-    before = state(bpy, baked, tmp_path)
+def test_job_on_a_full_disk(baked_sphere, bpy, tmp_path, monkeypatch):
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    baked_sphere.filepath = str(tmp_path / "old.exr")
+    before = state(bpy, baked_sphere, tmp_path)
     FullDisk(monkeypatch, free=200)
     with pytest.raises(OutputError, match=f"cannot write .*old.exr: {NO_SPACE}$"):
-        J.bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), J.Job.from_settings(baked))
+        bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), Job.from_settings(baked_sphere))
     monkeypatch.undo()
-    assert state(bpy, baked, tmp_path) == before
+    assert state(bpy, baked_sphere, tmp_path) == before
 
 
 def load_bake_script():
@@ -318,11 +315,10 @@ def load_bake_script():
     return module
 
 
-def test_bake_script_on_a_full_disk(baked, blender, tmp_path, monkeypatch, capsys):
+def test_bake_script_on_a_full_disk(baked_sphere, bpy, tmp_path, monkeypatch, capsys):
     """bake.py's main, in this process, on the same fake disk: exit status 2 and one line."""
-    bpy = blender
     script = load_bake_script()
-    before = state(bpy, baked, tmp_path)
+    before = state(bpy, baked_sphere, tmp_path)
     capsys.readouterr()
     FullDisk(monkeypatch, free=200)
     code = script.main(["--object", "Rock", "--size", "32", "--expr", "0.02 * sin(9 * u)",
@@ -332,17 +328,16 @@ def test_bake_script_on_a_full_disk(baked, blender, tmp_path, monkeypatch, capsy
     assert code == 2, err
     assert err.splitlines() == [f"error: cannot write {tmp_path / 'old.exr'}: {NO_SPACE}"], err
     assert "Traceback" not in out + err
-    assert state(bpy, baked, tmp_path) == before
+    assert state(bpy, baked_sphere, tmp_path) == before
 
 
 @pytest.mark.parametrize("after", [0, 3])
-def test_cancelled_bake_changes_nothing(after, baked, blender, tmp_path):
+def test_cancelled_bake_changes_nothing(after, baked_sphere, bpy, tmp_path):
     """A bake cancelled at once, or after a few steps of a several-tile bake."""
-    from displaced_normals.operators.bridge import job as J
-    bpy = blender
-    baked.filepath = str(tmp_path / "old.exr")
-    baked.width = baked.height = 600  # 3x3 tiles of 256
-    before = state(bpy, baked, tmp_path)
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    baked_sphere.filepath = str(tmp_path / "old.exr")
+    baked_sphere.width = baked_sphere.height = 600  # 3x3 tiles of 256
+    before = state(bpy, baked_sphere, tmp_path)
     polls, seen = [], []
 
     def cancelled():
@@ -350,8 +345,8 @@ def test_cancelled_bake_changes_nothing(after, baked, blender, tmp_path):
         return len(polls) > after
 
     with pytest.raises(BakeCancelled):
-        J.bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), J.Job.from_settings(baked),
-              progress=lambda done, total: seen.append((done, total)), cancelled=cancelled)
+        bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(), Job.from_settings(baked_sphere),
+                    progress=lambda done, total: seen.append((done, total)), cancelled=cancelled)
     assert len(polls) == after + 1
     assert all(done < total for done, total in seen)  # stopped before the end
-    assert state(bpy, baked, tmp_path) == before
+    assert state(bpy, baked_sphere, tmp_path) == before

@@ -4,7 +4,8 @@ the test plays it, sending timer and Esc events to the operator's own invoke() a
 import types
 
 import numpy as np
-from blender_util import add_sphere, image_rgb
+
+from helpers import add_sphere, image_rgb
 
 
 class _WindowManager:
@@ -71,8 +72,7 @@ def _event(kind):
     return types.SimpleNamespace(type=kind)
 
 
-def test_modal_bake_runs_on_timer_events(blender, monkeypatch):
-    bpy = blender
+def test_modal_bake_runs_on_timer_events(bpy, monkeypatch):
     from displaced_normals.operators import bake_displaced_normals as module
     obj = add_sphere(bpy)
     props = bpy.context.scene.displaced_normals
@@ -97,8 +97,7 @@ def test_modal_bake_runs_on_timer_events(blender, monkeypatch):
     assert any("Baked" in text for kinds, text in op.reports if 'INFO' in kinds)
 
 
-def test_escape_cancels_and_keeps_the_previous_image(blender, monkeypatch):
-    bpy = blender
+def test_escape_cancels_and_keeps_the_previous_image(bpy, monkeypatch):
     from displaced_normals.operators import bake_displaced_normals as module
     obj = add_sphere(bpy)
     props = bpy.context.scene.displaced_normals
@@ -118,8 +117,7 @@ def test_escape_cancels_and_keeps_the_previous_image(blender, monkeypatch):
     assert any("cancelled" in text for kinds, text in op.reports if 'WARNING' in kinds)
 
 
-def test_modal_start_refuses_bad_input(blender, monkeypatch):
-    bpy = blender
+def test_modal_start_refuses_bad_input(bpy, monkeypatch):
     from displaced_normals.operators import bake_displaced_normals as module
     add_sphere(bpy)
     bpy.context.scene.displaced_normals.expression = "Px +"
@@ -130,8 +128,7 @@ def test_modal_start_refuses_bad_input(blender, monkeypatch):
     assert any("Syntax error" in text for kinds, text in op.reports if 'ERROR' in kinds)
 
 
-def test_deleting_the_object_stops_the_modal_bake(blender, monkeypatch):
-    bpy = blender
+def test_deleting_the_object_stops_the_modal_bake(bpy, monkeypatch):
     from displaced_normals.operators import bake_displaced_normals as module
     obj = add_sphere(bpy)
     props = bpy.context.scene.displaced_normals
@@ -148,8 +145,7 @@ def test_deleting_the_object_stops_the_modal_bake(blender, monkeypatch):
     assert any("deleted" in text for kinds, text in op.reports if 'ERROR' in kinds)
 
 
-def test_node_group_bakes_run_synchronously(blender, monkeypatch):
-    bpy = blender
+def test_node_group_bakes_run_synchronously(bpy, monkeypatch):
     from displaced_normals.operators import bake_displaced_normals as module
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     synchronous = module.synchronous

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from blender_util import add_sphere, angles_deg
+from helpers import add_sphere, colour_angle_deg
 
 ROOT = Path(__file__).resolve().parents[1]
 # groups and expressions computing the same function agree to float32 evaluation noise
@@ -15,9 +15,9 @@ SAME_FUNCTION_DEG = 0.01
 
 
 def bake(bpy, obj, **job):
-    from displaced_normals.operators.bridge import job as J
-    j = J.Job(**{"width": 96, "height": 48, "margin": 0, **job})
-    return J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), j).result
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    j = Job(**{"width": 96, "height": 48, "margin": 0, **job})
+    return bake_object(obj, bpy.context.evaluated_depsgraph_get(), j).result
 
 
 def new_group(bpy, name, inputs=("Position", "Normal", "UV"), output=("Height", 'NodeSocketFloat')):
@@ -64,22 +64,20 @@ def height_group(bpy, name="Wave"):
 HEIGHT_EXPR = "0.02 * sin(10 * Px) * cos(7 * Py) + 0.01 * sin(20 * u) * Nz"
 
 
-def test_height_group_matches_expression(blender):
-    bpy = blender
+def test_height_group_matches_expression(bpy):
     obj = add_sphere(bpy)
     height_group(bpy)
     for space in ('TANGENT', 'OBJECT'):
         a = bake(bpy, obj, source='NODE_GROUP', node_group="Wave", space=space, scale=2.0)
         b = bake(bpy, obj, expression=HEIGHT_EXPR, space=space, scale=2.0)
-        err = angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+        err = colour_angle_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
         assert err.max() < SAME_FUNCTION_DEG, err.max()
         # and the displacement is real: far from the undisplaced normal
         flat = bake(bpy, obj, expression="0", space=space)
-        assert angles_deg(a.maps["displaced_normal"], flat.maps["displaced_normal"])[b.coverage].max() > 5
+        assert colour_angle_deg(a.maps["displaced_normal"], flat.maps["displaced_normal"])[b.coverage].max() > 5
 
 
-def test_offset_group_matches_expression(blender):
-    bpy = blender
+def test_offset_group_matches_expression(bpy):
     obj = add_sphere(bpy)
     g, gin, gout = new_group(bpy, "Shift", inputs=("Position",), output=("Offset", 'NodeSocketVector'))
     p = xyz(g, gin.outputs["Position"])
@@ -89,12 +87,12 @@ def test_offset_group_matches_expression(blender):
     g.links.new(comb.outputs[0], gout.inputs["Offset"])
     a = bake(bpy, obj, source='NODE_GROUP', node_group="Shift", maps='ALL')
     b = bake(bpy, obj, expression="0.01 * sin(9 * Pz), 0, 0.02 * cos(5 * Px)", maps='ALL')
-    assert angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage].max() < SAME_FUNCTION_DEG
+    err = colour_angle_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+    assert err.max() < SAME_FUNCTION_DEG, err.max()
     assert np.abs(a.maps["displaced_position"] - b.maps["displaced_position"]).max() < 1e-6
 
 
-def test_nested_group(blender):
-    bpy = blender
+def test_nested_group(bpy):
     obj = add_sphere(bpy)
     inner = height_group(bpy, "Inner")
     g, gin, gout = new_group(bpy, "Outer")
@@ -105,13 +103,13 @@ def test_nested_group(blender):
     g.links.new(node.outputs["Height"], gout.inputs["Height"])
     a = bake(bpy, obj, source='NODE_GROUP', node_group="Outer")
     b = bake(bpy, obj, expression=HEIGHT_EXPR)
-    assert angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage].max() < SAME_FUNCTION_DEG
+    err = colour_angle_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+    assert err.max() < SAME_FUNCTION_DEG, err.max()
 
 
-def test_noise_group_against_blenders_own_displaced_mesh(blender):
+def test_noise_group_against_blenders_own_displaced_mesh(bpy):
     """The starter group (a Noise Texture) on our texels equals Blender displacing a mesh whose
     vertices sit on the texel centres with the same group."""
-    bpy = blender
     from displaced_normals.operators.bridge.node_eval import new_displacement_group
     group = new_displacement_group("Noise")
     w = h = 48
@@ -160,9 +158,8 @@ def test_noise_group_against_blenders_own_displaced_mesh(blender):
     assert np.abs(ours.maps["displaced_position"][cov] - theirs[cov]).max() < 1e-5
 
 
-def test_starter_group_operator(blender):
-    bpy = blender
-    obj = add_sphere(bpy)
+def test_starter_group_operator(bpy):
+    add_sphere(bpy)
     assert bpy.ops.node.dnb_new_displacement_group() == {'FINISHED'}
     props = bpy.context.scene.displaced_normals
     assert props.source == 'NODE_GROUP' and props.node_group.name == "Displacement"
@@ -192,8 +189,7 @@ def _refusal_groups(bpy):
     ("Both", "has both a 'Height' and an 'Offset' output"),
     ("FloatPosition", "the 'Position' input of 'FloatPosition' must be a Vector socket, not Float"),
 ])
-def test_refusals(blender, name, message):
-    bpy = blender
+def test_refusals(bpy, name, message):
     from displaced_normals.core.errors import BakeError
     obj = add_sphere(bpy)
     _refusal_groups(bpy)
@@ -204,10 +200,9 @@ def test_refusals(blender, name, message):
     assert {k: len(getattr(bpy.data, k)) for k in before} == before
 
 
-def test_nothing_left_behind_after_success_and_cancel(blender):
-    bpy = blender
+def test_nothing_left_behind_after_success_and_cancel(bpy):
     from displaced_normals.core.errors import BakeCancelled
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     obj = add_sphere(bpy)
     height_group(bpy)
     bake(bpy, obj, expression="0")  # make the target image first
@@ -220,14 +215,13 @@ def test_nothing_left_behind_after_success_and_cancel(blender):
         return len(calls) > 2
 
     with pytest.raises(BakeCancelled):
-        J.bake_object(obj, bpy.context.evaluated_depsgraph_get(),
-              J.Job(source='NODE_GROUP', node_group="Wave", width=512, height=512), cancelled=cancel_after_two)
+        bake_object(obj, bpy.context.evaluated_depsgraph_get(),
+                    Job(source='NODE_GROUP', node_group="Wave", width=512, height=512), cancelled=cancel_after_two)
     after = {k: sorted(x.name for x in getattr(bpy.data, k)) for k in before}
     assert after == before
 
 
-def test_bake_script_node_group(blender, tmp_path):
-    bpy = blender
+def test_bake_script_node_group(bpy, tmp_path):
     add_sphere(bpy)
     height_group(bpy).use_fake_user = True
     blend = tmp_path / "g.blend"

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from blender_util import add_grid, add_sphere, angles_deg, image_rgb, unit
+from helpers import add_grid, add_sphere, colour_angle_deg, decode_colours, image_rgb
 
 # an 8-bit-free float image holds the colours exactly; tolerances cover float32 maths only
 FLOAT_TOL = 1e-4
@@ -16,8 +16,7 @@ def settings(bpy, **values):
     return props
 
 
-def test_operator_makes_float_non_color_image(blender):
-    bpy = blender
+def test_operator_makes_float_non_color_image(bpy):
     obj = add_sphere(bpy)
     settings(bpy, expression="0.02 * sin(40 * u)", width=64, height=32)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
@@ -30,8 +29,7 @@ def test_operator_makes_float_non_color_image(blender):
     assert np.allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-4)
 
 
-def test_zero_displacement_is_the_flat_tangent_normal(blender):
-    bpy = blender
+def test_zero_displacement_is_the_flat_tangent_normal(bpy):
     obj = add_sphere(bpy)
     settings(bpy, expression="0", width=64, height=64, margin=0)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
@@ -40,8 +38,7 @@ def test_zero_displacement_is_the_flat_tangent_normal(blender):
     assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
 
 
-def test_height_on_a_grid_matches_the_analytic_normal(blender):
-    bpy = blender
+def test_height_on_a_grid_matches_the_analytic_normal(bpy):
     add_grid(bpy, size=2.0, cuts=16)
     a, k = 0.02, 3.0
     # grid: x, y in [-1, 1], UV = (x + 1) / 2; exact normal of z = a sin(k x) cos(k y)
@@ -52,21 +49,20 @@ def test_height_on_a_grid_matches_the_analytic_normal(blender):
     X, Y = np.meshgrid(xs, xs)
     exact = np.stack([-a * k * np.cos(k * X) * np.cos(k * Y), a * k * np.sin(k * X) * np.sin(k * Y),
                       np.ones_like(X)], -1)
-    err = angles_deg(rgb, exact * 0.5 + 0.5)
+    err = colour_angle_deg(rgb, exact * 0.5 + 0.5)
     assert err[1:-1, 1:-1].max() < 0.05
     # the tangent-space bake of a flat grid (T = +x, B = +y) is the same vector
     settings(bpy, space='TANGENT')
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     ts = image_rgb(bpy.data.images["Grid_displaced_normal"])
-    assert angles_deg(ts, rgb)[1:-1, 1:-1].max() < 0.05
+    assert colour_angle_deg(ts, rgb)[1:-1, 1:-1].max() < 0.05
     settings(bpy, green='DIRECTX')
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     dx = image_rgb(bpy.data.images["Grid_displaced_normal"])
     assert np.allclose(dx[..., 1], 1.0 - ts[..., 1], atol=FLOAT_TOL)
 
 
-def test_rebake_reuses_and_resizes_the_same_image(blender):
-    bpy = blender
+def test_rebake_reuses_and_resizes_the_same_image(bpy):
     obj = add_sphere(bpy)
     settings(bpy, width=32, height=32)
     bpy.ops.object.bake_displaced_normals()
@@ -78,8 +74,7 @@ def test_rebake_reuses_and_resizes_the_same_image(blender):
     assert len([i for i in bpy.data.images if i.name.startswith(obj.name)]) == 1
 
 
-def test_all_maps_and_exr_file(blender, tmp_path):
-    bpy = blender
+def test_all_maps_and_exr_file(bpy, tmp_path):
     from displaced_normals.core.files import read_exr
     obj = add_sphere(bpy)
     path = tmp_path / "maps.exr"
@@ -98,23 +93,20 @@ def test_all_maps_and_exr_file(blender, tmp_path):
     assert 0.98 < r.min() and r.max() < 1.0 + 1e-5
 
 
-def test_flat_shading_gives_face_normals(blender):
-    bpy = blender
+def test_flat_shading_gives_face_normals(bpy):
     bpy.ops.mesh.primitive_cube_add()
     obj = bpy.context.active_object
     obj.data.shade_flat()
     settings(bpy, expression="0", width=64, height=64, space='OBJECT', margin=0)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
-    v = unit(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]))
-    from displaced_normals.core.files import read_exr  # noqa: F401  (same package loads)
+    v = decode_colours(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]))
     # every covered texel is an axis direction (a cube face normal)
     covered = np.abs(v).max(-1) > 0.999
     assert covered.sum() > 0.3 * 64 * 64
     assert np.allclose(np.sort(np.abs(v[covered]), axis=-1)[:, :2], 0.0, atol=1e-4)
 
 
-def test_ngons_are_baked(blender):
-    bpy = blender
+def test_ngons_are_baked(bpy):
     bpy.ops.mesh.primitive_circle_add(vertices=12, fill_type='NGON')
     obj = bpy.context.active_object
     settings(bpy, expression="0", width=32, height=32, margin=0)
@@ -123,8 +115,7 @@ def test_ngons_are_baked(blender):
     assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
 
 
-def test_modifiers_count(blender):
-    bpy = blender
+def test_modifiers_count(bpy):
     obj = add_grid(bpy, size=2.0, cuts=2)
     mod = obj.modifiers.new("Subdivision", 'SUBSURF')
     mod.levels = 2
@@ -136,8 +127,7 @@ def test_modifiers_count(blender):
     ("camera", "not a mesh"),
     ("nouv", "no UV map"),
 ])
-def test_operator_refuses_objects(blender, make, message):
-    bpy = blender
+def test_operator_refuses_objects(bpy, make, message):
     if make == "camera":
         bpy.ops.object.camera_add()
     else:
@@ -150,8 +140,7 @@ def test_operator_refuses_objects(blender, make, message):
         bpy.ops.object.bake_displaced_normals()
 
 
-def test_bad_expression_is_refused_and_changes_nothing(blender):
-    bpy = blender
+def test_bad_expression_is_refused_and_changes_nothing(bpy):
     obj = add_sphere(bpy)
     settings(bpy, expression="0", width=16, height=16)
     bpy.ops.object.bake_displaced_normals()
@@ -163,8 +152,7 @@ def test_bad_expression_is_refused_and_changes_nothing(blender):
     assert np.array_equal(image_rgb(image), before)
 
 
-def test_apply_to_material_wires_the_map(blender):
-    bpy = blender
+def test_apply_to_material_wires_the_map(bpy):
     from displaced_normals.operators.bridge.material import NORMAL_MAP_NODE, TEXTURE_NODE
     obj = add_sphere(bpy)
     # a user's material with a tree of its own: an emission mixed in, a value feeding roughness
@@ -175,7 +163,7 @@ def test_apply_to_material_wires_the_map(blender):
     value = tree.nodes.new('ShaderNodeValue')
     tree.links.new(value.outputs[0], bsdf.inputs["Roughness"])
     obj.data.materials.append(mat)
-    links_before = {(l.from_node.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    links_before = {(link.from_node.name, link.to_node.name, link.to_socket.name) for link in tree.links}
     settings(bpy, width=32, height=32, apply_material=True, space='TANGENT')
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     tex, nmap = tree.nodes[TEXTURE_NODE], tree.nodes[NORMAL_MAP_NODE]
@@ -184,7 +172,7 @@ def test_apply_to_material_wires_the_map(blender):
     assert nmap.space == 'TANGENT' and nmap.uv_map == "UVMap"
     assert bsdf.inputs["Normal"].links[0].from_node == nmap
     assert nmap.inputs["Color"].links[0].from_node == tex
-    links_after = {(l.from_node.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    links_after = {(link.from_node.name, link.to_node.name, link.to_socket.name) for link in tree.links}
     assert links_before <= links_after  # nothing of the user's was unlinked
     # baking again (object space now) reuses the same nodes
     settings(bpy, space='OBJECT')
@@ -193,8 +181,7 @@ def test_apply_to_material_wires_the_map(blender):
     assert nmap.space == 'OBJECT'
 
 
-def test_apply_to_material_makes_a_material_when_there_is_none(blender):
-    bpy = blender
+def test_apply_to_material_makes_a_material_when_there_is_none(bpy):
     obj = add_sphere(bpy)
     settings(bpy, width=16, height=16, apply_material=True)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
@@ -205,8 +192,7 @@ def test_apply_to_material_makes_a_material_when_there_is_none(blender):
     assert shader.inputs["Normal"].links[0].from_node.bl_idname == 'ShaderNodeNormalMap'
 
 
-def test_user_images_are_never_touched(blender):
-    bpy = blender
+def test_user_images_are_never_touched(bpy):
     obj = add_sphere(bpy)
     mine = bpy.data.images.new("Mine", 8, 8)
     before = image_rgb(mine).copy()
@@ -216,8 +202,7 @@ def test_user_images_are_never_touched(blender):
     assert np.array_equal(image_rgb(mine), before) and tuple(mine.size) == (8, 8)
 
 
-def test_panels_are_registered_and_poll_explains(blender):
-    bpy = blender
+def test_panels_are_registered_and_poll_explains(bpy):
     for name in ("VIEW3D_PT_displaced_normals", "VIEW3D_PT_displaced_normals_output",
                  "VIEW3D_PT_displaced_normals_quality"):
         assert hasattr(bpy.types, name)
@@ -226,8 +211,7 @@ def test_panels_are_registered_and_poll_explains(blender):
     assert cannot_bake(bpy.context.active_object) == "'Empty' is an empty, not a mesh"
 
 
-def test_background_bake_is_synchronous_and_prints_progress(blender, monkeypatch, capfd):
-    bpy = blender
+def test_background_bake_is_synchronous_and_prints_progress(bpy, monkeypatch, capfd):
     from displaced_normals.operators import bake_displaced_normals as op
     monkeypatch.setattr(op, "_PRINT_AFTER", 0.0)  # every bake counts as long
     obj = add_sphere(bpy)
@@ -239,8 +223,7 @@ def test_background_bake_is_synchronous_and_prints_progress(blender, monkeypatch
     assert "Bake Displaced Normals: 100%" in out
 
 
-def test_images_that_cannot_take_the_map_are_refused_before_baking(blender, tmp_path):
-    bpy = blender
+def test_images_that_cannot_take_the_map_are_refused_before_baking(bpy, tmp_path):
     obj = add_sphere(bpy)
     # an 8-bit image saved to a file and loaded back under the target's name
     png = tmp_path / "old.png"
@@ -274,17 +257,15 @@ def test_images_that_cannot_take_the_map_are_refused_before_baking(blender, tmp_
     assert np.allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-3)
 
 
-def test_long_object_names_find_their_image_again(blender):
-    bpy = blender
-    obj = add_sphere(bpy, name="R" * 60)
+def test_long_object_names_find_their_image_again(bpy):
+    add_sphere(bpy, name="R" * 60)
     settings(bpy, width=16, height=16)
     for _ in range(3):
         assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     assert len([i for i in bpy.data.images if i.name.startswith("R" * 20)]) == 1
 
 
-def test_directx_green_is_not_wired_into_materials(blender):
-    bpy = blender
+def test_directx_green_is_not_wired_into_materials(bpy):
     obj = add_sphere(bpy)
     materials = len(bpy.data.materials)
     settings(bpy, width=16, height=16, green='DIRECTX', apply_material=True)

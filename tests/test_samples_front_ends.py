@@ -45,11 +45,10 @@ def test_bake_script_refuses_other_sample_counts(tmp_path, value):
     assert not (tmp_path / "x.exr").exists()
 
 
-def test_panel_samples_reach_the_bake(blender):
+def test_panel_samples_reach_the_bake(bpy):
     from displaced_normals.operators.bridge.job import Job, bake_object
 
     from helpers import add_sphere, image_rgb
-    bpy = blender
     obj = add_sphere(bpy)
     props = bpy.context.scene.displaced_normals
     props.width, props.height, props.samples, props.bitangent = 32, 16, '9', 'VERTEX'

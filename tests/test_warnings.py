@@ -68,8 +68,7 @@ def panel_lines(bpy):
     return status_lines(context)
 
 
-def test_operator_reports_warnings_and_the_panel_keeps_them_until_the_next_bake(blender, capfd):
-    bpy = blender
+def test_operator_reports_warnings_and_the_panel_keeps_them_until_the_next_bake(bpy, capfd):
     obj = add_grid(bpy)
     props = bpy.context.scene.displaced_normals
     props.width = props.height = 32
@@ -90,10 +89,9 @@ def test_operator_reports_warnings_and_the_panel_keeps_them_until_the_next_bake(
     assert len(panel_lines(bpy)) == 1
 
 
-def test_panel_names_the_image_the_bake_makes_for_long_object_names(blender):
+def test_panel_names_the_image_the_bake_makes_for_long_object_names(bpy):
     """The label under the button names the image the bake will make, also where Blender cuts
     long names (63 bytes before 5.0)."""
-    bpy = blender
     bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)
     obj = bpy.context.active_object
     obj.name = "R" * 60
@@ -108,8 +106,7 @@ def test_panel_names_the_image_the_bake_makes_for_long_object_names(blender):
     assert made == {named}
 
 
-def test_bake_script_prints_warnings_also_when_quiet(blender, tmp_path):
-    bpy = blender
+def test_bake_script_prints_warnings_also_when_quiet(bpy, tmp_path):
     obj = add_grid(bpy)
     skipped = collapse_uvs_of_first_face(bpy, obj)
     blend = tmp_path / "flawed.blend"
