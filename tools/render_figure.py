@@ -341,7 +341,7 @@ def main(argv=None):
 def _run(bpy, args, t_start):
     from displaced_normals.core.expression import PAPER_EXPRESSION
     from displaced_normals.operators.bridge import demo
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
 
     context = bpy.context
     scene = context.scene
@@ -349,8 +349,8 @@ def _run(bpy, args, t_start):
 
     def bake(space, maps):
         t0 = time.perf_counter()
-        outcome = J.bake_object(obj, context.evaluated_depsgraph_get(),
-                        J.Job(expression=PAPER_EXPRESSION, width=args.size, height=args.size,
+        outcome = bake_object(obj, context.evaluated_depsgraph_get(),
+                        Job(expression=PAPER_EXPRESSION, width=args.size, height=args.size,
                               maps=maps, space=space))
         images = {im.name[len(obj.name) + 1:]: im for im in outcome.images}
         for name, im in images.items():         # the next bake reuses these names: keep them apart
