@@ -350,8 +350,8 @@ def _run(bpy, args, t_start):
     def bake(space, maps):
         t0 = time.perf_counter()
         outcome = bake_object(obj, context.evaluated_depsgraph_get(),
-                        Job(expression=PAPER_EXPRESSION, width=args.size, height=args.size,
-                              maps=maps, space=space))
+                              Job(expression=PAPER_EXPRESSION, width=args.size, height=args.size,
+                                  maps=maps, space=space))
         images = {im.name[len(obj.name) + 1:]: im for im in outcome.images}
         for name, im in images.items():         # the next bake reuses these names: keep them apart
             im.name = f"{obj.name}_{name}_{space.lower()}"
