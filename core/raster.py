@@ -14,6 +14,11 @@ bounding boxes of the triangles that touch a region, in chunks of at most
 import numpy as np
 
 SUBPIXEL_BITS = 8
+# triangles are binned on a grid of square bins of at least BIN_TEXELS texels, and at most
+# MAX_BINS bins along each side, so that a region finds its candidates without a pass over
+# every triangle of the mesh
+BIN_TEXELS = 128
+MAX_BINS = 64
 CANDIDATE_BUDGET = 1 << 20
 # UVs beyond this many texels from the origin are treated as broken and skipped: it keeps
 # every edge-function product well inside int64.
@@ -85,6 +90,7 @@ class RasterSetup:
         self.unbias = unbias
         self.oriented_area2 = area2 * sign
         self.active = np.nonzero((x1 >= x0) & (y1 >= y0))[0]
+        self.bins = TriangleBins(self.box, self.active, self.width, self.height)
 
     @property
     def islands(self):
@@ -98,6 +104,55 @@ class RasterSetup:
     def skipped(self):
         """Number of triangles with zero (or broken) UV area."""
         return int((self.area2 == 0).sum())
+
+
+class TriangleBins:
+    """The triangles whose texel box meets each bin of a coarse grid over the map.
+
+    Attributes
+    ----------
+    size : int, bin side in texels
+    columns, rows : int, bins along x and y
+    start : (columns * rows + 1,) int64, where each bin's triangles begin in ``triangles``
+    triangles : (n,) int64, triangle indices, bin after bin, ascending within a bin
+    box : (t, 4) int64, the triangles' texel boxes (``RasterSetup.box``)
+    """
+
+    def __init__(self, box, active, width, height):
+        self.size = max(BIN_TEXELS, -(-max(width, height) // MAX_BINS))
+        self.columns = -(-width // self.size)
+        self.rows = -(-height // self.size)
+        b = box[active] // self.size  # bins of x0, x1, y0, y1 (inclusive)
+        nx, ny = b[:, 1] - b[:, 0] + 1, b[:, 3] - b[:, 2] + 1
+        owner, index = _segments(nx * ny)
+        bx = b[owner, 0] + index % nx[owner]
+        by = b[owner, 2] + index // nx[owner]
+        key = by * self.columns + bx
+        order = np.argsort(key, kind="stable")
+        self.triangles = active[owner[order]]
+        self._column = bx[order]  # the bin column of each entry
+        self.start = np.searchsorted(key[order], np.arange(self.columns * self.rows + 1))
+        self.box = box
+
+    def candidates(self, x0, y0, x1, y1):
+        """(k,) int64 ascending, without repeats: the triangles of the bins that meet the texels
+        ``x0 <= x < x1``, ``y0 <= y < y1``."""
+        cx0, cx1 = max(x0 // self.size, 0), min((x1 - 1) // self.size, self.columns - 1)
+        cy0, cy1 = max(y0 // self.size, 0), min((y1 - 1) // self.size, self.rows - 1)
+        if cx1 < cx0 or cy1 < cy0:
+            return self.triangles[:0]
+        rows = np.arange(cy0, cy1 + 1) * self.columns
+        lo, hi = self.start[rows + cx0], self.start[rows + cx1 + 1]  # a row of bins is contiguous
+        if rows.size == 1 and cx0 == cx1:
+            return self.triangles[lo[0]:hi[0]]  # one bin: already ascending, no repeats
+        found = np.concatenate([self.triangles[a:b] for a, b in zip(lo, hi)])
+        # a triangle in several of these bins: keep it in the first one (lowest row, then column)
+        row = np.repeat(np.arange(cy0, cy1 + 1), [self.start[r + cx1 + 1] - self.start[r + cx0] for r in rows])
+        bins = self.box[found] // self.size
+        first_x = np.maximum(bins[:, 0], cx0)
+        first_y = np.maximum(bins[:, 2], cy0)
+        column = self._column[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])]
+        return np.sort(found[(first_x == column) & (first_y == row)])
 
 
 def uv_islands(fixed):
@@ -161,9 +216,10 @@ def rasterize(setup, x0, y0, x1, y1):
     bary = np.zeros((rh, rw, 3), dtype=np.float64)
     if rw <= 0 or rh <= 0:
         return tri, bary
-    box = setup.box[setup.active]
+    near = setup.bins.candidates(x0, y0, x1, y1)
+    box = setup.box[near]
     touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)
-    ids = setup.active[touch]
+    ids = near[touch]
     if ids.size == 0:
         return tri, bary
     bx0 = np.maximum(setup.box[ids, 0], x0)

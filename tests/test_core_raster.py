@@ -423,3 +423,28 @@ def test_uv_islands_match_a_brute_force_flood_fill():
                         changed = True
         for i in range(n):
             assert labels[i] == min(k for k in range(n) if comp[k] == comp[i]), trial
+
+
+def test_bins_give_every_triangle_whose_box_meets_a_region_once_in_order():
+    """The binned candidates of a region against a pass over every triangle: the same set, in
+    ascending order, without repeats, for small and map-sized triangles and regions anywhere
+    (also reaching past the map)."""
+    from displaced_normals.core.raster import TriangleBins
+    rng = np.random.default_rng(7)
+    for width, height in ((300, 200), (1024, 64), (5000, 5000)):
+        t = 400
+        centre = rng.random((t, 1, 2)) * 1.2 - 0.1
+        spread = np.where(rng.random((t, 1, 1)) < 0.1, 1.5, 0.02)  # a tenth span most of the map
+        uvs = centre + (rng.random((t, 3, 2)) - 0.5) * spread
+        setup = RasterSetup(uvs, width, height)
+        bins = TriangleBins(setup.box, setup.active, width, height)
+        for _ in range(60):
+            x0, y0 = (int(v) for v in rng.integers(-50, [width, height]))
+            x1, y1 = x0 + int(rng.integers(1, width)), y0 + int(rng.integers(1, height))
+            box = setup.box[setup.active]
+            touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)
+            found = bins.candidates(x0, y0, x1, y1)
+            assert np.all(np.diff(found) > 0)
+            near = found[(setup.box[found, 0] < x1) & (setup.box[found, 1] >= x0)
+                         & (setup.box[found, 2] < y1) & (setup.box[found, 3] >= y0)]
+            np.testing.assert_array_equal(near, setup.active[touch])
