@@ -30,7 +30,9 @@ SEED = 20240611
 SOUPS = 1500
 VALID = 600
 MUTATIONS = 1500
-# a compile plus an evaluation of any one text stays well under this (seconds)
+# a compile plus an evaluation of any one text stays well under this (seconds of this
+# process's CPU time, so that other work on the machine does not count: the bound guards
+# against texts whose compilation blows up, not against a slow machine)
 ONE_TEXT_SECONDS = 0.5
 # the whole corpus (the brief: the file in under ~15 s on a slow machine)
 CORPUS_SECONDS = 10.0
@@ -279,23 +281,23 @@ def test_corpus_never_escapes(monkeypatch, capfd):
     outcomes = {"compiled": 0, "refused": 0}
     slowest = (0.0, "")
     trap = Trap(monkeypatch)
-    start = time.perf_counter()
+    start = time.process_time()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with trap:
             for text in texts:
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 try:
                     outcomes[check_one(text, P, N, U, V)] += 1
                 except BaseException as exc:  # noqa: BLE001 - reported once the traps are off
                     problem = (text, exc)
                     break
-                dt = time.perf_counter() - t0
+                dt = time.process_time() - t0
                 if dt > slowest[0]:
                     slowest = (dt, text[:80])
             else:
                 problem = None
-    total = time.perf_counter() - start
+    total = time.process_time() - start
     if problem is not None:
         text, exc = problem
         pytest.fail(f"{type(exc).__name__}: {str(exc)[:300]} for {text[:200]!r}")
