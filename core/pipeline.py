@@ -38,6 +38,19 @@ NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies
             "0..1 UV square; unwrap the mesh into that square")
 
 
+class NoTexelError(MeshError):
+    """The UV map covers no texel of the map."""
+
+
+def _no_texel(soup):
+    """The refusal of a bake that covers no texel, with the UDIM tiles the UVs touch."""
+    from .udim import tile_hint
+    hint = tile_hint(soup.uvs)
+    if hint:
+        return NoTexelError("the UV map covers no texel of the 0..1 UV square" + hint)
+    return NoTexelError(NO_TEXEL)
+
+
 def estimate_memory(settings):
     """Bytes the bake will allocate at its peak (outputs plus the tiles in flight)."""
     halo = 1 + 2 * settings.blur
@@ -445,7 +458,7 @@ def iter_bake(soup, displacement, settings):
     clock = _Clock()
     baker = _Baker(soup, displacement, settings, clock)
     if baker.setup.active.size == 0:
-        raise MeshError(NO_TEXEL)
+        raise _no_texel(soup)
     tiles = _tiles(settings.width, settings.height, settings.tile)
     workers = min(settings.worker_count, len(tiles))
     total = 2 * len(tiles)
@@ -461,7 +474,7 @@ def iter_bake(soup, displacement, settings):
     if baker.nonfinite:
         raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} texels")
     if not baker.coverage.any():
-        raise MeshError(NO_TEXEL)
+        raise _no_texel(soup)
     for finished in _run(tiles, baker.margin_tile, workers):
         done += finished
         yield done, total

@@ -1,0 +1,51 @@
+"""Output path templates: ``{object}`` (the baked object's name) and ``<UDIM>`` (the tile number).
+
+``rock_{object}.<UDIM>.exr`` bakes object ``Tree`` into ``rock_Tree.1001.exr``,
+``rock_Tree.1002.exr``, ... Characters that cannot stand in a file name on some system become
+``_`` when a name is put into a path.
+"""
+
+import os
+import re
+
+OBJECT_TOKEN = "{object}"
+UDIM_TOKEN = "<UDIM>"
+# characters Windows, macOS or Linux refuse in a file name, and control characters
+_UNSAFE = re.compile(r'[\x00-\x1f\x7f/\\:*?"<>|]')
+
+
+def safe_file_name(name):
+    """``name`` with every character that cannot stand in a file name replaced by ``_`` (and a
+    name of only dots, or with leading or trailing spaces, made safe the same way)."""
+    out = _UNSAFE.sub("_", str(name))
+    out = re.sub(r"^ | $", "_", out)
+    if out.strip(".") == "":
+        out = "_" * max(len(out), 1)
+    return out
+
+
+def has_object_token(path):
+    return OBJECT_TOKEN in os.path.basename(str(path))
+
+
+def has_udim_token(path):
+    return UDIM_TOKEN in os.path.basename(str(path))
+
+
+def object_path(pattern, name):
+    """``pattern`` with ``{object}`` replaced by ``name`` made safe for a file name."""
+    if not pattern:
+        return pattern
+    folder, base = os.path.split(pattern)
+    return os.path.join(folder, base.replace(OBJECT_TOKEN, safe_file_name(name)))
+
+
+def tile_path(pattern, number):
+    """``pattern`` with ``<UDIM>`` replaced by the tile ``number``."""
+    folder, base = os.path.split(pattern)
+    return os.path.join(folder, base.replace(UDIM_TOKEN, str(int(number))))
+
+
+def tile_paths(pattern, numbers):
+    """{tile number: path} of a ``<UDIM>`` pattern."""
+    return {int(n): tile_path(pattern, n) for n in numbers}

@@ -1,0 +1,146 @@
+"""UDIM tile sets in the core: which tiles the UVs touch, and each tile against references
+baked as ordinary maps (the same part alone, and one big map over the same UV range)."""
+
+import numpy as np
+import pytest
+
+from displaced_normals.core import udim
+from displaced_normals.core.displacement import PointFunction
+from displaced_normals.core.errors import MeshError
+from displaced_normals.core.pipeline import bake
+from displaced_normals.core.settings import BakeSettings
+from displaced_normals.core.soup import TriangleSoup
+
+
+def grid(nx, ny, uv_of, x0=0.0, y0=0.0, sx=1.0, sy=1.0):
+    """A flat grid in the XY plane over [x0, x0 + sx] x [y0, y0 + sy], UVs uv_of(x, y)."""
+    xs, ys = np.meshgrid(np.linspace(x0, x0 + sx, nx + 1), np.linspace(y0, y0 + sy, ny + 1))
+    verts = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    idx = np.arange(verts.shape[0]).reshape(ny + 1, nx + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    uvs = uv_of(verts[:, 0], verts[:, 1])
+    return verts, tris, uvs
+
+
+def soup_of(parts):
+    verts, tris, uvs, offset = [], [], [], 0
+    for v, t, uv in parts:
+        verts.append(v)
+        tris.append(t + offset)
+        uvs.append(uv)
+        offset += v.shape[0]
+    verts = np.concatenate(verts)
+    tangents = np.tile([1.0, 0.0, 0.0, 1.0], (verts.shape[0], 1))
+    normals = np.tile([0.0, 0.0, 1.0], (verts.shape[0], 1))
+    return TriangleSoup.from_indexed(verts, np.concatenate(tris), np.concatenate(uvs), normals, tangents)
+
+
+HEIGHT = PointFunction(lambda P, N, u, v: 0.02 * np.sin(12 * P[:, 0]) * np.cos(9 * P[:, 1]))
+TOL = 2e-5
+
+
+def bake_udim(soup, displacement, settings):
+    run = udim.UdimBake(soup, displacement, settings)
+    tiles = {}
+    steps = run.steps(lambda n, r: tiles.__setitem__(n, (
+        {k: np.array(v) for k, v in r.maps.items()}, np.array(r.coverage))))
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return stop.value, tiles
+
+
+def test_tile_numbers_and_touched_tiles():
+    assert udim.tile_number(0, 0) == 1001 and udim.tile_number(9, 0) == 1010 and udim.tile_number(2, 1) == 1013
+    assert udim.tile_offset(1013) == (2, 1)
+    # one triangle from u 0.5 to 2.5 along v 0.2..0.4: tiles 1001, 1002, 1003, nothing above
+    uvs = np.array([[[0.5, 0.2], [2.5, 0.2], [2.5, 0.4]]])
+    assert udim.tiles_of(uvs) == [1001, 1002, 1003]
+    # a thin diagonal triangle's bounding box covers four tiles, the triangle only three
+    diag = np.array([[[0.1, 0.1], [1.9, 1.8], [1.95, 1.9]]])
+    assert udim.tiles_of(diag) == [1001, 1012, 1002] or udim.tiles_of(diag) == [1001, 1002, 1012]
+    cells = udim.tile_cells(diag)
+    assert sorted(map(tuple, cells)) == [(0, 0), (1, 0), (1, 1)]
+    # a triangle that ends exactly on the border does not touch the next tile
+    assert udim.tiles_of(np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]])) == [1001]
+
+
+@pytest.mark.parametrize("uv, words", [((-0.5, 0.2), "u -0.5"), ((10.5, 0.2), "to 10.8"), ((0.5, -1.0), "v -1")])
+def test_uvs_outside_the_tile_range_are_refused(uv, words):
+    uvs = np.array([[[0.2, 0.2], [0.6, 0.2], [0.6, 0.6]], [[uv[0], uv[1]], [uv[0] + 0.3, uv[1]], [uv[0], uv[1] + 0.3]]])
+    with pytest.raises(MeshError, match="UDIM tiles hold UVs from u 0 to 10") as info:
+        udim.tiles_of(uvs)
+    assert words in str(info.value)
+
+
+def test_plain_bake_outside_the_square_names_the_tiles():
+    v, t, uv = grid(2, 2, lambda x, y: np.stack([x * 0.5 + 1.2, y * 0.5 + 3.2], 1))
+    soup = soup_of([(v, t, uv)])
+    with pytest.raises(MeshError, match=r"the UV map covers no texel.*UDIM tile 1032: bake UDIM tiles"):
+        bake(soup, HEIGHT, BakeSettings(width=16, height=16))
+
+
+@pytest.mark.parametrize("blur", [0, 2])
+def test_surface_across_three_tiles_is_one_big_map(blur):
+    """A grid mapped continuously over u 0..3 (its triangles cross both tile borders): the
+    three tiles equal the three thirds of one 3w x h map of the same UVs divided by 3 (the
+    same texels): fans, blur and margins continue across the borders."""
+    w, h = 48, 32
+    v, t, uv = grid(7, 5, lambda x, y: np.stack([0.05 + 2.9 * x, 0.08 + 0.84 * y], 1))
+    settings = BakeSettings(width=w, height=h, maps="ALL", margin=6, blur=blur, tile=32)
+    result, tiles = bake_udim(soup_of([(v, t, uv)]), HEIGHT, settings)
+    assert result.tiles == [1001, 1002, 1003] == sorted(tiles)
+    big_uv = uv / np.array([3.0, 1.0])
+    big = bake(soup_of([(v, t, big_uv)]), HEIGHT, BakeSettings(width=3 * w, height=h, maps="ALL", margin=6,
+                                                               blur=blur, tile=32))
+    for k, number in enumerate(result.tiles):
+        maps, coverage = tiles[number]
+        part = (slice(None), slice(k * w, (k + 1) * w))
+        assert np.array_equal(coverage, big.coverage[part])
+        for name, values in maps.items():
+            assert np.abs(values - big.maps[name][part]).max() < TOL, (number, name)
+    assert result.covered == big.covered
+    # the borders are really inside the surface: texels on both sides are covered
+    assert big.coverage[:, w - 1:w + 1].all(axis=1).sum() > h // 2
+
+
+def test_separate_islands_equal_each_part_baked_alone():
+    """Three islands, one per tile (1001, 1002, 1013), none touching a border: each tile is the
+    island baked alone with its UVs moved into 0..1, and the displacement sees the true UVs."""
+    w, h = 40, 40
+    places = ((0, 0), (1, 0), (2, 1))
+    parts = [grid(4, 3, (lambda du, dv: lambda x, y: np.stack([du + 0.1 + 0.8 * (x - 2 * i), dv + 0.15 + 0.7 * y], 1))
+                  (du, dv), x0=2 * i, sx=1.0)
+             for i, (du, dv) in enumerate(places)]
+    in_u = PointFunction(lambda P, N, u, v: 0.01 * np.sin(20 * u + 3 * v) + 0.02 * P[:, 0] ** 2)
+    settings = BakeSettings(width=w, height=h, maps="ALL", margin=5)
+    result, tiles = bake_udim(soup_of(parts), in_u, settings)
+    assert result.tiles == [1001, 1002, 1013]
+    for (du, dv), (vv, tt, uv), number in zip(places, parts, result.tiles):
+        shifted = PointFunction(lambda P, N, u, v, du=du, dv=dv: in_u.fn(P, N, u + du, v + dv))
+        alone = bake(soup_of([(vv, tt, uv - np.array([du, dv]))]), shifted, settings)
+        maps, coverage = tiles[number]
+        assert np.array_equal(coverage, alone.coverage)
+        for name, values in maps.items():
+            assert np.abs(values - alone.maps[name]).max() < TOL, (number, name)
+
+
+def test_a_grazed_tile_is_baked_as_background_and_a_set_without_texels_is_refused():
+    # a sliver crossing into tile 1002 by less than half a texel: tile 1002 has no covered
+    # texel of its own, but its margin reaches the island across the border
+    w = 16
+    v, t, uv = grid(2, 2, lambda x, y: np.stack([0.2 + (0.8 + 0.4 / w) * x, 0.2 + 0.6 * y], 1))
+    result, tiles = bake_udim(soup_of([(v, t, uv)]), HEIGHT, BakeSettings(width=w, height=w, margin=3))
+    assert result.tiles == [1001, 1002]
+    cov = tiles[1002][1]
+    assert not cov.any()
+    colours = tiles[1002][0]["displaced_normal"]
+    assert not np.allclose(colours[8, 0], (0.5, 0.5, 1.0))  # the margin from tile 1001
+    assert np.allclose(colours[8, 5], (0.5, 0.5, 1.0))  # beyond the margin: neutral
+    tiny = np.array([[[1.2, 1.2], [1.2001, 1.2], [1.2, 1.2001]]])
+    soup = TriangleSoup(np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], float), np.tile([0, 0, 1.0], (1, 3, 1)),
+                        tiny, np.tile([1, 0, 0, 1.0], (1, 3, 1)))
+    with pytest.raises(MeshError, match="the UV map covers no texel"):
+        bake_udim(soup, HEIGHT, BakeSettings(width=8, height=8))
