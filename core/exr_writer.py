@@ -52,9 +52,9 @@ def _chlist(names, types):
     return body + b"\0"
 
 
-def _header(names, types, width, height, compression):
+def _header(names, types, width, height, compression, strings=None):
     box = struct.pack("<iiii", 0, 0, width - 1, height - 1)
-    attributes = (
+    attributes = [
         _attribute("channels", "chlist", _chlist(names, types)),
         _attribute("compression", "compression", struct.pack("<B", compression)),
         _attribute("dataWindow", "box2i", box),
@@ -63,9 +63,42 @@ def _header(names, types, width, height, compression):
         _attribute("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
         _attribute("screenWindowCenter", "v2f", struct.pack("<ff", 0.0, 0.0)),
         _attribute("screenWindowWidth", "float", struct.pack("<f", 1.0)),
-    )
-    flags = LONG_NAMES if max(len(n) for n in names) > SHORT_NAME_MAX else 0
+    ]
+    # further string attributes, in the name order the library writes every attribute in
+    named = {a.split(b"\0", 1)[0]: a for a in attributes}
+    for key, text in (strings or {}).items():
+        named[key.encode("ascii")] = _attribute(key, "string", text.encode("utf-8"))
+    attributes = [named[k] for k in sorted(named)]
+    longest = max([len(n) for n in names] + [len(k) for k in named])
+    flags = LONG_NAMES if longest > SHORT_NAME_MAX else 0
     return struct.pack("<ii", MAGIC, VERSION | flags) + b"".join(attributes) + b"\0"
+
+
+def read_strings(f):
+    """The string attributes of a scanline EXR header, from a file open just past its magic
+    number and version: dict of name -> str."""
+    out = {}
+    while True:
+        name = _read_word(f)
+        if not name:
+            return out
+        kind = _read_word(f)
+        size = struct.unpack("<i", f.read(4))[0]
+        payload = f.read(size)
+        if kind == b"string":
+            out[name.decode("ascii", "replace")] = payload.decode("utf-8", "replace")
+
+
+def _read_word(f, limit=LONG_NAME_MAX + 1):
+    word = bytearray()
+    while len(word) <= limit:
+        c = f.read(1)
+        if c in (b"", b"\0"):
+            if c == b"":
+                raise ValueError("truncated EXR header")
+            return bytes(word)
+        word += c
+    raise ValueError("EXR header name too long")
 
 
 def _check_channels(channels):
@@ -112,7 +145,7 @@ def zip_block(raw):
     return packed if len(packed) < raw.size else raw.tobytes()
 
 
-def write_channels(path, channels, compression="zip"):
+def write_channels(path, channels, compression="zip", strings=None):
     """Write ``channels`` as a single-part scanline EXR file at ``path``.
 
     Parameters
@@ -120,6 +153,7 @@ def write_channels(path, channels, compression="zip"):
     path : str
     channels : dict of name -> (h, w) float32 or float16 array, row 0 the top scanline
     compression : "zip" (ZIP_COMPRESSION, 16 scanlines a block) or "none"
+    strings : dict of name -> str, further string attributes of the header, or None
     """
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, got {compression!r}")
@@ -127,7 +161,7 @@ def write_channels(path, channels, compression="zip"):
     names, types, arrays, width, height = _check_channels(channels)
     lines = LINES_PER_BLOCK[code]
     n_blocks = -(-height // lines)
-    header = _header(names, types, width, height, code)
+    header = _header(names, types, width, height, code, strings)
     offsets = np.zeros(n_blocks, dtype="<u8")
 
     def encode(k):

@@ -52,35 +52,101 @@ def atomic_write(path, write):
     The temporary file sits in the same folder (so the move is atomic) and keeps the
     target's extension. On any failure it is removed and the target is left untouched.
     """
+    staged = StagedFiles()
+    staged.write(path, write)
+    staged.commit()
+
+
+class StagedFiles:
+    """Files written to temporaries beside their targets and moved in together by
+    :meth:`commit` (a UDIM tile set: a failure before the commit leaves the old set whole).
+    :meth:`discard` removes the temporaries; as a context manager, leaving by an exception
+    discards them."""
+
+    def __init__(self):
+        self.staged = []  # (temporary, target)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if kind is not None:
+            self.discard()
+        return False
+
+    @property
+    def targets(self):
+        return [path for _, path in self.staged]
+
+    def write(self, path, write):
+        """Call ``write(tmp_path)`` for a temporary beside ``path``, kept until the commit."""
+        path = os.path.abspath(path)
+        folder, name = os.path.split(path)
+        ext = os.path.splitext(name)[1]
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
+            os.close(fd)
+        except OSError as exc:
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        try:
+            write(tmp)
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+        except BaseException as exc:
+            _remove(tmp)
+            if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+                raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+            if type(exc) is RuntimeError and tmp in str(exc):
+                # the OpenEXR library reports a failed write (disk full, file too large) as
+                # RuntimeError('Failed to write ... file "<tmp>". No space left on device.')
+                raise OutputError(f"cannot write {path}: {_library_reason(exc, tmp, path)}") from None
+            raise
+        self.staged.append((tmp, path))
+
+    def commit(self):
+        """Move every temporary onto its target (keeping an existing target's permissions)."""
+        try:
+            while self.staged:
+                tmp, path = self.staged[0]
+                try:
+                    mode = os.stat(path).st_mode & 0o777
+                except OSError:
+                    mode = _FILE_MODE
+                os.chmod(tmp, mode)
+                os.replace(tmp, path)
+                self.staged.pop(0)
+        except OSError as exc:
+            self.discard()
+            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        finally:
+            if self.staged:
+                self.discard()
+
+    def discard(self):
+        """Remove the temporaries not yet moved in."""
+        for tmp, _ in self.staged:
+            _remove(tmp)
+        self.staged = []
+
+
+def _remove(path):
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def temporaries_of(path):
+    """Temporaries of ``path`` that a killed writer left behind (named as :class:`StagedFiles`
+    names them)."""
     folder, name = os.path.split(os.path.abspath(path))
     ext = os.path.splitext(name)[1]
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
-        os.close(fd)
-    except OSError as exc:
-        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        try:
-            mode = os.stat(path).st_mode & 0o777
-        except OSError:
-            mode = _FILE_MODE
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
-            raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
-        if type(exc) is RuntimeError and tmp in str(exc):
-            # the OpenEXR library reports a failed write (disk full, file too large) as
-            # RuntimeError('Failed to write ... file "<tmp>". No space left on device.')
-            raise OutputError(f"cannot write {path}: {_library_reason(exc, tmp, path)}") from None
-        raise
+        entries = os.listdir(folder)
+    except OSError:
+        return []
+    return [os.path.join(folder, e) for e in entries
+            if e.startswith(f".{name}.") and e.endswith(f".tmp{ext}")]
 
 
 def _library_reason(exc, tmp, path):
@@ -97,8 +163,13 @@ def _rows_top_first(a):
     return np.ascontiguousarray(a[::-1])
 
 
-def write_exr(path, layers, coverage=None, half=False):
-    """Write maps as layers of one EXR file: channels ``<name>.R``, ``.G``, ``.B``.
+FINGERPRINT_EXR = "displacedNormalsFingerprint"
+FINGERPRINT_PNG = b"DisplacedNormalsFingerprint"
+
+
+def write_exr(path, layers, coverage=None, half=False, fingerprint="", staged=None):
+    """Write maps as layers of one EXR file: channels ``<name>.R``, ``.G``, ``.B`` (plain
+    ``R``, ``G``, ``B`` for the name ``""``: a single-layer image).
 
     Parameters
     ----------
@@ -106,6 +177,8 @@ def write_exr(path, layers, coverage=None, half=False):
     layers : dict of name -> (h, w, 3) float array
     coverage : (h, w) bool or None, written as the single channel ``coverage.Y``
     half : bool, 16-bit half floats instead of 32-bit floats
+    fingerprint : str, recorded as the header's string attribute ``FINGERPRINT_EXR`` (if not empty)
+    staged : StagedFiles or None, to write to a temporary moved in by its commit (else atomically now)
 
     Written with the OpenEXR package where it is installed, otherwise with
     :mod:`core.exr_writer` (numpy and zlib), ZIP-compressed either way.
@@ -119,22 +192,23 @@ def write_exr(path, layers, coverage=None, half=False):
     for name, data in layers.items():
         data = _rows_top_first(np.asarray(data))
         for i, c in enumerate("RGB"):
-            channels[f"{name}.{c}"] = np.ascontiguousarray(data[..., i], dtype=dtype)
+            channels[f"{name}.{c}" if name else c] = np.ascontiguousarray(data[..., i], dtype=dtype)
     if coverage is not None:
         channels["coverage.Y"] = _rows_top_first(np.asarray(coverage, dtype=dtype))
+    strings = {FINGERPRINT_EXR: str(fingerprint)} if fingerprint else {}
     if OpenEXR is None:
         from . import exr_writer
 
         def write(tmp):
-            exr_writer.write_channels(tmp, channels, compression="zip")
+            exr_writer.write_channels(tmp, channels, compression="zip", strings=strings)
     else:
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **strings}
 
         def write(tmp):
             with OpenEXR.File(header, channels) as f:
                 f.write(tmp)
 
-    atomic_write(path, write)
+    staged.write(path, write) if staged is not None else atomic_write(path, write)
 
 
 def read_exr(path):
@@ -185,7 +259,7 @@ def _png_filter(rows, above, step):
     return out
 
 
-def _png_pieces(rgb, bits, small=False):
+def _png_pieces(rgb, bits, small=False, fingerprint=""):
     """The bytes of an RGB PNG of ``rgb``, piece by piece (the image data a block of rows at
     a time, each compressed piece its own IDAT chunk). ``small`` picks each row's PNG filter
     and compresses harder: smaller files, more time (for pictures, not for maps)."""
@@ -194,6 +268,8 @@ def _png_pieces(rgb, bits, small=False):
     rgb = np.asarray(rgb)
     h, w = rgb.shape[:2]
     yield b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0))
+    if fingerprint:
+        yield _png_chunk(b"tEXt", FINGERPRINT_PNG + b"\0" + str(fingerprint).encode("latin-1"))
     scale, kind = (65535.0, ">u2") if bits == 16 else (255.0, np.uint8)
     z = zlib.compressobj(9 if small else 6)
     above = None
@@ -220,18 +296,50 @@ def encode_png(rgb, bits=16, small=False):
     return b"".join(_png_pieces(rgb, bits, small))
 
 
-def write_png(path, rgb, bits=16, small=False):
+def write_png(path, rgb, bits=16, small=False, fingerprint="", staged=None):
     """Write one map as an RGB PNG of 16 (maps) or 8 (pictures) bits per channel, atomically,
-    a block of rows at a time; ``small``: per-row filters and harder compression, for pictures."""
+    a block of rows at a time; ``small``: per-row filters and harder compression, for pictures.
+    ``fingerprint`` (ASCII) is recorded in a ``tEXt`` chunk ``FINGERPRINT_PNG``; ``staged`` as
+    for :func:`write_exr`."""
     if bits not in (8, 16):
         raise ValueError("bits must be 8 or 16")
 
     def write(tmp):
         with open(tmp, "wb") as f:
-            for piece in _png_pieces(rgb, bits, small):
+            for piece in _png_pieces(rgb, bits, small, fingerprint):
                 f.write(piece)
 
-    atomic_write(path, write)
+    staged.write(path, write) if staged is not None else atomic_write(path, write)
+
+
+def read_fingerprint(path):
+    """The fingerprint recorded in an EXR or PNG file written here, or "" (none, or not such
+    a file)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if head[:4] == struct.pack("<i", 20000630):
+                from .exr_writer import read_strings
+                return read_strings(f).get(FINGERPRINT_EXR, "")
+            if head == b"\x89PNG\r\n\x1a\n":
+                return _png_text(f).get(FINGERPRINT_PNG, "")
+    except (OSError, ValueError, struct.error):
+        return ""
+    return ""
+
+
+def _png_text(f):
+    """The tEXt chunks before the image data of a PNG file open after its signature."""
+    out = {}
+    while True:
+        size, kind = struct.unpack(">I4s", f.read(8))
+        if kind in (b"IDAT", b"IEND"):
+            return out
+        body = f.read(size)
+        f.read(4)
+        if kind == b"tEXt" and b"\0" in body:
+            key, _, text = body.partition(b"\0")
+            out[key] = text.decode("latin-1")
 
 
 def exr_bytes(width, height, channels, half=False):

@@ -72,10 +72,11 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         outcome = run.complete(result)
         r = outcome.result
         where = f", saved {bpy.path.basename(outcome.filepath)}" if outcome.filepath else ""
+        tiles = f" x {len(r.tiles)} UDIM tiles" if getattr(r, "tiles", None) else ""
         for warning in outcome.warnings:
             self.report({'WARNING'}, sentence(warning))
         status.set_warnings(context.scene, outcome.warnings)
-        self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}, "
+        self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}{tiles}, "
                               f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}")
         return {'FINISHED'}
 

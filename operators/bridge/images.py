@@ -5,6 +5,7 @@ import numpy as np
 
 from ...core.errors import BakeError
 from ...core.pipeline import NORMAL_MAPS
+from ...core.paths import safe_file_name
 from .compat import clip_name
 
 
@@ -27,12 +28,19 @@ def target_names(object_name, settings, image_name=""):
     return {n: target_name(object_name, n, image_name) for n in names}
 
 
-def check_targets(names):
-    """Refuse, before baking, an existing target image that cannot take a float map."""
+def check_targets(names, udim=False):
+    """Refuse, before baking, an existing target image that cannot take a float map (with
+    ``udim``, a tiled image set; a generated image becomes one)."""
     for name in names:
         image = bpy.data.images.get(name)
-        if image is None or image.source == 'GENERATED':
+        if image is None or image.source == 'GENERATED' or (udim and image.source == 'TILED'):
             continue
+        if image.source == 'TILED':
+            raise ImageError(f"the image '{name}' is a tiled (UDIM) image: bake UDIM tiles (the UDIM setting, "
+                             "or <UDIM> in the file name) or choose another image name")
+        if udim and image.source == 'FILE':
+            raise ImageError(f"the image '{name}' is one image from a file, and a UDIM bake makes a tiled image: "
+                             "choose another image name")
         if image.source != 'FILE':
             kind = image.source.lower().replace("_", " ")
             raise ImageError(f"the image '{name}' is a {kind} image, not one to bake into: "
@@ -77,3 +85,27 @@ def store_result(object_name, result, image_name=""):
     """Store every baked normal map; the displaced normal map's image comes first."""
     names = target_names(object_name, result.settings, image_name)
     return [store(name, result.rgba.get(n, result.maps[n])) for n, name in names.items()]
+
+
+def store_tiled(name, pattern, tiles, size):
+    """Make the image ``name`` a float, Non-Color tiled image with exactly the UDIM tiles of
+    the files ``pattern`` (a path with ``<UDIM>``), packed into the .blend (the files may be
+    removed afterwards); made if missing, reused in place (same data-block). The bpy API
+    writes ``Image.pixels`` to tile 1001 only: every tile is loaded from its file."""
+    image = bpy.data.images.get(name)
+    if image is None:
+        image = bpy.data.images.new(name, width=size[0], height=size[1], alpha=False, float_buffer=True)
+    if image.packed_files:
+        image.unpack(method='REMOVE')
+    image.filepath_raw = pattern
+    image.source = 'TILED'
+    image.filepath = pattern  # finds the tiles of the files, and only those
+    image.reload()
+    if image.colorspace_settings.name != 'Non-Color':
+        image.colorspace_settings.name = 'Non-Color'
+    found = sorted(t.number for t in image.tiles)
+    if found != sorted(tiles):
+        raise RuntimeError(f"the tiled image '{name}' loaded tiles {found}, expected {sorted(tiles)}")
+    image.pack()
+    image.filepath_raw = f"//{safe_file_name(name)}.<UDIM>.exr"
+    return image

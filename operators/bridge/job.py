@@ -6,17 +6,20 @@ created or replaced. A failure at any step leaves the user's images and files as
 """
 
 import os
+import shutil
+import tempfile
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import bpy
 
 from ...core import displacement as core_displacement
-from ...core import files
-from ...core.errors import SettingsError
+from ...core import files, paths
+from ...core.errors import OutputError, SettingsError
 from ...core.expression import compile_expression
 from ...core.pipeline import drive, estimate_memory, iter_bake
 from ...core.settings import DEFAULT_EXPRESSION, IMAGE_BYTES, BakeSettings
+from ...core.udim import UdimBake
 from . import images
 from .mesh_data import check_object, extract_soup
 
@@ -41,14 +44,21 @@ class Job:
     blur: int = _DEFAULTS.blur
     maps: str = _DEFAULTS.maps
     filepath: str = ""
+    udim: bool = False
     half: bool = False
     image_name: str = ""
     apply_material: bool = False
+    # not panel settings: threads of the bake (0: one per core), and the fingerprint recorded
+    # in the files written (see core.fingerprint)
+    threads: int = 0
+    fingerprint: str = ""
 
     @classmethod
     def from_settings(cls, props):
         values = {}
         for f in fields(cls):
+            if f.name in ("threads", "fingerprint"):
+                continue
             value = getattr(props, f.name)
             if f.name == "node_group":
                 value = value.name if value is not None else ""
@@ -60,7 +70,12 @@ class Job:
     def core_settings(self):
         return BakeSettings(width=self.width, height=self.height, scale=self.scale,
                             space=self.space, green=self.green, margin=self.margin,
-                            blur=self.blur, maps=self.maps)
+                            blur=self.blur, maps=self.maps, threads=self.threads)
+
+    @property
+    def is_udim(self):
+        """A UDIM bake: the setting, or ``<UDIM>`` in the file name."""
+        return bool(self.udim or paths.has_udim_token(self.filepath))
 
 
 @dataclass
@@ -71,7 +86,7 @@ class Outcome:
     ----------
     result : core.pipeline.BakeResult
     images : list of bpy.types.Image, the displaced normal map's first
-    filepath : str, the file written ("" when none)
+    filepath : str, the file written ("" when none; a UDIM bake: the path with ``<UDIM>``)
     uv_map : str, the UV map baked
     seconds : dict of step ("mesh", "bake", "file", "images") -> seconds
     warnings : list of str, the bake's warnings (see ``BakeResult.warnings``)
@@ -83,6 +98,7 @@ class Outcome:
     uv_map: str
     seconds: dict
     warnings: list = field(default_factory=list)
+    files: list = field(default_factory=list)  # every file written (one per tile in a UDIM bake)
 
 
 def available_memory():
@@ -103,11 +119,23 @@ def displacement_for(job):
     raise SettingsError(f"unknown displacement source {job.source!r}")
 
 
+def check_udim_path(path, udim):
+    """Refuse a UDIM bake into a file name without ``<UDIM>``."""
+    if udim and path and not paths.has_udim_token(path):
+        stem, ext = os.path.splitext(os.path.basename(path))
+        raise OutputError(f"a UDIM bake writes one file per tile: put {paths.UDIM_TOKEN} in the file name, "
+                          f"as in {stem}.{paths.UDIM_TOKEN}{ext}")
+
+
 def check_job(job):
     """Every refusal that needs no baking. Returns (core settings, displacement, output path)."""
     settings = job.core_settings().validate()
     displacement = displacement_for(job)
     path = files.check_output_path(job.filepath) if job.filepath else ""
+    check_udim_path(path, job.is_udim)
+    if job.is_udim:  # one tile at a time, grown by the margin and the halo
+        grow = 2 * (settings.margin + 1 + 2 * settings.blur)
+        settings = replace(settings, width=settings.width + grow, height=settings.height + grow)
     # and Blender's float RGBA image of each normal map, and the EXR writer's copies
     need = estimate_memory(settings) + settings.width * settings.height * IMAGE_BYTES * len(
         settings.normal_map_names)
@@ -118,7 +146,7 @@ def check_job(job):
         raise SettingsError(
             f"a {settings.width}x{settings.height} bake needs about {need / 2**30:.1f} GB of memory "
             f"and {free / 2**30:.1f} GB are available: bake smaller or with fewer maps")
-    return settings, displacement, path
+    return job.core_settings().validate(), displacement, path
 
 
 class BakeRun:
@@ -126,48 +154,91 @@ class BakeRun:
 
     ``BakeRun(...)`` checks everything and reads the mesh (raising BakeError, with nothing
     changed, for any mistake); :meth:`steps` is the bake generator; :meth:`complete` writes
-    the file and the images.
+    the file and the images. A UDIM bake writes each tile's files to temporaries as the tile
+    is done (memory holds one tile); :meth:`complete` moves them in.
     """
 
     def __init__(self, obj, depsgraph, job):
         t0 = time.perf_counter()
-        self.obj, self.job = obj, job
+        self.obj, self.job, self.udim = obj, job, job.is_udim
         self.settings, self.displacement, self.path = check_job(job)
         check_object(obj)
-        images.check_targets(images.target_names(obj.name, self.settings, job.image_name).values())
+        images.check_targets(images.target_names(obj.name, self.settings, job.image_name).values(), self.udim)
         if job.apply_material and self.settings.green == 'DIRECTX':
             raise SettingsError("Apply to Material needs OpenGL green, the convention of Blender's "
                                 "Normal Map node: bake DirectX maps without it")
         self.soup, self.uv_name = extract_soup(obj, depsgraph, job.uv_map,
                                                need_tangents=self.settings.space == 'TANGENT')
-        self.seconds = {"mesh": time.perf_counter() - t0}
+        self.udim_bake = UdimBake(self.soup, self.displacement, self.settings) if self.udim else None
+        self.staged, self.image_dir = None, None
+        self.seconds = {"mesh": time.perf_counter() - t0, "file": 0.0}
 
     def steps(self):
-        """The bake generator (``core.pipeline.iter_bake``): yields ``(done, total)`` and
-        returns the BakeResult. The displacement's temporary data lives only while it runs."""
+        """The bake generator (``core.pipeline.iter_bake``, or one per UDIM tile): yields
+        ``(done, total)`` and returns the BakeResult (a UdimResult). The displacement's
+        temporary data lives only while it runs; closing it removes every temporary file."""
         t0 = time.perf_counter()
         try:
             core_displacement.prepare(self.displacement)
-            result = yield from iter_bake(self.soup, self.displacement, self.settings)
+            if self.udim:
+                result = yield from self._udim_steps()
+            else:
+                result = yield from iter_bake(self.soup, self.displacement, self.settings)
         finally:
             core_displacement.release(self.displacement)
-        self.seconds["bake"] = time.perf_counter() - t0
+        self.seconds["bake"] = time.perf_counter() - t0 - self.seconds["file"]
         return result
+
+    def _udim_steps(self):
+        self.staged, self.image_dir = files.StagedFiles(), tempfile.mkdtemp(prefix="dnb-udim-")
+        try:
+            return (yield from self.udim_bake.steps(self._store_tile))
+        except BaseException:
+            self._discard()
+            raise
+
+    def _store_tile(self, number, result):
+        """One finished tile: its file (staged) and its Blender image tiles (temporary files)."""
+        t0 = time.perf_counter()
+        if self.path:
+            write_file(paths.tile_path(self.path, number), result, self.job.half, self.job.fingerprint, self.staged)
+        for name in self.settings.normal_map_names:
+            files.write_exr(os.path.join(self.image_dir, f"{name}.{number}.exr"), {"": result.maps[name]})
+        self.seconds["file"] += time.perf_counter() - t0
+
+    def _discard(self):
+        if self.staged is not None:
+            self.staged.discard()
+        if self.image_dir is not None:
+            shutil.rmtree(self.image_dir, ignore_errors=True)
+            self.image_dir = None
 
     def complete(self, result):
         """Write the file (atomically), then the images, then the material; returns an
         :class:`Outcome`. A failed write raises OutputError before any image changes."""
         t0 = time.perf_counter()
-        if self.path:
-            write_file(self.path, result, self.job.half)
-        t1 = time.perf_counter()
-        self.seconds["file"] = t1 - t0
-        made = images.store_result(self.obj.name, result, self.job.image_name)
+        if self.udim:
+            written = self.staged.targets
+            try:
+                self.staged.commit()
+                t1 = time.perf_counter()
+                made = [images.store_tiled(name, os.path.join(self.image_dir, f"{n}.{paths.UDIM_TOKEN}.exr"),
+                                           result.tiles, (self.settings.width, self.settings.height))
+                        for n, name in images.target_names(self.obj.name, self.settings, self.job.image_name).items()]
+            finally:
+                self._discard()
+        else:
+            if self.path:
+                write_file(self.path, result, self.job.half, self.job.fingerprint)
+            written = [self.path] if self.path else []
+            t1 = time.perf_counter()
+            made = images.store_result(self.obj.name, result, self.job.image_name)
+        self.seconds["file"] += t1 - t0
         if self.job.apply_material:
             from . import material
             material.apply(self.obj, made[0], self.settings.space, self.uv_name)
         self.seconds["images"] = time.perf_counter() - t1
-        return Outcome(result, made, self.path, self.uv_name, self.seconds, list(result.warnings))
+        return Outcome(result, made, self.path, self.uv_name, self.seconds, list(result.warnings), written)
 
 
 def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
@@ -179,11 +250,12 @@ def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
     return run.complete(result)
 
 
-def write_file(path, result, half=False):
-    """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map."""
+def write_file(path, result, half=False, fingerprint="", staged=None):
+    """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map,
+    with the job's fingerprint; into ``staged`` (core.files.StagedFiles) or atomically now."""
     if path.lower().endswith(".exr"):
-        files.write_exr(path, result.maps, result.coverage, half=half)
+        files.write_exr(path, result.maps, result.coverage, half=half, fingerprint=fingerprint, staged=staged)
     else:
-        files.write_png(path, result.maps["displaced_normal"])
+        files.write_png(path, result.maps["displaced_normal"], fingerprint=fingerprint, staged=staged)
 
 

@@ -60,6 +60,10 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
         name="File", description="Also save to this .exr (every map as a layer) or .png (16-bit "
                                  "displaced normal map); empty: no file",
         default="", subtype='FILE_PATH')
+    udim: BoolProperty(
+        name="UDIM", description="Bake every UDIM tile the UVs touch (tiles 1001 + u + 10 v), each at the map "
+                                 "size, into one tiled image; a file name needs <UDIM>, as in rock.<UDIM>.exr",
+        default=False)
     half: BoolProperty(
         name="Half Float", description="Write EXR layers as 16-bit half floats instead of 32-bit floats",
         default=False)
