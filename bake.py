@@ -2,10 +2,12 @@
 
     blender -b scene.blend --python-exit-code 1 -P bake.py -- [options]
     python bake.py -- [options]            (with the bpy module installed)
+    python bake.py -- --jobs FILE.toml [--workers N | --dask ADDRESS] [--report FILE.json]
 
 Exit status: 0 on success, 2 (with one line "error: ..." on stderr) for bad input,
-1 for an internal failure. Settings not given on the command line come from the scene's
-Displaced Normals panel settings (or their defaults).
+1 for an internal failure, 3 when some objects or jobs failed and others were baked.
+Settings not given on the command line come from the scene's Displaced Normals panel
+settings (or their defaults).
 """
 
 import argparse
@@ -17,6 +19,8 @@ import traceback
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _PACKAGE = "displaced_normals"
+# the options of a --jobs run; the others belong in the job file
+_JOB_OPTIONS = ("jobs", "workers", "dask", "report", "skip_existing", "quiet")
 
 
 class UsageError(Exception):
@@ -29,43 +33,30 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser():
+    from displaced_normals.core import options
     p = _Parser(prog="bake.py", description="Bake displaced normal maps in texture space.",
                 epilog="Options go after '--': blender -b file.blend -P bake.py -- --output out.exr")
     p.add_argument("--blend", metavar="FILE", help="open this .blend file first")
-    p.add_argument("--object", metavar="NAME", help="object to bake (default: the active object)")
+    p.add_argument("--object", metavar="NAME", action="append",
+                   help="object to bake (default: the active object); may be given several times")
+    p.add_argument("--all", action="store_true", help="bake every mesh object with a UV map in the view layer")
     p.add_argument("--demo", action="store_true",
                    help="bake the paper's example: a 38,016-triangle sphere with its displacement, 1024x1024")
-    p.add_argument("--expr", metavar="EXPR", help="displacement expression (height, or 'x, y, z' offset)")
-    p.add_argument("--node-group", metavar="NAME", help="Geometry Nodes group giving Height or Offset")
-    p.add_argument("--scale", metavar="S", help="displacement scale factor")
-    p.add_argument("--size", metavar="N|WxH", help="map size in texels, e.g. 2048 or 2048x1024")
-    p.add_argument("--uv-map", metavar="NAME", help="UV map (default: the active render UV map)")
-    p.add_argument("--space", choices=("tangent", "object"), help="normal space (default tangent)")
-    p.add_argument("--green", choices=("opengl", "directx"), help="green channel convention (default opengl)")
-    p.add_argument("--margin", metavar="N", help="margin in texels (default 16)")
-    p.add_argument("--blur", metavar="R", help="blur radius of the undisplaced positions, texels (default 0)")
-    p.add_argument("--maps", choices=("displaced", "all"), help="bake only the displaced normal map, or all maps")
-    p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced normal)")
-    p.add_argument("--half", action="store_true", help="EXR layers as 16-bit half floats (default 32-bit)")
+    for option in options.AVAILABLE:
+        kind = {"flag": {"action": "store_true"}, "choice": {"choices": option.choices}}.get(
+            option.kind, {"metavar": option.metavar})
+        p.add_argument(option.flag, help=option.help, **kind)
+    p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced "
+                                                    "normal); {object} stands for the object's name, <UDIM> the tile")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    jobs = p.add_argument_group("job files")
+    jobs.add_argument("--jobs", metavar="FILE.toml", help="run the bakes of a job file")
+    jobs.add_argument("--workers", metavar="N", help="local worker processes (default 1)")
+    jobs.add_argument("--dask", metavar="ADDRESS", help="run on a Dask scheduler (tcp://HOST:8786), or local:N")
+    jobs.add_argument("--report", metavar="FILE.json", help="write every job's outcome as JSON")
+    jobs.add_argument("--skip-existing", action="store_true",
+                      help="skip jobs whose files exist with the fingerprint of the same inputs and settings")
     return p
-
-
-def _number(text, name, kind):
-    try:
-        return kind(text)
-    except ValueError:
-        raise UsageError(f"--{name} must be a {'whole number' if kind is int else 'number'}, got '{text}'") from None
-
-
-def parse_size(text):
-    """'N' or 'WxH' -> (w, h)."""
-    parts = text.lower().split("x")
-    # isdecimal, not isdigit: int() refuses digits such as '²' that isdigit accepts
-    if len(parts) not in (1, 2) or not all(p.strip().lstrip("-").isdecimal() for p in parts):
-        raise UsageError(f"--size must be N or WxH (like 2048 or 2048x1024), got '{text}'")
-    values = [int(p) for p in parts]
-    return (values[0], values[0]) if len(values) == 1 else (values[0], values[1])
 
 
 def parse(argv):
@@ -76,20 +67,56 @@ def parse(argv):
             argv[i:i + 2] = [f"--expr={argv[i + 1]}"]
             break
     args = _parser().parse_args(argv)
-    for name, what in (("blend", "a .blend file"), ("object", "an object name"), ("output", "an .exr or .png file")):
+    if args.jobs is not None:
+        return _parse_jobs(args)
+    extra = [k for k in ("workers", "dask", "report") if getattr(args, k) is not None] + (
+        ["skip_existing"] if args.skip_existing else [])
+    if extra:
+        raise UsageError(f"--{extra[0].replace('_', '-')} runs the jobs of a job file: give --jobs FILE.toml")
+    for name, what in (("blend", "a .blend file"), ("output", "an .exr or .png file")):
         if getattr(args, name) == "":
             raise UsageError(f"--{name} needs {what}, got ''")
-    if args.expr is not None and args.node_group is not None:
-        raise UsageError("give --expr or --node-group, not both")
+    if args.object is not None and "" in args.object:
+        raise UsageError("--object needs an object name, got ''")
+    if args.all and (args.object or args.demo):
+        raise UsageError("give --all or --object (or --demo), not both")
     if args.half and not (args.output or "").lower().endswith(".exr"):
         raise UsageError("--half applies to .exr output: give --output FILE.exr")
-    if args.size is not None:
-        args.size = parse_size(args.size)
-    if args.scale is not None:
-        args.scale = _number(args.scale, "scale", float)
-    for name in ("margin", "blur"):
-        if getattr(args, name) is not None:
-            setattr(args, name, _number(getattr(args, name), name, int))
+    args.values = _values(args)
+    return args
+
+
+def _values(args):
+    """The bake settings given, converted (core.options); a usage error for a bad one."""
+    from displaced_normals.core import options
+    from displaced_normals.core.errors import SettingsError
+    given = [o for o in options.AVAILABLE if getattr(args, o.key) not in (None, False)]
+    sources = [o.flag for o in given if o.source]
+    if len(sources) > 1:
+        raise UsageError(f"give {' or '.join(sources)}, not both")
+    try:
+        return {o.key: options.convert(o, getattr(args, o.key)) for o in given}
+    except SettingsError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _parse_jobs(args):
+    from displaced_normals.core import options
+    front = ("blend", "object", "all", "demo", "output")
+    given = [k for k in front + tuple(o.key for o in options.AVAILABLE) if getattr(args, k) not in (None, False)]
+    if given:
+        raise UsageError(f"with --jobs, only --workers, --dask, --report, --skip-existing and --quiet may be "
+                         f"given: put --{given[0].replace('_', '-')} in the job file")
+    if args.workers is not None and args.dask is not None:
+        raise UsageError("give --workers or --dask, not both")
+    if args.workers is not None:
+        if not args.workers.isdecimal() or int(args.workers) < 1:
+            raise UsageError(f"--workers must be a whole number of at least 1, got '{args.workers}'")
+        args.workers = int(args.workers)
+    if args.dask is not None and args.dask.startswith("local:"):
+        count = args.dask[6:]
+        if not count.isdecimal() or int(count) < 1:
+            raise UsageError(f"--dask local:N needs a number of workers, got '{args.dask}'")
     return args
 
 
@@ -116,6 +143,7 @@ def _one_line(message):
 
 
 def main(argv=None):
+    load_package()
     try:
         args = parse(_argv() if argv is None else argv)
     except UsageError as exc:
@@ -128,7 +156,7 @@ def main(argv=None):
               file=sys.stderr)
         return 2
     try:
-        return _bake(bpy, args)
+        return _run_jobs(args) if args.jobs is not None else _bake(bpy, args)
     except BrokenPipeError:
         return 1  # the reader of our output went away (bake.py ... | head): nothing to report
     except Exception:
@@ -142,31 +170,87 @@ def _refuse(message):
     return 2
 
 
+def _run_jobs(args):
+    """A job file's bakes on worker processes; returns the exit status."""
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.operators.bridge import batch
+    try:
+        run = batch.JobRun(args.jobs, args.skip_existing, args.quiet)
+    except BakeError as exc:
+        return _refuse(exc)
+    try:
+        return run.run(args.workers or 1, args.dask)
+    except BakeError as exc:
+        return _refuse(exc)
+    finally:
+        if args.report:
+            run.write_report(args.report)
+
+
 def _bake(bpy, args):
-    """The bake of the command line; returns the exit status."""
+    """The bake of the command line, of one object or several; returns the exit status."""
     package = load_package()
     from displaced_normals.core.errors import BakeError
-    from displaced_normals.core.progress import ProgressPrinter
-    from displaced_normals.operators.bridge.job import Job, bake_object
+    from displaced_normals.operators.bridge.job import Job
     try:
         _open_blend(bpy, args.blend)
         if not hasattr(bpy.types.Scene, "displaced_normals"):
             package.register()
             # the bpy module of Blender 4.2 and 4.5 crashes at exit with classes still registered
             atexit.register(package.unregister)
-        context = bpy.context
-        job = Job.from_settings(context.scene.displaced_normals)
-        obj = _target_object(bpy, args, job)
+        job = Job.from_settings(bpy.context.scene.displaced_normals)
+        names = _target_objects(bpy, args, job)
         _apply_args(job, args)
-        progress = None if args.quiet else ProgressPrinter("bake:")
-        outcome = bake_object(obj, context.evaluated_depsgraph_get(), job, progress=progress)
+        _check_outputs(job.filepath, names)
     except BakeError as exc:
         return _refuse(exc)
+    failed = sum(not _bake_one(bpy, name, job, args, several=len(names) > 1) for name in names)
+    if not failed:
+        return 0
+    return 3 if failed < len(names) else 2
+
+
+def _bake_one(bpy, name, job, args, several):
+    """Bake the object ``name``; prints its error, warnings and summary. True when baked."""
+    from dataclasses import replace
+
+    from displaced_normals.core import paths
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.core.progress import ProgressPrinter
+    from displaced_normals.operators.bridge.job import bake_object
+    progress = None if args.quiet else ProgressPrinter(f"bake '{name}':" if several else "bake:")
+    try:
+        obj = bpy.data.objects.get(name)
+        if obj is None:
+            raise BakeError(f"no object named '{name}' in the file")
+        outcome = bake_object(obj, bpy.context.evaluated_depsgraph_get(),
+                              replace(job, filepath=paths.object_path(job.filepath, name)), progress=progress)
+    except BakeError as exc:
+        _refuse(f"'{name}': {exc}" if several else exc)
+        return False
     for warning in outcome.warnings:
         print(f"warning: {_one_line(warning)}", file=sys.stderr)
     if not args.quiet:
         _print_summary(obj, outcome)
-    return 0
+    return True
+
+
+def _check_outputs(path, names):
+    """Several objects need ``{object}`` in the output, and names that stay apart in it."""
+    from displaced_normals.core import paths
+    from displaced_normals.core.errors import OutputError
+    if not path or len(names) < 2:
+        return
+    if not paths.has_object_token(path):
+        stem, ext = os.path.splitext(os.path.basename(path))
+        raise OutputError(f"{len(names)} objects bake into one file: put {paths.OBJECT_TOKEN} in --output, "
+                          f"as in {stem}_{paths.OBJECT_TOKEN}{ext}")
+    seen = {}
+    for name in names:
+        other = seen.setdefault(paths.object_path(path, name), name)
+        if other != name:
+            raise OutputError(f"'{other}' and '{name}' would write the same file "
+                              f"{paths.object_path(path, name)}: rename one of them")
 
 
 def _open_blend(bpy, blend):
@@ -184,58 +268,49 @@ def _open_blend(bpy, blend):
         raise BakeError(f"cannot open {blend}: {detail}") from None
 
 
-def _target_object(bpy, args, job):
-    """The object to bake: the demo sphere (which also sets the demo's job), the one named by
-    ``--object``, or the active object."""
+def _target_objects(bpy, args, job):
+    """Names of the objects to bake: the demo sphere (which also sets the demo's job), those
+    named by ``--object``, every mesh with a UV map (``--all``), or the active object."""
     from displaced_normals.core.errors import BakeError
     from displaced_normals.core.expression import PAPER_EXPRESSION
-    from displaced_normals.operators.bridge import demo
+    from displaced_normals.operators.bridge import batch, demo
     if args.demo:
         job.source, job.expression = 'EXPRESSION', PAPER_EXPRESSION
         job.width = job.height = demo.DEMO_SIZE
-        return demo.build_demo_object(bpy.context)
+        return [demo.build_demo_object(bpy.context).name]
+    if args.all:
+        names = batch.mesh_names(bpy.context.view_layer)
+        if not names:
+            raise BakeError("--all found no mesh object with a UV map in the view layer")
+        return names
     if args.object:
-        obj = bpy.data.objects.get(args.object)
-        if obj is None:
-            raise BakeError(f"no object named '{args.object}' in the file")
-        return obj
+        return list(dict.fromkeys(args.object))
     obj = bpy.context.view_layer.objects.active
     if obj is None:
         raise BakeError("no active object: name one with --object NAME")
-    return obj
+    return [obj.name]
 
 
 def _apply_args(job, args):
     """The command line's settings over the job's (the scene's panel settings)."""
-    if args.expr is not None:
-        job.source, job.expression = 'EXPRESSION', args.expr
-    if args.node_group is not None:
-        job.source, job.node_group = 'NODE_GROUP', args.node_group
-    if args.size is not None:
-        job.width, job.height = args.size
-    for name in ("scale", "margin", "blur", "uv_map"):
-        if getattr(args, name) is not None:
-            setattr(job, name, getattr(args, name))
-    for name in ("space", "green", "maps"):
-        if getattr(args, name) is not None:
-            setattr(job, name, getattr(args, name).upper())
+    from displaced_normals.core import options
+    options.apply(job, args.values)
     job.filepath = os.path.abspath(args.output) if args.output else ""
     job.apply_material = False
-    if args.half:
-        job.half = True
 
 
 def _print_summary(obj, outcome):
     r = outcome.result
     stages = ", ".join(f"{k} {v:.2f}" for k, v in r.timings.items())
     seconds = outcome.seconds
-    print(f"baked '{obj.name}' {r.settings.width}x{r.settings.height} ({r.covered} texels, "
+    tiles = f" x {len(r.tiles)} UDIM tiles" if getattr(r, "tiles", None) else ""
+    print(f"baked '{obj.name}' {r.settings.width}x{r.settings.height}{tiles} ({r.covered} texels, "
           f"UV map '{outcome.uv_map}') in {sum(seconds.values()):.2f} s")
     print(f"  steps (s): mesh {seconds['mesh']:.2f}, bake {seconds['bake']:.2f}, "
           f"file {seconds['file']:.2f}, images {seconds['images']:.2f}")
     print(f"  bake stages (s, summed over threads): {stages}")
-    if outcome.filepath:
-        print(f"  wrote {outcome.filepath}")
+    for path in outcome.files:
+        print(f"  wrote {path}")
 
 
 def _exit(code):

@@ -1,0 +1,397 @@
+"""Job files run on worker processes: local ones (``--workers N``) or a Dask cluster's
+(``--dask ADDRESS``, ``--dask local:N``).
+
+Every worker is a process of its own with its own Blender (the bpy module), baking one job
+at a time (:func:`run_task`): Blender's Python is not thread-safe, and each bake already uses
+a thread per core. A worker that dies in the middle of a job is replaced, and its job is
+tried once more; a job that takes down its worker twice ends failed. Dask is imported only
+here and only for ``--dask``: the extension inside Blender never needs it.
+"""
+
+import json
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from collections import deque
+
+from ...core import fingerprint, jobfile, options, paths
+from ...core.errors import BakeError
+
+# a job may take down its worker this many times before it is given up
+TRIES = 2
+CRASHED = "the job crashed its worker twice (the worker process died while baking it: out of memory, or a crash)"
+_BOOT = ("import runpy, sys; runpy.run_path(sys.argv[1])['load_package'](); "
+         "from displaced_normals.operators.bridge import batch; batch.serve()")
+_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+# --------------------------------------------------------------------------- one job, in a worker
+
+def run_task(task):
+    """Bake one task (``core.jobfile.tasks``, with ``fingerprint`` and ``threads``) in this
+    process's Blender; returns its report entry. Never raises for a job's failure."""
+    t0 = time.perf_counter()
+    entry = {"blend": task["blend"], "object": task["object"] or "", "output": [], "status": "failed",
+             "seconds": 0.0, "error": "", "warnings": []}
+    try:
+        outcome, name = _bake_task(task)
+        entry.update(object=name, output=list(outcome.files), status="done", warnings=list(outcome.warnings))
+    except BakeError as exc:
+        entry["error"] = str(exc)
+    except Exception as exc:
+        entry["error"] = f"internal failure: {type(exc).__name__}: {exc}"
+        entry["traceback"] = traceback.format_exc()
+    entry["seconds"] = round(time.perf_counter() - t0, 3)
+    return entry
+
+
+def _bake_task(task):
+    import bpy
+
+    from .job import Job, bake_object
+    package = sys.modules["displaced_normals"]
+    if not hasattr(bpy.types.Scene, "displaced_normals"):
+        package.register()
+    try:
+        bpy.ops.wm.open_mainfile(filepath=task["blend"], load_ui=False)
+    except RuntimeError as exc:
+        detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
+        raise BakeError(f"cannot open {task['blend']}: {detail}") from None
+    job = Job.from_settings(bpy.context.scene.displaced_normals)
+    options.apply(job, task["values"])
+    job.filepath, job.apply_material, job.image_name = task["output"], False, ""
+    job.fingerprint, job.threads = task.get("fingerprint", ""), task.get("threads", 0)
+    obj = _object(bpy, task["object"])
+    return bake_object(obj, bpy.context.evaluated_depsgraph_get(), job), obj.name
+
+
+def _object(bpy, name):
+    if name is None:
+        obj = bpy.context.view_layer.objects.active
+        if obj is None:
+            raise BakeError("the .blend file has no active object: name one with object = \"NAME\"")
+        return obj
+    obj = bpy.data.objects.get(name)
+    if obj is None:
+        raise BakeError(f"no object named '{name}' in the file")
+    return obj
+
+
+def serve():
+    """A local worker: tasks as JSON lines on stdin, entries as JSON lines on the stdout it was
+    started with (Blender's own prints go to the null device)."""
+    answer = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.dup2(null, 2)
+    for line in sys.stdin:
+        entry = run_task(json.loads(line))
+        answer.write(json.dumps(entry) + "\n")
+        answer.flush()
+    from . import compat
+    if compat.teardown_crashes():
+        os._exit(0)
+
+
+# --------------------------------------------------------------------------- local workers
+
+class _Worker:
+    """One local worker process and the reader thread that hands its answers to ``inbox``."""
+
+    def __init__(self, number, inbox, scratch):
+        self.number, self.task = number, None
+        self.tmp = tempfile.mkdtemp(prefix=f"worker{number}-", dir=scratch)
+        env = dict(os.environ, TMPDIR=self.tmp, TEMP=self.tmp, TMP=self.tmp)
+        self.process = subprocess.Popen([sys.executable, "-c", _BOOT, os.path.join(_ROOT, "bake.py")],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                        text=True, encoding="utf-8", env=env)
+        threading.Thread(target=self._read, args=(inbox,), daemon=True).start()
+
+    def _read(self, inbox):
+        for line in self.process.stdout:
+            inbox.put((self, json.loads(line)))
+        inbox.put((self, None))
+
+    def give(self, task):
+        self.task = task
+        self.process.stdin.write(json.dumps(task) + "\n")
+        self.process.stdin.flush()
+
+    def stop(self):
+        try:
+            self.process.stdin.close()
+        except OSError:
+            pass
+
+    def reap(self):
+        """Wait for the ended process; its exit status. Removes its temporary folder."""
+        code = self.process.wait()
+        shutil.rmtree(self.tmp, ignore_errors=True)
+        return code
+
+
+class LocalPool:
+    """``workers`` local worker processes running tasks; ``done(task, entry)`` as each ends."""
+
+    def __init__(self, workers, done):
+        self.workers, self.done = workers, done
+        self.inbox, self.pool, self.started = queue.Queue(), [], 0
+        self.todo, self.tries = deque(), {}
+        self.scratch = None
+
+    def run(self, tasks):
+        self.todo.extend(tasks)
+        self.scratch = tempfile.mkdtemp(prefix="dnb-workers-")
+        try:
+            for _ in range(min(self.workers, len(self.todo))):
+                self._next(self._spawn())
+            while self.pool:
+                worker, entry = self.inbox.get()
+                if worker not in self.pool:
+                    continue  # the end of a worker already let go
+                if entry is None:
+                    self._lost(worker)
+                else:
+                    self.done(worker.task, entry)
+                    self._next(worker)
+        finally:
+            for worker in self.pool:
+                worker.process.kill()
+                worker.reap()
+            shutil.rmtree(self.scratch, ignore_errors=True)
+
+    def _spawn(self):
+        self.started += 1
+        worker = _Worker(self.started, self.inbox, self.scratch)
+        self.pool.append(worker)
+        return worker
+
+    def _next(self, worker):
+        """Give the worker the next task, or let it go."""
+        worker.task = None
+        if self.todo:
+            worker.give(self.todo.popleft())
+        else:
+            worker.stop()
+            self.pool.remove(worker)
+            worker.reap()
+
+    def _lost(self, worker):
+        """A worker died: its task is tried again (at most TRIES times in all), on a new worker."""
+        self.pool.remove(worker)
+        code = worker.reap()
+        task = worker.task
+        if task is not None:
+            sweep_temporaries(task["output"])
+            self.tries[id(task)] = self.tries.get(id(task), 0) + 1
+            if self.tries[id(task)] < TRIES:
+                self.todo.appendleft(task)
+            else:
+                self.done(task, failed_entry(task, f"{CRASHED}; its last exit status was {code}"))
+        if self.todo:
+            self._next(self._spawn())
+
+
+def failed_entry(task, error):
+    return {"blend": task["blend"], "object": task["object"] or "", "output": [], "status": "failed",
+            "seconds": 0.0, "error": error, "warnings": []}
+
+
+def sweep_temporaries(output):
+    """Remove the temporaries a killed worker left beside ``output`` (every tile of a set)."""
+    from ...core import files
+    if paths.has_udim_token(output):
+        folder, base = os.path.split(output)
+        stem = base.split(paths.UDIM_TOKEN)
+        candidates = [os.path.join(folder, e) for e in os.listdir(folder)
+                      if e.startswith(f".{stem[0]}") and stem[1] in e and e.endswith(".tmp" + os.path.splitext(base)[1])]
+    else:
+        candidates = files.temporaries_of(output)
+    for path in candidates:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+# --------------------------------------------------------------------------- Dask
+
+def dask_task(task, code):
+    """A task on a Dask worker (``code``: the digest of the extension's code the client sent)."""
+    here = sys.modules["displaced_normals"].__file__ or ""
+    if code not in here:
+        return failed_entry(task, "this Dask worker runs another version of the extension's code: "
+                                  "restart the Dask workers")
+    if _attempt(task) > TRIES:
+        return failed_entry(task, CRASHED)
+    return run_task(task)
+
+
+def _attempt(task):
+    """How many times this task has started on the cluster (a Dask Variable per task)."""
+    from distributed import Variable
+    counter = Variable(task["key"] + "-starts")
+    try:
+        count = counter.get(timeout=0) + 1
+    except Exception:
+        count = 1
+    counter.set(count)
+    return count
+
+
+def package_zip(folder):
+    """The extension's code as ``displaced_normals_<digest>.zip`` in ``folder`` (for Dask's
+    ``upload_file``: workers import the client's code); returns (path, digest)."""
+    import hashlib
+    import zipfile
+    members = []
+    for top in ("__init__.py", "blender_manifest.toml", "core", "operators", "ui"):
+        base = os.path.join(_ROOT, top)
+        walk = [(base, None)] if os.path.isfile(base) else [
+            (os.path.join(d, f), None) for d, _, fs in os.walk(base) for f in sorted(fs) if f.endswith(".py")]
+        members += [p for p, _ in walk if "__pycache__" not in p]
+    h = hashlib.sha256()
+    for path in sorted(members):
+        h.update(os.path.relpath(path, _ROOT).encode() + b"\0")
+        with open(path, "rb") as f:
+            h.update(f.read())
+    digest = h.hexdigest()[:16]
+    out = os.path.join(folder, f"displaced_normals_{digest}.zip")
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        for path in sorted(members):
+            z.write(path, os.path.join("displaced_normals", os.path.relpath(path, _ROOT)))
+    return out, digest
+
+
+def run_dask(tasks, address, done, quiet=True):
+    """Run ``tasks`` on a Dask cluster: the scheduler at ``address``, or with ``local:N`` a
+    LocalCluster of N single-threaded worker processes started here."""
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+    cluster = None
+    with dask.config.set({"distributed.scheduler.allowed-failures": TRIES - 1}), \
+            tempfile.TemporaryDirectory() as folder:
+        if address.startswith("local:"):
+            cluster = LocalCluster(n_workers=int(address[6:]), threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=50 if quiet else 30)
+        try:
+            with Client(cluster or address, timeout="30s") as client:
+                zipped, code = package_zip(folder)
+                client.upload_file(zipped)
+                token = os.urandom(6).hex()
+                futures = {}
+                for i, task in enumerate(tasks):
+                    task = dict(task, key=f"dnb-{token}-{i}")
+                    futures[client.submit(dask_task, task, code, key=task["key"], pure=False, retries=0)] = task
+                for future in as_completed(futures):
+                    done(futures[future], _dask_entry(future, futures[future]))
+        finally:
+            if cluster is not None:
+                cluster.close()
+
+
+def _dask_entry(future, task):
+    try:
+        return future.result()
+    except Exception as exc:
+        from distributed import KilledWorker
+        if isinstance(exc, KilledWorker):
+            return failed_entry(task, CRASHED)
+        return failed_entry(task, f"internal failure on the cluster: {type(exc).__name__}: {exc}")
+
+
+# --------------------------------------------------------------------------- a job file, end to end
+
+def list_objects(blend):
+    """Every mesh object with a UV map in the view layer of ``blend`` (for ``all = true``)."""
+    import bpy
+    try:
+        bpy.ops.wm.open_mainfile(filepath=blend, load_ui=False)
+    except RuntimeError as exc:
+        detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
+        raise BakeError(f"cannot open {blend}: {detail}") from None
+    names = mesh_names(bpy.context.view_layer)
+    bpy.ops.wm.read_homefile(app_template="")
+    return names
+
+
+def mesh_names(view_layer):
+    """Names of the mesh objects with a UV map in a view layer, sorted."""
+    return sorted(o.name for o in view_layer.objects if o.type == 'MESH' and len(o.data.uv_layers))
+
+
+class JobRun:
+    """A job file's run: the checked tasks, their fingerprints, the progress lines and the report."""
+
+    def __init__(self, path, skip_existing=False, quiet=False, out=None, err=None):
+        self.tasks = jobfile.tasks(jobfile.load(path), list_objects)
+        self.quiet, self.out, self.err = quiet, out or sys.stdout, err or sys.stderr
+        self.entries = [None] * len(self.tasks)
+        version, digests = fingerprint.extension_version(), {}
+        for i, task in enumerate(self.tasks):
+            if task["blend"] not in digests:
+                digests[task["blend"]] = fingerprint.file_digest(task["blend"])
+            task.update(slot=i, fingerprint=fingerprint.of_task(task, digests[task["blend"]], version))
+        self.todo = []
+        for task in self.tasks:
+            kept = fingerprint.up_to_date(task["output"], task["fingerprint"]) if skip_existing else None
+            if kept is None:
+                self.todo.append(task)
+            else:
+                self.done(task, dict(failed_entry(task, ""), status="skipped", output=kept))
+
+    def done(self, task, entry):
+        entry["output"] = [os.path.abspath(p) for p in entry["output"]]
+        trace = entry.pop("traceback", None)
+        self.entries[task["slot"]] = entry
+        finished = sum(e is not None for e in self.entries)
+        name = entry["object"] or "(active object)"
+        where = f"job {task['index']} '{name}' ({os.path.basename(task['blend'])})"
+        if entry["status"] == "failed":
+            if trace:
+                print(trace, file=self.err, end="")
+            print(f"error: {where}: {_one_line(entry['error'])}", file=self.err, flush=True)
+        for warning in entry["warnings"]:
+            print(f"warning: {where}: {_one_line(warning)}", file=self.err, flush=True)
+        if not self.quiet:
+            files = ", ".join(os.path.basename(p) for p in entry["output"]) or "-"
+            print(f"[{finished}/{len(self.entries)}] {entry['status']}: {where} -> {files} "
+                  f"({entry['seconds']:.1f} s)", file=self.out, flush=True)
+
+    def run(self, workers=1, dask=None):
+        """Run the tasks not skipped; returns the exit status (0, or 3 when some failed)."""
+        cores = os.cpu_count() or 1
+        share = int(dask[6:]) if dask and dask.startswith("local:") else (0 if dask else workers)
+        for task in self.todo:
+            task["threads"] = max(1, cores // share) if share else 0
+        try:
+            if dask:
+                run_dask(self.todo, dask, self.done, self.quiet)
+            else:
+                LocalPool(workers, self.done).run(self.todo)
+        finally:
+            for task in self.todo:
+                sweep_temporaries(task["output"])
+        return 0 if all(e is not None and e["status"] != "failed" for e in self.entries) else 3
+
+    def write_report(self, path):
+        """The report (``--report``): every job's entry, in the job file's order."""
+        from ...core.files import atomic_write
+        entries = [e if e is not None else failed_entry(t, "not run: the run was stopped")
+                   for e, t in zip(self.entries, self.tasks)]
+        text = json.dumps({"jobs": entries}, indent=2) + "\n"
+
+        def write(tmp):
+            with open(tmp, "w", encoding="utf-8") as f:
+                f.write(text)
+        atomic_write(os.path.abspath(path), write)
+
+
+def _one_line(message):
+    return str(message).replace("\r", "\\r").replace("\n", "\\n")
