@@ -20,7 +20,9 @@ import traceback
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _PACKAGE = "displaced_normals"
 # the options of a --jobs run; the others belong in the job file
-_JOB_OPTIONS = ("jobs", "workers", "dask", "report", "skip_existing", "quiet")
+# the module search path before Blender's own entries: Dask's local worker processes start
+# from it (with Blender's entries first, they would find Blender's pure-Python bpy package)
+_PLAIN_PATH = list(sys.path)
 
 
 class UsageError(Exception):
@@ -179,7 +181,7 @@ def _run_jobs(args):
     except BakeError as exc:
         return _refuse(exc)
     try:
-        return run.run(args.workers or 1, args.dask)
+        return run.run(args.workers or 1, args.dask, _PLAIN_PATH)
     except BakeError as exc:
         return _refuse(exc)
     finally:

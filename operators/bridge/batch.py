@@ -222,25 +222,44 @@ def sweep_temporaries(output):
 
 # --------------------------------------------------------------------------- Dask
 
+# Blender must be used from the thread that imported it: on a Dask worker that is the task
+# thread (one per worker: --nthreads 1), so the task is a small function sent by value that
+# imports this module (and with it bpy) there, never on the worker's event loop
+_TRAMPOLINE = """
+def dnb_task(task, code):
+    import importlib
+    return importlib.import_module("displaced_normals.operators.bridge.batch").dask_task(task, code)
+"""
+_BPY_THREAD = threading.get_ident()
+
+
+def _trampoline():
+    namespace = {"__name__": "__dnb_dask_task__"}
+    exec(_TRAMPOLINE, namespace)
+    return namespace["dnb_task"]
+
+
 def dask_task(task, code):
     """A task on a Dask worker (``code``: the digest of the extension's code the client sent)."""
     here = sys.modules["displaced_normals"].__file__ or ""
     if code not in here:
         return failed_entry(task, "this Dask worker runs another version of the extension's code: "
                                   "restart the Dask workers")
+    if threading.get_ident() != _BPY_THREAD:
+        return failed_entry(task, "this Dask worker runs tasks on several threads, and Blender needs one: "
+                                  "start it with --nthreads 1")
     if _attempt(task) > TRIES:
         return failed_entry(task, CRASHED)
-    return run_task(task)
+    with _silent_stdout():
+        return run_task(task)
 
 
 def _attempt(task):
-    """How many times this task has started on the cluster (a Dask Variable per task)."""
+    """How many times this task has started on the cluster (a Dask Variable per task, set to
+    0 by the client)."""
     from distributed import Variable
     counter = Variable(task["key"] + "-starts")
-    try:
-        count = counter.get(timeout=0) + 1
-    except Exception:
-        count = 1
+    count = counter.get() + 1
     counter.set(count)
     return count
 
@@ -269,31 +288,51 @@ def package_zip(folder):
     return out, digest
 
 
-def run_dask(tasks, address, done, quiet=True):
+def run_dask(tasks, address, done, quiet=True, plain_path=None):
     """Run ``tasks`` on a Dask cluster: the scheduler at ``address``, or with ``local:N`` a
-    LocalCluster of N single-threaded worker processes started here."""
+    LocalCluster of N single-threaded worker processes started here (from ``plain_path``, the
+    module search path without Blender's entries, while the run lasts)."""
+    saved = list(sys.path)
+    if plain_path is not None:
+        sys.path[:] = plain_path
+    try:
+        _run_dask(tasks, address, done, quiet)
+    finally:
+        sys.path[:] = saved
+
+
+def _run_dask(tasks, address, done, quiet):
     import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, LocalCluster, Variable, as_completed
     cluster = None
     with dask.config.set({"distributed.scheduler.allowed-failures": TRIES - 1}), \
             tempfile.TemporaryDirectory() as folder:
         if address.startswith("local:"):
             cluster = LocalCluster(n_workers=int(address[6:]), threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=50 if quiet else 30)
+                                   dashboard_address=":0", silence_logs=50 if quiet else 30)
         try:
-            with Client(cluster or address, timeout="30s") as client:
+            client = _connect(Client, cluster or address)
+            with client:
                 zipped, code = package_zip(folder)
                 client.upload_file(zipped)
-                token = os.urandom(6).hex()
-                futures = {}
+                token, call, futures = os.urandom(6).hex(), _trampoline(), {}
                 for i, task in enumerate(tasks):
                     task = dict(task, key=f"dnb-{token}-{i}")
-                    futures[client.submit(dask_task, task, code, key=task["key"], pure=False, retries=0)] = task
+                    Variable(task["key"] + "-starts", client=client).set(0)
+                    futures[client.submit(call, task, code, key=task["key"], pure=False)] = task
                 for future in as_completed(futures):
                     done(futures[future], _dask_entry(future, futures[future]))
+                    Variable(futures[future]["key"] + "-starts", client=client).delete()
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def _connect(Client, where):
+    try:
+        return Client(where, timeout="30s")
+    except OSError as exc:
+        raise BakeError(f"cannot reach the Dask scheduler at {where}: {exc}") from None
 
 
 def _dask_entry(future, task):
@@ -311,14 +350,31 @@ def _dask_entry(future, task):
 def list_objects(blend):
     """Every mesh object with a UV map in the view layer of ``blend`` (for ``all = true``)."""
     import bpy
-    try:
-        bpy.ops.wm.open_mainfile(filepath=blend, load_ui=False)
-    except RuntimeError as exc:
-        detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
-        raise BakeError(f"cannot open {blend}: {detail}") from None
-    names = mesh_names(bpy.context.view_layer)
-    bpy.ops.wm.read_homefile(app_template="")
+    with _silent_stdout():
+        try:
+            bpy.ops.wm.open_mainfile(filepath=blend, load_ui=False)
+        except RuntimeError as exc:
+            detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
+            raise BakeError(f"cannot open {blend}: {detail}") from None
+        names = mesh_names(bpy.context.view_layer)
+        bpy.ops.wm.read_homefile(app_template="")
     return names
+
+
+class _silent_stdout:
+    """Blender's own lines ("Read blend: ...") to the null device while a file is opened."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        self.saved = os.dup(1)
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.close(null)
+
+    def __exit__(self, *exc):
+        os.dup2(self.saved, 1)
+        os.close(self.saved)
+        return False
 
 
 def mesh_names(view_layer):
@@ -364,7 +420,7 @@ class JobRun:
             print(f"[{finished}/{len(self.entries)}] {entry['status']}: {where} -> {files} "
                   f"({entry['seconds']:.1f} s)", file=self.out, flush=True)
 
-    def run(self, workers=1, dask=None):
+    def run(self, workers=1, dask=None, plain_path=None):
         """Run the tasks not skipped; returns the exit status (0, or 3 when some failed)."""
         cores = os.cpu_count() or 1
         share = int(dask[6:]) if dask and dask.startswith("local:") else (0 if dask else workers)
@@ -372,7 +428,7 @@ class JobRun:
             task["threads"] = max(1, cores // share) if share else 0
         try:
             if dask:
-                run_dask(self.todo, dask, self.done, self.quiet)
+                run_dask(self.todo, dask, self.done, self.quiet, plain_path)
             else:
                 LocalPool(workers, self.done).run(self.todo)
         finally:
