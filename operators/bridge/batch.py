@@ -26,8 +26,12 @@ from ...core.errors import BakeError
 # a job may take down its worker this many times before it is given up
 TRIES = 2
 CRASHED = "the job crashed its worker twice (the worker process died while baking it: out of memory, or a crash)"
-_BOOT = ("import runpy, sys; runpy.run_path(sys.argv[1])['load_package'](); "
-         "from displaced_normals.operators.bridge import batch; batch.serve()")
+# a local worker: its answers on the stdout it was started with, Blender's own prints (from the
+# import of bpy on) to the null device
+_BOOT = ("import os, runpy, sys; answer = os.dup(1); null = os.open(os.devnull, os.O_WRONLY); "
+         "os.dup2(null, 1); os.dup2(null, 2); runpy.run_path(sys.argv[1])['load_package'](); "
+         "from displaced_normals.operators.bridge import batch; batch.serve(answer)")
+_MARK = "dnb-entry "
 _ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -83,16 +87,12 @@ def _object(bpy, name):
     return obj
 
 
-def serve():
-    """A local worker: tasks as JSON lines on stdin, entries as JSON lines on the stdout it was
-    started with (Blender's own prints go to the null device)."""
-    answer = os.fdopen(os.dup(1), "w", encoding="utf-8")
-    null = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 1)
-    os.dup2(null, 2)
+def serve(fd):
+    """A local worker: tasks as JSON lines on stdin, entries as marked JSON lines on ``fd``."""
+    answer = os.fdopen(fd, "w", encoding="utf-8")
     for line in sys.stdin:
         entry = run_task(json.loads(line))
-        answer.write(json.dumps(entry) + "\n")
+        answer.write(_MARK + json.dumps(entry) + "\n")
         answer.flush()
     from . import compat
     if compat.teardown_crashes():
@@ -114,9 +114,12 @@ class _Worker:
         threading.Thread(target=self._read, args=(inbox,), daemon=True).start()
 
     def _read(self, inbox):
-        for line in self.process.stdout:
-            inbox.put((self, json.loads(line)))
-        inbox.put((self, None))
+        try:
+            for line in self.process.stdout:
+                if line.startswith(_MARK):
+                    inbox.put((self, json.loads(line[len(_MARK):])))
+        finally:
+            inbox.put((self, None))
 
     def give(self, task):
         self.task = task

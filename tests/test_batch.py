@@ -1,0 +1,252 @@
+"""Many bakes from the command line: several objects, job files over two .blend files on
+local worker processes and on a Dask LocalCluster, workers killed in the middle of a job,
+--skip-existing and the report. Every file is checked against the same bake run alone."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from blender_util import add_grid, add_sphere
+
+ROOT = Path(__file__).resolve().parents[1]
+bpy = pytest.importorskip("bpy")
+pytest.importorskip("distributed")
+psutil = pytest.importorskip("psutil")
+
+EXPR = "0.02 * sin(20 * u) * cos(9 * v)"
+
+
+def bake_py(*args, cwd=None):
+    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=300)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def spread_uvs(obj, factor):
+    layer = obj.data.uv_layers[0].uv
+    uv = np.empty(len(layer) * 2, dtype=np.float32)
+    layer.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2)
+    uv[:, 0] *= factor
+    layer.foreach_set("vector", uv.ravel())
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """a.blend: Rock (a sphere), Grid; b.blend: Tile (a grid over UDIM tiles 1001-1003), Camera."""
+    folder = tmp_path_factory.mktemp("scenes")
+    for name, build in (("a", lambda: (add_sphere(bpy, 16, 8, "Rock"), add_grid(bpy, cuts=4, name="Grid"))),
+                        ("b", lambda: (spread_uvs(add_grid(bpy, cuts=6, name="Tile"), 3.0),
+                                       bpy.ops.object.camera_add()))):
+        bpy.ops.wm.read_homefile(app_template="")
+        for obj in list(bpy.data.objects):
+            bpy.data.objects.remove(obj)
+        build()
+        bpy.ops.wm.save_as_mainfile(filepath=str(folder / f"{name}.blend"), copy=True)
+    bpy.ops.wm.read_homefile(app_template="")
+    return folder
+
+
+JOBS = f'''
+[defaults]
+size = 24
+expr = "{EXPR}"
+
+[[job]]
+blend = "a.blend"
+object = ["Rock", "Grid"]
+output = "out/a_{{object}}.exr"
+
+[[job]]
+blend = "b.blend"
+object = "Tile"
+output = "out/tile.<UDIM>.png"
+margin = 3
+
+[[job]]
+blend = "b.blend"
+object = "Camera"
+output = "out/camera.exr"
+'''
+
+
+def job_folder(scenes, tmp_path, text=JOBS):
+    for name in ("a.blend", "b.blend"):
+        (tmp_path / name).write_bytes((scenes / name).read_bytes())
+    (tmp_path / "out").mkdir()
+    (tmp_path / "jobs.toml").write_text(text)
+    return tmp_path
+
+
+@pytest.fixture(scope="module")
+def references(scenes, tmp_path_factory):
+    """Each object baked alone by bake.py (one process, no job file)."""
+    folder = tmp_path_factory.mktemp("references")
+    for blend, obj, out, extra in (("a", "Rock", "Rock.exr", []), ("a", "Grid", "Grid.exr", []),
+                                   ("b", "Tile", "tile.<UDIM>.png", ["--margin", "3"])):
+        code, _, err = bake_py("--blend", str(scenes / f"{blend}.blend"), "--object", obj, "--size", "24",
+                               "--expr", EXPR, "--output", str(folder / out), "--quiet", *extra)
+        assert code == 0, err
+    return folder
+
+
+def same_maps(path, reference):
+    from displaced_normals.core.files import read_exr, read_png
+    if str(path).endswith(".png"):
+        return np.array_equal(read_png(str(path)), read_png(str(reference)))
+    a, b = read_exr(str(path)), read_exr(str(reference))
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def check_run(folder, references, code, out, err):
+    assert code == 3, (out, err)
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert [(e["object"], e["status"]) for e in report] == [
+        ("Rock", "done"), ("Grid", "done"), ("Tile", "done"), ("Camera", "failed")]
+    assert report[3]["error"] == "'Camera' is a camera, not a mesh" and report[3]["output"] == []
+    assert all(e["error"] == "" and e["seconds"] > 0 for e in report[:3])
+    assert report[0]["blend"] == str(folder / "a.blend")
+    assert report[2]["output"] == [str(folder / "out" / f"tile.{n}.png") for n in (1001, 1002, 1003)]
+    for entry, refs in zip(report[:3], (["Rock.exr"], ["Grid.exr"], [f"tile.{n}.png" for n in (1001, 1002, 1003)])):
+        for path, ref in zip(entry["output"], refs):
+            assert same_maps(path, references / ref), path
+    assert sorted(os.listdir(folder / "out")) == ["a_Grid.exr", "a_Rock.exr"] + [
+        f"tile.{n}.png" for n in (1001, 1002, 1003)]
+    assert "error: job 3 'Camera' (b.blend): 'Camera' is a camera, not a mesh" in err
+    assert out.count("done: ") == 3 and out.count("failed: ") == 1
+    return report
+
+
+@pytest.mark.parametrize("runner", [["--workers", "2"], ["--dask", "local:2"]])
+def test_job_file_over_two_blends_with_a_failing_job(scenes, references, tmp_path, runner):
+    folder = job_folder(scenes, tmp_path)
+    code, out, err = bake_py("--jobs", "jobs.toml", *runner, "--report", "report.json", cwd=folder)
+    check_run(folder, references, code, out, err)
+
+
+def test_skip_existing_keeps_files_with_the_same_fingerprint(scenes, references, tmp_path):
+    folder = job_folder(scenes, tmp_path)
+    code, out, err = bake_py("--jobs", "jobs.toml", "--report", "report.json", cwd=folder)
+    check_run(folder, references, code, out, err)
+    stamps = {p: p.stat().st_mtime_ns for p in (folder / "out").iterdir()}
+    # a file without a fingerprint is baked again; the rest are skipped
+    from displaced_normals.core.files import read_exr, write_exr
+    grid = folder / "out" / "a_Grid.exr"
+    layers = read_exr(str(grid))
+    write_exr(str(grid), {k: v for k, v in layers.items() if k != "coverage"}, layers["coverage"][..., 0] > 0.5)
+    code, out, err = bake_py("--jobs", "jobs.toml", "--skip-existing", "--report", "report.json", cwd=folder)
+    assert code == 3, err
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert [e["status"] for e in report] == ["skipped", "done", "skipped", "failed"]
+    assert report[2]["output"] == [str(folder / "out" / f"tile.{n}.png") for n in (1001, 1002, 1003)]
+    for path, stamp in stamps.items():
+        assert (path.stat().st_mtime_ns == stamp) == (path != grid), path
+    assert same_maps(grid, references / "Grid.exr")
+    # a changed setting in the job file bakes the job again
+    (folder / "jobs.toml").write_text(JOBS.replace('margin = 3', 'margin = 2'))
+    code, out, err = bake_py("--jobs", "jobs.toml", "--skip-existing", "--report", "report.json", cwd=folder)
+    assert [e["status"] for e in json.loads((folder / "report.json").read_text())["jobs"]] == [
+        "skipped", "skipped", "done", "failed"]
+
+
+SLOW = '''
+[[job]]
+blend = "b.blend"
+object = "Tile"
+output = "out/slow.<UDIM>.exr"
+size = 768
+maps = "all"
+expr = "0.02 * sin(40 * u) * sin(30 * v) + 0.01 * cos(70 * Px * Py)"
+
+[[job]]
+blend = "a.blend"
+object = "Rock"
+output = "out/rock.exr"
+size = 16
+'''
+
+
+def workers_of(pid):
+    """The worker processes under bake.py: local workers, or Dask's (spawned by its nanny)."""
+    out = []
+    for child in psutil.Process(pid).children(recursive=True):
+        try:
+            line = " ".join(child.cmdline())
+        except psutil.Error:
+            continue
+        if "batch.serve()" in line or ("spawn_main" in line and "resource_tracker" not in line):
+            out.append(child)
+    return out
+
+
+def kill_in_the_middle(proc, folder, times):
+    """Kill the worker baking the slow UDIM job once its first tile is written (to a
+    temporary), ``times`` times. Returns the number of kills."""
+    kills, deadline = 0, time.monotonic() + 240
+    while kills < times and proc.poll() is None and time.monotonic() < deadline:
+        staged = [n for n in os.listdir(folder / "out") if n.startswith(".slow.")]
+        if staged:
+            for worker in workers_of(proc.pid):
+                worker.kill()
+            kills += 1
+            while any(n.startswith(".slow.") for n in os.listdir(folder / "out")) and time.monotonic() < deadline:
+                time.sleep(0.01)  # the parent sweeps the killed worker's temporaries
+        time.sleep(0.005)
+    return kills
+
+
+@pytest.mark.parametrize("runner, times", [(["--workers", "1"], 1), (["--dask", "local:1"], 1),
+                                           (["--workers", "1"], 2), (["--dask", "local:1"], 2)])
+def test_a_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, runner, times):
+    """Killed once, the job is tried again on a new worker and done; killed twice, it ends
+    failed with a clear error and leaves no file, and the other job is done either way."""
+    folder = job_folder(scenes, tmp_path, SLOW)
+    proc = subprocess.Popen([sys.executable, str(ROOT / "bake.py"), "--", "--jobs", "jobs.toml", *runner,
+                             "--report", "report.json"], cwd=folder, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    kills = kill_in_the_middle(proc, folder, times)
+    out, err = proc.communicate(timeout=300)
+    assert kills == times, (out, err)
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert report[1]["status"] == "done"
+    names = sorted(os.listdir(folder / "out"))
+    if times == 1:
+        assert proc.returncode == 0, err
+        assert report[0]["status"] == "done"
+        assert names == ["rock.exr"] + [f"slow.{n}.exr" for n in (1001, 1002, 1003)]
+    else:
+        assert proc.returncode == 3, err
+        assert report[0]["status"] == "failed"
+        assert report[0]["error"].startswith("the job crashed its worker twice")
+        assert names == ["rock.exr"]  # no partial output, no temporary left
+
+
+def test_several_objects_one_failing(scenes, tmp_path):
+    out = tmp_path / "maps"
+    out.mkdir()
+    code, stdout, err = bake_py("--blend", str(scenes / "a.blend"), "--object", "Rock", "--object", "Nope",
+                                "--object", "Grid", "--size", "16", "--expr", EXPR, "--output",
+                                str(out / "m_{object}.png"))
+    assert code == 3, err
+    assert err.strip() == "error: 'Nope': no object named 'Nope' in the file"
+    assert sorted(os.listdir(out)) == ["m_Grid.png", "m_Rock.png"]
+    assert "baked 'Rock'" in stdout and "baked 'Grid'" in stdout
+    code, _, err = bake_py("--blend", str(scenes / "a.blend"), "--all", "--size", "16", "--output",
+                           str(out / "all.png"), cwd=tmp_path)
+    assert code == 2 and err.strip() == ("error: 2 objects bake into one file: put {object} in --output, "
+                                         "as in all_{object}.png")
+    code, _, err = bake_py("--blend", str(scenes / "a.blend"), "--all", "--size", "16", "--quiet", "--output",
+                           str(out / "all_{object}.exr"))
+    assert code == 0, err
+    assert {"all_Grid.exr", "all_Rock.exr"} <= set(os.listdir(out))
+    code, _, err = bake_py("--jobs", "x.toml", "--size", "16")
+    assert code == 2 and err.strip() == ("error: with --jobs, only --workers, --dask, --report, --skip-existing "
+                                         "and --quiet may be given: put --size in the job file")
+    code, _, err = bake_py("--workers", "2", "--size", "16")
+    assert code == 2 and "--workers runs the jobs of a job file: give --jobs FILE.toml" in err
