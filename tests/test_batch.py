@@ -180,7 +180,7 @@ def workers_of(pid):
             line = " ".join(child.cmdline())
         except psutil.Error:
             continue
-        if "batch.serve()" in line or ("spawn_main" in line and "resource_tracker" not in line):
+        if "batch.serve(" in line or ("spawn_main" in line and "resource_tracker" not in line):
             out.append(child)
     return out
 
@@ -188,15 +188,17 @@ def workers_of(pid):
 def kill_in_the_middle(proc, folder, times):
     """Kill the worker baking the slow UDIM job once its first tile is written (to a
     temporary), ``times`` times. Returns the number of kills."""
-    kills, deadline = 0, time.monotonic() + 240
+    kills, deadline, old = 0, time.monotonic() + 240, set()
     while kills < times and proc.poll() is None and time.monotonic() < deadline:
-        staged = [n for n in os.listdir(folder / "out") if n.startswith(".slow.")]
-        if staged:
-            for worker in workers_of(proc.pid):
+        staged = {n for n in os.listdir(folder / "out") if n.startswith(".slow.")} - old
+        workers = workers_of(proc.pid) if staged else []
+        if workers:
+            for worker in workers:
                 worker.kill()
+            psutil.wait_procs(workers, timeout=10)
             kills += 1
-            while any(n.startswith(".slow.") for n in os.listdir(folder / "out")) and time.monotonic() < deadline:
-                time.sleep(0.01)  # the parent sweeps the killed worker's temporaries
+            # the killed attempt's temporaries (the parent sweeps them later)
+            old |= {n for n in os.listdir(folder / "out") if n.startswith(".slow.")}
         time.sleep(0.005)
     return kills
 

@@ -17,6 +17,7 @@ from ...core import displacement as core_displacement
 from ...core import files, paths
 from ...core.errors import OutputError, SettingsError
 from ...core.expression import compile_expression
+from ...core.fingerprint import recorded
 from ...core.pipeline import drive, estimate_memory, iter_bake
 from ...core.settings import DEFAULT_EXPRESSION, IMAGE_BYTES, BakeSettings
 from ...core.udim import UdimBake
@@ -201,7 +202,9 @@ class BakeRun:
         """One finished tile: its file (staged) and its Blender image tiles (temporary files)."""
         t0 = time.perf_counter()
         if self.path:
-            write_file(paths.tile_path(self.path, number), result, self.job.half, self.job.fingerprint, self.staged)
+            # a UDIM set's files record its tiles too (core.fingerprint)
+            mark = recorded(self.job.fingerprint, self.udim_bake.tiles) if self.job.fingerprint else ""
+            write_file(paths.tile_path(self.path, number), result, self.job.half, mark, self.staged)
         for name in self.settings.normal_map_names:
             files.write_exr(os.path.join(self.image_dir, f"{name}.{number}.exr"), {"": result.maps[name]})
         self.seconds["file"] += time.perf_counter() - t0
