@@ -5,12 +5,14 @@ images, materials, the Scene settings and the one bake path shared with ``bake.p
 import bpy
 
 from .bake_displaced_normals import OBJECT_OT_bake_displaced_normals
+from .bake_selected import OBJECT_OT_bake_displaced_normals_selected
 from .bridge import settings
 from .new_displacement_group import NODE_OT_dnb_new_displacement_group
 
 classes = (
     *settings.classes,
     OBJECT_OT_bake_displaced_normals,
+    OBJECT_OT_bake_displaced_normals_selected,
     NODE_OT_dnb_new_displacement_group,
 )
 

@@ -41,6 +41,7 @@ class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
         col = layout.column()
         col.scale_y = 1.4
         col.operator("object.bake_displaced_normals", icon='RENDER_STILL')
+        layout.operator("object.bake_displaced_normals_selected", icon='SELECT_EXTEND')
         for text, icon in status_lines(context):
             layout.label(text=text, icon=icon)
 

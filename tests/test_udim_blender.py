@@ -1,0 +1,111 @@
+"""UDIM bakes and Bake Selected in Blender: the tiled image against the files, an object over
+three tiles against each of its parts baked alone, and the refusals."""
+
+import os
+
+import numpy as np
+import pytest
+
+from blender_util import add_grid
+
+bpy = pytest.importorskip("bpy")
+
+
+def move_uvs(obj, du, dv=0.0):
+    layer = obj.data.uv_layers[0].uv
+    uv = np.empty(len(layer) * 2, dtype=np.float32)
+    layer.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2) * 0.8 + 0.1 + np.array([du, dv], dtype=np.float32)
+    layer.foreach_set("vector", uv.ravel())
+
+
+def tiles_of_image(image, folder):
+    """Every tile of a tiled image, saved and read back: {number: (h, w, 3)}."""
+    from displaced_normals.core.files import read_exr
+    image.save(filepath=str(folder / "saved.<UDIM>.exr"))
+    return {int(n.split(".")[1]): read_exr(str(folder / n))[""] for n in os.listdir(folder) if n.startswith("saved.")}
+
+
+def test_object_over_three_tiles_against_each_part_alone(blender, tmp_path):
+    from displaced_normals.core.files import read_exr
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    parts = []
+    for i, (du, dv) in enumerate(((0, 0), (1, 0), (2, 1))):
+        obj = add_grid(blender, cuts=6, name=f"Part{i}")
+        move_uvs(obj, 0, 0)  # the parts overlap in space, their UVs lie in different tiles
+        parts.append((obj, du, dv))
+    job = dict(expression="0.02 * sin(9 * Px) * cos(7 * Py)", width=32, height=32, margin=4, maps='ALL')
+    depsgraph = blender.context.evaluated_depsgraph_get()
+    alone = [bake_object(o, depsgraph, Job(**job, filepath=str(tmp_path / f"alone{i}.exr"))) for i, (o, _, _) in
+             enumerate(parts)]
+    for obj, du, dv in parts:
+        move_uvs_raw(obj, du, dv)
+        obj.select_set(True)
+    blender.context.view_layer.objects.active = parts[0][0]
+    blender.ops.object.join()
+    whole = blender.context.active_object
+    outcome = bake_object(whole, blender.context.evaluated_depsgraph_get(),
+                          Job(**job, filepath=str(tmp_path / "set.<UDIM>.exr")))
+    assert outcome.result.tiles == [1001, 1002, 1013]
+    assert outcome.files == [str(tmp_path / f"set.{n}.exr") for n in (1001, 1002, 1013)]
+    image = outcome.images[0]
+    assert image.source == 'TILED' and sorted(t.number for t in image.tiles) == [1001, 1002, 1013]
+    assert image.packed_files and image.colorspace_settings.name == 'Non-Color' and image.is_float
+    saved = tmp_path / "saved"
+    saved.mkdir()
+    in_image = tiles_of_image(image, saved)
+    for number, result in zip((1001, 1002, 1013), alone):
+        tile = read_exr(str(tmp_path / f"set.{number}.exr"))
+        ref = read_exr(str(tmp_path / f"alone{list((1001, 1002, 1013)).index(number)}.exr"))
+        for name in ("displaced_normal", "geometric_normal", "position", "coverage"):
+            assert np.abs(tile[name] - ref[name]).max() < 1e-5, (number, name)
+        assert np.abs(in_image[number] - tile["displaced_normal"]).max() < 1e-6
+        assert np.abs(in_image[number] - result.result.maps["displaced_normal"]).max() < 1e-5
+
+
+def move_uvs_raw(obj, du, dv):
+    layer = obj.data.uv_layers[0].uv
+    uv = np.empty(len(layer) * 2, dtype=np.float32)
+    layer.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2) + np.array([du, dv], dtype=np.float32)
+    layer.foreach_set("vector", uv.ravel())
+
+
+def test_udim_refusals_and_tiled_targets(blender, tmp_path):
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    obj = add_grid(blender, cuts=4, name="Rock")
+    move_uvs_raw(obj, 1.0, 0.0)
+    depsgraph = blender.context.evaluated_depsgraph_get()
+    with pytest.raises(BakeError, match=r"UDIM tile 1002: bake UDIM tiles"):
+        bake_object(obj, depsgraph, Job(width=16, height=16))
+    with pytest.raises(BakeError, match=r"put <UDIM> in the file name, as in rock\.<UDIM>\.exr"):
+        bake_object(obj, depsgraph, Job(width=16, height=16, udim=True, filepath=str(tmp_path / "rock.exr")))
+    assert os.listdir(tmp_path) == []
+    first = bake_object(obj, depsgraph, Job(width=16, height=16, udim=True))
+    assert first.images[0].source == 'TILED' and [t.number for t in first.images[0].tiles] == [1002]
+    # baked again into the same tiled image; a plain bake refuses it
+    again = bake_object(obj, depsgraph, Job(width=16, height=16, udim=True, expression="0.01 * u"))
+    assert again.images[0] == first.images[0]
+    move_uvs_raw(obj, -1.0, 0.0)
+    with pytest.raises(BakeError, match=r"is a tiled \(UDIM\) image: bake UDIM tiles"):
+        bake_object(obj, blender.context.evaluated_depsgraph_get(), Job(width=16, height=16))
+
+
+def test_bake_selected_with_one_failing_object(blender, tmp_path):
+    props = blender.context.scene.displaced_normals
+    a, b = add_grid(blender, cuts=2, name="A"), add_grid(blender, cuts=2, name="B")
+    bad = add_grid(blender, cuts=2, name="C")
+    move_uvs_raw(bad, 5.0, 0.0)  # outside the square: refused, the others baked
+    for obj in (a, b, bad):
+        obj.select_set(True)
+    props.width = props.height = 16
+    props.filepath = str(tmp_path / "one.png")
+    with pytest.raises(RuntimeError, match=r"put \{object\} in the file name"):
+        blender.ops.object.bake_displaced_normals_selected()
+    props.filepath = str(tmp_path / "m_{object}.png")
+    assert blender.ops.object.bake_displaced_normals_selected() == {'FINISHED'}
+    assert sorted(os.listdir(tmp_path)) == ["m_A.png", "m_B.png"]
+    assert "A_displaced_normal" in blender.data.images and "C_displaced_normal" not in blender.data.images
+    from displaced_normals.operators.bridge import status
+    assert any(w.startswith("C: the UV map covers no texel") for w in status.warnings(blender.context.scene))
