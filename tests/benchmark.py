@@ -1,6 +1,7 @@
 """Benchmark: our bake of the paper's demo against Blender's own way of baking a displaced normal map.
 
     .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
+    .venv/bin/python tests/benchmark.py --batch [--batch-size 512]   (the batch section alone)
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (tangent space, the displaced normal map only, 16-texel
@@ -332,7 +333,13 @@ def main(argv=None):
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
     p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
+    p.add_argument("--batch", action="store_true", help="only the batch section: 16 jobs on 1 and 2 workers and Dask")
+    p.add_argument("--no-batch", action="store_true", help="skip the batch section")
+    p.add_argument("--batch-size", type=int, default=BATCH_SIZE, help=f"map size of the batch's jobs ({BATCH_SIZE})")
     args = p.parse_args(argv)
+    if args.batch:
+        print(report_batch(run_batch(args.batch_size)))
+        return 0
 
     if args.worker:
         kind, size, save = args.worker[0], int(args.worker[1]), args.worker[2]
@@ -376,7 +383,67 @@ def main(argv=None):
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
     if nodes:
         print(report_nodes(nodes))
+    if not args.no_batch:
+        print(report_batch(run_batch(256 if args.quick else args.batch_size)))
     return 0
+
+
+# ----------------------------------------------------------------------------- batch
+
+BATCH_JOBS = 16
+BATCH_SIZE = 512
+BATCH_RUNNERS = (("1 local worker", ["--workers", "1"]), ("2 local workers", ["--workers", "2"]),
+                 ("Dask LocalCluster, 2 workers", ["--dask", "local:2"]))
+
+
+def _batch_scene(folder):
+    """A .blend of 16 smooth UV spheres (32 x 16), and a job file baking each into its own EXR."""
+    code = (f"import bpy, sys; sys.path.insert(0, {ROOT!r}); import bake; bake.load_package()\n"
+            "bpy.ops.wm.read_homefile(app_template='')\n"
+            "[bpy.data.objects.remove(o) for o in list(bpy.data.objects)]\n"
+            f"for i in range({BATCH_JOBS}):\n"
+            "    bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, location=(3 * i, 0, 0))\n"
+            "    bpy.context.active_object.name = f'Rock{i:02d}'\n"
+            "    bpy.context.active_object.data.shade_smooth()\n"
+            f"bpy.ops.wm.save_as_mainfile(filepath={os.path.join(folder, 'rocks.blend')!r})\n")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=300)
+
+
+def run_batch(size):
+    """Wall time of bake.py --jobs over 16 jobs (16 objects of one .blend) per runner."""
+    folder = tempfile.mkdtemp(prefix="dnb_batch_")
+    _batch_scene(folder)
+    with open(os.path.join(folder, "jobs.toml"), "w") as f:
+        f.write(f'[defaults]\nblend = "rocks.blend"\nsize = {size}\nexpr = "0.02 * sin(40 * u) * sin(20 * v)"\n')
+        for i in range(BATCH_JOBS):
+            f.write(f'[[job]]\nobject = "Rock{i:02d}"\noutput = "out/rock{i:02d}.exr"\n')
+    out = []
+    for label, runner in BATCH_RUNNERS:
+        shutil.rmtree(os.path.join(folder, "out"), ignore_errors=True)
+        os.mkdir(os.path.join(folder, "out"))
+        print(f"# batch: {label}...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, os.path.join(ROOT, "bake.py"), "--", "--jobs", "jobs.toml", *runner,
+                               "--quiet", "--report", "report.json"], cwd=folder, capture_output=True, text=True,
+                              timeout=1800)
+        wall = time.perf_counter() - t0
+        with open(os.path.join(folder, "report.json")) as f:
+            jobs = json.load(f)["jobs"]
+        done = sum(j["status"] == "done" for j in jobs)
+        out.append({"label": label, "wall": wall, "done": done, "code": proc.returncode,
+                    "job_seconds": sum(j["seconds"] for j in jobs)})
+    shutil.rmtree(folder, ignore_errors=True)
+    return {"size": size, "runs": out}
+
+
+def report_batch(batch):
+    lines = [f"\nBatch: {BATCH_JOBS} jobs (one .blend, 16 spheres of 960 triangles, {batch['size']}x{batch['size']}, "
+             "EXR each), bake.py --jobs, wall time from start to exit:\n",
+             "| runner | wall (s) | jobs per minute | jobs done | job seconds summed |", "|---|---:|---:|---:|---:|"]
+    for r in batch["runs"]:
+        lines.append(f"| {r['label']} | {r['wall']:.1f} | {60 * BATCH_JOBS / r['wall']:.0f} | {r['done']}/{BATCH_JOBS} "
+                     f"| {r['job_seconds']:.1f} |")
+    return "\n".join(lines)
 
 
 def report(sizes, ours, cycles, repeats, elapsed, expression=None):
