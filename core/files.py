@@ -200,7 +200,8 @@ def write_exr(path, layers, coverage=None, half=False, fingerprint="", staged=No
         from . import exr_writer
 
         def write(tmp):
-            exr_writer.write_channels(tmp, channels, compression="zip", strings=strings)
+            extra = {"strings": strings} if strings else {}
+            exr_writer.write_channels(tmp, channels, compression="zip", **extra)
     else:
         header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **strings}
 
