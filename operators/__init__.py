@@ -5,12 +5,14 @@ images, materials, the Scene settings and the one bake path shared with ``bake.p
 import bpy
 
 from .bake_displaced_normals import OBJECT_OT_bake_displaced_normals
-from .bridge import settings
+from .bake_selected import OBJECT_OT_bake_displaced_normals_selected
+from .bridge import settings, status
 from .new_displacement_group import NODE_OT_dnb_new_displacement_group
 
 classes = (
     *settings.classes,
     OBJECT_OT_bake_displaced_normals,
+    OBJECT_OT_bake_displaced_normals_selected,
     NODE_OT_dnb_new_displacement_group,
 )
 
@@ -19,9 +21,11 @@ def register():
     for cls in classes:
         bpy.utils.register_class(cls)
     settings.register_properties()
+    status.register()
 
 
 def unregister():
+    status.unregister()
     settings.unregister_properties()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)
