@@ -299,6 +299,8 @@ def _apply_args(job, args):
     options.apply(job, args.values)
     job.filepath = os.path.abspath(args.output) if args.output else ""
     job.apply_material = False
+    # the file is the result: Blender images of the maps would be saved nowhere
+    job.images = not job.filepath
 
 
 def _print_summary(obj, outcome):

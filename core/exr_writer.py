@@ -101,8 +101,11 @@ def _read_word(f, limit=LONG_NAME_MAX + 1):
     raise ValueError("EXR header name too long")
 
 
-def _check_channels(channels):
-    """The channels as (sorted encoded names, pixel types, little-endian 2-D arrays, w, h)."""
+def _check_channels(channels, dtype=None):
+    """The channels as (sorted encoded names, pixel types, 2-D arrays, w, h). The arrays are
+    kept as given (views of any layout, converted a block at a time); ``dtype`` (float16 or
+    float32) is the pixel type of every channel, from any float or bool data, or None: each
+    channel's own dtype, which must then be float16 or float32."""
     if not channels:
         raise ValueError("an EXR file needs at least one channel")
     items = []
@@ -113,11 +116,12 @@ def _check_channels(channels):
         if len(encoded) > LONG_NAME_MAX:
             raise ValueError(f"channel name longer than {LONG_NAME_MAX} bytes: {name!r}")
         data = np.asarray(data)
-        if data.dtype not in PIXEL_TYPES:
-            raise ValueError(f"channel {name!r}: float16 or float32 expected, got {data.dtype}")
+        kind = np.dtype(dtype) if dtype is not None else data.dtype
+        if kind not in PIXEL_TYPES:
+            raise ValueError(f"channel {name!r}: float16 or float32 expected, got {kind}")
         if data.ndim != 2 or 0 in data.shape:
             raise ValueError(f"channel {name!r}: a non-empty (h, w) array expected, got shape {data.shape}")
-        items.append((encoded, PIXEL_TYPES[data.dtype], np.ascontiguousarray(data, data.dtype.newbyteorder("<"))))
+        items.append((encoded, PIXEL_TYPES[kind], data))
     items.sort(key=lambda item: item[0])
     shapes = {a.shape for _, _, a in items}
     if len(shapes) != 1:
@@ -145,20 +149,24 @@ def zip_block(raw):
     return packed if len(packed) < raw.size else raw.tobytes()
 
 
-def write_channels(path, channels, compression="zip", strings=None):
-    """Write ``channels`` as a single-part scanline EXR file at ``path``.
+def write_channels(path, channels, compression="zip", strings=None, dtype=None):
+    """Write ``channels`` as a single-part scanline EXR file at ``path``, a block of scanlines
+    at a time (memory: a few blocks, whatever the image's size).
 
     Parameters
     ----------
     path : str
-    channels : dict of name -> (h, w) float32 or float16 array, row 0 the top scanline
+    channels : dict of name -> (h, w) array, row 0 the top scanline: float32 or float16, or
+        any float or bool array (a view of any layout) with ``dtype``
     compression : "zip" (ZIP_COMPRESSION, 16 scanlines a block) or "none"
     strings : dict of name -> str, further string attributes of the header, or None
+    dtype : float32 or float16, the pixel type of every channel, or None (each channel's own)
     """
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, got {compression!r}")
     code = COMPRESSIONS[compression]
-    names, types, arrays, width, height = _check_channels(channels)
+    names, types, arrays, width, height = _check_channels(channels, dtype)
+    stored = [np.dtype(np.float16 if t == HALF else np.float32).newbyteorder("<") for t in types]
     lines = LINES_PER_BLOCK[code]
     n_blocks = -(-height // lines)
     header = _header(names, types, width, height, code, strings)
@@ -167,7 +175,8 @@ def write_channels(path, channels, compression="zip", strings=None):
     def encode(k):
         y0, y1 = k * lines, min((k + 1) * lines, height)
         # per scanline: every channel's row in turn, each row's values little-endian
-        block = np.concatenate([a[y0:y1].view(np.uint8) for a in arrays], axis=1).reshape(-1)
+        rows = [np.ascontiguousarray(a[y0:y1], dtype=t) for a, t in zip(arrays, stored)]
+        block = np.concatenate([r.view(np.uint8) for r in rows], axis=1).reshape(-1)
         return y0, (zip_block(block) if code == ZIP_COMPRESSION else block.tobytes())
 
     workers = min(os.cpu_count() or 1, MAX_WORKERS) if code == ZIP_COMPRESSION else 1

@@ -181,29 +181,33 @@ def write_exr(path, layers, coverage=None, half=False, fingerprint="", staged=No
     fingerprint : str, recorded as the header's string attribute ``FINGERPRINT_EXR`` (if not empty)
     staged : StagedFiles or None, to write to a temporary moved in by its commit (else atomically now)
 
-    Written with the OpenEXR package where it is installed, otherwise with
-    :mod:`core.exr_writer` (numpy and zlib), ZIP-compressed either way.
+    Written with the OpenEXR package where it is installed and the image is small, otherwise
+    with :mod:`core.exr_writer` (numpy and zlib), which writes a block of scanlines at a time
+    (the package takes every channel whole: a copy of the maps); ZIP-compressed either way,
+    the same file contents.
     """
     try:
         import OpenEXR
     except ImportError:
         OpenEXR = None
     dtype = np.float16 if half else np.float32
+    # views, the top row first: no copy of a map is made here
     channels = {}
     for name, data in layers.items():
-        data = _rows_top_first(np.asarray(data))
+        data = np.asarray(data)[::-1]
         for i, c in enumerate("RGB"):
-            channels[f"{name}.{c}" if name else c] = np.ascontiguousarray(data[..., i], dtype=dtype)
+            channels[f"{name}.{c}" if name else c] = data[..., i]
     if coverage is not None:
-        channels["coverage.Y"] = _rows_top_first(np.asarray(coverage, dtype=dtype))
+        channels["coverage.Y"] = np.asarray(coverage)[::-1]
     strings = {FINGERPRINT_EXR: str(fingerprint)} if fingerprint else {}
-    if OpenEXR is None:
+    if OpenEXR is None or streams_exr(*next(iter(channels.values())).shape[::-1], len(channels), half):
         from . import exr_writer
 
         def write(tmp):
             extra = {"strings": strings} if strings else {}
-            exr_writer.write_channels(tmp, channels, compression="zip", **extra)
+            exr_writer.write_channels(tmp, channels, compression="zip", dtype=dtype, **extra)
     else:
+        channels = {k: np.ascontiguousarray(v, dtype=dtype) for k, v in channels.items()}
         header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **strings}
 
         def write(tmp):
@@ -344,9 +348,21 @@ def _png_text(f):
             out[key] = text.decode("latin-1")
 
 
+# channel bytes above which EXR files are written a block of scanlines at a time
+STREAM_EXR_BYTES = 256 << 20
+
+
+def streams_exr(width, height, channels, half=False):
+    """Whether :func:`write_exr` writes this image a block at a time (a large image)."""
+    return width * height * channels * (2 if half else 4) > STREAM_EXR_BYTES
+
+
 def exr_bytes(width, height, channels, half=False):
-    """Memory :func:`write_exr` needs besides the maps themselves: a contiguous copy of every
-    channel, and about as much again for the library's compressed blocks."""
+    """Memory :func:`write_exr` needs besides the maps themselves: for a small image, a
+    contiguous copy of every channel and about as much again for the library's compressed
+    blocks; a large one is written a block at a time (a few megabytes)."""
+    if streams_exr(width, height, channels, half):
+        return 64 << 20
     return 2 * width * height * channels * (2 if half else 4)
 
 

@@ -168,7 +168,7 @@ def test_fallback_failure_leaves_the_old_file(tmp_path, monkeypatch):
     path = tmp_path / "maps.exr"
     path.write_bytes(b"old exr")
 
-    def broken(tmp, channels, compression="zip"):
+    def broken(tmp, channels, compression="zip", **options):
         with open(tmp, "wb") as f:
             f.write(b"partial")
         raise OSError(28, "No space left on device")
@@ -240,3 +240,25 @@ def test_blender_loads_multilayer_files_like_the_librarys(tmp_path, monkeypatch,
     assert passes == {"displaced_normal": 'RGBA', "normal": 'RGBA', "geometric_displaced_normal": 'RGBA',
                       "coverage": 'VALUE'}
     assert blender_passes(bpy, library) == (kind, passes)
+
+
+def test_large_maps_are_streamed_with_the_same_contents(tmp_path, monkeypatch):
+    """Above STREAM_EXR_BYTES the file is written a block at a time by the numpy writer, from
+    views of the maps (no copy); it holds what the OpenEXR package writes."""
+    pytest.importorskip("OpenEXR")
+    rng = np.random.default_rng(4)
+    layers = {"displaced_normal": rng.random((37, 23, 3)).astype(np.float32),
+              "position": rng.random((37, 23, 3)).astype(np.float32) * 5 - 2}
+    coverage = rng.random((37, 23)) < 0.7
+    for half in (False, True):
+        small, large = tmp_path / f"small{half}.exr", tmp_path / f"large{half}.exr"
+        write_exr(str(small), layers, coverage, half=half)
+        assert not files.streams_exr(23, 37, 7, half)
+        monkeypatch.setattr(files, "STREAM_EXR_BYTES", 0)
+        assert files.streams_exr(23, 37, 7, half)
+        write_exr(str(large), layers, coverage, half=half)
+        monkeypatch.undo()
+        a, b = read_exr(str(small)), read_exr(str(large))
+        assert a.keys() == b.keys()
+        for name in a:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)

@@ -71,7 +71,7 @@ def _bake_task(task):
         raise BakeError(f"cannot open {task['blend']}: {detail}") from None
     job = Job.from_settings(bpy.context.scene.displaced_normals)
     options.apply(job, task["values"])
-    job.filepath, job.apply_material, job.image_name = task["output"], False, ""
+    job.filepath, job.apply_material, job.image_name, job.images = task["output"], False, "", False
     job.fingerprint, job.threads = task.get("fingerprint", ""), task.get("threads", 0)
     obj = _object(bpy, task["object"])
     return bake_object(obj, bpy.context.evaluated_depsgraph_get(), job), obj.name

@@ -25,6 +25,8 @@ from . import images
 from .mesh_data import check_object, extract_soup
 
 _DEFAULTS = BakeSettings()
+# fields of Job that the panel has no settings for
+_NOT_SETTINGS = ("threads", "fingerprint", "images")
 
 
 @dataclass
@@ -51,16 +53,18 @@ class Job:
     half: bool = False
     image_name: str = ""
     apply_material: bool = False
-    # not panel settings: threads of the bake (0: one per core), and the fingerprint recorded
-    # in the files written (see core.fingerprint)
+    # not panel settings: threads of the bake (0: one per core), the fingerprint recorded in
+    # the files written (see core.fingerprint), and whether the maps also go into Blender
+    # images (bake.py and batch jobs write files only: images would be saved nowhere)
     threads: int = 0
     fingerprint: str = ""
+    images: bool = True
 
     @classmethod
     def from_settings(cls, props):
         values = {}
         for f in fields(cls):
-            if f.name in ("threads", "fingerprint"):
+            if f.name in _NOT_SETTINGS:
                 continue
             value = getattr(props, f.name)
             if f.name == "node_group":
@@ -151,8 +155,9 @@ def check_job(job):
         grow = 2 * (settings.margin + 1 + 2 * settings.blur)
         settings = replace(settings, width=settings.width + grow, height=settings.height + grow)
     # and Blender's float RGBA image of each normal map, and the EXR writer's copies
-    need = estimate_memory(settings) + settings.width * settings.height * IMAGE_BYTES * len(
-        settings.normal_map_names)
+    need = estimate_memory(settings)
+    if job.images:
+        need += settings.width * settings.height * IMAGE_BYTES * len(settings.normal_map_names)
     if path.lower().endswith(".exr"):
         need += files.exr_bytes(settings.width, settings.height, 3 * len(settings.map_names) + 1, job.half)
     free = available_memory()
@@ -218,7 +223,7 @@ class BakeRun:
             # a UDIM set's files record its tiles too (core.fingerprint)
             mark = recorded(self.job.fingerprint, self.udim_bake.tiles) if self.job.fingerprint else ""
             write_file(paths.tile_path(self.path, number), result, self.job.half, mark, self.staged)
-        for name in self.settings.normal_map_names:
+        for name in self.settings.normal_map_names if self.job.images else ():
             files.write_exr(os.path.join(self.image_dir, f"{name}.{number}.exr"), {"": result.maps[name]})
         self.seconds["file"] += time.perf_counter() - t0
 
@@ -240,7 +245,8 @@ class BakeRun:
                 t1 = time.perf_counter()
                 made = [images.store_tiled(name, os.path.join(self.image_dir, f"{n}.{paths.UDIM_TOKEN}.exr"),
                                            result.tiles, (self.settings.width, self.settings.height))
-                        for n, name in images.target_names(self.obj.name, self.settings, self.job.image_name).items()]
+                        for n, name in images.target_names(self.obj.name, self.settings, self.job.image_name).items()
+                        ] if self.job.images else []
             finally:
                 self._discard()
         else:
@@ -248,7 +254,7 @@ class BakeRun:
                 write_file(self.path, result, self.job.half, self.job.fingerprint)
             written = [self.path] if self.path else []
             t1 = time.perf_counter()
-            made = images.store_result(self.obj.name, result, self.job.image_name)
+            made = images.store_result(self.obj.name, result, self.job.image_name) if self.job.images else []
         self.seconds["file"] += t1 - t0
         if self.job.apply_material:
             from . import material
