@@ -37,6 +37,8 @@ def _parser():
                    help="bake the paper's example: a 38,016-triangle sphere with its displacement, 1024x1024")
     p.add_argument("--expr", metavar="EXPR", help="displacement expression (height, or 'x, y, z' offset)")
     p.add_argument("--node-group", metavar="NAME", help="Geometry Nodes group giving Height or Offset")
+    p.add_argument("--material", action="store_true",
+                   help="the displacement of the object's materials, evaluated by Cycles")
     p.add_argument("--scale", metavar="S", help="displacement scale factor")
     p.add_argument("--size", metavar="N|WxH", help="map size in texels, e.g. 2048 or 2048x1024")
     p.add_argument("--uv-map", metavar="NAME", help="UV map (default: the active render UV map)")
@@ -79,8 +81,11 @@ def parse(argv):
     for name, what in (("blend", "a .blend file"), ("object", "an object name"), ("output", "an .exr or .png file")):
         if getattr(args, name) == "":
             raise UsageError(f"--{name} needs {what}, got ''")
-    if args.expr is not None and args.node_group is not None:
-        raise UsageError("give --expr or --node-group, not both")
+    given = [name for name, value in (("--expr", args.expr), ("--node-group", args.node_group),
+                                      ("--material", args.material or None)) if value is not None]
+    if len(given) > 1:
+        raise UsageError(f"give {given[0]} or {given[1]}, not both" if len(given) == 2 else
+                         "give only one of --expr, --node-group and --material")
     if args.half and not (args.output or "").lower().endswith(".exr"):
         raise UsageError("--half applies to .exr output: give --output FILE.exr")
     if args.size is not None:
@@ -211,6 +216,8 @@ def _apply_args(job, args):
         job.source, job.expression = 'EXPRESSION', args.expr
     if args.node_group is not None:
         job.source, job.node_group = 'NODE_GROUP', args.node_group
+    if args.material:
+        job.source = 'MATERIAL'
     if args.size is not None:
         job.width, job.height = args.size
     for name in ("scale", "margin", "blur", "uv_map"):

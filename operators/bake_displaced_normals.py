@@ -24,9 +24,10 @@ _SLICE = 0.05
 
 def synchronous(context):
     """True where no event loop will drive a modal bake (background mode, no window), and for
-    node groups: their evaluation needs a temporary object in the scene, which must not live
-    on while the interface lets the user edit, undo or load files."""
-    return no_event_loop(context) or context.scene.displaced_normals.source == 'NODE_GROUP'
+    node groups and materials: their evaluation needs temporary data-blocks (an object in the
+    scene; a scene baked by Cycles, whose bake operator must run in one go), which must not
+    live on while the interface lets the user edit, undo or load files."""
+    return no_event_loop(context) or context.scene.displaced_normals.source in ('NODE_GROUP', 'MATERIAL')
 
 
 def no_event_loop(context):

@@ -32,6 +32,9 @@ class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
         layout.prop(props, "source")
         if props.source == 'EXPRESSION':
             layout.prop(props, "expression", text="Expression")
+        elif props.source == 'MATERIAL':
+            text, icon = material_line(context)
+            layout.label(text=text, icon=icon)
         else:
             row = layout.row(align=True)
             row.prop(props, "node_group")
@@ -43,6 +46,15 @@ class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
         col.operator("object.bake_displaced_normals", icon='RENDER_STILL')
         for text, icon in status_lines(context):
             layout.label(text=text, icon=icon)
+
+
+def material_line(context):
+    """(text, icon): the materials whose displacement the bake takes, and those without."""
+    from ..operators.bridge import material_eval, status
+    obj = context.active_object
+    text = material_eval.summary(obj)
+    ok = obj is not None and obj.type == 'MESH' and any(d for _, _, d in material_eval.slot_materials(obj))
+    return status.sentence(text), ('MATERIAL' if ok else 'ERROR')
 
 
 def status_lines(context):

@@ -93,20 +93,27 @@ def available_memory():
         return None
 
 
-def displacement_for(job):
-    """The displacement callable of a job (an expression, or a node group evaluator)."""
+def displacement_for(job, obj=None):
+    """The displacement source of a job: an expression, a node group evaluator, or the
+    materials of ``obj`` evaluated by Cycles."""
     if job.source == 'EXPRESSION':
         return compile_expression(job.expression)
     if job.source == 'NODE_GROUP':
         from . import node_eval
         return node_eval.NodeGroupDisplacement.from_name(job.node_group)
+    if job.source == 'MATERIAL':
+        from . import material_eval
+        return material_eval.MaterialDisplacement(obj)
     raise SettingsError(f"unknown displacement source {job.source!r}")
 
 
-def check_job(job):
-    """Every refusal that needs no baking. Returns (core settings, displacement, output path)."""
+def check_job(job, obj=None):
+    """Every refusal that needs no baking. Returns (core settings, displacement, output path).
+    ``obj`` is the object to bake (the material source reads its materials)."""
     settings = job.core_settings().validate()
-    displacement = displacement_for(job)
+    if job.source == 'MATERIAL':
+        check_object(obj)
+    displacement = displacement_for(job, obj)
     path = files.check_output_path(job.filepath) if job.filepath else ""
     # and Blender's float RGBA image of each normal map, and the EXR writer's copies
     need = estimate_memory(settings) + settings.width * settings.height * IMAGE_BYTES * len(
@@ -132,14 +139,15 @@ class BakeRun:
     def __init__(self, obj, depsgraph, job):
         t0 = time.perf_counter()
         self.obj, self.job = obj, job
-        self.settings, self.displacement, self.path = check_job(job)
+        self.settings, self.displacement, self.path = check_job(job, obj)
         check_object(obj)
         images.check_targets(images.target_names(obj.name, self.settings, job.image_name).values())
         if job.apply_material and self.settings.green == 'DIRECTX':
             raise SettingsError("Apply to Material needs OpenGL green, the convention of Blender's "
                                 "Normal Map node: bake DirectX maps without it")
         self.soup, self.uv_name = extract_soup(obj, depsgraph, job.uv_map,
-                                               need_tangents=self.settings.space == 'TANGENT')
+                                               need_tangents=self.settings.space == 'TANGENT',
+                                               extra=getattr(self.displacement, "corner_data", ()))
         self.seconds = {"mesh": time.perf_counter() - t0}
 
     def steps(self):
@@ -163,11 +171,13 @@ class BakeRun:
         t1 = time.perf_counter()
         self.seconds["file"] = t1 - t0
         made = images.store_result(self.obj.name, result, self.job.image_name)
+        warnings = list(result.warnings)
         if self.job.apply_material:
             from . import material
             material.apply(self.obj, made[0], self.settings.space, self.uv_name)
+            warnings += material.displacement_warnings(self.obj)
         self.seconds["images"] = time.perf_counter() - t1
-        return Outcome(result, made, self.path, self.uv_name, self.seconds, list(result.warnings))
+        return Outcome(result, made, self.path, self.uv_name, self.seconds, warnings)
 
 
 def bake_object(obj, depsgraph, job, progress=None, cancelled=None):

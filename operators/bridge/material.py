@@ -53,6 +53,23 @@ def _wire(material, image, space, uv_map):
     tree.links.new(nmap.outputs["Normal"], shader.inputs["Normal"])
 
 
+def displacement_warnings(obj):
+    """One warning per material of ``obj`` that keeps its own displacement (which Apply to
+    Material leaves as it is): renders show both it and the map."""
+    from .material_eval import displacement_link
+    out = []
+    for material in dict.fromkeys(s.material for s in obj.material_slots if s.material is not None):
+        if displacement_link(material) is None:
+            continue
+        method = getattr(material, "displacement_method", None) or getattr(
+            getattr(material, "cycles", None), "displacement_method", "BUMP")
+        how = {"BUMP": "as bump", "DISPLACEMENT": "as true displacement",
+               "BOTH": "as true displacement and bump"}.get(method, method.lower())
+        out.append(f"'{material.name}' keeps its own displacement ({how}): renders will show both the "
+                   "displacement and the map; disconnect its Material Output's Displacement to see the map alone")
+    return out
+
+
 def apply(obj, image, space, uv_map):
     """Wire ``image`` into every material of ``obj`` (a new material if it has none)."""
     materials = [slot.material for slot in obj.material_slots if slot.material is not None]

@@ -74,8 +74,84 @@ def _triangulate_ngons(mesh, corner_normals):
     return normals
 
 
-def extract_soup(obj, depsgraph, uv_map="", need_tangents=True):
+def _corner_values(mesh, attribute, n_loops):
+    """A generic attribute of any domain but edges, as (n_loops, c) float32 per corner."""
+    width = _ATTRIBUTE_WIDTHS.get(attribute.data_type)
+    if width is None or attribute.domain not in ('POINT', 'CORNER', 'FACE'):
+        return None
+    count = len(attribute.data)
+    if attribute.data_type in ('INT', 'BOOLEAN', 'INT8'):
+        raw = np.empty(count, dtype=bool if attribute.data_type == 'BOOLEAN' else np.int32)
+        attribute.data.foreach_get("value", raw)
+        values = raw.astype(np.float32)[:, None]
+    else:
+        buf = np.empty(count * width, dtype=np.float32)
+        attribute.data.foreach_get(_ATTRIBUTE_PROPS[attribute.data_type], buf)
+        values = buf.reshape(count, width)
+    if attribute.domain == 'POINT':
+        return values[_read(mesh.loops, "vertex_index", n_loops, 1, np.int32)]
+    if attribute.domain == 'FACE':
+        return values[_loop_faces(mesh, n_loops)]
+    return values
+
+
+_ATTRIBUTE_WIDTHS = {'FLOAT': 1, 'INT': 1, 'BOOLEAN': 1, 'INT8': 1, 'FLOAT2': 2, 'FLOAT_VECTOR': 3,
+                     'FLOAT_COLOR': 4, 'BYTE_COLOR': 4}
+_ATTRIBUTE_PROPS = {'FLOAT': "value", 'INT': "value", 'BOOLEAN': "value", 'INT8': "value",
+                    'FLOAT2': "vector", 'FLOAT_VECTOR': "vector", 'FLOAT_COLOR': "color",
+                    'BYTE_COLOR': "color"}
+
+
+def _loop_faces(mesh, n_loops):
+    """(n_loops,) int, the face of each corner."""
+    starts = _read(mesh.polygons, "loop_start", len(mesh.polygons), 1, np.int32)
+    sizes = _read(mesh.polygons, "loop_total", len(mesh.polygons), 1, np.int32)
+    return np.repeat(np.arange(len(starts), dtype=np.int32), sizes)[:n_loops]
+
+
+def _read_extra(mesh, requests, n_loops, corners, uv_name, tangents):
+    """The corner data a displacement source asks for (its ``corner_data``), per triangle
+    corner: dict of key -> (t, 3, c) float32. Requests are (key, kind, name) with kind
+
+    - 'UV': the UV map ``name``;
+    - 'TANGENT': MikkTSpace tangent and bitangent sign of the UV map ``name``;
+    - 'ATTRIBUTE': the generic attribute ``name`` (point, face or corner domain);
+    - 'MATERIAL': the face's material index (``name`` unused).
+
+    Names the mesh does not have are left out."""
+    out = {}
+    for key, kind, name in requests:
+        values = None
+        if kind == 'UV' and name in mesh.uv_layers:
+            values = _read(mesh.uv_layers[name].uv, "vector", n_loops, 2)
+        elif kind == 'TANGENT' and name in mesh.uv_layers:
+            if name == uv_name and tangents is not None:
+                values = tangents
+            else:
+                try:
+                    mesh.calc_tangents(uvmap=name)
+                except RuntimeError as exc:
+                    raise MeshError(f"cannot compute the tangents of UV map '{name}': {exc}") from None
+                values = np.empty((n_loops, 4), dtype=np.float32)
+                values[:, :3] = _read(mesh.loops, "tangent", n_loops, 3)
+                values[:, 3] = _read(mesh.loops, "bitangent_sign", n_loops, 1)
+        elif kind == 'ATTRIBUTE' and name in mesh.attributes:
+            values = _corner_values(mesh, mesh.attributes[name], n_loops)
+        elif kind == 'MATERIAL':
+            index = np.zeros(len(mesh.polygons), dtype=np.int32)
+            if len(mesh.polygons):
+                mesh.polygons.foreach_get("material_index", index)
+            values = index[_loop_faces(mesh, n_loops)].astype(np.float32)[:, None]
+        if values is not None:
+            out[key] = values[corners]
+    return out
+
+
+def extract_soup(obj, depsgraph, uv_map="", need_tangents=True, extra=()):
     """Read ``obj``'s evaluated mesh (modifiers applied) in object space.
+
+    ``extra``: further corner data for the soup's ``attributes`` (a displacement source's
+    ``corner_data``; see :func:`_read_extra`).
 
     Returns
     -------
@@ -112,8 +188,9 @@ def extract_soup(obj, depsgraph, uv_map="", need_tangents=True):
         verts = _read(mesh.vertices, "co", len(mesh.vertices), 3)
         loop_vert = _read(mesh.loops, "vertex_index", n_loops, 1, np.int32)
         uvs = _read(mesh.uv_layers[uv_name].uv, "vector", n_loops, 2)
+        attributes = _read_extra(mesh, extra, n_loops, corners, uv_name, tangents) if extra else None
         soup = TriangleSoup(verts[loop_vert[corners]], normals[corners], uvs[corners],
-                            None if tangents is None else tangents[corners])
+                            None if tangents is None else tangents[corners], attributes)
     finally:
         bpy.data.meshes.remove(mesh)
     return soup, uv_name

@@ -16,7 +16,9 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
     source: EnumProperty(
         name="Source", description="Where the displacement comes from",
         items=(('EXPRESSION', "Expression", "A Python-like expression of Px Py Pz Nx Ny Nz u v"),
-               ('NODE_GROUP', "Node Group", "A Geometry Nodes group with a Height or Offset output")),
+               ('NODE_GROUP', "Node Group", "A Geometry Nodes group with a Height or Offset output"),
+               ('MATERIAL', "Material", "The displacement of the object's own materials (their Material "
+                                        "Output's Displacement), evaluated by Cycles")),
         default='EXPRESSION')
     expression: StringProperty(
         name="Expression",

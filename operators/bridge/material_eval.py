@@ -1,0 +1,605 @@
+"""Displacement from the object's own materials, evaluated by Cycles.
+
+Each face takes its displacement from its material slot: the vector that reaches the
+Displacement socket of the Material Output Cycles uses (the active output whose target is
+Cycles or All), evaluated as Cycles evaluates it and turned from world into object space.
+A face whose material has no displacement, or that has no material, is not displaced. The
+material's displacement method (Bump, Displacement, Both) does not matter.
+
+How: Cycles has no call that shades a given point, but it bakes. For each chunk of query
+points (any points of the mesh, see ``core.displacement.SurfacePoints``) a throw-away mesh
+gets one triangle per point, each laid in UV space on its own texel of a throw-away float
+image and carrying the point's values so that the texel's sample lands on them:
+
+- the position: the triangle lies in the point's tangent plane (its face normal is the
+  point's shading normal; flat shading, so Cycles' normal is exactly that) and its corners
+  are placed so that the sample, at the texel centre, is the point itself;
+- every UV map and attribute the materials read, with the point's value at all three
+  corners (so the value is exact wherever the texel's sample falls); the UV maps whose
+  tangents a node needs (Vector Displacement in Tangent space, Normal Map, Tangent) vary
+  across the triangle so that MikkTSpace gives the point's interpolated tangent and sign;
+- the object has the original's transform, colour, pass index, texture space and one
+  material slot per original slot, so Object, Generated and Normal coordinates, Object
+  Info and the world-space conversions match.
+
+A copy of each material with displacement feeds the Displacement socket's vector into an
+Emission shader (the displacement itself disconnected, so Cycles does not move the
+geometry) and an EMIT bake at one sample (sample 0 is unjittered: the texel centre), into
+a float Non-Color image, margin 0, no denoising, reads the vectors back. Blender's bake
+rasterizer samples a texel ``(x, y)`` at ``(x + 0.501, y + 0.502)``: the triangles are
+centred there. The copies' emission is not sampled as light (no light tree over millions
+of triangles). The bake runs in a throw-away scene, so the user's scene, selection,
+active object and render settings are never touched; every temporary data-block is
+removed by :meth:`MaterialDisplacement.release`, also after a failure or a cancel.
+
+Values that depend on more than the point are refused before baking, with the node that
+asks for them: Pointiness, True Normal, Backfacing, Random Per Island, Parametric and
+Incoming (Geometry), Ambient Occlusion, Bevel, Wireframe, Light Path, Layer Weight,
+Fresnel, Camera Data, Bump, scripts, Environment and Sky textures, Object Info's Random,
+the Camera, Window and Reflection coordinates, Attribute nodes of the Object, Instancer
+and View Layer kinds, and Generated coordinates (also a texture's default vector) on an
+object whose modifiers or shape keys deform the mesh away from its undeformed shape.
+"""
+
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ...core.errors import BakeError
+
+_PREFIX = ".dnb_tmp_material"
+_BAKE_UV = ".dnb_bake_uv"
+# the texel grid of one Cycles bake: 256 x 256 keeps the rasterizer's float32 texel
+# coordinates (and so the sample's barycentric weights) exact to about 1e-5 texel
+_SIDE = 256
+# Blender's bake rasterizer samples texel (x, y) at (x + 0.501, y + 0.502)
+_SAMPLE = (0.501, 0.502)
+# the triangle's extent in texels of the bake image
+_TEXEL_SPAN = 0.9
+# the triangle's extent in object space, relative to the mesh's size: large enough that
+# its float32 corners give a face normal exact to ~1e-6, small enough that the sample's
+# barycentric error (~1e-5) moves the point by ~1e-7 of the mesh size
+_SPAN = 0.01
+# the UV gradient across a triangle of a UV map whose tangents are needed
+_UV_SPAN = 0.01
+# corner offsets of the triangle in its own plane: the centroid is at the origin
+_LOCAL = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) - 1.0 / 3.0
+MATERIAL_KEY = "material_index"
+
+_PROCEDURAL = {'ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
+               'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick',
+               'ShaderNodeTexMusgrave', 'ShaderNodeTexWhiteNoise', 'ShaderNodeTexGabor'}
+# modifiers after which the Generated coordinates (the undeformed mesh) still are the
+# evaluated positions: they only build, cut or renormal the surface
+_SHAPE_KEEPING = {'SUBSURF', 'TRIANGULATE', 'EDGE_SPLIT', 'WEIGHTED_NORMAL', 'NORMAL_EDIT', 'UV_PROJECT',
+                  'UV_WARP', 'MIRROR', 'DATA_TRANSFER', 'MULTIRES'}
+
+# node type -> why its value at a point cannot be reproduced (any output)
+_REFUSED_NODES = {
+    'ShaderNodeAmbientOcclusion': "Ambient Occlusion traces rays around the surface",
+    'ShaderNodeBevel': "Bevel traces rays around the surface",
+    'ShaderNodeWireframe': "Wireframe depends on the mesh's edges",
+    'ShaderNodeLightPath': "Light Path depends on the ray being rendered",
+    'ShaderNodeLayerWeight': "Layer Weight depends on the view direction",
+    'ShaderNodeFresnel': "Fresnel depends on the view direction",
+    'ShaderNodeCameraData': "Camera Data depends on the camera",
+    'ShaderNodeBump': "Bump takes derivatives over the rendered surface",
+    'ShaderNodeScript': "script (OSL) nodes need the OSL shading system",
+    'ShaderNodeTexEnvironment': "Environment Texture depends on the view direction",
+    'ShaderNodeTexSky': "Sky Texture depends on the view direction",
+    'ShaderNodeLightFalloff': "Light Falloff only applies to lights",
+    'ShaderNodeTexIES': "IES Texture only applies to lights",
+}
+# (node type, output name) -> why
+_REFUSED_OUTPUTS = {
+    ('ShaderNodeNewGeometry', "Pointiness"): "Pointiness depends on the mesh around the point",
+    ('ShaderNodeNewGeometry', "True Normal"): "True Normal is the normal of the rendered facet",
+    ('ShaderNodeNewGeometry', "Backfacing"): "Backfacing depends on the view direction",
+    ('ShaderNodeNewGeometry', "Random Per Island"): "Random Per Island depends on the mesh's islands",
+    ('ShaderNodeNewGeometry', "Parametric"): "Parametric depends on the rendered triangle",
+    ('ShaderNodeNewGeometry', "Incoming"): "Incoming depends on the view direction",
+    ('ShaderNodeObjectInfo', "Random"): "Object Info's Random depends on the object's name",
+    ('ShaderNodeTexCoord', "Camera"): "Camera coordinates depend on the camera",
+    ('ShaderNodeTexCoord', "Window"): "Window coordinates depend on the camera",
+    ('ShaderNodeTexCoord', "Reflection"): "Reflection coordinates depend on the view direction",
+}
+
+
+class MaterialError(BakeError, ValueError):
+    """A material cannot give its displacement at a point, or the object has none."""
+
+
+# ----------------------------------------------------------------------------- inspection
+
+def cycles_output(tree):
+    """The Material Output node Cycles renders with: the active one among those whose target
+    is All or Cycles (the first of them when none is active), or None."""
+    outputs = [n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial'
+               and n.target in ('ALL', 'CYCLES')]
+    return next((n for n in outputs if n.is_active_output), outputs[0] if outputs else None)
+
+
+def _live_links(socket):
+    return [link for link in socket.links if link.is_valid and not link.is_muted]
+
+
+def displacement_link(material):
+    """The link into the Displacement socket of the material's Cycles output, or None when
+    the material has no displacement."""
+    if material is None or material.node_tree is None:
+        return None
+    output = cycles_output(material.node_tree)
+    if output is None or output.mute:
+        return None
+    links = _live_links(output.inputs["Displacement"])
+    return links[0] if links else None
+
+
+def slot_materials(obj):
+    """[(slot index, material or None, has displacement)] of ``obj``'s material slots."""
+    return [(i, slot.material, displacement_link(slot.material) is not None)
+            for i, slot in enumerate(obj.material_slots)]
+
+
+def summary(obj):
+    """One line for the panel: the materials found, and those without displacement."""
+    if obj is None or obj.type != 'MESH':
+        return "no mesh selected"
+    slots = slot_materials(obj)
+    with_disp = list(dict.fromkeys(m.name for _, m, d in slots if d))
+    without = list(dict.fromkeys(m.name for _, m, d in slots if m is not None and not d))
+    empty = any(m is None for _, m, _ in slots)
+    if not with_disp:
+        return "no material of this object has displacement"
+    text = "displacement from " + ", ".join(with_disp)
+    if without or empty:
+        rest = without + (["empty slots"] if empty else [])
+        text += "; not displaced: " + ", ".join(rest)
+    return text
+
+
+@dataclass
+class Needs:
+    """What the displacement of a set of materials reads of the mesh."""
+
+    uv_maps: set = field(default_factory=set)        # names; "" is the default (render) UV map
+    tangents: set = field(default_factory=set)       # UV map names whose tangents are read
+    attributes: set = field(default_factory=set)     # generic attribute names
+    colors: set = field(default_factory=set)         # colour attribute names; "" the default
+    generated: list = field(default_factory=list)    # nodes reading Generated coordinates
+
+
+def _upstream(socket):
+    """Every (node, output socket) whose value reaches the input ``socket``, through
+    reroutes, muted nodes and node groups (each group entered with the path of group nodes
+    that leads to it). Yields also (node, None) for the nodes reached, with their unlinked
+    inputs left for the caller."""
+    stack = [(socket, ())]
+    seen = set()
+    while stack:
+        sock, path = stack.pop()
+        for link in _live_links(sock):
+            node, out = link.from_node, link.from_socket
+            key = (node.as_pointer(), out.identifier, tuple(n.as_pointer() for n in path))
+            if key in seen:
+                continue
+            seen.add(key)
+            if node.bl_idname == 'NodeReroute':
+                stack.append((node.inputs[0], path))
+            elif node.mute:
+                for internal in node.internal_links:
+                    if internal.to_socket == out:
+                        stack.append((internal.from_socket, path))
+            elif node.bl_idname == 'ShaderNodeGroup':
+                tree = node.node_tree
+                group_out = None if tree is None else next(
+                    (n for n in tree.nodes if n.bl_idname == 'NodeGroupOutput' and n.is_active_output),
+                    next((n for n in tree.nodes if n.bl_idname == 'NodeGroupOutput'), None))
+                if group_out is not None:
+                    inner = next((s for s in group_out.inputs if s.identifier == out.identifier), None)
+                    if inner is not None:
+                        stack.append((inner, path + (node,)))
+            elif node.bl_idname == 'NodeGroupInput':
+                if path:
+                    parent = path[-1]
+                    outer = next((s for s in parent.inputs if s.identifier == out.identifier), None)
+                    if outer is not None:
+                        stack.append((outer, path[:-1]))
+            else:
+                yield node, out
+                for inp in node.inputs:
+                    if inp.enabled:
+                        stack.append((inp, path))
+
+
+def _where(material, node):
+    return f"'{material.name}' (node '{node.name}')"
+
+
+def _deformers(obj):
+    """Names of what moves ``obj``'s evaluated mesh away from its undeformed shape."""
+    names = [m.name for m in obj.modifiers if m.show_render and m.type not in _SHAPE_KEEPING]
+    keys = obj.data.shape_keys if obj.type == 'MESH' else None
+    if keys is not None and len(keys.key_blocks) > 1:
+        names.append("shape keys")
+    return names
+
+
+def check_material(material, obj, needs):
+    """Refuse a material whose displacement Cycles cannot give at a point; add what it reads
+    to ``needs``."""
+    link = displacement_link(material)
+    root = link.to_socket
+    for node, out in _upstream(root):
+        kind = node.bl_idname
+        why = _REFUSED_NODES.get(kind) or _REFUSED_OUTPUTS.get((kind, out.name))
+        if why:
+            raise MaterialError(f"the displacement of {_where(material, node)} cannot be baked: {why}; "
+                                "remove it from the displacement or bake the value into an image first")
+        if kind == 'ShaderNodeAttribute':
+            if node.attribute_type != 'GEOMETRY':
+                raise MaterialError(
+                    f"the displacement of {_where(material, node)} cannot be baked: an Attribute node of "
+                    f"type {node.attribute_type.replace('_', ' ').title()} reads data outside the mesh; "
+                    "use a Geometry attribute")
+            needs.attributes.add(node.attribute_name)
+        elif kind == 'ShaderNodeVertexColor':
+            needs.colors.add(node.layer_name)
+        elif kind == 'ShaderNodeUVMap':
+            needs.uv_maps.add(node.uv_map)
+        elif kind == 'ShaderNodeTexCoord' and out.name == "UV":
+            needs.uv_maps.add("")
+        elif kind == 'ShaderNodeTexCoord' and out.name == "Generated":
+            needs.generated.append((material, node))
+        elif kind == 'ShaderNodeNewGeometry' and out.name == "Tangent":
+            needs.tangents.add("")
+        elif kind == 'ShaderNodeTangent':
+            if node.direction_type == 'UV_MAP':
+                needs.tangents.add(node.uv_map)
+            else:
+                needs.generated.append((material, node))
+        elif kind == 'ShaderNodeNormalMap' and node.space == 'TANGENT':
+            needs.tangents.add(node.uv_map)
+        elif kind == 'ShaderNodeVectorDisplacement' and node.space == 'TANGENT':
+            needs.tangents.add("")
+        elif kind == 'ShaderNodeVectorTransform' and 'CAMERA' in (node.convert_from, node.convert_to):
+            raise MaterialError(f"the displacement of {_where(material, node)} cannot be baked: a Vector "
+                                "Transform to or from Camera space depends on the camera")
+        if "Vector" in node.inputs and not node.inputs["Vector"].is_linked:
+            if kind in _PROCEDURAL:
+                needs.generated.append((material, node))
+            elif kind == 'ShaderNodeTexImage':
+                needs.uv_maps.add("")
+    if needs.generated:
+        deformers = _deformers(obj)
+        if deformers:
+            mat, node = needs.generated[0]
+            raise MaterialError(
+                f"the displacement of {_where(mat, node)} reads Generated coordinates (the undeformed "
+                f"mesh), which {', '.join(repr(d) for d in deformers[:3])} of '{obj.name}' "
+                "deform(s): use Object coordinates, or apply the modifier")
+    return needs
+
+
+# ----------------------------------------------------------------------------- the source
+
+def _default_uv(mesh):
+    for layer in mesh.uv_layers:
+        if layer.active_render:
+            return layer.name
+    return mesh.uv_layers.active.name if mesh.uv_layers.active else ""
+
+
+def _default_color(mesh):
+    attrs = getattr(mesh, "color_attributes", None)
+    if attrs is None or len(attrs) == 0:
+        return ""
+    index = attrs.render_color_index
+    return attrs[index].name if 0 <= index < len(attrs) else attrs[0].name
+
+
+def _enable_cycles():
+    """Enable the bundled Cycles add-on where it is off; returns True when this did."""
+    if "cycles" in bpy.context.preferences.addons:
+        return False
+    import addon_utils
+    addon_utils.enable("cycles", default_set=False)
+    if "cycles" not in bpy.context.preferences.addons:
+        raise MaterialError("material displacement needs Cycles, which is not available in this Blender")
+    return True
+
+
+class MaterialDisplacement:
+    """A displacement source (``core.displacement.Displacement``): the object's materials'
+    displacement, evaluated by Cycles. Returns (k, 3) object-space offsets.
+
+    Not thread safe: Cycles' bake operator runs on the thread that started the bake.
+    ``corner_data`` lists the mesh data the front end reads into the soup's attributes.
+    """
+
+    thread_safe = False
+
+    def __init__(self, obj):
+        if obj is None or obj.type != 'MESH':
+            raise MaterialError("material displacement needs a mesh object")
+        self.obj = obj
+        self.slots = slot_materials(obj)
+        displaced = [(i, m) for i, m, d in self.slots if d]
+        if not displaced:
+            have = [m.name for _, m, _ in self.slots if m is not None]
+            where = (f"its materials ({', '.join(dict.fromkeys(have))}) have none" if have
+                     else "it has no material")
+            raise MaterialError(f"no material of '{obj.name}' has displacement ({where}): link a "
+                                "Displacement or Vector Displacement node into the Material Output's "
+                                "Displacement socket, or use an expression")
+        self.needs = Needs()
+        for _, material in dict.fromkeys(displaced):
+            check_material(material, obj, self.needs)
+        self.displaced = displaced
+        mesh = obj.data
+        self.default_uv = _default_uv(mesh)
+        uv_names = {self.default_uv if n == "" else n for n in self.needs.uv_maps | self.needs.tangents}
+        # an Attribute node may name a UV map
+        uv_names |= {n for n in self.needs.attributes if n in mesh.uv_layers}
+        self.uv_maps = sorted(n for n in uv_names if n and n in mesh.uv_layers)
+        self.tangent_maps = sorted({self.default_uv if n == "" else n for n in self.needs.tangents}
+                                   & set(self.uv_maps))
+        self.default_color = _default_color(mesh)
+        colors = {self.default_color if n == "" else n for n in self.needs.colors}
+        names = (colors | self.needs.attributes) - set(self.uv_maps)
+        self.attributes = sorted(n for n in names if n and n in mesh.attributes and not n.startswith("."))
+        if len(self.uv_maps) >= 8:
+            raise MaterialError(f"the displacement of '{obj.name}' reads {len(self.uv_maps)} UV maps; "
+                                "material baking takes at most 7")
+        self.corner_data = ((MATERIAL_KEY, 'MATERIAL', ""),
+                            *(("uv:" + n, 'UV', n) for n in self.uv_maps),
+                            *(("tangent:" + n, 'TANGENT', n) for n in self.tangent_maps),
+                            *(("attribute:" + n, 'ATTRIBUTE', n) for n in self.attributes))
+        self._data = None
+        self._enabled_cycles = False
+
+    # -- temporary data
+
+    def prepare(self):
+        """Make the throw-away scene, object, mesh, image and material copies."""
+        if self._data is not None:
+            return
+        self._data = {}
+        try:
+            self._enabled_cycles = _enable_cycles()
+            self._make()
+        except BaseException:
+            self.release()
+            raise
+
+    def _make(self):
+        d = self._data
+        scene = d["scene"] = bpy.data.scenes.new(_PREFIX + "_scene")
+        scene.render.engine = 'CYCLES'
+        cycles = scene.cycles
+        cycles.device = 'CPU'
+        cycles.samples = 1
+        cycles.use_denoising = False
+        cycles.use_adaptive_sampling = False
+        if hasattr(cycles, "use_light_tree"):
+            cycles.use_light_tree = False
+        scene.render.bake.margin = 0
+        scene.render.use_persistent_data = False
+        image = d["image"] = bpy.data.images.new(_PREFIX + "_image", _SIDE, _SIDE, alpha=True,
+                                                 float_buffer=True)
+        image.colorspace_settings.name = 'Non-Color'
+        d["materials"] = {}
+        for slot, material in self.displaced:
+            if material.name not in d["materials"]:
+                d["materials"][material.name] = _emission_copy(material, image)
+        mesh = d["mesh"] = bpy.data.meshes.new(_PREFIX + "_mesh")
+        obj = d["object"] = bpy.data.objects.new(_PREFIX + "_object", mesh)
+        scene.collection.objects.link(obj)
+        obj.matrix_world = self.obj.matrix_world.copy()
+        obj.color = self.obj.color
+        obj.pass_index = self.obj.pass_index
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        source = self.obj.evaluated_get(depsgraph).data
+        self.texspace = (tuple(source.texspace_location), tuple(source.texspace_size))
+
+    def release(self):
+        """Remove every temporary data-block (safe to call more than once)."""
+        d, self._data = self._data, None
+        if d:
+            if d.get("object") is not None:
+                bpy.data.objects.remove(d["object"])
+            if d.get("mesh") is not None:
+                bpy.data.meshes.remove(d["mesh"])
+            for copy in d.get("materials", {}).values():
+                bpy.data.materials.remove(copy)
+            if d.get("image") is not None:
+                bpy.data.images.remove(d["image"])
+            if d.get("scene") is not None:
+                bpy.data.scenes.remove(d["scene"])
+        if self._enabled_cycles:
+            import addon_utils
+            addon_utils.disable("cycles", default_set=False)
+            self._enabled_cycles = False
+
+    # -- evaluation
+
+    def __call__(self, points):
+        """(k, 3) object-space offsets at a ``core.displacement.SurfacePoints`` record."""
+        if self._data is None:
+            self.prepare()
+        k = len(points)
+        out = np.zeros((k, 3), dtype=np.float64)
+        if k == 0:
+            return out
+        index = np.rint(points.interpolate(MATERIAL_KEY)[:, 0]).astype(np.int64)
+        index = np.clip(index, 0, max(len(self.slots) - 1, 0))
+        displaced = np.zeros(max(len(self.slots), 1), dtype=bool)
+        displaced[[i for i, _ in self.displaced]] = True
+        chosen = np.flatnonzero(displaced[index])
+        step = _SIDE * _SIDE
+        for start in range(0, chosen.size, step):
+            rows = chosen[start:start + step]
+            out[rows] = self._bake(points, rows, index[rows])
+        return out
+
+    def _bake(self, points, rows, slots):
+        """World-space offsets of Cycles at the points ``rows``, turned into object space."""
+        k = rows.size
+        mesh = self._build(points, rows, slots)
+        d = self._data
+        scene, obj, image = d["scene"], d["object"], d["image"]
+        height = -(-k // _SIDE)
+        if tuple(image.size) != (_SIDE, height):
+            image.scale(_SIDE, height)
+        layer = scene.view_layers[0]
+        obj.select_set(True, view_layer=layer)
+        layer.objects.active = obj
+        try:
+            with bpy.context.temp_override(scene=scene, view_layer=layer, active_object=obj, object=obj,
+                                           selected_objects=[obj], selected_editable_objects=[obj]):
+                bpy.ops.object.bake(type='EMIT', margin=0, uv_layer=_BAKE_UV, use_clear=True,
+                                    target='IMAGE_TEXTURES', use_selected_to_active=False,
+                                    save_mode='INTERNAL')
+        except RuntimeError as exc:
+            detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
+            raise MaterialError(f"Cycles could not evaluate the materials' displacement: {detail}") from None
+        finally:
+            mesh.clear_geometry()
+        pixels = np.empty(_SIDE * height * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+        world = pixels.reshape(-1, 4)[:k, :3].astype(np.float64)
+        # Cycles' displacement is a world-space offset; the bake's is the object's
+        linear = np.array(self.obj.matrix_world, dtype=np.float64)[:3, :3]
+        return np.linalg.solve(linear, world.T).T
+
+    def _build(self, points, rows, slots):
+        """The throw-away mesh of one triangle per point (see the module docstring)."""
+        mesh = self._data["mesh"]
+        k = rows.size
+        P = points.position[rows]
+        N = points.normal[rows]
+        # the triangle's frame in the point's tangent plane (any: tangents come from the UVs)
+        T0 = _perpendicular(N)
+        B0 = np.cross(N, T0)
+        size = float(np.abs(points.soup.positions).max()) if points.soup is not None else float(np.abs(P).max())
+        span = _SPAN * max(size, 1e-6)
+        local = _LOCAL
+        corners = (P[:, None, :] + span * (local[None, :, 0, None] * T0[:, None, :]
+                                           + local[None, :, 1, None] * B0[:, None, :]))
+        mesh.vertices.add(3 * k)
+        mesh.vertices.foreach_set("co", corners.astype(np.float32).ravel())
+        mesh.loops.add(3 * k)
+        mesh.loops.foreach_set("vertex_index", np.arange(3 * k, dtype=np.int32))
+        mesh.polygons.add(k)
+        mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * k, 3, dtype=np.int32))
+        mesh.polygons.foreach_set("material_index", slots.astype(np.int32))
+        mesh.polygons.foreach_set("use_smooth", np.zeros(k, dtype=bool))
+        # the bake UV map: triangle i on texel (i % SIDE, i // SIDE), centred on its sample
+        height = -(-k // _SIDE)
+        i = np.arange(k)
+        cx = (i % _SIDE + _SAMPLE[0]) / _SIDE
+        cy = (i // _SIDE + _SAMPLE[1]) / height
+        bake_uv = np.empty((k, 3, 2))
+        bake_uv[..., 0] = cx[:, None] + _TEXEL_SPAN * local[None, :, 0] / _SIDE
+        bake_uv[..., 1] = cy[:, None] + _TEXEL_SPAN * local[None, :, 1] / height
+        # the user's UV maps, with their names, the default one the render UV map
+        for name in self.uv_maps:
+            uv = points.interpolate("uv:" + name)[rows] if ("uv:" + name) in points.soup.attributes \
+                else np.zeros((k, 2))
+            corner_uv = np.repeat(uv[:, None, :], 3, axis=1)
+            key = "tangent:" + name
+            if name in self.tangent_maps and key in points.soup.attributes:
+                tangent = points.interpolate(key)[rows]
+                corner_uv = corner_uv + _tangent_offsets(N, T0, B0, tangent, span)
+            layer = mesh.uv_layers.new(name=name)
+            layer.uv.foreach_set("vector", corner_uv.astype(np.float32).ravel())
+        bake = mesh.uv_layers.new(name=_BAKE_UV)
+        bake.uv.foreach_set("vector", bake_uv.astype(np.float32).ravel())
+        for layer in mesh.uv_layers:
+            layer.active_render = layer.name == (self.default_uv if self.default_uv in self.uv_maps
+                                                 else _BAKE_UV)
+        for name in self.attributes:
+            values = points.interpolate("attribute:" + name)[rows]
+            _corner_attribute(mesh, name, np.repeat(values[:, None, :], 3, axis=1))
+        if self.default_color and self.default_color in self.attributes:
+            colors = mesh.color_attributes
+            index = next((j for j, a in enumerate(colors) if a.name == self.default_color), -1)
+            if index >= 0:
+                colors.render_color_index = index
+                colors.active_color_index = index
+        mesh.use_auto_texspace = False
+        mesh.texspace_location, mesh.texspace_size = self.texspace
+        if len(mesh.materials) == 0:
+            for _, material, _ in self.slots:
+                copy = None
+                if material is not None:
+                    copy = self._data["materials"].get(material.name)
+                mesh.materials.append(copy)
+        mesh.update()
+        return mesh
+
+
+def _perpendicular(N):
+    """A unit vector perpendicular to each unit normal."""
+    axis = np.where(np.abs(N[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
+    T = np.cross(axis, N)
+    return T / np.linalg.norm(T, axis=1, keepdims=True)
+
+
+def _tangent_offsets(N, T0, B0, tangent, span):
+    """Per-corner UV offsets (k, 3, 2) that make MikkTSpace's tangent of the point's triangle
+    the point's interpolated ``tangent`` (k, 4: xyz and bitangent sign)."""
+    t = tangent[:, :3] - N * (tangent[:, :3] * N).sum(1, keepdims=True)
+    length = np.linalg.norm(t, axis=1, keepdims=True)
+    t = np.where(length > 1e-12, t / np.where(length > 0, length, 1), T0)
+    sign = np.where(tangent[:, 3] < 0, -1.0, 1.0)
+    b = np.cross(N, t)
+    # corner j sits at span * (l0 T0 + l1 B0) in the plane: its coordinates along t and b
+    offsets = np.empty((N.shape[0], 3, 2))
+    for j, (l0, l1) in enumerate(_LOCAL):
+        d = l0 * T0 + l1 * B0
+        offsets[:, j, 0] = (d * t).sum(1) * _UV_SPAN
+        offsets[:, j, 1] = (d * b).sum(1) * _UV_SPAN * sign
+    return offsets
+
+
+_ATTRIBUTE_TYPES = {1: ('FLOAT', "value"), 2: ('FLOAT2', "vector"), 3: ('FLOAT_VECTOR', "vector"),
+                    4: ('FLOAT_COLOR', "color")}
+
+
+def _corner_attribute(mesh, name, values):
+    """A corner attribute ``name`` of (k, 3, c) float values."""
+    kind, prop = _ATTRIBUTE_TYPES[values.shape[2]]
+    attr = mesh.attributes.new(name, kind, 'CORNER')
+    attr.data.foreach_set(prop, values.astype(np.float32).ravel())
+
+
+def _emission_copy(material, image):
+    """A copy of ``material`` whose Cycles output emits the Displacement socket's vector
+    (displacement disconnected) and whose active node is the bake image."""
+    copy = material.copy()
+    copy.name = _PREFIX + "_" + material.name
+    tree = copy.node_tree
+    output = cycles_output(tree)
+    link = _live_links(output.inputs["Displacement"])[0]
+    source = link.from_socket
+    tree.links.remove(link)
+    for socket_name in ("Surface", "Volume"):
+        for old in list(output.inputs[socket_name].links):
+            tree.links.remove(old)
+    emission = tree.nodes.new('ShaderNodeEmission')
+    emission.inputs["Strength"].default_value = 1.0
+    tree.links.new(source, emission.inputs["Color"])
+    tree.links.new(emission.outputs[0], output.inputs["Surface"])
+    for node in tree.nodes:
+        if node.bl_idname == 'ShaderNodeOutputMaterial' and node != output:
+            node.target = 'EEVEE'
+    target = tree.nodes.new('ShaderNodeTexImage')
+    target.image = image
+    tree.nodes.active = target
+    for owner in (copy, getattr(copy, "cycles", None)):
+        if owner is not None and hasattr(owner, "displacement_method"):
+            owner.displacement_method = 'BUMP'
+    copy.cycles.emission_sampling = 'NONE'
+    return copy
