@@ -458,9 +458,7 @@ class MaterialDisplacement:
         try:
             with bpy.context.temp_override(scene=scene, view_layer=layer, active_object=obj, object=obj,
                                            selected_objects=[obj], selected_editable_objects=[obj]):
-                bpy.ops.object.bake(type='EMIT', margin=0, uv_layer=_BAKE_UV, use_clear=True,
-                                    target='IMAGE_TEXTURES', use_selected_to_active=False,
-                                    save_mode='INTERNAL')
+                run_bake()
         except RuntimeError as exc:
             detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
             raise MaterialError(f"Cycles could not evaluate the materials' displacement: {detail}") from None
@@ -538,6 +536,12 @@ class MaterialDisplacement:
                 mesh.materials.append(copy)
         mesh.update()
         return mesh
+
+
+def run_bake():
+    """Cycles' EMIT bake of the selected throw-away object into its materials' active image."""
+    bpy.ops.object.bake(type='EMIT', margin=0, uv_layer=_BAKE_UV, use_clear=True, target='IMAGE_TEXTURES',
+                        use_selected_to_active=False, save_mode='INTERNAL')
 
 
 def _perpendicular(N):

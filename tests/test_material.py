@@ -1,0 +1,665 @@
+"""Displacement from the object's materials, evaluated by Cycles.
+
+Each material is held against an equivalent expression, node group or point function
+(0.01 degree mean, 0.1 at the 99th percentile); the render path against Cycles' own
+Selected-to-Active bake of a Catmull-Clark-subdivided copy with true displacement; then
+every refusal, and the user's data exactly as before after a success, a refusal, a failure
+and a cancel, with no data-block left behind.
+"""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from blender_util import add_sphere, angles_deg
+
+ROOT = Path(__file__).resolve().parents[1]
+MEAN_DEG = 0.01
+P99_DEG = 0.1
+W, H = 128, 64
+
+
+@pytest.fixture
+def scene(blender):
+    import cycles_reference
+    cycles_reference.enable_cycles(blender)
+    return blender
+
+
+def bake(bpy, obj, **job):
+    from displaced_normals.operators.bridge import job as J
+    j = J.Job(**{"width": W, "height": H, "margin": 0, **job})
+    return J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), j)
+
+
+def agree(a, b, mean=MEAN_DEG, p99=P99_DEG):
+    """Both bakes' displaced normal maps agree; and the displacement is real."""
+    err = angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+    assert (a.coverage == b.coverage).all()
+    assert err.mean() < mean and np.percentile(err, 99) < p99, (err.mean(), np.percentile(err, 99), err.max())
+    neutral = np.broadcast_to(np.array([0.5, 0.5, 1.0], np.float32), b.maps["displaced_normal"].shape)
+    tilt = angles_deg(b.maps["displaced_normal"], neutral)[b.coverage]
+    assert tilt.max() > 2.0, tilt.max()
+    return err
+
+
+# ----------------------------------------------------------------------------- node building
+
+class Tree:
+    """A material's node tree, with shorthands to wire functions."""
+
+    def __init__(self, bpy, name, obj=None):
+        from displaced_normals.operators.bridge.compat import material_node_tree
+        self.material = bpy.data.materials.new(name)
+        self.nt = material_node_tree(self.material)
+        self.output = next(n for n in self.nt.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
+        if obj is not None:
+            obj.data.materials.append(self.material)
+
+    def node(self, kind, **props):
+        n = self.nt.nodes.new(kind)
+        for k, v in props.items():
+            setattr(n, k, v)
+        return n
+
+    def link(self, a, b):
+        self.nt.links.new(a, b)
+
+    def math(self, op, a, b=None):
+        n = self.node('ShaderNodeMath', operation=op)
+        for i, x in enumerate((a, b)):
+            if x is None:
+                continue
+            if isinstance(x, (int, float)):
+                n.inputs[i].default_value = x
+            else:
+                self.link(x, n.inputs[i])
+        return n.outputs[0]
+
+    def xyz(self, socket):
+        sep = self.node('ShaderNodeSeparateXYZ')
+        self.link(socket, sep.inputs[0])
+        return sep.outputs
+
+    def combine(self, x, y, z):
+        c = self.node('ShaderNodeCombineXYZ')
+        for i, s in enumerate((x, y, z)):
+            if isinstance(s, (int, float)):
+                c.inputs[i].default_value = s
+            else:
+                self.link(s, c.inputs[i])
+        return c.outputs[0]
+
+    def coords(self, name):
+        tc = self.nt.nodes.get("coords") or self.node('ShaderNodeTexCoord', name="coords")
+        return tc.outputs[name]
+
+    def displacement(self, height, space='OBJECT', midlevel=0.0, scale=1.0):
+        d = self.node('ShaderNodeDisplacement', space=space)
+        d.inputs["Midlevel"].default_value = midlevel
+        d.inputs["Scale"].default_value = scale
+        self.link(height, d.inputs["Height"])
+        return d.outputs[0]
+
+    def vector_displacement(self, vector, space, midlevel=0.0, scale=1.0):
+        d = self.node('ShaderNodeVectorDisplacement', space=space)
+        d.inputs["Midlevel"].default_value = midlevel
+        d.inputs["Scale"].default_value = scale
+        self.link(vector, d.inputs["Vector"])
+        return d.outputs[0]
+
+    def output_displacement(self, socket):
+        self.link(socket, self.output.inputs["Displacement"])
+        return self.material
+
+
+def wave(t, p, k1=10.0, k2=7.0):
+    """0.02 sin(k1 x) cos(k2 y) of the vector socket ``p``."""
+    c = t.xyz(p)
+    return t.math('MULTIPLY', t.math('MULTIPLY', t.math('SINE', t.math('MULTIPLY', c[0], k1)),
+                                     t.math('COSINE', t.math('MULTIPLY', c[1], k2))), 0.02)
+
+
+WAVE = "0.02 * sin(10 * Px) * cos(7 * Py)"
+
+
+# ----------------------------------------------------------------------------- equivalences
+
+def test_math_on_uv_object_and_normal_matches_the_expression(scene):
+    """Texture Coordinate UV, Object and Normal through Math nodes = the expression."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Mix", obj)
+    uv = t.xyz(t.coords("UV"))
+    n = t.xyz(t.coords("Normal"))
+    a = wave(t, t.coords("Object"))
+    b = t.math('MULTIPLY', t.math('SINE', t.math('MULTIPLY', uv[0], 20.0)), n[2])
+    c = t.math('MULTIPLY', t.math('COSINE', t.math('MULTIPLY', uv[1], 9.0)), 0.01)
+    total = t.math('ADD', t.math('ADD', a, t.math('MULTIPLY', b, 0.01)), c)
+    t.output_displacement(t.displacement(total))
+    expression = f"{WAVE} + 0.01 * sin(20 * u) * Nz + 0.01 * cos(9 * v)"
+    for space in ('TANGENT', 'OBJECT'):
+        ours = bake(bpy, obj, source='MATERIAL', space=space, scale=1.5, maps='ALL').result
+        ref = bake(bpy, obj, expression=expression, space=space, scale=1.5, maps='ALL').result
+        agree(ours, ref)
+        # the displaced points themselves: float32 evaluation noise only
+        cov = ref.coverage
+        assert np.abs(ours.maps["displaced_position"][cov] - ref.maps["displaced_position"][cov]).max() < 2e-6
+
+
+def noise_group(bpy, texspace_loc, texspace_size):
+    """A Geometry Nodes group: a Noise Texture of the Generated coordinates computed from
+    Position (texture space: (P - loc) / (2 size) + 0.5), centred, times 0.05."""
+    g = bpy.data.node_groups.new("Noise", 'GeometryNodeTree')
+    g.interface.new_socket("Position", in_out='INPUT', socket_type='NodeSocketVector')
+    g.interface.new_socket("Height", in_out='OUTPUT', socket_type='NodeSocketFloat')
+    gin, gout = g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
+    sub = g.nodes.new('ShaderNodeVectorMath')
+    sub.operation = 'SUBTRACT'
+    sub.inputs[1].default_value = texspace_loc
+    g.links.new(gin.outputs["Position"], sub.inputs[0])
+    mad = g.nodes.new('ShaderNodeVectorMath')
+    mad.operation = 'MULTIPLY_ADD'
+    mad.inputs[1].default_value = [0.5 / s for s in texspace_size]
+    mad.inputs[2].default_value = (0.5, 0.5, 0.5)
+    g.links.new(sub.outputs[0], mad.inputs[0])
+    noise = g.nodes.new('ShaderNodeTexNoise')
+    noise.inputs["Scale"].default_value = 4.0
+    g.links.new(mad.outputs[0], noise.inputs["Vector"])
+    centre = g.nodes.new('ShaderNodeMath')
+    centre.operation = 'MULTIPLY_ADD'
+    centre.inputs[1].default_value = 0.05
+    centre.inputs[2].default_value = -0.025
+    g.links.new(noise.outputs["Fac"], centre.inputs[0])
+    g.links.new(centre.outputs[0], gout.inputs["Height"])
+    return g
+
+
+def test_noise_texture_matches_the_node_group(scene):
+    """A Noise Texture on its default vector (Generated coordinates) = the same noise in
+    Geometry Nodes on the Generated coordinates computed from the texture space."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    obj.data.vertices[0].co.z += 0.3  # the texture space is the bounding box: not the unit cube
+    t = Tree(bpy, "Noise", obj)
+    noise = t.node('ShaderNodeTexNoise')
+    noise.inputs["Scale"].default_value = 4.0
+    height = t.math('MULTIPLY_ADD', noise.outputs["Fac"], 0.05)
+    height.node.inputs[2].default_value = -0.025
+    t.output_displacement(t.displacement(height))
+    mesh = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+    noise_group(bpy, tuple(mesh.texspace_location), tuple(mesh.texspace_size))
+    ours = bake(bpy, obj, source='MATERIAL').result
+    ref = bake(bpy, obj, source='NODE_GROUP', node_group="Noise").result
+    agree(ours, ref)
+
+
+def scaled_sphere(bpy, scale=(1.6, 0.7, 1.1)):
+    obj = add_sphere(bpy)
+    obj.scale = scale
+    obj.rotation_euler = (0.3, 0.0, 0.5)
+    bpy.context.view_layer.update()
+    return obj
+
+
+def _linear(obj):
+    return np.array(obj.matrix_world, dtype=np.float64)[:3, :3]
+
+
+class ObjectOffset:
+    """A point function source: the object-space offset of a world-space function of the
+    object-space normal (``fn(P, N) -> (k, 3) world offsets``), as Cycles' world-space
+    nodes give it, turned into object space."""
+
+    thread_safe = True
+
+    def __init__(self, obj, fn):
+        self.M = _linear(obj)
+        self.fn = fn
+
+    def __call__(self, points):
+        world = self.fn(points.position, points.normal, points)
+        return np.linalg.solve(self.M, world.T).T
+
+
+def _world_normal(M, N):
+    n = np.linalg.solve(M.T, N.T).T  # M^-T N
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _wave(P):
+    return 0.02 * np.sin(10 * P[:, 0]) * np.cos(7 * P[:, 1])
+
+
+@pytest.mark.parametrize("space", ['OBJECT', 'WORLD'])
+def test_displacement_node_on_a_non_uniformly_scaled_object(scene, monkeypatch, space):
+    """Displacement in Object space moves along the object's normal (object_dir_transform
+    of the object normal), in World space along the world normal: each turned into object
+    space. Midlevel and scale as Cycles applies them."""
+    bpy = scene
+    from displaced_normals.operators.bridge import job as J
+    obj = scaled_sphere(bpy)
+    t = Tree(bpy, "Scaled", obj)
+    t.output_displacement(t.displacement(t.math('ADD', wave(t, t.coords("Object")), 0.3),
+                                         space=space, midlevel=0.3, scale=1.7))
+    M = _linear(obj)
+    if space == 'OBJECT':
+        fn = lambda P, N, pts: (1.7 * _wave(P))[:, None] * (M @ N.T).T  # noqa: E731
+    else:
+        fn = lambda P, N, pts: (1.7 * _wave(P))[:, None] * _world_normal(M, N)  # noqa: E731
+    ours = bake(bpy, obj, source='MATERIAL', maps='ALL').result
+    monkeypatch.setattr(J, "displacement_for", lambda job, o=None: ObjectOffset(obj, fn))
+    ref = bake(bpy, obj, maps='ALL').result
+    agree(ours, ref)
+
+
+@pytest.mark.parametrize("space", ['TANGENT', 'OBJECT', 'WORLD'])
+def test_vector_displacement(scene, monkeypatch, space):
+    """Vector Displacement: (x, y, z) along (tangent, normal, bitangent) in Tangent space
+    (the default UV map's interpolated MikkTSpace tangent), object axes in Object space,
+    world axes in World space; midlevel and scale."""
+    bpy = scene
+    from displaced_normals.operators.bridge import job as J
+    obj = scaled_sphere(bpy) if space != 'TANGENT' else add_sphere(bpy)
+    t = Tree(bpy, "Vector", obj)
+    p = t.xyz(t.coords("Object"))
+    x = t.math('ADD', t.math('MULTIPLY', t.math('SINE', t.math('MULTIPLY', p[2], 9.0)), 0.01), 0.5)
+    y = t.math('ADD', t.math('MULTIPLY', t.math('COSINE', t.math('MULTIPLY', p[0], 5.0)), 0.02), 0.5)
+    z = t.math('ADD', t.math('MULTIPLY', t.math('SINE', t.math('MULTIPLY', p[1], 7.0)), 0.015), 0.5)
+    t.output_displacement(t.vector_displacement(t.combine(x, y, z), space, midlevel=0.5, scale=1.3))
+    M = _linear(obj)
+
+    def vec(P):
+        return 1.3 * np.stack([0.01 * np.sin(9 * P[:, 2]), 0.02 * np.cos(5 * P[:, 0]),
+                               0.015 * np.sin(7 * P[:, 1])], 1)
+
+    if space == 'TANGENT':
+        def fn(P, N, pts):
+            # true displacement evaluates at the vertices of the subdivided mesh, where
+            # MikkTSpace's tangent is a unit vector perpendicular to the normal: the
+            # interpolated one, made so
+            tan = pts.interpolate(pts.soup.tangents)
+            T = tan[:, :3] - N * (tan[:, :3] * N).sum(1, keepdims=True)
+            T /= np.linalg.norm(T, axis=1, keepdims=True)
+            B = np.cross(N, T)
+            B /= np.linalg.norm(B, axis=1, keepdims=True)
+            B *= np.where(tan[:, 3:] < 0, -1.0, 1.0)
+            v = vec(P)
+            return (M @ (T * v[:, :1] + N * v[:, 1:2] + B * v[:, 2:]).T).T
+    elif space == 'OBJECT':
+        def fn(P, N, pts):
+            return (M @ vec(P).T).T
+    else:
+        def fn(P, N, pts):
+            return vec(P)
+    ours = bake(bpy, obj, source='MATERIAL', maps='ALL').result
+    monkeypatch.setattr(J, "displacement_for", lambda job, o=None: ObjectOffset(obj, fn))
+    ref = bake(bpy, obj, maps='ALL').result
+    agree(ours, ref)
+
+
+def test_two_displacements_added_through_groups_and_reroutes(scene):
+    """Two Displacement nodes added with Vector Math, one inside a shader node group, and a
+    reroute and a muted node on the way."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Sum", obj)
+    first = t.displacement(wave(t, t.coords("Object")))
+    group = bpy.data.node_groups.new("Inner", 'ShaderNodeTree')
+    group.interface.new_socket("Normal", in_out='INPUT', socket_type='NodeSocketVector')
+    group.interface.new_socket("Offset", in_out='OUTPUT', socket_type='NodeSocketVector')
+    gin, gout = group.nodes.new('NodeGroupInput'), group.nodes.new('NodeGroupOutput')
+    sep = group.nodes.new('ShaderNodeSeparateXYZ')
+    group.links.new(gin.outputs[0], sep.inputs[0])
+    mul = group.nodes.new('ShaderNodeMath')
+    mul.operation = 'MULTIPLY'
+    mul.inputs[1].default_value = 0.03
+    group.links.new(sep.outputs[2], mul.inputs[0])
+    d = group.nodes.new('ShaderNodeDisplacement')
+    d.space = 'OBJECT'
+    d.inputs["Midlevel"].default_value = 0.0
+    d.inputs["Scale"].default_value = 1.0
+    group.links.new(mul.outputs[0], d.inputs["Height"])
+    group.links.new(d.outputs[0], gout.inputs[0])
+    node = t.node('ShaderNodeGroup')
+    node.node_tree = group
+    t.link(t.coords("Normal"), node.inputs[0])
+    add = t.node('ShaderNodeVectorMath', operation='ADD')
+    t.link(first, add.inputs[0])
+    t.link(node.outputs[0], add.inputs[1])
+    reroute = t.node('NodeReroute')
+    t.link(add.outputs[0], reroute.inputs[0])
+    muted = t.node('ShaderNodeVectorMath', operation='SCALE', mute=True)
+    muted.inputs["Scale"].default_value = 100.0
+    t.link(reroute.outputs[0], muted.inputs[0])
+    t.output_displacement(muted.outputs[0])
+    ours = bake(bpy, obj, source='MATERIAL').result
+    ref = bake(bpy, obj, expression=f"{WAVE} + 0.03 * Nz").result
+    agree(ours, ref)
+
+
+def test_image_texture_on_a_second_uv_map(scene):
+    """An Image Texture height map read through a second UV map (u and v swapped and
+    shrunk into the image), linear interpolation: the expression of the same function."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    mesh = obj.data
+    first = np.empty(len(mesh.loops) * 2, dtype=np.float32)
+    mesh.uv_layers["UVMap"].uv.foreach_get("vector", first)
+    second = mesh.uv_layers.new(name="Heights")
+    swapped = first.reshape(-1, 2)[:, ::-1] * 0.8 + 0.1
+    second.uv.foreach_set("vector", swapped.astype(np.float32).ravel())
+    mesh.uv_layers["UVMap"].active_render = True
+    size = 1024
+    image = bpy.data.images.new("Heights", size, size, float_buffer=True)
+    image.colorspace_settings.name = 'Non-Color'
+    c = (np.arange(size) + 0.5) / size
+    X, Y = np.meshgrid(c, c)  # image x = the second map's u (our v), y = its v (our u)
+    value = 0.5 + 0.5 * np.sin(7 * X) * np.cos(5 * Y)
+    px = np.ones((size, size, 4), np.float32)
+    px[..., :3] = value[..., None]
+    image.pixels.foreach_set(px.ravel())
+    t = Tree(bpy, "Image", obj)
+    uvnode = t.node('ShaderNodeUVMap', uv_map="Heights")
+    tex = t.node('ShaderNodeTexImage', image=image, interpolation='Linear', extension='EXTEND')
+    t.link(uvnode.outputs[0], tex.inputs["Vector"])
+    t.output_displacement(t.displacement(tex.outputs["Color"], midlevel=0.5, scale=0.04))
+    ours = bake(bpy, obj, source='MATERIAL').result
+    expression = "0.04 * 0.5 * sin(7 * (0.1 + 0.8 * v)) * cos(5 * (0.1 + 0.8 * u))"
+    ref = bake(bpy, obj, expression=expression).result
+    agree(ours, ref)
+
+
+def test_two_slots_one_without_displacement(scene):
+    """Faces of the upper half take the displaced material, the lower half a material
+    without displacement: the lower half is not displaced."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Displaced", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    Tree(bpy, "Plain", obj)
+    mesh = obj.data
+    centres = np.empty(len(mesh.polygons) * 3, dtype=np.float32)
+    mesh.polygons.foreach_get("center", centres)
+    mesh.polygons.foreach_set("material_index", np.where(centres[2::3] > 0, 0, 1).astype(np.int32))
+    mesh.update()
+    ours = bake(bpy, obj, source='MATERIAL').result
+    ref = bake(bpy, obj, expression=f"({WAVE}) * (Pz > 0)").result
+    agree(ours, ref)
+    lower = ref.coverage.copy()
+    lower[H // 2 - 2:] = False
+    assert np.abs(ours.maps["displaced_normal"][lower] - (0.5, 0.5, 1.0)).max() < 1e-5
+
+
+# ----------------------------------------------------------------------------- Cycles' render path
+
+def test_true_displacement_matches_cycles_selected_to_active(scene):
+    """Our bake of the material's displacement against Cycles' own render path: a copy
+    subdivided by Catmull-Clark, its material displacing for real (Displacement Only),
+    baked Selected to Active onto the low-poly sphere.
+
+    The two surfaces under the displacement differ: ours is the smooth surface of the
+    low-poly's shading normals (step 4), Cycles' the Catmull-Clark limit surface, whose
+    normals ripple with the mesh. On a 32 x 16 sphere that alone costs 0.35 degree mean
+    (growing toward the poles); on this 64 x 32 one 0.07 (measured, bpy 5.3)."""
+    bpy = scene
+    import cycles_reference as ref
+    low = ref.build_low_poly(bpy, 64, 32, radial_normals=True)
+    t = Tree(bpy, "True", low)
+    c = t.xyz(t.coords("Normal"))
+    inner = t.math('MULTIPLY_ADD', c[0], 4.0)
+    inner.node.inputs[2].default_value = 1.0
+    h = t.math('MULTIPLY', t.math('MULTIPLY', t.math('SINE', inner),
+                                  t.math('SINE', t.math('MULTIPLY', c[1], 3.0))), 0.04)
+    t.output_displacement(t.displacement(h))
+    material = t.material
+    for owner in (material, getattr(material, "cycles", None)):
+        if owner is not None and hasattr(owner, "displacement_method"):
+            owner.displacement_method = 'DISPLACEMENT'
+    size = 256
+    ours = bake(bpy, low, source='MATERIAL', width=size, height=size, space='TANGENT').result
+    high = low.copy()
+    high.data = low.data.copy()
+    high.name = "TrueHigh"
+    bpy.context.scene.collection.objects.link(high)
+    sub = high.modifiers.new("Subdivision", 'SUBSURF')
+    sub.subdivision_type = 'CATMULL_CLARK'
+    sub.levels = sub.render_levels = 3
+    theirs, _ = ref.cycles_bake(bpy, low, high, size, 0.15, 0.4)
+    mask = ref.comparison_mask(ours.coverage, 2, v_margin=0.1)
+    errors = ref.angle_degrees(ours.maps["displaced_normal"][mask], theirs[mask])
+    tilt = ref.angle_degrees(theirs[mask], np.broadcast_to((0.5, 0.5, 1.0), (int(mask.sum()), 3)))
+    print(f"\ntrue displacement, ours vs Cycles: mean {errors.mean():.3f}, 99th pct "
+          f"{np.percentile(errors, 99):.3f}, max {errors.max():.3f} deg; Cycles' tilt mean {tilt.mean():.1f}")
+    assert tilt.mean() > 3.0  # Cycles did displace the copy
+    assert errors.mean() < 0.3
+
+
+# ----------------------------------------------------------------------------- refusals
+
+def _material_with(bpy, obj, kind, output=None, **props):
+    t = Tree(bpy, kind.removeprefix("ShaderNode"), obj)
+    n = t.node(kind, **props)
+    socket = n.outputs[output] if output else n.outputs[0]
+    t.output_displacement(t.displacement(socket))
+    return t
+
+
+REFUSALS = [
+    ("ShaderNodeNewGeometry", "Pointiness", {}, "Pointiness depends on the mesh around the point"),
+    ("ShaderNodeNewGeometry", "True Normal", {}, "True Normal is the normal of the rendered facet"),
+    ("ShaderNodeNewGeometry", "Backfacing", {}, "Backfacing depends on the view direction"),
+    ("ShaderNodeNewGeometry", "Random Per Island", {}, "Random Per Island depends on the mesh's islands"),
+    ("ShaderNodeAmbientOcclusion", "AO", {}, "Ambient Occlusion traces rays"),
+    ("ShaderNodeBevel", "Normal", {}, "Bevel traces rays"),
+    ("ShaderNodeLightPath", "Is Camera Ray", {}, "Light Path depends on the ray"),
+    ("ShaderNodeObjectInfo", "Random", {}, "Object Info's Random depends on the object's name"),
+    ("ShaderNodeAttribute", "Fac", {"attribute_type": 'OBJECT'}, "an Attribute node of type Object"),
+]
+
+
+@pytest.mark.parametrize("kind, output, props, message", REFUSALS, ids=[r[0][10:] + "-" + r[1] for r in REFUSALS])
+def test_refusals_name_the_node(scene, kind, output, props, message):
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    obj = add_sphere(bpy)
+    t = _material_with(bpy, obj, kind, output, **props)
+    before = user_state(bpy)
+    with pytest.raises(BakeError) as info:
+        bake(bpy, obj, source='MATERIAL')
+    text = str(info.value)
+    assert message in text and f"'{t.material.name}'" in text and "\n" not in text
+    assert user_state(bpy) == before
+
+
+def test_generated_under_a_deforming_modifier_is_refused(scene):
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Gen", obj)
+    noise = t.node('ShaderNodeTexNoise')  # its default vector: Generated
+    t.output_displacement(t.displacement(noise.outputs["Fac"]))
+    mod = obj.modifiers.new("Twist", 'SIMPLE_DEFORM')
+    with pytest.raises(BakeError, match=r"reads Generated coordinates .*'Twist' of 'Sphere' deform"):
+        bake(bpy, obj, source='MATERIAL')
+    mod.show_render = False
+    bake(bpy, obj, source='MATERIAL')  # without it, Generated is the mesh itself
+    obj.modifiers.new("Smooth", 'SUBSURF')
+    bake(bpy, obj, source='MATERIAL')  # subdivision keeps the undeformed shape
+
+
+def test_no_displacement_is_refused(scene):
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    obj = add_sphere(bpy)
+    with pytest.raises(BakeError, match=r"no material of 'Sphere' has displacement \(it has no material\)"):
+        bake(bpy, obj, source='MATERIAL')
+    Tree(bpy, "Plain", obj)
+    with pytest.raises(BakeError, match=r"its materials \(Plain\) have none"):
+        bake(bpy, obj, source='MATERIAL')
+
+
+# ----------------------------------------------------------------------------- user data
+
+def _socket_values(node):
+    out = []
+    for s in node.inputs:
+        v = getattr(s, "default_value", None)
+        out.append(tuple(v) if hasattr(v, "__len__") and not isinstance(v, str) else v)
+    return tuple(out)
+
+
+def _tree_state(tree):
+    return (tuple(sorted((n.name, n.bl_idname, n.mute, _socket_values(n)) for n in tree.nodes)),
+            tuple(sorted((l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier)
+                         for l in tree.links)),
+            tree.nodes.active.name if tree.nodes.active else None)
+
+
+def user_state(bpy):
+    """Everything of the user's that a material bake could touch."""
+    scene = bpy.context.scene
+    layer = bpy.context.view_layer
+    state = {kind: sorted(x.name for x in getattr(bpy.data, kind))
+             for kind in ("objects", "meshes", "materials", "images", "scenes", "node_groups", "textures",
+                          "worlds", "collections", "cameras", "lights")}
+    state["materials_state"] = {
+        m.name: (_tree_state(m.node_tree) if m.node_tree else None,
+                 getattr(m, "displacement_method", None), m.cycles.emission_sampling, m.users)
+        for m in bpy.data.materials}
+    state["groups_state"] = {g.name: _tree_state(g) for g in bpy.data.node_groups}
+    state["images_state"] = {i.name: (tuple(i.size), i.is_dirty, i.source) for i in bpy.data.images}
+    bake_settings = scene.render.bake
+    state["render"] = (scene.render.engine, scene.cycles.samples, scene.cycles.device,
+                       scene.cycles.use_denoising, bake_settings.margin, bake_settings.use_clear,
+                       bake_settings.target, bake_settings.use_selected_to_active, bake_settings.normal_space,
+                       scene.frame_current, scene.name)
+    state["selection"] = sorted(o.name for o in layer.objects if o.select_get())
+    state["active"] = layer.objects.active.name if layer.objects.active else None
+    state["meshes_state"] = {m.name: (len(m.vertices), len(m.polygons), [l.name for l in m.uv_layers],
+                                      [a.name for a in m.attributes]) for m in bpy.data.meshes}
+    return state
+
+
+def _scene_with_material(bpy):
+    obj = add_sphere(bpy)
+    other = add_sphere(bpy, name="Other")
+    other.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(False)
+    t = Tree(bpy, "Wave", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    bpy.context.scene.render.engine = 'BLENDER_WORKBENCH'
+    bpy.context.scene.cycles.samples = 77
+    bake(bpy, obj, expression="0", width=256, height=256)  # the target image exists beforehand
+    return obj
+
+
+def test_user_data_unchanged_after_success_refusal_failure_and_cancel(scene, monkeypatch):
+    bpy = scene
+    from displaced_normals.core.errors import BakeCancelled, BakeError
+    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge import material_eval
+    obj = _scene_with_material(bpy)
+    before = user_state(bpy)
+    # success: only the baked image's pixels change
+    bake(bpy, obj, source='MATERIAL', width=256, height=256)
+    assert user_state(bpy) == before
+    # refusal (at the check, before anything is made)
+    with pytest.raises(BakeError):
+        bake(bpy, obj, source='MATERIAL', width=0)
+    assert user_state(bpy) == before
+    # cancel between chunks
+    calls = []
+
+    def cancel_after_three():
+        calls.append(1)
+        return len(calls) > 3
+
+    with pytest.raises(BakeCancelled):
+        J.bake_object(obj, bpy.context.evaluated_depsgraph_get(),
+                      J.Job(source='MATERIAL', width=512, height=512), cancelled=cancel_after_three)
+    assert user_state(bpy) == before
+    # failure of Cycles' bake: one line, nothing left
+    original = material_eval.run_bake
+    count = []
+
+    def failing():
+        count.append(1)
+        if len(count) > 1:
+            raise RuntimeError("Error: simulated failure\n")
+        original()
+
+    monkeypatch.setattr(material_eval, "run_bake", failing)
+    with pytest.raises(BakeError, match=r"^Cycles could not evaluate the materials' displacement: simulated failure$"):
+        bake(bpy, obj, source='MATERIAL', width=512, height=512)
+    assert user_state(bpy) == before
+    # an interruption (Ctrl+C) inside Cycles' bake
+    monkeypatch.setattr(material_eval, "run_bake", lambda: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        bake(bpy, obj, source='MATERIAL')
+    assert user_state(bpy) == before
+
+
+def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypatch):
+    bpy = scene
+    from displaced_normals.operators import bake_displaced_normals as module
+    from displaced_normals.operators.bridge import material_eval
+    from displaced_normals.ui import material_line
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    Tree(bpy, "Glass", obj)
+    obj.data.materials.append(None)
+    assert material_eval.summary(obj) == "displacement from Rock; not displaced: Glass, empty slots"
+    props = bpy.context.scene.displaced_normals
+    props.source = 'MATERIAL'
+    props.width, props.height = 64, 32
+    assert material_line(bpy.context) == ("Displacement from Rock; not displaced: Glass, empty slots", 'MATERIAL')
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    assert module.synchronous(bpy.context)
+    monkeypatch.undo()
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert "Sphere_displaced_normal" in bpy.data.images
+    bare = add_sphere(bpy, name="Bare")
+    assert material_eval.summary(bare) == "no material of this object has displacement"
+
+
+def test_apply_to_material_keeps_the_displacement_and_warns(scene):
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    if hasattr(t.material, "displacement_method"):
+        t.material.displacement_method = 'DISPLACEMENT'
+    outcome = bake(bpy, obj, source='MATERIAL', apply_material=True)
+    assert t.output.inputs["Displacement"].is_linked
+    assert any("'Rock' keeps its own displacement" in w and "both the displacement and the map" in w
+               for w in outcome.warnings), outcome.warnings
+
+
+def test_bake_script_material(scene, tmp_path):
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    add_sphere(bpy, name="Bare")
+    blend = tmp_path / "m.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+
+    def run(*args):
+        p = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", "--blend", str(blend), *args],
+                           capture_output=True, text=True, timeout=300)
+        return p.returncode, p.stdout, p.stderr
+    code, out, err = run("--object", "Sphere", "--material", "--size", "32", "--output", str(tmp_path / "m.exr"))
+    assert code == 0, err
+    assert (tmp_path / "m.exr").exists()
+    code, out, err = run("--object", "Bare", "--material", "--size", "32")
+    assert code == 2 and err.strip().startswith("error: no material of 'Bare' has displacement"), err
+    code, out, err = run("--material", "--expr", "0")
+    assert code == 2 and err.strip() == "error: give --expr or --material, not both"
+    code, out, err = run("--material", "--node-group", "G")
+    assert code == 2 and err.strip() == "error: give --node-group or --material, not both"
