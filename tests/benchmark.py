@@ -153,6 +153,92 @@ def report_nodes(results):
     return "\n".join(lines)
 
 
+def _material(bpy, obj):
+    """The starter group's displacement as a material: a Noise Texture (scale 8) of the
+    Object coordinates, centred, times 0.05, into a Displacement node (Object space)."""
+    mat = bpy.data.materials.new("BenchNoise")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    out = next(n for n in nt.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
+    coords = nt.nodes.new('ShaderNodeTexCoord')
+    noise = nt.nodes.new('ShaderNodeTexNoise')
+    noise.inputs["Scale"].default_value = 8.0
+    nt.links.new(coords.outputs["Object"], noise.inputs["Vector"])
+    height = nt.nodes.new('ShaderNodeMath')
+    height.operation = 'MULTIPLY_ADD'
+    height.inputs[1].default_value = 0.05
+    height.inputs[2].default_value = -0.025
+    nt.links.new(noise.outputs["Fac"], height.inputs[0])
+    disp = nt.nodes.new('ShaderNodeDisplacement')
+    disp.space = 'OBJECT'
+    disp.inputs["Midlevel"].default_value = 0.0
+    disp.inputs["Scale"].default_value = 1.0
+    nt.links.new(height.outputs[0], disp.inputs["Height"])
+    nt.links.new(disp.outputs[0], out.inputs["Displacement"])
+    obj.data.materials.clear()
+    obj.data.materials.append(mat)
+    return mat
+
+
+def worker_material(size, points=1_000_000):
+    """The material source: a Noise Texture displacement evaluated by Cycles, (a) in the
+    bake (its displace stage, against the same bake with a constant expression) and (b) on
+    ``points`` random points of the mesh in one call (arbitrary points, not texels)."""
+    import numpy as np
+    bpy, obj = _scene()
+    _enable_cycles(bpy)
+    _material(bpy, obj)
+    from displaced_normals.core.displacement import SurfacePoints
+    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.material_eval import MaterialDisplacement
+    from displaced_normals.operators.bridge.mesh_data import extract_soup
+    out = {}
+    for label, job in (("material", J.Job(source='MATERIAL', width=size, height=size)),
+                       ("constant", J.Job(expression="0.01", width=size, height=size))):
+        J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)  # warm up
+        t0 = time.perf_counter()
+        r = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
+        out[label] = {"wall": time.perf_counter() - t0, "stages": dict(r.result.timings),
+                      "covered": r.result.covered}
+    source = MaterialDisplacement(obj)
+    soup, _ = extract_soup(obj, bpy.context.evaluated_depsgraph_get(), need_tangents=False,
+                           extra=source.corner_data)
+    rng = np.random.default_rng(1)
+    tri = rng.integers(0, len(soup), points)
+    w = rng.random((points, 3))
+    w /= w.sum(1, keepdims=True)
+    n = np.einsum("kj,kjc->kc", w, soup.normals[tri])
+    record = SurfacePoints(tri, w, np.einsum("kj,kjc->kc", w, soup.positions[tri]),
+                           n / np.linalg.norm(n, axis=1, keepdims=True),
+                           np.einsum("kj,kjc->kc", w, soup.uvs[tri]), soup)
+    source.prepare()
+    try:
+        source(SurfacePoints(tri[:1000], w[:1000], record.position[:1000], record.normal[:1000],
+                             record.uv[:1000], soup))  # warm up
+        t0 = time.perf_counter()
+        source(record)
+        out["points"] = {"count": points, "seconds": time.perf_counter() - t0}
+    finally:
+        source.release()
+    return {"method": "material", "size": size, **out}
+
+
+def report_material(results):
+    lines = ["", "Material displacement (a Noise Texture of the Object coordinates into a Displacement node), "
+             "evaluated by Cycles: in the bake, against the same bake with a constant expression, and on "
+             "random points of the mesh in one call:", "",
+             "| size | material bake (s) | constant bake (s) | evaluation (s, displace stage) | "
+             "evaluation s per million texels | s per million random points |", "|---:|---:|---:|---:|---:|---:|"]
+    for size, r in sorted(results.items()):
+        ev = r["material"]["stages"]["displace"]
+        mt = r["material"]["covered"] / 1e6
+        per_point = r["points"]["seconds"] / (r["points"]["count"] / 1e6)
+        lines.append(f"| {size} | {r['material']['wall']:.2f} | {r['constant']['wall']:.2f} | {ev:.2f} | "
+                     f"{ev / mt:.2f} | {per_point:.2f} |")
+    return "\n".join(lines)
+
+
 def _enable_cycles(bpy):
     import addon_utils
     if "cycles" not in bpy.context.preferences.addons:
@@ -331,6 +417,7 @@ def main(argv=None):
     p.add_argument("--expression", default=None,
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
     p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
+    p.add_argument("--no-material", action="store_true", help="skip the material evaluation cost")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -340,6 +427,8 @@ def main(argv=None):
             result = worker_ours(size, int(args.worker[3]), save, args.expression)
         elif kind == "nodes":
             result = worker_nodes(size)
+        elif kind == "material":
+            result = worker_material(size)
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -371,11 +460,18 @@ def main(argv=None):
         for size in sizes[:2]:
             print(f"# node group {size}x{size}...", file=sys.stderr, flush=True)
             nodes[size] = run_worker(["nodes", str(size), "-"])
+    material = {}
+    if not args.no_material:
+        for size in sizes[:2]:
+            print(f"# material {size}x{size}...", file=sys.stderr, flush=True)
+            material[size] = run_worker(["material", str(size), "-"])
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
     if nodes:
         print(report_nodes(nodes))
+    if material:
+        print(report_material(material))
     return 0
 
 

@@ -50,9 +50,11 @@ from ...core.errors import BakeError
 
 _PREFIX = ".dnb_tmp_material"
 _BAKE_UV = ".dnb_bake_uv"
-# the texel grid of one Cycles bake: 256 x 256 keeps the rasterizer's float32 texel
-# coordinates (and so the sample's barycentric weights) exact to about 1e-5 texel
+# the texel grid of one Cycles bake: 256 texels wide, at most 512 high, keeps the
+# rasterizer's float32 texel coordinates (and so the sample's barycentric weights) exact to
+# about 3e-5 texel
 _SIDE = 256
+_ROWS = 512
 # Blender's bake rasterizer samples texel (x, y) at (x + 0.501, y + 0.502)
 _SAMPLE = (0.501, 0.502)
 # the triangle's extent in texels of the bake image
@@ -437,7 +439,7 @@ class MaterialDisplacement:
         displaced = np.zeros(max(len(self.slots), 1), dtype=bool)
         displaced[[i for i, _ in self.displaced]] = True
         chosen = np.flatnonzero(displaced[index])
-        step = _SIDE * _SIDE
+        step = _SIDE * _ROWS
         for start in range(0, chosen.size, step):
             rows = chosen[start:start + step]
             out[rows] = self._bake(points, rows, index[rows])
@@ -485,14 +487,17 @@ class MaterialDisplacement:
         local = _LOCAL
         corners = (P[:, None, :] + span * (local[None, :, 0, None] * T0[:, None, :]
                                            + local[None, :, 1, None] * B0[:, None, :]))
+        # written through the attribute API: its foreach_set copies without per-item access
         mesh.vertices.add(3 * k)
-        mesh.vertices.foreach_set("co", corners.astype(np.float32).ravel())
         mesh.loops.add(3 * k)
-        mesh.loops.foreach_set("vertex_index", np.arange(3 * k, dtype=np.int32))
         mesh.polygons.add(k)
+        attrs = mesh.attributes
+        attrs["position"].data.foreach_set("vector", corners.astype(np.float32).ravel())
+        attrs[".corner_vert"].data.foreach_set("value", np.arange(3 * k, dtype=np.int32))
         mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * k, 3, dtype=np.int32))
-        mesh.polygons.foreach_set("material_index", slots.astype(np.int32))
-        mesh.polygons.foreach_set("use_smooth", np.zeros(k, dtype=bool))
+        attrs.new("material_index", 'INT', 'FACE').data.foreach_set("value", slots.astype(np.int32))
+        # flat: Cycles' normal is then the face normal, exactly the point's
+        attrs.new("sharp_face", 'BOOLEAN', 'FACE').data.foreach_set("value", np.ones(k, dtype=bool))
         # the bake UV map: triangle i on texel (i % SIDE, i // SIDE), centred on its sample
         height = -(-k // _SIDE)
         i = np.arange(k)
@@ -510,10 +515,10 @@ class MaterialDisplacement:
             if name in self.tangent_maps and key in points.soup.attributes:
                 tangent = points.interpolate(key)[rows]
                 corner_uv = corner_uv + _tangent_offsets(N, T0, B0, tangent, span)
-            layer = mesh.uv_layers.new(name=name)
-            layer.uv.foreach_set("vector", corner_uv.astype(np.float32).ravel())
-        bake = mesh.uv_layers.new(name=_BAKE_UV)
-        bake.uv.foreach_set("vector", bake_uv.astype(np.float32).ravel())
+            mesh.uv_layers.new(name=name)
+            attrs[name].data.foreach_set("vector", corner_uv.astype(np.float32).ravel())
+        mesh.uv_layers.new(name=_BAKE_UV)
+        attrs[_BAKE_UV].data.foreach_set("vector", bake_uv.astype(np.float32).ravel())
         for layer in mesh.uv_layers:
             layer.active_render = layer.name == (self.default_uv if self.default_uv in self.uv_maps
                                                  else _BAKE_UV)
