@@ -39,6 +39,7 @@ def agree(a, b, mean=MEAN_DEG, p99=P99_DEG):
     """Both bakes' displaced normal maps agree; and the displacement is real."""
     err = angles_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
     assert (a.coverage == b.coverage).all()
+    print(f"\nagreement: mean {err.mean():.5f} deg, 99th pct {np.percentile(err, 99):.5f}, max {err.max():.5f}")
     assert err.mean() < mean and np.percentile(err, 99) < p99, (err.mean(), np.percentile(err, 99), err.max())
     neutral = np.broadcast_to(np.array([0.5, 0.5, 1.0], np.float32), b.maps["displaced_normal"].shape)
     tilt = angles_deg(b.maps["displaced_normal"], neutral)[b.coverage]
@@ -373,6 +374,46 @@ def test_image_texture_on_a_second_uv_map(scene):
     agree(ours, ref)
 
 
+def test_attribute_and_color_attribute(scene, monkeypatch):
+    """An Attribute node (a float on the points) and a Color Attribute node (the default,
+    byte colours on the corners), interpolated at the point as Cycles interpolates them."""
+    bpy = scene
+    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.mesh_data import extract_soup
+    obj = add_sphere(bpy)
+    mesh = obj.data
+    co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    mesh.attributes.new("bumps", 'FLOAT', 'POINT').data.foreach_set("value", np.sin(5 * co[:, 0]) * np.cos(4 * co[:, 2]))
+    colours = mesh.color_attributes.new("Paint", 'BYTE_COLOR', 'CORNER')
+    loop_vert = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", loop_vert)
+    rgba = np.ones((len(mesh.loops), 4), dtype=np.float32)
+    rgba[:, 0] = 0.5 + 0.5 * np.sin(3 * co[loop_vert, 1])
+    colours.data.foreach_set("color", rgba.ravel())
+    mesh.color_attributes.render_color_index = mesh.color_attributes.find("Paint")
+    t = Tree(bpy, "Painted", obj)
+    attr = t.node('ShaderNodeAttribute', attribute_name="bumps")
+    paint = t.node('ShaderNodeVertexColor', layer_name="")
+    red = t.node('ShaderNodeSeparateColor')
+    t.link(paint.outputs["Color"], red.inputs[0])
+    height = t.math('ADD', t.math('MULTIPLY', attr.outputs["Fac"], 0.02), t.math('MULTIPLY', red.outputs[0], 0.03))
+    t.output_displacement(t.displacement(height))
+    ours = bake(bpy, obj, source='MATERIAL', maps='ALL').result
+    soup, _ = extract_soup(obj, bpy.context.evaluated_depsgraph_get(), need_tangents=False,
+                           extra=(("b", 'ATTRIBUTE', "bumps"), ("p", 'ATTRIBUTE', "Paint")))
+    bumps, paint_rgba = soup.attributes["b"], soup.attributes["p"]
+
+    def fn(P, N, pts):
+        h = 0.02 * pts.interpolate(bumps)[:, 0] + 0.03 * pts.interpolate(paint_rgba)[:, 0]
+        return (_linear(obj) @ (h[:, None] * N).T).T
+
+    monkeypatch.setattr(J, "displacement_for", lambda job, o=None: ObjectOffset(obj, fn))
+    ref = bake(bpy, obj, maps='ALL').result
+    agree(ours, ref)
+
+
 def test_two_slots_one_without_displacement(scene):
     """Faces of the upper half take the displaced material, the lower half a material
     without displacement: the lower half is not displaced."""
@@ -485,7 +526,7 @@ def test_generated_under_a_deforming_modifier_is_refused(scene):
     mod = obj.modifiers.new("Twist", 'SIMPLE_DEFORM')
     with pytest.raises(BakeError, match=r"reads Generated coordinates .*'Twist' of 'Sphere' deform"):
         bake(bpy, obj, source='MATERIAL')
-    mod.show_render = False
+    mod.show_viewport = False
     bake(bpy, obj, source='MATERIAL')  # without it, Generated is the mesh itself
     obj.modifiers.new("Smooth", 'SUBSURF')
     bake(bpy, obj, source='MATERIAL')  # subdivision keeps the undeformed shape

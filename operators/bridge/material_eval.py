@@ -68,6 +68,7 @@ _UV_SPAN = 0.01
 # corner offsets of the triangle in its own plane: the centroid is at the origin
 _LOCAL = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) - 1.0 / 3.0
 MATERIAL_KEY = "material_index"
+_BUILT_IN = {"position", "material_index", "sharp_face", "sharp_edge", "normal", "custom_normal"}
 
 _PROCEDURAL = {'ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
                'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick',
@@ -221,7 +222,8 @@ def _where(material, node):
 
 def _deformers(obj):
     """Names of what moves ``obj``'s evaluated mesh away from its undeformed shape."""
-    names = [m.name for m in obj.modifiers if m.show_render and m.type not in _SHAPE_KEEPING]
+    # the bake reads the mesh as the viewport evaluates it
+    names = [m.name for m in obj.modifiers if m.show_viewport and m.type not in _SHAPE_KEEPING]
     keys = obj.data.shape_keys if obj.type == 'MESH' else None
     if keys is not None and len(keys.key_blocks) > 1:
         names.append("shape keys")
@@ -336,7 +338,7 @@ class MaterialDisplacement:
                                 "Displacement or Vector Displacement node into the Material Output's "
                                 "Displacement socket, or use an expression")
         self.needs = Needs()
-        for _, material in dict.fromkeys(displaced):
+        for material in dict.fromkeys(m for _, m in displaced):
             check_material(material, obj, self.needs)
         self.displaced = displaced
         mesh = obj.data
@@ -350,7 +352,10 @@ class MaterialDisplacement:
         self.default_color = _default_color(mesh)
         colors = {self.default_color if n == "" else n for n in self.needs.colors}
         names = (colors | self.needs.attributes) - set(self.uv_maps)
-        self.attributes = sorted(n for n in names if n and n in mesh.attributes and not n.startswith("."))
+        # the throw-away mesh has its own of the built-in ones (the same material indices; the
+        # position and face normal the point's at the texel's sample)
+        self.attributes = sorted(n for n in names if n and n in mesh.attributes and not n.startswith(".")
+                                 and n not in _BUILT_IN)
         if len(self.uv_maps) >= 8:
             raise MaterialError(f"the displacement of '{obj.name}' reads {len(self.uv_maps)} UV maps; "
                                 "material baking takes at most 7")
@@ -588,7 +593,16 @@ def _emission_copy(material, image):
     """A copy of ``material`` whose Cycles output emits the Displacement socket's vector
     (displacement disconnected) and whose active node is the bake image."""
     copy = material.copy()
-    copy.name = _PREFIX + "_" + material.name
+    try:
+        _wire_emission(copy, image)
+    except BaseException:
+        bpy.data.materials.remove(copy)
+        raise
+    return copy
+
+
+def _wire_emission(copy, image):
+    copy.name = _PREFIX + "_" + copy.name
     tree = copy.node_tree
     output = cycles_output(tree)
     link = _live_links(output.inputs["Displacement"])[0]
@@ -611,4 +625,3 @@ def _emission_copy(material, image):
         if owner is not None and hasattr(owner, "displacement_method"):
             owner.displacement_method = 'BUMP'
     copy.cycles.emission_sampling = 'NONE'
-    return copy
