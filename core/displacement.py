@@ -27,7 +27,10 @@ class Displacement(Protocol):
 
     Optional methods, called by the front ends when present: ``prepare()`` once before the
     first call (make temporary data), ``release()`` once after the last, also when the bake
-    fails or is cancelled (remove it).
+    fails or is cancelled (remove it). Optional attribute ``corner_data``: a tuple of
+    ``(key, kind, name)`` requests for mesh data the front end reads into the soup's
+    ``attributes`` under ``key`` (see ``operators/bridge/mesh_data.py``), for the source to
+    interpolate at its points.
     """
 
     thread_safe: bool

@@ -414,6 +414,23 @@ def test_attribute_and_color_attribute(scene, monkeypatch):
     agree(ours, ref)
 
 
+def test_animated_values_at_the_current_frame(scene):
+    """A keyframed Scale is evaluated at the scene's current frame."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Animated", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    scale = next(n for n in t.nt.nodes if n.bl_idname == 'ShaderNodeDisplacement').inputs["Scale"]
+    for frame, value in ((1, 0.0), (11, 2.0)):
+        scale.default_value = value
+        scale.keyframe_insert("default_value", frame=frame)
+    bpy.context.scene.frame_set(6)
+    ours = bake(bpy, obj, source='MATERIAL').result
+    assert bpy.context.scene.frame_current == 6
+    ref = bake(bpy, obj, expression=WAVE).result  # half way: a scale of 1 (Bezier: symmetric)
+    agree(ours, ref)
+
+
 def test_two_slots_one_without_displacement(scene):
     """Faces of the upper half take the displaced material, the lower half a material
     without displacement: the lower half is not displaced."""
