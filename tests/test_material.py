@@ -662,6 +662,35 @@ def test_user_data_unchanged_after_success_refusal_failure_and_cancel(scene, mon
     assert user_state(bpy) == before
 
 
+def test_where_the_bake_samples_is_measured(scene, monkeypatch):
+    """Were Blender to sample texels elsewhere within the triangles, the calibration bake
+    measures it and the triangles follow (the map stays exact); were it to miss them, the
+    texels Cycles did not write are an error, not values."""
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.operators.bridge import material_eval
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Wave", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    ref = bake(bpy, obj, expression=WAVE).result
+    monkeypatch.setattr(material_eval, "_SAMPLE", (0.35, 0.6))
+    measured = []
+    calibrate = material_eval.MaterialDisplacement._calibrate
+
+    def spy(self, points, rows):
+        calibrate(self, points, rows)
+        measured.append(self.sample)
+
+    monkeypatch.setattr(material_eval.MaterialDisplacement, "_calibrate", spy)
+    agree(bake(bpy, obj, source='MATERIAL').result, ref)
+    assert np.allclose(measured[0], (0.501, 0.502), atol=1e-4), measured
+    monkeypatch.setattr(material_eval, "_SAMPLE", (0.0, 0.0))
+    before = user_state(bpy)
+    with pytest.raises(BakeError, match=r"Cycles' bake did not reach the points where expected"):
+        bake(bpy, obj, source='MATERIAL')
+    assert user_state(bpy) == before
+
+
 def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypatch):
     bpy = scene
     from displaced_normals.operators import bake_displaced_normals as module

@@ -6,7 +6,7 @@ mesh beside the low-poly mesh with the normal map this extension bakes from that
 The low-poly mesh is a smooth 48 x 24 UV sphere (2,208 triangles). Its material displaces it
 with a Displacement node (Object space) fed by a Voronoi Texture (F1 distance, hammered-metal
 dimples) plus a fine Noise Texture, both of the Object coordinates. Left (a): a copy with a
-Catmull-Clark Subdivision Surface modifier (5 levels, 2.4 million triangles) and the material
+Catmull-Clark Subdivision Surface modifier (5 levels, 2.3 million triangles) and the material
 set to Displacement Only, so that Cycles moves its vertices: the reference. Right (b): the
 low-poly sphere itself with the tangent-space map baked by ``source='MATERIAL'`` (the same
 material, evaluated by Cycles on the map's texels) through a Normal Map node, and no

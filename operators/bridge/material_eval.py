@@ -25,9 +25,11 @@ image and carrying the point's values so that the texel's sample lands on them:
 A copy of each material with displacement feeds the Displacement socket's vector into an
 Emission shader (the displacement itself disconnected, so Cycles does not move the
 geometry) and an EMIT bake at one sample (sample 0 is unjittered: the texel centre), into
-a float Non-Color image, margin 0, no denoising, reads the vectors back. Blender's bake
+a float Non-Color image, margin 0, no denoising, reads the vectors back (the image is
+filled with alpha -1 first: a texel the bake did not reach is an error, not a value). Blender's bake
 rasterizer samples a texel ``(x, y)`` at ``(x + 0.501, y + 0.502)``: the triangles are
-centred there. The copies' emission is not sampled as light (no light tree over millions
+centred there, after a first bake of the bake UV map itself has measured it (see
+:meth:`MaterialDisplacement._calibrate`). The copies' emission is not sampled as light (no light tree over millions
 of triangles). The bake runs in a throw-away scene, so the user's scene, selection,
 active object and render settings are never touched; every temporary data-block is
 removed by :meth:`MaterialDisplacement.release`, also after a failure or a cancel.
@@ -57,6 +59,8 @@ _SIDE = 256
 _ROWS = 512
 # Blender's bake rasterizer samples texel (x, y) at (x + 0.501, y + 0.502)
 _SAMPLE = (0.501, 0.502)
+# how far (texels) the measured sample may be from where the triangles are centred
+_SAMPLE_TOLERANCE = 2e-4
 # the triangle's extent in texels of the bake image
 _TEXEL_SPAN = 0.9
 # the triangle's extent in object space, relative to the mesh's size: large enough that
@@ -365,6 +369,8 @@ class MaterialDisplacement:
                             *(("attribute:" + n, 'ATTRIBUTE', n) for n in self.attributes))
         self._data = None
         self._enabled_cycles = False
+        self.sample = _SAMPLE
+        self._calibrated = False
 
     # -- temporary data
 
@@ -401,6 +407,7 @@ class MaterialDisplacement:
         image = d["image"] = bpy.data.images.new(_PREFIX + "_image", _SIDE, _SIDE, alpha=True,
                                                  float_buffer=True)
         image.colorspace_settings.name = 'Non-Color'
+        d["calibration"] = _calibration_material(image)
         d["materials"] = {}
         for slot, material in self.displaced:
             if material.name not in d["materials"]:
@@ -425,6 +432,8 @@ class MaterialDisplacement:
                 bpy.data.meshes.remove(d["mesh"])
             for copy in d.get("materials", {}).values():
                 bpy.data.materials.remove(copy)
+            if d.get("calibration") is not None:
+                bpy.data.materials.remove(d["calibration"])
             if d.get("image") is not None:
                 bpy.data.images.remove(d["image"])
             if d.get("scene") is not None:
@@ -449,14 +458,41 @@ class MaterialDisplacement:
         displaced = np.zeros(max(len(self.slots), 1), dtype=bool)
         displaced[[i for i, _ in self.displaced]] = True
         chosen = np.flatnonzero(displaced[index])
+        if chosen.size and not self._calibrated:
+            self._calibrate(points, chosen[:_SIDE])
         step = _SIDE * _ROWS
+        linear = np.array(self.obj.matrix_world, dtype=np.float64)[:3, :3]
         for start in range(0, chosen.size, step):
             rows = chosen[start:start + step]
-            out[rows] = self._bake(points, rows, index[rows])
+            # Cycles' displacement is a world-space offset; the bake's is the object's
+            world = self._bake(points, rows, index[rows])
+            out[rows] = np.linalg.solve(linear, world.T).T
         return out
 
-    def _bake(self, points, rows, slots):
-        """World-space offsets of Cycles at the points ``rows``, turned into object space."""
+    def _calibrate(self, points, rows):
+        """Find where Blender's bake samples a texel: bake the bake UV map itself (through the
+        extra calibration slot) on a row of triangles, and move the triangles' centres there.
+        Blender 4.2 to 5.3 sample ``(x + 0.501, y + 0.502)``; another version that samples
+        elsewhere within the triangles is measured and followed, one that misses them refused."""
+        calibration = len(self.slots)
+        for attempt in range(3):
+            uv = self._bake(points, rows, np.full(rows.size, calibration), strict=False)[:, :2]
+            i = np.arange(rows.size)  # one row of texels: the image is 1 high
+            measured = np.stack([uv[:, 0] * _SIDE - i, uv[:, 1]], 1)
+            measured = measured[np.isfinite(measured).all(1)]
+            if measured.size == 0:
+                break
+            off = measured - np.asarray(self.sample)
+            if np.abs(off).max() < _SAMPLE_TOLERANCE:
+                self._calibrated = True
+                return
+            self.sample = tuple(np.median(measured, axis=0))
+        raise MaterialError(f"Cycles' bake did not reach the points where expected (texel samples at "
+                            f"{self.sample[0]:.4f}, {self.sample[1]:.4f}?): please report it")
+
+    def _bake(self, points, rows, slots, strict=True):
+        """Cycles' values (k, 3) at the points ``rows``, each with the material of its slot.
+        A point the bake did not reach is an error, or NaN when not ``strict``."""
         k = rows.size
         mesh = self._build(points, rows, slots)
         d = self._data
@@ -464,6 +500,10 @@ class MaterialDisplacement:
         height = -(-k // _SIDE)
         if tuple(image.size) != (_SIDE, height):
             image.scale(_SIDE, height)
+        # alpha -1 marks texels the bake has not written (it writes alpha 1)
+        blank = np.zeros((height * _SIDE, 4), dtype=np.float32)
+        blank[:, 3] = -1.0
+        image.pixels.foreach_set(blank.ravel())
         layer = scene.view_layers[0]
         obj.select_set(True, view_layer=layer)
         layer.objects.active = obj
@@ -478,10 +518,17 @@ class MaterialDisplacement:
             mesh.clear_geometry()
         pixels = np.empty(_SIDE * height * 4, dtype=np.float32)
         image.pixels.foreach_get(pixels)
-        world = pixels.reshape(-1, 4)[:k, :3].astype(np.float64)
-        # Cycles' displacement is a world-space offset; the bake's is the object's
-        linear = np.array(self.obj.matrix_world, dtype=np.float64)[:3, :3]
-        return np.linalg.solve(linear, world.T).T
+        pixels = pixels.reshape(-1, 4)[:k]
+        reached = pixels[:, 3] == 1.0
+        missed = int((~reached).sum())
+        if missed and not strict:
+            out = pixels[:, :3].astype(np.float64)
+            out[~reached] = np.nan
+            return out
+        if missed:
+            raise MaterialError(f"Cycles' bake did not reach {missed} of {k} points (this Blender's bake "
+                                "samples texels elsewhere than the material source expects): please report it")
+        return pixels[:, :3].astype(np.float64)
 
     def _build(self, points, rows, slots):
         """The throw-away mesh of one triangle per point (see the module docstring)."""
@@ -511,8 +558,8 @@ class MaterialDisplacement:
         # the bake UV map: triangle i on texel (i % SIDE, i // SIDE), centred on its sample
         height = -(-k // _SIDE)
         i = np.arange(k)
-        cx = (i % _SIDE + _SAMPLE[0]) / _SIDE
-        cy = (i // _SIDE + _SAMPLE[1]) / height
+        cx = (i % _SIDE + self.sample[0]) / _SIDE
+        cy = (i // _SIDE + self.sample[1]) / height
         bake_uv = np.empty((k, 3, 2))
         bake_uv[..., 0] = cx[:, None] + _TEXEL_SPAN * local[None, :, 0] / _SIDE
         bake_uv[..., 1] = cy[:, None] + _TEXEL_SPAN * local[None, :, 1] / height
@@ -549,13 +596,14 @@ class MaterialDisplacement:
                 if material is not None:
                     copy = self._data["materials"].get(material.name)
                 mesh.materials.append(copy)
+            mesh.materials.append(self._data["calibration"])
         mesh.update()
         return mesh
 
 
 def run_bake():
     """Cycles' EMIT bake of the selected throw-away object into its materials' active image."""
-    bpy.ops.object.bake(type='EMIT', margin=0, uv_layer=_BAKE_UV, use_clear=True, target='IMAGE_TEXTURES',
+    bpy.ops.object.bake(type='EMIT', margin=0, uv_layer=_BAKE_UV, use_clear=False, target='IMAGE_TEXTURES',
                         use_selected_to_active=False, save_mode='INTERNAL')
 
 
@@ -592,6 +640,30 @@ def _corner_attribute(mesh, name, values):
     kind, prop = _ATTRIBUTE_TYPES[values.shape[2]]
     attr = mesh.attributes.new(name, kind, 'CORNER')
     attr.data.foreach_set(prop, values.astype(np.float32).ravel())
+
+
+def _calibration_material(image):
+    """A material emitting the bake UV map, its active node the bake image."""
+    from .compat import material_node_tree
+    material = bpy.data.materials.new(_PREFIX + "_calibration")
+    try:
+        tree = material_node_tree(material)
+        for node in list(tree.nodes):
+            tree.nodes.remove(node)
+        output = tree.nodes.new('ShaderNodeOutputMaterial')
+        uv = tree.nodes.new('ShaderNodeUVMap')
+        uv.uv_map = _BAKE_UV
+        emission = tree.nodes.new('ShaderNodeEmission')
+        tree.links.new(uv.outputs[0], emission.inputs["Color"])
+        tree.links.new(emission.outputs[0], output.inputs["Surface"])
+        target = tree.nodes.new('ShaderNodeTexImage')
+        target.image = image
+        tree.nodes.active = target
+        material.cycles.emission_sampling = 'NONE'
+    except BaseException:
+        bpy.data.materials.remove(material)
+        raise
+    return material
 
 
 def _emission_copy(material, image):
