@@ -403,7 +403,8 @@ class MaterialDisplacement:
         user = bpy.context.scene
         scene.render.fps, scene.render.fps_base = user.render.fps, user.render.fps_base
         scene.frame_start, scene.frame_end = user.frame_start, user.frame_end
-        scene.frame_set(user.frame_current, subframe=user.frame_subframe)
+        scene.frame_current = user.frame_current
+        scene.frame_subframe = user.frame_subframe
         image = d["image"] = bpy.data.images.new(_PREFIX + "_image", _SIDE, _SIDE, alpha=True,
                                                  float_buffer=True)
         image.colorspace_settings.name = 'Non-Color'
