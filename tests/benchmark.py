@@ -1,6 +1,7 @@
 """Benchmark: our bake of the paper's demo against Blender's own way of baking a displaced normal map.
 
     .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
+                                        [--no-nodes] [--no-material]
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (tangent space, the displaced normal map only, 16-texel
@@ -21,6 +22,11 @@ Timings of ours are the median of ``--repeats`` bakes in the same process (the f
 included); the table's peak is the first bake's, and the peak over all of them (baking again
 over the existing image) is noted. Cycles is run once per size, and skipped at a size where
 its bake step, extrapolated by texel count, would exceed CYCLES_BUDGET_SECONDS.
+
+Two further sections price the displacement sources Blender evaluates, at the two smallest
+sizes: a Geometry Nodes group (``--no-nodes`` skips it) and a material evaluated by Cycles
+(``--no-material`` skips it: the bake's displace stage per million texels, and one call on a
+million random points of the mesh, per million points).
 
 The machine is whatever runs it: on a shared one, run it twice and compare.
 
