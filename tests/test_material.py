@@ -385,7 +385,8 @@ def test_attribute_and_color_attribute(scene, monkeypatch):
     co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
     mesh.vertices.foreach_get("co", co)
     co = co.reshape(-1, 3)
-    mesh.attributes.new("bumps", 'FLOAT', 'POINT').data.foreach_set("value", np.sin(5 * co[:, 0]) * np.cos(4 * co[:, 2]))
+    bumps = np.sin(5 * co[:, 0]) * np.cos(4 * co[:, 2])
+    mesh.attributes.new("bumps", 'FLOAT', 'POINT').data.foreach_set("value", bumps)
     colours = mesh.color_attributes.new("Paint", 'BYTE_COLOR', 'CORNER')
     loop_vert = np.empty(len(mesh.loops), dtype=np.int32)
     mesh.loops.foreach_get("vertex_index", loop_vert)
@@ -572,8 +573,8 @@ def _socket_values(node):
 
 def _tree_state(tree):
     return (tuple(sorted((n.name, n.bl_idname, n.mute, _socket_values(n)) for n in tree.nodes)),
-            tuple(sorted((l.from_node.name, l.from_socket.identifier, l.to_node.name, l.to_socket.identifier)
-                         for l in tree.links)),
+            tuple(sorted((k.from_node.name, k.from_socket.identifier, k.to_node.name, k.to_socket.identifier)
+                         for k in tree.links)),
             tree.nodes.active.name if tree.nodes.active else None)
 
 
@@ -597,7 +598,7 @@ def user_state(bpy):
                        scene.frame_current, scene.name)
     state["selection"] = sorted(o.name for o in layer.objects if o.select_get())
     state["active"] = layer.objects.active.name if layer.objects.active else None
-    state["meshes_state"] = {m.name: (len(m.vertices), len(m.polygons), [l.name for l in m.uv_layers],
+    state["meshes_state"] = {m.name: (len(m.vertices), len(m.polygons), [u.name for u in m.uv_layers],
                                       [a.name for a in m.attributes]) for m in bpy.data.meshes}
     return state
 

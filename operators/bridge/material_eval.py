@@ -410,7 +410,7 @@ class MaterialDisplacement:
         image.colorspace_settings.name = 'Non-Color'
         d["calibration"] = _calibration_material(image)
         d["materials"] = {}
-        for slot, material in self.displaced:
+        for _, material in self.displaced:
             if material.name not in d["materials"]:
                 d["materials"][material.name] = _emission_copy(material, image)
         mesh = d["mesh"] = bpy.data.meshes.new(_PREFIX + "_mesh")
@@ -476,7 +476,7 @@ class MaterialDisplacement:
         Blender 4.2 to 5.3 sample ``(x + 0.501, y + 0.502)``; another version that samples
         elsewhere within the triangles is measured and followed, one that misses them refused."""
         calibration = len(self.slots)
-        for attempt in range(3):
+        for _ in range(3):
             uv = self._bake(points, rows, np.full(rows.size, calibration), strict=False)[:, :2]
             i = np.arange(rows.size)  # one row of texels: the image is 1 high
             measured = np.stack([uv[:, 0] * _SIDE - i, uv[:, 1]], 1)
