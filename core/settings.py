@@ -14,6 +14,7 @@ from .errors import SettingsError
 NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
 POSITION_MAPS = ("position", "displaced_position")
 ALL_MAPS = NORMAL_MAPS + POSITION_MAPS
+SOURCES = ("EXPRESSION", "NODE_GROUP", "MATERIAL")
 SPACES = ("TANGENT", "OBJECT")
 GREENS = ("OPENGL", "DIRECTX")
 MAP_SETS = ("DISPLACED", "ALL")
