@@ -663,6 +663,36 @@ def test_user_data_unchanged_after_success_refusal_failure_and_cancel(scene, mon
     assert user_state(bpy) == before
 
 
+def test_the_throw_away_mesh_is_valid(scene, monkeypatch):
+    """Every edge and corner of the mesh Cycles bakes is consistent (Blender's validate
+    finds nothing to fix), and it has one triangle per point."""
+    bpy = scene
+    from displaced_normals.operators.bridge import material_eval
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Wave", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    seen = []
+    run = material_eval.run_bake
+
+    def check():
+        mesh = next(m for m in bpy.data.meshes if m.name.startswith(".dnb_tmp_material"))
+        seen.append((len(mesh.polygons), len(mesh.edges), len(mesh.loops), len(mesh.vertices)))
+        edges = np.empty(len(mesh.edges) * 2, dtype=np.int32)
+        mesh.edges.foreach_get("vertices", edges)
+        corner_edge = np.empty(len(mesh.loops), dtype=np.int32)
+        mesh.loops.foreach_get("edge_index", corner_edge)
+        corner_vert = np.empty(len(mesh.loops), dtype=np.int32)
+        mesh.loops.foreach_get("vertex_index", corner_vert)
+        assert (edges.reshape(-1, 2)[corner_edge, 0] == corner_vert).all()
+        assert not mesh.validate(verbose=False)
+        run()
+
+    monkeypatch.setattr(material_eval, "run_bake", check)
+    bake(bpy, obj, source='MATERIAL')
+    k = seen[-1][0]
+    assert k > 0 and seen[-1] == (k, 3 * k, 3 * k, 3 * k)
+
+
 def test_where_the_bake_samples_is_measured(scene, monkeypatch):
     """Were Blender to sample texels elsewhere within the triangles, the calibration bake
     measures it and the triangles follow (the map stays exact); were it to miss them, the

@@ -547,11 +547,18 @@ class MaterialDisplacement:
                                            + local[None, :, 1, None] * B0[:, None, :]))
         # written through the attribute API: its foreach_set copies without per-item access
         mesh.vertices.add(3 * k)
+        mesh.edges.add(3 * k)
         mesh.loops.add(3 * k)
         mesh.polygons.add(k)
         attrs = mesh.attributes
         attrs["position"].data.foreach_set("vector", corners.astype(np.float32).ravel())
-        attrs[".corner_vert"].data.foreach_set("value", np.arange(3 * k, dtype=np.int32))
+        # corner j of the mesh is vertex j, and starts edge j (j -> the next corner)
+        corner = np.arange(3 * k, dtype=np.int32)
+        following = corner + 1
+        following[2::3] -= 3
+        attrs[".corner_vert"].data.foreach_set("value", corner)
+        attrs[".corner_edge"].data.foreach_set("value", corner)
+        attrs[".edge_verts"].data.foreach_set("value", np.stack([corner, following], 1).ravel())
         mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * k, 3, dtype=np.int32))
         attrs.new("material_index", 'INT', 'FACE').data.foreach_set("value", slots.astype(np.int32))
         # flat: Cycles' normal is then the face normal, exactly the point's
