@@ -1,0 +1,93 @@
+"""Helpers shared by the tests (one module, as trimesh's ``tests/generic.py``): angles between
+vectors and between the normals that colours encode, and building blocks of Blender scenes.
+
+It imports numpy only, so the core tests use it without bpy; the functions that take ``bpy``
+get it from the ``bpy`` fixture (``conftest.py``) or from a script that imported it.
+"""
+
+import numpy as np
+
+
+def angle_deg(a, b):
+    """Angles in degrees between the vectors along the last axis of ``a`` and ``b`` (broadcast).
+
+    The atan2 form, atan2(|a x b|, a . b): accurate near 0 and 180 degrees, where the arccos of
+    the dot product of unit vectors is off by up to ~1e-6 degree, and independent of the
+    vectors' lengths. A zero vector has no direction: its angles are NaN, which fail every bound.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    s = np.linalg.norm(np.cross(a, b), axis=-1)
+    c = np.einsum("...k,...k->...", a, b)
+    degrees = np.degrees(np.arctan2(s, c))
+    zero = (np.linalg.norm(a, axis=-1) == 0) | (np.linalg.norm(b, axis=-1) == 0)
+    return np.where(zero, np.nan, degrees)
+
+
+def colour_angle_deg(a, b):
+    """Angles in degrees between the normals encoded by colours ``a`` and ``b`` (c * 2 - 1),
+    along the last axis: :func:`angle_deg` of the decoded vectors."""
+    return angle_deg(np.asarray(a, dtype=np.float64) * 2.0 - 1.0, np.asarray(b, dtype=np.float64) * 2.0 - 1.0)
+
+
+def decode_colours(colours):
+    """Unit vectors of colours (c * 2 - 1, normalized; a zero vector stays zero), independent of
+    ``core.tangent.from_colour``."""
+    v = np.asarray(colours, dtype=np.float64) * 2.0 - 1.0
+    length = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(length > 0, length, 1.0)
+
+
+# --------------------------------------------------------------------------- Blender
+
+def image_rgb(image):
+    """(h, w, 3) float32 of a Blender image, row 0 at the bottom."""
+    w, h = image.size
+    buf = np.empty(w * h * 4, dtype=np.float32)
+    image.pixels.foreach_get(buf)
+    return buf.reshape(h, w, 4)[..., :3]
+
+
+def add_grid(bpy, size=2.0, cuts=32, name="Grid"):
+    """A flat grid in the XY plane, UV = (x, y) / size + 0.5, made active."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=cuts, y_subdivisions=cuts, size=size, calc_uvs=True)
+    obj = bpy.context.active_object
+    obj.name = name
+    return obj
+
+
+def add_sphere(bpy, segments=32, rings=16, name="Sphere"):
+    """A smooth-shaded unit UV sphere at the origin, made active."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=rings, radius=1.0, calc_uvs=True)
+    obj = bpy.context.active_object
+    obj.name = name
+    obj.data.shade_smooth()
+    return obj
+
+
+def enable_cycles(bpy):
+    """Enable the bundled Cycles add-on (read_homefile(app_template='') may leave it off)."""
+    import addon_utils
+    if "cycles" not in bpy.context.preferences.addons:
+        addon_utils.enable("cycles", default_set=True)
+
+
+def bake_target(bpy, obj, size, name):
+    """Give ``obj`` a material whose active node is an Image Texture with a float Non-Color
+    ``size`` x ``size`` image named ``name``, the target of a Cycles bake (an image of that name
+    is removed first). Returns the image."""
+    image = bpy.data.images.get(name)
+    if image is not None:
+        bpy.data.images.remove(image)
+    image = bpy.data.images.new(name, width=size, height=size, alpha=False, float_buffer=True)
+    image.colorspace_settings.name = 'Non-Color'
+    mat = bpy.data.materials.new(name + "_material")
+    if mat.node_tree is None:  # Blender before 5.0 makes node-less materials
+        mat.use_nodes = True
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = image
+    mat.node_tree.nodes.active = node
+    node.select = True
+    obj.data.materials.clear()
+    obj.data.materials.append(mat)
+    return image
