@@ -31,8 +31,8 @@ import argparse
 import json
 import os
 import resource
-import statistics
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -94,6 +94,7 @@ def _scene():
 
 def worker_ours(size, repeats, save=None, expression=None):
     import gc
+
     import numpy as np
     bpy, obj = _scene()
     from displaced_normals.core.expression import PAPER_EXPRESSION
@@ -327,7 +328,8 @@ def main(argv=None):
     p.add_argument("--no-cycles", action="store_true", help="only time our bake")
     p.add_argument("--quick", action="store_true",
                    help="a smoke run: sizes 256,512 (unless --sizes), one bake each, Cycles at the smallest only")
-    p.add_argument("--repeats", type=int, default=None, help="bakes per size for our timings (default 3, 1 with --quick)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="bakes per size for our timings (default 3, 1 with --quick)")
     p.add_argument("--expression", default=None,
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
     p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
@@ -350,7 +352,8 @@ def main(argv=None):
     started = time.perf_counter()
     ours, cycles = {}, {}
     tmp = tempfile.mkdtemp(prefix="dnb_bench_")
-    saved = lambda kind, size: os.path.join(tmp, f"{kind}_{size}.npz")
+    def saved(kind, size):
+        return os.path.join(tmp, f"{kind}_{size}.npz")
     for size in sizes:
         print(f"# ours {size}x{size} ({repeats} bakes)...", file=sys.stderr, flush=True)
         ours[size] = summarize_ours(run_worker(["ours", str(size), saved("ours", size), str(repeats)], args.expression))
@@ -400,7 +403,8 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
         bake = c["bake"] if c else None
         e2e = c["bake"] + c["build"] if c else None
         lines.append(f"| {s} | {fmt(o['total'])} | {fmt(bake)} | {fmt(e2e)} | "
-                     f"{fmt(bake / o['total'], 1) + 'x' if c else '–'} | {fmt(e2e / o['total'], 1) + 'x' if c else '–'} | "
+                     f"{fmt(bake / o['total'], 1) + 'x' if c else '–'} | "
+                     f"{fmt(e2e / o['total'], 1) + 'x' if c else '–'} | "
                      f"{o['peak']:.0f} | {fmt(c['peak_mb'] - c['baseline_mb'], 0) if c else '–'} |")
     lines.append("")
     note = "- Our peak is the first bake's, the Blender image included"
@@ -409,12 +413,13 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
         note += f"; baking again over the existing image ({repeats} bakes in one process) peaks at {rebakes}"
     lines.append(note + ".")
     if cycles:
-        builds = "; ".join(f"at {s} {fmt(cycles[s]['build'])} s: subdivide {fmt(cycles[s]['build_parts']['subdivide'])}, "
+        builds = "; ".join(f"at {s} {fmt(cycles[s]['build'])} s: "
+                           f"subdivide {fmt(cycles[s]['build_parts']['subdivide'])}, "
                            f"displace {fmt(cycles[s]['build_parts']['displace'])}" for s in sizes if s in cycles)
         lines.append(f"- Cycles end to end = building the displaced high-poly ({builds}) + the bake step. "
                      "Cycles' peak covers both.")
-        agree = "; ".join(f"median {c['agreement']['median']:.2f} deg, 90th percentile {c['agreement']['p90']:.2f} deg at {s}"
-                          for s, c in cycles.items())
+        agree = "; ".join(f"median {c['agreement']['median']:.2f} deg, "
+                          f"90th percentile {c['agreement']['p90']:.2f} deg at {s}" for s, c in cycles.items())
         lines.append(f"- Ours against Cycles' map, 2 texels in from island borders: {agree}. "
                      "For a displacement with tangential parts, as the paper's has (up to 0.05 units, many "
                      "periods of its sin(600uv) term), these are different maps by construction: we give each "
@@ -473,7 +478,8 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
                      f"{peak:.0f} MB, {'met' if peak < TARGET_PEAK_MB_4096 else 'NOT met'}")
     lines.append("")
     load = os.getloadavg()
-    lines.append(f"Benchmark wall time: {elapsed:.0f} s (load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}).")
+    lines.append(f"Benchmark wall time: {elapsed:.0f} s "
+                 f"(load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}).")
     return "\n".join(lines)
 
 
@@ -482,7 +488,7 @@ def _bpy_version():
         out = subprocess.run([sys.executable, "-c", "import bpy; print(bpy.app.version_string)"],
                              capture_output=True, text=True, timeout=120)
         return "Blender " + out.stdout.strip().splitlines()[-1]
-    except Exception:
+    except (OSError, subprocess.SubprocessError, IndexError):  # no interpreter, a timeout, no output
         return "Blender (version unknown)"
 
 

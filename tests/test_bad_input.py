@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from blender_util import add_grid, add_sphere, image_rgb
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -153,7 +152,8 @@ CASES = {
     "constant-log-zero": (["--expr", "log(0)"], r"'log\(0\)' is not finite.* at column 1$"),
     # Python's parser warns (SyntaxWarning) about '1if': still exactly one line
     "parser-warning-text": (["--expr", "1if u < 0.5 else foo"], r"unknown name 'foo' at column 18$"),
-    "code-injection": (["--expr", "__import__('os').system('touch pwned')"], r"only the listed functions can be called at column 1$"),
+    "code-injection": (["--expr", "__import__('os').system('touch pwned')"],
+                       r"only the listed functions can be called at column 1$"),
     "expr-and-node-group": (["--node-group", "ShaderGroup"], r"give --expr or --node-group, not both$"),
     "non-finite-column": (["--object", "Quad", "--size", "15x9", "--expr", "1/(u-0.5)"],
                           r"the displacement is not finite \(NaN or infinite\) at (\d+) texels$"),

@@ -1,6 +1,5 @@
 """bake.py end to end, as a user runs it: `python bake.py -- ...` in a subprocess."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -77,7 +76,8 @@ def test_blend_file_and_named_object(tmp_path):
     (["--output", "x.jpg"], "unsupported output type '.jpg'"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
-    code, stdout, stderr = run(*args, "--size", "16", cwd=tmp_path) if "--size" not in args else run(*args, cwd=tmp_path)
+    size = [] if "--size" in args else ["--size", "16"]
+    code, stdout, stderr = run(*args, *size, cwd=tmp_path)
     assert code == 2, (stdout, stderr)
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], stderr

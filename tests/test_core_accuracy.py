@@ -25,8 +25,18 @@ from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.raster import RasterSetup, rasterize
 
-from analytic import (angle_deg, boundary_mask, central_difference_normal, decode_colours, normal_from_partials,
-                      plane_mesh, rotation_matrix, sphere_mesh, sphere_point, texel_centres)
+from analytic import (
+    angle_deg,
+    boundary_mask,
+    central_difference_normal,
+    decode_colours,
+    normal_from_partials,
+    plane_mesh,
+    rotation_matrix,
+    sphere_mesh,
+    sphere_point,
+    texel_centres,
+)
 
 FAN_CONSTANT = 5.0 / 12.0
 # The tiles compute in float32 (positions relative to a point of the tile): the fan's cross
@@ -307,8 +317,9 @@ def sphere_errors(case, n, blur=0, space="OBJECT", geometric=False):
     """(max, mean) error of the displaced normal map; with ``geometric`` also that of the
     geometric displaced normal map (step 2 alone, before the correction of step 4)."""
     soup = sphere_mesh(2 * n, n)
-    r = bake(soup, PointFunction(SPHERE_CASES[case][0]), BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0,
-                                                         blur=blur, maps="ALL" if geometric else "DISPLACED"))
+    r = bake(soup, PointFunction(SPHERE_CASES[case][0]),
+             BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0, blur=blur,
+                          maps="ALL" if geometric else "DISPLACED"))
     mask = sphere_mask() & r.coverage
     out = errors(r.maps["displaced_normal"], sphere_exact(case), mask)
     if geometric:
@@ -378,7 +389,8 @@ def test_blur_reduces_faceting_on_a_coarse_sphere(case):
     for n in (8, 16):
         for blur in (0, 2, 4):
             table[n, blur] = sphere_errors(case, n, blur)
-            rows.append(f"{2 * n:3d} x {n:2d}  blur {blur}   max {table[n, blur][0]:.4f}   mean {table[n, blur][1]:.4f}")
+            rows.append(f"{2 * n:3d} x {n:2d}  blur {blur}   max {table[n, blur][0]:.4f}"
+                        f"   mean {table[n, blur][1]:.4f}")
     report(f"sphere, {case}: blur vs faceting (degrees)", rows)
     for n in (8, 16):
         for blur in (2, 4):
@@ -417,8 +429,9 @@ def test_threads_and_tiles_give_identical_maps(blur):
     soup = determinism_soup()
     ref = None
     for tile, threads in ((256, 1), (256, 2), (16, 1), (16, 2), (40, 2), (100, 1)):
-        r = bake(soup, PointFunction(determinism_disp), BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
-                                                       threads=threads, blur=blur, tile=tile, maps="ALL"))
+        r = bake(soup, PointFunction(determinism_disp),
+                 BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
+                              threads=threads, blur=blur, tile=tile, maps="ALL"))
         if ref is None:
             ref = r
             continue

@@ -258,7 +258,7 @@ def test_expressions_cannot_run_code(tmp_path):
         f"u if open({str(target)!r}, 'w') else v",
         f"sin(open({str(target)!r}, 'w'))",
         f"u, v, open({str(target)!r}, 'w')",
-        f"breakpoint()",
+        "breakpoint()",
     ]
     # the first one really is dangerous Python: prove it on a different, throw-away path
     probe = tmp_path / "probe"

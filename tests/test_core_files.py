@@ -8,8 +8,15 @@ import zlib
 import numpy as np
 import pytest
 
-from displaced_normals.core.files import (OutputError, atomic_write, check_output_path, read_exr, read_png,
-                                         write_exr, write_png)
+from displaced_normals.core.files import (
+    OutputError,
+    atomic_write,
+    check_output_path,
+    read_exr,
+    read_png,
+    write_exr,
+    write_png,
+)
 
 OpenEXR = pytest.importorskip("OpenEXR")
 
@@ -257,6 +264,7 @@ def test_small_png_is_the_same_picture_in_a_smaller_file(tmp_path):
     """The per-row PNG filters (none, sub, up, average, Paeth) undone by a PNG reader give
     back the same pixels; a smooth picture compresses better with them."""
     import zlib as _zlib
+
     from displaced_normals.core.files import encode_png
     y, x = np.mgrid[0:300, 0:200] / 300.0
     rgb = np.stack([x, y, 0.5 + 0.5 * np.sin(8 * x + 5 * y)], axis=-1)
@@ -284,8 +292,9 @@ def test_small_png_is_the_same_picture_in_a_smaller_file(tmp_path):
                 b = up[i]
                 c = up[i - 3] if i >= 3 else 0
                 p = a + b - c
-                pred = [0, a, b, (a + b) // 2,
-                        a if abs(p - a) <= abs(p - b) and abs(p - a) <= abs(p - c) else (b if abs(p - b) <= abs(p - c) else c)][f]
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                paeth = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+                pred = [0, a, b, (a + b) // 2, paeth][f]
                 row[i] = (line[i] + pred) & 0xFF
             out[r] = row
         return out.reshape(h, w, 3)[::-1]

@@ -133,8 +133,9 @@ def test_bake_margins(space, neutral):
     w = h = 64
     margin = 5
     disp = lambda P, N, u, v: 0.02 * np.sin(20 * P[:, 0]) * np.cos(15 * P[:, 1])  # noqa: E731
-    results = [bake(soup, PointFunction(disp), BakeSettings(width=w, height=h, space=space, margin=margin, tile=t, maps="ALL",
-                                             threads=1)) for t in (256, 16)]
+    results = [bake(soup, PointFunction(disp),
+                    BakeSettings(width=w, height=h, space=space, margin=margin, tile=t, maps="ALL", threads=1))
+               for t in (256, 16)]
     r = results[0]
     cov = r.coverage
     assert cov.sum() == 32 * 32

@@ -3,8 +3,15 @@
 import numpy as np
 import pytest
 
-from displaced_normals.core.tangent import (NEUTRAL_OBJECT, NEUTRAL_TANGENT, bitangents, from_colour, to_colour,
-                                           from_tangent_space, to_tangent_space)
+from displaced_normals.core.tangent import (
+    NEUTRAL_OBJECT,
+    NEUTRAL_TANGENT,
+    bitangents,
+    from_colour,
+    from_tangent_space,
+    to_colour,
+    to_tangent_space,
+)
 
 # the round trips are a 3x3 solve and a normalization on well-conditioned frames
 ROUND_TRIP_TOL = 1e-12

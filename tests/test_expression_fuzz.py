@@ -137,8 +137,9 @@ def mutate(rng, text):
             j = min(len(text), i + rng.randint(1, 12))
             text = text[:i] + text[i:j] * rng.randint(2, 5) + text[j:]
         else:
-            text = rng.choice(["({})", "[{}]", "{{{}}}", "lambda: {}", "({}).real", "{}[0]", "f'{{{}}}'",
-                               "(x := {})", "{}, {}", "not {}", "{} and u", "sin({})", "{} ;", "'{}'"]).format(text, text)
+            wrapper = rng.choice(["({})", "[{}]", "{{{}}}", "lambda: {}", "({}).real", "{}[0]", "f'{{{}}}'",
+                                  "(x := {})", "{}, {}", "not {}", "{} and u", "sin({})", "{} ;", "'{}'"])
+            text = wrapper.format(text, text)
     return text
 
 

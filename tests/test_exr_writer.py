@@ -155,7 +155,8 @@ def test_write_exr_without_openexr_writes_the_same_file_contents(tmp_path, monke
         assert_same_bits(b[name], a[name])
     assert header_b["compression"] == OpenEXR.ZIP_COMPRESSION
     # row 0 of the arrays (v = 0) is the last scanline of the file
-    np.testing.assert_array_equal(b["displaced_normal.G"][-1], layers["displaced_normal"][0, :, 1].astype(a["displaced_normal.G"].dtype))
+    np.testing.assert_array_equal(b["displaced_normal.G"][-1],
+                                  layers["displaced_normal"][0, :, 1].astype(a["displaced_normal.G"].dtype))
     back = read_exr(str(fallback))
     for name, data in layers.items():
         np.testing.assert_array_equal(back[name], data.astype(np.float16 if half else np.float32).astype(np.float32))

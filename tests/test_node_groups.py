@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from blender_util import add_sphere, angles_deg
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,7 +161,7 @@ def test_noise_group_against_blenders_own_displaced_mesh(blender):
 
 def test_starter_group_operator(blender):
     bpy = blender
-    obj = add_sphere(bpy)
+    add_sphere(bpy)
     assert bpy.ops.node.dnb_new_displacement_group() == {'FINISHED'}
     props = bpy.context.scene.displaced_normals
     assert props.source == 'NODE_GROUP' and props.node_group.name == "Displacement"

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from blender_util import add_grid, add_sphere, angles_deg, image_rgb, unit
 
 # an 8-bit-free float image holds the colours exactly; tolerances cover float32 maths only
@@ -175,7 +174,7 @@ def test_apply_to_material_wires_the_map(blender):
     value = tree.nodes.new('ShaderNodeValue')
     tree.links.new(value.outputs[0], bsdf.inputs["Roughness"])
     obj.data.materials.append(mat)
-    links_before = {(l.from_node.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    links_before = {(link.from_node.name, link.to_node.name, link.to_socket.name) for link in tree.links}
     settings(bpy, width=32, height=32, apply_material=True, space='TANGENT')
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     tex, nmap = tree.nodes[TEXTURE_NODE], tree.nodes[NORMAL_MAP_NODE]
@@ -184,7 +183,7 @@ def test_apply_to_material_wires_the_map(blender):
     assert nmap.space == 'TANGENT' and nmap.uv_map == "UVMap"
     assert bsdf.inputs["Normal"].links[0].from_node == nmap
     assert nmap.inputs["Color"].links[0].from_node == tex
-    links_after = {(l.from_node.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    links_after = {(link.from_node.name, link.to_node.name, link.to_socket.name) for link in tree.links}
     assert links_before <= links_after  # nothing of the user's was unlinked
     # baking again (object space now) reuses the same nodes
     settings(bpy, space='OBJECT')
@@ -276,7 +275,7 @@ def test_images_that_cannot_take_the_map_are_refused_before_baking(blender, tmp_
 
 def test_long_object_names_find_their_image_again(blender):
     bpy = blender
-    obj = add_sphere(bpy, name="R" * 60)
+    add_sphere(bpy, name="R" * 60)
     settings(bpy, width=16, height=16)
     for _ in range(3):
         assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
