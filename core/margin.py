@@ -1,5 +1,6 @@
 """Margins: extend the covered texels of a map outward so that filtering and mip-mapping
-do not bleed the background into the surface.
+do not bleed the background into the surface (Extend; where margins are baked from the surface
+continued across the seams, for the texels the continuation does not reach).
 
 Each uncovered texel within ``margin`` texels (Euclidean) of a covered one takes the value
 of its nearest covered texel, found by an exact separable distance transform; copying keeps
@@ -113,7 +114,7 @@ def _row_pass(dy2, reach, wanted=None):
     return best.reshape(h, w), offset.reshape(h, w)
 
 
-def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds):
+def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None):
     """Fill the uncovered texels of one tile, in place.
 
     Parameters
@@ -123,6 +124,8 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds):
     margin : int, texels
     x0, y0, x1, y1 : int, the tile
     backgrounds : list of (3,) colours beyond the margin, one per map
+    baked : (H, W) bool or None, uncovered texels that already hold a value (margins baked
+        from the surface across a seam): kept within the margin, the background beyond it
     """
     H, W = coverage.shape
     tile_cov = coverage[y0:y1, x0:x1]
@@ -150,6 +153,11 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds):
             src_y = sy[ty, tx][fill[sub]] + hy0
             src_x = sx[ty, tx][fill[sub]] + hx0
     rest = empty & ~fill
+    if baked is not None and src_y is not None:
+        keep = baked[y0:y1, x0:x1] & fill
+        copy = ~keep[fill]
+        fill &= ~keep
+        src_y, src_x = src_y[copy], src_x[copy]
     for m, bg in zip(maps, backgrounds):
         view = m[y0:y1, x0:x1]
         if src_y is not None and src_y.size:

@@ -21,6 +21,7 @@ import numpy as np
 
 from . import displacement as _displacement
 from . import margin as _margin
+from . import seams as _seams
 from .errors import BakeCancelled, DisplacementError, MeshError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize
@@ -137,6 +138,8 @@ class _Tile:
     uv : 2 arrays (H, W) float64, texel-centre UVs
     offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
         before :meth:`_Baker.displace`
+    ghost : :class:`~core.seams.GhostLayer` or None, the samples of the surface continued
+        across seams that the tile reads (None: the tile needs none)
     """
 
     box: tuple
@@ -149,6 +152,7 @@ class _Tile:
     position: list
     uv: list
     offset: list = None
+    ghost: object = None
 
 
 class _Baker:
@@ -188,8 +192,24 @@ class _Baker:
                 self.maps[name] = np.zeros((h, w, 3), dtype=np.float32)
         self.coverage = np.zeros((h, w), dtype=bool)
         self.fraction = np.zeros((h, w), dtype=np.float32) if self.grid > 1 else None
+        self._continue_across_seams(soup, clock)
         self.nonfinite = 0
         self.lock = threading.Lock()
+
+    def _continue_across_seams(self, soup, clock):
+        """The ghost triangles (core.seams) that continue the surface across the seams: within
+        the halo of every island border, and within the margin too where margins are baked
+        (Adjacent Faces); ``baked`` marks the uncovered texels given a baked value."""
+        t0 = time.perf_counter()
+        settings = self.settings
+        self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
+        reach = self.halo + 1 + (settings.margin * self.grid if self.bake_margins else 0)
+        frames = settings.bitangent if settings.space == "TANGENT" else None
+        self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames)
+        if len(self.continuation) == 0:
+            self.continuation = None
+        self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
+        clock.add("seams", time.perf_counter() - t0)
 
     def tile(self, box):
         """All of one tile's work, on whichever thread runs it."""
@@ -216,11 +236,16 @@ class _Baker:
             tri = np.pad(tri, pad, constant_values=-1)
             bary = np.pad(bary, pad + ((0, 0),))
         covered = tri >= 0
+        triangle = np.where(covered, tri, 0).astype(np.intp)
+        ghost = None
+        if self.continuation is not None:
+            real_label = np.where(covered, np.take(self.islands, triangle), -1)
+            ghost = self.continuation.layer((x0 - halo, y0 - halo, x1 + halo, y1 + halo), real_label, halo,
+                                            self.bake_margins)
         t1 = time.perf_counter()
         self.clock.add("raster", t1 - t0)
-        if not covered[halo:-halo, halo:-halo].any():
+        if not covered[halo:-halo, halo:-halo].any() and (ghost is None or not ghost.primary.any()):
             return None
-        triangle = np.where(covered, tri, 0).astype(np.intp)
         b64 = [np.ascontiguousarray(bary[..., k]) for k in range(3)]
         b32 = [b.astype(np.float32) for b in b64]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -233,26 +258,39 @@ class _Baker:
             tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
                          normal_raw=n_raw, normal=normalize_soa(n_raw),
                          position=_interp(self.positions, triangle, b64),
-                         uv=list(np.broadcast_arrays(u[None, :], v[:, None])))
+                         uv=list(np.broadcast_arrays(u[None, :], v[:, None])), ghost=ghost)
         self.clock.add("interpolate", time.perf_counter() - t1)
         return tile
 
     def points(self, tile):
-        """The covered texels of a tile as a :class:`~core.displacement.SurfacePoints` record."""
+        """The covered texels of a tile, then its ghost samples (points where the surface
+        continues across a seam, with the UVs of the face they lie on), as a
+        :class:`~core.displacement.SurfacePoints` record."""
         covered = tile.covered
-        return _displacement.SurfacePoints(
-            triangle=tile.triangle[covered],
-            barycentric=np.stack([b[covered] for b in tile.bary], axis=1),
-            position=np.stack([c[covered] for c in tile.position], axis=1),
-            normal=np.stack([c[covered] for c in tile.normal], axis=1).astype(np.float64),
-            uv=np.stack([c[covered] for c in tile.uv], axis=1),
-            soup=self.soup)
+        parts = [[tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)],
+                 [np.stack([c[covered] for c in tile.position], axis=1)],
+                 [np.stack([c[covered] for c in tile.normal], axis=1).astype(np.float64)],
+                 [np.stack([c[covered] for c in tile.uv], axis=1)]]
+        if tile.ghost is not None:
+            g = tile.ghost
+            for part, extra in zip(parts, (self.continuation.ghosts.source[g.ghost], g.bary, g.position,
+                                           g.normal.astype(np.float64), g.uv)):
+                part.append(extra)
+        triangle, barycentric, position, normal, uv = (np.concatenate(p) for p in parts)
+        return _displacement.SurfacePoints(triangle=triangle, barycentric=barycentric, position=position,
+                                           normal=normal, uv=uv, soup=self.soup)
 
     def displace(self, tile):
         """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
         t0 = time.perf_counter()
         covered = tile.covered
         offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
+        count = int(covered.sum())
+        if tile.ghost is not None:
+            ghost = offsets[count:]
+            tile.ghost.valid = np.isfinite(ghost).all(axis=1)
+            tile.ghost.offset = np.where(tile.ghost.valid[:, None], ghost, 0.0)
+            offsets = offsets[:count]
         bad = ~np.isfinite(offsets).all(axis=1)
         if bad.any():
             halo = self.halo
@@ -274,12 +312,17 @@ class _Baker:
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             t0 = time.perf_counter()
-            vectors, origin, displaced = self._kernels(tile)
+            if tile.ghost is None:
+                values = self._kernels(tile)
+            else:
+                values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
+                                                  self.islands, KERNEL_DTYPE)
+            vectors = self._vectors(values)
             t1 = time.perf_counter()
             self.clock.add("kernel", t1 - t0)
             if self.settings.space == "TANGENT":
-                vectors = self._to_tangent_space(tile, vectors)
-            self._store(tile, vectors, origin, displaced)
+                vectors = self._to_tangent_space(tile, vectors, values)
+            self._store(tile, vectors, values)
             self.clock.add("encode", time.perf_counter() - t1)
 
     def _inner(self, tile):
@@ -288,10 +331,8 @@ class _Baker:
         return slice(self.halo, H - self.halo), slice(self.halo, W - self.halo)
 
     def _kernels(self, tile):
-        """Steps 2 to 4: the object-space normals of the tile's texels.
-
-        Returns the dict of map name -> 3 channel arrays (h, w) of unit vectors, the point
-        the positions are relative to, and the displaced positions (relative to it)."""
+        """Steps 2 and 3 of a tile that reads no ghost samples: the geometric and geometric
+        displaced normals of its covered texels, as :class:`~core.seams.TexelValues`."""
         halo, covered = self.halo, tile.covered
         H, W = covered.shape
         # positions relative to a point of the tile keep float32 exact enough anywhere
@@ -315,22 +356,38 @@ class _Baker:
                                        labels=labels)
         geometric_displaced, _ = fan_normals_soa([d[ring] for d in displaced], weight[ring], winding,
                                                  shading, full, labels=labels)
-        geometric = [x.astype(np.float32, copy=False) for x in geometric]
-        geometric_displaced = [x.astype(np.float32, copy=False) for x in geometric_displaced]
-        vectors = {"displaced_normal": displaced_normals_soa(shading, geometric, geometric_displaced)}
-        if self.settings.maps == "ALL":
-            vectors.update(normal=shading, geometric_normal=geometric,
-                           geometric_displaced_normal=geometric_displaced)
-        return vectors, origin, displaced
+        return _seams.TexelValues(
+            written=inner_covered, own=None, shading=shading,
+            geometric=[x.astype(np.float32, copy=False) for x in geometric],
+            geometric_displaced=[x.astype(np.float32, copy=False) for x in geometric_displaced],
+            position=[p[inner] for p in tile.position], displaced=[d[inner] for d in displaced], origin=origin)
 
-    def _to_tangent_space(self, tile, vectors):
-        """Object-space unit vectors into each texel's tangent frame (and the DirectX flip)."""
+    def _vectors(self, values):
+        """Step 4: the object-space normal maps (name -> 3 channel arrays of unit vectors)."""
+        vectors = {"displaced_normal": displaced_normals_soa(values.shading, values.geometric,
+                                                             values.geometric_displaced)}
+        if self.settings.maps == "ALL":
+            vectors.update(normal=values.shading, geometric_normal=values.geometric,
+                           geometric_displaced_normal=values.geometric_displaced)
+        return vectors
+
+    def _to_tangent_space(self, tile, vectors, values):
+        """Object-space unit vectors into each texel's tangent frame (and the DirectX flip); a
+        baked margin texel takes the frame of its island's chart continued (core.seams)."""
         inner = self._inner(tile)
         triangle, bary = tile.triangle[inner], [b[inner] for b in tile.bary32]
         tan = _interp(self.tangents, triangle, bary)
-        sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
+        normal = [n[inner] for n in tile.normal_raw]
         bitangents = None if self.bitangents is None else _interp(self.bitangents, triangle, bary)
-        frame = TangentFrame([n[inner] for n in tile.normal_raw], tan[:3], sign, bitangents)
+        if values.own is not None and (values.own >= 0).any():
+            mask = values.own >= 0
+            n, t, b = self.continuation.frames(tile.ghost, values.own[mask])
+            for target, source in ((normal, n), (tan, t), (bitangents, b)):
+                for c in range(len(target or ())):
+                    target[c] = target[c].copy()
+                    target[c][mask] = source[:, c]
+        sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
+        frame = TangentFrame(normal, tan[:3], sign, bitangents)
         out = {}
         for name, vec in vectors.items():
             ts = frame.to_tangent(vec)
@@ -339,33 +396,37 @@ class _Baker:
             out[name] = ts
         return out
 
-    def _store(self, tile, vectors, origin, displaced):
+    def _store(self, tile, vectors, values):
         """Colours of the normal maps and the positions into the tile of the output maps (with
-        sub-samples, the normalized average of each texel's covered sub-samples)."""
+        sub-samples, the normalized average of each texel's covered sub-samples; a margin
+        texel's, of its baked ones)."""
         x0, y0, x1, y1 = tile.box
         inner = self._inner(tile)
-        covered = tile.covered[inner]
+        covered, written = tile.covered[inner], values.written
         out = (slice(y0, y1), slice(x0, x1))
         positions = {}
         if self.settings.maps == "ALL":
-            positions = {"position": [p[inner] for p in tile.position],
-                         "displaced_position": [d[inner] + r for d, r in zip(displaced, origin)]}
+            positions = {"position": values.position,
+                         "displaced_position": [d + r for d, r in zip(values.displaced, values.origin)]}
         if self.grid > 1:
-            vectors, positions, covered = self._average(vectors, positions, covered, out)
+            vectors, positions, covered, written = self._average(vectors, positions, covered, written, out)
         for name, vec in vectors.items():
             view = self.maps[name][out]
             for i in range(3):
-                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=covered)
+                np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=written)
         for name, chans in positions.items():
             view = self.maps[name][out]
             for i in range(3):
-                np.copyto(view[..., i], chans[i], where=covered, casting="unsafe")
+                np.copyto(view[..., i], chans[i], where=written, casting="unsafe")
         self.coverage[out] = covered
+        if self.baked is not None:
+            self.baked[out] = written & ~covered
 
-    def _average(self, vectors, positions, covered, out):
-        """Sub-samples to texels: unit vectors become the normalized average of the covered
-        sub-samples of each texel, positions their average; returns them with the texels'
-        coverage (any sub-sample covered), and stores the covered fraction."""
+    def _average(self, vectors, positions, covered, written, out):
+        """Sub-samples to texels: unit vectors become the normalized average of the used
+        sub-samples of each texel (a covered texel's covered ones, a margin texel's baked ones),
+        positions their average; returns them with the texels' coverage (any sub-sample
+        covered) and written texels, and stores the covered fraction."""
         g = self.grid
         h, w = covered.shape[0] // g, covered.shape[1] // g
 
@@ -373,12 +434,14 @@ class _Baker:
             return a.reshape(h, g, w, g).sum(axis=(1, 3), dtype=np.float64)
         count = block_sum(covered)
         self.fraction[out] = count / (g * g)
-        inv = 1 / np.maximum(count, 1)
-        averaged = {name: normalize_soa([block_sum(np.where(covered, c, 0)) for c in vec])
+        texel_covered = count > 0
+        used = covered | (written & ~np.repeat(np.repeat(texel_covered, g, axis=0), g, axis=1))
+        inv = 1 / np.maximum(block_sum(used), 1)
+        averaged = {name: normalize_soa([block_sum(np.where(used, c, 0)) for c in vec])
                     for name, vec in vectors.items()}
-        means = {name: [block_sum(np.where(covered, c, 0)) * inv for c in chans]
+        means = {name: [block_sum(np.where(used, c, 0)) * inv for c in chans]
                  for name, chans in positions.items()}
-        return averaged, means, count > 0
+        return averaged, means, texel_covered, block_sum(used) > 0
 
     def _blur(self, chans, covered, triangle):
         """Blur the undisplaced positions within each UV island of the region separately, so
@@ -401,7 +464,7 @@ class _Baker:
         neutral = NEUTRAL_TANGENT if self.settings.space == "TANGENT" else NEUTRAL_OBJECT
         backgrounds = [neutral if n in NORMAL_MAPS else np.zeros(3) for n in names]
         _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.settings.margin,
-                            *box, backgrounds)
+                            *box, backgrounds, baked=self.baked)
         self.clock.add("margin", time.perf_counter() - t0)
 
 

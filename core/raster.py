@@ -26,6 +26,9 @@ _HALF = _ONE >> 1
 class RasterSetup:
     """Per-triangle data shared by every region of one map.
 
+    ``clip=False`` keeps the texels beyond the map's border rasterizable (regions may then
+    extend past it): the ghost triangles that continue the surface across a seam use that.
+
     Attributes
     ----------
     fixed : (t, 3, 2) int64, corner UVs in fixed-point texel units
@@ -34,7 +37,7 @@ class RasterSetup:
     box : (t, 4) int64, inclusive texel bounds x0, x1, y0, y1 (x1 < x0 when empty)
     """
 
-    def __init__(self, uvs, width, height):
+    def __init__(self, uvs, width, height, clip=True):
         uvs = np.asarray(uvs, dtype=np.float64)
         if uvs.ndim != 3 or uvs.shape[1:] != (3, 2):
             raise ValueError(f"uvs must have shape (t, 3, 2), got {uvs.shape}")
@@ -57,10 +60,11 @@ class RasterSetup:
         x1 = (hi[:, 0] - _HALF) // _ONE
         y0 = -((-(lo[:, 1] - _HALF)) // _ONE)
         y1 = (hi[:, 1] - _HALF) // _ONE
-        x0 = np.maximum(x0, 0)
-        y0 = np.maximum(y0, 0)
-        x1 = np.minimum(x1, self.width - 1)
-        y1 = np.minimum(y1, self.height - 1)
+        if clip:
+            x0 = np.maximum(x0, 0)
+            y0 = np.maximum(y0, 0)
+            x1 = np.minimum(x1, self.width - 1)
+            y1 = np.minimum(y1, self.height - 1)
         empty = area2 == 0
         x1 = np.where(empty, x0 - 1, x1)
         self.box = np.stack([x0, x1, y0, y1], axis=1)
@@ -157,15 +161,45 @@ def rasterize(setup, x0, y0, x1, y1):
     bary : (y1 - y0, x1 - x0, 3) float64, barycentric weights of the three corners
     """
     rw, rh = x1 - x0, y1 - y0
-    tri = np.full((rh, rw), -1, dtype=np.int32)
-    bary = np.zeros((rh, rw, 3), dtype=np.float64)
-    if rw <= 0 or rh <= 0:
-        return tri, bary
+    tri = np.full((max(rh, 0), max(rw, 0)), -1, dtype=np.int32)
+    bary = np.zeros(tri.shape + (3,), dtype=np.float64)
+    for py, px, t, w in _region_chunks(setup, x0, y0, x1, y1):
+        tri[py - y0, px - x0] = t
+        bary[py - y0, px - x0] = w
+    return tri, bary
+
+
+def rasterize_pairs(setup, x0, y0, x1, y1):
+    """Every (texel, triangle) pair of a region whose texel centre the triangle covers: where
+    triangles overlap, a texel appears once per triangle (:func:`rasterize` keeps the last).
+
+    Parameters
+    ----------
+    setup : RasterSetup
+    x0, y0, x1, y1 : int, region bounds in texels
+
+    Returns
+    -------
+    row, col : (k,) int64, the texel relative to (x0, y0)
+    tri : (k,) int64, the triangle
+    bary : (k, 3) float64, its barycentric weights at the texel centre
+    """
+    parts = [(py - y0, px - x0, t, w) for py, px, t, w in _region_chunks(setup, x0, y0, x1, y1)]
+    if not parts:
+        return (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros((0, 3)),)
+    return tuple(np.concatenate(a) for a in zip(*parts))
+
+
+def _region_chunks(setup, x0, y0, x1, y1):
+    """Generator of (row, col, triangle, weights) arrays of the covered texels of a region, a
+    chunk of at most about CANDIDATE_BUDGET candidates at a time, in triangle order."""
+    if x1 <= x0 or y1 <= y0:
+        return
     box = setup.box[setup.active]
     touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)
     ids = setup.active[touch]
     if ids.size == 0:
-        return tri, bary
+        return
     bx0 = np.maximum(setup.box[ids, 0], x0)
     bx1 = np.minimum(setup.box[ids, 1], x1 - 1)
     by0 = np.maximum(setup.box[ids, 2], y0)
@@ -178,10 +212,11 @@ def rasterize(setup, x0, y0, x1, y1):
         base = ends[start - 1] if start else 0
         stop = int(np.searchsorted(ends, base + CANDIDATE_BUDGET, side="right"))
         stop = max(stop, start + 1)
-        _rasterize_chunk(setup, ids[start:stop], bx0[start:stop], by0[start:stop], bw[start:stop],
-                         counts[start:stop], x0, y0, tri, bary)
+        found = _rasterize_chunk(setup, ids[start:stop], bx0[start:stop], by0[start:stop], bw[start:stop],
+                                 counts[start:stop])
+        if found is not None:
+            yield found
         start = stop
-    return tri, bary
 
 
 def _segments(counts):
@@ -192,11 +227,12 @@ def _segments(counts):
     return owner, index
 
 
-def _rasterize_chunk(setup, ids, bx0, by0, bw, counts, x0, y0, tri, bary):
+def _rasterize_chunk(setup, ids, bx0, by0, bw, counts):
     """Scanline spans: for each (triangle, row) the exact range of texel columns whose centre
-    passes all three edge tests, solved in integers, so only covered texels are generated."""
+    passes all three edge tests, solved in integers, so only covered texels are generated.
+    Returns (row, col, triangle, weights) of the covered texels, or None."""
     if int(counts.sum()) == 0:
-        return
+        return None
     rows = counts // bw
     r_owner, r_index = _segments(rows)
     ry = by0[r_owner] + r_index
@@ -221,7 +257,7 @@ def _rasterize_chunk(setup, ids, bx0, by0, bw, counts, x0, y0, tri, bary):
         rb_rows.append(rb)
     length = np.maximum(hi - lo + 1, 0)
     if not length.any():
-        return
+        return None
     t_owner, t_index = _segments(length)
     px = lo[t_owner] + t_index
     py = ry[t_owner]
@@ -233,5 +269,4 @@ def _rasterize_chunk(setup, ids, bx0, by0, bw, counts, x0, y0, tri, bary):
         e = a_rows[i][t_owner] * fx + rb_rows[i][t_owner] + setup.unbias[i, t]
         w[:, i] = e / area
     w[:, 2] = 1.0 - w[:, 0] - w[:, 1]
-    tri[py - y0, px - x0] = t
-    bary[py - y0, px - x0] = w
+    return py, px, t, w

@@ -18,6 +18,9 @@ SPACES = ("TANGENT", "OBJECT")
 GREENS = ("OPENGL", "DIRECTX")
 MAP_SETS = ("DISPLACED", "ALL")
 BITANGENTS = ("PIXEL", "VERTEX")
+# Blender's margin types: the surface across the nearest seam, baked (ADJACENT_FACES), or the
+# nearest covered texel copied outward (EXTEND)
+MARGIN_TYPES = ("ADJACENT_FACES", "EXTEND")
 # samples per texel: a square grid of n x n in each texel
 SAMPLE_COUNTS = (1, 4, 9, 16, 25, 36, 49, 64)
 
@@ -39,8 +42,9 @@ IMAGE_BYTES = 16
 
 @dataclass
 class BakeSettings:
-    """What to bake. Sizes in texels; ``space``, ``green`` and ``maps`` are upper-case names
-    (one of SPACES, GREENS, MAP_SETS)."""
+    """What to bake. Sizes in texels; ``space``, ``green``, ``maps``, ``bitangent`` and
+    ``margin_type`` are upper-case names (one of SPACES, GREENS, MAP_SETS, BITANGENTS,
+    MARGIN_TYPES)."""
 
     width: int = DEFAULT_SIZE
     height: int = DEFAULT_SIZE
@@ -48,6 +52,7 @@ class BakeSettings:
     space: str = "TANGENT"
     green: str = "OPENGL"
     margin: int = DEFAULT_MARGIN
+    margin_type: str = "ADJACENT_FACES"
     blur: int = 0
     maps: str = "DISPLACED"
     samples: int = 1
@@ -77,7 +82,8 @@ class BakeSettings:
             raise SettingsError("scale must be finite")
         if self.samples not in SAMPLE_COUNTS:
             raise SettingsError(f"samples must be one of {', '.join(map(str, SAMPLE_COUNTS))}, got {self.samples}")
-        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS), ("bitangent", BITANGENTS)):
+        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS), ("bitangent", BITANGENTS),
+                              ("margin_type", MARGIN_TYPES)):
             value = getattr(self, name)
             if value not in allowed:
                 raise SettingsError(f"{name} must be one of {', '.join(a.lower() for a in allowed)}, "

@@ -1,0 +1,725 @@
+"""The surface continued across UV seams: ghost triangles.
+
+A UV island ends at its border, but the surface goes on: across a seam (a mesh edge whose two
+faces lie in different UV islands, or have different UVs on it) into the neighbouring face.
+For every border edge of an island this module unfolds the neighbouring triangle into the
+island's own UV chart, and keeps unfolding across the ghosts' other edges, several triangles
+deep, until the ghosts are more than a given reach from the border edge they started from.
+
+Unfolding across an edge is the similarity transform (a rotation, a uniform scale and a
+translation) that maps the neighbour's UV edge onto the island's UV edge, reflected when
+needed so that the ghost lies on the far side of the edge, as Blender's Adjacent Faces margin
+maps a point across a seam by its edge parameter and distance. A ghost keeps the real
+neighbour's corners: positions, normals, UVs (the displacement sees the surface's own texture
+coordinates). Its tangent frame is that of the island's chart on the neighbour: the
+neighbour's (T, B) rotated by the unfolding's rotation (and mirrored with it), with the
+island's bitangent sign. Where the chart continues by a translation (a sphere's u = 0 / 1
+seam, a torus) that is the neighbour's own frame; across a mirrored seam it has the island's
+handedness, not the neighbour's; and its normal is the ghost's own shading normal, so a flat
+surface encodes as (0, 0, 1) in the margin as inside.
+
+Mesh edges are matched by the exact 3-D positions of their corners (the soup has no indices;
+shared vertices have identical values); an edge with one face, or more than two, is a true
+boundary and gets no ghost.
+
+Arrays follow ``core.soup``: ``[triangle, corner, component]``; edge ``k`` of a triangle is the
+one opposite its corner ``k``. Charts are in UV units; the raster works in (sub-)texels.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .normals import blur_soa, fan_normals_soa
+from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
+
+# unfolding stops after this many triangles even if ghosts are still within reach (a guard
+# against pathological meshes; the reach stops it long before on any mesh of sane density)
+MAX_GHOST_DEPTH = 64
+# a neighbour's UV edge shorter than this (UV units) cannot be mapped onto another
+MIN_UV_EDGE = 1e-12
+# the other two corners of each corner's opposite edge
+# the fixed-point steps per texel of the rasterizer's snapped UVs
+SNAP = 1 << SUBPIXEL_BITS
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
+
+
+@dataclass
+class Adjacency:
+    """Which triangle lies across each edge.
+
+    Attributes
+    ----------
+    vertex : (t, 3) int64, a vertex id per corner (equal positions, equal ids)
+    neighbour : (t, 3) int64, the triangle across edge k, -1 on a boundary
+    edge : (t, 3) int64, the index of that edge in the neighbour
+    """
+
+    vertex: np.ndarray
+    neighbour: np.ndarray
+    edge: np.ndarray
+
+
+def vertex_ids(positions):
+    """(t, 3) int64 ids of the corners' positions: equal positions (exactly; -0.0 equals 0.0),
+    equal ids."""
+    flat = positions.reshape(-1, 3) + 0.0
+    order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
+    ordered = flat[order]
+    new = np.ones(order.size, dtype=bool)
+    new[1:] = (ordered[1:] != ordered[:-1]).any(axis=1)
+    ids = np.empty(order.size, dtype=np.int64)
+    ids[order] = np.cumsum(new) - 1
+    return ids.reshape(-1, 3)
+
+
+def mesh_adjacency(positions):
+    """Triangles sharing an edge, matched by the exact positions of the edge's two corners.
+
+    Parameters
+    ----------
+    positions : (t, 3, 3) float64
+
+    Returns
+    -------
+    Adjacency; edges with one face or with more than two are boundaries, and so are the edges
+    of triangles with two equal corners
+    """
+    t = positions.shape[0]
+    vertex = vertex_ids(positions)
+    a, b = vertex[:, _NEXT], vertex[:, _PREV]
+    count = int(vertex.max()) + 1
+    key = (np.minimum(a, b) * count + np.maximum(a, b)).ravel()
+    proper = np.repeat((vertex[:, 0] != vertex[:, 1]) & (vertex[:, 1] != vertex[:, 2])
+                       & (vertex[:, 0] != vertex[:, 2]), 3)
+    ids = np.flatnonzero(proper)
+    order = ids[np.argsort(key[ids], kind="stable")]
+    key = key[order]
+    start = np.ones(order.size, dtype=bool)
+    start[1:] = key[1:] != key[:-1]
+    group = np.cumsum(start) - 1
+    size = np.bincount(group)[group] if order.size else np.zeros(0, dtype=np.int64)
+    first = start & (size == 2)
+    e1 = order[first]
+    e2 = order[np.flatnonzero(first) + 1]
+    neighbour = np.full(3 * t, -1, dtype=np.int64)
+    edge = np.full(3 * t, -1, dtype=np.int64)
+    neighbour[e1], edge[e1] = e2 // 3, e2 % 3
+    neighbour[e2], edge[e2] = e1 // 3, e1 % 3
+    return Adjacency(vertex, neighbour.reshape(t, 3), edge.reshape(t, 3))
+
+
+def seam_edges(adjacency, fixed, area2, islands):
+    """The UV-border edges that continue into another face.
+
+    Parameters
+    ----------
+    adjacency : Adjacency
+    fixed : (t, 3, 2) int64, snapped UVs (``RasterSetup.fixed``)
+    area2 : (t,) int64, twice the UV area (0: the triangle is not rasterized)
+    islands : (t,) int, UV island labels
+
+    Returns
+    -------
+    tri, edge : (s,) int64, each seam edge as (triangle, edge index); the face across it has
+        UV area and lies in another island or has other UVs on that edge
+    """
+    tri, edge = np.nonzero(adjacency.neighbour >= 0)
+    other = adjacency.neighbour[tri, edge]
+    ok = (area2[tri] != 0) & (area2[other] != 0)
+    a, b = _matched_corners(adjacency, tri, edge)
+    same_uv = ((fixed[tri, _NEXT[edge]] == fixed[other, a]).all(axis=1)
+               & (fixed[tri, _PREV[edge]] == fixed[other, b]).all(axis=1))
+    seam = ok & ((islands[tri] != islands[other]) | ~same_uv)
+    return tri[seam], edge[seam]
+
+
+def _matched_corners(adjacency, tri, edge):
+    """For edges (tri, edge): the corners of the neighbour holding this triangle's corners
+    _NEXT[edge] and _PREV[edge]. Returns two (k,) int64 arrays."""
+    other = adjacency.neighbour[tri, edge]
+    oe = adjacency.edge[tri, edge]
+    first, second = _NEXT[oe], _PREV[oe]
+    same = adjacency.vertex[other, first] == adjacency.vertex[tri, _NEXT[edge]]
+    return np.where(same, first, second), np.where(same, second, first)
+
+
+@dataclass
+class Ghosts:
+    """Ghost triangles: neighbouring faces unfolded into the chart of the island they extend.
+
+    Attributes
+    ----------
+    source : (g,) int64, the real triangle each ghost is a copy of
+    chart : (g, 3, 2) float64, its corners in the island's chart (UV units), in the real
+        triangle's corner order
+    label : (g,) int64, the island it extends (a label of ``RasterSetup.islands``)
+    depth : (g,) int64, 1 for the face across the border edge, 2 for its neighbours...
+    root : (g, 2, 2) float64, the island's border edge it was unfolded from (UV units)
+    sign : (g,) float64, the island's bitangent sign at that edge (+1 or -1; 1 without tangents)
+    turn : (g, 2) float64, unit (a, b): the chart's u direction is a T + b B of the source
+    entry : (g,) int64, the edge of the source it was entered through
+    origin : (g,) int64, which border edge it was unfolded from (an index over the border edges)
+    """
+
+    source: np.ndarray
+    chart: np.ndarray
+    label: np.ndarray
+    depth: np.ndarray
+    root: np.ndarray
+    sign: np.ndarray
+    turn: np.ndarray
+    entry: np.ndarray
+    origin: np.ndarray
+
+    def __len__(self):
+        return self.source.shape[0]
+
+    def take(self, keep):
+        return Ghosts(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+
+    @classmethod
+    def concatenate(cls, parts):
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls.__dataclass_fields__))
+
+
+def _cross2(a, b):
+    return a.real * b.imag - a.imag * b.real
+
+
+def unfold(adjacency, uvs, area2, parent_chart, parent_tri, edge):
+    """Unfold the faces across edges of (real or ghost) triangles into the parents' charts.
+
+    Parameters
+    ----------
+    adjacency : Adjacency
+    uvs : (t, 3, 2) float64, the real UVs
+    area2 : (t,) int64, twice the snapped UV area (0: skipped triangles are never unfolded)
+    parent_chart : (k, 3, 2) float64, the parents' corners in the chart
+    parent_tri : (k,) int64, the real triangle of each parent
+    edge : (k,) int64, the parent's edge to unfold across
+
+    Returns
+    -------
+    keep : (k,) bool, the edges that have a face across them that can be unfolded
+    source : (m,) int64, that face, for the kept edges
+    chart : (m, 3, 2) float64, its corners in the chart, in its own corner order
+    turn : (m, 2) float64, see :class:`Ghosts`
+    entry : (m,) int64, the face's edge that was crossed
+    """
+    other = adjacency.neighbour[parent_tri, edge]
+    keep = other >= 0
+    keep[keep] = area2[other[keep]] != 0
+    parent_tri, edge, other, parent_chart = parent_tri[keep], edge[keep], other[keep], parent_chart[keep]
+    a, b = _matched_corners(adjacency, parent_tri, edge)
+    rows = np.arange(other.size)
+    z = parent_chart[..., 0] + 1j * parent_chart[..., 1]
+    u = uvs[other, :, 0] + 1j * uvs[other, :, 1]
+    ca, cb, ck = z[rows, _NEXT[edge]], z[rows, _PREV[edge]], z[rows, edge]
+    ua, ub = u[rows, a], u[rows, b]
+    span = ub - ua
+    ok = np.abs(span) > MIN_UV_EDGE
+    span = np.where(ok, span, 1.0)
+    alpha = (cb - ca) / span
+    chart = alpha[:, None] * (u - ua[:, None]) + ca[:, None]
+    entry = adjacency.edge[parent_tri, edge]
+    far = _cross2(cb - ca, chart[rows, entry] - ca)
+    near = _cross2(cb - ca, ck - ca)
+    mirror = far * near > 0
+    alpha_m = (cb - ca) / np.conj(span)
+    chart = np.where(mirror[:, None], alpha_m[:, None] * np.conj(u - ua[:, None]) + ca[:, None], chart)
+    # the chart's u direction, 1 + 0j, in the face's own UVs
+    along = np.where(mirror, np.conj(1 / alpha_m), 1 / alpha)
+    ok &= (far != 0) & np.isfinite(chart).all(axis=1)
+    keep[keep] = ok
+    turn = np.stack([along.real, along.imag], axis=1) / np.abs(along)[:, None]
+    return (keep, other[ok], np.stack([chart.real, chart.imag], axis=-1)[ok], turn[ok], entry[ok])
+
+
+def build_ghosts(soup, setup, adjacency, reach, beyond):
+    """Ghost triangles of every island border, unfolded until they are more than ``reach``
+    texels of ``setup``'s raster from the border edge they started from, or more than
+    ``beyond`` texels beyond the map's border (where only the fans of the map's border texels
+    read them).
+
+    Parameters
+    ----------
+    soup : TriangleSoup
+    setup : RasterSetup of the real UVs at the raster's size
+    adjacency : Adjacency of the soup
+    reach, beyond : float, texels
+
+    Returns
+    -------
+    Ghosts (possibly empty). The unfolding is breadth first and visits a face at most once per
+    border edge (so it cannot spiral around a vertex); the same face at the same place in the
+    same island, reached from several border edges, is kept once (the copy nearest to its
+    border edge); beyond depth 2, copies less than a texel apart count as the same place; and
+    ghosts hidden by their own island (the texels of their centroid and of the points halfway
+    to their corners all covered by it) are left out and not unfolded further: around a vertex
+    whose UV angles add up to more than its angle on the surface (the pole of a UV sphere, whose
+    every face has its own UV for the pole) the unfolding would otherwise pile ghosts onto the
+    island round and round.
+    """
+    tri, edge = seam_edges(adjacency, setup.fixed, setup.area2, setup.islands)
+    keep, source, chart, turn, entry = unfold(adjacency, soup.uvs, setup.area2, soup.uvs[tri], tri, edge)
+    tri, edge = tri[keep], edge[keep]
+    root = np.stack([soup.uvs[tri, _NEXT[edge]], soup.uvs[tri, _PREV[edge]]], axis=1)
+    sign = np.ones(tri.size) if soup.tangents is None else np.where(soup.tangents[tri, _NEXT[edge], 3] < 0, -1.0, 1.0)
+    frontier = Ghosts(source, chart, setup.islands[tri].astype(np.int64), np.ones(tri.size, dtype=np.int64),
+                      root, sign, turn, entry, np.arange(tri.size, dtype=np.int64))
+    scale = np.array([setup.width, setup.height], dtype=np.float64)
+    parts, seen, covered = [], _Seen(), CoverageLocator(setup)
+    for _ in range(MAX_GHOST_DEPTH):
+        frontier = frontier.take(_within_reach(frontier, scale, reach, beyond))
+        frontier = seen.fresh(frontier.take(~_hidden(frontier, covered, scale)), setup, scale)
+        if len(frontier) == 0:
+            break
+        parts.append(frontier)
+        frontier = _next_level(frontier, adjacency, soup.uvs, setup.area2)
+    return Ghosts.concatenate(parts) if parts else frontier
+
+
+def _next_level(ghosts, adjacency, uvs, area2):
+    """The faces across the two edges of every ghost other than the one it was entered by."""
+    parents = np.repeat(np.arange(len(ghosts)), 2)
+    edge = np.stack([_NEXT[ghosts.entry], _PREV[ghosts.entry]], axis=1).ravel()
+    keep, source, chart, turn, entry = unfold(adjacency, uvs, area2, ghosts.chart[parents],
+                                              ghosts.source[parents], edge)
+    inherit = ghosts.take(parents[keep])
+    return Ghosts(source, chart, inherit.label, inherit.depth + 1, inherit.root, inherit.sign, turn, entry,
+                  inherit.origin)
+
+
+def segment_distance(px, py, ax, ay, bx, by):
+    """Distance from points (px, py) to segments (a, b); all arrays of one shape (k,)."""
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    t = np.clip(((px - ax) * dx + (py - ay) * dy) / np.where(length2 > 0, length2, 1), 0, 1)
+    return np.hypot(px - ax - t * dx, py - ay - t * dy)
+
+
+def _within_reach(ghosts, scale, reach, beyond):
+    """(g,) bool: ghosts whose bounding box comes within ``reach`` texels of their border edge's
+    and within ``beyond`` texels of the map (lower bounds of the true distances, so no ghost
+    within reach is dropped)."""
+    lo, hi = (ghosts.chart * scale).min(axis=1), (ghosts.chart * scale).max(axis=1)
+    edge = ghosts.root * scale
+    gap = np.maximum(np.maximum(lo - edge.max(axis=1), edge.min(axis=1) - hi), 0)
+    out = np.maximum(np.maximum(-hi, lo - scale), 0)
+    return (np.hypot(gap[:, 0], gap[:, 1]) <= reach) & (np.hypot(out[:, 0], out[:, 1]) <= beyond)
+
+
+def _keys(columns):
+    """(k, c) int64 columns as (k,) opaque keys that np.unique compares row by row."""
+    columns = np.ascontiguousarray(columns, dtype=np.int64)
+    return columns.view(np.dtype((np.void, 8 * columns.shape[1]))).ravel()
+
+
+class _Seen:
+    """The keys of the ghosts kept so far: (border edge, face) visits, (island, face, snapped
+    corners) places, and (island, face, texel of the centroid) cells for depths beyond 2."""
+
+    def __init__(self):
+        self.sets = {}
+
+    def _first(self, name, keys, wanted):
+        """(k,) bool: keys[i] is neither seen nor equal to an earlier wanted key."""
+        seen = self.sets.get(name, keys[:0])
+        _, first = np.unique(np.concatenate([seen, keys[wanted]]), return_index=True)
+        out = np.zeros(keys.size, dtype=bool)
+        out[np.flatnonzero(wanted)[first[first >= seen.size] - seen.size]] = True
+        return out
+
+    def _add(self, name, keys):
+        self.sets[name] = np.concatenate([self.sets.get(name, keys[:0]), keys])
+
+    def fresh(self, ghosts, setup, scale):
+        """The ghosts not met before, nearest to their border edge first; remembers them."""
+        centre = ghosts.chart.mean(axis=1) * scale
+        a, b = ghosts.root[:, 0] * scale, ghosts.root[:, 1] * scale
+        ghosts = ghosts.take(np.argsort(segment_distance(centre[:, 0], centre[:, 1], a[:, 0], a[:, 1], b[:, 0],
+                                                         b[:, 1]), kind="stable"))
+        centre = ghosts.chart.mean(axis=1) * scale
+        fixed = np.rint(ghosts.chart * scale * SNAP).astype(np.int64)
+        face = ghosts.source[:, None]
+        visit = _keys(np.concatenate([ghosts.origin[:, None], face], axis=1))
+        place = _keys(np.concatenate([ghosts.label[:, None], face, fixed.reshape(-1, 6)], axis=1))
+        cell = _keys(np.concatenate([ghosts.label[:, None], face, np.floor(centre).astype(np.int64)], axis=1))
+        on_itself = ((setup.islands[ghosts.source] == ghosts.label)
+                     & (fixed == setup.fixed[ghosts.source]).all(axis=(1, 2)))
+        keep = self._first("visit", visit, ~on_itself)
+        keep = self._first("place", place, keep)
+        deep = ghosts.depth > 2
+        keep &= ~deep | self._first("cell", cell, keep & deep)
+        # every visit counts, kept or not: a face is unfolded once per border edge
+        self._add("visit", visit[self._first("visit", visit, np.ones(visit.size, dtype=bool))])
+        self._add("place", place[keep])
+        self._add("cell", cell[keep])
+        return ghosts.take(keep)
+
+
+def _hidden(ghosts, covered, scale):
+    """(g,) bool: ghosts whose centroid and the three points halfway from it to the corners fall
+    on texels that real triangles of the ghost's own island cover."""
+    centre = ghosts.chart.mean(axis=1, keepdims=True)
+    points = np.concatenate([centre, (ghosts.chart + centre) / 2], axis=1) * scale  # (g, 4, 2)
+    inside = covered.covers(points.reshape(-1, 2), np.repeat(ghosts.label, 4))
+    return inside.reshape(-1, 4).all(axis=1)
+
+
+class CoverageLocator:
+    """Which real triangle covers a texel, for scattered texels: the real triangles binned by the
+    cells of a grid their texel boxes overlap, then the rasterizer's exact edge tests.
+
+    Parameters
+    ----------
+    setup : RasterSetup
+    """
+
+    def __init__(self, setup):
+        self.setup = setup
+        ids = setup.active
+        box = setup.box[ids]
+        span = np.maximum(box[:, 1] - box[:, 0], box[:, 3] - box[:, 2]) + 1
+        self.cell = int(np.clip(np.median(span) if ids.size else 1, 4, 256))
+        c0, c1 = box[:, 0] // self.cell, box[:, 1] // self.cell
+        r0, r1 = box[:, 2] // self.cell, box[:, 3] // self.cell
+        self.columns = int(c1.max()) + 1 if ids.size else 1
+        w, h = c1 - c0 + 1, r1 - r0 + 1
+        owner = np.repeat(np.arange(ids.size), w * h)
+        index = np.arange(owner.size) - np.repeat(np.cumsum(w * h) - w * h, w * h)
+        cells = (r0[owner] + index // w[owner]) * self.columns + c0[owner] + index % w[owner]
+        order = np.argsort(cells, kind="stable")
+        self.cells, self.triangles = cells[order], ids[owner[order]]
+
+    def covers(self, points, labels):
+        """(k,) bool: the texel of each point (texel units, (k, 2)) is covered by a real triangle
+        whose island is ``labels`` (k,)."""
+        setup = self.setup
+        tx, ty = np.floor(points[:, 0]).astype(np.int64), np.floor(points[:, 1]).astype(np.int64)
+        inside_map = (tx >= 0) & (ty >= 0) & (tx < setup.width) & (ty < setup.height)
+        cell = np.where(inside_map, (ty // self.cell) * self.columns + tx // self.cell, -1)
+        lo = np.searchsorted(self.cells, cell, side="left")
+        hi = np.where(inside_map, np.searchsorted(self.cells, cell, side="right"), lo)
+        count = hi - lo
+        point = np.repeat(np.arange(points.shape[0]), count)
+        tri = self.triangles[np.repeat(lo, count) + np.arange(point.size) - np.repeat(np.cumsum(count) - count, count)]
+        one = 1 << SUBPIXEL_BITS
+        fx, fy = tx[point] * one + one // 2, ty[point] * one + one // 2
+        hit = setup.islands[tri] == labels[point]
+        for i in range(3):
+            c = setup.coef[i]
+            hit &= c[tri, 0] * fx + c[tri, 1] * fy + c[tri, 2] >= 0
+        out = np.zeros(points.shape[0], dtype=bool)
+        out[point[hit]] = True
+        return out
+
+
+def ghost_tangents(ghosts, normals, tangents):
+    """Corner tangents of the ghosts: the chart's frame on the source face, its (T, B) turned by
+    the unfolding (T' = a T + b B with (a, b) = ``ghosts.turn``), and the island's sign.
+
+    Parameters
+    ----------
+    ghosts : Ghosts
+    normals : (t, 3, 3), tangents : (t, 3, 4) float, the soup's corner normals and tangents
+
+    Returns
+    -------
+    (g, 3, 4) float64
+    """
+    n, t = normals[ghosts.source], tangents[ghosts.source]
+    b = np.where(t[..., 3:] < 0, -1.0, 1.0) * np.cross(n, t[..., :3])
+    a, c = ghosts.turn[:, 0, None, None], ghosts.turn[:, 1, None, None]
+    out = np.empty(t.shape)
+    out[..., :3] = a * t[..., :3] + c * b
+    out[..., 3] = ghosts.sign[:, None]
+    return out
+
+
+def box_dilate(mask, radius):
+    """(h, w) bool: texels within ``radius`` texels (Chebyshev) of a true texel of ``mask``."""
+    out = mask
+    for axis in (0, 1):
+        n = out.shape[axis]
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (radius + 1, radius)
+        c = np.cumsum(np.pad(out, pad).astype(np.int32), axis=axis)
+        out = (np.take(c, np.arange(2 * radius + 1, 2 * radius + 1 + n), axis=axis)
+               - np.take(c, np.arange(0, n), axis=axis)) > 0
+    return out
+
+
+@dataclass
+class GhostLayer:
+    """The ghost samples of one tile's region (see ``pipeline._Tile``): at most one per
+    (texel, island), the ghost of that island nearest to its border edge, kept only where the
+    island's fans, blur or margin read it (within the halo of the island's texels, and not
+    under the island's own coverage).
+
+    Attributes
+    ----------
+    index : (k,) intp, texel (flat index into the region)
+    label : (k,) int64, the island it continues
+    ghost : (k,) intp, its ghost triangle
+    bary : (k, 3) float64, barycentric weights (of the source face's corners)
+    primary : (k,) bool, the sample is an uncovered texel's own: the nearest of its samples to a
+        border edge (only where margins are baked)
+    position : (k, 3) float64, normal_raw : (k, 3) float32, normal : (k, 3) float32, unit,
+    uv : (k, 2) float64, the source face's own UVs, winding : (k,) float32
+    offset : (k, 3) float64 or None before the displacement
+    valid : (k,) bool or None: the displacement is finite there
+    """
+
+    index: np.ndarray
+    label: np.ndarray
+    ghost: np.ndarray
+    bary: np.ndarray
+    primary: np.ndarray
+    position: np.ndarray = None
+    normal_raw: np.ndarray = None
+    normal: np.ndarray = None
+    uv: np.ndarray = None
+    winding: np.ndarray = None
+    offset: np.ndarray = None
+    valid: np.ndarray = None
+
+    def take(self, keep):
+        return GhostLayer(*(None if getattr(self, f) is None else getattr(self, f)[keep]
+                            for f in self.__dataclass_fields__))
+
+
+def _nearest_samples(pairs, ghosts, scale, region, real_label):
+    """From the (texel, ghost) pairs of a region: the best sample per (texel, island) (nearest
+    to its border edge, then shallowest, then lowest ghost id: the same whatever the tiling),
+    leaving out samples under their own island. Returns (index, label, ghost, bary, distance)."""
+    row, col, g, w = pairs
+    index = row * real_label.shape[1] + col
+    label = ghosts.label[g]
+    keep = real_label.ravel()[index] != label
+    index, label, g, w = index[keep], label[keep], g[keep], w[keep]
+    x0, y0 = region[0], region[1]
+    a, b = ghosts.root[g, 0] * scale, ghosts.root[g, 1] * scale
+    distance = segment_distance(col[keep] + x0 + 0.5, row[keep] + y0 + 0.5, a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+    order = np.lexsort((g, ghosts.depth[g], distance, label, index))
+    index, label, g, w, distance = index[order], label[order], g[order], w[order], distance[order]
+    first = np.ones(index.size, dtype=bool)
+    first[1:] = (index[1:] != index[:-1]) | (label[1:] != label[:-1])
+    return index[first], label[first], g[first], w[first], distance[first]
+
+
+def _primary(index, label, ghost, distance, depth, uncovered):
+    """(k,) bool: each uncovered texel's own sample, the nearest of its samples (of any island)
+    to a border edge."""
+    cand = np.flatnonzero(uncovered)
+    order = cand[np.lexsort((ghost[cand], depth[cand], distance[cand], index[cand]))]
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = index[order[1:]] != index[order[:-1]]
+    out = np.zeros(index.size, dtype=bool)
+    out[order[first]] = True
+    return out
+
+
+class Continuation:
+    """The surface continued across the seams of one bake: the ghosts, their rasterizer set-up
+    (beyond the map's border too) and their corner data.
+
+    Parameters
+    ----------
+    soup : TriangleSoup
+    setup : RasterSetup of the real UVs, at the raster's size (sub-samples with several samples)
+    reach : float, how far (raster texels) from a border edge ghosts are needed
+    beyond : float, how far beyond the map's border they are needed
+    frames : str or None, "PIXEL" or "VERTEX" for tangent-space bakes (their bitangents), None
+    """
+
+    def __init__(self, soup, setup, reach, beyond, frames=None):
+        self.adjacency = mesh_adjacency(soup.positions)
+        g = self.ghosts = build_ghosts(soup, setup, self.adjacency, reach, beyond)
+        self.scale = np.array([setup.width, setup.height], dtype=np.float64)
+        self.setup = RasterSetup(g.chart, setup.width, setup.height, clip=False)
+        self.positions = soup.positions[g.source]
+        self.normals = soup.normals[g.source].astype(np.float32)
+        self.uvs = soup.uvs[g.source]
+        self.tangents = self.bitangents = None
+        if frames is not None:
+            tangents = ghost_tangents(g, soup.normals, soup.tangents)
+            self.tangents = tangents.astype(np.float32)
+            if frames == "VERTEX":
+                sign = np.where(tangents[..., 3:] < 0, -1.0, 1.0)
+                self.bitangents = (sign * np.cross(soup.normals[g.source], tangents[..., :3])).astype(np.float32)
+
+    def __len__(self):
+        return len(self.ghosts)
+
+    def layer(self, region, real_label, halo, margins):
+        """The :class:`GhostLayer` of a tile's region, or None when no ghost sample is needed.
+
+        Parameters
+        ----------
+        region : (x0, y0, x1, y1) int, raster texels, the tile and its halo (may pass the map's
+            border)
+        real_label : (H, W) int64, the island of the real triangle covering each texel (-1: none)
+        halo : int, texels, the tile's halo (the reach of fans and blur)
+        margins : bool, whether uncovered texels of the tile get their own sample (baked margins)
+        """
+        pairs = rasterize_pairs(self.setup, *region)
+        if pairs[0].size == 0:
+            return None
+        index, label, ghost, bary, distance = _nearest_samples(pairs, self.ghosts, self.scale, region, real_label)
+        H, W = real_label.shape
+        row, col = index // W, index % W
+        inner = (row >= halo) & (row < H - halo) & (col >= halo) & (col < W - halo)
+        primary = np.zeros(index.size, dtype=bool)
+        if margins:
+            uncovered = real_label.ravel()[index] < 0
+            primary = _primary(index, label, ghost, distance, self.ghosts.depth[ghost], uncovered) & inner
+        keep = np.zeros(index.size, dtype=bool)
+        for island in np.unique(label):
+            centres = np.zeros((H, W), dtype=bool)
+            centres[halo:H - halo, halo:W - halo] = real_label[halo:H - halo, halo:W - halo] == island
+            mine = label == island
+            centres.ravel()[index[primary & mine]] = True
+            if centres.any():
+                keep[mine] = box_dilate(centres, halo).ravel()[index[mine]]
+        if not keep.any():
+            return None
+        out = GhostLayer(index[keep], label[keep], ghost[keep], bary[keep], primary[keep])
+        self._interpolate(out)
+        return out
+
+    def _interpolate(self, layer):
+        """Positions, normals, UVs and windings of a layer's samples."""
+        g, w = layer.ghost, layer.bary
+        layer.position = np.einsum("kc,kcd->kd", w, self.positions[g])
+        layer.normal_raw = np.einsum("kc,kcd->kd", w.astype(np.float32), self.normals[g])
+        length = np.linalg.norm(layer.normal_raw, axis=1, keepdims=True)
+        layer.normal = layer.normal_raw / np.where(length > 0, length, 1)
+        layer.uv = np.einsum("kc,kcd->kd", w, self.uvs[g])
+        layer.winding = self.setup.winding[g].astype(np.float32)
+
+    def frames(self, layer, keep):
+        """Corner frames interpolated at samples ``keep`` of a layer: (normal_raw, tangent,
+        bitangent or None), (m, 3), (m, 4), (m, 3) float32."""
+        g, w = layer.ghost[keep], layer.bary[keep].astype(np.float32)
+        tangent = np.einsum("kc,kcd->kd", w, self.tangents[g])
+        bitangent = None if self.bitangents is None else np.einsum("kc,kcd->kd", w, self.bitangents[g])
+        return layer.normal_raw[keep], tangent, bitangent
+
+
+@dataclass
+class TexelValues:
+    """A tile's inner texels as the kernels give them: channel lists of (h, w) arrays.
+
+    Attributes
+    ----------
+    written : (h, w) bool, texels with a value: the covered ones and, with baked margins, the
+        uncovered ones with a sample of their own
+    own : (h, w) intp, each uncovered written texel's sample in the layer (-1 elsewhere)
+    shading, geometric, geometric_displaced : 3 arrays float32, unit normals
+    position, displaced : 3 arrays float64, the undisplaced positions and the displaced ones
+        relative to ``origin``
+    origin : 3 floats
+    """
+
+    written: np.ndarray
+    own: np.ndarray
+    shading: list
+    geometric: list
+    geometric_displaced: list
+    position: list
+    displaced: list
+    origin: list
+
+
+def continued_kernels(tile, layer, halo, blur, winding, islands, dtype):
+    """Steps 2 and 3 of a tile with ghost samples: each island's fans (and blur) on that island's
+    texels continued by its ghost samples, so that a texel by a seam sees a full neighbourhood.
+
+    Parameters
+    ----------
+    tile : pipeline._Tile (covered, triangle, position, normal, offset)
+    layer : GhostLayer with offsets
+    halo : int, blur : int, texels
+    winding : (t,) float32, the real triangles' UV windings; islands : (t,) their islands
+    dtype : dtype of the fan sums
+
+    Returns
+    -------
+    TexelValues
+    """
+    covered = tile.covered
+    H, W = covered.shape
+    inner = (slice(halo, H - halo), slice(halo, W - halo))
+    real_label = np.where(covered, np.take(islands, tile.triangle), -1)
+    mine_own = layer.primary & layer.valid
+    own = np.full(H * W, -1, dtype=np.intp)
+    own[layer.index[mine_own]] = np.flatnonzero(mine_own)
+    own = own.reshape(H, W)
+    label_map = np.where(covered, real_label, np.where(own >= 0, layer.label[own], -1))
+    origin = ([c[covered][0] for c in tile.position] if covered.any() else list(layer.position[mine_own][0]))
+    shape = (H - 2 * halo, W - 2 * halo)
+    out = TexelValues(written=label_map[inner] >= 0, own=own[inner],
+                      shading=_composite(tile.normal, layer.normal.astype(np.float32), own, inner),
+                      geometric=[np.zeros(shape, dtype=np.float32) for _ in range(3)],
+                      geometric_displaced=[np.zeros(shape, dtype=np.float32) for _ in range(3)],
+                      position=_composite(tile.position, layer.position, own, inner),
+                      displaced=[np.zeros(shape) for _ in range(3)], origin=origin)
+    for island in np.unique(label_map[inner][out.written]):
+        centres = np.zeros((H, W), dtype=bool)
+        centres[inner] = label_map[inner] == island
+        _island_fans(tile, layer, island, centres, real_label == island, halo, blur, winding, dtype, out)
+    return out
+
+
+def _composite(real, ghost, own, inner):
+    """3 (h, w) arrays: the real channels where covered, the texel's own sample's elsewhere."""
+    mask = own[inner] >= 0
+    picked = own[inner][mask]
+    out = []
+    for c in range(len(real)):
+        a = real[c][inner].copy()
+        a[mask] = ghost[picked, c]
+        out.append(a)
+    return out
+
+
+def _island_fans(tile, layer, island, centres, mine, halo, blur, winding, dtype, out):
+    """The fans of one island's texels (``centres``, (H, W) bool) into ``out``, on the bounding box
+    of those texels grown by the halo: its real texels (``mine``) and its ghost samples."""
+    rows, cols = np.nonzero(centres)
+    H, W = centres.shape
+    r0, r1 = max(rows.min() - halo, 0), min(rows.max() + halo + 1, H)
+    c0, c1 = max(cols.min() - halo, 0), min(cols.max() + halo + 1, W)
+    box = (slice(r0, r1), slice(c0, c1))
+    mine = mine[box]
+    pick = np.flatnonzero((layer.label == island) & layer.valid)
+    pr, pc = layer.index[pick] // W - r0, layer.index[pick] % W - c0
+    inside = (pr >= 0) & (pr < r1 - r0) & (pc >= 0) & (pc < c1 - c0)
+    dense = np.full(mine.shape, -1, dtype=np.intp)
+    dense[pr[inside], pc[inside]] = pick[inside]
+    ghost = dense >= 0
+    sample = np.where(ghost, dense, 0)
+
+    def channels(real, samples, fill=0.0):
+        return [np.where(mine, r[box], np.where(ghost, samples[sample, c], fill)) for c, r in enumerate(real)]
+    base = [c - o for c, o in zip(channels(tile.position, layer.position), out.origin)]
+    weight = (mine | ghost).astype(dtype)
+    if blur:
+        base = blur_soa(base, weight.astype(np.float64), blur)
+    displaced = [b + d for b, d in zip(base, channels(tile.offset, layer.offset))]
+    wind = np.where(mine, np.take(winding, tile.triangle[box]), np.where(ghost, layer.winding[sample], 0))
+    core = (slice(1, -1), slice(1, -1))
+    shading = [s[core] for s in channels(tile.normal, layer.normal.astype(np.float32))]
+    wind = wind[core].astype(np.float32)
+    full = bool(weight.min() > 0)
+    geometric, _ = fan_normals_soa(base, weight, wind, shading, full)
+    geometric_displaced, _ = fan_normals_soa(displaced, weight, wind, shading, full)
+    rr, cc = np.nonzero(centres[box][core])
+    ti, tj = rr + r0 + 1 - halo, cc + c0 + 1 - halo
+    for c in range(3):
+        out.geometric[c][ti, tj] = geometric[c][rr, cc]
+        out.geometric_displaced[c][ti, tj] = geometric_displaced[c][rr, cc]
+        out.displaced[c][ti, tj] = displaced[c][core][rr, cc]
