@@ -43,6 +43,9 @@ def _parser():
     p.add_argument("--space", choices=("tangent", "object"), help="normal space (default tangent)")
     p.add_argument("--green", choices=("opengl", "directx"), help="green channel convention (default opengl)")
     p.add_argument("--margin", metavar="N", help="margin in texels (default 16)")
+    p.add_argument("--margin-type", choices=("adjacent", "extend"),
+                   help="fill the margin with the surface across the nearest seam, baked (default), or copy "
+                        "the island's border texels outward")
     p.add_argument("--blur", metavar="R", help="blur radius of the undisplaced positions, texels (default 0)")
     p.add_argument("--maps", choices=("displaced", "all"), help="bake only the displaced normal map, or all maps")
     p.add_argument("--samples", metavar="N", help="samples per texel, a square grid: 1, 4, 9, 16, 25, 36, 49 "
@@ -224,6 +227,8 @@ def _apply_args(job, args):
     for name in ("space", "green", "maps", "bitangent"):
         if getattr(args, name) is not None:
             setattr(job, name, getattr(args, name).upper())
+    if args.margin_type is not None:
+        job.margin_type = {"adjacent": "ADJACENT_FACES", "extend": "EXTEND"}[args.margin_type]
     job.filepath = os.path.abspath(args.output) if args.output else ""
     job.apply_material = False
     if args.half:

@@ -38,6 +38,10 @@ from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
 MAX_GHOST_DEPTH = 64
 # a neighbour's UV edge shorter than this (UV units) cannot be mapped onto another
 MIN_UV_EDGE = 1e-12
+# a ghost whose texel density (chart area over surface area) differs from its border triangle's
+# by more than this factor (of areas: 16 is 4x in length) is no continuation of the island: such
+# ghosts come from unfolding around a vertex with many UVs, shrinking at every step
+DENSITY_RANGE = 16.0
 # the other two corners of each corner's opposite edge
 # the fixed-point steps per texel of the rasterizer's snapped UVs
 SNAP = 1 << SUBPIXEL_BITS
@@ -161,6 +165,10 @@ class Ghosts:
     turn : (g, 2) float64, unit (a, b): the chart's u direction is a T + b B of the source
     entry : (g,) int64, the edge of the source it was entered through
     origin : (g,) int64, which border edge it was unfolded from (an index over the border edges)
+    density : (g,) float64, UV area per surface area of the border triangle it was unfolded from
+    before, after : (g, 2) float64, the far ends of the island's border edges that meet the
+        border edge at its first and second end (NaN where none does): with it they bound the
+        strip of the map the border edge is nearest to, which its ghosts must overlap
     """
 
     source: np.ndarray
@@ -172,6 +180,9 @@ class Ghosts:
     turn: np.ndarray
     entry: np.ndarray
     origin: np.ndarray
+    density: np.ndarray
+    before: np.ndarray
+    after: np.ndarray
 
     def __len__(self):
         return self.source.shape[0]
@@ -253,43 +264,138 @@ def build_ghosts(soup, setup, adjacency, reach, beyond):
     Returns
     -------
     Ghosts (possibly empty). The unfolding is breadth first and visits a face at most once per
-    border edge (so it cannot spiral around a vertex); the same face at the same place in the
-    same island, reached from several border edges, is kept once (the copy nearest to its
-    border edge); beyond depth 2, copies less than a texel apart count as the same place; and
-    ghosts hidden by their own island (the texels of their centroid and of the points halfway
-    to their corners all covered by it) are left out and not unfolded further: around a vertex
-    whose UV angles add up to more than its angle on the surface (the pole of a UV sphere, whose
-    every face has its own UV for the pole) the unfolding would otherwise pile ghosts onto the
-    island round and round.
+    border edge (so it cannot spiral around a vertex); beyond depth 2, copies of a face in the
+    same island whose centroids fall in the same texel are kept once (the copy nearest to its
+    border edge: the unfoldings from neighbouring border edges of one seam meet there); and
+    ghosts hidden by their own island (the texels of their centroid and of the points halfway to
+    their corners all covered by it) are left out and not unfolded further, and so are ghosts
+    whose texel density departs from their border triangle's by more than DENSITY_RANGE, ghosts
+    outside the strip their border edge is nearest to, and unfoldings across half seams beyond
+    depth 1: around a vertex with many UVs (the pole of a UV sphere) the unfolding would
+    otherwise pile ghosts onto the island round and round.
     """
-    tri, edge = seam_edges(adjacency, setup.fixed, setup.area2, setup.islands)
-    keep, source, chart, turn, entry = unfold(adjacency, soup.uvs, setup.area2, soup.uvs[tri], tri, edge)
-    tri, edge = tri[keep], edge[keep]
-    root = np.stack([soup.uvs[tri, _NEXT[edge]], soup.uvs[tri, _PREV[edge]]], axis=1)
-    sign = np.ones(tri.size) if soup.tangents is None else np.where(soup.tangents[tri, _NEXT[edge], 3] < 0, -1.0, 1.0)
-    frontier = Ghosts(source, chart, setup.islands[tri].astype(np.int64), np.ones(tri.size, dtype=np.int64),
-                      root, sign, turn, entry, np.arange(tri.size, dtype=np.int64))
+    area = surface_areas(soup.positions)
+    half = half_seams(adjacency, setup.fixed)
+    frontier = _first_level(soup, setup, adjacency, area)
     scale = np.array([setup.width, setup.height], dtype=np.float64)
-    parts, seen, covered = [], _Seen(), CoverageLocator(setup)
+    parts, seen, covered = [], _Seen(len(soup)), CoverageLocator(setup)
     for _ in range(MAX_GHOST_DEPTH):
-        frontier = frontier.take(_within_reach(frontier, scale, reach, beyond))
+        wanted = _within_reach(frontier, scale, reach, beyond) & _in_strip(frontier, scale)
+        frontier = frontier.take(wanted & _dense_alike(frontier, area))
         frontier = seen.fresh(frontier.take(~_hidden(frontier, covered, scale)), setup, scale)
         if len(frontier) == 0:
             break
         parts.append(frontier)
-        frontier = _next_level(frontier, adjacency, soup.uvs, setup.area2)
+        frontier = _next_level(frontier, adjacency, soup.uvs, setup.area2, half)
     return Ghosts.concatenate(parts) if parts else frontier
 
 
-def _next_level(ghosts, adjacency, uvs, area2):
-    """The faces across the two edges of every ghost other than the one it was entered by."""
+def _first_level(soup, setup, adjacency, area):
+    """The faces across the island borders' seam edges, unfolded onto them: Ghosts of depth 1."""
+    tri, edge = seam_edges(adjacency, setup.fixed, setup.area2, setup.islands)
+    keep, source, chart, turn, entry = unfold(adjacency, soup.uvs, setup.area2, soup.uvs[tri], tri, edge)
+    tri, edge = tri[keep], edge[keep]
+    ends = np.stack([_NEXT[edge], _PREV[edge]], axis=1)
+    root = soup.uvs[tri[:, None], ends]
+    sign = np.ones(tri.size) if soup.tangents is None else np.where(soup.tangents[tri, ends[:, 0], 3] < 0, -1.0, 1.0)
+    density = _uv_area(soup.uvs[tri]) / np.maximum(area[tri], np.finfo(np.float64).tiny)
+    label = setup.islands[tri].astype(np.int64)
+    before, after = _border_neighbours(setup.fixed[tri[:, None], ends], label, root)
+    return Ghosts(source, chart, label, np.ones(tri.size, dtype=np.int64), root, sign, turn, entry,
+                  np.arange(tri.size, dtype=np.int64), density, before, after)
+
+
+def _border_neighbours(ends, label, root):
+    """For border edges (``ends``: (r, 2, 2) int64 snapped end points, ``label``: (r,) islands,
+    ``root``: (r, 2, 2) their UVs): the far end of another border edge of the same island that
+    meets each end (NaN where none does). Returns two (r, 2) float64 arrays."""
+    r = label.size
+    points = ends.reshape(-1, 2)
+    owner = np.repeat(np.arange(r), 2)
+    order = np.lexsort((points[:, 1], points[:, 0], label[owner]))
+    key = np.column_stack([label[owner], points])[order]
+    same = np.zeros(order.size, dtype=bool)
+    same[1:] = (key[1:] == key[:-1]).all(axis=1)
+    far = np.full((2 * r, 2), np.nan)
+    # pair each end with the one sorted next to it (both ways): two edges meeting at a vertex
+    for a, b in ((order[1:][same[1:]], order[:-1][same[1:]]), (order[:-1][same[1:]], order[1:][same[1:]])):
+        far[a] = root.reshape(-1, 2, 2)[owner[b], 1 - b % 2]
+    far = far.reshape(r, 2, 2)
+    return far[:, 0], far[:, 1]
+
+
+def _strip(points, root, before, after, scale):
+    """Whether (g, m, 2) points (texels) of ghosts lie in the strip of the map nearest to the
+    ghost's border edge AB: the edge's parameter in [0, 1], or beyond B where the next border
+    edge BC's parameter (from B) is below 0 (the wedge at a corner), and the same at A.
+    Returns the (g,) booleans for any point of each ghost, conservatively (per-ghost intervals
+    of the parameters: exact for one point, and for a triangle's corners since the parameters
+    are linear). ``root``, ``before``, ``after``: as :class:`Ghosts`' fields of those ghosts."""
+    a, b = root[:, 0] * scale, root[:, 1] * scale
+
+    def param(origin, towards):
+        d = towards - origin
+        t = np.einsum("gkc,gc->gk", points - origin[:, None], d) / np.maximum(np.einsum("gc,gc->g", d, d),
+                                                                             1e-300)[:, None]
+        return t.min(axis=1), t.max(axis=1)
+    lo, hi = param(a, b)
+    out = (hi >= 0) & (lo <= 1)
+    for beyond_end, end, far in ((hi > 1, b, after), (lo < 0, a, before)):
+        missing = np.isnan(far[:, 0])
+        past = param(end, np.where(missing[:, None], end + 1, far * scale))[0] < 0
+        out |= beyond_end & (missing | past)
+    return out
+
+
+def _in_strip(ghosts, scale):
+    """(g,) bool: ghosts that overlap the strip of the map nearest to their border edge."""
+    return _strip(ghosts.chart * scale, ghosts.root, ghosts.before, ghosts.after, scale)
+
+
+def half_seams(adjacency, fixed):
+    """(t, 3) bool: edges whose two faces have the same UV at one end and not at the other, as
+    every edge at the pole of a UV sphere has (its pole vertex has a UV per face): across them a
+    face is a rotation of its neighbour about the shared end, which fills the gap between their
+    UVs, but unfolding on across them only circles the vertex."""
+    tri, edge = np.nonzero(adjacency.neighbour >= 0)
+    other = adjacency.neighbour[tri, edge]
+    a, b = _matched_corners(adjacency, tri, edge)
+    same_a = (fixed[tri, _NEXT[edge]] == fixed[other, a]).all(axis=1)
+    same_b = (fixed[tri, _PREV[edge]] == fixed[other, b]).all(axis=1)
+    out = np.zeros(adjacency.neighbour.shape, dtype=bool)
+    out[tri, edge] = same_a != same_b
+    return out
+
+
+def _next_level(ghosts, adjacency, uvs, area2, half):
+    """The faces across the two edges of every ghost other than the one it was entered by, but
+    not across half seams (:func:`half_seams`)."""
     parents = np.repeat(np.arange(len(ghosts)), 2)
     edge = np.stack([_NEXT[ghosts.entry], _PREV[ghosts.entry]], axis=1).ravel()
+    open_ = ~half[ghosts.source[parents], edge]
+    parents, edge = parents[open_], edge[open_]
     keep, source, chart, turn, entry = unfold(adjacency, uvs, area2, ghosts.chart[parents],
                                               ghosts.source[parents], edge)
     inherit = ghosts.take(parents[keep])
     return Ghosts(source, chart, inherit.label, inherit.depth + 1, inherit.root, inherit.sign, turn, entry,
-                  inherit.origin)
+                  inherit.origin, inherit.density, inherit.before, inherit.after)
+
+
+def surface_areas(positions):
+    """(t,) float64 areas of the triangles on the surface."""
+    return 0.5 * np.linalg.norm(np.cross(positions[:, 1] - positions[:, 0], positions[:, 2] - positions[:, 0]), axis=1)
+
+
+def _uv_area(corners):
+    """(k,) float64 unsigned areas of (k, 3, 2) triangles."""
+    d1, d2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    return 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+
+
+def _dense_alike(ghosts, area):
+    """(g,) bool: ghosts whose texel density is within DENSITY_RANGE of their border triangle's."""
+    ratio = _uv_area(ghosts.chart) / np.maximum(area[ghosts.source], np.finfo(np.float64).tiny) / ghosts.density
+    return (ratio <= DENSITY_RANGE) & (ratio >= 1 / DENSITY_RANGE)
 
 
 def segment_distance(px, py, ax, ay, bx, by):
@@ -311,29 +417,47 @@ def _within_reach(ghosts, scale, reach, beyond):
     return (np.hypot(gap[:, 0], gap[:, 1]) <= reach) & (np.hypot(out[:, 0], out[:, 1]) <= beyond)
 
 
-def _keys(columns):
-    """(k, c) int64 columns as (k,) opaque keys that np.unique compares row by row."""
-    columns = np.ascontiguousarray(columns, dtype=np.int64)
-    return columns.view(np.dtype((np.void, 8 * columns.shape[1]))).ravel()
-
-
 class _Seen:
-    """The keys of the ghosts kept so far: (border edge, face) visits, (island, face, snapped
-    corners) places, and (island, face, texel of the centroid) cells for depths beyond 2."""
+    """The keys of the ghosts met so far: (border edge, face) visits as one int64, and (island,
+    face, texel of the centroid) cells for depths beyond 2 as two int64 columns. Each set is kept
+    sorted (cells by a hash of their two columns, compared in full on lookup: a collision can
+    only keep a duplicate, never drop a ghost), so a level costs a merge, not a sort of all."""
 
-    def __init__(self):
-        self.sets = {}
+    def __init__(self, faces):
+        self.faces = faces
+        self.visits = np.zeros(0, dtype=np.int64)
+        self.hashes = np.zeros(0, dtype=np.int64)
+        self.cells = np.zeros((0, 2), dtype=np.int64)
 
-    def _first(self, name, keys, wanted):
-        """(k,) bool: keys[i] is neither seen nor equal to an earlier wanted key."""
-        seen = self.sets.get(name, keys[:0])
-        _, first = np.unique(np.concatenate([seen, keys[wanted]]), return_index=True)
-        out = np.zeros(keys.size, dtype=bool)
-        out[np.flatnonzero(wanted)[first[first >= seen.size] - seen.size]] = True
+    def first_visits(self, key):
+        """(k,) bool: the first occurrence of each (k,) int64 visit key not visited before; adds
+        them."""
+        _, first = np.unique(key, return_index=True)
+        out = np.zeros(key.size, dtype=bool)
+        out[first] = True
+        if self.visits.size:
+            at = np.minimum(np.searchsorted(self.visits, key), self.visits.size - 1)
+            out &= self.visits[at] != key
+        self.visits = np.sort(np.concatenate([self.visits, key[out]]), kind="stable")
         return out
 
-    def _add(self, name, keys):
-        self.sets[name] = np.concatenate([self.sets.get(name, keys[:0]), keys])
+    def first_cells(self, key, wanted):
+        """(k,) bool: the wanted (k, 2) int64 cell keys not seen before, first occurrences only;
+        adds them."""
+        cand = np.flatnonzero(wanted)
+        order = cand[np.lexsort((key[cand, 1], key[cand, 0]))]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = (key[order[1:]] != key[order[:-1]]).any(axis=1)
+        out = np.zeros(key.shape[0], dtype=bool)
+        out[order[first]] = True
+        digest = key[:, 0] * np.int64(-7046029254386353131) ^ key[:, 1] * np.int64(-4417276706812531889)
+        if self.hashes.size:
+            at = np.minimum(np.searchsorted(self.hashes, digest), self.hashes.size - 1)
+            out &= ~((self.hashes[at] == digest) & (self.cells[at] == key).all(axis=1))
+        merged = np.argsort(np.concatenate([self.hashes, digest[out]]), kind="stable")
+        self.hashes = np.concatenate([self.hashes, digest[out]])[merged]
+        self.cells = np.concatenate([self.cells, key[out]])[merged]
+        return out
 
     def fresh(self, ghosts, setup, scale):
         """The ghosts not met before, nearest to their border edge first; remembers them."""
@@ -341,32 +465,26 @@ class _Seen:
         a, b = ghosts.root[:, 0] * scale, ghosts.root[:, 1] * scale
         ghosts = ghosts.take(np.argsort(segment_distance(centre[:, 0], centre[:, 1], a[:, 0], a[:, 1], b[:, 0],
                                                          b[:, 1]), kind="stable"))
-        centre = ghosts.chart.mean(axis=1) * scale
+        centre = np.floor(ghosts.chart.mean(axis=1) * scale).astype(np.int64)
+        visit = ghosts.origin * self.faces + ghosts.source
+        cell = np.stack([ghosts.label * self.faces + ghosts.source,
+                         (centre[:, 0] + (1 << 30)) * (1 << 31) + centre[:, 1] + (1 << 30)], axis=1)
         fixed = np.rint(ghosts.chart * scale * SNAP).astype(np.int64)
-        face = ghosts.source[:, None]
-        visit = _keys(np.concatenate([ghosts.origin[:, None], face], axis=1))
-        place = _keys(np.concatenate([ghosts.label[:, None], face, fixed.reshape(-1, 6)], axis=1))
-        cell = _keys(np.concatenate([ghosts.label[:, None], face, np.floor(centre).astype(np.int64)], axis=1))
         on_itself = ((setup.islands[ghosts.source] == ghosts.label)
                      & (fixed == setup.fixed[ghosts.source]).all(axis=(1, 2)))
-        keep = self._first("visit", visit, ~on_itself)
-        keep = self._first("place", place, keep)
-        deep = ghosts.depth > 2
-        keep &= ~deep | self._first("cell", cell, keep & deep)
         # every visit counts, kept or not: a face is unfolded once per border edge
-        self._add("visit", visit[self._first("visit", visit, np.ones(visit.size, dtype=bool))])
-        self._add("place", place[keep])
-        self._add("cell", cell[keep])
+        keep = self.first_visits(visit) & ~on_itself
+        deep = ghosts.depth > 2
+        keep &= ~deep | self.first_cells(cell, keep & deep)
         return ghosts.take(keep)
 
 
 def _hidden(ghosts, covered, scale):
-    """(g,) bool: ghosts whose centroid and the three points halfway from it to the corners fall
-    on texels that real triangles of the ghost's own island cover."""
+    """(g,) bool: ghosts whose centroid and the three points halfway from it to the corners all
+    fall on texels that real triangles of the ghost's own island cover."""
     centre = ghosts.chart.mean(axis=1, keepdims=True)
-    points = np.concatenate([centre, (ghosts.chart + centre) / 2], axis=1) * scale  # (g, 4, 2)
-    inside = covered.covers(points.reshape(-1, 2), np.repeat(ghosts.label, 4))
-    return inside.reshape(-1, 4).all(axis=1)
+    points = (np.concatenate([centre, (ghosts.chart + centre) / 2], axis=1) * scale).reshape(-1, 2)  # (4g, 2)
+    return covered.covers(points, np.repeat(ghosts.label, 4)).reshape(-1, 4).all(axis=1)
 
 
 class CoverageLocator:
@@ -491,30 +609,61 @@ class GhostLayer:
                             for f in self.__dataclass_fields__))
 
 
-def _nearest_samples(pairs, ghosts, scale, region, real_label):
+def _nearest_samples(pairs, ghosts, scale, region, real_label, faces, wanted):
     """From the (texel, ghost) pairs of a region: the best sample per (texel, island) (nearest
     to its border edge, then shallowest, then lowest ghost id: the same whatever the tiling),
-    leaving out samples under their own island. Returns (index, label, ghost, bary, distance)."""
+    leaving out samples under their own island, samples outside the strip of their border
+    edge (another border edge is nearer there) and texels not ``wanted`` ((H, W) bool). Returns
+    (index, label, ghost, bary, distance, tie) with ``tie`` the (depth, ghost) order as one int64."""
     row, col, g, w = pairs
     index = row * real_label.shape[1] + col
+    keep = wanted.ravel()[index]
+    row, col, g, w, index = row[keep], col[keep], g[keep], w[keep], index[keep]
     label = ghosts.label[g]
+    x, y = col + region[0] + 0.5, row + region[1] + 0.5
     keep = real_label.ravel()[index] != label
-    index, label, g, w = index[keep], label[keep], g[keep], w[keep]
-    x0, y0 = region[0], region[1]
+    gk = g[keep]
+    keep[keep] = _strip(np.stack([x[keep], y[keep]], axis=1)[:, None], ghosts.root[gk], ghosts.before[gk],
+                        ghosts.after[gk], scale)
+    index, label, g, w, x, y = index[keep], label[keep], g[keep], w[keep], x[keep], y[keep]
     a, b = ghosts.root[g, 0] * scale, ghosts.root[g, 1] * scale
-    distance = segment_distance(col[keep] + x0 + 0.5, row[keep] + y0 + 0.5, a[:, 0], a[:, 1], b[:, 0], b[:, 1])
-    order = np.lexsort((g, ghosts.depth[g], distance, label, index))
-    index, label, g, w, distance = index[order], label[order], g[order], w[order], distance[order]
+    distance = segment_distance(x, y, a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+    tie = ghosts.depth[g] * len(ghosts) + g
+    order = np.lexsort((tie, distance, index * faces + label))
+    index, label, g, w, distance, tie = (a[order] for a in (index, label, g, w, distance, tie))
     first = np.ones(index.size, dtype=bool)
     first[1:] = (index[1:] != index[:-1]) | (label[1:] != label[:-1])
-    return index[first], label[first], g[first], w[first], distance[first]
+    return index[first], label[first], g[first], w[first], distance[first], tie[first]
 
 
-def _primary(index, label, ghost, distance, depth, uncovered):
+def _read_by_fans(index, label, primary, real_label, halo):
+    """(k,) bool: the samples within ``halo`` texels (Chebyshev) of a texel of their own island
+    in the tile's inner part (a covered texel, or an uncovered one whose own sample it is)."""
+    H, W = real_label.shape
+    keep = np.zeros(index.size, dtype=bool)
+    inner = np.full((H, W), -1, dtype=np.int64)
+    inner[halo:H - halo, halo:W - halo] = real_label[halo:H - halo, halo:W - halo]
+    flat = inner.ravel()
+    flat[index[primary]] = label[primary]
+    for island in np.unique(label):
+        rows, cols = np.nonzero(inner == island)
+        if rows.size == 0:
+            continue
+        r0, c0 = max(rows.min() - halo, 0), max(cols.min() - halo, 0)
+        r1, c1 = min(rows.max() + halo + 1, H), min(cols.max() + halo + 1, W)
+        near = box_dilate(inner[r0:r1, c0:c1] == island, halo)
+        mine = np.flatnonzero(label == island)
+        r, c = index[mine] // W - r0, index[mine] % W - c0
+        inside = (r >= 0) & (r < r1 - r0) & (c >= 0) & (c < c1 - c0)
+        keep[mine[inside]] = near[r[inside], c[inside]]
+    return keep
+
+
+def _primary(index, distance, tie, uncovered):
     """(k,) bool: each uncovered texel's own sample, the nearest of its samples (of any island)
     to a border edge."""
     cand = np.flatnonzero(uncovered)
-    order = cand[np.lexsort((ghost[cand], depth[cand], distance[cand], index[cand]))]
+    order = cand[np.lexsort((tie[cand], distance[cand], index[cand]))]
     first = np.ones(order.size, dtype=bool)
     first[1:] = index[order[1:]] != index[order[:-1]]
     out = np.zeros(index.size, dtype=bool)
@@ -539,6 +688,7 @@ class Continuation:
         self.adjacency = mesh_adjacency(soup.positions)
         g = self.ghosts = build_ghosts(soup, setup, self.adjacency, reach, beyond)
         self.scale = np.array([setup.width, setup.height], dtype=np.float64)
+        self.faces = len(soup)
         self.setup = RasterSetup(g.chart, setup.width, setup.height, clip=False)
         self.positions = soup.positions[g.source]
         self.normals = soup.normals[g.source].astype(np.float32)
@@ -568,22 +718,20 @@ class Continuation:
         pairs = rasterize_pairs(self.setup, *region)
         if pairs[0].size == 0:
             return None
-        index, label, ghost, bary, distance = _nearest_samples(pairs, self.ghosts, self.scale, region, real_label)
+        # only texels a fan can read: by a covered texel, or an uncovered one (a margin texel)
+        wanted = box_dilate(real_label >= 0, halo)
+        if margins:
+            wanted |= real_label < 0
+        index, label, ghost, bary, distance, tie = _nearest_samples(pairs, self.ghosts, self.scale, region, real_label,
+                                                                    self.faces, wanted)
         H, W = real_label.shape
         row, col = index // W, index % W
         inner = (row >= halo) & (row < H - halo) & (col >= halo) & (col < W - halo)
         primary = np.zeros(index.size, dtype=bool)
         if margins:
             uncovered = real_label.ravel()[index] < 0
-            primary = _primary(index, label, ghost, distance, self.ghosts.depth[ghost], uncovered) & inner
-        keep = np.zeros(index.size, dtype=bool)
-        for island in np.unique(label):
-            centres = np.zeros((H, W), dtype=bool)
-            centres[halo:H - halo, halo:W - halo] = real_label[halo:H - halo, halo:W - halo] == island
-            mine = label == island
-            centres.ravel()[index[primary & mine]] = True
-            if centres.any():
-                keep[mine] = box_dilate(centres, halo).ravel()[index[mine]]
+            primary = _primary(index, distance, tie, uncovered) & inner
+        keep = _read_by_fans(index, label, primary, real_label, halo)
         if not keep.any():
             return None
         out = GhostLayer(index[keep], label[keep], ghost[keep], bary[keep], primary[keep])

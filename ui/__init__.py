@@ -102,7 +102,9 @@ class VIEW3D_PT_displaced_normals_quality(DisplacedNormalsPanel, bpy.types.Panel
             layout.prop_search(props, "uv_map", obj.data, "uv_layers", text="UV Map")
         else:
             layout.prop(props, "uv_map")
-        layout.prop(props, "margin")
+        col = layout.column(align=True)
+        col.prop(props, "margin_type", text="Margin Type")
+        col.prop(props, "margin", text="Size")
         layout.prop(props, "blur")
         layout.prop(props, "samples")
 

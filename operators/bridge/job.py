@@ -38,6 +38,7 @@ class Job:
     space: str = _DEFAULTS.space
     green: str = _DEFAULTS.green
     margin: int = _DEFAULTS.margin
+    margin_type: str = _DEFAULTS.margin_type
     blur: int = _DEFAULTS.blur
     maps: str = _DEFAULTS.maps
     samples: int = _DEFAULTS.samples
@@ -64,8 +65,8 @@ class Job:
     def core_settings(self):
         return BakeSettings(width=self.width, height=self.height, scale=self.scale,
                             space=self.space, green=self.green, margin=self.margin,
-                            blur=self.blur, maps=self.maps, samples=self.samples,
-                            bitangent=self.bitangent)
+                            margin_type=self.margin_type, blur=self.blur, maps=self.maps,
+                            samples=self.samples, bitangent=self.bitangent)
 
 
 @dataclass

@@ -11,7 +11,10 @@ from ...core.settings import (
     MAX_MARGIN,
     MAX_SIZE,
     SAMPLE_COUNTS,
+    BakeSettings,
 )
+
+_DEFAULTS = BakeSettings()
 
 
 def _is_geometry_group(self, tree):
@@ -53,6 +56,13 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
         default='OPENGL')
     margin: IntProperty(name="Margin", description="Texels to extend the map beyond the UV islands",
                         default=DEFAULT_MARGIN, min=0, max=MAX_MARGIN, soft_max=64)
+    margin_type: EnumProperty(
+        name="Margin Type", description="How the margin beyond the UV islands is filled",
+        items=(('ADJACENT_FACES', "Adjacent Faces", "Bake the surface that continues across the nearest seam, "
+                                                    "in the island's own tangent frame (Extend where nothing "
+                                                    "continues: mesh boundaries)"),
+               ('EXTEND', "Extend", "Copy the nearest texel of the island outward")),
+        default=_DEFAULTS.margin_type)
     blur: IntProperty(
         name="Blur", description="Blur radius in texels of the undisplaced positions, against "
                                  "faceting on coarse meshes (0: off)",
