@@ -1,6 +1,7 @@
-"""Margins: every uncovered texel within the margin takes the value of a nearest covered
+"""Extend margins: every uncovered texel within the margin takes the value of a nearest covered
 texel (Euclidean; checked against brute force), beyond it the background, covered texels
-untouched; tiles give the same result as one tile."""
+untouched; tiles give the same result as one tile. (Margins baked from the surface across the
+seams, Adjacent Faces: tests/test_core_seams.py.)"""
 
 import numpy as np
 import pytest
@@ -127,14 +128,17 @@ def test_tile_writes_only_inside_itself():
 @pytest.mark.parametrize("space,neutral", [("TANGENT", NEUTRAL_TANGENT), ("OBJECT", NEUTRAL_OBJECT)])
 def test_bake_margins(space, neutral):
     """A square island in the middle of the map: within the margin the nearest texel of the
-    island, beyond it the neutral colour (zero for position maps), the same with small tiles."""
+    island, beyond it the neutral colour (zero for position maps), the same with small tiles.
+    About Extend, so margin_type='EXTEND' (a plane has no seams, so Adjacent Faces would give the
+    same map: tests/test_core_seams.py checks that)."""
     soup = plane_mesh(2)
     soup.uvs = soup.uvs * 0.5 + 0.25  # island [0.25, 0.75]^2
     w = h = 64
     margin = 5
     disp = lambda P, N, u, v: 0.02 * np.sin(20 * P[:, 0]) * np.cos(15 * P[:, 1])  # noqa: E731
     results = [bake(soup, PointFunction(disp),
-                    BakeSettings(width=w, height=h, space=space, margin=margin, tile=t, maps="ALL", threads=1))
+                    BakeSettings(width=w, height=h, space=space, margin=margin, margin_type="EXTEND", tile=t,
+                                 maps="ALL", threads=1))
                for t in (256, 16)]
     r = results[0]
     cov = r.coverage

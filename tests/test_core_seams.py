@@ -1,0 +1,469 @@
+"""Neighbourhoods continued across UV seams, and margins baked from the surface across the seam
+(core/seams.py: ghost triangles).
+
+Shapes of their own, closed where the surface is: a UV sphere whose seam and pole vertices have
+identical positions, cut into four islands laid out rotated, mirrored and rescaled; a torus whose
+UV square wraps around in both directions; a plane (true boundaries only). References are the
+analytic surfaces, never the mesh or the baker: a margin texel of an island is compared with the
+analytic surface at the island's chart continued (each island's UVs are a similarity of the
+sphere's (u, v), so the continuation of its chart across a seam is the (u, v) of the sphere
+beyond it), in object space and in the tangent frame of the island's own chart there.
+
+Errors are angles in degrees; ``pytest -s`` prints the tables. The bounds: island-border texels
+within BORDER_RATIO of the inside texels' mean error, margins within MARGIN_RATIO of it.
+"""
+
+import numpy as np
+import pytest
+
+from displaced_normals.core import seams
+from displaced_normals.core.displacement import PointFunction
+from displaced_normals.core.errors import SettingsError
+from displaced_normals.core.pipeline import BakeSettings, bake
+from displaced_normals.core.raster import RasterSetup, rasterize
+from displaced_normals.core.soup import TriangleSoup
+from displaced_normals.core.tangent import NEUTRAL_TANGENT
+
+from analytic import (
+    boundary_mask,
+    central_difference_normal,
+    grid_params,
+    grid_triangles,
+    plane_mesh,
+    sphere_point,
+    texel_centres,
+)
+from helpers import angle_deg, decode_colours
+
+BORDER_RATIO = 1.25
+MARGIN_RATIO = 1.25
+# Extend copies the border texel outward: against the surface that continues it is this many
+# times worse than the baked margin at least (measured 190x on the sphere below)
+EXTEND_WORSE = 20.0
+# float32 colours: a neutral colour comes back within a few ulps
+COLOUR_EPS = 2.5e-7
+SIZE = 256
+MARGIN = 6
+SPHERE_BAND = (0.15, 0.85)  # the poles, where the (u, v) parametrization degenerates, are left out
+
+
+# =========================================================================== shapes
+
+def rotation2(degrees):
+    a = np.radians(degrees)
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+MIRROR = np.diag([-1.0, 1.0])
+# island k holds the quarter u in [k/4, (k+1)/4] of the sphere; chart = A (u - k/4, v) + c
+LAYOUTS = [(0.42 * np.eye(2), np.array([0.06, 0.06])),
+           (0.42 * rotation2(90), np.array([0.96, 0.58])),
+           (0.42 * MIRROR, np.array([0.40, 0.06])),
+           (0.30 * rotation2(180), np.array([0.78, 0.50]))]
+
+
+def sphere_frame(u, v):
+    """Unit dS/du, dS/dv and the outward normal of analytic.sphere_point."""
+    phi, theta = 2 * np.pi * np.asarray(u), np.pi * np.asarray(v)
+    xu = np.stack([-np.sin(phi), np.cos(phi), 0 * phi], -1)
+    xv = np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], -1)
+    return xu, xv, sphere_point(u, v)
+
+
+def chart_frame(u, v, layout):
+    """The tangent frame of an island's chart at (u, v): T along the chart's u on the sphere, the
+    sign of the chart's orientation, N the normal."""
+    xu, xv, n = sphere_frame(u, v)
+    inverse = np.linalg.inv(layout[0])
+    t = inverse[0, 0] * xu + inverse[1, 0] * xv
+    return t / np.linalg.norm(t, axis=-1, keepdims=True), np.sign(np.linalg.det(layout[0])), n
+
+
+def island_sphere(nu=64, nv=32, layouts=LAYOUTS):
+    """A closed UV sphere (the seam column and each pole one position) whose longitude is cut
+    into len(layouts) islands. Returns the soup and each triangle's island index."""
+    count = len(layouts)
+    st = grid_params(nu, nv)
+    grid = sphere_point(st[:, 0], st[:, 1]).reshape(nv + 1, nu + 1, 3)
+    grid[:, -1] = grid[:, 0]
+    grid[0, :], grid[-1, :] = grid[0, 0], grid[-1, 0]
+    tris = grid_triangles(nu, nv)
+    i, j = tris % (nu + 1), tris // (nu + 1)
+    column = i.min(axis=1)
+    parts = []
+    for k, layout in enumerate(layouts):
+        mine = (column >= k * nu // count) & (column < (k + 1) * nu // count)
+        u, v = i[mine] / nu, j[mine] / nv
+        t, sign, n = chart_frame(u, v, layout)
+        uv = np.stack([u - k / count, v], -1) @ layout[0].T + layout[1]
+        parts.append((grid[j[mine], i[mine]], n, uv, np.concatenate([t, np.full(u.shape + (1,), sign)], -1),
+                      np.full(mine.sum(), k)))
+    pos, nor, uv, tan, owner = (np.concatenate(p) for p in zip(*parts))
+    return TriangleSoup(pos, nor, uv, tan), owner
+
+
+def chart_to_sphere(x, k, layouts=LAYOUTS):
+    """The sphere's (u, v) of chart points x (..., 2) of island k, continued beyond the island."""
+    d = (x - layouts[k][1]) @ np.linalg.inv(layouts[k][0]).T
+    return d[..., 0] + k / len(layouts), d[..., 1]
+
+
+def torus_point(u, v, big=1.0, small=0.4):
+    a, b = 2 * np.pi * np.asarray(u), 2 * np.pi * np.asarray(v)
+    ring = big + small * np.cos(b)
+    return np.stack([ring * np.cos(a), ring * np.sin(a), small * np.sin(b)], -1)
+
+
+def torus(nu=48, nv=24):
+    """A torus whose UV square is one island wrapping around in u and in v (identical positions on
+    both sides of each seam); exact normals, tangents along u."""
+    st = grid_params(nu, nv)
+    grid = torus_point(st[:, 0], st[:, 1]).reshape(nv + 1, nu + 1, 3)
+    grid[:, -1] = grid[:, 0]
+    grid[-1, :] = grid[0, :]
+    a, b = 2 * np.pi * st[:, 0], 2 * np.pi * st[:, 1]
+    normal = np.stack([np.cos(a) * np.cos(b), np.sin(a) * np.cos(b), np.sin(b)], -1)
+    tangent = np.stack([-np.sin(a), np.cos(a), 0 * a, np.ones_like(a)], -1)
+    return TriangleSoup.from_indexed(grid.reshape(-1, 3), grid_triangles(nu, nv), st, normal, tangent)
+
+
+# =========================================================================== displacement
+
+def height(P):
+    return 0.02 * np.sin(5 * P[..., 0] + 1) * np.sin(4 * P[..., 1] + 2) * np.sin(3 * P[..., 2] + 0.5)
+
+
+HEIGHT = PointFunction(lambda P, N, u, v: height(P))
+
+
+def displaced_sphere(u, v):
+    s = sphere_point(u, v)
+    return s * (1 + height(s))[..., None]
+
+
+def displaced_torus(u, v):
+    eps = 1e-6  # the normal by differences of the exact surface (the torus is not a radial shape)
+    p = torus_point(u, v)
+    n = np.cross(torus_point(u + eps, v) - torus_point(u - eps, v), torus_point(u, v + eps) - torus_point(u, v - eps))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return p + height(p)[..., None] * n
+
+
+def report(title, rows):
+    print(f"\n{title}")
+    for row in rows:
+        print("  " + row)
+
+
+# =========================================================================== the sphere's references
+
+class SphereMaps:
+    """Per texel of the island sphere's map: its nearest island (by the chart rectangles), the
+    distance to it in texels, and the analytic surface continued from that island's chart."""
+
+    def __init__(self, size=SIZE):
+        u, v = texel_centres(size, size)
+        x = np.stack([u, v], -1)
+        best = None
+        for k, layout in enumerate(LAYOUTS):
+            pu, pv = chart_to_sphere(x, k)
+            du = np.maximum(np.maximum(k / 4 - pu, pu - (k + 1) / 4), 0)
+            dv = np.maximum(np.maximum(-pv, pv - 1), 0)
+            dist = np.hypot(du, dv) * np.sqrt(abs(np.linalg.det(layout[0]))) * size
+            if best is None:
+                best, island, self.u, self.v = dist, np.zeros(dist.shape, dtype=int), pu, pv
+            else:
+                nearer = dist < best
+                best = np.where(nearer, dist, best)
+                island = np.where(nearer, k, island)
+                self.u, self.v = np.where(nearer, pu, self.u), np.where(nearer, pv, self.v)
+        self.distance, self.island = best, island
+        self.exact = central_difference_normal(displaced_sphere, self.u, self.v)
+        self.band = (self.v > SPHERE_BAND[0]) & (self.v < SPHERE_BAND[1])
+
+    def margin(self, coverage, margin=MARGIN):
+        """Uncovered texels within the margin of an island (a texel off it at least), in the band."""
+        return ~coverage & (self.distance > 0.5) & (self.distance <= margin) & self.band
+
+    def inside(self, coverage, depth):
+        """Covered texels at least ``depth`` texels in from every island border, in the band."""
+        far = coverage.copy()
+        for _ in range(depth):
+            far &= ~boundary_mask(far)
+        return far & self.band
+
+    def decode_in_chart_frames(self, colours):
+        """Tangent-space colours decoded with each texel's island's chart frame at the surface
+        point (continued beyond the island for margin texels)."""
+        ts = np.asarray(colours, dtype=np.float64) * 2 - 1
+        t = np.zeros(ts.shape)
+        sign = np.zeros(ts.shape[:-1])
+        for k, layout in enumerate(LAYOUTS):
+            tk, sk, n = chart_frame(self.u, self.v, layout)
+            mine = self.island == k
+            t[mine], sign[mine] = tk[mine], sk
+        n = sphere_frame(self.u, self.v)[2]
+        b = sign[..., None] * np.cross(n, t)
+        return ts[..., :1] * t + ts[..., 1:2] * b + ts[..., 2:] * n
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    soup, owner = island_sphere()
+    return soup, owner, SphereMaps()
+
+
+def bake_sphere(soup, **kw):
+    settings = dict(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN)
+    settings.update(kw)
+    return bake(soup, HEIGHT, BakeSettings(**settings))
+
+
+# =========================================================================== unfolding
+
+def test_neighbours_are_unfolded_onto_the_seam_as_the_chart_continues(sphere):
+    """Every ghost of the four-island sphere lies where its island's chart, continued, puts its
+    face: the similarity onto the shared UV edge is the chart's own continuation here (each
+    island's UVs are a similarity of the sphere's (u, v)), across rotated, rescaled and mirrored
+    seams alike; and its tangent frame is the island's chart frame on that face."""
+    soup, owner, _ = sphere
+    setup = RasterSetup(soup.uvs, SIZE, SIZE)
+    adjacency = seams.mesh_adjacency(soup.positions)
+    # closed: the only boundaries are the edges of the pole triangles with two pole corners
+    degenerate = (adjacency.vertex[:, [0, 1, 2]] == adjacency.vertex[:, [1, 2, 0]]).any(axis=1)
+    np.testing.assert_array_equal((adjacency.neighbour < 0).any(axis=1), degenerate)
+    ghosts = seams.build_ghosts(soup, setup, adjacency, reach=MARGIN + 2, beyond=2)
+    assert len(ghosts) > 500 and ghosts.depth.max() >= 3
+    island_of_label = {int(label): int(k) for label, k in zip(setup.islands, owner)}
+    islands = np.array([island_of_label[int(label)] for label in ghosts.label])
+    assert (islands != owner[ghosts.source]).sum() > 0.9 * len(ghosts)  # ghosts of other islands
+    # the face's (u, v) on the sphere, from its own island's UVs
+    real_u, real_v = np.zeros((len(ghosts), 3)), np.zeros((len(ghosts), 3))
+    for k in range(4):
+        mine = owner[ghosts.source] == k
+        real_u[mine], real_v[mine] = chart_to_sphere(soup.uvs[ghosts.source[mine]], k)
+    continued_u, continued_v = np.zeros_like(real_u), np.zeros_like(real_v)
+    for k in range(4):
+        mine = islands == k
+        continued_u[mine], continued_v[mine] = chart_to_sphere(ghosts.chart[mine], k)
+    # the same point of the sphere (u modulo 1: the chart continues around it), away from the
+    # poles, where each face has a UV of its own for the pole vertex (unfolded across those edges
+    # a face turns about its other end: it fills the gaps between the faces' UVs, but is no
+    # continuation of the chart)
+    root_v = np.zeros((len(ghosts), 2))
+    for k in range(4):
+        mine = islands == k
+        root_v[mine] = chart_to_sphere(ghosts.root[mine], k)[1]
+    away = ((root_v > SPHERE_BAND[0]).all(axis=1) & (root_v < SPHERE_BAND[1]).all(axis=1)
+            & (real_v > SPHERE_BAND[0]).all(axis=1) & (real_v < SPHERE_BAND[1]).all(axis=1))
+    assert away.sum() > 0.3 * len(ghosts)
+    du = (continued_u - real_u + 0.5) % 1.0 - 0.5
+    assert np.abs(du[away]).max() < 1e-9 and np.abs(continued_v - real_v)[away].max() < 1e-9
+    # the frame: the chart's tangent at the corners, the island's sign
+    tangents = seams.ghost_tangents(ghosts, soup.normals, soup.tangents)
+    for k in range(4):
+        mine = ((islands == k) & away)[:, None] & np.ones((1, 3), dtype=bool)
+        t, sign, _ = chart_frame(real_u, real_v, LAYOUTS[k])
+        assert np.abs(tangents[..., :3][mine] - t[mine]).max() < 1e-9, k
+        assert (tangents[..., 3][islands == k] == sign).all(), k
+
+
+def test_edges_of_different_positions_are_boundaries():
+    """Matching is by exact positions: the analytic sphere_mesh's last column differs from its
+    first by a rounding of sin(2 pi) (1e-16), so its u seam is a boundary, while island_sphere's
+    (copied positions) is not."""
+    from analytic import sphere_mesh
+    for soup, closed in ((sphere_mesh(16, 8), False), (island_sphere(16, 8, [(np.eye(2), np.zeros(2))])[0], True)):
+        adjacency = seams.mesh_adjacency(soup.positions)
+        first = soup.uvs[:, :, 0].max(axis=1) <= 1 / 16 + 1e-12
+        last = soup.uvs[:, :, 0].min(axis=1) >= 15 / 16 - 1e-12
+        across = last[np.where(adjacency.neighbour >= 0, adjacency.neighbour, 0)] & (adjacency.neighbour >= 0)
+        assert across[first].any(axis=1).sum() == (8 if closed else 0), closed  # one face per row
+
+
+# =========================================================================== full neighbourhoods
+
+@pytest.mark.parametrize("blur", [0, 2])
+def test_island_border_texels_are_as_accurate_as_inside(sphere, blur):
+    """Texels by an island border (a neighbour off the island) see the surface across the seam:
+    their mean error is within BORDER_RATIO of the inside texels', with and without blur. The
+    plane's map border, a true boundary of the mesh, stays one-sided and fails that bound: the
+    check tells the two apart."""
+    soup, _, ref = sphere
+    r = bake_sphere(soup, blur=blur)
+    err = angle_deg(decode_colours(r.maps["displaced_normal"]), ref.exact)
+    border = boundary_mask(r.coverage) & ref.band
+    inside = ref.inside(r.coverage, 2 + 2 * blur)
+    rows = [f"border {err[border].mean():.4f} mean, {np.percentile(err[border], 99):.3f} p99 ({border.sum()} "
+            f"texels); inside {err[inside].mean():.4f} mean, {np.percentile(err[inside], 99):.3f} p99"]
+    report(f"four-island sphere, blur {blur}: island-border texels (degrees)", rows)
+    assert err[border].mean() < BORDER_RATIO * err[inside].mean()
+    assert border.sum() > 400
+    # a true boundary: the plane's map border is one-sided
+    plane = bake(plane_mesh(8), PointFunction(lambda P, N, u, v: height(P * 3)),
+                 BakeSettings(width=128, height=128, space="OBJECT", margin=0, blur=blur))
+    u, v = texel_centres(128, 128)
+    exact = central_difference_normal(lambda a, b: np.stack([a, b, height(np.stack([a, b, 0 * a], -1) * 3)], -1),
+                                      u, v)
+    plane_err = angle_deg(decode_colours(plane.maps["displaced_normal"]), exact)
+    edge = boundary_mask(plane.coverage)
+    far = ~boundary_mask(plane.coverage) & np.pad(np.ones((128 - 4 - 4 * blur,) * 2, bool), 2 + 2 * blur)
+    assert plane_err[edge].mean() > 3 * BORDER_RATIO * plane_err[far].mean()
+
+
+@pytest.mark.parametrize("blur", [0, 2])
+def test_a_torus_wraps_around_the_map(blur):
+    """The torus' UV square is one island whose borders are all seams: the map's border texels
+    read the surface beyond the map's border (the halo beyond it is rasterized for ghosts) and
+    are as accurate as the inside."""
+    size = (128, 64)
+    r = bake(torus(), HEIGHT, BakeSettings(width=size[0], height=size[1], space="OBJECT", margin=0, blur=blur))
+    assert r.coverage.all()
+    err = angle_deg(decode_colours(r.maps["displaced_normal"]), central_difference_normal(displaced_torus,
+                                                                                        *texel_centres(*size)))
+    border = boundary_mask(r.coverage)
+    inside = np.zeros_like(border)
+    d = 2 + 2 * blur
+    inside[d:-d, d:-d] = True
+    report(f"torus, blur {blur} (degrees)", [f"map border {err[border].mean():.4f} mean, max {err[border].max():.3f}; "
+                                             f"inside {err[inside].mean():.4f} mean, max {err[inside].max():.3f}"])
+    assert err[border].mean() < BORDER_RATIO * err[inside].mean()
+    assert err[border].max() < BORDER_RATIO * err[inside].max()
+
+
+# =========================================================================== margins
+
+def test_margins_hold_the_surface_across_the_seam(sphere):
+    """Adjacent Faces: margin texels hold the analytic surface continued across the seam, baked as
+    covered texels are (within MARGIN_RATIO of the inside's mean error); Extend's copies are far
+    off it. The coverage stays the real coverage (rasterized independently here)."""
+    soup, _, ref = sphere
+    rows, errors = [], {}
+    for kind in ("ADJACENT_FACES", "EXTEND"):
+        r = bake_sphere(soup, margin_type=kind, maps="ALL")
+        err = angle_deg(decode_colours(r.maps["displaced_normal"]), ref.exact)
+        margin, inside = ref.margin(r.coverage), ref.inside(r.coverage, 2)
+        errors[kind] = err[margin].mean(), np.percentile(err[margin], 99), err[inside].mean()
+        rows.append(f"{kind:14s} margin {errors[kind][0]:.4f} mean, {errors[kind][1]:.3f} p99 ({margin.sum()} "
+                    f"texels); inside {errors[kind][2]:.4f} mean")
+        tri, _ = rasterize(RasterSetup(soup.uvs, SIZE, SIZE), 0, 0, SIZE, SIZE)
+        np.testing.assert_array_equal(r.coverage, tri >= 0)
+        assert margin.sum() > 2000
+    report("four-island sphere, margins in object space (degrees)", rows)
+    mean, p99, inside_mean = errors["ADJACENT_FACES"]
+    assert mean < MARGIN_RATIO * inside_mean
+    assert errors["EXTEND"][0] > EXTEND_WORSE * mean
+    # the baked positions are the mesh's continued: as near the analytic sphere at the continued
+    # (u, v) as the covered texels' are at theirs
+    r = bake_sphere(soup, maps="ALL")
+    margin, inside = ref.margin(r.coverage), r.coverage & ref.band
+    gap = np.linalg.norm(r.maps["position"] - sphere_point(ref.u, ref.v), axis=-1)
+    assert gap[margin].max() < 1.01 * gap[inside].max()
+
+
+def test_margins_are_encoded_in_their_own_islands_frame(sphere):
+    """Tangent space: a margin texel decodes, with the frame of its own island's chart continued
+    (rotated, rescaled or mirrored: across the mirrored seams the neighbour has the other
+    handedness), to the surface across the seam; a flat surface stays exactly the neutral colour
+    in the margins as inside."""
+    soup, _, ref = sphere
+    r = bake_sphere(soup, space="TANGENT")
+    err = angle_deg(ref.decode_in_chart_frames(r.maps["displaced_normal"]), ref.exact)
+    margin, inside = ref.margin(r.coverage), ref.inside(r.coverage, 2)
+    rows = []
+    for k, name in enumerate(("as is", "rotated", "mirrored", "rescaled, turned")):
+        mine = ref.island == k
+        rows.append(f"island {k} ({name}): margin {err[margin & mine].mean():.4f} mean, "
+                    f"{np.percentile(err[margin & mine], 99):.3f} p99; inside {err[inside & mine].mean():.4f} mean")
+        assert err[margin & mine].mean() < MARGIN_RATIO * err[inside & mine].mean(), k
+    report("four-island sphere, margins in tangent space (degrees)", rows)
+    flat = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))),
+                BakeSettings(width=SIZE, height=SIZE, margin=MARGIN))
+    colours = flat.maps["displaced_normal"]
+    assert np.abs(colours[margin] - NEUTRAL_TANGENT).max() < COLOUR_EPS
+    assert np.abs(colours[flat.coverage] - NEUTRAL_TANGENT).max() < COLOUR_EPS
+
+
+def test_margins_end_at_the_margin(sphere):
+    """Beyond the margin the neutral colour, whatever the ghosts reach; within it nothing left
+    unbaked or unfilled."""
+    soup, _, ref = sphere
+    r = bake_sphere(soup, margin=3, space="TANGENT")
+    from displaced_normals.core.margin import nearest_covered
+    _, _, d2 = nearest_covered(r.coverage, 3)
+    far = ~r.coverage & (d2 > 9)
+    assert far.sum() > 10000
+    np.testing.assert_array_equal(r.maps["displaced_normal"][far], np.broadcast_to(NEUTRAL_TANGENT, (far.sum(), 3)))
+    near = ~r.coverage & (d2 <= 9)
+    assert (np.abs(r.maps["displaced_normal"][near] - NEUTRAL_TANGENT).max(axis=-1) > 1e-3).mean() > 0.99
+
+
+def test_ghost_points_carry_the_uvs_of_their_faces(sphere):
+    """The displacement is called on points of the surface continued across the seams, with the
+    texture coordinates of the face each lies on (interpolated from its corners), not the texel
+    centre's."""
+    soup, _, _ = sphere
+    seen = []
+
+    def record(points):
+        seen.append((points.triangle, points.barycentric, points.uv))
+        return np.zeros(len(points))
+    record.thread_safe = True
+    bake(soup, record, BakeSettings(width=SIZE, height=SIZE, margin=MARGIN))
+    tri, bary, uv = (np.concatenate(a) for a in zip(*seen))
+    # covered texels come with their centre's UV; the others are the ghost points
+    centre = np.abs((uv * SIZE - 0.5) - np.rint(uv * SIZE - 0.5)).max(axis=1) < 1e-9
+    assert (~centre).sum() > 5000
+    np.testing.assert_allclose(uv[~centre], np.einsum("kc,kcd->kd", bary[~centre], soup.uvs[tri[~centre]]), atol=1e-12)
+
+
+def test_nothing_continues_across_true_boundaries():
+    """A plane has boundaries only: Adjacent Faces is Extend there, bit for bit."""
+    soup = plane_mesh(4)
+    soup.uvs = soup.uvs * 0.5 + 0.25
+    maps = [bake(soup, HEIGHT, BakeSettings(width=64, height=64, margin=5, margin_type=kind, maps="ALL")).maps
+            for kind in ("ADJACENT_FACES", "EXTEND")]
+    for name in maps[0]:
+        np.testing.assert_array_equal(maps[0][name], maps[1][name], err_msg=name)
+
+
+def test_a_source_that_fails_beyond_the_texels_leaves_those_margins_to_extend(sphere):
+    """A displacement that is finite at the texel centres but not at the points across the seams
+    still bakes: those margin texels take Extend's copy, and nothing is refused."""
+    soup, _, ref = sphere
+
+    def picky(points):
+        centre = np.abs((points.uv * SIZE - 0.5) - np.rint(points.uv * SIZE - 0.5)).max(axis=1) < 1e-9
+        return np.where(centre, height(points.position), np.nan)
+    picky.thread_safe = True
+    r = bake(soup, picky, BakeSettings(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN))
+    extend = bake(soup, picky, BakeSettings(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN,
+                                            margin_type="EXTEND"))
+    np.testing.assert_array_equal(r.maps["displaced_normal"], extend.maps["displaced_normal"])
+    margin = ref.margin(r.coverage)
+    np.testing.assert_array_equal(r.maps["displaced_normal"][margin], extend.maps["displaced_normal"][margin])
+
+
+def test_margin_type_is_checked():
+    for bad in ("ADJACENT", "extend", "", None):
+        with pytest.raises(SettingsError, match="margin_type must be one of adjacent_faces, extend"):
+            BakeSettings(margin_type=bad).validate()
+    assert BakeSettings().margin_type == "ADJACENT_FACES"
+
+
+@pytest.mark.parametrize("samples", [1, 4])
+def test_margins_are_the_same_whatever_the_tiles_and_threads(sphere, samples):
+    """Ghost samples are chosen per (texel, island) by their distance to their border edge, and
+    the margin's extent by the whole map's coverage: tiles and threads do not change the maps
+    (float32 sums relative to a point of each tile: a few ulps)."""
+    soup, _, _ = sphere
+    ref = None
+    for tile, threads in ((512, 1), (32, 2), (48, 3)):
+        r = bake(soup, HEIGHT, BakeSettings(width=128, height=128, margin=4, blur=1, samples=samples, tile=tile,
+                                            threads=threads, maps="ALL"))
+        if ref is None:
+            ref = r
+            continue
+        np.testing.assert_array_equal(r.coverage, ref.coverage)
+        for name in ref.maps:
+            np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=f"{name} tile {tile}")
