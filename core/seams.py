@@ -11,12 +11,11 @@ translation) that maps the neighbour's UV edge onto the island's UV edge, reflec
 needed so that the ghost lies on the far side of the edge, as Blender's Adjacent Faces margin
 maps a point across a seam by its edge parameter and distance. A ghost keeps the real
 neighbour's corners: positions, normals, UVs (the displacement sees the surface's own texture
-coordinates). Its tangent frame is that of the island's chart on the neighbour: the
-neighbour's (T, B) rotated by the unfolding's rotation (and mirrored with it), with the
-island's bitangent sign. Where the chart continues by a translation (a sphere's u = 0 / 1
-seam, a torus) that is the neighbour's own frame; across a mirrored seam it has the island's
-handedness, not the neighbour's; and its normal is the ghost's own shading normal, so a flat
-surface encodes as (0, 0, 1) in the margin as inside.
+coordinates). Its tangent frame, for margins in tangent space, is the frame of the island's
+border triangle it was unfolded from, extrapolated barycentrically (:func:`border_frames`): the
+renderer reads a margin texel only through filtering (bilinear, mip levels) at points by the
+border, where it decodes with that triangle's interpolated frame, so the margin continues that
+very field; across a mirrored seam it keeps the island's handedness, not the neighbour's.
 
 Mesh edges are matched by the exact 3-D positions of their corners (the soup has no indices;
 shared vertices have identical values); an edge with one face, or more than two, is a true
@@ -162,9 +161,9 @@ class Ghosts:
     depth : (g,) int64, 1 for the face across the border edge, 2 for its neighbours...
     root : (g, 2, 2) float64, the island's border edge it was unfolded from (UV units)
     sign : (g,) float64, the island's bitangent sign at that edge (+1 or -1; 1 without tangents)
-    turn : (g, 2) float64, unit (a, b): the chart's u direction is a T + b B of the source
     entry : (g,) int64, the edge of the source it was entered through
     origin : (g,) int64, which border edge it was unfolded from (an index over the border edges)
+    border : (g,) int64, the real triangle of the island that border edge belongs to
     density : (g,) float64, UV area per surface area of the border triangle it was unfolded from
     before, after : (g, 2) float64, the far ends of the island's border edges that meet the
         border edge at its first and second end (NaN where none does): with it they bound the
@@ -177,9 +176,9 @@ class Ghosts:
     depth: np.ndarray
     root: np.ndarray
     sign: np.ndarray
-    turn: np.ndarray
     entry: np.ndarray
     origin: np.ndarray
+    border: np.ndarray
     density: np.ndarray
     before: np.ndarray
     after: np.ndarray
@@ -216,7 +215,6 @@ def unfold(adjacency, uvs, area2, parent_chart, parent_tri, edge):
     keep : (k,) bool, the edges that have a face across them that can be unfolded
     source : (m,) int64, that face, for the kept edges
     chart : (m, 3, 2) float64, its corners in the chart, in its own corner order
-    turn : (m, 2) float64, see :class:`Ghosts`
     entry : (m,) int64, the face's edge that was crossed
     """
     other = adjacency.neighbour[parent_tri, edge]
@@ -240,12 +238,9 @@ def unfold(adjacency, uvs, area2, parent_chart, parent_tri, edge):
     mirror = far * near > 0
     alpha_m = (cb - ca) / np.conj(span)
     chart = np.where(mirror[:, None], alpha_m[:, None] * np.conj(u - ua[:, None]) + ca[:, None], chart)
-    # the chart's u direction, 1 + 0j, in the face's own UVs
-    along = np.where(mirror, np.conj(1 / alpha_m), 1 / alpha)
     ok &= (far != 0) & np.isfinite(chart).all(axis=1)
     keep[keep] = ok
-    turn = np.stack([along.real, along.imag], axis=1) / np.abs(along)[:, None]
-    return (keep, other[ok], np.stack([chart.real, chart.imag], axis=-1)[ok], turn[ok], entry[ok])
+    return keep, other[ok], np.stack([chart.real, chart.imag], axis=-1)[ok], entry[ok]
 
 
 def build_ghosts(soup, setup, adjacency, reach, beyond):
@@ -293,7 +288,7 @@ def build_ghosts(soup, setup, adjacency, reach, beyond):
 def _first_level(soup, setup, adjacency, area):
     """The faces across the island borders' seam edges, unfolded onto them: Ghosts of depth 1."""
     tri, edge = seam_edges(adjacency, setup.fixed, setup.area2, setup.islands)
-    keep, source, chart, turn, entry = unfold(adjacency, soup.uvs, setup.area2, soup.uvs[tri], tri, edge)
+    keep, source, chart, entry = unfold(adjacency, soup.uvs, setup.area2, soup.uvs[tri], tri, edge)
     tri, edge = tri[keep], edge[keep]
     ends = np.stack([_NEXT[edge], _PREV[edge]], axis=1)
     root = soup.uvs[tri[:, None], ends]
@@ -301,8 +296,8 @@ def _first_level(soup, setup, adjacency, area):
     density = _uv_area(soup.uvs[tri]) / np.maximum(area[tri], np.finfo(np.float64).tiny)
     label = setup.islands[tri].astype(np.int64)
     before, after = _border_neighbours(setup.fixed[tri[:, None], ends], label, root)
-    return Ghosts(source, chart, label, np.ones(tri.size, dtype=np.int64), root, sign, turn, entry,
-                  np.arange(tri.size, dtype=np.int64), density, before, after)
+    return Ghosts(source, chart, label, np.ones(tri.size, dtype=np.int64), root, sign, entry,
+                  np.arange(tri.size, dtype=np.int64), tri, density, before, after)
 
 
 def _border_neighbours(ends, label, root):
@@ -374,11 +369,10 @@ def _next_level(ghosts, adjacency, uvs, area2, half):
     edge = np.stack([_NEXT[ghosts.entry], _PREV[ghosts.entry]], axis=1).ravel()
     open_ = ~half[ghosts.source[parents], edge]
     parents, edge = parents[open_], edge[open_]
-    keep, source, chart, turn, entry = unfold(adjacency, uvs, area2, ghosts.chart[parents],
-                                              ghosts.source[parents], edge)
+    keep, source, chart, entry = unfold(adjacency, uvs, area2, ghosts.chart[parents], ghosts.source[parents], edge)
     inherit = ghosts.take(parents[keep])
-    return Ghosts(source, chart, inherit.label, inherit.depth + 1, inherit.root, inherit.sign, turn, entry,
-                  inherit.origin, inherit.density, inherit.before, inherit.after)
+    return Ghosts(source, chart, inherit.label, inherit.depth + 1, inherit.root, inherit.sign, entry,
+                  inherit.origin, inherit.border, inherit.density, inherit.before, inherit.after)
 
 
 def surface_areas(positions):
@@ -535,26 +529,41 @@ class CoverageLocator:
         return out
 
 
-def ghost_tangents(ghosts, normals, tangents):
-    """Corner tangents of the ghosts: the chart's frame on the source face, its (T, B) turned by
-    the unfolding (T' = a T + b B with (a, b) = ``ghosts.turn``), and the island's sign.
+def border_frames(ghosts, soup, bitangents=False):
+    """Corner frames of the ghosts: the corner normals, tangents (and per-vertex bitangents) of
+    the island's border triangle each was unfolded from, extrapolated barycentrically to the
+    ghost's corners in the chart; interpolated over the ghost, that is the border triangle's
+    frame extrapolated at every point. A lookup by the border decodes with that triangle's
+    interpolated frame, so the margin is encoded in the frame the lookups that read it use.
 
     Parameters
     ----------
     ghosts : Ghosts
-    normals : (t, 3, 3), tangents : (t, 3, 4) float, the soup's corner normals and tangents
+    soup : TriangleSoup with tangents
+    bitangents : bool, also the corner bitangents sign * cross(N, T), extrapolated
 
     Returns
     -------
-    (g, 3, 4) float64
+    normals : (g, 3, 3), tangents : (g, 3, 4) (the island's sign in w), bitangents : (g, 3, 3) or
+    None, float64
     """
-    n, t = normals[ghosts.source], tangents[ghosts.source]
-    b = np.where(t[..., 3:] < 0, -1.0, 1.0) * np.cross(n, t[..., :3])
-    a, c = ghosts.turn[:, 0, None, None], ghosts.turn[:, 1, None, None]
-    out = np.empty(t.shape)
-    out[..., :3] = a * t[..., :3] + c * b
-    out[..., 3] = ghosts.sign[:, None]
-    return out
+    border = ghosts.border
+    c = soup.uvs[border]
+    d1, d2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    q = ghosts.chart - c[:, None, 0]
+    w1 = (q[..., 0] * d2[:, None, 1] - q[..., 1] * d2[:, None, 0]) / det[:, None]
+    w2 = (d1[:, None, 0] * q[..., 1] - d1[:, None, 1] * q[..., 0]) / det[:, None]
+    weights = np.stack([1 - w1 - w2, w1, w2], axis=-1)  # (g, ghost corner, border corner)
+    normals = np.einsum("gkr,grd->gkd", weights, soup.normals[border])
+    tangents = np.einsum("gkr,grd->gkd", weights, soup.tangents[border])
+    tangents[..., 3] = ghosts.sign[:, None]
+    out = None
+    if bitangents:
+        t = soup.tangents[border]
+        corner = np.where(t[..., 3:] < 0, -1.0, 1.0) * np.cross(soup.normals[border], t[..., :3])
+        out = np.einsum("gkr,grd->gkd", weights, corner)
+    return normals, tangents, out
 
 
 def box_dilate(mask, radius):
@@ -693,13 +702,11 @@ class Continuation:
         self.positions = soup.positions[g.source]
         self.normals = soup.normals[g.source].astype(np.float32)
         self.uvs = soup.uvs[g.source]
-        self.tangents = self.bitangents = None
+        self.frame_normals = self.tangents = self.bitangents = None
         if frames is not None:
-            tangents = ghost_tangents(g, soup.normals, soup.tangents)
-            self.tangents = tangents.astype(np.float32)
-            if frames == "VERTEX":
-                sign = np.where(tangents[..., 3:] < 0, -1.0, 1.0)
-                self.bitangents = (sign * np.cross(soup.normals[g.source], tangents[..., :3])).astype(np.float32)
+            normals, tangents, bitangents = border_frames(g, soup, frames == "VERTEX")
+            self.frame_normals, self.tangents = normals.astype(np.float32), tangents.astype(np.float32)
+            self.bitangents = None if bitangents is None else bitangents.astype(np.float32)
 
     def __len__(self):
         return len(self.ghosts)
@@ -749,12 +756,13 @@ class Continuation:
         layer.winding = self.setup.winding[g].astype(np.float32)
 
     def frames(self, layer, keep):
-        """Corner frames interpolated at samples ``keep`` of a layer: (normal_raw, tangent,
-        bitangent or None), (m, 3), (m, 4), (m, 3) float32."""
+        """The frames of samples ``keep`` of a layer (:func:`border_frames`): (normal, tangent,
+        bitangent or None), (m, 3), (m, 4), (m, 3) float32, unnormalized as interpolated."""
         g, w = layer.ghost[keep], layer.bary[keep].astype(np.float32)
-        tangent = np.einsum("kc,kcd->kd", w, self.tangents[g])
-        bitangent = None if self.bitangents is None else np.einsum("kc,kcd->kd", w, self.bitangents[g])
-        return layer.normal_raw[keep], tangent, bitangent
+
+        def at(table):
+            return None if table is None else np.einsum("kc,kcd->kd", w, table[g])
+        return at(self.frame_normals), at(self.tangents), at(self.bitangents)
 
 
 @dataclass

@@ -192,20 +192,6 @@ class SphereMaps:
             far &= ~boundary_mask(far)
         return far & self.band
 
-    def decode_in_chart_frames(self, colours):
-        """Tangent-space colours decoded with each texel's island's chart frame at the surface
-        point (continued beyond the island for margin texels)."""
-        ts = np.asarray(colours, dtype=np.float64) * 2 - 1
-        t = np.zeros(ts.shape)
-        sign = np.zeros(ts.shape[:-1])
-        for k, layout in enumerate(LAYOUTS):
-            tk, sk, n = chart_frame(self.u, self.v, layout)
-            mine = self.island == k
-            t[mine], sign[mine] = tk[mine], sk
-        n = sphere_frame(self.u, self.v)[2]
-        b = sign[..., None] * np.cross(n, t)
-        return ts[..., :1] * t + ts[..., 1:2] * b + ts[..., 2:] * n
-
 
 @pytest.fixture(scope="module")
 def sphere():
@@ -259,13 +245,21 @@ def test_neighbours_are_unfolded_onto_the_seam_as_the_chart_continues(sphere):
     assert away.sum() > 0.3 * len(ghosts)
     du = (continued_u - real_u + 0.5) % 1.0 - 0.5
     assert np.abs(du[away]).max() < 1e-9 and np.abs(continued_v - real_v)[away].max() < 1e-9
-    # the frame: the chart's tangent at the corners, the island's sign
-    tangents = seams.ghost_tangents(ghosts, soup.normals, soup.tangents)
+    # the frames: the border triangle's, extrapolated; on the border edge they are its own
+    normals, tangents, _ = seams.border_frames(ghosts, soup)
+    first = np.flatnonzero(ghosts.depth == 1)
+    for end in (0, 1):
+        end_point = ghosts.root[first, end][:, None]
+        on_edge = np.abs(ghosts.chart[first] - end_point).max(axis=-1) < 1e-12
+        corner = np.abs(soup.uvs[ghosts.border[first]] - end_point).max(axis=-1) < 1e-12
+        assert (on_edge.sum(axis=1) == 1).all() and (corner.sum(axis=1) == 1).all()
+        rows = np.arange(first.size)
+        k, j = on_edge.argmax(axis=1), corner.argmax(axis=1)
+        np.testing.assert_allclose(normals[first, k], soup.normals[ghosts.border[first], j], atol=1e-9)
+        np.testing.assert_allclose(tangents[first, k, :3], soup.tangents[ghosts.border[first], j, :3], atol=1e-9)
+        assert rows.size > 100
     for k in range(4):
-        mine = ((islands == k) & away)[:, None] & np.ones((1, 3), dtype=bool)
-        t, sign, _ = chart_frame(real_u, real_v, LAYOUTS[k])
-        assert np.abs(tangents[..., :3][mine] - t[mine]).max() < 1e-9, k
-        assert (tangents[..., 3][islands == k] == sign).all(), k
+        assert (tangents[..., 3][islands == k] == np.sign(np.linalg.det(LAYOUTS[k][0]))).all(), k
 
 
 def test_edges_of_different_positions_are_boundaries():
@@ -361,27 +355,79 @@ def test_margins_hold_the_surface_across_the_seam(sphere):
     assert gap[margin].max() < 1.01 * gap[inside].max()
 
 
-def test_margins_are_encoded_in_their_own_islands_frame(sphere):
-    """Tangent space: a margin texel decodes, with the frame of its own island's chart continued
-    (rotated, rescaled or mirrored: across the mirrored seams the neighbour has the other
-    handedness), to the surface across the seam; a flat surface stays exactly the neutral colour
-    in the margins as inside."""
+def bilinear(image, u, v):
+    """Bilinear lookups of an (h, w, 3) image at UVs (k,), clamped at the border, as GPUs read."""
+    h, w = image.shape[:2]
+    x, y = u * w - 0.5, v * h - 0.5
+    x0 = np.clip(np.floor(x).astype(int), 0, w - 2)
+    y0 = np.clip(np.floor(y).astype(int), 0, h - 2)
+    fx, fy = np.clip(x - x0, 0, 1)[:, None], np.clip(y - y0, 0, 1)[:, None]
+    return ((image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx) * (1 - fy)
+            + (image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx) * fy)
+
+
+def mip_level(colours, level):
+    """A mip level as GPUs build it: colours averaged over 2**level squares."""
+    f = 2 ** level
+    h, w = colours.shape[0] // f, colours.shape[1] // f
+    return colours[:h * f, :w * f].reshape(h, f, w, f, -1).mean(axis=(1, 3))
+
+
+class Lookups:
+    """What a renderer reads at the covered texels of the sphere's map: a bilinear lookup of a
+    mip level, decoded as Blender decodes (the texel's interpolated corner normal and tangent,
+    rasterized here on their own), against the same lookup of the mip level of the analytic
+    normals, continued across the seams."""
+
+    def __init__(self, soup, ref):
+        tri, bary = rasterize(RasterSetup(soup.uvs, SIZE, SIZE), 0, 0, SIZE, SIZE)
+        self.covered = tri >= 0
+        t, w = tri[self.covered], bary[self.covered]
+        self.normal = np.einsum("kc,kcd->kd", w, soup.normals[t])
+        self.tangent = np.einsum("kc,kcd->kd", w, soup.tangents[t])
+        u, v = texel_centres(SIZE, SIZE)
+        self.u, self.v = u[self.covered], v[self.covered]
+        self.exact = ref.exact * 0.5 + 0.5
+        far = ref.inside(self.covered, 8)
+        self.band = (self.covered & ~far & ref.band)[self.covered]  # within 8 texels of a border
+        self.inside = far[self.covered]
+        self.island = ref.island[self.covered]
+
+    def errors(self, colours, level):
+        ts = bilinear(mip_level(colours, level), self.u, self.v) * 2 - 1
+        b = np.where(self.tangent[:, 3:] < 0, -1.0, 1.0) * np.cross(self.normal, self.tangent[:, :3])
+        decoded = ts[:, :1] * self.tangent[:, :3] + ts[:, 1:2] * b + ts[:, 2:] * self.normal
+        return angle_deg(decoded, decode_colours(bilinear(mip_level(self.exact, level), self.u, self.v)))
+
+
+def test_tangent_space_margins_are_what_lookups_by_the_border_need(sphere):
+    """Tangent space: a margin is read through filtering, at points by the island's border, and
+    decoded there with the border's own frames; so margin texels are encoded in the frame of the
+    border triangle they continue, extrapolated. Bilinear lookups of mip levels 1 to 3 within 8
+    texels of a border then err as the inside's do (within MARGIN_RATIO), on every island at
+    mip 2 (as is, rotated, mirrored: across its seams the neighbours have the other handedness,
+    rescaled); with Extend's copies, or without a margin, they do not."""
     soup, _, ref = sphere
-    r = bake_sphere(soup, space="TANGENT")
-    err = angle_deg(ref.decode_in_chart_frames(r.maps["displaced_normal"]), ref.exact)
-    margin, inside = ref.margin(r.coverage), ref.inside(r.coverage, 2)
+    look = Lookups(soup, ref)
     rows = []
-    for k, name in enumerate(("as is", "rotated", "mirrored", "rescaled, turned")):
-        mine = ref.island == k
-        rows.append(f"island {k} ({name}): margin {err[margin & mine].mean():.4f} mean, "
-                    f"{np.percentile(err[margin & mine], 99):.3f} p99; inside {err[inside & mine].mean():.4f} mean")
-        assert err[margin & mine].mean() < MARGIN_RATIO * err[inside & mine].mean(), k
-    report("four-island sphere, margins in tangent space (degrees)", rows)
-    flat = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))),
-                BakeSettings(width=SIZE, height=SIZE, margin=MARGIN))
-    colours = flat.maps["displaced_normal"]
-    assert np.abs(colours[margin] - NEUTRAL_TANGENT).max() < COLOUR_EPS
-    assert np.abs(colours[flat.coverage] - NEUTRAL_TANGENT).max() < COLOUR_EPS
+    for label, kw in (("Adjacent Faces", {}), ("Extend", {"margin_type": "EXTEND"}), ("no margin", {"margin": 0})):
+        colours = bake(soup, HEIGHT, BakeSettings(width=SIZE, height=SIZE, **{"margin": MARGIN, **kw})).maps[
+            "displaced_normal"]
+        ratios = {}
+        for level in (1, 2, 3):
+            err = look.errors(colours, level)
+            ratios[level] = err[look.band].mean() / err[look.inside].mean()
+            rows.append(f"{label:14s} mip {level}: by the border {err[look.band].mean():.3f} mean, "
+                        f"{np.percentile(err[look.band], 99):.2f} p99; inside {err[look.inside].mean():.3f} mean")
+            if label == "Adjacent Faces":
+                assert ratios[level] < MARGIN_RATIO, (level, ratios[level])
+            if label == "Adjacent Faces" and level == 2:
+                for k in range(4):
+                    mine = look.island == k
+                    assert err[look.band & mine].mean() < MARGIN_RATIO * err[look.inside & mine].mean(), k
+        if label != "Adjacent Faces":
+            assert ratios[2] > MARGIN_RATIO, (label, ratios)
+    report("four-island sphere, tangent space: lookups of mip levels by the borders (degrees)", rows)
 
 
 def test_margins_end_at_the_margin(sphere):
