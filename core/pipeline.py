@@ -205,7 +205,8 @@ class _Baker:
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         reach = self.halo + 1 + (settings.margin * self.grid if self.bake_margins else 0)
         frames = settings.bitangent if settings.space == "TANGENT" else None
-        self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames)
+        budget = int(_seams.GHOSTS_PER_TEXEL * settings.width * settings.height)
+        self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget)
         if len(self.continuation) == 0:
             self.continuation = None
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None

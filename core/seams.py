@@ -41,6 +41,15 @@ MIN_UV_EDGE = 1e-12
 # by more than this factor (of areas: 16 is 4x in length) is no continuation of the island: such
 # ghosts come from unfolding around a vertex with many UVs, shrinking at every step
 DENSITY_RANGE = 16.0
+# unfolding a strongly curved region (a crease, an ear) folds it over itself in the chart: faces
+# far away on the surface land near the border. A ghost whose face is farther from its border
+# edge on the surface than this many times the reach (in the border triangle's texels) is no
+# continuation near the border
+SURFACE_REACH = 1.5
+# ghosts per texel of the map (beyond depth 2): the unfolding's cost kept in proportion to the
+# bake's. A fine mesh and a margin as wide as its islands (16 texels of a 256 map) would need
+# every face ghosted into many islands; then the farthest margins are Extend's
+GHOSTS_PER_TEXEL = 0.5
 # the other two corners of each corner's opposite edge
 # the fixed-point steps per texel of the rasterizer's snapped UVs
 SNAP = 1 << SUBPIXEL_BITS
@@ -165,6 +174,7 @@ class Ghosts:
     origin : (g,) int64, which border edge it was unfolded from (an index over the border edges)
     border : (g,) int64, the real triangle of the island that border edge belongs to
     density : (g,) float64, UV area per surface area of the border triangle it was unfolded from
+    edge3 : (g, 2, 3) float64, that border edge on the surface (object space)
     before, after : (g, 2) float64, the far ends of the island's border edges that meet the
         border edge at its first and second end (NaN where none does): with it they bound the
         strip of the map the border edge is nearest to, which its ghosts must overlap
@@ -180,6 +190,7 @@ class Ghosts:
     origin: np.ndarray
     border: np.ndarray
     density: np.ndarray
+    edge3: np.ndarray
     before: np.ndarray
     after: np.ndarray
 
@@ -243,7 +254,7 @@ def unfold(adjacency, uvs, area2, parent_chart, parent_tri, edge):
     return keep, other[ok], np.stack([chart.real, chart.imag], axis=-1)[ok], entry[ok]
 
 
-def build_ghosts(soup, setup, adjacency, reach, beyond):
+def build_ghosts(soup, setup, adjacency, reach, beyond, budget=None):
     """Ghost triangles of every island border, unfolded until they are more than ``reach``
     texels of ``setup``'s raster from the border edge they started from, or more than
     ``beyond`` texels beyond the map's border (where only the fans of the map's border texels
@@ -255,6 +266,8 @@ def build_ghosts(soup, setup, adjacency, reach, beyond):
     setup : RasterSetup of the real UVs at the raster's size
     adjacency : Adjacency of the soup
     reach, beyond : float, texels
+    budget : int or None, at most this many ghosts beyond depth 2: the unfolding is breadth
+        first and nearest first, so a budget leaves out the farthest (whose margins Extend fills)
 
     Returns
     -------
@@ -274,12 +287,17 @@ def build_ghosts(soup, setup, adjacency, reach, beyond):
     frontier = _first_level(soup, setup, adjacency, area)
     scale = np.array([setup.width, setup.height], dtype=np.float64)
     parts, seen, covered = [], _Seen(len(soup)), CoverageLocator(setup)
+    count = 0
     for _ in range(MAX_GHOST_DEPTH):
-        wanted = _within_reach(frontier, scale, reach, beyond) & _in_strip(frontier, scale)
+        wanted = (_within_reach(frontier, scale, reach, beyond) & _in_strip(frontier, scale)
+                  & _near_on_the_surface(frontier, soup.positions, scale, reach))
         frontier = frontier.take(wanted & _dense_alike(frontier, area))
         frontier = seen.fresh(frontier.take(~_hidden(frontier, covered, scale)), setup, scale)
+        if budget is not None and len(frontier) and frontier.depth[0] > 2 and count + len(frontier) > budget:
+            frontier = frontier.take(np.arange(max(budget - count, 0)))  # the nearest of this level
         if len(frontier) == 0:
             break
+        count += len(frontier)
         parts.append(frontier)
         frontier = _next_level(frontier, adjacency, soup.uvs, setup.area2, half)
     return Ghosts.concatenate(parts) if parts else frontier
@@ -295,28 +313,57 @@ def _first_level(soup, setup, adjacency, area):
     sign = np.ones(tri.size) if soup.tangents is None else np.where(soup.tangents[tri, ends[:, 0], 3] < 0, -1.0, 1.0)
     density = _uv_area(soup.uvs[tri]) / np.maximum(area[tri], np.finfo(np.float64).tiny)
     label = setup.islands[tri].astype(np.int64)
-    before, after = _border_neighbours(setup.fixed[tri[:, None], ends], label, root)
+    before, after = _border_neighbours(setup, soup.uvs, tri, edge)
     return Ghosts(source, chart, label, np.ones(tri.size, dtype=np.int64), root, sign, entry,
-                  np.arange(tri.size, dtype=np.int64), tri, density, before, after)
+                  np.arange(tri.size, dtype=np.int64), tri, density, soup.positions[tri[:, None], ends], before, after)
 
 
-def _border_neighbours(ends, label, root):
-    """For border edges (``ends``: (r, 2, 2) int64 snapped end points, ``label``: (r,) islands,
-    ``root``: (r, 2, 2) their UVs): the far end of another border edge of the same island that
-    meets each end (NaN where none does). Returns two (r, 2) float64 arrays."""
-    r = label.size
-    points = ends.reshape(-1, 2)
-    owner = np.repeat(np.arange(r), 2)
-    order = np.lexsort((points[:, 1], points[:, 0], label[owner]))
-    key = np.column_stack([label[owner], points])[order]
-    same = np.zeros(order.size, dtype=bool)
-    same[1:] = (key[1:] == key[:-1]).all(axis=1)
-    far = np.full((2 * r, 2), np.nan)
-    # pair each end with the one sorted next to it (both ways): two edges meeting at a vertex
-    for a, b in ((order[1:][same[1:]], order[:-1][same[1:]]), (order[:-1][same[1:]], order[1:][same[1:]])):
-        far[a] = root.reshape(-1, 2, 2)[owner[b], 1 - b % 2]
-    far = far.reshape(r, 2, 2)
-    return far[:, 0], far[:, 1]
+def _point_keys(fixed):
+    """(...) int64 keys of snapped UV points (...,  2): equal points, equal keys."""
+    return ((fixed[..., 0] + (1 << 29)) << 30) | (fixed[..., 1] + (1 << 29))
+
+
+def _runs(*keys):
+    """Sort by the keys (the last the primary) and mark where runs of equal keys start. Returns
+    the order and (n,) bool run starts, in sorted order."""
+    order = np.lexsort(keys)
+    start = np.zeros(order.size, dtype=bool)
+    start[:1] = True
+    for k in keys:
+        ordered = k[order]
+        start[1:] |= ordered[1:] != ordered[:-1]
+    return order, start
+
+
+def _border_neighbours(setup, uvs, tri, edge):
+    """For border edges (tri, edge) of islands: at each end, the far end (UV) of another border
+    edge of the same island meeting it there, seam or true boundary (NaN where none does).
+    Returns the (r, 2) float64 far ends at the edges' first (_NEXT) and second (_PREV) ends."""
+    t, k = np.nonzero(np.repeat((setup.area2 != 0)[:, None], 3, axis=1))
+    pa, pb = _point_keys(setup.fixed[t, _NEXT[k]]), _point_keys(setup.fixed[t, _PREV[k]])
+    label = setup.islands[t].astype(np.int64)
+    order, start = _runs(np.maximum(pa, pb), np.minimum(pa, pb), label)
+    size = np.diff(np.append(np.flatnonzero(start), order.size))
+    border = np.zeros(t.size, dtype=bool)
+    border[order[start][size == 1]] = True  # a UV edge of one face: the island ends there
+    t, k, pa, pb, label = t[border], k[border], pa[border], pb[border], label[border]
+    n = t.size
+    point, far = np.concatenate([pa, pb]), np.concatenate([uvs[t, _PREV[k]], uvs[t, _NEXT[k]]])
+    order, start = _runs(point, np.concatenate([label, label]))
+    group = np.cumsum(start) - 1
+    first = np.flatnonzero(start)[group]
+    last = np.append(np.flatnonzero(start)[1:], order.size)[group] - 1
+    partner = np.where(np.arange(order.size) < last, np.arange(order.size) + 1, first)  # cyclic in the run
+    other = np.full(2 * n, -1)
+    other[order] = np.where(partner != np.arange(order.size), order[partner], -1)
+    index = np.full(3 * setup.area2.size, -1)
+    index[t * 3 + k] = np.arange(n)
+    ids = index[tri * 3 + edge]
+    out = []
+    for end in (ids, ids + n):
+        mate = other[end]
+        out.append(np.where((mate >= 0)[:, None], far[np.maximum(mate, 0)], np.nan))
+    return out[0], out[1]
 
 
 def _strip(points, root, before, after, scale):
@@ -372,7 +419,7 @@ def _next_level(ghosts, adjacency, uvs, area2, half):
     keep, source, chart, entry = unfold(adjacency, uvs, area2, ghosts.chart[parents], ghosts.source[parents], edge)
     inherit = ghosts.take(parents[keep])
     return Ghosts(source, chart, inherit.label, inherit.depth + 1, inherit.root, inherit.sign, entry,
-                  inherit.origin, inherit.border, inherit.density, inherit.before, inherit.after)
+                  inherit.origin, inherit.border, inherit.density, inherit.edge3, inherit.before, inherit.after)
 
 
 def surface_areas(positions):
@@ -384,6 +431,19 @@ def _uv_area(corners):
     """(k,) float64 unsigned areas of (k, 3, 2) triangles."""
     d1, d2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
     return 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+
+
+def _near_on_the_surface(ghosts, positions, scale, reach):
+    """(g,) bool: ghosts whose face comes within SURFACE_REACH x ``reach`` texels (at their border
+    triangle's texel density) of their border edge in object space."""
+    corners = positions[ghosts.source]  # (g, 3, 3)
+    a, b = ghosts.edge3[:, 0], ghosts.edge3[:, 1]
+    d = b - a
+    t = np.clip(np.einsum("gkc,gc->gk", corners - a[:, None], d) / np.maximum(np.einsum("gc,gc->g", d, d),
+                                                                            1e-300)[:, None], 0, 1)
+    gap = np.linalg.norm(corners - a[:, None] - t[..., None] * d[:, None], axis=-1).min(axis=1)
+    texels = np.sqrt(ghosts.density * scale[0] * scale[1])  # texels per unit of length on the surface
+    return gap * texels <= SURFACE_REACH * reach
 
 
 def _dense_alike(ghosts, area):
@@ -691,11 +751,12 @@ class Continuation:
     reach : float, how far (raster texels) from a border edge ghosts are needed
     beyond : float, how far beyond the map's border they are needed
     frames : str or None, "PIXEL" or "VERTEX" for tangent-space bakes (their bitangents), None
+    budget : int or None, see :func:`build_ghosts`
     """
 
-    def __init__(self, soup, setup, reach, beyond, frames=None):
+    def __init__(self, soup, setup, reach, beyond, frames=None, budget=None):
         self.adjacency = mesh_adjacency(soup.positions)
-        g = self.ghosts = build_ghosts(soup, setup, self.adjacency, reach, beyond)
+        g = self.ghosts = build_ghosts(soup, setup, self.adjacency, reach, beyond, budget)
         self.scale = np.array([setup.width, setup.height], dtype=np.float64)
         self.faces = len(soup)
         self.setup = RasterSetup(g.chart, setup.width, setup.height, clip=False)

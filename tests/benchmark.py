@@ -1,6 +1,6 @@
 """Benchmark: our bake of the paper's demo against Blender's own way of baking a displaced normal map.
 
-    .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
+    .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick] [--no-quality]
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (tangent space, the displaced normal map only, 16-texel
@@ -23,6 +23,10 @@ over the existing image) is noted. Cycles is run once per size, and skipped at a
 its bake step, extrapolated by texel count, would exceed CYCLES_BUDGET_SECONDS.
 
 The machine is whatever runs it: on a shared one, run it twice and compare.
+
+Margin types and samples per texel have a table of their own (``worker_quality``): the demo
+with Extend margins, 4 and 16 samples, and a many-island object with each margin type, each
+against the default bake of the same object in the same process.
 
 The output is Markdown, ready to paste into the README.
 """
@@ -139,6 +143,72 @@ def worker_nodes(size):
         out[label] = {"wall": time.perf_counter() - t0, "stages": dict(r.result.timings),
                       "covered": r.result.covered}
     return {"method": "nodes", "size": size, **out}
+
+
+# the quality settings, timed against the default bake in one process (ratios measured in one run)
+QUALITY_SIZE = 1024
+QUALITY_CASES = (("demo", "Adjacent Faces margins, 1 sample (the default)", {}),
+                 ("demo", "Extend margins", {"margin_type": "EXTEND"}),
+                 ("demo", "4 samples per texel", {"samples": 4}),
+                 ("demo", "16 samples per texel", {"samples": 16}),
+                 ("islands", "Adjacent Faces margins (the default)", {}),
+                 ("islands", "Extend margins", {"margin_type": "EXTEND"}))
+
+
+def islands_object(bpy):
+    """Suzanne, subdivided twice (15,744 triangles), smooth, unwrapped by Smart UV Project: many
+    islands (64) with seams between them and margins around each."""
+    bpy.ops.mesh.primitive_monkey_add()
+    obj = bpy.context.active_object
+    obj.name = "Islands"
+    mod = obj.modifiers.new("Subdivision", 'SUBSURF')
+    mod.levels = 2
+    bpy.ops.object.modifier_apply(modifier=mod.name)
+    bpy.ops.object.mode_set(mode='EDIT')
+    bpy.ops.mesh.select_all(action='SELECT')
+    bpy.ops.uv.smart_project(island_margin=0.02)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    obj.data.shade_smooth()
+    return obj
+
+
+def worker_quality(size, repeats):
+    """Margin types and samples per texel against the default bake, the demo's paper displacement
+    (and, for margins, the islands object with the same displacement): the median of ``repeats``
+    bakes each, in one process."""
+    bpy, demo = _scene()
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    objects = {"demo": demo, "islands": islands_object(bpy)}
+    out = []
+    for which, label, settings in QUALITY_CASES:
+        obj = objects[which]
+        bake_object(obj, bpy.context.evaluated_depsgraph_get(), Job(expression=PAPER_EXPRESSION, width=64, height=64))
+        walls, stages = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r = bake_object(obj, bpy.context.evaluated_depsgraph_get(),
+                            Job(expression=PAPER_EXPRESSION, width=size, height=size, **settings))
+            walls.append(time.perf_counter() - t0)
+            stages.append(r.result.timings)
+        out.append({"object": which, "label": label, "wall": _median(walls),
+                    "stages": {k: _median([st.get(k, 0.0) for st in stages]) for k in stages[0]},
+                    "covered": r.result.covered})
+    return {"method": "quality", "size": size, "cases": out}
+
+
+def report_quality(result, repeats):
+    size = result["size"]
+    lines = ["", f"Quality settings against the default bake, {size}x{size}, the paper's displacement, tangent space, "
+             f"margin {MARGIN}; median of {repeats} bakes each through the operator's code path, all in one process. "
+             "Islands: Suzanne subdivided twice (15,744 triangles), Smart UV Project (64 islands).", "",
+             "| object | setting | ours (s) | against the default | seams stage (s) |", "|---|---|---:|---:|---:|"]
+    base = {}
+    for case in result["cases"]:
+        base.setdefault(case["object"], case["wall"])
+        lines.append(f"| {case['object']} | {case['label']} | {case['wall']:.2f} | "
+                     f"{case['wall'] / base[case['object']]:.2f}x | {case['stages'].get('seams', 0.0):.2f} |")
+    return "\n".join(lines)
 
 
 def report_nodes(results):
@@ -333,6 +403,8 @@ def main(argv=None):
     p.add_argument("--expression", default=None,
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
     p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
+    p.add_argument("--no-quality", action="store_true",
+                   help="skip the margin types and samples per texel against the default bake")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -342,6 +414,8 @@ def main(argv=None):
             result = worker_ours(size, int(args.worker[3]), save, args.expression)
         elif kind == "nodes":
             result = worker_nodes(size)
+        elif kind == "quality":
+            result = worker_quality(size, int(args.worker[3]))
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -374,11 +448,18 @@ def main(argv=None):
         for size in sizes[:2]:
             print(f"# node group {size}x{size}...", file=sys.stderr, flush=True)
             nodes[size] = run_worker(["nodes", str(size), "-"])
+    quality = None
+    if not args.no_quality:
+        size = min(QUALITY_SIZE, max(sizes))
+        print(f"# margin types and samples {size}x{size}...", file=sys.stderr, flush=True)
+        quality = run_worker(["quality", str(size), "-", str(repeats)])
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
     if nodes:
         print(report_nodes(nodes))
+    if quality:
+        print(report_quality(quality, repeats))
     return 0
 
 
