@@ -27,6 +27,8 @@ class Option:
     choices : tuple of str, for 'choice' (lower case; the job holds them upper case)
     source : str, the displacement source the key selects ('' for other settings)
     available : bool, whether this build has the setting
+    stored : tuple of str or None, for 'choice': the value the job holds for each choice
+        (default: the choice in upper case)
     """
 
     key: str
@@ -37,6 +39,7 @@ class Option:
     choices: tuple = ()
     source: str = ""
     available: bool = True
+    stored: tuple = None
 
     @property
     def flag(self):
@@ -63,6 +66,9 @@ SETTINGS = (
     Option("green", "choice", ("green",), "green channel convention (default opengl)",
            choices=_lower(core_settings.GREENS)),
     Option("margin", "whole", ("margin",), "margin in texels (default 16)", "N"),
+    Option("margin_type", "choice", ("margin_type",), "fill the margin with the surface across the nearest seam, "
+           "baked (default), or copy the island's border texels outward", choices=("adjacent", "extend"),
+           stored=("ADJACENT_FACES", "EXTEND")),
     Option("blur", "whole", ("blur",), "blur radius of the undisplaced positions, texels (default 0)", "R"),
     Option("maps", "choice", ("maps",), "bake only the displaced normal map, or all maps",
            choices=("displaced", "all")),
@@ -112,6 +118,8 @@ def convert(option, value, name=None):
     if kind == "choice":
         if value.lower() not in option.choices:
             raise SettingsError(f"{name} must be one of {', '.join(option.choices)}, got '{value}'")
+        if option.stored:
+            return option.stored[option.choices.index(value.lower())]
         return value.upper()
     return value
 
