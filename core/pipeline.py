@@ -8,8 +8,11 @@
 
 The map is cut into tiles; each tile is rasterized with a halo (one texel for the kernel,
 plus twice the blur radius) so tiles are independent: they run on a thread pool (numpy
-releases the GIL) and memory stays bounded at any resolution. Margins follow in a second
-tiled pass.
+releases the GIL) and memory stays bounded at any resolution. Where an island ends at a seam,
+its texels read the surface continued across it (core/seams.py: ghost faces, rasterized with
+the tile, beyond the map's border too), and with Adjacent Faces margins the uncovered texels
+near an island are baked from them; the rest of the margin follows in a second tiled pass
+(Extend).
 """
 
 import threading
@@ -39,11 +42,13 @@ NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies
 
 
 def estimate_memory(settings):
-    """Bytes the bake will allocate at its peak (outputs plus the tiles in flight)."""
+    """Bytes the bake will allocate at its peak (outputs, the tiles in flight, and at most the
+    ghost faces' budget)."""
     halo = 1 + 2 * settings.blur
     grid = settings.grid
     tile = min(max(settings.tile // grid, 1), max(settings.width, settings.height)) * grid + 2 * halo
-    return settings.output_bytes() + settings.worker_count * tile * tile * TILE_BYTES
+    ghosts = _seams.ghost_budget(settings.width, settings.height) * _seams.GHOST_BYTES
+    return int(settings.output_bytes() + settings.worker_count * tile * tile * TILE_BYTES + ghosts)
 
 
 @dataclass
@@ -205,7 +210,7 @@ class _Baker:
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         reach = self.halo + 1 + (settings.margin * self.grid if self.bake_margins else 0)
         frames = settings.bitangent if settings.space == "TANGENT" else None
-        budget = int(_seams.GHOSTS_PER_TEXEL * settings.width * settings.height)
+        budget = _seams.ghost_budget(settings.width, settings.height)
         self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget)
         if len(self.continuation) == 0:
             self.continuation = None

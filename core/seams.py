@@ -46,10 +46,19 @@ DENSITY_RANGE = 16.0
 # edge on the surface than this many times the reach (in the border triangle's texels) is no
 # continuation near the border
 SURFACE_REACH = 1.5
-# ghosts per texel of the map (beyond depth 2): the unfolding's cost kept in proportion to the
-# bake's. A fine mesh and a margin as wide as its islands (16 texels of a 256 map) would need
-# every face ghosted into many islands; then the farthest margins are Extend's
-GHOSTS_PER_TEXEL = 0.5
+# ghosts per texel of the map (beyond depth 2): the unfolding's time and memory kept in
+# proportion to the bake's. A fine mesh and a margin as wide as its islands (16 texels of a 256
+# map) would need every face ghosted into many islands; then the farthest margins are Extend's
+GHOSTS_PER_TEXEL = 0.1
+MIN_GHOSTS = 20_000
+MAX_GHOSTS = 500_000
+# bytes a ghost takes (its record, corner tables and rasterizer set-up), for memory estimates
+GHOST_BYTES = 800
+
+
+def ghost_budget(width, height):
+    """How many ghosts beyond depth 2 a width x height map may have (for its margins)."""
+    return int(min(max(GHOSTS_PER_TEXEL * width * height, MIN_GHOSTS), MAX_GHOSTS))
 # the other two corners of each corner's opposite edge
 # the fixed-point steps per texel of the rasterizer's snapped UVs
 SNAP = 1 << SUBPIXEL_BITS
@@ -266,8 +275,9 @@ def build_ghosts(soup, setup, adjacency, reach, beyond, budget=None):
     setup : RasterSetup of the real UVs at the raster's size
     adjacency : Adjacency of the soup
     reach, beyond : float, texels
-    budget : int or None, at most this many ghosts beyond depth 2: the unfolding is breadth
-        first and nearest first, so a budget leaves out the farthest (whose margins Extend fills)
+    budget : int or None, at most this many ghosts beyond depth 2 (but those within ``beyond``
+        of their border edge, which fans and blur read): the unfolding is breadth first and
+        nearest first, so a budget leaves out the farthest (whose margins Extend fills)
 
     Returns
     -------
@@ -294,7 +304,10 @@ def build_ghosts(soup, setup, adjacency, reach, beyond, budget=None):
         frontier = frontier.take(wanted & _dense_alike(frontier, area))
         frontier = seen.fresh(frontier.take(~_hidden(frontier, covered, scale)), setup, scale)
         if budget is not None and len(frontier) and frontier.depth[0] > 2 and count + len(frontier) > budget:
-            frontier = frontier.take(np.arange(max(budget - count, 0)))  # the nearest of this level
+            # the fans' and the blur's always; then the nearest of this level (the list's order)
+            needed = _within_reach(frontier, scale, beyond + 1, beyond)
+            room = np.cumsum(~needed) <= max(budget - count - int(needed.sum()), 0)
+            frontier = frontier.take(needed | room)
         if len(frontier) == 0:
             break
         count += len(frontier)
@@ -692,17 +705,43 @@ def _nearest_samples(pairs, ghosts, scale, region, real_label, faces, wanted):
     x, y = col + region[0] + 0.5, row + region[1] + 0.5
     keep = real_label.ravel()[index] != label
     gk = g[keep]
-    keep[keep] = _strip(np.stack([x[keep], y[keep]], axis=1)[:, None], ghosts.root[gk], ghosts.before[gk],
-                        ghosts.after[gk], scale)
+    keep[keep] = _point_in_strip(x[keep], y[keep], ghosts.root[gk], ghosts.before[gk], ghosts.after[gk], scale)
     index, label, g, w, x, y = index[keep], label[keep], g[keep], w[keep], x[keep], y[keep]
     a, b = ghosts.root[g, 0] * scale, ghosts.root[g, 1] * scale
     distance = segment_distance(x, y, a[:, 0], a[:, 1], b[:, 0], b[:, 1])
     tie = ghosts.depth[g] * len(ghosts) + g
-    order = np.lexsort((tie, distance, index * faces + label))
-    index, label, g, w, distance, tie = (a[order] for a in (index, label, g, w, distance, tie))
-    first = np.ones(index.size, dtype=bool)
-    first[1:] = (index[1:] != index[:-1]) | (label[1:] != label[:-1])
-    return index[first], label[first], g[first], w[first], distance[first], tie[first]
+    best = best_of_groups(index * faces + label, distance, tie)
+    return index[best], label[best], g[best], w[best], distance[best], tie[best]
+
+
+def best_of_groups(group, distance, tie):
+    """The element of each group with the least distance, then the least tie (unique within a
+    group): (m,) indices, in the order of the groups. One sort and two reductions."""
+    order = np.argsort(group, kind="stable")
+    ordered = group[order]
+    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+    run = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, order.size]))
+    d = distance[order]
+    nearest = d == np.minimum.reduceat(d, starts)[run]
+    t = np.where(nearest, tie[order], np.iinfo(np.int64).max)
+    return order[nearest & (t == np.minimum.reduceat(t, starts)[run])]
+
+
+def _point_in_strip(x, y, root, before, after, scale):
+    """:func:`_strip` for single points (k,), in plain arithmetic."""
+    ax, ay = root[:, 0, 0] * scale[0], root[:, 0, 1] * scale[1]
+    bx, by = root[:, 1, 0] * scale[0], root[:, 1, 1] * scale[1]
+
+    def param(ox, oy, far):
+        missing = np.isnan(far[:, 0])
+        fx, fy = np.where(missing, ox + 1, far[:, 0] * scale[0]), np.where(missing, oy, far[:, 1] * scale[1])
+        dx, dy = fx - ox, fy - oy
+        return ((x - ox) * dx + (y - oy) * dy) / np.maximum(dx * dx + dy * dy, 1e-300), missing
+    t, _ = param(ax, ay, root[:, 1])
+    after_b, no_next = param(bx, by, after)
+    before_a, no_previous = param(ax, ay, before)
+    return (((t >= 0) & (t <= 1)) | ((t > 1) & (no_next | (after_b < 0)))
+            | ((t < 0) & (no_previous | (before_a < 0))))
 
 
 def _read_by_fans(index, label, primary, real_label, halo):
@@ -732,11 +771,8 @@ def _primary(index, distance, tie, uncovered):
     """(k,) bool: each uncovered texel's own sample, the nearest of its samples (of any island)
     to a border edge."""
     cand = np.flatnonzero(uncovered)
-    order = cand[np.lexsort((tie[cand], distance[cand], index[cand]))]
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = index[order[1:]] != index[order[:-1]]
     out = np.zeros(index.size, dtype=bool)
-    out[order[first]] = True
+    out[cand[best_of_groups(index[cand], distance[cand], tie[cand])]] = True
     return out
 
 
@@ -876,7 +912,7 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype):
     own[layer.index[mine_own]] = np.flatnonzero(mine_own)
     own = own.reshape(H, W)
     label_map = np.where(covered, real_label, np.where(own >= 0, layer.label[own], -1))
-    origin = ([c[covered][0] for c in tile.position] if covered.any() else list(layer.position[mine_own][0]))
+    origin = [c[covered][0] for c in tile.position] if covered.any() else list(layer.position[0])
     shape = (H - 2 * halo, W - 2 * halo)
     out = TexelValues(written=label_map[inner] >= 0, own=own[inner],
                       shading=_composite(tile.normal, layer.normal.astype(np.float32), own, inner),

@@ -16,6 +16,11 @@ and their difference (dark where they differ: along the seams only); bottom row:
 colours around the seam (nearest-neighbour close-ups of the same UV window), with the island
 outlines of the full map in grey.
 
+It also prints what a renderer reads by the island borders, for mip levels 1 to 3: bilinear
+lookups at the covered texels within 8 texels of a border, decoded with each texel's own frame
+(its interpolated corner normal and MikkTSpace tangent, as Blender decodes), against the same
+lookups of the object-space map (Adjacent Faces: the surface across the seams), in degrees.
+
 The composition, labels and PNG writer are tools/render_figure.py's.
 """
 
@@ -125,6 +130,45 @@ def crop(colours_mip, coverage, level, y, x, side=24, zoom=12):
     return big.astype(np.float32)
 
 
+def bilinear(image, u, v):
+    """Bilinear lookups of an (h, w, 3) image at UVs (k,), clamped at the border, as GPUs read."""
+    h, w = image.shape[:2]
+    x, y = u * w - 0.5, v * h - 0.5
+    x0, y0 = np.clip(np.floor(x).astype(int), 0, w - 2), np.clip(np.floor(y).astype(int), 0, h - 2)
+    fx, fy = np.clip(x - x0, 0, 1)[:, None], np.clip(y - y0, 0, 1)[:, None]
+    return ((image[y0, x0] * (1 - fx) + image[y0, x0 + 1] * fx) * (1 - fy)
+            + (image[y0 + 1, x0] * (1 - fx) + image[y0 + 1, x0 + 1] * fx) * fy)
+
+
+def lookup_figures(soup, colours, reference, size):
+    """Mean and 99th percentile (degrees) per margin type and mip level 1 to 3 of the lookups by
+    the borders (see the module docstring). colours: margin type -> tangent-space colours;
+    reference: the object-space colours."""
+    from displaced_normals.core.raster import RasterSetup, rasterize
+    tri, bary = rasterize(RasterSetup(soup.uvs, size, size), 0, 0, size, size)
+    covered = tri >= 0
+    n = np.einsum("kc,kcd->kd", bary[covered], soup.normals[tri[covered]])
+    t = np.einsum("kc,kcd->kd", bary[covered], soup.tangents[tri[covered]])
+    b = np.where(t[:, 3:] < 0, -1.0, 1.0) * np.cross(n, t[:, :3])
+    inner = covered.copy()
+    for _ in range(8):
+        inner &= np.logical_and.reduce([np.roll(inner, s, a) for a in (0, 1) for s in (-1, 1)])
+    band = (covered & ~inner)[covered]
+    u, v = np.meshgrid((np.arange(size) + 0.5) / size, (np.arange(size) + 0.5) / size)
+    u, v = u[covered], v[covered]
+    out = {}
+    for level in (1, 2, 3):
+        ref = bilinear(mip_level(reference, level), u, v) * 2 - 1
+        ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+        for kind, c in colours.items():
+            ts = bilinear(mip_level(c, level), u, v) * 2 - 1
+            got = ts[:, :1] * t[:, :3] + ts[:, 1:2] * b + ts[:, 2:] * n
+            got /= np.linalg.norm(got, axis=1, keepdims=True)
+            angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(got, ref), axis=1), (got * ref).sum(axis=1)))
+            out[kind, level] = float(angle[band].mean()), float(np.percentile(angle[band], 99))
+    return out
+
+
 def parse(argv):
     p = argparse.ArgumentParser(prog="render_seams.py", description=__doc__.split("\n\n")[0])
     p.add_argument("output", help="the figure, .png")
@@ -133,6 +177,18 @@ def parse(argv):
     p.add_argument("--render", type=int, default=360, help="render size per panel in pixels (default 360)")
     p.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel (default 16)")
     return p.parse_args(argv)
+
+
+def print_lookups(bpy, obj, colours, size):
+    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.mesh_data import extract_soup
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    reference = J.bake_object(obj, depsgraph, J.Job(expression=EXPRESSION, width=size, height=size, margin=MARGIN,
+                                                    space='OBJECT', image_name="seams_object")).result
+    soup, _ = extract_soup(obj, depsgraph)
+    figures = lookup_figures(soup, colours, reference.maps["displaced_normal"][..., :3], size)
+    for (kind, level), (mean, p99) in sorted(figures.items(), key=lambda item: (item[0][1], item[0][0])):
+        print(f"lookups by the borders, mip {level}, {kind}: {mean:.3f} mean, {p99:.2f} p99 degrees", flush=True)
 
 
 def main(argv=None):
@@ -162,6 +218,7 @@ def _run(bpy, args, t_start):
         print(f"bake {kind}: {outcome.seconds['bake']:.2f} s", flush=True)
     uv = results["EXTEND"].uv_map
     colours = {k: r.result.maps["displaced_normal"][..., :3].copy() for k, r in results.items()}
+    print_lookups(bpy, obj, colours, args.size)
     coverage = results["EXTEND"].result.coverage
     images = [blender_image(bpy, f"mip_{k.lower()}", mip_level(colours[k], args.mip)) for k in colours]
     mips = {k: mip_level(colours[k], args.mip) for k in colours}
