@@ -105,15 +105,18 @@ def window(coverage, colours_mip, level, side=24):
     return y, x
 
 
-def seam_point(result, coverage, level, y, x, side=24):
+def seam_point(soup, coverage, level, y, x, side=24):
     """The 3-D position and unit normal of the island-border texel nearest the centre of the
     window (row ``y``, column ``x`` of the mip level): where the close-up looks."""
+    from displaced_normals.core.raster import RasterSetup, rasterize
     f = 2 ** level
     border = coverage & ~np.logical_and.reduce([np.roll(coverage, s, a) for a in (0, 1) for s in (-1, 1)])
     rows, cols = np.nonzero(border)
     centre = ((y + side / 2) * f, (x + side / 2) * f)
     i = np.argmin((rows - centre[0]) ** 2 + (cols - centre[1]) ** 2)
-    point = result.maps["position"][rows[i], cols[i]].astype(np.float64)
+    h, w = coverage.shape
+    tri, bary = rasterize(RasterSetup(soup.uvs, w, h), int(cols[i]), int(rows[i]), int(cols[i]) + 1, int(rows[i]) + 1)
+    point = bary[0, 0] @ soup.positions[tri[0, 0]]
     return point, point / np.linalg.norm(point)      # the unit sphere's normal
 
 
@@ -179,13 +182,11 @@ def parse(argv):
     return p.parse_args(argv)
 
 
-def print_lookups(bpy, obj, colours, size):
+def print_lookups(bpy, obj, soup, colours, size):
     from displaced_normals.operators.bridge import job as J
-    from displaced_normals.operators.bridge.mesh_data import extract_soup
     depsgraph = bpy.context.evaluated_depsgraph_get()
     reference = J.bake_object(obj, depsgraph, J.Job(expression=EXPRESSION, width=size, height=size, margin=MARGIN,
                                                     space='OBJECT', image_name="seams_object")).result
-    soup, _ = extract_soup(obj, depsgraph)
     figures = lookup_figures(soup, colours, reference.maps["displaced_normal"][..., :3], size)
     for (kind, level), (mean, p99) in sorted(figures.items(), key=lambda item: (item[0][1], item[0][0])):
         print(f"lookups by the borders, mip {level}, {kind}: {mean:.3f} mean, {p99:.2f} p99 degrees", flush=True)
@@ -213,17 +214,19 @@ def _run(bpy, args, t_start):
     for kind in ("EXTEND", "ADJACENT_FACES"):
         outcome = J.bake_object(obj, context.evaluated_depsgraph_get(),
                                 J.Job(expression=EXPRESSION, width=args.size, height=args.size, margin=MARGIN,
-                                      margin_type=kind, maps='ALL', image_name=f"seams_{kind.lower()}"))
+                                      margin_type=kind, image_name=f"seams_{kind.lower()}"))
         results[kind] = outcome
         print(f"bake {kind}: {outcome.seconds['bake']:.2f} s", flush=True)
     uv = results["EXTEND"].uv_map
     colours = {k: r.result.maps["displaced_normal"][..., :3].copy() for k, r in results.items()}
-    print_lookups(bpy, obj, colours, args.size)
+    from displaced_normals.operators.bridge.mesh_data import extract_soup
+    soup, _ = extract_soup(obj, context.evaluated_depsgraph_get())
+    print_lookups(bpy, obj, soup, colours, args.size)
     coverage = results["EXTEND"].result.coverage
     images = [blender_image(bpy, f"mip_{k.lower()}", mip_level(colours[k], args.mip)) for k in colours]
     mips = {k: mip_level(colours[k], args.mip) for k in colours}
     y, x = window(coverage, mips["EXTEND"], args.mip)
-    point, normal = seam_point(results["EXTEND"].result, coverage, args.mip, y, x)
+    point, normal = seam_point(soup, coverage, args.mip, y, x)
     close_up(bpy, scene, args.render, args.samples, point, normal)
     renders = []
     with tempfile.TemporaryDirectory(prefix="dnb_seams_") as tmp:
