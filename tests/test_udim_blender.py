@@ -27,12 +27,17 @@ def tiles_of_image(image, folder):
 
 
 def test_object_over_three_tiles_against_each_part_alone(bpy, tmp_path):
+    from mathutils import Matrix
+
     from displaced_normals.core.files import read_exr
     from displaced_normals.operators.bridge.job import Job, bake_object
     parts = []
     for i, (du, dv) in enumerate(((0, 0), (1, 0), (2, 1))):
         obj = add_grid(bpy, cuts=6, name=f"Part{i}")
-        move_uvs(obj, 0, 0)  # the parts overlap in space, their UVs lie in different tiles
+        # the parts lie one above the other (apart: coincident edges would count as one
+        # surface continued across a seam), their UVs in different tiles
+        obj.data.transform(Matrix.Translation((0.0, 0.0, 0.5 * i)))
+        move_uvs(obj, 0, 0)
         parts.append((obj, du, dv))
     job = dict(expression="0.02 * sin(9 * Px) * cos(7 * Py)", width=32, height=32, margin=4, maps='ALL')
     depsgraph = bpy.context.evaluated_depsgraph_get()
