@@ -118,12 +118,17 @@ def bake_py(args, cwd=None, rss_file=None):
 
 # --------------------------------------------------------------------------- bake.py cases
 
-def memory_case():
-    """True where a 30000x30000 bake cannot fit in this machine's memory (the case applies)."""
+def memory_case(images=True):
+    """True where a 30000x30000 bake into an EXR file cannot fit in this machine's memory (the
+    case applies); ``images``: the bake also makes Blender images (the operator; bake.py does
+    not)."""
+    import tempfile
+
     from displaced_normals.core.errors import SettingsError
     from displaced_normals.operators.bridge.job import Job, check_job
     try:
-        check_job(Job(width=30000, height=30000, expression="0"))
+        check_job(Job(width=30000, height=30000, expression="0", images=images,
+                      filepath=os.path.join(tempfile.gettempdir(), "memory_case.exr")))
     except SettingsError as exc:
         return "memory" in str(exc)
     return False
@@ -235,7 +240,7 @@ def results(files, tmp_path_factory):
 
     with ThreadPoolExecutor(WORKERS) as pool:
         todo = [("baseline", [])] + [(name, case[0]) for name, case in CASES.items()
-                                     if name != "size-out-of-memory" or memory_case()]
+                                     if name != "size-out-of-memory" or memory_case(images=False)]
         for name, run in pool.map(lambda c: one(*c), todo):
             runs[name] = run
     return runs
@@ -279,7 +284,7 @@ def test_baseline_bakes_and_replaces_the_file(results, files):
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_bake_script_refuses(name, results, files, reference_counts):
-    if name == "size-out-of-memory" and not memory_case():
+    if name == "size-out-of-memory" and not memory_case(images=False):
         pytest.skip("this machine has the memory for a 30000x30000 bake")
     run = results[name]
     assert run["code"] == 2, (run["stdout"][-2000:], run["stderr"][-2000:])
@@ -299,7 +304,7 @@ def test_bake_script_refuses(name, results, files, reference_counts):
 def test_refusal_for_memory_allocates_nothing(results):
     """The 30000x30000 bake is refused before anything is allocated: its peak memory is
     that of a refusal that never gets near the bake."""
-    if not memory_case():
+    if not memory_case(images=False):
         pytest.skip("this machine has the memory for a 30000x30000 bake")
     if results["size-zero"]["peak"] is None:
         pytest.skip("peak memory of a child process is read on Linux only")
