@@ -325,17 +325,22 @@ def parse(argv):
     return args
 
 
-def main(argv=None):
-    args = parse(sys.argv[1:] if argv is None else argv)
+def run_registered(run, args):
+    """``run(bpy, args, t_start)`` in a reset scene with the extension registered (the figure
+    tools' common frame); returns what it returns."""
     t_start = time.perf_counter()
     import bpy
     package = load_package()
     reset_scene(bpy)
     package.register()
     try:
-        return _run(bpy, args, t_start)
+        return run(bpy, args, t_start)
     finally:
         package.unregister()
+
+
+def main(argv=None):
+    return run_registered(_run, parse(sys.argv[1:] if argv is None else argv))
 
 
 def _run(bpy, args, t_start):

@@ -90,20 +90,11 @@ def parse(argv):
 
 
 def main(argv=None):
-    args = parse(sys.argv[1:] if argv is None else argv)
-    t_start = time.perf_counter()
-    import bpy
-    package = rf.load_package()
-    rf.reset_scene(bpy)
-    package.register()
-    try:
-        return _run(bpy, args, t_start)
-    finally:
-        package.unregister()
+    return rf.run_registered(_run, parse(sys.argv[1:] if argv is None else argv))
 
 
 def _run(bpy, args, t_start):
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     context = bpy.context
     scene = context.scene
     bpy.ops.mesh.primitive_uv_sphere_add(segments=48, ring_count=24, radius=1.0, calc_uvs=True)
@@ -113,8 +104,8 @@ def _run(bpy, args, t_start):
     rock = displacement_material(bpy, "Hammered")
     low.data.materials.append(rock)
     t0 = time.perf_counter()
-    outcome = J.bake_object(low, context.evaluated_depsgraph_get(),
-                            J.Job(source='MATERIAL', width=args.size, height=args.size, space='TANGENT'))
+    outcome = bake_object(low, context.evaluated_depsgraph_get(),
+                            Job(source='MATERIAL', width=args.size, height=args.size, space='TANGENT'))
     print(f"bake from the material {args.size}x{args.size}: {time.perf_counter() - t0:.1f} s", flush=True)
 
     high = low.copy()

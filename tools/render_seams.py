@@ -183,9 +183,9 @@ def parse(argv):
 
 
 def print_lookups(bpy, obj, soup, colours, size):
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    reference = J.bake_object(obj, depsgraph, J.Job(expression=EXPRESSION, width=size, height=size, margin=MARGIN,
+    reference = bake_object(obj, depsgraph, Job(expression=EXPRESSION, width=size, height=size, margin=MARGIN,
                                                     space='OBJECT', image_name="seams_object")).result
     figures = lookup_figures(soup, colours, reference.maps["displaced_normal"][..., :3], size)
     for (kind, level), (mean, p99) in sorted(figures.items(), key=lambda item: (item[0][1], item[0][0])):
@@ -193,27 +193,18 @@ def print_lookups(bpy, obj, soup, colours, size):
 
 
 def main(argv=None):
-    args = parse(sys.argv[1:] if argv is None else argv)
-    t_start = time.perf_counter()
-    import bpy
-    package = rf.load_package()
-    rf.reset_scene(bpy)
-    package.register()
-    try:
-        return _run(bpy, args, t_start)
-    finally:
-        package.unregister()
+    return rf.run_registered(_run, parse(sys.argv[1:] if argv is None else argv))
 
 
 def _run(bpy, args, t_start):
     from displaced_normals.core.files import write_png
-    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.job import Job, bake_object
     context, scene = bpy.context, bpy.context.scene
     obj = islands_sphere(bpy)
     results = {}
     for kind in ("EXTEND", "ADJACENT_FACES"):
-        outcome = J.bake_object(obj, context.evaluated_depsgraph_get(),
-                                J.Job(expression=EXPRESSION, width=args.size, height=args.size, margin=MARGIN,
+        outcome = bake_object(obj, context.evaluated_depsgraph_get(),
+                                Job(expression=EXPRESSION, width=args.size, height=args.size, margin=MARGIN,
                                       margin_type=kind, image_name=f"seams_{kind.lower()}"))
         results[kind] = outcome
         print(f"bake {kind}: {outcome.seconds['bake']:.2f} s", flush=True)

@@ -33,6 +33,19 @@ def cannot_bake(obj):
     return None
 
 
+def _tangents(mesh, uv_name, n_loops, what):
+    """(n_loops, 4) float32 MikkTSpace tangents of UV map ``uv_name`` and bitangent signs;
+    MeshError naming ``what`` where Blender cannot compute them."""
+    try:
+        mesh.calc_tangents(uvmap=uv_name)
+    except RuntimeError as exc:
+        raise MeshError(f"cannot compute {what}: {exc}") from None
+    tangents = np.empty((n_loops, 4), dtype=np.float32)
+    tangents[:, :3] = _read(mesh.loops, "tangent", n_loops, 3)
+    tangents[:, 3] = _read(mesh.loops, "bitangent_sign", n_loops, 1)
+    return tangents
+
+
 def _read(collection, attr, count, width, dtype=np.float32):
     buf = np.empty(count * width, dtype=dtype)
     collection.foreach_get(attr, buf)
@@ -128,13 +141,7 @@ def _read_extra(mesh, requests, n_loops, corners, uv_name, tangents):
             if name == uv_name and tangents is not None:
                 values = tangents
             else:
-                try:
-                    mesh.calc_tangents(uvmap=name)
-                except RuntimeError as exc:
-                    raise MeshError(f"cannot compute the tangents of UV map '{name}': {exc}") from None
-                values = np.empty((n_loops, 4), dtype=np.float32)
-                values[:, :3] = _read(mesh.loops, "tangent", n_loops, 3)
-                values[:, 3] = _read(mesh.loops, "bitangent_sign", n_loops, 1)
+                values = _tangents(mesh, name, n_loops, f"the tangents of UV map '{name}'")
         elif kind == 'ATTRIBUTE' and name in mesh.attributes:
             values = _corner_values(mesh, mesh.attributes[name], n_loops)
         elif kind == 'MATERIAL':
@@ -175,13 +182,7 @@ def extract_soup(obj, depsgraph, uv_map="", need_tangents=True, extra=()):
             n_loops = len(mesh.loops)
         tangents = None
         if need_tangents:
-            try:
-                mesh.calc_tangents(uvmap=uv_name)
-            except RuntimeError as exc:
-                raise MeshError(f"cannot compute tangents of '{obj.name}': {exc}") from None
-            tangents = np.empty((n_loops, 4), dtype=np.float32)
-            tangents[:, :3] = _read(mesh.loops, "tangent", n_loops, 3)
-            tangents[:, 3] = _read(mesh.loops, "bitangent_sign", n_loops, 1)
+            tangents = _tangents(mesh, uv_name, n_loops, f"tangents of '{obj.name}'")
         mesh.calc_loop_triangles()
         n_tris = len(mesh.loop_triangles)
         corners = _read(mesh.loop_triangles, "loops", n_tris, 3, np.int32)
