@@ -8,6 +8,13 @@ centres, nor one per texel, nor in any order (sub-samples of a texel, points con
 across a UV seam, points offset to take derivatives are points like any other). A source
 that needs more than position, normal and UV interpolates it from the mesh's corners with
 :meth:`SurfacePoints.interpolate` (a second UV map, a colour attribute, the tangents).
+
+The position and normal are those of the base surface the bake's method displaces: the flat
+low-poly triangle and the interpolated corner normal for the paper's method, the smooth base
+and its normal for the smooth method (``core/smooth.py``), which also calls the source at
+points a fraction of a texel around each texel to take derivatives. A source that can give
+exact derivatives itself offers ``derivatives(points, directions)`` (see :class:`Displacement`);
+one that computes in 64-bit floats says so with ``precision = 'float64'`` (finer differences).
 """
 
 from dataclasses import dataclass, field
@@ -28,6 +35,12 @@ class Displacement(Protocol):
     Optional methods, called by the front ends when present: ``prepare()`` once before the
     first call (make temporary data), ``release()`` once after the last, also when the bake
     fails or is cancelled (remove it).
+
+    Optional, for the smooth method: ``precision`` : 'float64' when the source computes in
+    64-bit floats (default 'float32': derivatives are then differenced over a quarter texel);
+    ``derivatives(points, directions)`` -> ``(values, rates)``: the values at ``points`` and,
+    for each :class:`SurfaceDirection`, their derivative along it ((k,) or (k, 3) each, as the
+    values), computed exactly (the expression language does so with forward-mode derivatives).
     """
 
     thread_safe: bool
@@ -84,6 +97,57 @@ class SurfacePoints:
         return np.einsum("kj,kjc->kc", self.barycentric, values, dtype=np.float64)
 
 
+@dataclass
+class SurfaceDirection:
+    """A direction of motion over ``k`` points: the rates of change of their position, normal
+    and UV along it.
+
+    Attributes
+    ----------
+    position : (k, 3) float64
+    normal : (k, 3) float64
+    uv : (k, 2) float64
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    uv: np.ndarray
+
+
+def has_derivatives(displacement):
+    """Whether the source gives exact derivatives (``derivatives(points, directions)``)."""
+    return callable(getattr(displacement, "derivatives", None))
+
+
+def evaluate_derivatives(displacement, points, directions, scale=1.0):
+    """The offsets at ``points`` and their derivatives along ``directions``, from a source
+    with ``derivatives``.
+
+    Returns
+    -------
+    offsets : (k, 3) float64 object-space offsets times ``scale`` (heights along the normal)
+    rates : list of (k, 3) float64, their derivatives along each direction (for a height ``h``,
+        ``dh n + h dn``)
+
+    Raises DisplacementError when the source answers with arrays of other shapes.
+    """
+    values, rates = displacement.derivatives(points, directions)
+    values = np.asarray(values, dtype=np.float64)
+    rates = [np.asarray(r, dtype=np.float64) for r in rates]
+    k = len(points)
+    if len(rates) != len(directions) or any(r.shape != values.shape for r in rates):
+        raise DisplacementError("the displacement's derivatives do not match its values")
+    with np.errstate(invalid="ignore", over="ignore"):
+        if values.shape == (k,):
+            n = points.normal
+            return (values[:, None] * n * scale,
+                    [(r[:, None] * n + values[:, None] * d.normal) * scale for r, d in zip(rates, directions)])
+        if values.shape == (k, 3):
+            return values * scale, [r * scale for r in rates]
+    raise DisplacementError(f"the displacement gave values of shape {values.shape} for {k} points; "
+                            f"expected ({k},) heights or ({k}, 3) offsets")
+
+
 def evaluate(displacement, points, scale=1.0):
     """Call ``displacement`` on ``points``; returns (k, 3) float64 object-space offsets
     (heights are turned into offsets along the normal), times ``scale``.
@@ -106,11 +170,13 @@ def evaluate(displacement, points, scale=1.0):
 
 class PointFunction:
     """A displacement source from a plain function ``fn(P, N, u, v)`` of (k, 3), (k, 3), (k,)
-    and (k,) float64 arrays (positions, unit normals, u, v), returning heights or offsets."""
+    and (k,) float64 arrays (positions, unit normals, u, v), returning heights or offsets
+    (``precision``: 'float64' for numpy code, see :class:`Displacement`)."""
 
-    def __init__(self, fn, thread_safe=True):
+    def __init__(self, fn, thread_safe=True, precision="float64"):
         self.fn = fn
         self.thread_safe = thread_safe
+        self.precision = precision
 
     def __call__(self, points):
         return self.fn(points.position, points.normal, points.uv[:, 0], points.uv[:, 1])

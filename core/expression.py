@@ -25,6 +25,7 @@ import warnings
 
 import numpy as np
 
+from . import dual
 from .errors import BakeError
 
 VARIABLES = ("Px", "Py", "Pz", "Nx", "Ny", "Nz", "u", "v")
@@ -37,6 +38,8 @@ MAX_SHARED = 32
 _CACHE = object()
 # longest piece of the text quoted in a message
 _QUOTE = 40
+# points evaluated at a time with derivatives (their temporaries stay in the processor's cache)
+DUAL_CHUNK = 8192
 
 
 class ExpressionError(BakeError, ValueError):
@@ -126,6 +129,7 @@ class Expression:
     """
 
     thread_safe = True
+    precision = "float64"
 
     def __init__(self, text, components, parts, names):
         self.text = text
@@ -165,6 +169,41 @@ class Expression:
         """The displacement protocol (core.displacement): heights or offsets at ``points``,
         a record with ``position`` (k, 3), ``normal`` (k, 3) and ``uv`` (k, 2) float64."""
         return self.evaluate(points.position, points.normal, points.uv[:, 0], points.uv[:, 1])
+
+    def derivatives(self, points, directions):
+        """Values at ``points`` and their exact derivatives along ``directions`` (records with
+        ``position`` (k, 3), ``normal`` (k, 3) and ``uv`` (k, 2) rates), by evaluating the same
+        closures on :class:`~core.dual.Dual` numbers, DUAL_CHUNK points at a time.
+
+        Returns
+        -------
+        values : (k,) or (k, 3) float64
+        rates : list of arrays shaped like ``values``, one per direction
+        """
+        k, m = len(points), len(directions)
+        values = np.empty((self.components, k))
+        rates = np.empty((m, self.components, k))
+        for lo in range(0, k, DUAL_CHUNK):
+            part = slice(lo, min(lo + DUAL_CHUNK, k))
+            env = self._dual_env(points, directions, part)
+            with np.errstate(all="ignore"):
+                for c, closure in enumerate(self._parts):
+                    values[c, part], rates[:, c, part] = dual.split(closure(env), part.stop - lo, m)
+        if self.components == 1:
+            return values[0], list(rates[:, 0])
+        return values.T, [r.T for r in rates]
+
+    @staticmethod
+    def _dual_env(points, directions, part):
+        """The variables of the points ``part`` as Dual numbers."""
+        env = {}
+        sources = (("P", points.position, "position"), ("N", points.normal, "normal"))
+        for prefix, array, name in sources:
+            for i, axis in enumerate("xyz"):
+                env[prefix + axis] = dual.variable(array[part, i], [getattr(d, name)[part, i] for d in directions])
+        for i, name in enumerate("uv"):
+            env[name] = dual.variable(points.uv[part, i], [d.uv[part, i] for d in directions])
+        return env
 
 
 def compile_expression(text):

@@ -1,4 +1,6 @@
-"""The bake: the paper's four steps, tile by tile.
+"""The bake, tile by tile, by one of two methods (``BakeSettings.method``).
+
+'PAPER', the paper's four steps:
 
 1. rasterize the triangle soup into UV space; per texel the undisplaced position, the
    displacement evaluated on that texel, and the shading normal;
@@ -6,10 +8,15 @@
 3. geometric normals the same way from the undisplaced (optionally blurred) position map;
 4. displaced normal = normalize(shading + (2) - (3)), then tangent or object space.
 
-The map is cut into tiles; each tile is rasterized with a halo (one texel for the kernel,
-plus twice the blur radius) so tiles are independent: they run on a thread pool (numpy
-releases the GIL) and memory stays bounded at any resolution. Margins follow in a second
-tiled pass.
+'SMOOTH' (the default, ``core/smooth.py``): rasterize as in 1; per texel a point of the smooth
+surface the mesh stands for and its normal, the displacement there and at four points a
+fraction of a texel around it (or its exact derivatives), and the normal of the displaced
+surface from those derivatives, then tangent or object space.
+
+The map is cut into tiles; for the paper's method each tile is rasterized with a halo (one
+texel for the kernel, plus twice the blur radius; the smooth method needs none) so tiles are
+independent: they run on a thread pool (numpy releases the GIL) and memory stays bounded at
+any resolution. Margins follow in a second tiled pass.
 """
 
 import threading
@@ -21,28 +28,37 @@ import numpy as np
 
 from . import displacement as _displacement
 from . import margin as _margin
+from . import smooth as _smooth
 from .errors import BakeCancelled, DisplacementError, MeshError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize
 from .settings import (ALL_MAPS, GREENS, MAP_SETS, MAX_BLUR, MAX_MARGIN, MAX_SIZE,  # noqa: F401 (re-exported)
-                       NORMAL_MAPS, POSITION_MAPS, SPACES, BakeSettings)
+                       METHODS, NORMAL_MAPS, POSITION_MAPS, SPACES, BakeSettings)
 from .soup import TriangleSoup
 from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame
 
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
 KERNEL_DTYPE = np.float32
-# rough bytes per texel of a tile's float64 temporaries, per worker thread
+# rough bytes per texel of a tile's float64 temporaries, per worker thread (the smooth method
+# holds a stencil of five points per texel)
 TILE_BYTES = 1200
+TILE_BYTES_SMOOTH = 2400
 NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies outside the "
             "0..1 UV square; unwrap the mesh into that square")
 
 
+def halo_of(settings):
+    """Texels of halo a tile needs around it: the paper's fan reads one texel beyond, the blur
+    twice its radius more; the smooth method reads none."""
+    return 0 if settings.method == "SMOOTH" else 1 + 2 * settings.blur
+
+
 def estimate_memory(settings):
     """Bytes the bake will allocate at its peak (outputs plus the tiles in flight)."""
-    halo = 1 + 2 * settings.blur
-    tile = min(settings.tile, max(settings.width, settings.height)) + 2 * halo
-    return settings.output_bytes() + settings.worker_count * tile * tile * TILE_BYTES
+    tile = min(settings.tile, max(settings.width, settings.height)) + 2 * halo_of(settings)
+    per_texel = TILE_BYTES_SMOOTH if settings.method == "SMOOTH" else TILE_BYTES
+    return settings.output_bytes() + settings.worker_count * tile * tile * per_texel
 
 
 @dataclass
@@ -126,7 +142,10 @@ class _Tile:
     position : 3 arrays (H, W) float64, undisplaced object-space positions
     uv : 2 arrays (H, W) float64, texel-centre UVs
     offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
-        before :meth:`_Baker.displace`
+        before :meth:`_Baker.displace` (the smooth method: None unless the position maps are baked)
+    stencil : the smooth method's :class:`~core.smooth.Stencil` of the covered texels, or None
+    rates : the smooth method's rates of the displacement over the stencil (see
+        :func:`core.smooth.rates`), or None before :meth:`_Baker.displace`
     """
 
     box: tuple
@@ -139,6 +158,8 @@ class _Tile:
     position: list
     uv: list
     offset: list = None
+    stencil: object = None
+    rates: object = None
 
 
 class _Baker:
@@ -150,9 +171,13 @@ class _Baker:
         self.displacement = displacement
         self.settings = settings
         self.clock = clock
-        self.halo = 1 + 2 * settings.blur
+        self.halo = halo_of(settings)
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, settings.width, settings.height)
+        self.surface = None
+        if settings.method == "SMOOTH":
+            self.surface = _smooth.SmoothSurface(soup, self.setup)
+            self.step = _smooth.step_for(displacement)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
         self.positions = _corner_tables(soup.positions, np.float64)
@@ -201,7 +226,8 @@ class _Baker:
         covered = tri >= 0
         t1 = time.perf_counter()
         self.clock.add("raster", t1 - t0)
-        if not covered[halo:-halo, halo:-halo].any():
+        rows, cols = covered.shape
+        if not covered[halo:rows - halo, halo:cols - halo].any():
             return None
         triangle = np.where(covered, tri, 0).astype(np.intp)
         b64 = [np.ascontiguousarray(bary[..., k]) for k in range(3)]
@@ -210,14 +236,19 @@ class _Baker:
             n_raw = _interp(self.normals, triangle, b32)
             # a covered texel's UV is its centre (interpolating the snapped corners would
             # only add the snapping's error)
-            rows, cols = covered.shape
             u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / settings.width
             v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / settings.height
             tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
                          normal_raw=n_raw, normal=normalize_soa(n_raw),
                          position=_interp(self.positions, triangle, b64),
                          uv=list(np.broadcast_arrays(u[None, :], v[:, None])))
-        self.clock.add("interpolate", time.perf_counter() - t1)
+        t2 = time.perf_counter()
+        self.clock.add("interpolate", t2 - t1)
+        if self.surface is not None:
+            tile.stencil = _smooth.make_stencil(
+                self.surface, self.soup, triangle[covered], np.stack([b[covered] for b in b64], axis=1),
+                np.stack([c[covered] for c in tile.uv], axis=1), (settings.width, settings.height), self.step)
+            self.clock.add("smooth base", time.perf_counter() - t2)
         return tile
 
     def points(self, tile):
@@ -235,34 +266,40 @@ class _Baker:
         """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
         t0 = time.perf_counter()
         covered = tile.covered
-        offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
+        scale = float(self.settings.scale)
+        if tile.stencil is not None:
+            tile.rates = _smooth.rates(tile.stencil, self.displacement, scale, self.settings.maps == "ALL")
+            self.clock.add("displace", time.perf_counter() - t0)
+            return
+        offsets = _displacement.evaluate(self.displacement, self.points(tile), scale)
         bad = ~np.isfinite(offsets).all(axis=1)
         if bad.any():
-            halo = self.halo
             inner = np.zeros(covered.shape, dtype=bool)
-            inner[halo:-halo, halo:-halo] = True
-            count = int((bad & inner[covered]).sum())
+            inner[self._inner(tile)] = True
+            self._count_nonfinite(bad & inner[covered])
+            offsets[bad] = 0.0
+        tile.offset = _scatter(offsets.T, covered)
+        self.clock.add("displace", time.perf_counter() - t0)
+
+    def _count_nonfinite(self, bad):
+        count = int(bad.sum())
+        if count:
             with self.lock:
                 self.nonfinite += count
-            offsets[bad] = 0.0
-        grids = []
-        for c in range(3):
-            g = np.zeros(covered.shape)
-            g[covered] = offsets[:, c]
-            grids.append(g)
-        tile.offset = grids
-        self.clock.add("displace", time.perf_counter() - t0)
 
     def finish(self, tile):
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             t0 = time.perf_counter()
-            vectors, origin, displaced = self._kernels(tile)
+            if tile.stencil is not None:
+                vectors, positions = self._smooth_normals(tile)
+            else:
+                vectors, positions = self._kernels(tile)
             t1 = time.perf_counter()
             self.clock.add("kernel", t1 - t0)
             if self.settings.space == "TANGENT":
                 vectors = self._to_tangent_space(tile, vectors)
-            self._store(tile, vectors, origin, displaced)
+            self._store(tile, vectors, positions)
             self.clock.add("encode", time.perf_counter() - t1)
 
     def _inner(self, tile):
@@ -270,11 +307,32 @@ class _Baker:
         H, W = tile.covered.shape
         return slice(self.halo, H - self.halo), slice(self.halo, W - self.halo)
 
+    def _smooth_normals(self, tile):
+        """The smooth method's object-space normals of the tile's texels, from the displacement's
+        rates over the stencil. Returns what :meth:`_kernels` returns."""
+        covered, stencil = tile.covered, tile.stencil
+        offsets, rates = tile.rates
+        normals, offsets, bad = _smooth.displaced_normals(stencil, offsets, rates)
+        self._count_nonfinite(bad)
+        inner = self._inner(tile)
+        displaced = [n[inner].astype(np.float32) for n in _scatter(normals, covered)]
+        vectors = {"displaced_normal": displaced}
+        positions = None
+        if self.settings.maps == "ALL":
+            base = _scatter(stencil.base, covered)
+            vectors.update(normal=[n[inner] for n in tile.normal], geometric_displaced_normal=displaced,
+                           geometric_normal=[n[inner].astype(np.float32)
+                                             for n in _scatter(stencil.base_normal, covered)])
+            positions = ([b[inner] for b in base],
+                         [b[inner] + d[inner] for b, d in zip(base, _scatter(offsets, covered))])
+        return vectors, positions
+
     def _kernels(self, tile):
         """Steps 2 to 4: the object-space normals of the tile's texels.
 
-        Returns the dict of map name -> 3 channel arrays (h, w) of unit vectors, the point
-        the positions are relative to, and the displaced positions (relative to it)."""
+        Returns the dict of map name -> 3 channel arrays (h, w) of unit vectors, and the
+        (undisplaced, displaced) object-space positions of the tile, 3 channel arrays (h, w)
+        each (None unless the position maps are baked)."""
         halo, covered = self.halo, tile.covered
         H, W = covered.shape
         # positions relative to a point of the tile keep float32 exact enough anywhere
@@ -301,10 +359,12 @@ class _Baker:
         geometric = [x.astype(np.float32, copy=False) for x in geometric]
         geometric_displaced = [x.astype(np.float32, copy=False) for x in geometric_displaced]
         vectors = {"displaced_normal": displaced_normals_soa(shading, geometric, geometric_displaced)}
+        positions = None
         if self.settings.maps == "ALL":
             vectors.update(normal=shading, geometric_normal=geometric,
                            geometric_displaced_normal=geometric_displaced)
-        return vectors, origin, displaced
+            positions = ([p[inner] for p in tile.position], [d[inner] + r for d, r in zip(displaced, origin)])
+        return vectors, positions
 
     def _to_tangent_space(self, tile, vectors):
         """Object-space unit vectors into each texel's tangent frame (and the DirectX flip)."""
@@ -320,8 +380,9 @@ class _Baker:
             out[name] = ts
         return out
 
-    def _store(self, tile, vectors, origin, displaced):
-        """Colours of the normal maps and the positions into the tile of the output maps."""
+    def _store(self, tile, vectors, positions):
+        """Colours of the normal maps and the positions (undisplaced, displaced: 3 channel arrays
+        each, or None) into the tile of the output maps."""
         x0, y0, x1, y1 = tile.box
         inner = self._inner(tile)
         inner_covered = tile.covered[inner]
@@ -330,9 +391,8 @@ class _Baker:
             view = self.maps[name][out]
             for i in range(3):
                 np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=inner_covered)
-        if self.settings.maps == "ALL":
-            for name, chans in (("position", [p[inner] for p in tile.position]),
-                                ("displaced_position", [d[inner] + r for d, r in zip(displaced, origin)])):
+        if positions is not None:
+            for name, chans in zip(POSITION_MAPS, positions):
                 view = self.maps[name][out]
                 for i in range(3):
                     np.copyto(view[..., i], chans[i], where=inner_covered, casting="unsafe")
@@ -469,9 +529,23 @@ def iter_bake(soup, displacement, settings):
                       baker.rgba, _warnings(baker))
 
 
+def _scatter(values, covered):
+    """(3, k) values of the covered texels into 3 channel arrays shaped like ``covered`` (zero
+    elsewhere)."""
+    grids = []
+    for c in range(3):
+        g = np.zeros(covered.shape)
+        g[covered] = values[c]
+        grids.append(g)
+    return grids
+
+
 def _warnings(baker):
     """What the user should know about a bake that succeeded."""
     out = []
+    if baker.settings.method == "SMOOTH" and baker.settings.blur:
+        out.append("blur applies to the paper method only (the smooth method's base has no facets): "
+                   "it was not used")
     skipped = baker.setup.skipped
     if skipped:
         out.append(f"{skipped} triangle{'s' if skipped != 1 else ''} with no UV area (zero or broken UVs) "

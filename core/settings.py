@@ -17,6 +17,9 @@ ALL_MAPS = NORMAL_MAPS + POSITION_MAPS
 SPACES = ("TANGENT", "OBJECT")
 GREENS = ("OPENGL", "DIRECTX")
 MAP_SETS = ("DISPLACED", "ALL")
+# SMOOTH: displace the smooth surface the mesh stands for, normals from derivatives
+# (core/smooth.py); PAPER: the paper's four steps on the flat triangles (core/pipeline.py)
+METHODS = ("SMOOTH", "PAPER")
 
 DEFAULT_EXPRESSION = "0.02 * sin(60 * u) * sin(60 * v)"
 DEFAULT_SIZE = 1024
@@ -36,8 +39,8 @@ IMAGE_BYTES = 16
 
 @dataclass
 class BakeSettings:
-    """What to bake. Sizes in texels; ``space``, ``green`` and ``maps`` are upper-case names
-    (one of SPACES, GREENS, MAP_SETS)."""
+    """What to bake. Sizes in texels; ``space``, ``green``, ``maps`` and ``method`` are
+    upper-case names (one of SPACES, GREENS, MAP_SETS, METHODS)."""
 
     width: int = DEFAULT_SIZE
     height: int = DEFAULT_SIZE
@@ -47,6 +50,7 @@ class BakeSettings:
     margin: int = DEFAULT_MARGIN
     blur: int = 0
     maps: str = "DISPLACED"
+    method: str = "SMOOTH"
     tile: int = DEFAULT_TILE
     threads: int = 0  # 0: one per core
 
@@ -70,7 +74,7 @@ class BakeSettings:
             raise SettingsError(f"scale must be a number, got {self.scale!r}") from None
         if not np.isfinite(scale):
             raise SettingsError("scale must be finite")
-        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS)):
+        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS), ("method", METHODS)):
             value = getattr(self, name)
             if value not in allowed:
                 raise SettingsError(f"{name} must be one of {', '.join(a.lower() for a in allowed)}, "

@@ -1,0 +1,454 @@
+"""The smooth method: displace the smooth surface a low-poly mesh stands for, and take the
+displaced surface's normal from its derivatives at each texel.
+
+The base surface
+----------------
+Each triangle on its own (no neighbours needed), from its corners' positions ``P_i`` and unit
+normals ``n_i``, stands for the surface
+
+    S(b) = P(b) + t(b) n(b),   P(b) = sum b_i P_i,   N(b) = sum b_i n_i,   n(b) = N / |N|
+
+over its barycentric coordinates ``b``: the point of the flat triangle moved along the
+interpolated normal by a height ``t`` that is zero at the corners and makes ``S`` tangent to
+the corners' planes. ``t`` is the cubic Hermite interpolant of those slopes along each edge,
+with the centre coefficient that reproduces quadratics, plus a term that makes it exact on
+spheres::
+
+    t = sum_{i != j} A_ij b_i^2 b_j + c b_0 b_1 b_2 + q(b) (1 - |N|) / (1 + |N|)
+    A_ij = -(P_j - P_i) . n_i,   k_ij = (A_ij + A_ji) / 2,   c = sum_{i<j} k_ij,
+    q(b) = sum_{i<j} k_ij b_i b_j
+
+(``A_ij`` is the slope of ``t`` at corner ``i`` toward corner ``j``; on an edge the cubic part
+is ``b_i b_j (A_ij b_i + A_ji b_j)``, so neighbouring triangles agree along their shared edge.)
+On a sphere with radial corner normals ``S(b)`` is the point of the sphere nearest to the flat
+point ``P(b)``, and the base normal, the geometric normal of ``S``, is the sphere's.
+
+Per texel the bake evaluates ``S`` and its normal at a stencil of four points a fraction of a
+texel away in UV (``u +- h``, ``v +- h``, on the texel's own triangle), the displacement at
+those points (or its exact derivative, for sources that give one), and takes the normal of the
+displaced surface ``X = S + D`` from the central differences ``X_u``, ``X_v``. No position map
+is differentiated, so there are no facets to remove (the paper's step 4), no halo, no island
+or map border where a fan is one-sided.
+
+Arrays are SoA: a vector field over ``k`` points is a ``(3, k)`` float64 array.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import displacement as _displacement
+from .raster import SUBPIXEL_BITS
+
+# ordered corner pairs (i, j) of the slope coefficients A_ij, and the edges of k_ij
+PAIRS = ((0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2))
+EDGES = ((0, 1), (1, 2), (2, 0))
+# a triangle whose base normal turns more than this from its interpolated normal (cosine) at
+# any sample point has corner normals the smooth model cannot follow: it is baked flat
+FOLD_COS = 0.5
+# barycentric sample points of that check: corners, edge midpoints, centre
+_SAMPLES = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (0.5, 0.5, 0), (0, 0.5, 0.5), (0.5, 0, 0.5),
+            (1 / 3, 1 / 3, 1 / 3))
+# cross products below this fraction of the product of their factors' lengths are degenerate
+DEGENERATE = 1e-9
+# The stencil's half-width h, for sources differenced at points around the texel: the central
+# difference errs by (k h)^2 / 6 for a wave of k radians per unit length, and by the source's
+# rounding (its epsilon times the coordinates' size) over h. So h is a fraction of the mesh's
+# largest coordinate (32-bit sources such as Blender's node evaluation: 1e-3, where their
+# rounding costs 6e-5 of the slope; 64-bit: 1e-7), and at most a fraction of a texel (detail
+# the map resolves keeps its slope). A source with exact derivatives needs no step.
+STEPS = {"float32": (1e-3, 0.25), "float64": (1e-7, 1.0 / 64.0)}
+# texels evaluated at a time: the temporaries of a chunk fit in a processor's cache
+CHUNK = 4096
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _monomials(x, y, degree):
+    """The monomials x^m y^n, m + n <= degree, by degree then by falling m."""
+    return [x ** (d - j) * y ** j for d in range(degree + 1) for j in range(d + 1)]
+
+
+def _height_coefficients(P, n):
+    """The cubic part and the quadratic q of the height t (module docstring) as polynomials in
+    (x, y) = (b_1, b_2): coefficients of :func:`_monomials`, (10, t) and (6, t) float64."""
+    A = {(i, j): -np.einsum("td,td->t", P[:, j] - P[:, i], n[:, i]) for i, j in PAIRS}
+    k = {(i, j): 0.5 * (A[i, j] + A[j, i]) for i, j in EDGES}
+    c = sum(k.values())
+    out = []
+    for degree in (3, 2):
+        nodes = [(i / degree, j / degree) for i in range(degree + 1) for j in range(degree + 1 - i)]
+        vander = np.array([_monomials(x, y, degree) for x, y in nodes])
+        values = []
+        for x, y in nodes:
+            b = (1 - x - y, x, y)
+            if degree == 3:
+                values.append(sum(A[i, j] * b[i] * b[i] * b[j] for i, j in PAIRS) + c * b[0] * b[1] * b[2])
+            else:
+                values.append(sum(k[i, j] * b[i] * b[j] for i, j in EDGES))
+        out.append(np.linalg.solve(vander, np.array(values)))
+    return out
+
+
+class SmoothSurface:
+    """The per-triangle coefficients of the smooth base of one triangle soup.
+
+    Parameters
+    ----------
+    soup : TriangleSoup
+    setup : RasterSetup of the map (its snapped UVs give each triangle's texel-to-barycentric
+        Jacobian, consistent with the rasterizer's weights)
+
+    Attributes
+    ----------
+    tables : dict of name -> (t,) or (3, t) float64 per-triangle arrays (see :meth:`gather`)
+    jacobian : (3, 2, t) float64, d b_i / d x and d b_i / d y in texels
+    smooth : (t,) bool, triangles baked on the smooth base (False: flat, see FOLD_COS)
+    extent : float, the largest absolute coordinate of the mesh (the scale of its rounding)
+    """
+
+    def __init__(self, soup, setup):
+        P = soup.positions
+        length = np.linalg.norm(soup.normals, axis=2, keepdims=True)
+        n = soup.normals / np.where(length > 0, length, 1.0)
+        tables = {"P0": P[:, 0].T.copy(), "dP1": (P[:, 1] - P[:, 0]).T.copy(), "dP2": (P[:, 2] - P[:, 0]).T.copy(),
+                  "n0": n[:, 0].T.copy(), "dn1": (n[:, 1] - n[:, 0]).T.copy(), "dn2": (n[:, 2] - n[:, 0]).T.copy()}
+        tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
+        face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
+        tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
+        self.tables = tables
+        self.jacobian = _texel_jacobian(setup)
+        self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
+        self.smooth = np.ones(len(soup), dtype=bool)
+        self.smooth = self._followable()
+
+    def gather(self, tri):
+        """The coefficients of the triangles ``tri`` ((k,) intp): dict of name -> (..., k) arrays
+        (positions, normals, the height's polynomials, ``smooth``)."""
+        return {name: np.take(a, tri, axis=-1) for name, a in self.tables.items()} | {
+            "smooth": np.take(self.smooth, tri)}
+
+    def _followable(self):
+        """Triangles whose base normal stays within FOLD_COS of the interpolated normal."""
+        t = self.smooth.size
+        ok = np.ones(t, dtype=bool)
+        coeffs = self.gather(np.arange(t))
+        for sample in _SAMPLES:
+            frame = evaluate(coeffs, [np.full(t, w) for w in sample])
+            ok &= _dot(frame.normal, frame.interpolated) > FOLD_COS
+        return ok
+
+
+def _texel_jacobian(setup):
+    """(3, 2, t): d b_i / d x and d b_i / d y per texel, from the rasterizer's edge functions
+    (zero for triangles it skips)."""
+    area = setup.oriented_area2.astype(np.float64)
+    inv = np.where(area != 0, (1 << SUBPIXEL_BITS) / np.where(area != 0, area, 1), 0.0)
+    jac = np.empty((3, 2, area.size))
+    for i in (0, 1):
+        for axis in (0, 1):
+            jac[i, axis] = setup.coef[i, :, axis] * inv
+    jac[2] = -jac[0] - jac[1]
+    return jac
+
+
+@dataclass
+class BaseFrame:
+    """The smooth base at ``k`` points and its derivatives along the barycentric directions
+    ``e1 = (-1, 1, 0)`` and ``e2 = (-1, 0, 1)`` of their triangles; (3, k) float64 arrays.
+
+    Attributes
+    ----------
+    position : S(b)
+    normal : the base normal (the geometric normal of S on smooth triangles, the interpolated
+        normal on flat ones and where S is degenerate)
+    interpolated : the unit interpolated corner normal n(b)
+    tangents : [S_1, S_2] (on flat triangles, the flat edges projected normal to n(b))
+    normal_rates : [d normal / d e1, d normal / d e2]
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    interpolated: np.ndarray
+    tangents: list
+    normal_rates: list
+
+
+def evaluate(coeffs, b):
+    """The smooth base at barycentric points of their triangles.
+
+    Parameters
+    ----------
+    coeffs : dict from :meth:`SmoothSurface.gather`, for ``k`` points
+    b : 3 arrays (k,) float64, barycentric weights (they may leave the triangle a little)
+
+    Returns
+    -------
+    BaseFrame
+    """
+    b0, b1, b2 = b
+    dN = (coeffs["dn1"], coeffs["dn2"])
+    N = coeffs["n0"] + b1 * dN[0] + b2 * dN[1]
+    L = np.sqrt(_dot(N, N))
+    tiny = L <= np.finfo(np.float64).eps
+    n = np.where(tiny, coeffs["face"], N / np.where(tiny, 1.0, L))
+    L = np.where(tiny, 1.0, L)
+    La = [_dot(n, d) for d in dN]
+    na = [(d - n * la) / L for d, la in zip(dN, La)]
+    t, ta, tab = _height(coeffs, b, L, La, na, dN)
+    smooth = coeffs["smooth"]
+    t = np.where(smooth, t, 0.0)
+    position = coeffs["P0"] + b1 * coeffs["dP1"] + b2 * coeffs["dP2"] + t * n
+    tangents, second = [], {}
+    for a, dP in enumerate((coeffs["dP1"], coeffs["dP2"])):
+        tangents.append(np.where(smooth, dP + ta[a] * n + t * na[a], dP - n * _dot(n, dP)))
+        for c in range(a, 2):
+            # n_ac = -(n_c L_a + n (n_c . dN_a) + n_a L_c) / L
+            nac = -(na[c] * La[a] + n * _dot(na[c], dN[a]) + na[a] * La[c]) / L
+            second[a, c] = tab[a, c] * n + ta[a] * na[c] + ta[c] * na[a] + t * nac
+    second[1, 0] = second[0, 1]
+    g = _cross(*tangents)
+    length = np.sqrt(_dot(g, g))
+    scale = np.sqrt(_dot(tangents[0], tangents[0]) * _dot(tangents[1], tangents[1]))
+    side = _dot(g, n)
+    ok = smooth & (length > DEGENERATE * scale) & (side != 0)
+    unit = g * (np.sign(side) / np.where(ok, length, 1.0))
+    normal = np.where(ok, unit, n)
+    rates = []
+    for c in range(2):
+        gc = np.sign(side) * (_cross(second[0, c], tangents[1]) + _cross(tangents[0], second[1, c]))
+        rate = (gc - unit * _dot(unit, gc)) / np.where(ok, length, 1.0)
+        rates.append(np.where(ok, rate, na[c]))
+    return BaseFrame(position, normal, n, tangents, rates)
+
+
+def _height(coeffs, b, L, La, na, dN):
+    """t(b), its derivatives [t_1, t_2] and second derivatives {(a, c): t_ac} along the
+    barycentric directions e1, e2 (the partial derivatives in x = b_1, y = b_2)."""
+    x, y = b[1], b[2]
+    c = coeffs["cubic"]
+    xx, xy, yy = x * x, x * y, y * y
+    cubic = (c[0] + c[1] * x + c[2] * y + c[3] * xx + c[4] * xy + c[5] * yy
+             + (c[6] * x + c[7] * y) * xx + (c[8] * x + c[9] * y) * yy)
+    cx = c[1] + 2 * c[3] * x + c[4] * y + 3 * c[6] * xx + 2 * c[7] * xy + c[8] * yy
+    cy = c[2] + c[4] * x + 2 * c[5] * y + c[7] * xx + 2 * c[8] * xy + 3 * c[9] * yy
+    cxx = 2 * c[3] + 6 * c[6] * x + 2 * c[7] * y
+    cxy = c[4] + 2 * c[7] * x + 2 * c[8] * y
+    cyy = 2 * c[5] + 2 * c[8] * x + 6 * c[9] * y
+    d = coeffs["quadratic"]
+    q = d[0] + d[1] * x + d[2] * y + d[3] * xx + d[4] * xy + d[5] * yy
+    qa = [d[1] + 2 * d[3] * x + d[4] * y, d[2] + d[4] * x + 2 * d[5] * y]
+    qab = {(0, 0): 2 * d[3], (0, 1): d[4], (1, 1): 2 * d[5]}
+    # q (1 - L) / (1 + L): g and its first two derivatives in L
+    g = (1 - L) / (1 + L)
+    g1 = -2 / ((1 + L) * (1 + L))
+    g2 = -2 * g1 / (1 + L)
+    ga = [g1 * La[0], g1 * La[1]]
+    ta = [cx + qa[0] * g + q * ga[0], cy + qa[1] * g + q * ga[1]]
+    tab = {}
+    for (a, e), h in zip(((0, 0), (0, 1), (1, 1)), (cxx, cxy, cyy)):
+        gae = g2 * La[a] * La[e] + g1 * _dot(na[e], dN[a])
+        tab[a, e] = h + qab[a, e] * g + qa[a] * ga[e] + qa[e] * ga[a] + q * gae
+    return cubic + q * g, ta, tab
+
+
+@dataclass
+class Stencil:
+    """The texels of a tile, the base there, and the four points around each one where the
+    bake evaluates the displacement.
+
+    Attributes
+    ----------
+    centre : SurfacePoints of the ``k`` texels on the base (position S, normal: the base normal)
+    step : list of 2 (k,) float64, the stencil's half-width ``h`` in texels, in x and in y
+    base : (3, k) float64, S at the texels
+    base_normal : (3, k) float64, the base normal at the texels
+    base_differences : list of 2 (3, k) float64, ``2 h`` times the base's derivatives in x and
+        y (texels), S(+h) - S(-h) to second order
+    directions : list of 2 SurfaceDirection, the motion of the texels' position, normal and UV
+        over ``2 h`` texels in x and in y
+    points : list of 4 SurfacePoints (the texels moved by ``+h`` and ``-h`` in x, then in y,
+        along the base's tangent plane, with the normal and UV moved to first order), or None
+        when the source gives exact derivatives
+    """
+
+    centre: object
+    step: list
+    base: np.ndarray
+    base_normal: np.ndarray
+    base_differences: list
+    directions: list
+    points: list = None
+
+
+def step_for(displacement):
+    """(relative, most texels) of the stencil's half-width for a source (see STEPS), or None for
+    a source with exact derivatives."""
+    if _displacement.has_derivatives(displacement):
+        return None
+    return STEPS["float64" if getattr(displacement, "precision", "float32") == "float64" else "float32"]
+
+
+def make_stencil(surface, soup, tri, bary, uv, size, step):
+    """The stencil of ``k`` texels.
+
+    Parameters
+    ----------
+    surface : SmoothSurface
+    soup : TriangleSoup (for the SurfacePoints records)
+    tri : (k,) intp, triangles of the texels
+    bary : (k, 3) float64, their barycentric weights
+    uv : (k, 2) float64, their texel-centre UVs
+    size : (width, height) of the map in texels
+    step : (relative, most texels) from :func:`step_for`, or None for a source with exact
+        derivatives (no points around the texels are needed)
+
+    Returns
+    -------
+    Stencil
+    """
+    position, normal, rates, normal_rates = _frames(surface, tri, bary)
+    centre = _points(tri, bary, position, normal, uv, soup)
+    jac = np.take(surface.jacobian, tri, axis=-1)  # (3, 2, k)
+    steps, differences, directions, points = [], [], [], None if step is None else []
+    for axis in (0, 1):
+        if step is None:
+            h = np.full(tri.size, 0.5)
+        else:
+            relative, most = step
+            length = np.sqrt(_dot(rates[axis], rates[axis]))
+            h = np.minimum(most, relative * surface.extent / np.where(length > 0, length, np.inf))
+        dS, dn = 2 * h * rates[axis], 2 * h * normal_rates[axis]
+        duv = np.zeros_like(uv)
+        duv[:, axis] = 2 * h / size[axis]
+        steps.append(h)
+        differences.append(dS)
+        directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv))
+        if points is not None:
+            db = (2 * h * jac[:, axis]).T
+            for sign in (0.5, -0.5):
+                moved = normal + sign * dn
+                moved /= np.sqrt(_dot(moved, moved))
+                points.append(_points(tri, bary + sign * db, position + sign * dS, moved, uv + sign * duv, soup))
+    return Stencil(centre, steps, position, normal, differences, directions, points)
+
+
+def _frames(surface, tri, bary):
+    """The base at ``k`` texels and its derivatives per texel in x and y, chunk by chunk (the
+    temporaries of a chunk stay in the processor's cache).
+
+    Returns
+    -------
+    position, normal : (3, k) float64
+    rates : [S_x, S_y], (3, k) float64 each
+    normal_rates : [n_x, n_y], (3, k) float64 each
+    """
+    k = tri.size
+    position, normal = np.empty((3, k)), np.empty((3, k))
+    rates = [np.empty((3, k)), np.empty((3, k))]
+    normal_rates = [np.empty((3, k)), np.empty((3, k))]
+    for lo in range(0, k, CHUNK):
+        part = slice(lo, min(lo + CHUNK, k))
+        ids = tri[part]
+        jac = np.take(surface.jacobian, ids, axis=-1)
+        frame = evaluate(surface.gather(ids), [np.ascontiguousarray(bary[part, i]) for i in range(3)])
+        position[:, part], normal[:, part] = frame.position, frame.normal
+        for axis in (0, 1):
+            # d/dx = (d b_1 / dx) d/de1 + (d b_2 / dx) d/de2
+            w1, w2 = jac[1, axis], jac[2, axis]
+            rates[axis][:, part] = w1 * frame.tangents[0] + w2 * frame.tangents[1]
+            normal_rates[axis][:, part] = w1 * frame.normal_rates[0] + w2 * frame.normal_rates[1]
+    return position, normal, rates, normal_rates
+
+
+def _points(tri, bary, position, normal, uv, soup):
+    return _displacement.SurfacePoints(triangle=tri, barycentric=bary, position=position.T, normal=normal.T,
+                                       uv=uv, soup=soup)
+
+
+def rates(stencil, displacement, scale, want_offsets):
+    """Call the source for the stencil (the only step that runs user code).
+
+    Parameters
+    ----------
+    stencil : Stencil
+    displacement : the source (core.displacement protocol)
+    scale : float, the displacement's scale
+    want_offsets : bool, also evaluate the displacement at the texels themselves
+
+    Returns
+    -------
+    offsets : (3, k) float64 offsets D at the texels, or None (always given by sources with
+        exact derivatives)
+    rates : list of 2 (3, k) float64, D(+h) - D(-h) in x and in y (or 2 h times the exact
+        derivatives), to add to the stencil's ``base_differences``
+    """
+    if _displacement.has_derivatives(displacement):
+        return _exact_rates(stencil, displacement, scale)
+    return _differenced_rates(stencil, displacement, scale, want_offsets)
+
+
+def displaced_normals(stencil, offsets, rates):
+    """The displaced surface's unit normals at the stencil's texels.
+
+    Parameters
+    ----------
+    stencil : Stencil
+    offsets, rates : as :func:`rates` returns them
+
+    Returns
+    -------
+    normals : (3, k) float64, unit normals of X = S + D, on the side of the base normal for a
+        displacement that does not fold the surface (the base normal where X is degenerate)
+    offsets : (3, k) float64 (zero where not finite), or None
+    nonfinite : (k,) bool, texels where the displacement or its derivative is not finite
+    """
+    tangents = [d + r for d, r in zip(stencil.base_differences, rates)]
+    nonfinite = ~np.isfinite(tangents[0] + tangents[1]).all(axis=0)
+    if offsets is not None:
+        nonfinite |= ~np.isfinite(offsets).all(axis=0)
+        offsets = np.where(nonfinite, 0.0, offsets)
+    tangents = [np.where(nonfinite, d, x) for d, x in zip(stencil.base_differences, tangents)]
+    base_side = _dot(_cross(*stencil.base_differences), stencil.base_normal)
+    g = _cross(*tangents)
+    length = np.sqrt(_dot(g, g))
+    scale = np.sqrt(_dot(tangents[0], tangents[0]) * _dot(tangents[1], tangents[1]))
+    ok = (length > DEGENERATE * scale) & (base_side != 0)
+    normals = np.where(ok, g * (np.sign(base_side) / np.where(ok, length, 1.0)), stencil.base_normal)
+    return normals, offsets, nonfinite
+
+
+def _differenced_rates(stencil, displacement, scale, want_offsets):
+    """Offsets at the texels (or None) and D(+h) - D(-h) in x and y, from the source at the
+    stencil's points (one call per direction)."""
+    rates = []
+    for axis in (0, 1):
+        plus, minus = stencil.points[2 * axis], stencil.points[2 * axis + 1]
+        k = len(plus)
+        both = _displacement.evaluate(displacement, _concat(plus, minus), scale)
+        rates.append((both[:k] - both[k:]).T)
+    offsets = None
+    if want_offsets:
+        offsets = _displacement.evaluate(displacement, stencil.centre, scale).T
+    return offsets, rates
+
+
+def _exact_rates(stencil, displacement, scale):
+    """Offsets at the texels and their exact rates over the stencil's differences (2 h times the
+    derivative in x and y), from a source that gives derivatives."""
+    offsets, rates = _displacement.evaluate_derivatives(displacement, stencil.centre, stencil.directions, scale)
+    return offsets.T, [r.T for r in rates]
+
+
+def _concat(a, b):
+    """Two SurfacePoints records as one."""
+    return _displacement.SurfacePoints(
+        triangle=np.concatenate([a.triangle, b.triangle]), barycentric=np.concatenate([a.barycentric, b.barycentric]),
+        position=np.concatenate([a.position, b.position]), normal=np.concatenate([a.normal, b.normal]),
+        uv=np.concatenate([a.uv, b.uv]), soup=a.soup)
