@@ -43,7 +43,11 @@ def _parser():
     p.add_argument("--space", choices=("tangent", "object"), help="normal space (default tangent)")
     p.add_argument("--green", choices=("opengl", "directx"), help="green channel convention (default opengl)")
     p.add_argument("--margin", metavar="N", help="margin in texels (default 16)")
-    p.add_argument("--blur", metavar="R", help="blur radius of the undisplaced positions, texels (default 0)")
+    p.add_argument("--blur", metavar="R", help="paper method: blur radius of the undisplaced positions, texels "
+                   "(default 0)")
+    p.add_argument("--method", choices=("smooth", "paper"),
+                   help="smooth (default): the smooth surface the normals describe, exact derivatives; "
+                        "paper: the paper's method, as baked before")
     p.add_argument("--maps", choices=("displaced", "all"), help="bake only the displaced normal map, or all maps")
     p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced normal)")
     p.add_argument("--half", action="store_true", help="EXR layers as 16-bit half floats (default 32-bit)")
@@ -216,7 +220,7 @@ def _apply_args(job, args):
     for name in ("scale", "margin", "blur", "uv_map"):
         if getattr(args, name) is not None:
             setattr(job, name, getattr(args, name))
-    for name in ("space", "green", "maps"):
+    for name in ("space", "green", "maps", "method"):
         if getattr(args, name) is not None:
             setattr(job, name, getattr(args, name).upper())
     job.filepath = os.path.abspath(args.output) if args.output else ""

@@ -99,19 +99,21 @@ class SurfacePoints:
 
 @dataclass
 class SurfaceDirection:
-    """A direction of motion over ``k`` points: the rates of change of their position, normal
-    and UV along it.
+    """A direction of motion over ``k`` points: the rates of change of their position, normal,
+    UV and barycentric weights along it.
 
     Attributes
     ----------
     position : (k, 3) float64
     normal : (k, 3) float64
     uv : (k, 2) float64
+    barycentric : (k, 3) float64 (rates of corner data a source interpolates follow from it)
     """
 
     position: np.ndarray
     normal: np.ndarray
     uv: np.ndarray
+    barycentric: np.ndarray
 
 
 def has_derivatives(displacement):

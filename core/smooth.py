@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import curvature as _curvature
 from . import displacement as _displacement
 from .raster import SUBPIXEL_BITS
 
@@ -60,6 +61,9 @@ DEGENERATE = 1e-9
 STEPS = {"float32": (1e-3, 0.25), "float64": (1e-7, 1.0 / 64.0)}
 # texels evaluated at a time: the temporaries of a chunk fit in a processor's cache
 CHUNK = 4096
+# where an exact derivative is not finite (a kink), the fraction of the stencil's direction
+# (one texel) it is differenced over instead
+KINK_STEP = 1.0 / 64.0
 
 
 def _dot(a, b):
@@ -111,6 +115,8 @@ class SmoothSurface:
     jacobian : (3, 2, t) float64, d b_i / d x and d b_i / d y in texels
     smooth : (t,) bool, triangles baked on the smooth base (False: flat, see FOLD_COS)
     extent : float, the largest absolute coordinate of the mesh (the scale of its rounding)
+    curved : (t,) bool, triangles with area, whose normal turns by the vertex shape operators
+        (``core/curvature.py``; on the others, as the interpolated normal does)
     """
 
     def __init__(self, soup, setup):
@@ -122,6 +128,9 @@ class SmoothSurface:
         tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
         face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
         tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
+        shape, u, w, f, area = _curvature.corner_operators(P, n)
+        tables.update(shape=np.transpose(shape, (1, 2, 0)).copy(), u=u.T.copy(), w=w.T.copy(), f=f.T.copy())
+        self.curved = area
         self.tables = tables
         self.jacobian = _texel_jacobian(setup)
         self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
@@ -132,7 +141,7 @@ class SmoothSurface:
         """The coefficients of the triangles ``tri`` ((k,) intp): dict of name -> (..., k) arrays
         (positions, normals, the height's polynomials, ``smooth``)."""
         return {name: np.take(a, tri, axis=-1) for name, a in self.tables.items()} | {
-            "smooth": np.take(self.smooth, tri)}
+            "smooth": np.take(self.smooth, tri), "curved": np.take(self.curved, tri)}
 
     def _followable(self):
         """Triangles whose base normal stays within FOLD_COS of the interpolated normal."""
@@ -168,16 +177,16 @@ class BaseFrame:
     position : S(b)
     normal : the base normal (the geometric normal of S on smooth triangles, the interpolated
         normal on flat ones and where S is degenerate)
-    interpolated : the unit interpolated corner normal n(b)
+    interpolated : the unit interpolated corner normal n(b), the normal the displacement sees
     tangents : [S_1, S_2] (on flat triangles, the flat edges projected normal to n(b))
-    normal_rates : [d normal / d e1, d normal / d e2]
+    interpolated_rates : [n_1, n_2], the derivatives of n(b)
     """
 
     position: np.ndarray
     normal: np.ndarray
     interpolated: np.ndarray
     tangents: list
-    normal_rates: list
+    interpolated_rates: list
 
 
 def evaluate(coeffs, b):
@@ -197,40 +206,43 @@ def evaluate(coeffs, b):
     N = coeffs["n0"] + b1 * dN[0] + b2 * dN[1]
     L = np.sqrt(_dot(N, N))
     tiny = L <= np.finfo(np.float64).eps
-    n = np.where(tiny, coeffs["face"], N / np.where(tiny, 1.0, L))
-    L = np.where(tiny, 1.0, L)
+    if tiny.any():
+        n = np.where(tiny, coeffs["face"], N / np.where(tiny, 1.0, L))
+        L = np.where(tiny, 1.0, L)
+    else:
+        n = N / L
     La = [_dot(n, d) for d in dN]
     na = [(d - n * la) / L for d, la in zip(dN, La)]
-    t, ta, tab = _height(coeffs, b, L, La, na, dN)
     smooth = coeffs["smooth"]
-    t = np.where(smooth, t, 0.0)
+    t, ta = _height(coeffs, b, L, La)
+    t = _pick(smooth, t, 0.0)
     position = coeffs["P0"] + b1 * coeffs["dP1"] + b2 * coeffs["dP2"] + t * n
-    tangents, second = [], {}
-    for a, dP in enumerate((coeffs["dP1"], coeffs["dP2"])):
-        tangents.append(np.where(smooth, dP + ta[a] * n + t * na[a], dP - n * _dot(n, dP)))
-        for c in range(a, 2):
-            # n_ac = -(n_c L_a + n (n_c . dN_a) + n_a L_c) / L
-            nac = -(na[c] * La[a] + n * _dot(na[c], dN[a]) + na[a] * La[c]) / L
-            second[a, c] = tab[a, c] * n + ta[a] * na[c] + ta[c] * na[a] + t * nac
-    second[1, 0] = second[0, 1]
+    tangents = [_pick(smooth, lambda dP=dP, a=a: dP + ta[a] * n + t * na[a], lambda dP=dP: dP - n * _dot(n, dP))
+                for a, dP in enumerate((coeffs["dP1"], coeffs["dP2"]))]
     g = _cross(*tangents)
     length = np.sqrt(_dot(g, g))
-    scale = np.sqrt(_dot(tangents[0], tangents[0]) * _dot(tangents[1], tangents[1]))
+    # degenerate against the triangle's own size (a collapsed triangle's tangent is rounding)
+    scale = _dot(coeffs["dP1"], coeffs["dP1"]) + _dot(coeffs["dP2"], coeffs["dP2"])
     side = _dot(g, n)
     ok = smooth & (length > DEGENERATE * scale) & (side != 0)
-    unit = g * (np.sign(side) / np.where(ok, length, 1.0))
-    normal = np.where(ok, unit, n)
-    rates = []
-    for c in range(2):
-        gc = np.sign(side) * (_cross(second[0, c], tangents[1]) + _cross(tangents[0], second[1, c]))
-        rate = (gc - unit * _dot(unit, gc)) / np.where(ok, length, 1.0)
-        rates.append(np.where(ok, rate, na[c]))
-    return BaseFrame(position, normal, n, tangents, rates)
+    normal = _pick(ok, lambda: g * (np.sign(side) / np.where(ok, length, 1.0)), n)
+    return BaseFrame(position, normal, n, tangents, na)
 
 
-def _height(coeffs, b, L, La, na, dN):
-    """t(b), its derivatives [t_1, t_2] and second derivatives {(a, c): t_ac} along the
-    barycentric directions e1, e2 (the partial derivatives in x = b_1, y = b_2)."""
+def _pick(mask, a, b):
+    """np.where(mask, a, b) for (k,) masks and (k,) or (3, k) values, without the work when the
+    mask is all one way; ``a`` and ``b`` may be callables computing their value."""
+    if mask.all():
+        return a() if callable(a) else a
+    value_b = b() if callable(b) else b
+    if not mask.any():
+        return value_b
+    return np.where(mask, a() if callable(a) else a, value_b)
+
+
+def _height(coeffs, b, L, La):
+    """t(b) and its derivatives [t_1, t_2] along the barycentric directions e1, e2 (the partial
+    derivatives in x = b_1, y = b_2)."""
     x, y = b[1], b[2]
     c = coeffs["cubic"]
     xx, xy, yy = x * x, x * y, y * y
@@ -238,24 +250,14 @@ def _height(coeffs, b, L, La, na, dN):
              + (c[6] * x + c[7] * y) * xx + (c[8] * x + c[9] * y) * yy)
     cx = c[1] + 2 * c[3] * x + c[4] * y + 3 * c[6] * xx + 2 * c[7] * xy + c[8] * yy
     cy = c[2] + c[4] * x + 2 * c[5] * y + c[7] * xx + 2 * c[8] * xy + 3 * c[9] * yy
-    cxx = 2 * c[3] + 6 * c[6] * x + 2 * c[7] * y
-    cxy = c[4] + 2 * c[7] * x + 2 * c[8] * y
-    cyy = 2 * c[5] + 2 * c[8] * x + 6 * c[9] * y
     d = coeffs["quadratic"]
     q = d[0] + d[1] * x + d[2] * y + d[3] * xx + d[4] * xy + d[5] * yy
-    qa = [d[1] + 2 * d[3] * x + d[4] * y, d[2] + d[4] * x + 2 * d[5] * y]
-    qab = {(0, 0): 2 * d[3], (0, 1): d[4], (1, 1): 2 * d[5]}
-    # q (1 - L) / (1 + L): g and its first two derivatives in L
+    qx = d[1] + 2 * d[3] * x + d[4] * y
+    qy = d[2] + d[4] * x + 2 * d[5] * y
+    # q (1 - |N|) / (1 + |N|), with d|N| along e_a = n . (n_a - n_0)
     g = (1 - L) / (1 + L)
     g1 = -2 / ((1 + L) * (1 + L))
-    g2 = -2 * g1 / (1 + L)
-    ga = [g1 * La[0], g1 * La[1]]
-    ta = [cx + qa[0] * g + q * ga[0], cy + qa[1] * g + q * ga[1]]
-    tab = {}
-    for (a, e), h in zip(((0, 0), (0, 1), (1, 1)), (cxx, cxy, cyy)):
-        gae = g2 * La[a] * La[e] + g1 * _dot(na[e], dN[a])
-        tab[a, e] = h + qab[a, e] * g + qa[a] * ga[e] + qa[e] * ga[a] + q * gae
-    return cubic + q * g, ta, tab
+    return cubic + q * g, [cx + qx * g + q * g1 * La[0], cy + qy * g + q * g1 * La[1]]
 
 
 @dataclass
@@ -273,9 +275,9 @@ class Stencil:
         y (texels), S(+h) - S(-h) to second order
     directions : list of 2 SurfaceDirection, the motion of the texels' position, normal and UV
         over ``2 h`` texels in x and in y
-    points : list of 4 SurfacePoints (the texels moved by ``+h`` and ``-h`` in x, then in y,
-        along the base's tangent plane, with the normal and UV moved to first order), or None
-        when the source gives exact derivatives
+    points : list of 2 SurfacePoints of ``2 k`` points each: the texels moved by ``+h`` then by
+        ``-h`` in x (along the base's tangent plane, with the normal, UV and weights moved to
+        first order), the same in y; None when the source gives exact derivatives
     """
 
     centre: object
@@ -313,7 +315,7 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
     -------
     Stencil
     """
-    position, normal, rates, normal_rates = _frames(surface, tri, bary)
+    position, normal, interpolated, rates, normal_rates = _frames(surface, tri, bary)
     centre = _points(tri, bary, position, normal, uv, soup)
     jac = np.take(surface.jacobian, tri, axis=-1)  # (3, 2, k)
     steps, differences, directions, points = [], [], [], None if step is None else []
@@ -327,16 +329,28 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
         dS, dn = 2 * h * rates[axis], 2 * h * normal_rates[axis]
         duv = np.zeros_like(uv)
         duv[:, axis] = 2 * h / size[axis]
+        db = (2 * h * jac[:, axis]).T
         steps.append(h)
         differences.append(dS)
-        directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv))
+        directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv, barycentric=db))
         if points is not None:
-            db = (2 * h * jac[:, axis]).T
-            for sign in (0.5, -0.5):
-                moved = normal + sign * dn
-                moved /= np.sqrt(_dot(moved, moved))
-                points.append(_points(tri, bary + sign * db, position + sign * dS, moved, uv + sign * duv, soup))
+            points.append(_pair(tri, bary, position, normal, uv, directions[-1], soup))
     return Stencil(centre, steps, position, normal, differences, directions, points)
+
+
+def _pair(tri, bary, position, normal, uv, direction, soup):
+    """The ``2 k`` points ``+ direction / 2`` then ``- direction / 2`` of ``k`` texels, as one
+    SurfacePoints record (the normal moved to first order and made unit again)."""
+    k = tri.size
+    out = {name: np.empty((2 * k, width)) for name, width in (("position", 3), ("normal", 3), ("uv", 2),
+                                                                 ("barycentric", 3))}
+    for half, sign in ((slice(0, k), 0.5), (slice(k, 2 * k), -0.5)):
+        out["position"][half] = position.T + sign * direction.position
+        moved = normal.T + sign * direction.normal
+        out["normal"][half] = moved / np.sqrt(np.einsum("kd,kd->k", moved, moved))[:, None]
+        out["uv"][half] = uv + sign * direction.uv
+        out["barycentric"][half] = bary + sign * direction.barycentric
+    return _displacement.SurfacePoints(triangle=np.concatenate([tri, tri]), soup=soup, **out)
 
 
 def _frames(surface, tri, bary):
@@ -345,26 +359,32 @@ def _frames(surface, tri, bary):
 
     Returns
     -------
-    position, normal : (3, k) float64
+    position, normal, interpolated : (3, k) float64, S, the base normal and n(b)
     rates : [S_x, S_y], (3, k) float64 each
-    normal_rates : [n_x, n_y], (3, k) float64 each
+    normal_rates : [n_x, n_y], the rates of n(b), (3, k) float64 each
     """
     k = tri.size
-    position, normal = np.empty((3, k)), np.empty((3, k))
+    position, normal, interpolated = np.empty((3, k)), np.empty((3, k)), np.empty((3, k))
     rates = [np.empty((3, k)), np.empty((3, k))]
     normal_rates = [np.empty((3, k)), np.empty((3, k))]
     for lo in range(0, k, CHUNK):
         part = slice(lo, min(lo + CHUNK, k))
         ids = tri[part]
         jac = np.take(surface.jacobian, ids, axis=-1)
-        frame = evaluate(surface.gather(ids), [np.ascontiguousarray(bary[part, i]) for i in range(3)])
-        position[:, part], normal[:, part] = frame.position, frame.normal
+        coeffs = surface.gather(ids)
+        b = [np.ascontiguousarray(bary[part, i]) for i in range(3)]
+        frame = evaluate(coeffs, b)
+        position[:, part], normal[:, part], interpolated[:, part] = frame.position, frame.normal, frame.interpolated
+        curved = coeffs["curved"] & coeffs["smooth"]
         for axis in (0, 1):
             # d/dx = (d b_1 / dx) d/de1 + (d b_2 / dx) d/de2
             w1, w2 = jac[1, axis], jac[2, axis]
-            rates[axis][:, part] = w1 * frame.tangents[0] + w2 * frame.tangents[1]
-            normal_rates[axis][:, part] = w1 * frame.normal_rates[0] + w2 * frame.normal_rates[1]
-    return position, normal, rates, normal_rates
+            dS = w1 * frame.tangents[0] + w2 * frame.tangents[1]
+            rates[axis][:, part] = dS
+            normal_rates[axis][:, part] = _pick(
+                curved, lambda dS=dS: _curvature.normal_rate(coeffs, b, frame.normal, dS),
+                lambda w1=w1, w2=w2: w1 * frame.interpolated_rates[0] + w2 * frame.interpolated_rates[1])
+    return position, normal, interpolated, rates, normal_rates
 
 
 def _points(tri, bary, position, normal, uv, soup):
@@ -418,8 +438,10 @@ def displaced_normals(stencil, offsets, rates):
     base_side = _dot(_cross(*stencil.base_differences), stencil.base_normal)
     g = _cross(*tangents)
     length = np.sqrt(_dot(g, g))
-    scale = np.sqrt(_dot(tangents[0], tangents[0]) * _dot(tangents[1], tangents[1]))
-    ok = (length > DEGENERATE * scale) & (base_side != 0)
+    # degenerate: the base or the displaced surface has (next to) no area over the stencil
+    base_scale = sum(_dot(d, d) for d in stencil.base_differences)
+    scale = _dot(tangents[0], tangents[0]) + _dot(tangents[1], tangents[1])
+    ok = (length > DEGENERATE * scale) & (np.abs(base_side) > DEGENERATE * base_scale)
     normals = np.where(ok, g * (np.sign(base_side) / np.where(ok, length, 1.0)), stencil.base_normal)
     return normals, offsets, nonfinite
 
@@ -428,10 +450,9 @@ def _differenced_rates(stencil, displacement, scale, want_offsets):
     """Offsets at the texels (or None) and D(+h) - D(-h) in x and y, from the source at the
     stencil's points (one call per direction)."""
     rates = []
-    for axis in (0, 1):
-        plus, minus = stencil.points[2 * axis], stencil.points[2 * axis + 1]
-        k = len(plus)
-        both = _displacement.evaluate(displacement, _concat(plus, minus), scale)
+    for pair in stencil.points:
+        k = len(pair) // 2
+        both = _displacement.evaluate(displacement, pair, scale)
         rates.append((both[:k] - both[k:]).T)
     offsets = None
     if want_offsets:
@@ -441,9 +462,32 @@ def _differenced_rates(stencil, displacement, scale, want_offsets):
 
 def _exact_rates(stencil, displacement, scale):
     """Offsets at the texels and their exact rates over the stencil's differences (2 h times the
-    derivative in x and y), from a source that gives derivatives."""
+    derivative in x and y), from a source that gives derivatives. Where a derivative is not
+    finite but the value is (a kink: ``sqrt`` or ``abs`` at 0), it is differenced over
+    KINK_STEP of the direction instead."""
     offsets, rates = _displacement.evaluate_derivatives(displacement, stencil.centre, stencil.directions, scale)
+    finite = np.isfinite(offsets).all(axis=1)
+    for axis, rate in enumerate(rates):
+        kink = finite & ~np.isfinite(rate).all(axis=1)
+        if kink.any():
+            rate[kink] = _kink_rate(stencil, displacement, scale, axis, np.nonzero(kink)[0])
     return offsets.T, [r.T for r in rates]
+
+
+def _kink_rate(stencil, displacement, scale, axis, ids):
+    """The rate over the direction ``axis`` at the texels ``ids``, by the central difference of
+    the source at +- KINK_STEP of the direction: (len(ids), 3) float64."""
+    c, d = stencil.centre, stencil.directions[axis]
+    pair = []
+    for sign in (KINK_STEP, -KINK_STEP):
+        normal = c.normal[ids] + sign * d.normal[ids]
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        pair.append(_displacement.SurfacePoints(
+            triangle=c.triangle[ids], barycentric=c.barycentric[ids] + sign * d.barycentric[ids],
+            position=c.position[ids] + sign * d.position[ids], normal=normal, uv=c.uv[ids] + sign * d.uv[ids],
+            soup=c.soup))
+    both = _displacement.evaluate(displacement, _concat(*pair), scale)
+    return (both[:ids.size] - both[ids.size:]) / (2 * KINK_STEP)
 
 
 def _concat(a, b):

@@ -7,6 +7,7 @@ texel ``(x, y)`` centred at ``((x + 0.5) / w, (y + 0.5) / h)``.
 
 import numpy as np
 
+from displaced_normals.core.raster import RasterSetup, rasterize
 from displaced_normals.core.soup import TriangleSoup
 
 
@@ -133,3 +134,173 @@ def boundary_mask(covered):
         for dx in (-1, 0, 1):
             full &= padded[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
     return covered & ~full
+
+
+# ------------------------------------------------------------ nearest-point references
+
+TORUS_R, TORUS_r = 1.0, 0.4  # major and minor radius of the test torus
+
+
+def torus_point(u, v, R=TORUS_R, r=TORUS_r):
+    """Torus about z: phi = 2 pi u around the axis, theta = 2 pi v around the tube (theta = 0
+    on the outer equator, increasing upward), so dS/du x dS/dv points outward."""
+    phi, theta = 2.0 * np.pi * np.asarray(u, dtype=np.float64), 2.0 * np.pi * np.asarray(v, dtype=np.float64)
+    rho = R + r * np.cos(theta)
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), r * np.sin(theta)], axis=-1)
+
+
+def torus_normal(u, v):
+    phi, theta = 2.0 * np.pi * np.asarray(u, dtype=np.float64), 2.0 * np.pi * np.asarray(v, dtype=np.float64)
+    return np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], axis=-1)
+
+
+def torus_mesh(n_major, n_minor, R=TORUS_R, r=TORUS_r):
+    """Torus grid mesh: vertices exactly on the torus, UV = (phi / 2 pi, theta / 2 pi), exact
+    vertex normals, tangents = unit d/du with sign +1; the seams are duplicated, so the UV map
+    is the whole unit square."""
+    uv = grid_params(n_major, n_minor)
+    pos = torus_point(uv[:, 0], uv[:, 1], R, r)
+    tan = np.column_stack([sphere_tangent(uv[:, 0]), np.ones(len(uv))])
+    return TriangleSoup.from_indexed(pos, grid_triangles(n_major, n_minor), uv, torus_normal(uv[:, 0], uv[:, 1]), tan)
+
+
+def sphere_nearest(points):
+    """Nearest points of the unit sphere and their normals: (k, 3) -> (k, 3), (k, 3)."""
+    n = points / np.linalg.norm(points, axis=-1, keepdims=True)
+    return n, n
+
+
+def torus_nearest(points, R=TORUS_R, r=TORUS_r):
+    """Nearest points of the torus and their outward normals: through the nearest point of the
+    core circle."""
+    rho = np.linalg.norm(points[..., :2], axis=-1, keepdims=True)
+    core = np.concatenate([R * points[..., :2] / rho, np.zeros_like(rho)], axis=-1)
+    n = points - core
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    return core + r * n, n
+
+
+def nearest_point_reference(soup, nearest, displacement, width, height, step=1e-6, every=1):
+    """Exact normals of the displaced smooth surface as a mesh's UVs map onto it.
+
+    Each texel's point on its flat triangle (the rasterizer's triangle and weights) goes to the
+    nearest point Q of the smooth surface the mesh stands for (``nearest``), with that
+    surface's normal n there; the displaced surface is X = Q + h(Q, n, u, v) n for a height or
+    Q + D(Q, n, u, v) for an offset, the displacement seeing the texel's own (u, v). Its normal
+    is normalize(X_u x X_v), by central differences of ``step`` in UV through the triangle's
+    own affine UV map, oriented by the UV winding (CCW UV triangles face outward).
+
+    Parameters
+    ----------
+    soup : TriangleSoup whose corners lie on the surface
+    nearest : callable (k, 3) points -> (nearest points (k, 3), unit normals (k, 3))
+    displacement : callable (P, N, u, v) -> (k,) heights or (k, 3) offsets
+    width, height : map size
+    every : int, compute the reference at every ``every``-th texel in x and in y only (a
+        regular sample of the map, for statistics at a fraction of the cost)
+
+    Returns
+    -------
+    covered : (height, width) bool, covered texels where the reference was computed
+    normals : (height, width, 3) float64, unit (zero elsewhere)
+    """
+    setup = RasterSetup(soup.uvs, width, height)
+    tri, bary = rasterize(setup, 0, 0, width, height)
+    covered = tri >= 0
+    sample = np.zeros_like(covered)
+    sample[::every, ::every] = True
+    covered &= sample
+    t, b = tri[covered], bary[covered]
+    ys, xs = np.nonzero(covered)
+    u, v = (xs + 0.5) / width, (ys + 0.5) / height
+    e = np.stack([soup.uvs[:, 1] - soup.uvs[:, 0], soup.uvs[:, 2] - soup.uvs[:, 0]], axis=-1)[t]  # (k, 2, 2)
+    # d(b1, b2)/d(u, v) is the inverse of the UV edge matrix; b0 takes the rest
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.linalg.inv(e)
+    dbdu = np.concatenate([-inv.sum(axis=1, keepdims=True), inv], axis=1)  # (k, 3, 2)
+
+    def displaced(du, dv):
+        weights = b + dbdu[:, :, 0] * du + dbdu[:, :, 1] * dv
+        Q, n = nearest(np.einsum("kc,kcd->kd", weights, soup.positions[t]))
+        d = np.asarray(displacement(Q, n, u + du, v + dv), dtype=np.float64)
+        return Q + (d[:, None] * n if d.ndim == 1 else d)
+
+    xu = (displaced(step, 0) - displaced(-step, 0)) / (2 * step)
+    xv = (displaced(0, step) - displaced(0, -step)) / (2 * step)
+    normals = np.zeros((height, width, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normals[covered] = normal_from_partials(xu, xv) * setup.winding[t][:, None]
+    return covered, normals
+
+
+ELLIPSOID_AXES = (1.0, 0.8, 0.55)
+
+
+def ellipsoid_mesh(n_lon, n_lat, axes=ELLIPSOID_AXES):
+    """The latitude/longitude sphere mesh stretched to an ellipsoid: vertices on it, exact
+    vertex normals (the gradient of its equation), tangents as the sphere's."""
+    uv = grid_params(n_lon, n_lat)
+    s = sphere_point(uv[:, 0], uv[:, 1])
+    a = np.asarray(axes, dtype=np.float64)
+    normal = s / a
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    tan = np.column_stack([sphere_tangent(uv[:, 0]), np.ones(len(uv))])
+    return TriangleSoup.from_indexed(s * a, grid_triangles(n_lon, n_lat), uv, normal, tan)
+
+
+def ellipsoid_nearest(points, axes=ELLIPSOID_AXES, iterations=30):
+    """Nearest points of the ellipsoid and their normals, for points near it: q_i = p_i a_i^2 /
+    (a_i^2 + l) with l the root of sum (p_i a_i / (a_i^2 + l))^2 = 1 (Newton from l = 0)."""
+    a2 = np.asarray(axes, dtype=np.float64) ** 2
+    lam = np.zeros(points.shape[:-1])
+    for _ in range(iterations):
+        d = a2 + lam[..., None]
+        f = (points ** 2 * a2 / d ** 2).sum(-1) - 1
+        lam = lam - f / (-2 * points ** 2 * a2 / d ** 3).sum(-1)
+    q = points * a2 / (a2 + lam[..., None])
+    n = q / a2
+    return q, n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+# displacements of the nearest-point comparisons: a height of both the position and the normal,
+# and an object-space offset that depends on the normal (and the position), like the paper's
+COMPARISON_CASES = {
+    "height": "0.02*sin(7*Px + 1)*sin(8*Py + 2)*sin(9*Pz + 3) + 0.01*sin(6*Nz + 1)",
+    "offset(N)": "0.02*(sin(3*Ny + 1) + sin(2*Px)), 0.02*sin(4*Nz), 0.02*(sin(5*Nx) + sin(3*Pz))",
+}
+# surface -> (mesh builder, nearest-point map); latitude-longitude meshes have collapsed pole rows
+COMPARISON_SURFACES = {"sphere": (sphere_mesh, sphere_nearest), "torus": (torus_mesh, torus_nearest),
+                       "ellipsoid": (ellipsoid_mesh, ellipsoid_nearest)}
+POLED = {"sphere", "ellipsoid"}
+
+
+def method_errors(surface, segments, case, size, every=1, methods=("SMOOTH", "PAPER")):
+    """Errors of each method's object-space displaced normal map against the nearest-point
+    reference, in degrees.
+
+    Parameters
+    ----------
+    surface : a key of COMPARISON_SURFACES; segments : (n1, n2) of its mesh builder
+    case : a key of COMPARISON_CASES; size : map size; every : see :func:`nearest_point_reference`
+
+    Returns
+    -------
+    triangles : int
+    errors : dict of method -> (k,) float64, over the texels where the reference is defined
+        (on the UV sphere, away from the pole rows, whose triangles have a corner twice)
+    """
+    from displaced_normals.core.expression import compile_expression
+    from displaced_normals.core.pipeline import BakeSettings, bake
+    mesh, nearest = COMPARISON_SURFACES[surface]
+    soup = mesh(*segments)
+    expression = compile_expression(COMPARISON_CASES[case])
+    covered, ref = nearest_point_reference(soup, nearest, expression.evaluate, size, size, every=every)
+    mask = covered & np.isfinite(ref).all(axis=-1)
+    if surface in POLED:
+        v = (np.arange(size) + 0.5) / size
+        mask &= ((v > 1 / segments[1]) & (v < 1 - 1 / segments[1]))[:, None]
+    out = {}
+    for method in methods:
+        r = bake(soup, expression, BakeSettings(width=size, height=size, space="OBJECT", margin=0, method=method))
+        out[method] = angle_deg(decode_colours(r.maps["displaced_normal"]), ref)[mask]
+    return len(soup), out

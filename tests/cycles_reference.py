@@ -308,11 +308,14 @@ def format_stats(label, s):
 
 
 def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SPHERE",
-            extrusion=0.1, max_distance=0.3, erode_by=2, v_margin=0.0, u_margin=0.0, mirror_u=False):
+            extrusion=0.1, max_distance=0.3, erode_by=2, v_margin=0.0, u_margin=0.0, mirror_u=False,
+            method=None):
     """Bake the height ``expression`` on a low-poly sphere both ways.
 
-    Ours is baked as the operator bakes (tangent space, displaced map only, margin 0); a second
-    bake with every map supplies the undisplaced position and geometric normal maps for masks.
+    Ours is baked as the operator bakes (tangent space, displaced map only, margin 0), by
+    ``method`` (None: the default one); a second bake with every map by the paper's method
+    supplies the flat triangles' undisplaced position map (for :func:`affine_interior`) and
+    their face normals (its geometric normal map).
 
     Returns
     -------
@@ -330,9 +333,11 @@ def compare(bpy, expression, size=256, segments=32, rings=16, level=16, base="SP
     low = build_low_poly(bpy, segments, rings, radial_normals=True, mirror_u=mirror_u)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     job = J.Job(expression=expression, width=size, height=size, space='TANGENT', maps='DISPLACED', margin=0)
+    if method is not None:
+        job.method = method
     out = J.bake_object(low, depsgraph, job)
     t1 = time.perf_counter()
-    job.maps = 'ALL'
+    job.maps, job.method = 'ALL', 'PAPER'
     job.image_name = "cycles_reference_all"
     everything = J.bake_object(low, depsgraph, job).result.maps
     t2 = time.perf_counter()

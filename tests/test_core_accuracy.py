@@ -5,6 +5,14 @@ plane, by central differences of the exact parametric formula on the sphere), ne
 the mesh or from the baker. Errors are angles in degrees; run with ``pytest -s`` to see the
 tables.
 
+Most tests here are about the paper's method (method='PAPER'): the fan kernel's stencil and
+its second-order convergence, step 4 on faceted meshes, the blur of the undisplaced positions.
+Tests of conventions both methods share (tangent space, mirrored UVs, threads and tiles) run
+with both. The smooth method's accuracy against the reference it is built for (the nearest
+point of the smooth surface a mesh stands for) is tested in ``test_smooth.py``; the sphere
+tests below measure against the sphere's analytic (u, v) parameterization, which no method can
+recover from a coarse mesh's piecewise-affine UVs.
+
 Where the tolerances come from
 ------------------------------
 On a height field z = h(x, y) sampled with texel spacing d the Figure 1 fan sum is linear in
@@ -104,6 +112,7 @@ def plane_vector(P, N, u, v):
 
 def bake_plane(disp, size=PLANE_SIZE, space="OBJECT", **kw):
     kw.setdefault("mirrored", False)
+    kw.setdefault("method", "PAPER")
     soup = plane_mesh(8, mirrored=kw.pop("mirrored"), rotation=kw.pop("rotation", None))
     s = BakeSettings(width=size, height=size, space=space, margin=0, **kw)
     return bake(soup, PointFunction(disp), s)
@@ -117,6 +126,7 @@ def plane_masks(size):
 
 @pytest.mark.parametrize("case", ["height", "vector"])
 def test_plane_object_space(case):
+    """The paper's fan kernel: second order inside the map, first order at its border."""
     disp, exact_fn, bound = {"height": (plane_height, height_normal, height_bound_deg),
                              "vector": (plane_vector, vector_normal, vector_bound_deg)}[case]
     rows, maxima = [], {}
@@ -152,8 +162,9 @@ def test_plane_height_error_matches_the_stencil_prediction():
     assert abs(imax - predicted) < 0.05 * predicted
 
 
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
 @pytest.mark.parametrize("green", ["OPENGL", "DIRECTX"])
-def test_plane_tangent_space(green):
+def test_plane_tangent_space(green, method):
     """A tilted, rotated plane so that tangent and object space differ: the tangent colours
     decode to the exact normal expressed in the frame (T, B, N) = R (x, y, z), and the
     object colours to R times it."""
@@ -164,8 +175,8 @@ def test_plane_tangent_space(green):
         local = P @ R  # back to plane coordinates
         return height(local[:, 0], local[:, 1])
 
-    ts = bake_plane(disp, space="TANGENT", rotation=R, green=green)
-    obj = bake_plane(disp, space="OBJECT", rotation=R)
+    ts = bake_plane(disp, space="TANGENT", rotation=R, green=green, method=method)
+    obj = bake_plane(disp, space="OBJECT", rotation=R, method=method)
     u, v = texel_centres(PLANE_SIZE, PLANE_SIZE)
     exact_local = height_normal(u, v)
     if green == "DIRECTX":
@@ -173,7 +184,7 @@ def test_plane_tangent_space(green):
     interior, border = plane_masks(PLANE_SIZE)
     tmax, tmean = errors(ts.maps["displaced_normal"], exact_local, interior)
     omax, omean = errors(obj.maps["displaced_normal"], height_normal(u, v) @ R.T, interior)
-    report(f"rotated plane, height, {green} (degrees)",
+    report(f"rotated plane, height, {green}, {method} (degrees)",
            [f"tangent interior max {tmax:.4f} mean {tmean:.4f}", f"object  interior max {omax:.4f} mean {omean:.4f}"])
     assert tmax < height_bound_deg(PLANE_SIZE)
     assert omax < height_bound_deg(PLANE_SIZE)
@@ -182,24 +193,26 @@ def test_plane_tangent_space(green):
     assert np.linalg.norm(x_axis - [1, 0, 0]) > 0.1 and np.linalg.norm(z_axis - [0, 0, 1]) > 0.1 and y_axis.any()
 
 
-def test_plane_vector_tangent_space():
-    r = bake_plane(plane_vector, space="TANGENT")
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
+def test_plane_vector_tangent_space(method):
+    r = bake_plane(plane_vector, space="TANGENT", method=method)
     u, v = texel_centres(PLANE_SIZE, PLANE_SIZE)
     interior, _ = plane_masks(PLANE_SIZE)
     imax, imean = errors(r.maps["displaced_normal"], vector_normal(u, v), interior)
-    report("plane, vector, tangent space (degrees)", [f"interior max {imax:.4f} mean {imean:.4f}"])
+    report(f"plane, vector, tangent space, {method} (degrees)", [f"interior max {imax:.4f} mean {imean:.4f}"])
     assert imax < vector_bound_deg(PLANE_SIZE)
 
 
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
 @pytest.mark.parametrize("case", ["height", "vector"])
-def test_mirrored_uvs(case):
+def test_mirrored_uvs(case, method):
     """u -> 1 - u: every UV triangle is clockwise, the tangent is -x with sign -1. Object
     space still gives the exact normal, and tangent space its components in (-x, +y, z)."""
     disp, exact_fn, bound = {"height": (plane_height, height_normal, height_bound_deg),
                              "vector": (plane_vector, vector_normal, vector_bound_deg)}[case]
     size = PLANE_SIZE
-    obj = bake_plane(disp, space="OBJECT", mirrored=True)
-    ts = bake_plane(disp, space="TANGENT", mirrored=True)
+    obj = bake_plane(disp, space="OBJECT", mirrored=True, method=method)
+    ts = bake_plane(disp, space="TANGENT", mirrored=True, method=method)
     u, v = texel_centres(size, size)
     x = 1.0 - u  # texel (column) i holds the point x = 1 - u_i
     exact = exact_fn(x, v)
@@ -207,7 +220,7 @@ def test_mirrored_uvs(case):
     omax, omean = errors(obj.maps["displaced_normal"], exact, interior)
     tmax, tmean = errors(ts.maps["displaced_normal"], exact * [-1, 1, 1], interior)
     bmax, _ = errors(obj.maps["displaced_normal"], exact, border)
-    report(f"mirrored plane, {case} (degrees)",
+    report(f"mirrored plane, {case}, {method} (degrees)",
            [f"object interior max {omax:.4f} mean {omean:.4f}, border max {bmax:.4f}",
             f"tangent interior max {tmax:.4f} mean {tmean:.4f}"])
     assert omax < bound(size)
@@ -216,15 +229,16 @@ def test_mirrored_uvs(case):
 
 
 def test_zero_displacement_returns_the_shading_normal():
-    """No displacement: Gd = G, so the result is the interpolated shading normal, here a
-    field that varies across the plane (normalize(L(x, y)) with L affine, which barycentric
-    interpolation reproduces exactly; the grid's vertices sit on the rasterizer's fixed-point
-    grid, 8 texels apart, so snapping moves nothing)."""
+    """The paper's method with no displacement: Gd = G, so the result is the interpolated
+    shading normal, here a field that varies across the plane (normalize(L(x, y)) with L
+    affine, which barycentric interpolation reproduces exactly; the grid's vertices sit on the
+    rasterizer's fixed-point grid, 8 texels apart, so snapping moves nothing). (The smooth
+    method gives its base's normal instead: test_smooth.py.)"""
     def shading(x, y):
         return np.stack([0.4 * x - 0.2, 0.3 * y - 0.5 * x, 1.0 + 0.2 * y], -1)
 
     soup = plane_mesh(8, normals=shading)
-    s = BakeSettings(width=64, height=64, space="OBJECT", margin=0, maps="ALL")
+    s = BakeSettings(width=64, height=64, space="OBJECT", margin=0, maps="ALL", method="PAPER")
     r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))), s)
     u, v = texel_centres(64, 64)
     exact = shading(u, v)
@@ -234,17 +248,18 @@ def test_zero_displacement_returns_the_shading_normal():
     np.testing.assert_allclose(r.maps["displaced_normal"], r.maps["normal"], atol=1.2e-7)
     # a curved, faceted mesh too: the sphere
     soup = sphere_mesh(12, 6)
-    r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))), BakeSettings(width=64, height=32, space="OBJECT",
-                                                                         margin=0, maps="ALL"))
+    r = bake(soup, PointFunction(lambda P, N, u, v: np.zeros(len(P))),
+             BakeSettings(width=64, height=32, space="OBJECT", margin=0, maps="ALL", method="PAPER"))
     assert np.abs(r.maps["geometric_normal"] - r.maps["normal"]).max() > 0.01  # G really differs from Ns
     np.testing.assert_allclose(r.maps["displaced_normal"], r.maps["normal"], atol=1.2e-7)
 
 
-def test_constant_height_on_a_plane_gives_the_plane_normal():
-    r = bake_plane(lambda P, N, u, v: np.full(len(P), 0.05), size=64)
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
+def test_constant_height_on_a_plane_gives_the_plane_normal(method):
+    r = bake_plane(lambda P, N, u, v: np.full(len(P), 0.05), size=64, method=method)
     np.testing.assert_array_equal(r.maps["displaced_normal"], np.broadcast_to([0.5, 0.5, 1.0], (64, 64, 3)))
     R = rotation_matrix([1.0, 2.0, 0.5], 1.1)
-    r = bake_plane(lambda P, N, u, v: np.full(len(P), -0.03), size=64, rotation=R)
+    r = bake_plane(lambda P, N, u, v: np.full(len(P), -0.03), size=64, rotation=R, method=method)
     got = decode_colours(r.maps["displaced_normal"])
     assert angle_deg(got, R[:, 2]).max() < FLOAT32_DEG
 
@@ -304,11 +319,12 @@ def sphere_mask():
 
 
 def sphere_errors(case, n, blur=0, space="OBJECT", geometric=False):
-    """(max, mean) error of the displaced normal map; with ``geometric`` also that of the
-    geometric displaced normal map (step 2 alone, before the correction of step 4)."""
+    """(max, mean) error of the paper method's displaced normal map; with ``geometric`` also
+    that of the geometric displaced normal map (step 2 alone, before the correction of step 4)."""
     soup = sphere_mesh(2 * n, n)
-    r = bake(soup, PointFunction(SPHERE_CASES[case][0]), BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0,
-                                                         blur=blur, maps="ALL" if geometric else "DISPLACED"))
+    r = bake(soup, PointFunction(SPHERE_CASES[case][0]),
+             BakeSettings(width=SPHERE_W, height=SPHERE_H, space=space, margin=0, blur=blur,
+                          maps="ALL" if geometric else "DISPLACED", method="PAPER"))
     mask = sphere_mask() & r.coverage
     out = errors(r.maps["displaced_normal"], sphere_exact(case), mask)
     if geometric:
@@ -347,12 +363,13 @@ def test_sphere_error_decreases_with_tessellation(case):
         assert results[-1][0] < sphere_height_bound_deg()
 
 
-def test_sphere_tangent_space_decodes_to_the_object_space_bake():
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
+def test_sphere_tangent_space_decodes_to_the_object_space_bake(method):
     """Decode the tangent map as Blender does, with the mesh's interpolated (unnormalized)
     normal and tangent at each texel: the object-space bake comes back."""
     soup = sphere_mesh(128, 64)
     disp = SPHERE_CASES["height"][0]
-    s = dict(width=SPHERE_W, height=SPHERE_H, margin=0)
+    s = dict(width=SPHERE_W, height=SPHERE_H, margin=0, method=method)
     ts = bake(soup, PointFunction(disp), BakeSettings(space="TANGENT", **s))
     obj = bake(soup, PointFunction(disp), BakeSettings(space="OBJECT", **s))
     tri, bary = rasterize(RasterSetup(soup.uvs, SPHERE_W, SPHERE_H), 0, 0, SPHERE_W, SPHERE_H)
@@ -365,11 +382,12 @@ def test_sphere_tangent_space_decodes_to_the_object_space_bake():
     c = ts.maps["displaced_normal"][cov].astype(np.float64) * 2 - 1
     decoded = c[:, :1] * tan[:, :3] + c[:, 1:2] * b + c[:, 2:] * n
     err = angle_deg(decoded, decode_colours(obj.maps["displaced_normal"][cov]))
-    report("sphere 128x64: tangent map decoded vs object map (degrees)", [f"max {err.max():.6f}"])
+    report(f"sphere 128x64, {method}: tangent map decoded vs object map (degrees)", [f"max {err.max():.6f}"])
     assert err.max() < FLOAT32_DEG
-    # and it is accurate against the exact surface as well
-    emax, _ = errors(obj.maps["displaced_normal"], sphere_exact("height"), sphere_mask() & cov)
-    assert emax < sphere_height_bound_deg()
+    if method == "PAPER":
+        # and it is accurate against the exact parametric surface as well
+        emax, _ = errors(obj.maps["displaced_normal"], sphere_exact("height"), sphere_mask() & cov)
+        assert emax < sphere_height_bound_deg()
 
 
 @pytest.mark.parametrize("case", ["height", "vector(u,v)"])
@@ -389,7 +407,8 @@ def test_blur_reduces_faceting_on_a_coarse_sphere(case):
 @pytest.mark.xfail(strict=True, reason="measured: with an offset that depends on the mesh's interpolated "
                    "normal and position, blur lowers the mean error but RAISES the max error on a coarse "
                    "sphere (16x8: 2.55 -> 2.88 -> 3.02 degrees for blur 0, 2, 4); only the base is blurred, "
-                   "the offset keeps the facets of the interpolated normal")
+                   "the offset keeps the facets of the interpolated normal (the paper's method; the smooth "
+                   "method has no facets to blur, see test_smooth.py)")
 def test_blur_reduces_max_error_for_normal_dependent_offsets():
     table = {blur: sphere_errors("vector(P,N)", 8, blur) for blur in (0, 2, 4)}
     report("sphere 16x8, vector(P,N): blur vs faceting (degrees)",
@@ -408,17 +427,19 @@ def determinism_disp(P, N, u, v):
     return 0.02 * np.sin(2 * np.pi * 6 * u) * np.sin(np.pi * 6 * v) + 0.01 * np.sin(7 * P[:, 0])
 
 
-@pytest.mark.parametrize("blur", [0, 3])
-def test_threads_and_tiles_give_identical_maps(blur):
-    """threads 1 or 2, tiles 16 to 256 (with blur the halo must be 1 + 2 blur texels: with
-    a 16-texel tile most texels are near a tile edge). Tiles compute in float32 relative to a
-    point of their own, so maps agree to a few float32 ulps, not bit for bit (a missing halo
-    shows as errors of order 0.1)."""
+@pytest.mark.parametrize("method, blur", [("PAPER", 0), ("PAPER", 3), ("SMOOTH", 0)])
+def test_threads_and_tiles_give_identical_maps(method, blur):
+    """threads 1 or 2, tiles 16 to 256 (with blur the paper method's halo must be 1 + 2 blur
+    texels: with a 16-texel tile most texels are near a tile edge). The paper method's tiles
+    compute in float32 relative to a point of their own, so maps agree to a few float32 ulps,
+    not bit for bit (a missing halo shows as errors of order 0.1); the smooth method's texels
+    depend on nothing but themselves."""
     soup = determinism_soup()
     ref = None
     for tile, threads in ((256, 1), (256, 2), (16, 1), (16, 2), (40, 2), (100, 1)):
-        r = bake(soup, PointFunction(determinism_disp), BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6,
-                                                       threads=threads, blur=blur, tile=tile, maps="ALL"))
+        r = bake(soup, PointFunction(determinism_disp),
+                 BakeSettings(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=6, threads=threads, blur=blur,
+                              tile=tile, maps="ALL", method=method))
         if ref is None:
             ref = r
             continue
@@ -429,9 +450,9 @@ def test_threads_and_tiles_give_identical_maps(blur):
 
 
 def test_blur_changes_the_map():
-    """The blur tests above are meaningful only if blur changes the result."""
+    """The blur tests above are meaningful only if blur changes the paper method's result."""
     soup = determinism_soup()
-    s = dict(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=0)
+    s = dict(width=SPHERE_W, height=SPHERE_H, space="TANGENT", margin=0, method="PAPER")
     a = bake(soup, PointFunction(determinism_disp), BakeSettings(blur=0, **s)).maps["displaced_normal"]
     b = bake(soup, PointFunction(determinism_disp), BakeSettings(blur=3, **s)).maps["displaced_normal"]
     assert np.abs(a - b).max() > 0.01

@@ -49,6 +49,11 @@ P99_MAX = 0.4
 ABS_MAX = 0.75
 # Cycles' faceted flat base against our own geometric normal map (the face normal)
 FLAT_MAX = 0.02
+# With no displacement the smooth method's map is its base normal in the interpolated normal's
+# frame: on a sphere with radial corner normals the two are the same direction but for the
+# precision of Blender's custom normals (16-bit components); measured 5.4e-5 in colour (0.006
+# degree), bounded at four times that
+SMOOTH_NEUTRAL = 2e-4
 # the faceting of a 32-segment sphere: shading normal vs face normal is 0 to 6.7 degrees
 FACETING_MEAN_MIN = 2.0
 
@@ -64,9 +69,17 @@ def report(label, stats):
 
 
 def test_no_displacement_is_the_neutral_normal(scene):
+    """The default (smooth) method's map is neutral to the custom normals' precision and agrees
+    with Cycles; the paper's method is neutral exactly (its step 4 cancels: Gd = G)."""
+    from displaced_normals.operators.bridge import job as J
+    low = ref.build_low_poly(scene, name="NeutralSphere")
+    paper = J.bake_object(low, scene.context.evaluated_depsgraph_get(),
+                          J.Job(expression="0", width=SIZE, height=SIZE, margin=0, method='PAPER')).result
+    assert np.abs(paper.maps["displaced_normal"][paper.coverage] - (0.5, 0.5, 1.0)).max() < 1e-6
+    scene.data.objects.remove(low)
     r = ref.compare(scene, "0", size=SIZE)
     covered = r["coverage"]
-    assert np.abs(r["ours"][covered] - (0.5, 0.5, 1.0)).max() < 1e-6
+    assert np.abs(r["ours"][covered] - (0.5, 0.5, 1.0)).max() < SMOOTH_NEUTRAL
     s = r["stats"]
     report("no displacement, ours vs Cycles", s)
     assert s["count"] > 0.8 * covered.sum()
@@ -116,8 +129,9 @@ def test_uv_height_matches_cycles_inside_triangles(scene):
 
 def test_flat_base_is_the_faceted_low_poly(scene):
     """The reason for the smooth base: a high-poly on the flat triangles bakes the face normal,
-    which our geometric normal map reproduces, and which differs from the shading normal (and
-    so from our displaced normal map, where step 4 removes the faceting) by degrees."""
+    which the paper method's geometric normal map reproduces, and which differs from the
+    shading normal (and so from our displaced normal map, where the paper's step 4 removes the
+    faceting and the smooth method has none) by degrees."""
     r = ref.compare(scene, "0", size=SIZE, base="FLAT")
     inside = ref.affine_interior(r["maps"]["position"], r["coverage"]) & r["mask"]
     face = ref.stats(ref.angle_degrees(r["maps"]["geometric_normal"][inside], r["cycles"][inside]))

@@ -7,6 +7,13 @@ from blender_util import add_grid, add_sphere, angles_deg, image_rgb, unit
 
 # an 8-bit-free float image holds the colours exactly; tolerances cover float32 maths only
 FLOAT_TOL = 1e-4
+# With no displacement the smooth method bakes its base's normal in the frame of the
+# interpolated normal: on Blender's 32 x 16 UV sphere (angle-weighted vertex normals, a little
+# off radial) the two differ by 0.22 degree on average and 0.85 at most (measured); a frame
+# or encoding error would cost tens of degrees
+SMOOTH_ZERO_DEG = 1.0
+# ... and its base lies on the sphere to 1.7e-4 (measured): the vertex normals' deviation
+SMOOTH_RADIUS_TOL = 5e-4
 
 
 def settings(bpy, **values):
@@ -30,14 +37,20 @@ def test_operator_makes_float_non_color_image(blender):
     assert np.allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-4)
 
 
-def test_zero_displacement_is_the_flat_tangent_normal(blender):
+@pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])
+def test_zero_displacement_is_the_flat_tangent_normal(blender, method):
+    """Exactly neutral with the paper's method (its step 4 cancels); within SMOOTH_ZERO_DEG of
+    it with the smooth method."""
     bpy = blender
     obj = add_sphere(bpy)
-    settings(bpy, expression="0", width=64, height=64, margin=0)
+    settings(bpy, expression="0", width=64, height=64, margin=0, method=method)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     rgb = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"])
     # margin 0: texels off the islands hold the neutral colour too
-    assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
+    if method == 'PAPER':
+        assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
+    else:
+        assert angles_deg(rgb, np.broadcast_to([0.5, 0.5, 1.0], rgb.shape)).max() < SMOOTH_ZERO_DEG
 
 
 def test_height_on_a_grid_matches_the_analytic_normal(blender):
@@ -78,12 +91,13 @@ def test_rebake_reuses_and_resizes_the_same_image(blender):
     assert len([i for i in bpy.data.images if i.name.startswith(obj.name)]) == 1
 
 
-def test_all_maps_and_exr_file(blender, tmp_path):
+@pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])
+def test_all_maps_and_exr_file(blender, tmp_path, method):
     bpy = blender
     from displaced_normals.core.files import read_exr
     obj = add_sphere(bpy)
     path = tmp_path / "maps.exr"
-    settings(bpy, width=64, height=64, maps='ALL', filepath=str(path))
+    settings(bpy, width=64, height=64, maps='ALL', filepath=str(path), method=method)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     for name in ("displaced_normal", "normal", "geometric_normal", "geometric_displaced_normal"):
         assert f"{obj.name}_{name}" in bpy.data.images
@@ -92,10 +106,14 @@ def test_all_maps_and_exr_file(blender, tmp_path):
                            "position", "displaced_position", "coverage"}
     image = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"])
     assert np.abs(layers["displaced_normal"] - image).max() < FLOAT_TOL
-    # undisplaced positions of a unit sphere lie within the sphere, on its facets
+    # undisplaced positions of a unit sphere: the paper's on its facets, within the sphere;
+    # the smooth method's on the smooth base, the sphere itself
     cov = layers["coverage"][..., 0] > 0.5
     r = np.linalg.norm(layers["position"][cov], axis=-1)
-    assert 0.98 < r.min() and r.max() < 1.0 + 1e-5
+    if method == 'PAPER':
+        assert 0.98 < r.min() and r.max() < 1.0 + 1e-5 and r.min() < 0.995
+    else:
+        assert np.abs(r - 1).max() < SMOOTH_RADIUS_TOL
 
 
 def test_flat_shading_gives_face_normals(blender):

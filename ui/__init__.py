@@ -100,7 +100,10 @@ class VIEW3D_PT_displaced_normals_quality(DisplacedNormalsPanel, bpy.types.Panel
         else:
             layout.prop(props, "uv_map")
         layout.prop(props, "margin")
-        layout.prop(props, "blur")
+        layout.prop(props, "method")
+        row = layout.row()
+        row.active = props.method == 'PAPER'
+        row.prop(props, "blur")
 
 
 classes = (

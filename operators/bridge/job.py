@@ -40,6 +40,7 @@ class Job:
     margin: int = _DEFAULTS.margin
     blur: int = _DEFAULTS.blur
     maps: str = _DEFAULTS.maps
+    method: str = _DEFAULTS.method
     filepath: str = ""
     half: bool = False
     image_name: str = ""
@@ -60,7 +61,7 @@ class Job:
     def core_settings(self):
         return BakeSettings(width=self.width, height=self.height, scale=self.scale,
                             space=self.space, green=self.green, margin=self.margin,
-                            blur=self.blur, maps=self.maps)
+                            blur=self.blur, maps=self.maps, method=self.method)
 
 
 @dataclass

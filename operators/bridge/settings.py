@@ -5,7 +5,9 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, P
                        StringProperty)
 
 from ...core.settings import (DEFAULT_EXPRESSION, DEFAULT_MARGIN, DEFAULT_SIZE, MAX_BLUR, MAX_MARGIN,
-                              MAX_SIZE)
+                              MAX_SIZE, BakeSettings)
+
+_DEFAULTS = BakeSettings()
 
 
 def _is_geometry_group(self, tree):
@@ -48,9 +50,16 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
     margin: IntProperty(name="Margin", description="Texels to extend the map beyond the UV islands",
                         default=DEFAULT_MARGIN, min=0, max=MAX_MARGIN, soft_max=64)
     blur: IntProperty(
-        name="Blur", description="Blur radius in texels of the undisplaced positions, against "
-                                 "faceting on coarse meshes (0: off)",
+        name="Blur", description="Paper method: blur radius in texels of the undisplaced positions, "
+                                 "against faceting on coarse meshes (0: off)",
         default=0, min=0, max=MAX_BLUR, soft_max=16)
+    method: EnumProperty(
+        name="Method", description="How the displaced surface's normals are found",
+        items=(('SMOOTH', "Smooth", "Displace the smooth surface the mesh's corner normals describe, and take "
+                                    "each texel's normal from exact derivatives (the most accurate)"),
+               ('PAPER', "Paper", "The paper's method: displace the flat triangles, normals from the position "
+                                  "maps, facets removed with the shading normal (as baked before)")),
+        default=_DEFAULTS.method)
     maps: EnumProperty(
         name="Maps", description="Which maps to bake",
         items=(('DISPLACED', "Displaced Normal", "Only the displaced normal map"),
