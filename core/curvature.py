@@ -68,31 +68,37 @@ def face_operators(positions, normals, u, w, ok):
     return np.where(ok[:, None], np.stack([M[:, 0, 0], 0.5 * (M[:, 0, 1] + M[:, 1, 0]), M[:, 1, 1]], axis=1), 0.0)
 
 
-def rotation(a, b):
-    """(m, 3, 3) rotations taking the unit vectors a to b ((m, 3) each), about a x b (for
-    opposite vectors, about an axis normal to a)."""
-    v = np.cross(a, b)
-    c = np.einsum("md,md->m", a, b)
-    opposite = c <= -1 + 1e-12
-    if opposite.any():
-        axis = np.cross(a, np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        v = np.where(opposite[:, None], axis * 1e-6, v)
-        c = np.where(opposite, -1 + 1e-12, c)
-    K = np.zeros((a.shape[0], 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return np.eye(3) + K + (K @ K) / (1 + c)[:, None, None]
+def turn(x, a, b):
+    """The vectors x, normal to the unit vectors a, turned by the rotations taking a to b (about
+    a x b): ``x - (b . x) / (1 + a . b) (a + b)``; all (m, 3)."""
+    c = 1 + np.einsum("md,md->m", a, b)
+    return x - (np.einsum("md,md->m", b, x) / np.where(c > 1e-12, c, 1e-12))[:, None] * (a + b)
 
 
 def weld(positions, normals):
-    """(t, 3) int64 vertex ids: corners with the same position and the same normal share one
-    (equal to WELD of the mesh's size and of a unit normal: a UV seam's corners made by two
-    formulas weld too)."""
+    """Vertex ids: corners with the same position and the same normal share one (equal to WELD
+    of the mesh's size and of a unit normal: a UV seam's corners made by two formulas weld too).
+
+    Returns
+    -------
+    ids : (t, 3) int64
+    first : (vertices,) int64, the flat index (corner 3 i + j) of each vertex's first corner
+    """
     size = max(float(np.abs(positions).max()), np.finfo(np.float64).tiny)
     keys = np.concatenate([np.rint(positions / (size * WELD)), np.rint(normals / WELD)], axis=2)
-    _, ids = np.unique(keys.reshape(-1, 6).astype(np.int64), axis=0, return_inverse=True)
-    return ids.reshape(-1, 3)
+    keys = np.ascontiguousarray(keys.reshape(-1, 6).astype(np.int64))
+    # each row as one opaque value: a one-dimensional unique, faster than unique over rows
+    _, first, ids = np.unique(keys.view(np.dtype((np.void, 6 * 8))).ravel(), return_index=True,
+                              return_inverse=True)
+    return ids.reshape(-1, 3), first
+
+
+def tangent_basis(n):
+    """(p, q): an orthonormal basis of the planes normal to the unit vectors n, (m, 3) each."""
+    helper = np.where((np.abs(n[:, 0]) < 0.6)[:, None], [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    p = np.cross(n, helper)
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    return p, np.cross(n, p)
 
 
 def corner_operators(positions, normals):
@@ -111,24 +117,30 @@ def corner_operators(positions, normals):
     """
     t = positions.shape[0]
     u, w, f, ok = frames(positions, normals)
-    ops = face_operators(positions, normals, u, w, ok)
-    basis = np.stack([u, w], axis=-1)  # (t, 3, 2): columns u, w
-    W3 = basis @ np.stack([ops[:, [0, 1]], ops[:, [1, 2]]], axis=1) @ np.transpose(basis, (0, 2, 1))
-    area = 0.5 * np.linalg.norm(np.cross(positions[:, 1] - positions[:, 0], positions[:, 2] - positions[:, 0]),
-                                axis=1) * ok
-    corner_normals = normals.reshape(-1, 3)
-    to_vertex = rotation(np.repeat(f, 3, axis=0), corner_normals)  # (3t, 3, 3)
-    turned = to_vertex @ np.repeat(W3, 3, axis=0) @ np.transpose(to_vertex, (0, 2, 1))
-    ids = weld(positions, normals).ravel()
-    total = np.zeros((ids.max() + 1, 3, 3))
-    weight = np.zeros(ids.max() + 1)
-    np.add.at(total, ids, turned * np.repeat(area, 3)[:, None, None])
-    np.add.at(weight, ids, np.repeat(area, 3))
-    vertex = total / np.where(weight > 0, weight, 1.0)[:, None, None]
-    back = np.transpose(to_vertex, (0, 2, 1)) @ vertex[ids] @ to_vertex  # into each face's plane
-    b3 = np.repeat(basis, 3, axis=0)
-    local = np.transpose(b3, (0, 2, 1)) @ back @ b3  # (3t, 2, 2)
-    operators = np.stack([local[:, 0, 0], 0.5 * (local[:, 0, 1] + local[:, 1, 0]), local[:, 1, 1]], axis=1)
+    w11, w12, w22 = np.repeat(face_operators(positions, normals, u, w, ok), 3, axis=0).T  # per corner
+    ids, first = weld(positions, normals)
+    ids = ids.ravel()
+    vertex_normal = normals.reshape(-1, 3)[first][ids]
+    p, q = tangent_basis(vertex_normal)
+    # the face frame turned into the vertex's tangent plane (a = R u, b = R w), in the vertex's
+    # basis (p, q): the face's operator there is R W R' = w11 a a' + w12 (a b' + b a') + w22 b b'
+    f3 = np.repeat(f, 3, axis=0)
+    a, b = turn(np.repeat(u, 3, axis=0), f3, vertex_normal), turn(np.repeat(w, 3, axis=0), f3, vertex_normal)
+    pa, pb, qa, qb = (np.einsum("md,md->m", x, y) for x, y in ((p, a), (p, b), (q, a), (q, b)))
+    area = np.repeat(0.5 * np.linalg.norm(np.cross(positions[:, 1] - positions[:, 0],
+                                                   positions[:, 2] - positions[:, 0]), axis=1) * ok, 3)
+    turned = np.stack([w11 * pa * pa + 2 * w12 * pa * pb + w22 * pb * pb,
+                       w11 * pa * qa + w12 * (pa * qb + pb * qa) + w22 * pb * qb,
+                       w11 * qa * qa + 2 * w12 * qa * qb + w22 * qb * qb], axis=1)
+    total = np.zeros((first.size, 3))
+    weight = np.zeros(first.size)
+    np.add.at(total, ids, turned * area[:, None])
+    np.add.at(weight, ids, area)
+    vpp, vpq, vqq = (total / np.where(weight > 0, weight, 1.0)[:, None])[ids].T
+    # back into each face's plane: R' V R in the frame (u, w) is (a' V a, a' V b, b' V b)
+    operators = np.stack([vpp * pa * pa + 2 * vpq * pa * qa + vqq * qa * qa,
+                          vpp * pa * pb + vpq * (pa * qb + qa * pb) + vqq * qa * qb,
+                          vpp * pb * pb + 2 * vpq * pb * qb + vqq * qb * qb], axis=1)
     return operators.reshape(t, 3, 3), u, w, f, ok
 
 

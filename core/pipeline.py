@@ -40,10 +40,11 @@ from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
 KERNEL_DTYPE = np.float32
-# rough bytes per texel of a tile's float64 temporaries, per worker thread (the smooth method
-# holds a stencil of five points per texel)
+# rough bytes per texel of a tile's float64 temporaries, per worker thread (measured with
+# tracemalloc at 256 x 256 texels: 555 for the paper's method, 850 for the smooth one, whose
+# stencil holds the base, its normal and two directions of motion per texel)
 TILE_BYTES = 1200
-TILE_BYTES_SMOOTH = 2400
+TILE_BYTES_SMOOTH = 1600
 NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies outside the "
             "0..1 UV square; unwrap the mesh into that square")
 
@@ -139,7 +140,8 @@ class _Tile:
     bary32 : the same, float32
     normal_raw : 3 arrays (H, W) float32, interpolated (unnormalized) corner normals
     normal : 3 arrays (H, W) float32, unit shading normals
-    position : 3 arrays (H, W) float64, undisplaced object-space positions
+    position : 3 arrays (H, W) float64, undisplaced object-space positions on the flat
+        triangles (the paper's method; None for the smooth one, whose stencil has its base's)
     uv : 2 arrays (H, W) float64, texel-centre UVs
     offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
         before :meth:`_Baker.displace` (the smooth method: None unless the position maps are baked)
@@ -174,17 +176,20 @@ class _Baker:
         self.halo = halo_of(settings)
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, settings.width, settings.height)
-        self.surface = None
-        if settings.method == "SMOOTH":
-            self.surface = _smooth.SmoothSurface(soup, self.setup)
-            self.step = _smooth.step_for(displacement)
         self.winding = self.setup.winding.astype(np.float32)
-        self.islands = self.setup.islands
-        self.positions = _corner_tables(soup.positions, np.float64)
+        self.surface = self.islands = self.positions = None
+        if settings.method == "PAPER":
+            self.islands = self.setup.islands
+            self.positions = _corner_tables(soup.positions, np.float64)
         self.normals = _corner_tables(soup.normals, np.float32)
         self.tangents = (_corner_tables(soup.tangents, np.float32)
                          if settings.space == "TANGENT" else None)
-        clock.add("raster", time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        clock.add("raster", t1 - t0)
+        if settings.method == "SMOOTH":
+            self.surface = _smooth.SmoothSurface(soup, self.setup)
+            self.step = _smooth.step_for(displacement)
+            clock.add("smooth base", time.perf_counter() - t1)
         h, w = settings.height, settings.width
         self.rgba = {}
         self.maps = {}
@@ -240,7 +245,7 @@ class _Baker:
             v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / settings.height
             tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
                          normal_raw=n_raw, normal=normalize_soa(n_raw),
-                         position=_interp(self.positions, triangle, b64),
+                         position=None if self.positions is None else _interp(self.positions, triangle, b64),
                          uv=list(np.broadcast_arrays(u[None, :], v[:, None])))
         t2 = time.perf_counter()
         self.clock.add("interpolate", t2 - t1)

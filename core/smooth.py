@@ -23,12 +23,21 @@ is ``b_i b_j (A_ij b_i + A_ji b_j)``, so neighbouring triangles agree along thei
 On a sphere with radial corner normals ``S(b)`` is the point of the sphere nearest to the flat
 point ``P(b)``, and the base normal, the geometric normal of ``S``, is the sphere's.
 
-Per texel the bake evaluates ``S`` and its normal at a stencil of four points a fraction of a
-texel away in UV (``u +- h``, ``v +- h``, on the texel's own triangle), the displacement at
-those points (or its exact derivative, for sources that give one), and takes the normal of the
-displaced surface ``X = S + D`` from the central differences ``X_u``, ``X_v``. No position map
-is differentiated, so there are no facets to remove (the paper's step 4), no halo, no island
-or map border where a fan is one-sided.
+The displacement sees, per texel, the base point ``S`` and the base normal ``n_S`` and the
+texel's own UV. Its derivatives follow the texel's own triangle, so the displaced surface
+``X = S + D`` has, along a step of the texel in x (and in y),
+
+    X_x = S_x + D_x,   D_x = (dD/dP) S_x + (dD/dN) n_x + (dD/du) u_x
+
+with ``S_x`` the cubic's exact tangent and ``n_x = W S_x`` the normal's turn from the vertex
+shape operators of ``core/curvature.py`` (on a thin triangle the cubic's own curvature is
+poorly determined by its corners; the operators averaged over each vertex's triangles are
+not, and they vary continuously from one triangle to the next). ``D_x`` is exact for sources
+that give derivatives (the expression language, by forward-mode derivatives), or the central
+difference of the source at points ``+- h`` along that step (any other source). The texel's
+normal is ``X_x x X_y``: no position map is differentiated, so there are no facets to remove
+(the paper's step 4), no halo, no island or map border where a fan would be one-sided, and no
+crease of the UV mapping straddled.
 
 Arrays are SoA: a vector field over ``k`` points is a ``(3, k)`` float64 array.
 """
@@ -47,10 +56,10 @@ EDGES = ((0, 1), (1, 2), (2, 0))
 # a triangle whose base normal turns more than this from its interpolated normal (cosine) at
 # any sample point has corner normals the smooth model cannot follow: it is baked flat
 FOLD_COS = 0.5
-# barycentric sample points of that check: corners, edge midpoints, centre
-_SAMPLES = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (0.5, 0.5, 0), (0, 0.5, 0.5), (0.5, 0, 0.5),
-            (1 / 3, 1 / 3, 1 / 3))
-# cross products below this fraction of the product of their factors' lengths are degenerate
+# barycentric sample points of that check: edge midpoints and centre (at the corners the base
+# normal is the corner normal)
+_SAMPLES = ((0.5, 0.5, 0), (0, 0.5, 0.5), (0.5, 0, 0.5), (1 / 3, 1 / 3, 1 / 3))
+# cross products below this fraction of their factors' squared lengths are degenerate
 DEGENERATE = 1e-9
 # The stencil's half-width h, for sources differenced at points around the texel: the central
 # difference errs by (k h)^2 / 6 for a wave of k radians per unit length, and by the source's
@@ -61,6 +70,8 @@ DEGENERATE = 1e-9
 STEPS = {"float32": (1e-3, 0.25), "float64": (1e-7, 1.0 / 64.0)}
 # texels evaluated at a time: the temporaries of a chunk fit in a processor's cache
 CHUNK = 4096
+# texels whose moved points a differenced source is called on at a time (bounds the memory)
+POINT_CHUNK = 16384
 # where an exact derivative is not finite (a kink), the fraction of the stencil's direction
 # (one texel) it is differenced over instead
 KINK_STEP = 1.0 / 64.0
@@ -111,7 +122,7 @@ class SmoothSurface:
 
     Attributes
     ----------
-    tables : dict of name -> (t,) or (3, t) float64 per-triangle arrays (see :meth:`gather`)
+    packed : (rows, t) float64, every per-triangle coefficient (``tables`` names its rows)
     jacobian : (3, 2, t) float64, d b_i / d x and d b_i / d y in texels
     smooth : (t,) bool, triangles baked on the smooth base (False: flat, see FOLD_COS)
     extent : float, the largest absolute coordinate of the mesh (the scale of its rounding)
@@ -129,19 +140,33 @@ class SmoothSurface:
         face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
         tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
         shape, u, w, f, area = _curvature.corner_operators(P, n)
-        tables.update(shape=np.transpose(shape, (1, 2, 0)).copy(), u=u.T.copy(), w=w.T.copy(), f=f.T.copy())
+        tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T)
         self.curved = area
-        self.tables = tables
+        # one (rows, t) array, so that a gather is one take
+        self.layout, rows, start = {}, [], 0
+        for name, a in tables.items():
+            self.layout[name] = (slice(start, start + int(np.prod(a.shape[:-1]))), a.shape[:-1])
+            rows.append(a.reshape(-1, a.shape[-1]))
+            start = self.layout[name][0].stop
+        self.packed = np.ascontiguousarray(np.concatenate(rows, axis=0))
         self.jacobian = _texel_jacobian(setup)
         self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
         self.smooth = np.ones(len(soup), dtype=bool)
         self.smooth = self._followable()
 
+    @property
+    def tables(self):
+        """dict of name -> (..., t) float64 per-triangle arrays (views of ``packed``)."""
+        return {name: self.packed[rows].reshape(*shape, -1) for name, (rows, shape) in self.layout.items()}
+
     def gather(self, tri):
         """The coefficients of the triangles ``tri`` ((k,) intp): dict of name -> (..., k) arrays
-        (positions, normals, the height's polynomials, ``smooth``)."""
-        return {name: np.take(a, tri, axis=-1) for name, a in self.tables.items()} | {
-            "smooth": np.take(self.smooth, tri), "curved": np.take(self.curved, tri)}
+        (positions, normals, the height's polynomials, the frames and corner shape operators,
+        ``smooth`` and ``curved``)."""
+        taken = np.take(self.packed, tri, axis=1)
+        out = {name: taken[rows].reshape(*shape, -1) for name, (rows, shape) in self.layout.items()}
+        out["smooth"], out["curved"] = np.take(self.smooth, tri), np.take(self.curved, tri)
+        return out
 
     def _followable(self):
         """Triangles whose base normal stays within FOLD_COS of the interpolated normal."""
@@ -262,8 +287,8 @@ def _height(coeffs, b, L, La):
 
 @dataclass
 class Stencil:
-    """The texels of a tile, the base there, and the four points around each one where the
-    bake evaluates the displacement.
+    """The texels of a tile, the base there, and the directions along which the bake takes the
+    displacement's derivatives.
 
     Attributes
     ----------
@@ -272,12 +297,11 @@ class Stencil:
     base : (3, k) float64, S at the texels
     base_normal : (3, k) float64, the base normal at the texels
     base_differences : list of 2 (3, k) float64, ``2 h`` times the base's derivatives in x and
-        y (texels), S(+h) - S(-h) to second order
-    directions : list of 2 SurfaceDirection, the motion of the texels' position, normal and UV
-        over ``2 h`` texels in x and in y
-    points : list of 2 SurfacePoints of ``2 k`` points each: the texels moved by ``+h`` then by
-        ``-h`` in x (along the base's tangent plane, with the normal, UV and weights moved to
-        first order), the same in y; None when the source gives exact derivatives
+        y (per texel)
+    directions : list of 2 SurfaceDirection, the motion of the texels' position, normal, UV
+        and weights over ``2 h`` texels in x and in y (a differenced source is called at the
+        texels moved by half of it either way: along the base's tangent plane, with the normal,
+        UV and weights moved to first order)
     """
 
     centre: object
@@ -286,7 +310,6 @@ class Stencil:
     base_normal: np.ndarray
     base_differences: list
     directions: list
-    points: list = None
 
 
 def step_for(displacement):
@@ -309,16 +332,16 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
     uv : (k, 2) float64, their texel-centre UVs
     size : (width, height) of the map in texels
     step : (relative, most texels) from :func:`step_for`, or None for a source with exact
-        derivatives (no points around the texels are needed)
+        derivatives (the directions then span one texel)
 
     Returns
     -------
     Stencil
     """
-    position, normal, interpolated, rates, normal_rates = _frames(surface, tri, bary)
+    position, normal, rates, normal_rates = _frames(surface, tri, bary)
     centre = _points(tri, bary, position, normal, uv, soup)
     jac = np.take(surface.jacobian, tri, axis=-1)  # (3, 2, k)
-    steps, differences, directions, points = [], [], [], None if step is None else []
+    steps, differences, directions = [], [], []
     for axis in (0, 1):
         if step is None:
             h = np.full(tri.size, 0.5)
@@ -333,24 +356,23 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
         steps.append(h)
         differences.append(dS)
         directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv, barycentric=db))
-        if points is not None:
-            points.append(_pair(tri, bary, position, normal, uv, directions[-1], soup))
-    return Stencil(centre, steps, position, normal, differences, directions, points)
+    return Stencil(centre, steps, position, normal, differences, directions)
 
 
-def _pair(tri, bary, position, normal, uv, direction, soup):
-    """The ``2 k`` points ``+ direction / 2`` then ``- direction / 2`` of ``k`` texels, as one
-    SurfacePoints record (the normal moved to first order and made unit again)."""
-    k = tri.size
+def _pair(centre, direction, part, fraction=0.5):
+    """The points ``part`` of ``centre`` moved by ``+ fraction`` then ``- fraction`` of
+    ``direction``, as one SurfacePoints record of twice as many points (the normal moved to
+    first order and made unit again)."""
+    k = part.stop - part.start
     out = {name: np.empty((2 * k, width)) for name, width in (("position", 3), ("normal", 3), ("uv", 2),
                                                                  ("barycentric", 3))}
-    for half, sign in ((slice(0, k), 0.5), (slice(k, 2 * k), -0.5)):
-        out["position"][half] = position.T + sign * direction.position
-        moved = normal.T + sign * direction.normal
+    for half, sign in ((slice(0, k), fraction), (slice(k, 2 * k), -fraction)):
+        for name in ("position", "uv", "barycentric"):
+            out[name][half] = getattr(centre, name)[part] + sign * getattr(direction, name)[part]
+        moved = centre.normal[part] + sign * direction.normal[part]
         out["normal"][half] = moved / np.sqrt(np.einsum("kd,kd->k", moved, moved))[:, None]
-        out["uv"][half] = uv + sign * direction.uv
-        out["barycentric"][half] = bary + sign * direction.barycentric
-    return _displacement.SurfacePoints(triangle=np.concatenate([tri, tri]), soup=soup, **out)
+    tri = centre.triangle[part]
+    return _displacement.SurfacePoints(triangle=np.concatenate([tri, tri]), soup=centre.soup, **out)
 
 
 def _frames(surface, tri, bary):
@@ -359,12 +381,13 @@ def _frames(surface, tri, bary):
 
     Returns
     -------
-    position, normal, interpolated : (3, k) float64, S, the base normal and n(b)
+    position, normal : (3, k) float64, S and the base normal
     rates : [S_x, S_y], (3, k) float64 each
-    normal_rates : [n_x, n_y], the rates of n(b), (3, k) float64 each
+    normal_rates : [n_x, n_y], the base normal's rates, (3, k) float64 each: by the vertex shape
+        operators on smooth triangles with area, as the interpolated normal's elsewhere
     """
     k = tri.size
-    position, normal, interpolated = np.empty((3, k)), np.empty((3, k)), np.empty((3, k))
+    position, normal = np.empty((3, k)), np.empty((3, k))
     rates = [np.empty((3, k)), np.empty((3, k))]
     normal_rates = [np.empty((3, k)), np.empty((3, k))]
     for lo in range(0, k, CHUNK):
@@ -374,7 +397,7 @@ def _frames(surface, tri, bary):
         coeffs = surface.gather(ids)
         b = [np.ascontiguousarray(bary[part, i]) for i in range(3)]
         frame = evaluate(coeffs, b)
-        position[:, part], normal[:, part], interpolated[:, part] = frame.position, frame.normal, frame.interpolated
+        position[:, part], normal[:, part] = frame.position, frame.normal
         curved = coeffs["curved"] & coeffs["smooth"]
         for axis in (0, 1):
             # d/dx = (d b_1 / dx) d/de1 + (d b_2 / dx) d/de2
@@ -384,7 +407,7 @@ def _frames(surface, tri, bary):
             normal_rates[axis][:, part] = _pick(
                 curved, lambda dS=dS: _curvature.normal_rate(coeffs, b, frame.normal, dS),
                 lambda w1=w1, w2=w2: w1 * frame.interpolated_rates[0] + w2 * frame.interpolated_rates[1])
-    return position, normal, interpolated, rates, normal_rates
+    return position, normal, rates, normal_rates
 
 
 def _points(tri, bary, position, normal, uv, soup):
@@ -448,12 +471,15 @@ def displaced_normals(stencil, offsets, rates):
 
 def _differenced_rates(stencil, displacement, scale, want_offsets):
     """Offsets at the texels (or None) and D(+h) - D(-h) in x and y, from the source at the
-    stencil's points (one call per direction)."""
-    rates = []
-    for pair in stencil.points:
-        k = len(pair) // 2
-        both = _displacement.evaluate(displacement, pair, scale)
-        rates.append((both[:k] - both[k:]).T)
+    texels moved by +- h, POINT_CHUNK texels per call (the moved points of a chunk at a time)."""
+    k = len(stencil.centre)
+    rates = [np.empty((3, k)), np.empty((3, k))]
+    for axis, direction in enumerate(stencil.directions):
+        for lo in range(0, k, POINT_CHUNK):
+            part = slice(lo, min(lo + POINT_CHUNK, k))
+            both = _displacement.evaluate(displacement, _pair(stencil.centre, direction, part), scale)
+            n = part.stop - lo
+            rates[axis][:, part] = (both[:n] - both[n:]).T
     offsets = None
     if want_offsets:
         offsets = _displacement.evaluate(displacement, stencil.centre, scale).T
@@ -478,21 +504,9 @@ def _kink_rate(stencil, displacement, scale, axis, ids):
     """The rate over the direction ``axis`` at the texels ``ids``, by the central difference of
     the source at +- KINK_STEP of the direction: (len(ids), 3) float64."""
     c, d = stencil.centre, stencil.directions[axis]
-    pair = []
-    for sign in (KINK_STEP, -KINK_STEP):
-        normal = c.normal[ids] + sign * d.normal[ids]
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        pair.append(_displacement.SurfacePoints(
-            triangle=c.triangle[ids], barycentric=c.barycentric[ids] + sign * d.barycentric[ids],
-            position=c.position[ids] + sign * d.position[ids], normal=normal, uv=c.uv[ids] + sign * d.uv[ids],
-            soup=c.soup))
-    both = _displacement.evaluate(displacement, _concat(*pair), scale)
+    subset = _displacement.SurfacePoints(triangle=c.triangle[ids], barycentric=c.barycentric[ids],
+                                         position=c.position[ids], normal=c.normal[ids], uv=c.uv[ids], soup=c.soup)
+    moves = _displacement.SurfaceDirection(position=d.position[ids], normal=d.normal[ids], uv=d.uv[ids],
+                                           barycentric=d.barycentric[ids])
+    both = _displacement.evaluate(displacement, _pair(subset, moves, slice(0, ids.size), KINK_STEP), scale)
     return (both[:ids.size] - both[ids.size:]) / (2 * KINK_STEP)
-
-
-def _concat(a, b):
-    """Two SurfacePoints records as one."""
-    return _displacement.SurfacePoints(
-        triangle=np.concatenate([a.triangle, b.triangle]), barycentric=np.concatenate([a.barycentric, b.barycentric]),
-        position=np.concatenate([a.position, b.position]), normal=np.concatenate([a.normal, b.normal]),
-        uv=np.concatenate([a.uv, b.uv]), soup=a.soup)

@@ -3,8 +3,10 @@
     .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
-baked as the operator bakes by default (tangent space, the displaced normal map only, 16-texel
-margin, into a Blender image) through ``operators.bridge.job.bake_object``.
+baked as the operator bakes by default (the smooth method, tangent space, the displaced normal
+map only, 16-texel margin, into a Blender image) through ``operators.bridge.job.bake_object``.
+A further figure times the default (smooth) method against the paper's, for the expression and
+for a node group.
 
 Blender's alternative: a copy of the demo sphere with a Subdivision Surface modifier (3 levels,
 Catmull-Clark), applied through ``bpy.data.meshes.new_from_object`` of the evaluated object;
@@ -138,6 +140,47 @@ def worker_nodes(size):
         out[label] = {"wall": time.perf_counter() - t0, "stages": dict(r.result.timings),
                       "covered": r.result.covered}
     return {"method": "nodes", "size": size, **out}
+
+
+def worker_methods(size, repeats, expression=None):
+    """The default (smooth) method against the paper's on the demo, bakes alternating between
+    the two (so that the machine's load falls on both alike), for the expression and for the
+    starter node group (Blender evaluating it at the smooth method's stencil points too)."""
+    bpy, obj = _scene()
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators.bridge import job as J
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    group = new_displacement_group()
+    sources = {"expression": dict(expression=expression or PAPER_EXPRESSION),
+               "node group": dict(source='NODE_GROUP', node_group=group.name)}
+    out = {}
+    for label, source in sources.items():
+        times = {"SMOOTH": [], "PAPER": []}
+        stages = {"SMOOTH": [], "PAPER": []}
+        for _ in range(repeats if label == "expression" else 1):
+            for method in times:
+                job = J.Job(width=size, height=size, method=method, **source)
+                t0 = time.perf_counter()
+                r = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
+                times[method].append(time.perf_counter() - t0)
+                stages[method].append(dict(r.result.timings))
+        out[label] = {"times": times, "stages": stages}
+    return {"method": "methods", "size": size, **out}
+
+
+def report_methods(results):
+    lines = ["", "The smooth method (the default) against the paper's, the same bakes as above (median wall s; "
+             "stages summed over the worker threads):", "",
+             "| size | source | paper (s) | smooth (s) | smooth / paper | smooth's stages: base, displace, kernel |",
+             "|---:|---|---:|---:|---:|---|"]
+    for size, r in sorted(results.items()):
+        for label in ("expression", "node group"):
+            t = r[label]["times"]
+            paper, smooth = _median(t["PAPER"]), _median(t["SMOOTH"])
+            st = r[label]["stages"]["SMOOTH"]
+            parts = ", ".join(f"{_median([s.get(k, 0.0) for s in st]):.2f}" for k in ("smooth base", "displace", "kernel"))
+            lines.append(f"| {size} | {label} | {paper:.2f} | {smooth:.2f} | {smooth / paper:.1f}x | {parts} |")
+    return "\n".join(lines)
 
 
 def report_nodes(results):
@@ -331,6 +374,7 @@ def main(argv=None):
     p.add_argument("--expression", default=None,
                    help="another displacement for both bakers (default: the paper's); a height moves along the normal")
     p.add_argument("--no-nodes", action="store_true", help="skip the node-group evaluation cost")
+    p.add_argument("--no-methods", action="store_true", help="skip the smooth method's cost against the paper's")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -340,6 +384,8 @@ def main(argv=None):
             result = worker_ours(size, int(args.worker[3]), save, args.expression)
         elif kind == "nodes":
             result = worker_nodes(size)
+        elif kind == "methods":
+            result = worker_methods(size, int(args.worker[3]), args.expression)
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -371,11 +417,18 @@ def main(argv=None):
         for size in sizes[:2]:
             print(f"# node group {size}x{size}...", file=sys.stderr, flush=True)
             nodes[size] = run_worker(["nodes", str(size), "-"])
+    methods = {}
+    if not args.no_methods:
+        for size in sizes[:2]:
+            print(f"# smooth against paper {size}x{size}...", file=sys.stderr, flush=True)
+            methods[size] = run_worker(["methods", str(size), "-", str(repeats)], args.expression)
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
     if nodes:
         print(report_nodes(nodes))
+    if methods:
+        print(report_methods(methods))
     return 0
 
 

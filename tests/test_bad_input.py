@@ -174,6 +174,7 @@ CASES = {
     "unknown-space": (["--space", "world"], r"argument --space: invalid choice: 'world'"),
     "unknown-green": (["--green", "up"], r"argument --green: invalid choice: 'up'"),
     "unknown-maps": (["--maps", "some"], r"argument --maps: invalid choice: 'some'"),
+    "unknown-method": (["--method", "best"], r"argument --method: invalid choice: 'best'"),
     # files
     "missing-blend": (["--blend", "{missing}/scene.blend"], r"no such .blend file: .*scene\.blend$"),
     "empty-blend-name": (["--blend", ""], r"--blend needs a \.blend file"),

@@ -48,6 +48,25 @@ def test_png_output_is_16_bit_displaced_normal(tmp_path):
     assert np.abs(a - b).max() < 1.0 / 65535 + 1e-6
 
 
+def test_method_option(tmp_path):
+    """--method paper bakes the paper's way (its position map lies on the flat facets of the
+    demo's UV sphere), the default the smooth way (on the sphere the corner normals describe)."""
+    from displaced_normals.core.files import read_exr
+    radius = {}
+    for method in ("smooth", "paper"):
+        out = tmp_path / f"{method}.exr"
+        args = ["--demo", "--size", "64x32", "--maps", "all", "--output", str(out), "--quiet"]
+        code, _, stderr = run(*(args if method == "smooth" else args + ["--method", method]))
+        assert code == 0, stderr
+        layers = read_exr(str(out))
+        cov = layers["coverage"][..., 0] > 0.5
+        radius[method] = np.linalg.norm(layers["position"][cov], axis=-1)
+    # the facets' sagitta is 1 - cos(pi / 192) = 1.3e-4; the smooth base is off the sphere by
+    # 3.4e-6 (Blender's vertex normals are not exactly radial)
+    assert radius["paper"].min() < 1 - 1e-4 and radius["paper"].max() < 1 + 1e-6
+    assert np.abs(radius["smooth"] - 1).max() < 1e-5
+
+
 def test_blend_file_and_named_object(tmp_path):
     import bpy
     bpy.ops.wm.read_homefile(app_template="")

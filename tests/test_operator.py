@@ -310,3 +310,57 @@ def test_directx_green_is_not_wired_into_materials(blender):
         bpy.ops.object.bake_displaced_normals()
     assert len(bpy.data.materials) == materials and len(obj.material_slots) == 0
     assert f"{obj.name}_displaced_normal" not in bpy.data.images
+
+
+def test_method_setting_reaches_the_bake(blender):
+    """The Scene setting takes its default from the core's and is the method the operator bakes
+    with: each method's map equals the bake of a Job with that method, and the two differ."""
+    bpy = blender
+    from displaced_normals.core.settings import BakeSettings
+    from displaced_normals.operators.bridge import job as J
+    assert bpy.context.scene.displaced_normals.method == BakeSettings().method == J.Job().method == 'SMOOTH'
+    obj = add_sphere(bpy)
+    expr = "0.02 * sin(9 * Px) * sin(7 * Pz)"
+    baked = {}
+    for method in ('SMOOTH', 'PAPER'):
+        settings(bpy, expression=expr, width=64, height=32, margin=0, method=method)
+        assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+        baked[method] = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]).copy()
+        job = J.Job(expression=expr, width=64, height=32, margin=0, method=method)
+        direct = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job).result.maps["displaced_normal"]
+        assert np.abs(direct - baked[method]).max() < FLOAT_TOL
+    assert np.abs(baked['SMOOTH'] - baked['PAPER']).max() > 1e-3
+
+
+class _Layout:
+    """Records what a panel draws."""
+
+    def __init__(self, log):
+        self.log, self.active = log, True
+        self.use_property_split = self.use_property_decorate = False
+
+    def row(self, **kw):
+        return _Layout(self.log)
+
+    column = row
+
+    def prop(self, data, name, **kw):
+        self.log.append((name, self.active))
+
+    def prop_search(self, data, name, *args, **kw):
+        self.log.append((name, self.active))
+
+
+def test_quality_panel_offers_the_method_and_greys_out_the_blur_for_the_smooth_one(blender):
+    bpy = blender
+    from types import SimpleNamespace
+    from displaced_normals.ui import VIEW3D_PT_displaced_normals_quality as Panel
+    add_sphere(bpy)
+    for method, blur_active in (('SMOOTH', False), ('PAPER', True)):
+        settings(bpy, method=method)
+        log = []
+        layout = _Layout(log)
+        Panel.draw(SimpleNamespace(layout=layout, _layout=lambda: layout), bpy.context)
+        names = [name for name, _ in log]
+        assert names.index("method") < names.index("blur")
+        assert dict(log)["blur"] == blur_active

@@ -199,14 +199,14 @@ def test_vertex_shape_operators_are_exact_on_a_sphere_and_weld_by_normal():
     rate = curvature.normal_rate(coeffs, [bary[:, i] for i in range(3)], frame.normal, step)
     good = coeffs["curved"]
     np.testing.assert_allclose(rate[:, good], 0.5 * step[:, good], atol=1e-12)
-    ids = curvature.weld(soup.positions, soup.normals)
+    ids, _ = curvature.weld(soup.positions, soup.normals)
     assert ids.max() + 1 == 16 * 7 + 2  # the sphere's vertices: the seam's two columns and each pole weld
     # tilt the normals of the lower half's triangles: the equator's 16 vertices are two each now
     split = soup.normals.copy()
     lower = soup.positions.mean(axis=1)[:, 2] < 0
     split[lower] += [0, 0, 1e-3]
     split /= np.linalg.norm(split, axis=-1, keepdims=True)
-    assert curvature.weld(soup.positions, split).max() + 1 == 16 * 7 + 2 + 16
+    assert curvature.weld(soup.positions, split)[0].max() + 1 == 16 * 7 + 2 + 16
 
 
 def test_corner_normals_the_base_cannot_follow_bake_flat():

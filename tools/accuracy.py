@@ -36,8 +36,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     import numpy as np
     analytic = _load()
-    print(f"| surface | triangles | displacement | paper mean | paper p99 | smooth mean | smooth p99 | "
-          f"smooth / paper (mean, p99) |")
+    print("| surface | triangles | displacement | paper mean | paper p99 | smooth mean | smooth p99 | "
+          "smooth / paper (mean, p99) |")
     print("|---|---:|---|---:|---:|---:|---:|---:|")
     for surface, tessellations in TESSELLATIONS.items():
         for segments in tessellations:
