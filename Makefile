@@ -30,7 +30,7 @@ venv: $(VENV)/.installed
 demo: venv
 	@mkdir -p out
 	$(PY) bake.py -- --demo --maps all --output out/demo.exr
-	$(PY) bake.py -- --demo --maps all --space object --output out/demo_object.exr --quiet
+	$(PY) bake.py -- --demo --maps all --space object --method paper --output out/demo_object.exr --quiet
 	$(PY) tools/figure.py out/demo_object.exr out/
 	$(PY) tools/render_figure.py out/figure.png
 	@echo "out/demo.exr: tangent-space maps (layers displaced_normal, normal, geometric_normal, geometric_displaced_normal, position, displaced_position, coverage)"

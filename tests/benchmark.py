@@ -178,7 +178,8 @@ def report_methods(results):
             t = r[label]["times"]
             paper, smooth = _median(t["PAPER"]), _median(t["SMOOTH"])
             st = r[label]["stages"]["SMOOTH"]
-            parts = ", ".join(f"{_median([s.get(k, 0.0) for s in st]):.2f}" for k in ("smooth base", "displace", "kernel"))
+            parts = ", ".join(f"{_median([s.get(k, 0.0) for s in st]):.2f}"
+                              for k in ("smooth base", "displace", "kernel"))
             lines.append(f"| {size} | {label} | {paper:.2f} | {smooth:.2f} | {smooth / paper:.1f}x | {parts} |")
     return "\n".join(lines)
 

@@ -350,7 +350,7 @@ def _run(bpy, args, t_start):
         t0 = time.perf_counter()
         outcome = J.bake_object(obj, context.evaluated_depsgraph_get(),
                         J.Job(expression=PAPER_EXPRESSION, width=args.size, height=args.size,
-                              maps=maps, space=space))
+                              maps=maps, space=space, method='PAPER'))  # the paper's four maps
         images = {im.name[len(obj.name) + 1:]: im for im in outcome.images}
         for name, im in images.items():         # the next bake reuses these names: keep them apart
             im.name = f"{obj.name}_{name}_{space.lower()}"
