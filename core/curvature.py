@@ -4,8 +4,9 @@ around it, interpolated over each triangle (for the smooth method, ``core/smooth
 The shape operator ``W`` of a surface takes a step along it to the change of its unit normal
 (``dn = W dS``; on a sphere of radius r, ``W`` is the identity of the tangent plane over r).
 
-- Per triangle, the symmetric map of its plane closest to taking its two edges ``e_a`` to the
-  changes ``n_a - n_0`` of its corner normals along them (the in-plane part of them).
+- Per triangle, the symmetric part of the map of its plane that takes its two edges
+  ``e_a = P_a - P_0`` to the changes ``n_a - n_0`` of its corner normals along them (their
+  in-plane parts).
 - Per vertex (corners welded by equal position and equal normal, so that a sharp edge keeps its
   two sides apart), the area-weighted mean of the operators of the triangles around it, each
   turned into the vertex's tangent plane by the rotation that takes the face normal to the
@@ -144,8 +145,8 @@ def corner_operators(positions, normals):
     return operators.reshape(t, 3, 3), u, w, f, ok
 
 
-def normal_rate(coeffs, b, normal, step):
-    """The change of the unit normal ``normal`` along tangent vectors ``step``.
+def normal_rates(coeffs, b, normal, steps):
+    """The change of the unit normal ``normal`` along tangent vectors ``steps``.
 
     Parameters
     ----------
@@ -153,21 +154,25 @@ def normal_rate(coeffs, b, normal, step):
         ``"u"``, ``"w"``, ``"f"`` (3, k) the points' triangles' frames
     b : 3 arrays (k,), barycentric weights
     normal : (3, k) float64, unit normals at the points
-    step : (3, k) float64, tangent vectors (normal to ``normal``)
+    steps : list of (3, k) float64, tangent vectors (normal to ``normal``)
 
     Returns
     -------
-    (3, k) float64, W step, normal to ``normal``
+    list of (3, k) float64, W step for each step, normal to ``normal``
     """
     ops = coeffs["shape"]
     w11, w12, w22 = (b[0] * ops[0, j] + b[1] * ops[1, j] + b[2] * ops[2, j] for j in range(3))
     u, w, f = coeffs["u"], coeffs["w"], coeffs["f"]
-    c1 = 1 + _dot(normal, f)
-    # into the face's plane by the rotation taking the normal to f, and back
-    x = step - (_dot(f, step) / c1) * (normal + f)
-    xu, xw = _dot(x, u), _dot(x, w)
-    y = (w11 * xu + w12 * xw) * u + (w12 * xu + w22 * xw) * w
-    return y - (_dot(normal, y) / c1) * (f + normal)
+    inv = 1 / (1 + _dot(normal, f))
+    both = normal + f
+    out = []
+    for step in steps:
+        # into the face's plane by the rotation taking the normal to f, and back
+        x = step - (_dot(f, step) * inv) * both
+        xu, xw = _dot(x, u), _dot(x, w)
+        y = (w11 * xu + w12 * xw) * u + (w12 * xu + w22 * xw) * w
+        out.append(y - (_dot(normal, y) * inv) * both)
+    return out
 
 
 def _dot(a, b):

@@ -2,7 +2,7 @@
 
 A source (an expression, a Geometry Nodes group, a material) is called on a
 :class:`SurfacePoints` record of ``k`` points on the mesh and returns, per point, a height
-along the shading normal, ``(k,)``, or an object-space offset, ``(k, 3)``. The bake calls it
+along the point's normal, ``(k,)``, or an object-space offset, ``(k, 3)``. The bake calls it
 on the texels of a tile today; the record does not assume that: points need not be texel
 centres, nor one per texel, nor in any order (sub-samples of a texel, points continued
 across a UV seam, points offset to take derivatives are points like any other). A source
@@ -57,8 +57,11 @@ class SurfacePoints:
     ----------
     triangle : (k,) intp, index of the point's triangle in the soup
     barycentric : (k, 3) float64, the point's weights of that triangle's corners
-    position : (k, 3) float64, undisplaced object-space position
-    normal : (k, 3) float64, unit shading normal
+    position : (k, 3) float64, undisplaced object-space position (on the base surface the
+        bake's method displaces: the flat triangle for the paper's, the smooth patch for the
+        smooth method)
+    normal : (k, 3) float64, unit normal there (the interpolated shading normal for the
+        paper's method, the smooth patch's normal for the smooth one)
     uv : (k, 2) float64, texture coordinates in the baked UV map
     soup : the :class:`~core.soup.TriangleSoup` the points lie on, or None
     extra : dict of name -> (k, ...) arrays a later stage adds (for instance the texel a

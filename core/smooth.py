@@ -140,7 +140,7 @@ class SmoothSurface:
         face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
         tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
         shape, u, w, f, area = _curvature.corner_operators(P, n)
-        tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T)
+        tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
         self.curved = area
         # one (rows, t) array, so that a gather is one take
         self.layout, rows, start = {}, [], 0
@@ -149,7 +149,7 @@ class SmoothSurface:
             rows.append(a.reshape(-1, a.shape[-1]))
             start = self.layout[name][0].stop
         self.packed = np.ascontiguousarray(np.concatenate(rows, axis=0))
-        self.jacobian = _texel_jacobian(setup)
+        self.jacobian = self.tables["jacobian"]
         self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
         self.smooth = np.ones(len(soup), dtype=bool)
         self.smooth = self._followable()
@@ -392,21 +392,20 @@ def _frames(surface, tri, bary):
     normal_rates = [np.empty((3, k)), np.empty((3, k))]
     for lo in range(0, k, CHUNK):
         part = slice(lo, min(lo + CHUNK, k))
-        ids = tri[part]
-        jac = np.take(surface.jacobian, ids, axis=-1)
-        coeffs = surface.gather(ids)
+        coeffs = surface.gather(tri[part])
+        jac = coeffs["jacobian"]
         b = [np.ascontiguousarray(bary[part, i]) for i in range(3)]
         frame = evaluate(coeffs, b)
         position[:, part], normal[:, part] = frame.position, frame.normal
-        curved = coeffs["curved"] & coeffs["smooth"]
+        # d/dx = (d b_1 / dx) d/de1 + (d b_2 / dx) d/de2
+        steps = [jac[1, axis] * frame.tangents[0] + jac[2, axis] * frame.tangents[1] for axis in (0, 1)]
+        turns = _pick(coeffs["curved"] & coeffs["smooth"],
+                      lambda: np.stack(_curvature.normal_rates(coeffs, b, frame.normal, steps)),
+                      lambda: np.stack([jac[1, axis] * frame.interpolated_rates[0]
+                                        + jac[2, axis] * frame.interpolated_rates[1] for axis in (0, 1)]))
         for axis in (0, 1):
-            # d/dx = (d b_1 / dx) d/de1 + (d b_2 / dx) d/de2
-            w1, w2 = jac[1, axis], jac[2, axis]
-            dS = w1 * frame.tangents[0] + w2 * frame.tangents[1]
-            rates[axis][:, part] = dS
-            normal_rates[axis][:, part] = _pick(
-                curved, lambda dS=dS: _curvature.normal_rate(coeffs, b, frame.normal, dS),
-                lambda w1=w1, w2=w2: w1 * frame.interpolated_rates[0] + w2 * frame.interpolated_rates[1])
+            rates[axis][:, part] = steps[axis]
+            normal_rates[axis][:, part] = turns[axis]
     return position, normal, rates, normal_rates
 
 
