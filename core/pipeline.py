@@ -144,7 +144,8 @@ class _Tile:
         triangles (the paper's method; None for the smooth one, whose stencil has its base's)
     uv : 2 arrays (H, W) float64, texel-centre UVs
     offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
-        before :meth:`_Baker.displace` (the smooth method: None unless the position maps are baked)
+        before :meth:`_Baker.displace` (the paper's method; the smooth one keeps its offsets
+        with its rates)
     stencil : the smooth method's :class:`~core.smooth.Stencil` of the covered texels, or None
     rates : the smooth method's rates of the displacement over the stencil (see
         :func:`core.smooth.rates`), or None before :meth:`_Baker.displace`
