@@ -69,7 +69,10 @@ SETTINGS = (
     Option("margin_type", "choice", ("margin_type",), "fill the margin with the surface across the nearest seam, "
            "baked (default), or copy the island's border texels outward", choices=("adjacent", "extend"),
            stored=("ADJACENT_FACES", "EXTEND")),
-    Option("blur", "whole", ("blur",), "blur radius of the undisplaced positions, texels (default 0)", "R"),
+    Option("blur", "whole", ("blur",), "paper method: blur radius of the undisplaced positions, texels "
+           "(default 0)", "R"),
+    Option("method", "choice", ("method",), "smooth (default): the smooth surface the normals describe, exact "
+           "derivatives; paper: the paper's method, as baked before", choices=_lower(core_settings.METHODS)),
     Option("maps", "choice", ("maps",), "bake only the displaced normal map, or all maps",
            choices=("displaced", "all")),
     Option("samples", "whole", ("samples",), "samples per texel, a square grid: "

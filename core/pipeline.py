@@ -1,4 +1,6 @@
-"""The bake: the paper's four steps, tile by tile.
+"""The bake, tile by tile, by one of two methods (``BakeSettings.method``).
+
+'PAPER', the paper's four steps:
 
 1. rasterize the triangle soup into UV space; per texel the undisplaced position, the
    displacement evaluated on that texel, and the shading normal;
@@ -6,8 +8,14 @@
 3. geometric normals the same way from the undisplaced (optionally blurred) position map;
 4. displaced normal = normalize(shading + (2) - (3)), then tangent or object space.
 
-The map is cut into tiles; each tile is rasterized with a halo (one texel for the kernel,
-plus twice the blur radius) so tiles are independent: they run on a thread pool (numpy
+'SMOOTH' (the default, ``core/smooth.py``): rasterize as in 1; per texel a point of the smooth
+surface the mesh stands for and its normal, the displacement there and its derivatives (exact,
+or from the source at points a fraction of a texel around it), and the normal of the displaced
+surface from those derivatives, then tangent or object space.
+
+The map is cut into tiles; for the paper's method each tile is rasterized with a halo (one
+texel for the kernel, plus twice the blur radius; the smooth method reads no neighbour and
+needs none) so tiles are independent: they run on a thread pool (numpy
 releases the GIL) and memory stays bounded at any resolution. Where an island ends at a seam,
 its texels read the surface continued across it (core/seams.py: ghost faces, rasterized with
 the tile, beyond the map's border too), and with Adjacent Faces margins the uncovered texels
@@ -25,6 +33,7 @@ import numpy as np
 from . import displacement as _displacement
 from . import margin as _margin
 from . import seams as _seams
+from . import smooth as _smooth
 from .errors import BakeCancelled, DisplacementError, MeshError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize
@@ -35,8 +44,11 @@ from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame, corner_bitan
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
 KERNEL_DTYPE = np.float32
-# rough bytes per texel of a tile's float64 temporaries, per worker thread
+# rough bytes per texel of a tile's float64 temporaries, per worker thread (measured with
+# tracemalloc at 256 x 256 texels: 555 for the paper's method, 850 for the smooth one, whose
+# stencil holds the base, its normal and two directions of motion per texel)
 TILE_BYTES = 1200
+TILE_BYTES_SMOOTH = 1600
 NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies outside the "
             "0..1 UV square; unwrap the mesh into that square")
 
@@ -54,14 +66,20 @@ def _no_texel(soup):
     return NoTexelError(NO_TEXEL)
 
 
+def halo_of(settings):
+    """Texels of halo a tile needs around it: the paper's fan reads one texel beyond, the blur
+    twice its radius more; the smooth method reads none."""
+    return 0 if settings.method == "SMOOTH" else 1 + 2 * settings.blur
+
+
 def estimate_memory(settings):
     """Bytes the bake will allocate at its peak (outputs, the tiles in flight, and at most the
     ghost faces' budget)."""
-    halo = 1 + 2 * settings.blur
     grid = settings.grid
-    tile = min(max(settings.tile // grid, 1), max(settings.width, settings.height)) * grid + 2 * halo
+    tile = min(max(settings.tile // grid, 1), max(settings.width, settings.height)) * grid + 2 * halo_of(settings)
+    per_texel = TILE_BYTES_SMOOTH if settings.method == "SMOOTH" else TILE_BYTES
     ghosts = _seams.ghost_budget(settings.width, settings.height) * _seams.GHOST_BYTES
-    return int(settings.output_bytes() + settings.worker_count * tile * tile * TILE_BYTES + ghosts)
+    return int(settings.output_bytes() + settings.worker_count * tile * tile * per_texel + ghosts)
 
 
 @dataclass
@@ -152,12 +170,18 @@ class _Tile:
     bary32 : the same, float32
     normal_raw : 3 arrays (H, W) float32, interpolated (unnormalized) corner normals
     normal : 3 arrays (H, W) float32, unit shading normals
-    position : 3 arrays (H, W) float64, undisplaced object-space positions
+    position : 3 arrays (H, W) float64, undisplaced object-space positions on the flat
+        triangles (the paper's method; None for the smooth one, whose stencil has its base's)
     uv : 2 arrays (H, W) float64, texel-centre UVs
     offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
-        before :meth:`_Baker.displace`
+        before :meth:`_Baker.displace` (the paper's method; the smooth one keeps its offsets
+        with its rates)
     ghost : :class:`~core.seams.GhostLayer` or None, the samples of the surface continued
         across seams that the tile reads (None: the tile needs none)
+    stencil : the smooth method's :class:`~core.smooth.Stencil` of the covered texels, then of
+        the ghost layer's primary samples (the baked margin's texels), or None
+    rates : the smooth method's (offsets, rates) over the stencil (see
+        :func:`core.smooth.rates`), or None before :meth:`_Baker.displace`
     """
 
     box: tuple
@@ -171,6 +195,8 @@ class _Tile:
     uv: list
     offset: list = None
     ghost: object = None
+    stencil: object = None
+    rates: object = None
 
 
 class _Baker:
@@ -182,7 +208,7 @@ class _Baker:
         self.displacement = displacement
         self.settings = settings
         self.clock = clock
-        self.halo = 1 + 2 * settings.blur
+        self.halo = halo_of(settings)
         # the sub-sample grid: ``grid`` x ``grid`` points in every texel, baked as a map that
         # many times as large (fans and blur then work at the sub-sample spacing)
         self.grid = settings.grid
@@ -191,13 +217,20 @@ class _Baker:
         self.setup = RasterSetup(soup.uvs, *self.size)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
-        self.positions = _corner_tables(soup.positions, np.float64)
+        self.surface = self.positions = None
+        if settings.method == "PAPER":
+            self.positions = _corner_tables(soup.positions, np.float64)
         self.normals = _corner_tables(soup.normals, np.float32)
         self.tangents = (_corner_tables(soup.tangents, np.float32)
                          if settings.space == "TANGENT" else None)
         self.bitangents = (_corner_tables(corner_bitangents(soup.normals, soup.tangents), np.float32)
                            if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else None)
-        clock.add("raster", time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        clock.add("raster", t1 - t0)
+        if settings.method == "SMOOTH":
+            self.surface = _smooth.SmoothSurface(soup, self.setup)
+            self.step = _smooth.step_for(displacement)
+            clock.add("smooth base", time.perf_counter() - t1)
         h, w = settings.height, settings.width
         self.rgba = {}
         self.maps = {}
@@ -221,13 +254,16 @@ class _Baker:
         t0 = time.perf_counter()
         settings = self.settings
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
+        self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
+        self.continuation = None
+        if settings.method == "SMOOTH" and not self.bake_margins:
+            return  # the smooth method reads no neighbour: ghosts serve its baked margins only
         reach = self.halo + 1 + (settings.margin * self.grid if self.bake_margins else 0)
         frames = settings.bitangent if settings.space == "TANGENT" else None
         budget = _seams.ghost_budget(settings.width, settings.height)
         self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget)
         if len(self.continuation) == 0:
             self.continuation = None
-        self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         clock.add("seams", time.perf_counter() - t0)
 
     def tile(self, box):
@@ -263,7 +299,8 @@ class _Baker:
                                             self.bake_margins)
         t1 = time.perf_counter()
         self.clock.add("raster", t1 - t0)
-        if not covered[halo:-halo, halo:-halo].any() and (ghost is None or not ghost.primary.any()):
+        rows, cols = covered.shape
+        if not covered[halo:rows - halo, halo:cols - halo].any() and (ghost is None or not ghost.primary.any()):
             return None
         b64 = [np.ascontiguousarray(bary[..., k]) for k in range(3)]
         b32 = [b.astype(np.float32) for b in b64]
@@ -271,15 +308,33 @@ class _Baker:
             n_raw = _interp(self.normals, triangle, b32)
             # a covered texel's UV is its centre (interpolating the snapped corners would
             # only add the snapping's error)
-            rows, cols = covered.shape
             u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / width
             v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / height
             tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
                          normal_raw=n_raw, normal=normalize_soa(n_raw),
-                         position=_interp(self.positions, triangle, b64),
+                         position=None if self.positions is None else _interp(self.positions, triangle, b64),
                          uv=list(np.broadcast_arrays(u[None, :], v[:, None])), ghost=ghost)
-        self.clock.add("interpolate", time.perf_counter() - t1)
+        t2 = time.perf_counter()
+        self.clock.add("interpolate", t2 - t1)
+        if self.surface is not None:
+            self._make_stencil(tile)
+            self.clock.add("smooth base", time.perf_counter() - t2)
         return tile
+
+    def _make_stencil(self, tile):
+        """The smooth method's stencil of a tile: its covered texels, then its ghost layer's
+        primary samples (the baked margin's texels: points of the real faces across the seam)."""
+        covered = tile.covered
+        tri, bary = [tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)]
+        uv = [np.stack([c[covered] for c in tile.uv], axis=1)]
+        if tile.ghost is not None:
+            tile.ghost = tile.ghost.take(tile.ghost.primary)
+            g = tile.ghost
+            tri.append(self.continuation.ghosts.source[g.ghost])
+            bary.append(g.bary)
+            uv.append(g.uv)
+        tile.stencil = _smooth.make_stencil(self.surface, self.soup, np.concatenate(tri), np.concatenate(bary),
+                                            np.concatenate(uv), self.size, self.step)
 
     def points(self, tile):
         """The covered texels of a tile, then its ghost samples (points where the surface
@@ -302,6 +357,11 @@ class _Baker:
     def displace(self, tile):
         """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
         t0 = time.perf_counter()
+        if tile.stencil is not None:
+            tile.rates = _smooth.rates(tile.stencil, self.displacement, float(self.settings.scale),
+                                       self.settings.maps == "ALL")
+            self.clock.add("displace", time.perf_counter() - t0)
+            return
         covered = tile.covered
         offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
         count = int(covered.sum())
@@ -331,7 +391,9 @@ class _Baker:
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             t0 = time.perf_counter()
-            if tile.ghost is None:
+            if tile.stencil is not None:
+                values = self._smooth_values(tile)
+            elif tile.ghost is None:
                 values = self._kernels(tile)
             else:
                 values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
@@ -348,6 +410,52 @@ class _Baker:
         """Slices of the tile itself within its region."""
         H, W = tile.covered.shape
         return slice(self.halo, H - self.halo), slice(self.halo, W - self.halo)
+
+    def _smooth_values(self, tile):
+        """The smooth method's texel values of a tile (halo 0: its region is the tile), from the
+        displacement's rates over the stencil: the base's normal as the geometric normal, the
+        displaced surface's as the geometric displaced one; baked margin texels from their own
+        ghost samples where those are finite."""
+        covered, stencil = tile.covered, tile.stencil
+        offsets, rates = tile.rates
+        normals, offsets, bad = _smooth.displaced_normals(stencil, offsets, rates)
+        count = int(covered.sum())
+        self._count_nonfinite(bad[:count])
+        own = np.full(covered.shape, -1, dtype=np.intp)
+        ghost_normals = np.zeros((0, 3), dtype=np.float32)
+        if tile.ghost is not None:
+            valid = ~bad[count:]
+            own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
+            ghost_normals = tile.ghost.normal
+        written = covered | (own >= 0)
+        picked = own[own >= 0]
+
+        def texels(values, dtype=np.float64):
+            """3 (H, W) arrays of (3, k) stencil values: the covered texels', then the written
+            margin texels'."""
+            out = []
+            for c in range(3):
+                a = np.zeros(covered.shape, dtype=dtype)
+                a[covered] = values[c][:count]
+                a[written & ~covered] = values[c][count:][picked]
+                out.append(a)
+            return out
+        shading = [n.copy() for n in tile.normal]
+        for c in range(3):
+            shading[c][written & ~covered] = ghost_normals[picked, c]
+        base = texels(stencil.base)
+        displaced = base if offsets is None else [b + d for b, d in zip(base, texels(offsets))]
+        return _seams.TexelValues(
+            written=written, own=own, shading=shading,
+            geometric=texels(stencil.base_normal, dtype=np.float32),
+            geometric_displaced=texels(normals, dtype=np.float32),
+            position=base, displaced=displaced, origin=[0.0, 0.0, 0.0])
+
+    def _count_nonfinite(self, bad):
+        count = int(bad.sum())
+        if count:
+            with self.lock:
+                self.nonfinite += count
 
     def _kernels(self, tile):
         """Steps 2 and 3 of a tile that reads no ghost samples: the geometric and geometric
@@ -382,9 +490,13 @@ class _Baker:
             position=[p[inner] for p in tile.position], displaced=[d[inner] for d in displaced], origin=origin)
 
     def _vectors(self, values):
-        """Step 4: the object-space normal maps (name -> 3 channel arrays of unit vectors)."""
-        vectors = {"displaced_normal": displaced_normals_soa(values.shading, values.geometric,
-                                                             values.geometric_displaced)}
+        """Step 4 (the smooth method's displaced normal needs none): the object-space normal maps
+        (name -> 3 channel arrays of unit vectors)."""
+        if self.settings.method == "SMOOTH":
+            vectors = {"displaced_normal": values.geometric_displaced}
+        else:
+            vectors = {"displaced_normal": displaced_normals_soa(values.shading, values.geometric,
+                                                                 values.geometric_displaced)}
         if self.settings.maps == "ALL":
             vectors.update(normal=values.shading, geometric_normal=values.geometric,
                            geometric_displaced_normal=values.geometric_displaced)
@@ -598,6 +710,9 @@ def iter_bake(soup, displacement, settings):
 def _warnings(baker):
     """What the user should know about a bake that succeeded."""
     out = []
+    if baker.settings.method == "SMOOTH" and baker.settings.blur:
+        out.append("blur applies to the paper method only (the smooth method's base has no facets): "
+                   "it was not used")
     skipped = baker.setup.skipped
     if skipped:
         out.append(f"{skipped} triangle{'s' if skipped != 1 else ''} with no UV area (zero or broken UVs) "

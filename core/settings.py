@@ -24,6 +24,9 @@ BITANGENTS = ("PIXEL", "VERTEX")
 MARGIN_TYPES = ("ADJACENT_FACES", "EXTEND")
 # samples per texel: a square grid of n x n in each texel
 SAMPLE_COUNTS = (1, 4, 9, 16, 25, 36, 49, 64)
+# SMOOTH: displace the smooth surface the mesh stands for, normals from derivatives
+# (core/smooth.py); PAPER: the paper's four steps on the flat triangles (core/pipeline.py)
+METHODS = ("SMOOTH", "PAPER")
 
 DEFAULT_EXPRESSION = "0.02 * sin(60 * u) * sin(60 * v)"
 DEFAULT_SIZE = 1024
@@ -43,9 +46,9 @@ IMAGE_BYTES = 16
 
 @dataclass
 class BakeSettings:
-    """What to bake. Sizes in texels; ``space``, ``green``, ``maps``, ``bitangent`` and
-    ``margin_type`` are upper-case names (one of SPACES, GREENS, MAP_SETS, BITANGENTS,
-    MARGIN_TYPES)."""
+    """What to bake. Sizes in texels; ``space``, ``green``, ``maps``, ``bitangent``,
+    ``margin_type`` and ``method`` are upper-case names (one of SPACES, GREENS, MAP_SETS,
+    BITANGENTS, MARGIN_TYPES, METHODS)."""
 
     width: int = DEFAULT_SIZE
     height: int = DEFAULT_SIZE
@@ -58,6 +61,7 @@ class BakeSettings:
     maps: str = "DISPLACED"
     samples: int = 1
     bitangent: str = "PIXEL"
+    method: str = "SMOOTH"
     tile: int = DEFAULT_TILE
     threads: int = 0  # 0: one per core
 
@@ -84,7 +88,7 @@ class BakeSettings:
         if self.samples not in SAMPLE_COUNTS:
             raise SettingsError(f"samples must be one of {', '.join(map(str, SAMPLE_COUNTS))}, got {self.samples}")
         for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS), ("bitangent", BITANGENTS),
-                              ("margin_type", MARGIN_TYPES)):
+                              ("margin_type", MARGIN_TYPES), ("method", METHODS)):
             value = getattr(self, name)
             if value not in allowed:
                 raise SettingsError(f"{name} must be one of {', '.join(a.lower() for a in allowed)}, "

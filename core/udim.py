@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .displacement import SurfacePoints
+from .displacement import SurfaceDirection, SurfacePoints, has_derivatives
 from .errors import MeshError
 from .pipeline import NO_TEXEL, BakeResult, NoTexelError, iter_bake
 from .raster import RasterSetup
@@ -138,12 +138,23 @@ class TileDisplacement:
         self.source, self.soup, self.ids = source, soup, ids
         self.scale, self.offset = np.asarray(scale, dtype=np.float64), np.asarray(offset, dtype=np.float64)
         self.thread_safe = bool(getattr(source, "thread_safe", True))
+        self.precision = getattr(source, "precision", "float32")
+        if has_derivatives(source):
+            self.derivatives = self._derivatives
 
-    def __call__(self, points):
-        true = SurfacePoints(triangle=self.ids[points.triangle], barycentric=points.barycentric,
+    def _true(self, points):
+        return SurfacePoints(triangle=self.ids[points.triangle], barycentric=points.barycentric,
                              position=points.position, normal=points.normal,
                              uv=points.uv * self.scale + self.offset, soup=self.soup, extra=points.extra)
-        return self.source(true)
+
+    def __call__(self, points):
+        return self.source(self._true(points))
+
+    def _derivatives(self, points, directions):
+        """The source's exact derivatives, along directions whose UV rates are the whole map's."""
+        true = [SurfaceDirection(position=d.position, normal=d.normal, uv=d.uv * self.scale,
+                                 barycentric=d.barycentric) for d in directions]
+        return self.source.derivatives(self._true(points), true)
 
 
 @dataclass

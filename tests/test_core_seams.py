@@ -200,7 +200,9 @@ def sphere():
 
 
 def bake_sphere(soup, **kw):
-    settings = dict(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN)
+    """The four-island sphere baked by the paper's method (whose fans read the ghosts) unless
+    ``method`` says otherwise."""
+    settings = dict(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN, method="PAPER")
     settings.update(kw)
     return bake(soup, HEIGHT, BakeSettings(**settings))
 
@@ -295,7 +297,7 @@ def test_island_border_texels_are_as_accurate_as_inside(sphere, blur):
     assert border.sum() > 400
     # a true boundary: the plane's map border is one-sided
     plane = bake(plane_mesh(8), PointFunction(lambda P, N, u, v: height(P * 3)),
-                 BakeSettings(width=128, height=128, space="OBJECT", margin=0, blur=blur))
+                 BakeSettings(width=128, height=128, space="OBJECT", margin=0, blur=blur, method="PAPER"))
     u, v = texel_centres(128, 128)
     exact = central_difference_normal(lambda a, b: np.stack([a, b, height(np.stack([a, b, 0 * a], -1) * 3)], -1),
                                       u, v)
@@ -311,7 +313,8 @@ def test_a_torus_wraps_around_the_map(blur):
     read the surface beyond the map's border (the halo beyond it is rasterized for ghosts) and
     are as accurate as the inside."""
     size = (128, 64)
-    r = bake(torus(), HEIGHT, BakeSettings(width=size[0], height=size[1], space="OBJECT", margin=0, blur=blur))
+    r = bake(torus(), HEIGHT, BakeSettings(width=size[0], height=size[1], space="OBJECT", margin=0, blur=blur,
+                                          method="PAPER"))
     assert r.coverage.all()
     err = angle_deg(decode_colours(r.maps["displaced_normal"]), central_difference_normal(displaced_torus,
                                                                                         *texel_centres(*size)))
@@ -327,14 +330,16 @@ def test_a_torus_wraps_around_the_map(blur):
 
 # =========================================================================== margins
 
-def test_margins_hold_the_surface_across_the_seam(sphere):
+@pytest.mark.parametrize("method", ["PAPER", "SMOOTH"])
+def test_margins_hold_the_surface_across_the_seam(sphere, method):
     """Adjacent Faces: margin texels hold the analytic surface continued across the seam, baked as
     covered texels are (within MARGIN_RATIO of the inside's mean error); Extend's copies are far
-    off it. The coverage stays the real coverage (rasterized independently here)."""
+    off it. The coverage stays the real coverage (rasterized independently here). Both methods:
+    the smooth one bakes its margin texels at the points of the faces across the seam."""
     soup, _, ref = sphere
     rows, errors = [], {}
     for kind in ("ADJACENT_FACES", "EXTEND"):
-        r = bake_sphere(soup, margin_type=kind, maps="ALL")
+        r = bake_sphere(soup, margin_type=kind, maps="ALL", method=method)
         err = angle_deg(decode_colours(r.maps["displaced_normal"]), ref.exact)
         margin, inside = ref.margin(r.coverage), ref.inside(r.coverage, 2)
         errors[kind] = err[margin].mean(), np.percentile(err[margin], 99), err[inside].mean()
@@ -343,13 +348,13 @@ def test_margins_hold_the_surface_across_the_seam(sphere):
         tri, _ = rasterize(RasterSetup(soup.uvs, SIZE, SIZE), 0, 0, SIZE, SIZE)
         np.testing.assert_array_equal(r.coverage, tri >= 0)
         assert margin.sum() > 2000
-    report("four-island sphere, margins in object space (degrees)", rows)
+    report(f"four-island sphere, margins in object space, {method.lower()} method (degrees)", rows)
     mean, p99, inside_mean = errors["ADJACENT_FACES"]
     assert mean < MARGIN_RATIO * inside_mean
     assert errors["EXTEND"][0] > EXTEND_WORSE * mean
     # the baked positions are the mesh's continued: as near the analytic sphere at the continued
     # (u, v) as the covered texels' are at theirs
-    r = bake_sphere(soup, maps="ALL")
+    r = bake_sphere(soup, maps="ALL", method=method)
     margin, inside = ref.margin(r.coverage), r.coverage & ref.band
     gap = np.linalg.norm(r.maps["position"] - sphere_point(ref.u, ref.v), axis=-1)
     assert gap[margin].max() < 1.01 * gap[inside].max()
@@ -411,7 +416,8 @@ def test_tangent_space_margins_are_what_lookups_by_the_border_need(sphere):
     look = Lookups(soup, ref)
     rows = []
     for label, kw in (("Adjacent Faces", {}), ("Extend", {"margin_type": "EXTEND"}), ("no margin", {"margin": 0})):
-        colours = bake(soup, HEIGHT, BakeSettings(width=SIZE, height=SIZE, **{"margin": MARGIN, **kw})).maps[
+        colours = bake(soup, HEIGHT, BakeSettings(width=SIZE, height=SIZE, **{"margin": MARGIN, "method": "PAPER",
+                                                                               **kw})).maps[
             "displaced_normal"]
         ratios = {}
         for level in (1, 2, 3):
@@ -455,7 +461,7 @@ def test_ghost_points_carry_the_uvs_of_their_faces(sphere):
         seen.append((points.triangle, points.barycentric, points.uv))
         return np.zeros(len(points))
     record.thread_safe = True
-    bake(soup, record, BakeSettings(width=SIZE, height=SIZE, margin=MARGIN))
+    bake(soup, record, BakeSettings(width=SIZE, height=SIZE, margin=MARGIN, method="PAPER"))
     tri, bary, uv = (np.concatenate(a) for a in zip(*seen))
     # covered texels come with their centre's UV; the others are the ghost points
     centre = np.abs((uv * SIZE - 0.5) - np.rint(uv * SIZE - 0.5)).max(axis=1) < 1e-9
@@ -482,9 +488,9 @@ def test_a_source_that_fails_beyond_the_texels_leaves_those_margins_to_extend(sp
         centre = np.abs((points.uv * SIZE - 0.5) - np.rint(points.uv * SIZE - 0.5)).max(axis=1) < 1e-9
         return np.where(centre, height(points.position), np.nan)
     picky.thread_safe = True
-    r = bake(soup, picky, BakeSettings(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN))
+    r = bake(soup, picky, BakeSettings(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN, method="PAPER"))
     extend = bake(soup, picky, BakeSettings(width=SIZE, height=SIZE, space="OBJECT", margin=MARGIN,
-                                            margin_type="EXTEND"))
+                                            margin_type="EXTEND", method="PAPER"))
     np.testing.assert_array_equal(r.maps["displaced_normal"], extend.maps["displaced_normal"])
     margin = ref.margin(r.coverage)
     np.testing.assert_array_equal(r.maps["displaced_normal"][margin], extend.maps["displaced_normal"][margin])
@@ -513,3 +519,12 @@ def test_margins_are_the_same_whatever_the_tiles_and_threads(sphere, samples):
         np.testing.assert_array_equal(r.coverage, ref.coverage)
         for name in ref.maps:
             np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=f"{name} tile {tile}")
+
+
+def test_best_of_groups_of_no_samples_is_empty():
+    """A tile whose candidate samples are all left out (under their own island, outside their
+    strip) has no groups: no sample, and no error."""
+    none = np.zeros(0, dtype=np.int64)
+    assert seams.best_of_groups(none, np.zeros(0), none).size == 0
+    best = seams.best_of_groups(np.array([5, 3, 5, 3]), np.array([1.0, 2.0, 0.5, 2.0]), np.array([0, 1, 2, 0]))
+    assert sorted(best.tolist()) == [2, 3]

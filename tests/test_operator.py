@@ -1,5 +1,7 @@
 """The operator end to end in the bpy module."""
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -7,6 +9,13 @@ from helpers import add_grid, add_sphere, colour_angle_deg, decode_colours, imag
 
 # an 8-bit-free float image holds the colours exactly; tolerances cover float32 maths only
 FLOAT_TOL = 1e-4
+# With no displacement the smooth method bakes its base's normal in the frame of the
+# interpolated normal: on Blender's 32 x 16 UV sphere (angle-weighted vertex normals, a little
+# off radial) the two differ by 0.22 degree on average and 0.85 at most (measured); a frame
+# or encoding error would cost tens of degrees
+SMOOTH_ZERO_DEG = 1.0
+# ... and its base lies on the sphere to 1.7e-4 (measured): the vertex normals' deviation
+SMOOTH_RADIUS_TOL = 5e-4
 
 
 def settings(bpy, **values):
@@ -29,13 +38,19 @@ def test_operator_makes_float_non_color_image(bpy):
     assert np.allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-4)
 
 
-def test_zero_displacement_is_the_flat_tangent_normal(bpy):
+@pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])
+def test_zero_displacement_is_the_flat_tangent_normal(bpy, method):
+    """Exactly neutral with the paper's method (its step 4 cancels); within SMOOTH_ZERO_DEG of
+    it with the smooth method."""
     obj = add_sphere(bpy)
-    settings(bpy, expression="0", width=64, height=64, margin=0)
+    settings(bpy, expression="0", width=64, height=64, margin=0, method=method)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     rgb = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"])
     # margin 0: texels off the islands hold the neutral colour too
-    assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
+    if method == 'PAPER':
+        assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
+    else:
+        assert colour_angle_deg(rgb, np.broadcast_to([0.5, 0.5, 1.0], rgb.shape)).max() < SMOOTH_ZERO_DEG
 
 
 def test_height_on_a_grid_matches_the_analytic_normal(bpy):
@@ -74,11 +89,12 @@ def test_rebake_reuses_and_resizes_the_same_image(bpy):
     assert len([i for i in bpy.data.images if i.name.startswith(obj.name)]) == 1
 
 
-def test_all_maps_and_exr_file(bpy, tmp_path):
+@pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])
+def test_all_maps_and_exr_file(bpy, tmp_path, method):
     from displaced_normals.core.files import read_exr
     obj = add_sphere(bpy)
     path = tmp_path / "maps.exr"
-    settings(bpy, width=64, height=64, maps='ALL', filepath=str(path))
+    settings(bpy, width=64, height=64, maps='ALL', filepath=str(path), method=method)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     for name in ("displaced_normal", "normal", "geometric_normal", "geometric_displaced_normal"):
         assert f"{obj.name}_{name}" in bpy.data.images
@@ -87,10 +103,14 @@ def test_all_maps_and_exr_file(bpy, tmp_path):
                            "position", "displaced_position", "coverage"}
     image = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"])
     assert np.abs(layers["displaced_normal"] - image).max() < FLOAT_TOL
-    # undisplaced positions of a unit sphere lie within the sphere, on its facets
+    # undisplaced positions of a unit sphere: the paper's on its facets, within the sphere;
+    # the smooth method's on the smooth base, the sphere itself
     cov = layers["coverage"][..., 0] > 0.5
     r = np.linalg.norm(layers["position"][cov], axis=-1)
-    assert 0.98 < r.min() and r.max() < 1.0 + 1e-5
+    if method == 'PAPER':
+        assert 0.98 < r.min() and r.max() < 1.0 + 1e-5 and r.min() < 0.995
+    else:
+        assert np.abs(r - 1).max() < SMOOTH_RADIUS_TOL
 
 
 def test_flat_shading_gives_face_normals(bpy):
@@ -273,3 +293,57 @@ def test_directx_green_is_not_wired_into_materials(bpy):
         bpy.ops.object.bake_displaced_normals()
     assert len(bpy.data.materials) == materials and len(obj.material_slots) == 0
     assert f"{obj.name}_displaced_normal" not in bpy.data.images
+
+
+def test_method_setting_reaches_the_bake(bpy):
+    """The Scene setting takes its default from the core's and is the method the operator bakes
+    with: each method's map equals the bake of a Job with that method, and the two differ."""
+    from displaced_normals.core.settings import BakeSettings
+    from displaced_normals.operators.bridge import job as J
+    assert bpy.context.scene.displaced_normals.method == BakeSettings().method == J.Job().method == 'SMOOTH'
+    obj = add_sphere(bpy)
+    expr = "0.02 * sin(9 * Px) * sin(7 * Pz)"
+    baked = {}
+    for method in ('SMOOTH', 'PAPER'):
+        settings(bpy, expression=expr, width=64, height=32, margin=0, method=method)
+        assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+        baked[method] = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]).copy()
+        job = J.Job(expression=expr, width=64, height=32, margin=0, method=method)
+        direct = J.bake_object(obj, bpy.context.evaluated_depsgraph_get(), job).result.maps["displaced_normal"]
+        assert np.abs(direct - baked[method]).max() < FLOAT_TOL
+    assert np.abs(baked['SMOOTH'] - baked['PAPER']).max() > 1e-3
+
+
+class _Layout:
+    """Records what a panel draws."""
+
+    def __init__(self, log):
+        self.log, self.active = log, True
+        self.use_property_split = self.use_property_decorate = False
+
+    def row(self, **kw):
+        return _Layout(self.log)
+
+    column = row
+
+    def prop(self, data, name, **kw):
+        self.log.append((name, self.active))
+
+    def prop_search(self, data, name, *args, **kw):
+        self.log.append((name, self.active))
+
+
+def test_quality_panel_offers_the_method_and_greys_out_the_blur_for_the_smooth_one(bpy):
+    from types import SimpleNamespace
+
+    from displaced_normals.ui import VIEW3D_PT_displaced_normals_quality as Panel
+    add_sphere(bpy)
+    for method, blur_active in (('SMOOTH', False), ('PAPER', True)):
+        settings(bpy, method=method)
+        log = []
+        panel = SimpleNamespace(layout=_Layout(log))
+        panel._layout = functools.partial(Panel._layout, panel)
+        Panel.draw(panel, bpy.context)
+        names = [name for name, _ in log]
+        assert names.index("method") < names.index("blur")
+        assert dict(log)["blur"] == blur_active

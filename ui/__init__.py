@@ -119,7 +119,10 @@ class VIEW3D_PT_displaced_normals_quality(DisplacedNormalsPanel, bpy.types.Panel
         col = layout.column(align=True)
         col.prop(props, "margin_type", text="Margin Type")
         col.prop(props, "margin", text="Size")
-        layout.prop(props, "blur")
+        layout.prop(props, "method")
+        row = layout.row()
+        row.active = props.method == 'PAPER'
+        row.prop(props, "blur")
         layout.prop(props, "samples")
 
 

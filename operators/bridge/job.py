@@ -49,6 +49,7 @@ class Job:
     maps: str = _DEFAULTS.maps
     samples: int = _DEFAULTS.samples
     bitangent: str = _DEFAULTS.bitangent
+    method: str = _DEFAULTS.method
     filepath: str = ""
     udim: bool = False
     half: bool = False
@@ -81,7 +82,8 @@ class Job:
         return BakeSettings(width=self.width, height=self.height, scale=self.scale,
                             space=self.space, green=self.green, margin=self.margin,
                             margin_type=self.margin_type, blur=self.blur, maps=self.maps,
-                            samples=self.samples, bitangent=self.bitangent, threads=self.threads)
+                            samples=self.samples, bitangent=self.bitangent, method=self.method,
+                            threads=self.threads)
 
     @property
     def is_udim(self):

@@ -1,0 +1,521 @@
+"""The smooth method: displace the smooth surface a low-poly mesh stands for, and take the
+displaced surface's normal from its derivatives at each texel.
+
+The base surface
+----------------
+Each triangle on its own (no neighbours needed), from its corners' positions ``P_i`` and unit
+normals ``n_i``, stands for the surface
+
+    S(b) = P(b) + t(b) n(b),   P(b) = sum b_i P_i,   N(b) = sum b_i n_i,   n(b) = N / |N|
+
+over its barycentric coordinates ``b``: the point of the flat triangle moved along the
+interpolated normal by a height ``t`` that is zero at the corners and makes ``S`` tangent to
+the corners' planes. ``t`` is the cubic Hermite interpolant of those slopes along each edge,
+with the centre coefficient that reproduces quadratics, plus a term that makes it exact on
+spheres::
+
+    t = sum_{i != j} A_ij b_i^2 b_j + c b_0 b_1 b_2 + q(b) (1 - |N|) / (1 + |N|)
+    A_ij = -(P_j - P_i) . n_i,   k_ij = (A_ij + A_ji) / 2,   c = sum_{i<j} k_ij,
+    q(b) = sum_{i<j} k_ij b_i b_j
+
+(``A_ij`` is the slope of ``t`` at corner ``i`` toward corner ``j``; on an edge the cubic part
+is ``b_i b_j (A_ij b_i + A_ji b_j)``, so neighbouring triangles agree along their shared edge.)
+On a sphere with radial corner normals ``S(b)`` is the point of the sphere nearest to the flat
+point ``P(b)``, and the base normal, the geometric normal of ``S``, is the sphere's.
+
+The displacement sees, per texel, the base point ``S`` and the base normal ``n_S`` and the
+texel's own UV. Its derivatives follow the texel's own triangle, so the displaced surface
+``X = S + D`` has, along a step of the texel in x (and in y),
+
+    X_x = S_x + D_x,   D_x = (dD/dP) S_x + (dD/dN) n_x + (dD/du) u_x
+
+with ``S_x`` the cubic's exact tangent and ``n_x = W S_x`` the normal's turn from the vertex
+shape operators of ``core/curvature.py`` (on a thin triangle the cubic's own curvature is
+poorly determined by its corners; the operators averaged over each vertex's triangles are
+not, and they vary continuously from one triangle to the next). ``D_x`` is exact for sources
+that give derivatives (the expression language, by forward-mode derivatives), or the central
+difference of the source at points ``+- h`` along that step (any other source). The texel's
+normal is ``X_x x X_y``: no position map is differentiated, so there are no facets to remove
+(the paper's step 4), no halo, no island or map border where a fan would be one-sided, and no
+crease of the UV mapping straddled.
+
+Arrays are SoA: a vector field over ``k`` points is a ``(3, k)`` float64 array.
+"""
+
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from . import curvature as _curvature
+from . import displacement as _displacement
+from .raster import SUBPIXEL_BITS
+
+# ordered corner pairs (i, j) of the slope coefficients A_ij, and the edges of k_ij
+PAIRS = ((0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2))
+EDGES = ((0, 1), (1, 2), (2, 0))
+# a triangle whose base normal turns more than this from its interpolated normal (cosine) at
+# any sample point has corner normals the smooth model cannot follow: it is baked flat
+FOLD_COS = 0.5
+# barycentric sample points of that check: edge midpoints and centre (at the corners the base
+# normal is the corner normal)
+_SAMPLES = ((0.5, 0.5, 0), (0, 0.5, 0.5), (0.5, 0, 0.5), (1 / 3, 1 / 3, 1 / 3))
+# cross products below this fraction of their factors' squared lengths are degenerate
+DEGENERATE = 1e-9
+# The stencil's half-width h, for sources differenced at points around the texel: the central
+# difference errs by (k h)^2 / 6 for a wave of k radians per unit length, and by the source's
+# rounding (its epsilon times the coordinates' size) over h. So h is a fraction of the mesh's
+# largest coordinate (32-bit sources such as Blender's node evaluation: 1e-3, where their
+# rounding costs 6e-5 of the slope; 64-bit: 1e-7), and at most a fraction of a texel (detail
+# the map resolves keeps its slope). A source with exact derivatives needs no step.
+STEPS = {"float32": (1e-3, 0.25), "float64": (1e-7, 1.0 / 64.0)}
+# texels evaluated at a time: the temporaries of a chunk fit in a processor's cache
+CHUNK = 4096
+# texels whose moved points a differenced source is called on at a time (bounds the memory)
+POINT_CHUNK = 16384
+# where an exact derivative is not finite (a kink), the fraction of the stencil's direction
+# (one texel) it is differenced over instead
+KINK_STEP = 1.0 / 64.0
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _monomials(x, y, degree):
+    """The monomials x^m y^n, m + n <= degree, by degree then by falling m."""
+    return [x ** (d - j) * y ** j for d in range(degree + 1) for j in range(d + 1)]
+
+
+def _height_coefficients(P, n):
+    """The cubic part and the quadratic q of the height t (module docstring) as polynomials in
+    (x, y) = (b_1, b_2): coefficients of :func:`_monomials`, (10, t) and (6, t) float64."""
+    A = {(i, j): -np.einsum("td,td->t", P[:, j] - P[:, i], n[:, i]) for i, j in PAIRS}
+    k = {(i, j): 0.5 * (A[i, j] + A[j, i]) for i, j in EDGES}
+    c = sum(k.values())
+    out = []
+    for degree in (3, 2):
+        nodes = [(i / degree, j / degree) for i in range(degree + 1) for j in range(degree + 1 - i)]
+        vander = np.array([_monomials(x, y, degree) for x, y in nodes])
+        values = []
+        for x, y in nodes:
+            b = (1 - x - y, x, y)
+            if degree == 3:
+                values.append(sum(A[i, j] * b[i] * b[i] * b[j] for i, j in PAIRS) + c * b[0] * b[1] * b[2])
+            else:
+                values.append(sum(k[i, j] * b[i] * b[j] for i, j in EDGES))
+        out.append(np.linalg.solve(vander, np.array(values)))
+    return out
+
+
+class SmoothSurface:
+    """The per-triangle coefficients of the smooth base of one triangle soup.
+
+    Parameters
+    ----------
+    soup : TriangleSoup
+    setup : RasterSetup of the map (its snapped UVs give each triangle's texel-to-barycentric
+        Jacobian, consistent with the rasterizer's weights)
+
+    Attributes
+    ----------
+    packed : (rows, t) float64, every per-triangle coefficient (``tables`` names its rows)
+    jacobian : (3, 2, t) float64, d b_i / d x and d b_i / d y in texels
+    smooth : (t,) bool, triangles baked on the smooth base (False: flat, see FOLD_COS)
+    extent : float, the largest absolute coordinate of the mesh (the scale of its rounding)
+    curved : (t,) bool, triangles with area, whose normal turns by the vertex shape operators
+        (``core/curvature.py``; on the others, as the interpolated normal does)
+    """
+
+    def __init__(self, soup, setup):
+        P = soup.positions
+        length = np.linalg.norm(soup.normals, axis=2, keepdims=True)
+        n = soup.normals / np.where(length > 0, length, 1.0)
+        tables = {"P0": P[:, 0].T.copy(), "dP1": (P[:, 1] - P[:, 0]).T.copy(), "dP2": (P[:, 2] - P[:, 0]).T.copy(),
+                  "n0": n[:, 0].T.copy(), "dn1": (n[:, 1] - n[:, 0]).T.copy(), "dn2": (n[:, 2] - n[:, 0]).T.copy()}
+        tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
+        face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
+        tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
+        shape, u, w, f, area = _curvature.corner_operators(P, n)
+        tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
+        self.curved = area
+        # one (rows, t) array, so that a gather is one take
+        self.layout, rows, start = {}, [], 0
+        for name, a in tables.items():
+            self.layout[name] = (slice(start, start + int(np.prod(a.shape[:-1]))), a.shape[:-1])
+            rows.append(a.reshape(-1, a.shape[-1]))
+            start = self.layout[name][0].stop
+        self.packed = np.ascontiguousarray(np.concatenate(rows, axis=0))
+        self.jacobian = self.tables["jacobian"]
+        self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
+        self.smooth = np.ones(len(soup), dtype=bool)
+        self.smooth = self._followable()
+
+    @property
+    def tables(self):
+        """dict of name -> (..., t) float64 per-triangle arrays (views of ``packed``)."""
+        return {name: self.packed[rows].reshape(*shape, -1) for name, (rows, shape) in self.layout.items()}
+
+    def gather(self, tri):
+        """The coefficients of the triangles ``tri`` ((k,) intp): dict of name -> (..., k) arrays
+        (positions, normals, the height's polynomials, the frames and corner shape operators,
+        ``smooth`` and ``curved``)."""
+        taken = np.take(self.packed, tri, axis=1)
+        out = {name: taken[rows].reshape(*shape, -1) for name, (rows, shape) in self.layout.items()}
+        out["smooth"], out["curved"] = np.take(self.smooth, tri), np.take(self.curved, tri)
+        return out
+
+    def _followable(self):
+        """Triangles whose base normal stays within FOLD_COS of the interpolated normal."""
+        t = self.smooth.size
+        ok = np.ones(t, dtype=bool)
+        coeffs = self.gather(np.arange(t))
+        for sample in _SAMPLES:
+            frame = evaluate(coeffs, [np.full(t, w) for w in sample])
+            ok &= _dot(frame.normal, frame.interpolated) > FOLD_COS
+        return ok
+
+
+def _texel_jacobian(setup):
+    """(3, 2, t): d b_i / d x and d b_i / d y per texel, from the rasterizer's edge functions
+    (zero for triangles it skips)."""
+    area = setup.oriented_area2.astype(np.float64)
+    inv = np.where(area != 0, (1 << SUBPIXEL_BITS) / np.where(area != 0, area, 1), 0.0)
+    jac = np.empty((3, 2, area.size))
+    for i in (0, 1):
+        for axis in (0, 1):
+            jac[i, axis] = setup.coef[i, :, axis] * inv
+    jac[2] = -jac[0] - jac[1]
+    return jac
+
+
+@dataclass
+class BaseFrame:
+    """The smooth base at ``k`` points and its derivatives along the barycentric directions
+    ``e1 = (-1, 1, 0)`` and ``e2 = (-1, 0, 1)`` of their triangles; (3, k) float64 arrays.
+
+    Attributes
+    ----------
+    position : S(b)
+    normal : the base normal (the geometric normal of S on smooth triangles, the interpolated
+        normal on flat ones and where S is degenerate)
+    interpolated : the unit interpolated corner normal n(b), the normal the displacement sees
+    tangents : [S_1, S_2] (on flat triangles, the flat edges projected normal to n(b))
+    interpolated_rates : [n_1, n_2], the derivatives of n(b)
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    interpolated: np.ndarray
+    tangents: list
+    interpolated_rates: list
+
+
+def evaluate(coeffs, b):
+    """The smooth base at barycentric points of their triangles.
+
+    Parameters
+    ----------
+    coeffs : dict from :meth:`SmoothSurface.gather`, for ``k`` points
+    b : 3 arrays (k,) float64, barycentric weights (they may leave the triangle a little)
+
+    Returns
+    -------
+    BaseFrame
+    """
+    b0, b1, b2 = b
+    dN = (coeffs["dn1"], coeffs["dn2"])
+    N = coeffs["n0"] + b1 * dN[0] + b2 * dN[1]
+    L = np.sqrt(_dot(N, N))
+    tiny = L <= np.finfo(np.float64).eps
+    if tiny.any():
+        n = np.where(tiny, coeffs["face"], N / np.where(tiny, 1.0, L))
+        L = np.where(tiny, 1.0, L)
+    else:
+        n = N / L
+    La = [_dot(n, d) for d in dN]
+    na = [(d - n * la) / L for d, la in zip(dN, La)]
+    smooth = coeffs["smooth"]
+    t, ta = _height(coeffs, b, L, La)
+    t = _pick(smooth, t, 0.0)
+    position = coeffs["P0"] + b1 * coeffs["dP1"] + b2 * coeffs["dP2"] + t * n
+    tangents = [_pick(smooth, lambda dP=dP, a=a: dP + ta[a] * n + t * na[a], lambda dP=dP: dP - n * _dot(n, dP))
+                for a, dP in enumerate((coeffs["dP1"], coeffs["dP2"]))]
+    g = _cross(*tangents)
+    length = np.sqrt(_dot(g, g))
+    # degenerate against the triangle's own size (a collapsed triangle's tangent is rounding)
+    scale = _dot(coeffs["dP1"], coeffs["dP1"]) + _dot(coeffs["dP2"], coeffs["dP2"])
+    side = _dot(g, n)
+    ok = smooth & (length > DEGENERATE * scale) & (side != 0)
+    normal = _pick(ok, lambda: g * (np.sign(side) / np.where(ok, length, 1.0)), n)
+    return BaseFrame(position, normal, n, tangents, na)
+
+
+def _pick(mask, a, b):
+    """np.where(mask, a, b) for (k,) masks and (k,) or (3, k) values, without the work when the
+    mask is all one way; ``a`` and ``b`` may be callables computing their value."""
+    if mask.all():
+        return a() if callable(a) else a
+    value_b = b() if callable(b) else b
+    if not mask.any():
+        return value_b
+    return np.where(mask, a() if callable(a) else a, value_b)
+
+
+def _height(coeffs, b, L, La):
+    """t(b) and its derivatives [t_1, t_2] along the barycentric directions e1, e2 (the partial
+    derivatives in x = b_1, y = b_2)."""
+    x, y = b[1], b[2]
+    c = coeffs["cubic"]
+    xx, xy, yy = x * x, x * y, y * y
+    cubic = (c[0] + c[1] * x + c[2] * y + c[3] * xx + c[4] * xy + c[5] * yy
+             + (c[6] * x + c[7] * y) * xx + (c[8] * x + c[9] * y) * yy)
+    cx = c[1] + 2 * c[3] * x + c[4] * y + 3 * c[6] * xx + 2 * c[7] * xy + c[8] * yy
+    cy = c[2] + c[4] * x + 2 * c[5] * y + c[7] * xx + 2 * c[8] * xy + 3 * c[9] * yy
+    d = coeffs["quadratic"]
+    q = d[0] + d[1] * x + d[2] * y + d[3] * xx + d[4] * xy + d[5] * yy
+    qx = d[1] + 2 * d[3] * x + d[4] * y
+    qy = d[2] + d[4] * x + 2 * d[5] * y
+    # q (1 - |N|) / (1 + |N|), with d|N| along e_a = n . (n_a - n_0)
+    g = (1 - L) / (1 + L)
+    g1 = -2 / ((1 + L) * (1 + L))
+    return cubic + q * g, [cx + qx * g + q * g1 * La[0], cy + qy * g + q * g1 * La[1]]
+
+
+@dataclass
+class Stencil:
+    """The texels of a tile, the base there, and the directions along which the bake takes the
+    displacement's derivatives.
+
+    Attributes
+    ----------
+    centre : SurfacePoints of the ``k`` texels on the base (position S, normal: the base normal)
+    step : list of 2 (k,) float64, the stencil's half-width ``h`` in texels, in x and in y
+    base : (3, k) float64, S at the texels
+    base_normal : (3, k) float64, the base normal at the texels
+    base_differences : list of 2 (3, k) float64, ``2 h`` times the base's derivatives in x and
+        y (per texel)
+    directions : list of 2 SurfaceDirection, the motion of the texels' position, normal, UV
+        and weights over ``2 h`` texels in x and in y (a differenced source is called at the
+        texels moved by half of it either way: along the base's tangent plane, with the normal,
+        UV and weights moved to first order)
+    """
+
+    centre: object
+    step: list
+    base: np.ndarray
+    base_normal: np.ndarray
+    base_differences: list
+    directions: list
+
+
+def step_for(displacement):
+    """(relative, most texels) of the stencil's half-width for a source (see STEPS), or None for
+    a source with exact derivatives."""
+    if _displacement.has_derivatives(displacement):
+        return None
+    return STEPS["float64" if getattr(displacement, "precision", "float32") == "float64" else "float32"]
+
+
+def make_stencil(surface, soup, tri, bary, uv, size, step):
+    """The stencil of ``k`` texels.
+
+    Parameters
+    ----------
+    surface : SmoothSurface
+    soup : TriangleSoup (for the SurfacePoints records)
+    tri : (k,) intp, triangles of the texels
+    bary : (k, 3) float64, their barycentric weights
+    uv : (k, 2) float64, their texel-centre UVs
+    size : (width, height) of the map in texels
+    step : (relative, most texels) from :func:`step_for`, or None for a source with exact
+        derivatives (the directions then span one texel)
+
+    Returns
+    -------
+    Stencil
+    """
+    position, normal, rates, normal_rates = _frames(surface, tri, bary)
+    centre = _points(tri, bary, position, normal, uv, soup)
+    jac = np.take(surface.jacobian, tri, axis=-1)  # (3, 2, k)
+    steps, differences, directions = [], [], []
+    for axis in (0, 1):
+        if step is None:
+            h = np.full(tri.size, 0.5)
+        else:
+            relative, most = step
+            length = np.sqrt(_dot(rates[axis], rates[axis]))
+            h = np.minimum(most, relative * surface.extent / np.where(length > 0, length, np.inf))
+        dS, dn = 2 * h * rates[axis], 2 * h * normal_rates[axis]
+        duv = np.zeros_like(uv)
+        duv[:, axis] = 2 * h / size[axis]
+        db = (2 * h * jac[:, axis]).T
+        steps.append(h)
+        differences.append(dS)
+        directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv, barycentric=db))
+    return Stencil(centre, steps, position, normal, differences, directions)
+
+
+def _pair(centre, direction, part, fraction=0.5):
+    """The points ``part`` of ``centre`` moved by ``+ fraction`` then ``- fraction`` of
+    ``direction``, as one SurfacePoints record of twice as many points (the normal moved to
+    first order and made unit again)."""
+    k = part.stop - part.start
+    out = {name: np.empty((2 * k, width)) for name, width in (("position", 3), ("normal", 3), ("uv", 2),
+                                                                 ("barycentric", 3))}
+    for half, sign in ((slice(0, k), fraction), (slice(k, 2 * k), -fraction)):
+        for name in ("position", "uv", "barycentric"):
+            out[name][half] = getattr(centre, name)[part] + sign * getattr(direction, name)[part]
+        moved = centre.normal[part] + sign * direction.normal[part]
+        out["normal"][half] = moved / np.sqrt(np.einsum("kd,kd->k", moved, moved))[:, None]
+    tri = centre.triangle[part]
+    return _displacement.SurfacePoints(triangle=np.concatenate([tri, tri]), soup=centre.soup, **out)
+
+
+def _frames(surface, tri, bary):
+    """The base at ``k`` texels and its derivatives per texel in x and y, chunk by chunk (the
+    temporaries of a chunk stay in the processor's cache).
+
+    Returns
+    -------
+    position, normal : (3, k) float64, S and the base normal
+    rates : [S_x, S_y], (3, k) float64 each
+    normal_rates : [n_x, n_y], the base normal's rates, (3, k) float64 each: by the vertex shape
+        operators on smooth triangles with area, as the interpolated normal's elsewhere
+    """
+    k = tri.size
+    position, normal = np.empty((3, k)), np.empty((3, k))
+    rates = [np.empty((3, k)), np.empty((3, k))]
+    normal_rates = [np.empty((3, k)), np.empty((3, k))]
+    for lo in range(0, k, CHUNK):
+        part = slice(lo, min(lo + CHUNK, k))
+        coeffs = surface.gather(tri[part])
+        jac = coeffs["jacobian"]
+        b = [np.ascontiguousarray(bary[part, i]) for i in range(3)]
+        frame = evaluate(coeffs, b)
+        position[:, part], normal[:, part] = frame.position, frame.normal
+        # d/dx = (d b_1 / dx) d/de1 + (d b_2 / dx) d/de2
+        steps = [jac[1, axis] * frame.tangents[0] + jac[2, axis] * frame.tangents[1] for axis in (0, 1)]
+        turns = _pick(coeffs["curved"] & coeffs["smooth"],
+                      partial(_shape_turns, coeffs, b, frame, steps), partial(_interpolated_turns, jac, frame))
+        for axis in (0, 1):
+            rates[axis][:, part] = steps[axis]
+            normal_rates[axis][:, part] = turns[axis]
+    return position, normal, rates, normal_rates
+
+
+def _shape_turns(coeffs, b, frame, steps):
+    """(2, 3, k): the base normal's rates in x and y by the vertex shape operators."""
+    return np.stack(_curvature.normal_rates(coeffs, b, frame.normal, steps))
+
+
+def _interpolated_turns(jac, frame):
+    """(2, 3, k): the interpolated normal's rates in x and y."""
+    return np.stack([jac[1, axis] * frame.interpolated_rates[0] + jac[2, axis] * frame.interpolated_rates[1]
+                     for axis in (0, 1)])
+
+
+def _points(tri, bary, position, normal, uv, soup):
+    return _displacement.SurfacePoints(triangle=tri, barycentric=bary, position=position.T, normal=normal.T,
+                                       uv=uv, soup=soup)
+
+
+def rates(stencil, displacement, scale, want_offsets):
+    """Call the source for the stencil (the only step that runs user code).
+
+    Parameters
+    ----------
+    stencil : Stencil
+    displacement : the source (core.displacement protocol)
+    scale : float, the displacement's scale
+    want_offsets : bool, also evaluate the displacement at the texels themselves
+
+    Returns
+    -------
+    offsets : (3, k) float64 offsets D at the texels, or None (always given by sources with
+        exact derivatives)
+    rates : list of 2 (3, k) float64, D(+h) - D(-h) in x and in y (or 2 h times the exact
+        derivatives), to add to the stencil's ``base_differences``
+    """
+    if _displacement.has_derivatives(displacement):
+        return _exact_rates(stencil, displacement, scale)
+    return _differenced_rates(stencil, displacement, scale, want_offsets)
+
+
+def displaced_normals(stencil, offsets, rates):
+    """The displaced surface's unit normals at the stencil's texels.
+
+    Parameters
+    ----------
+    stencil : Stencil
+    offsets, rates : as :func:`rates` returns them
+
+    Returns
+    -------
+    normals : (3, k) float64, unit normals of X = S + D, on the side of the base normal for a
+        displacement that does not fold the surface (the base normal where X is degenerate)
+    offsets : (3, k) float64 (zero where not finite), or None
+    nonfinite : (k,) bool, texels where the displacement or its derivative is not finite
+    """
+    tangents = [d + r for d, r in zip(stencil.base_differences, rates)]
+    nonfinite = ~np.isfinite(tangents[0] + tangents[1]).all(axis=0)
+    if offsets is not None:
+        nonfinite |= ~np.isfinite(offsets).all(axis=0)
+        offsets = np.where(nonfinite, 0.0, offsets)
+    tangents = [np.where(nonfinite, d, x) for d, x in zip(stencil.base_differences, tangents)]
+    base_side = _dot(_cross(*stencil.base_differences), stencil.base_normal)
+    g = _cross(*tangents)
+    length = np.sqrt(_dot(g, g))
+    # degenerate: the base or the displaced surface has (next to) no area over the stencil
+    base_scale = sum(_dot(d, d) for d in stencil.base_differences)
+    scale = _dot(tangents[0], tangents[0]) + _dot(tangents[1], tangents[1])
+    ok = (length > DEGENERATE * scale) & (np.abs(base_side) > DEGENERATE * base_scale)
+    normals = np.where(ok, g * (np.sign(base_side) / np.where(ok, length, 1.0)), stencil.base_normal)
+    return normals, offsets, nonfinite
+
+
+def _differenced_rates(stencil, displacement, scale, want_offsets):
+    """Offsets at the texels (or None) and D(+h) - D(-h) in x and y, from the source at the
+    texels moved by +- h, POINT_CHUNK texels per call (the moved points of a chunk at a time)."""
+    k = len(stencil.centre)
+    rates = [np.empty((3, k)), np.empty((3, k))]
+    for axis, direction in enumerate(stencil.directions):
+        for lo in range(0, k, POINT_CHUNK):
+            part = slice(lo, min(lo + POINT_CHUNK, k))
+            both = _displacement.evaluate(displacement, _pair(stencil.centre, direction, part), scale)
+            n = part.stop - lo
+            rates[axis][:, part] = (both[:n] - both[n:]).T
+    offsets = None
+    if want_offsets:
+        offsets = _displacement.evaluate(displacement, stencil.centre, scale).T
+    return offsets, rates
+
+
+def _exact_rates(stencil, displacement, scale):
+    """Offsets at the texels and their exact rates over the stencil's differences (2 h times the
+    derivative in x and y), from a source that gives derivatives. Where a derivative is not
+    finite but the value is (a kink: ``sqrt`` or ``abs`` at 0), it is differenced over
+    KINK_STEP of the direction instead."""
+    offsets, rates = _displacement.evaluate_derivatives(displacement, stencil.centre, stencil.directions, scale)
+    finite = np.isfinite(offsets).all(axis=1)
+    for axis, rate in enumerate(rates):
+        kink = finite & ~np.isfinite(rate).all(axis=1)
+        if kink.any():
+            rate[kink] = _kink_rate(stencil, displacement, scale, axis, np.nonzero(kink)[0])
+    return offsets.T, [r.T for r in rates]
+
+
+def _kink_rate(stencil, displacement, scale, axis, ids):
+    """The rate over the direction ``axis`` at the texels ``ids``, by the central difference of
+    the source at +- KINK_STEP of the direction: (len(ids), 3) float64."""
+    c, d = stencil.centre, stencil.directions[axis]
+    subset = _displacement.SurfacePoints(triangle=c.triangle[ids], barycentric=c.barycentric[ids],
+                                         position=c.position[ids], normal=c.normal[ids], uv=c.uv[ids], soup=c.soup)
+    moves = _displacement.SurfaceDirection(position=d.position[ids], normal=d.normal[ids], uv=d.uv[ids],
+                                           barycentric=d.barycentric[ids])
+    both = _displacement.evaluate(displacement, _pair(subset, moves, slice(0, ids.size), KINK_STEP), scale)
+    return (both[:ids.size] - both[ids.size:]) / (2 * KINK_STEP)
