@@ -449,7 +449,10 @@ def test_two_slots_one_without_displacement(scene):
     agree(ours, ref)
     lower = ref.coverage.copy()
     lower[H // 2 - 2:] = False
-    assert np.abs(ours.maps["displaced_normal"][lower] - (0.5, 0.5, 1.0)).max() < 1e-5
+    # the undisplaced surface's normal there (the neutral colour with the paper's method; the
+    # smooth patch's own normal with the smooth one)
+    flat = bake(bpy, obj, expression="0").result
+    assert np.abs(ours.maps["displaced_normal"][lower] - flat.maps["displaced_normal"][lower]).max() < 1e-5
 
 
 # ----------------------------------------------------------------------------- Cycles' render path
