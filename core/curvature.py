@@ -39,7 +39,8 @@ WELD = 1e-9
 # the share of the difference to the neighbours' means added back to a vertex's operator:
 # measured on coarse latitude-longitude ellipsoids and tori of 768 triangles (regular and with
 # jittered vertices), 0.5 lowers the 99th percentile error of a bake by 10 to 35% on the ellipsoids
-# and leaves the tori's within 2%; the 1D analysis of a parabola gives 1/3, regular 2D grids want more
+# and leaves the tori's within 3% (better on the regular one, 2% worse with jittered vertices); the
+# 1D analysis of a parabola gives 1/3, regular 2D grids want more
 SHARPEN = 0.5
 
 
