@@ -1,16 +1,26 @@
 """OBJECT_OT_bake_displaced_normals_selected: bake every selected mesh, each into its own images
 (and file, with ``{object}`` in the file name).
 
-An object that cannot be baked is reported and the others are baked. The bakes run one after
-the other, synchronously.
+An object that cannot be baked is reported and the others are baked. In the user interface
+the bakes run one after the other as a modal operator: the status bar shows the object under
+way and the progress over all of them, and Esc stops; the objects already finished keep their
+images and files, the one under way is abandoned as it was before the bake. In background
+mode (no event loop), and for node group and material sources (see
+``bake_displaced_normals.synchronous``), the bakes run synchronously.
 """
+
+import time
 
 import bpy
 
 from ..core import paths
 from ..core.errors import BakeError, OutputError
+from . import bake_displaced_normals as single
 from .bridge import status
 from .bridge.status import sentence
+
+# time slice of one timer event of the modal bake
+_SLICE = 0.05
 
 
 def selected_meshes(context):
@@ -23,6 +33,78 @@ def check_selection(props, objects):
         raise OutputError("an image name takes one object's map: clear Image to bake several objects")
     if len(objects) > 1 and props.filepath and not paths.has_object_token(props.filepath):
         raise OutputError(f"several objects bake into one file: put {paths.OBJECT_TOKEN} in the file name")
+
+
+class SelectedBake:
+    """The bakes of several objects, one at a time: :meth:`start` the next one (a BakeRun, or
+    None once none is left), :meth:`finish` or :meth:`fail` it; the tallies and warnings."""
+
+    def __init__(self, context, objects, report):
+        from .bridge.job import Job
+        self.context, self.objects, self.report = context, list(objects), report
+        self.job = Job.from_settings(context.scene.displaced_normals)
+        self.next, self.baked, self.failed, self.notes = 0, [], [], []
+        self.name = ""  # the object under way
+
+    def start(self):
+        """The BakeRun of the next object that can start (a refused one is failed), or None."""
+        from dataclasses import replace
+
+        from .bridge.job import BakeRun
+        while self.next < len(self.objects):
+            obj = self.objects[self.next]
+            self.next += 1
+            if not single._alive(obj):
+                self.name = "(a deleted object)"
+                self.fail(BakeError("the object was deleted before its bake"))
+                continue
+            self.name = obj.name
+            job = replace(self.job, filepath=paths.object_path(self.job.filepath, obj.name))
+            try:
+                return BakeRun(obj, self.context.evaluated_depsgraph_get(), job)
+            except BakeError as exc:
+                self.fail(exc)
+        return None
+
+    def finish(self, run, result):
+        """Write the object's file and images; a failed write fails the object only."""
+        try:
+            outcome = run.complete(result)
+        except BakeError as exc:
+            self.fail(exc)
+            return
+        self.baked.append(self.name)
+        self.notes += [f"{self.name}: {w}" for w in outcome.warnings]
+
+    def fail(self, exc):
+        self.failed.append(self.name)
+        self.report({'WARNING'}, f"{self.name}: {sentence(str(exc))}")
+        self.notes.append(f"{self.name}: {exc}")
+
+    def fraction(self, done, total):
+        """Progress over every object, 0..1000, with the one under way ``done`` of ``total``."""
+        return int(1000 * (self.next - 1 + done / max(total, 1)) / max(len(self.objects), 1))
+
+    def end(self, cancelled=()):
+        """The closing report; {'FINISHED'} once some object is baked (its images changed)."""
+        status.set_warnings(self.context.scene, self.notes)
+        failed = f"; failed: {', '.join(self.failed)}" if self.failed else ""
+        if cancelled:
+            self.report({'WARNING'}, f"Bake cancelled: {len(self.baked)} baked, {len(self.failed)} failed, "
+                                     f"{len(cancelled)} cancelled ({', '.join(cancelled)}); the objects "
+                                     f"baked keep their maps{failed}")
+            return {'FINISHED'} if self.baked else {'CANCELLED'}
+        if not self.baked:
+            self.report({'ERROR'}, f"No object baked ({len(self.failed)} failed)")
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Baked {len(self.baked)} of {len(self.objects)} objects{failed}")
+        return {'FINISHED'}
+
+    def cancelled_names(self, under_way):
+        """The objects not baked when Esc stops the bakes: the one under way (when
+        ``under_way``) and those not started."""
+        rest = [o.name if single._alive(o) else "(a deleted object)" for o in self.objects[self.next:]]
+        return [self.name, *rest] if under_way else rest
 
 
 class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
@@ -38,34 +120,102 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context):
-        from dataclasses import replace
-
-        from .bridge.job import Job, bake_object
-        props = context.scene.displaced_normals
+    def _begin(self, context):
+        """The checked selection as a SelectedBake, or None after an error report."""
         objects = selected_meshes(context)
         try:
-            check_selection(props, objects)
+            check_selection(context.scene.displaced_normals, objects)
         except BakeError as exc:
             self.report({'ERROR'}, sentence(str(exc)))
-            return {'CANCELLED'}
+            return None
         status.clear(context.scene)
-        job, baked, failed, notes = Job.from_settings(props), [], [], []
-        for obj in objects:
-            try:
-                outcome = bake_object(obj, context.evaluated_depsgraph_get(),
-                                      replace(job, filepath=paths.object_path(job.filepath, obj.name)))
-            except BakeError as exc:
-                failed.append(obj.name)
-                self.report({'WARNING'}, f"{obj.name}: {sentence(str(exc))}")
-                notes.append(f"{obj.name}: {exc}")
-                continue
-            baked.append(obj.name)
-            notes += [f"{obj.name}: {w}" for w in outcome.warnings]
-        status.set_warnings(context.scene, notes)
-        if not baked:
-            self.report({'ERROR'}, f"No object baked ({len(failed)} failed)")
+        return SelectedBake(context, objects, self.report)
+
+    def execute(self, context):
+        from ..core.pipeline import drive
+        batch = self._begin(context)
+        if batch is None:
             return {'CANCELLED'}
-        self.report({'INFO'}, f"Baked {len(baked)} of {len(objects)} objects"
-                              + (f"; failed: {', '.join(failed)}" if failed else ""))
-        return {'FINISHED'}
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        try:
+            run = batch.start()
+            while run is not None:
+                try:
+                    result = drive(run.steps(), lambda done, total: wm.progress_update(batch.fraction(done, total)))
+                except BakeError as exc:
+                    batch.fail(exc)
+                else:
+                    batch.finish(run, result)
+                run = batch.start()
+        finally:
+            wm.progress_end()
+        return batch.end()
+
+    def invoke(self, context, event):
+        if single.synchronous(context):
+            return self.execute(context)
+        self._batch = self._begin(context)
+        if self._batch is None:
+            return {'CANCELLED'}
+        self._run = self._steps = None
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.02, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _end(self, context, cancelled=()):
+        if self._steps is not None:
+            self._steps.close()  # the bake under way: abandoned, nothing of it written
+            self._run = self._steps = None
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+        return self._batch.end(cancelled)
+
+    def _advance(self, context):
+        """The next object's bake under way, with its status line; False once none is left."""
+        self._run = self._batch.start()
+        if self._run is None:
+            context.window_manager.progress_update(1000)  # every object ended, baked or failed
+            return False
+        self._steps = self._run.steps()
+        context.workspace.status_text_set(f"Baking displaced normals: {self._batch.name} ({self._batch.next} of "
+                                          f"{len(self._batch.objects)})... (Esc to cancel)")
+        return True
+
+    def modal(self, context, event):
+        if event.type == 'ESC':
+            return self._end(context, self._batch.cancelled_names(self._run is not None))
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        if self._run is not None and not single._alive(self._run.obj):
+            self._steps.close()
+            self._run = self._steps = None
+            self._batch.fail(BakeError("the object was deleted while it was baked; its bake was stopped"))
+        until = time.perf_counter() + _SLICE
+        try:
+            while time.perf_counter() < until:
+                if self._run is None and not self._advance(context):
+                    return self._end(context)
+                self._step(context)
+        except BaseException:
+            self._end(context)
+            raise
+        return {'RUNNING_MODAL'}
+
+    def _step(self, context):
+        """One step of the bake under way; its end finishes (or fails) the object."""
+        try:
+            done, total = next(self._steps)
+        except StopIteration as stop:
+            run, self._run, self._steps = self._run, None, None
+            self._batch.finish(run, stop.value)
+            return
+        except BakeError as exc:
+            self._run = self._steps = None
+            self._batch.fail(exc)
+            return
+        context.window_manager.progress_update(self._batch.fraction(done, total))

@@ -1,11 +1,12 @@
 """The modal bake (the interface's path) driven by hand: the bpy module has no event loop, so
 the test plays it, sending timer and Esc events to the operator's own invoke() and modal()."""
 
+import os
 import types
 
 import numpy as np
 
-from helpers import add_sphere, image_rgb
+from helpers import add_grid, add_sphere, image_rgb
 
 
 class _WindowManager:
@@ -50,6 +51,7 @@ class _Context:
         self.bpy = bpy
         self.scene = bpy.context.scene
         self.active_object = bpy.context.active_object
+        self.selected_objects = list(bpy.context.selected_objects)
         self.window_manager = _WindowManager(bpy.context.window_manager)
         self.workspace = _Workspace()
         self.window = object()
@@ -58,14 +60,19 @@ class _Context:
         return self.bpy.context.evaluated_depsgraph_get()
 
 
-def _operator(bpy):
+def _operator(bpy, cls=None, names=("invoke", "modal", "execute", "_start", "_finish", "_end", "_refuse", "_stop")):
     """An object carrying the operator's methods (Blender makes operator instances itself)."""
-    cls = bpy.types.OBJECT_OT_bake_displaced_normals
+    cls = cls or bpy.types.OBJECT_OT_bake_displaced_normals
     op = types.SimpleNamespace(reports=[])
     op.report = lambda kind, text: op.reports.append((set(kind), text))
-    for name in ("invoke", "modal", "execute", "_start", "_finish", "_end", "_refuse", "_stop"):
+    for name in names:
         setattr(op, name, types.MethodType(getattr(cls, name), op))
     return op
+
+
+def _selected_operator(bpy):
+    return _operator(bpy, bpy.types.OBJECT_OT_bake_displaced_normals_selected,
+                     ("invoke", "modal", "execute", "_begin", "_end", "_advance", "_step"))
 
 
 def _event(kind):
@@ -155,3 +162,89 @@ def test_node_group_bakes_run_synchronously(bpy, monkeypatch):
     assert not synchronous(ctx)
     props.source = 'NODE_GROUP'
     assert synchronous(ctx)
+
+
+def _three_grids(bpy):
+    """A, B and C selected; C's UVs lie outside the 0..1 square, so C is refused."""
+    from test_udim_blender import move_uvs_raw
+    objs = [add_grid(bpy, cuts=2, name=n) for n in "ABC"]
+    move_uvs_raw(objs[2], 5.0, 0.0)
+    for obj in objs:
+        obj.select_set(True)
+    return objs
+
+
+def _tick(op, ctx, until):
+    """Timer events until ``until()`` holds; the last result."""
+    for _ in range(2000):
+        result = op.modal(ctx, _event('TIMER'))
+        if result != {'RUNNING_MODAL'} or until():
+            return result
+    raise AssertionError("the modal bake did not get there")
+
+
+def test_modal_bake_selected_reports_progress_per_object(bpy, tmp_path, monkeypatch):
+    from displaced_normals.operators import bake_selected as module
+    from displaced_normals.operators.bridge import status
+    monkeypatch.setattr(module.single, "synchronous", lambda context: False)
+    _three_grids(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.width, props.height, props.filepath = 256, 128, str(tmp_path / "m_{object}.png")
+    ctx, op = _Context(bpy), _selected_operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert ctx.window_manager.timers == 1 and ctx.window_manager.handlers == 1
+    assert op.modal(ctx, _event('MOUSEMOVE')) == {'PASS_THROUGH'}
+    assert _tick(op, ctx, lambda: False) == {'FINISHED'}
+    assert ctx.window_manager.timers == 0 and ctx.workspace.status[-1] is None
+    lines = [t for t in ctx.workspace.status if t]
+    assert lines[0] == "Baking displaced normals: A (1 of 3)... (Esc to cancel)"
+    assert any(t.startswith("Baking displaced normals: B (2 of 3)") for t in lines)
+    updates = [p[1] for p in ctx.window_manager.progress if p[0] == "update"]
+    assert updates == sorted(updates) and updates[-1] == 1000
+    assert any(333 <= u < 667 for u in updates)  # B's share of the bar
+    assert sorted(os.listdir(tmp_path)) == ["m_A.png", "m_B.png"]
+    assert tuple(bpy.data.images["B_displaced_normal"].size) == (256, 128)
+    assert "C_displaced_normal" not in bpy.data.images
+    assert ({'INFO'}, "Baked 2 of 3 objects; failed: C") in op.reports
+    assert any(kinds == {'WARNING'} and text.startswith("C: The UV map covers no texel") for kinds, text in op.reports)
+    assert any(w.startswith("C: the UV map covers no texel") for w in status.warnings(bpy.context.scene))
+
+
+def test_escape_in_bake_selected_keeps_the_finished_objects(bpy, tmp_path, monkeypatch):
+    from displaced_normals.operators import bake_selected as module
+    monkeypatch.setattr(module.single, "synchronous", lambda context: False)
+    a, b, c = _three_grids(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.width = props.height = 32
+    props.filepath = str(tmp_path / "m_{object}.exr")
+    assert bpy.ops.object.bake_displaced_normals_selected() == {'FINISHED'}  # A and B at 32x32
+    image_b = bpy.data.images["B_displaced_normal"]
+    before_b, file_b = image_rgb(image_b).copy(), (tmp_path / "m_B.exr").read_bytes()
+    before_a = image_rgb(bpy.data.images["A_displaced_normal"]).copy()
+    # big enough that B cannot be finished within one timer event (a 50 ms slice)
+    props.expression, props.width, props.height = "0.05 * sin(30 * u)", 1536, 1536
+    ctx, op = _Context(bpy), _selected_operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    _tick(op, ctx, lambda: op._run is not None and op._batch.name == "B")
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}  # B under way
+    assert op.modal(ctx, _event('ESC')) == {'FINISHED'}  # A is baked: an undo step
+    assert ctx.window_manager.timers == 0 and ctx.workspace.status[-1] is None
+    image_a = bpy.data.images["A_displaced_normal"]
+    assert tuple(image_a.size) == (1536, 1536) and not np.array_equal(image_rgb(image_a)[:32, :32], before_a)
+    assert tuple(image_b.size) == (32, 32) and np.array_equal(image_rgb(image_b), before_b)
+    assert (tmp_path / "m_B.exr").read_bytes() == file_b
+    assert sorted(os.listdir(tmp_path)) == ["m_A.exr", "m_B.exr"]  # no temporary left
+    assert ({'WARNING'}, "Bake cancelled: 1 baked, 0 failed, 2 cancelled (B, C); the objects baked keep "
+                         "their maps") in op.reports
+
+
+def test_bake_selected_refusal_starts_nothing(bpy, tmp_path, monkeypatch):
+    from displaced_normals.operators import bake_selected as module
+    monkeypatch.setattr(module.single, "synchronous", lambda context: False)
+    _three_grids(bpy)
+    bpy.context.scene.displaced_normals.filepath = str(tmp_path / "one.png")
+    ctx, op = _Context(bpy), _selected_operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'CANCELLED'}
+    assert ctx.window_manager.timers == 0 and ctx.window_manager.handlers == 0
+    assert op.reports == [({'ERROR'}, "Several objects bake into one file: put {object} in the file name")]
+    assert os.listdir(tmp_path) == []
