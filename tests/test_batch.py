@@ -238,12 +238,15 @@ def test_a_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, runner, times)
     """Killed once, the job is tried again on a new worker and done; killed twice, it ends
     failed with a clear error and leaves no file, and the other job is done either way."""
     folder = job_folder(scenes, tmp_path, SLOW)
+    scratch = tmp_path / "tmp"  # the run's temporary folder: empty once it ends
+    scratch.mkdir()
     proc = subprocess.Popen([sys.executable, str(ROOT / "bake.py"), "--", "--jobs", "jobs.toml", *runner,
                              "--report", "report.json"], cwd=folder, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, TMPDIR=str(scratch)))
     kills = kill_in_the_middle(proc, folder, times)
     out, err = proc.communicate(timeout=300)
     assert kills == times, (out, err)
+    assert os.listdir(scratch) == [], "temporaries left behind"
     report = json.loads((folder / "report.json").read_text())["jobs"]
     assert report[1]["status"] == "done"
     names = sorted(os.listdir(folder / "out"))

@@ -314,11 +314,14 @@ def _run_dask(tasks, address, done, quiet):
     # Dask counts a worker's death against every task assigned to it, queued ones too: the
     # scheduler of a LocalCluster allows several, and a job's own crashes are counted by its
     # start counter (``_attempt``), which fails it after TRIES starts
-    with dask.config.set({"distributed.scheduler.allowed-failures": DASK_ALLOWED_FAILURES}), \
-            tempfile.TemporaryDirectory() as folder:
+    # the run's folder, removed at its end: the code sent to the workers, and a LocalCluster's
+    # workers' temporary folders (Dask's and Blender's), so that a killed worker's cannot stay
+    with tempfile.TemporaryDirectory(prefix="dnb-dask-") as folder, dask.config.set(
+            {"distributed.scheduler.allowed-failures": DASK_ALLOWED_FAILURES, "temporary-directory": folder}):
         if address.startswith("local:"):
             cluster = LocalCluster(n_workers=int(address[6:]), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=50 if quiet else 30)
+                                   dashboard_address=":0", silence_logs=50 if quiet else 30,
+                                   env=dict(TMPDIR=folder, TEMP=folder, TMP=folder))
         try:
             client = _connect(Client, cluster or address)
             with client:

@@ -218,7 +218,9 @@ class BakeRun:
         return result
 
     def _udim_steps(self):
-        self.staged, self.image_dir = files.StagedFiles(), tempfile.mkdtemp(prefix="dnb-udim-")
+        # the Blender image's tiles go through files: a folder only when the bake makes images
+        self.staged = files.StagedFiles()
+        self.image_dir = tempfile.mkdtemp(prefix="dnb-udim-") if self.job.images else None
         try:
             return (yield from self.udim_bake.steps(self._store_tile))
         except BaseException:
