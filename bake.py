@@ -172,19 +172,10 @@ def _refuse(message):
     return 2
 
 
-# job files run on worker processes, which the 4.x bpy modules can leave hanging
-BATCH_BLENDER = (5, 0, 0)
-
-
 def _run_jobs(args):
     """A job file's bakes on worker processes; returns the exit status."""
-    import bpy
-
     from displaced_normals.core.errors import BakeError
     from displaced_normals.operators.bridge import batch
-    if bpy.app.version < BATCH_BLENDER:
-        return _refuse("job files need the bpy module of Blender 5.0 or later: the worker processes of "
-                       f"Blender {bpy.app.version_string}'s module can hang")
     try:
         run = batch.JobRun(args.jobs, args.skip_existing, args.quiet)
     except BakeError as exc:

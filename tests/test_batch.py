@@ -21,23 +21,6 @@ psutil = pytest.importorskip("psutil")
 ROOT_DIR = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.skipif(bpy.app.version >= (5, 0, 0), reason="job files run on Blender 5.0 and later")
-def test_job_files_are_refused_before_blender_5(tmp_path):
-    """On the 4.x bpy modules, whose worker processes can hang, a job file is refused in one
-    line before anything runs."""
-    (tmp_path / "jobs.toml").write_text('[[job]]\nblend = "a.blend"\noutput = "x.exr"\n')
-    run = subprocess.run([sys.executable, str(ROOT_DIR / "bake.py"), "--", "--jobs", "jobs.toml"], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
-    assert run.returncode == 2
-    assert run.stderr.strip().splitlines() == [
-        f"error: job files need the bpy module of Blender 5.0 or later: the worker processes of "
-        f"Blender {bpy.app.version_string}'s module can hang"]
-    assert sorted(os.listdir(tmp_path)) == ["jobs.toml"]
-
-
-needs_blender_5 = pytest.mark.skipif(bpy.app.version < (5, 0, 0),
-                                     reason="job files run on the bpy module of Blender 5.0 and later")
-
 EXPR = "0.02 * sin(20 * u) * cos(9 * v)"
 
 
@@ -142,7 +125,6 @@ def check_run(folder, references, code, out, err):
     return report
 
 
-@needs_blender_5
 @pytest.mark.parametrize("runner", [["--workers", "2"], ["--dask", "local:2"]])
 def test_job_file_over_two_blends_with_a_failing_job(scenes, references, tmp_path, runner):
     folder = job_folder(scenes, tmp_path)
@@ -150,7 +132,6 @@ def test_job_file_over_two_blends_with_a_failing_job(scenes, references, tmp_pat
     check_run(folder, references, code, out, err)
 
 
-@needs_blender_5
 def test_skip_existing_keeps_files_with_the_same_fingerprint(scenes, references, tmp_path):
     folder = job_folder(scenes, tmp_path)
     code, out, err = bake_py("--jobs", "jobs.toml", "--report", "report.json", cwd=folder)
@@ -230,7 +211,6 @@ def kill_in_the_middle(proc, folder, times):
 _KNOWN_DASK_TWICE = pytest.mark.xfail(strict=False, reason="the queued job may fail with the twice-killed worker")
 
 
-@needs_blender_5
 @pytest.mark.parametrize("runner, times", [(["--workers", "1"], 1), (["--dask", "local:1"], 1),
                                            (["--workers", "1"], 2),
                                            pytest.param(["--dask", "local:1"], 2, marks=_KNOWN_DASK_TWICE)])
@@ -248,7 +228,7 @@ def test_a_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, runner, times)
     assert kills == times, (out, err)
     assert os.listdir(scratch) == [], "temporaries left behind"
     report = json.loads((folder / "report.json").read_text())["jobs"]
-    assert report[1]["status"] == "done"
+    assert report[1]["status"] == "done", (report, err)
     names = sorted(os.listdir(folder / "out"))
     if times == 1:
         assert proc.returncode == 0, err

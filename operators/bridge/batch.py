@@ -27,6 +27,8 @@ from ...core.errors import BakeError
 TRIES = 2
 # deaths of its worker a task survives on a LocalCluster (queued on the worker or running)
 DASK_ALLOWED_FAILURES = 8
+# seconds a worker let go has to leave once the run's last answer is in, before it is killed
+LEAVE_SECONDS = 30
 CRASHED = "the job crashed its worker twice (the worker process died while baking it: out of memory, or a crash)"
 # a local worker: its answers on the stdout it was started with, Blender's own prints (from the
 # import of bpy on) to the null device
@@ -96,6 +98,12 @@ def serve(fd):
         entry = run_task(json.loads(line))
         answer.write(_MARK + json.dumps(entry) + "\n")
         answer.flush()
+    answer.close()
+    # the bpy module of Blender 4.5 hangs at exit with the classes still registered (in a static
+    # destructor, on the condition variable of Blender's delayed-close thread), 4.2's crashes
+    import bpy
+    if hasattr(bpy.types.Scene, "displaced_normals"):
+        sys.modules["displaced_normals"].unregister()
     from . import compat
     if compat.teardown_crashes():
         os._exit(0)
@@ -134,9 +142,14 @@ class _Worker:
         except OSError:
             pass
 
-    def reap(self):
-        """Wait for the ended process; its exit status. Removes its temporary folder."""
-        code = self.process.wait()
+    def reap(self, timeout=None):
+        """Wait for the ended process (killed if it has not left within ``timeout`` seconds);
+        its exit status. Removes its temporary folder."""
+        try:
+            code = self.process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            code = self.process.wait()
         shutil.rmtree(self.tmp, ignore_errors=True)
         return code
 
@@ -148,7 +161,7 @@ class LocalPool:
         self.workers, self.done = workers, done
         self.inbox, self.pool, self.started = queue.Queue(), [], 0
         self.todo, self.tries = deque(), {}
-        self.scratch = None
+        self.scratch, self.leaving = None, []  # workers let go, waited for at the end
 
     def run(self, tasks):
         self.todo.extend(tasks)
@@ -169,6 +182,8 @@ class LocalPool:
             for worker in self.pool:
                 worker.process.kill()
                 worker.reap()
+            for worker in self.leaving:
+                worker.reap(timeout=LEAVE_SECONDS)
             shutil.rmtree(self.scratch, ignore_errors=True)
 
     def _spawn(self):
@@ -182,10 +197,10 @@ class LocalPool:
         worker.task = None
         if self.todo:
             worker.give(self.todo.popleft())
-        else:
+        else:  # not waited for here: the other workers' answers keep coming in meanwhile
             worker.stop()
             self.pool.remove(worker)
-            worker.reap()
+            self.leaving.append(worker)
 
     def _lost(self, worker):
         """A worker died: its task is tried again (at most TRIES times in all), on a new worker."""
