@@ -14,6 +14,7 @@ import argparse
 import atexit
 import importlib.util
 import os
+import shutil
 import sys
 import traceback
 
@@ -317,6 +318,15 @@ def _print_summary(obj, outcome):
         print(f"  wrote {path}")
 
 
+def _remove_session_folder():
+    """Blender's own temporary folder of this process (``.../blender_XXXXXX``), which its
+    teardown would remove."""
+    import bpy
+    folder = bpy.app.tempdir.rstrip("/\\")
+    if os.path.basename(folder).startswith("blender_"):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def _exit(code):
     """Exit with ``code``; where the bpy module's teardown would crash, skip it."""
     if "bpy" in sys.modules and _PACKAGE in sys.modules:
@@ -324,6 +334,7 @@ def _exit(code):
         if compat.teardown_crashes():
             sys.stdout.flush()
             sys.stderr.flush()
+            _remove_session_folder()
             os._exit(code)
     sys.exit(code)
 
