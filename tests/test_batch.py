@@ -205,15 +205,8 @@ def kill_in_the_middle(proc, folder, times):
     return kills
 
 
-# known: on a one-worker LocalCluster the other job, queued on the worker killed the second time,
-# has been seen to end failed too when the machine is loaded (README, Known limits); the case
-# stays here, reported as XFAIL or XPASS, until that is fixed
-_KNOWN_DASK_TWICE = pytest.mark.xfail(strict=False, reason="the queued job may fail with the twice-killed worker")
-
-
 @pytest.mark.parametrize("runner, times", [(["--workers", "1"], 1), (["--dask", "local:1"], 1),
-                                           (["--workers", "1"], 2),
-                                           pytest.param(["--dask", "local:1"], 2, marks=_KNOWN_DASK_TWICE)])
+                                           (["--workers", "1"], 2), (["--dask", "local:1"], 2)])
 def test_a_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, runner, times):
     """Killed once, the job is tried again on a new worker and done; killed twice, it ends
     failed with a clear error and leaves no file, and the other job is done either way."""

@@ -25,8 +25,11 @@ from ...core.errors import BakeError
 
 # a job may take down its worker this many times before it is given up
 TRIES = 2
-# deaths of its worker a task survives on a LocalCluster (queued on the worker or running)
+# deaths of its worker a task survives on a LocalCluster (its start counter, ``_attempt``,
+# fails it after TRIES starts first)
 DASK_ALLOWED_FAILURES = 8
+# seconds a task waits for its start counter (set by the client before the task is submitted)
+COUNTER_SECONDS = 60
 # seconds a worker let go has to leave once the run's last answer is in, before it is killed
 LEAVE_SECONDS = 30
 CRASHED = "the job crashed its worker twice (the worker process died while baking it: out of memory, or a crash)"
@@ -280,7 +283,7 @@ def _attempt(task):
     0 by the client)."""
     from distributed import Variable
     counter = Variable(task["key"] + "-starts")
-    count = counter.get() + 1
+    count = counter.get(timeout=COUNTER_SECONDS) + 1
     counter.set(count)
     return count
 
@@ -324,15 +327,16 @@ def run_dask(tasks, address, done, quiet=True, plain_path=None):
 
 def _run_dask(tasks, address, done, quiet):
     import dask
-    from distributed import Client, LocalCluster, Variable, as_completed
+    from distributed import Client, LocalCluster
     cluster = None
-    # Dask counts a worker's death against every task assigned to it, queued ones too: the
-    # scheduler of a LocalCluster allows several, and a job's own crashes are counted by its
-    # start counter (``_attempt``), which fails it after TRIES starts
     # the run's folder, removed at its end: the code sent to the workers, and a LocalCluster's
-    # workers' temporary folders (Dask's and Blender's), so that a killed worker's cannot stay
+    # workers' temporary folders (Dask's and Blender's), so that a killed worker's cannot stay.
+    # A LocalCluster's scheduler sends a worker one job at a time (saturation 1.0 of its one
+    # thread; by default it sends a second one, queued there): a worker's death then counts
+    # against the job it was baking only, not against one queued behind it
     with tempfile.TemporaryDirectory(prefix="dnb-dask-") as folder, dask.config.set(
-            {"distributed.scheduler.allowed-failures": DASK_ALLOWED_FAILURES, "temporary-directory": folder}):
+            {"distributed.scheduler.allowed-failures": DASK_ALLOWED_FAILURES, "temporary-directory": folder,
+             "distributed.scheduler.worker-saturation": 1.0}):
         if address.startswith("local:"):
             cluster = LocalCluster(n_workers=int(address[6:]), threads_per_worker=1, processes=True,
                                    dashboard_address=":0", silence_logs=50 if quiet else 30,
@@ -342,17 +346,31 @@ def _run_dask(tasks, address, done, quiet):
             with client:
                 zipped, code = package_zip(folder)
                 client.upload_file(zipped)
-                token, call, futures = os.urandom(6).hex(), _trampoline(), {}
-                for i, task in enumerate(tasks):
-                    task = dict(task, key=f"dnb-{token}-{i}")
-                    Variable(task["key"] + "-starts", client=client).set(0)
-                    futures[client.submit(call, task, code, key=task["key"], pure=False)] = task
-                for future in as_completed(futures):
-                    done(futures[future], _dask_entry(future, futures[future]))
-                    Variable(futures[future]["key"] + "-starts", client=client).delete()
+                _submit_all(client, tasks, code, done)
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def _submit_all(client, tasks, code, done):
+    """Submit every task with its start counter; ``done`` as each ends. Each result is released
+    once read (a worker lost afterwards must not run its job again), and the counters are
+    deleted only when the run ends (a job run again would wait for its counter)."""
+    from distributed import Variable, as_completed
+    token, call, futures, counters = os.urandom(6).hex(), _trampoline(), {}, []
+    try:
+        for i, task in enumerate(tasks):
+            task = dict(task, key=f"dnb-{token}-{i}")
+            counters.append(Variable(task["key"] + "-starts", client=client))
+            counters[-1].set(0)
+            futures[client.submit(call, task, code, key=task["key"], pure=False)] = task
+        for future in as_completed(futures):
+            entry = _dask_entry(future, futures[future])
+            future.release()
+            done(futures[future], entry)
+    finally:
+        for counter in counters:
+            counter.delete()
 
 
 def _connect(Client, where):
