@@ -14,6 +14,7 @@ import argparse
 import atexit
 import importlib.util
 import os
+import shutil
 import sys
 import traceback
 
@@ -172,19 +173,10 @@ def _refuse(message):
     return 2
 
 
-# job files run on worker processes, which the 4.x bpy modules can leave hanging
-BATCH_BLENDER = (5, 0, 0)
-
-
 def _run_jobs(args):
     """A job file's bakes on worker processes; returns the exit status."""
-    import bpy
-
     from displaced_normals.core.errors import BakeError
     from displaced_normals.operators.bridge import batch
-    if bpy.app.version < BATCH_BLENDER:
-        return _refuse("job files need the bpy module of Blender 5.0 or later: the worker processes of "
-                       f"Blender {bpy.app.version_string}'s module can hang")
     try:
         run = batch.JobRun(args.jobs, args.skip_existing, args.quiet)
     except BakeError as exc:
@@ -326,6 +318,15 @@ def _print_summary(obj, outcome):
         print(f"  wrote {path}")
 
 
+def _remove_session_folder():
+    """Blender's own temporary folder of this process (``.../blender_XXXXXX``), which its
+    teardown would remove."""
+    import bpy
+    folder = bpy.app.tempdir.rstrip("/\\")
+    if os.path.basename(folder).startswith("blender_"):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def _exit(code):
     """Exit with ``code``; where the bpy module's teardown would crash, skip it."""
     if "bpy" in sys.modules and _PACKAGE in sys.modules:
@@ -333,6 +334,7 @@ def _exit(code):
         if compat.teardown_crashes():
             sys.stdout.flush()
             sys.stderr.flush()
+            _remove_session_folder()
             os._exit(code)
     sys.exit(code)
 
