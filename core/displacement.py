@@ -31,6 +31,9 @@ class Displacement(Protocol):
 
     ``thread_safe`` : bool. False keeps every call on the thread that started the bake (the
     pool then rasterizes and finishes tiles around it); True lets worker threads call it.
+    Optional ``exclusive`` : bool, True for a source that must run alone: no worker thread
+    works while it is called (the whole bake then runs on one thread between its calls too;
+    Cycles' bake operator on Blender 4.5 has crashed with Python threads running beside it).
 
     Optional methods, called by the front ends when present: ``prepare()`` once before the
     first call (make temporary data), ``release()`` once after the last, also when the bake
@@ -207,3 +210,8 @@ def release(displacement):
 def is_thread_safe(displacement):
     """Whether worker threads may call the source (sources say so with ``thread_safe``)."""
     return bool(getattr(displacement, "thread_safe", True))
+
+
+def is_exclusive(displacement):
+    """Whether the source must run with no worker thread working (``exclusive``)."""
+    return bool(getattr(displacement, "exclusive", False))

@@ -688,7 +688,9 @@ def iter_bake(soup, displacement, settings):
     total = 2 * len(tiles)
     done = 0
     yield done, total
-    if _displacement.is_thread_safe(displacement):
+    if _displacement.is_exclusive(displacement):
+        steps = _run(tiles, baker.tile, 1)
+    elif _displacement.is_thread_safe(displacement):
         steps = _run(tiles, baker.tile, workers)
     else:
         steps = _run_split(baker, tiles, workers)

@@ -138,6 +138,7 @@ class TileDisplacement:
         self.source, self.soup, self.ids = source, soup, ids
         self.scale, self.offset = np.asarray(scale, dtype=np.float64), np.asarray(offset, dtype=np.float64)
         self.thread_safe = bool(getattr(source, "thread_safe", True))
+        self.exclusive = bool(getattr(source, "exclusive", False))
         self.precision = getattr(source, "precision", "float32")
         if has_derivatives(source):
             self.derivatives = self._derivatives

@@ -392,3 +392,23 @@ def test_a_source_that_must_stay_on_one_thread_bakes_the_same():
     a = bake(soup, PointFunction(fn), s)
     b = bake(soup, PointFunction(fn, thread_safe=False), s)
     np.testing.assert_array_equal(a.maps["displaced_normal"], b.maps["displaced_normal"])
+
+
+def test_an_exclusive_source_runs_with_no_worker_thread_working():
+    """A source that must run alone (``exclusive``: Cycles' bake, for the material source) is
+    called while no worker thread of the bake exists, and bakes the same maps."""
+    import threading
+    soup = sphere_mesh(16, 8)
+    s = BakeSettings(width=128, height=64, margin=0, threads=2, tile=32)
+    workers_seen = []
+
+    class Alone(PointFunction):
+        exclusive = True
+
+        def __call__(self, points):
+            workers_seen.append(sum(t.name.startswith("ThreadPoolExecutor") for t in threading.enumerate()))
+            return super().__call__(points)
+    a = bake(soup, PointFunction(offset_n), s)
+    b = bake(soup, Alone(offset_n, thread_safe=False), s)
+    np.testing.assert_array_equal(a.maps["displaced_normal"], b.maps["displaced_normal"])
+    assert len(workers_seen) > 4 and max(workers_seen) == 0

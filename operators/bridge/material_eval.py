@@ -322,11 +322,14 @@ class MaterialDisplacement:
     """A displacement source (``core.displacement.Displacement``): the object's materials'
     displacement, evaluated by Cycles. Returns (k, 3) object-space offsets.
 
-    Not thread safe: Cycles' bake operator runs on the thread that started the bake.
-    ``corner_data`` lists the mesh data the front end reads into the soup's attributes.
+    Not thread safe: Cycles' bake operator runs on the thread that started the bake; and
+    exclusive: the bake runs on that one thread (Blender 4.5 has crashed in Cycles' bake while
+    the pipeline's worker threads ran numpy beside it). ``corner_data`` lists the mesh data the
+    front end reads into the soup's attributes.
     """
 
     thread_safe = False
+    exclusive = True
 
     def __init__(self, obj):
         if obj is None or obj.type != 'MESH':
