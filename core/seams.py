@@ -716,7 +716,10 @@ def _nearest_samples(pairs, ghosts, scale, region, real_label, faces, wanted):
 
 def best_of_groups(group, distance, tie):
     """The element of each group with the least distance, then the least tie (unique within a
-    group): (m,) indices, in the order of the groups. One sort and two reductions."""
+    group): (m,) indices, in the order of the groups. One sort and two reductions (none for no
+    elements: ``reduceat`` refuses an empty array)."""
+    if group.size == 0:
+        return np.zeros(0, dtype=np.intp)
     order = np.argsort(group, kind="stable")
     ordered = group[order]
     starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])

@@ -513,3 +513,22 @@ def test_margins_are_the_same_whatever_the_tiles_and_threads(sphere, samples):
         np.testing.assert_array_equal(r.coverage, ref.coverage)
         for name in ref.maps:
             np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=f"{name} tile {tile}")
+
+
+def test_no_elements_have_no_best():
+    """An empty set of samples (a tile whose ghost pairs all fall under their own island) has
+    no best sample: ``reduceat`` refuses an empty array."""
+    none = np.zeros(0, dtype=np.int64)
+    assert seams.best_of_groups(none, np.zeros(0), none).size == 0
+
+
+def test_a_tile_whose_ghost_samples_are_all_left_out_bakes(sphere):
+    """At 200 texels in tiles of 32 some tile's region meets ghosts only on texels its own island
+    covers (all left out); the maps are those of one tile (as the 30000 texel demo's tiles were,
+    where the bake failed)."""
+    soup, _, _ = sphere
+    ref = bake_sphere(soup, width=200, height=200, tile=512, threads=1)
+    r = bake_sphere(soup, width=200, height=200, tile=32, threads=1)
+    np.testing.assert_array_equal(r.coverage, ref.coverage)
+    for name in ref.maps:
+        np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=name)
