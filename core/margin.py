@@ -5,10 +5,14 @@ continued across the seams, for the texels the continuation does not reach).
 Each uncovered texel within ``margin`` texels (Euclidean) of a covered one takes the value
 of its nearest covered texel, found by an exact separable distance transform; copying keeps
 normal maps unit length. Work is done per tile with a halo of ``margin`` texels, so any tile can be
-processed alone and tiles never write what another tile reads.
+processed alone and tiles never write what another tile reads. Only the margin's band is
+worked on past the column pass: the texels with a covered texel within reach, as a list.
 """
 
 import numpy as np
+
+# squared distance standing for "no covered texel within reach"
+NONE = np.int64(1) << 40
 
 
 def nearest_covered(covered, reach, wanted=None):
@@ -17,8 +21,7 @@ def nearest_covered(covered, reach, wanted=None):
     Separable, as exact distance transforms are: a column pass finds each texel's nearest
     covered texel in its own column (running maxima and minima of row indices); a row pass
     then takes, for every texel, the best of ``dy(x')**2 + (x - x')**2`` over the columns
-    ``|x - x'| <= reach``, trying the nearest columns first and dropping each texel as soon as
-    no farther column can beat what it has (so texels near the coverage cost a few steps).
+    ``|x - x'| <= reach``, trying the nearest columns first (see :func:`nearest_sources`).
 
     Parameters
     ----------
@@ -33,85 +36,112 @@ def nearest_covered(covered, reach, wanted=None):
     d2 : (h, w) int64, squared distance to it (``NONE`` where none is within reach)
     """
     h, w = covered.shape
+    index, ys, xs, best = nearest_sources(covered, reach, wanted)
+    sy, sx = np.full(h * w, -1, dtype=np.int32), np.full(h * w, -1, dtype=np.int32)
+    d2 = np.full(h * w, NONE, dtype=np.int64)
+    own = np.flatnonzero(covered)
+    sy[own], sx[own], d2[own] = own // w, own % w, 0
+    sy[index], sx[index], d2[index] = ys, xs, best
+    return sy.reshape(h, w), sx.reshape(h, w), d2.reshape(h, w)
+
+
+def nearest_sources(covered, reach, wanted=None):
+    """The uncovered texels (of those ``wanted``) with a covered texel within ``reach``, and a
+    nearest covered texel of each: columns tried in order of distance, the nearer column on
+    ties, the left one of two equally near, the row above in a column on ties.
+
+    Returns
+    -------
+    index : (k,) intp, the texels as flat indices, ascending
+    sy, sx : (k,) int32, row and column of a nearest covered texel
+    d2 : (k,) int32, squared distance to it
+    """
+    h, w = covered.shape
     reach = max(int(reach), 0)
-    column_source, dy2 = _column_pass(covered, reach)
-    best, offset = _row_pass(dy2, reach, wanted)
+    above, below, dy2 = _column_pass(covered, reach)
+    todo = dy2 >= 1
+    todo &= _near_any(dy2, reach)
+    if wanted is not None:
+        todo &= wanted
+    todo = np.flatnonzero(todo)
+    best, offset = _row_pass(dy2, reach, todo)
     found = best <= reach * reach
-    source_x = np.arange(w, dtype=np.int32) + offset
-    sx = np.where(found, source_x, -1).astype(np.int32)
-    sy = np.where(found, np.take_along_axis(column_source, np.where(found, source_x, 0), axis=1), -1)
-    d2 = np.where(found, best, NONE).astype(np.int64)
-    return sy.astype(np.int32), sx, d2
-
-
-# squared distance standing for "no covered texel within reach"
-NONE = np.int64(1) << 40
+    index, best, offset = todo[found], best[found], offset[found]
+    y, x = np.divmod(index, w)
+    x = (x + offset).astype(np.int32)
+    over, under = above[y, x], below[y, x]
+    sy = np.where(y - over <= under - y, over, under)
+    return index, sy, x, best
 
 
 def _column_pass(covered, reach):
-    """Per texel, the row of the nearest covered texel in its column and the squared distance
-    to it, capped at (reach + 1)**2. Returns (h, w) int32 rows and (h, w) int32 squares."""
+    """Per texel, the rows of the nearest covered texels above and below it in its column (or
+    beyond the map: -2**30 and 2**30) and the squared distance to the nearer, capped at
+    (reach + 1)**2. Returns three (h, w) int32 arrays."""
     h = covered.shape[0]
     far = np.int32(1 << 30)
     rows = np.arange(h, dtype=np.int32)[:, None]
     above = np.where(covered, rows, -far)
     np.maximum.accumulate(above, axis=0, out=above)
-    below = np.where(covered, rows, far)[::-1]
-    below = np.minimum.accumulate(below, axis=0)[::-1]
-    up, down = rows - above, below - rows
-    source = np.where(up <= down, above, below)
-    dy = np.minimum(np.minimum(up, down), reach + 1)
-    return np.clip(source, 0, h - 1), dy * dy
+    below = np.where(covered, rows, far)
+    flipped = below[::-1]
+    np.minimum.accumulate(flipped, axis=0, out=flipped)
+    dy = rows - above
+    np.minimum(dy, below - rows, out=dy)
+    np.minimum(dy, np.int32(reach + 1), out=dy)
+    np.multiply(dy, dy, out=dy)
+    return above, below, dy
 
 
 def _near_any(dy2, reach):
     """(h, w) bool: texels with a column within ``reach`` whose nearest covered texel is within
     ``reach`` rows (the others have nothing within reach: the row pass leaves them out)."""
-    w = dy2.shape[1]
-    near = (dy2 <= reach * reach).astype(np.int32)
-    count = np.zeros((near.shape[0], w + 1), dtype=np.int32)
-    np.cumsum(near, axis=1, out=count[:, 1:])
-    lo = np.clip(np.arange(w) - reach, 0, w)
-    hi = np.clip(np.arange(w) + reach + 1, 0, w)
-    return count[:, hi] > count[:, lo]
-
-
-def _row_pass(dy2, reach, wanted=None):
-    """min over |d| <= reach of dy2[y, x + d] + d**2 for every texel, and the d that gives it.
-
-    The columns are tried in order of |d|; a texel leaves the work once its best is below
-    (|d| + 1)**2. Returns (h, w) int32 squared distances and (h, w) int32 column offsets."""
     h, w = dy2.shape
-    cap = np.int32((reach + 1) * (reach + 1))
+    count = np.zeros((h, w + 2 * reach + 1), dtype=np.int32)
+    np.cumsum(dy2 <= reach * reach, axis=1, dtype=np.int32, out=count[:, reach + 1:reach + 1 + w])
+    count[:, reach + 1 + w:] = count[:, reach + w:reach + w + 1]
+    return count[:, 2 * reach + 1:] > count[:, :w]
+
+
+def _row_pass(dy2, reach, todo):
+    """min over |d| <= reach of dy2[y, x + d] + d**2 for the texels ``todo`` (flat indices),
+    and the d that gives it (the smallest |d|, then the negative one, of those that do).
+
+    A candidate is one integer, ``(dy2 + d**2) * K + rank(d)`` (rank 0 for d = 0, 2|d| - 1 for
+    d < 0, 2|d| for d > 0), so that one minimum picks the distance and breaks ties. The columns
+    are tried in order of |d|; a texel's best cannot change once it is below (|d| + 1)**2, and
+    such texels leave the work now and then. Returns (k,) squared distances and (k,) int32
+    column offsets."""
+    h, w = dy2.shape
+    k = 2 * reach + 1
+    cap = (reach + 1) * (reach + 1)
+    dtype = np.int32 if ((cap + reach * reach) * k + k) < 2 ** 31 else np.int64
     # columns beyond the region count as holding nothing within reach
-    padded = np.full((h, w + 2 * reach), cap, dtype=np.int32)
-    padded[:, reach:reach + w] = dy2
-    padded = padded.ravel()
-    best = dy2.ravel().copy()
-    offset = np.zeros(h * w, dtype=np.int32)
-    todo = (best >= 1) & _near_any(dy2, reach).ravel()
-    if wanted is not None:
-        todo &= wanted.ravel()
-    todo = np.flatnonzero(todo)
-    best[best >= 1] = cap  # texels left out have nothing within reach
-    b = dy2.ravel()[todo]
-    at = (todo // w) * (w + 2 * reach) + todo % w + reach  # the same texels in ``padded``
-    o = offset[todo]
+    left = np.full((h, w + 2 * reach), cap * k, dtype=dtype)
+    left[:, reach:reach + w] = dy2
+    left[:, reach:reach + w] *= k
+    left = left.ravel()
+    right = left + 1
+    at = todo + (todo // w) * (2 * reach)  # the texels in ``left``, less ``reach``
+    b = np.take(left[reach:], at)
+    best = np.empty_like(b)
+    where = np.arange(todo.size)
     for r in range(1, reach + 1):
-        left, right = padded[at - r], padded[at + r]
-        nearer = np.minimum(left, right) + np.int32(r * r)
-        better = nearer < b
-        np.copyto(o, np.where(left <= right, np.int32(-r), np.int32(r)), where=better)
+        nearer = np.minimum(np.take(left[reach - r:], at), np.take(right[reach + r:], at))
+        nearer += dtype(r * r * k + 2 * r - 1)
         np.minimum(b, nearer, out=b)
-        done = b < (r + 1) * (r + 1)
-        if done.any():
-            best[todo[done]], offset[todo[done]] = b[done], o[done]
-            keep = ~done
-            todo, at, b, o = todo[keep], at[keep], b[keep], o[keep]
-        if todo.size == 0:
-            break
-    best[todo], offset[todo] = b, o
-    return best.reshape(h, w), offset.reshape(h, w)
+        if r % 4 == 0 and r < reach:
+            keep = b >= (r + 1) * (r + 1) * k
+            done = ~keep
+            best[where[done]] = b[done]
+            where, at, b = where[keep], at[keep], b[keep]
+            if where.size == 0:
+                break
+    best[where] = b
+    distance, rank = np.divmod(best, k)
+    offset = ((rank + 1) // 2).astype(np.int32)
+    offset[rank % 2 == 1] *= -1
+    return distance, offset
 
 
 def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None):
@@ -127,39 +157,50 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None)
     baked : (H, W) bool or None, uncovered texels that already hold a value (margins baked
         from the surface across a seam): kept within the margin, the background beyond it
     """
-    H, W = coverage.shape
     tile_cov = coverage[y0:y1, x0:x1]
     if tile_cov.all():
         return
     empty = ~tile_cov
     fill = np.zeros_like(empty)
-    src_y = src_x = None
-    if margin > 0:
-        # only the uncovered part of the tile, plus the margin around it, matters
-        rows = np.flatnonzero(empty.any(axis=1))
-        cols = np.flatnonzero(empty.any(axis=0))
-        ey0, ey1 = y0 + rows[0], y0 + rows[-1] + 1
-        ex0, ex1 = x0 + cols[0], x0 + cols[-1] + 1
-        hx0, hy0 = max(ex0 - margin, 0), max(ey0 - margin, 0)
-        hx1, hy1 = min(ex1 + margin, W), min(ey1 + margin, H)
-        region = coverage[hy0:hy1, hx0:hx1]
-        if region.any():
-            ty, tx = slice(ey0 - hy0, ey1 - hy0), slice(ex0 - hx0, ex1 - hx0)
-            wanted = np.zeros(region.shape, dtype=bool)
-            wanted[ty, tx] = True
-            sy, sx, d2 = nearest_covered(region, margin, wanted)
-            sub = (slice(ey0 - y0, ey1 - y0), slice(ex0 - x0, ex1 - x0))
-            fill[sub] = empty[sub] & (d2[ty, tx] <= margin * margin)
-            src_y = sy[ty, tx][fill[sub]] + hy0
-            src_x = sx[ty, tx][fill[sub]] + hx0
+    fy, fx, src_y, src_x = _margin_sources(coverage, empty, margin, x0, y0)
+    fill[fy, fx] = True
     rest = empty & ~fill
-    if baked is not None and src_y is not None:
-        keep = baked[y0:y1, x0:x1] & fill
-        copy = ~keep[fill]
-        fill &= ~keep
-        src_y, src_x = src_y[copy], src_x[copy]
+    if baked is not None and fy.size:
+        copy = ~baked[fy + y0, fx + x0]
+        fy, fx, src_y, src_x = fy[copy], fx[copy], src_y[copy], src_x[copy]
+    W = coverage.shape[1]
+    target, source = (fy + y0) * W + fx + x0, src_y * W + src_x
     for m, bg in zip(maps, backgrounds):
-        view = m[y0:y1, x0:x1]
-        if src_y is not None and src_y.size:
-            view[fill] = m[src_y, src_x]
-        view[rest] = bg
+        np.copyto(m[y0:y1, x0:x1], bg, where=rest[..., None])
+        flat = m.reshape(-1, m.shape[-1])
+        if not np.may_share_memory(flat, m):  # not a view: the map's rows are not whole
+            m[np.divmod(target, W)] = m[np.divmod(source, W)]
+            continue
+        for c in range(flat.shape[1]):  # a channel at a time: 1-D gathers are the fastest
+            channel = flat[:, c]
+            channel[target] = channel[source]
+
+
+def _margin_sources(coverage, empty, margin, x0, y0):
+    """The uncovered texels of a tile (``empty``, (h, w) bool, at (x0, y0)) within ``margin``
+    of a covered texel, in the tile, and their nearest covered texels, in the map: four (k,)
+    int arrays (rows, columns, source rows, source columns)."""
+    none = np.zeros(0, dtype=np.intp)
+    if margin <= 0:
+        return none, none, none, none
+    H, W = coverage.shape
+    # only the uncovered part of the tile, plus the margin around it, matters
+    rows = np.flatnonzero(empty.any(axis=1))
+    cols = np.flatnonzero(empty.any(axis=0))
+    ey0, ey1 = y0 + rows[0], y0 + rows[-1] + 1
+    ex0, ex1 = x0 + cols[0], x0 + cols[-1] + 1
+    hx0, hy0 = max(ex0 - margin, 0), max(ey0 - margin, 0)
+    hx1, hy1 = min(ex1 + margin, W), min(ey1 + margin, H)
+    region = coverage[hy0:hy1, hx0:hx1]
+    if not region.any():
+        return none, none, none, none
+    wanted = np.zeros(region.shape, dtype=bool)
+    wanted[ey0 - hy0:ey1 - hy0, ex0 - hx0:ex1 - hx0] = True
+    index, sy, sx, _ = nearest_sources(region, margin, wanted)
+    ry, rx = np.divmod(index, hx1 - hx0)
+    return ry + (hy0 - y0), rx + (hx0 - x0), sy.astype(np.intp) + hy0, sx.astype(np.intp) + hx0

@@ -2,6 +2,7 @@
 
     .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
                                         [--no-nodes] [--no-material] [--no-quality]
+                                        [--no-fragmented]
     .venv/bin/python tests/benchmark.py --batch [--batch-size 512]   (the batch section alone)
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
@@ -33,7 +34,9 @@ The machine is whatever runs it: on a shared one, run it twice and compare.
 
 Margin types and samples per texel have a table of their own (``worker_quality``): the demo
 with Extend margins, 4 and 16 samples, and a many-island object with each margin type, each
-against the default bake of the same object in the same process.
+against the default bake of the same object in the same process, with the margin stage's share
+of the bake's CPU time; the fragmented-UV case (the many-island object at 2048, Extend margins)
+prints that share against its target.
 
 The output is Markdown, ready to paste into the README.
 """
@@ -64,6 +67,10 @@ CYCLES_BUDGET_SECONDS = 300.0
 TARGET_SPEEDUP_1024 = 5.0
 AIM_SPEEDUP_1024 = 10.0
 TARGET_PEAK_MB_4096 = 1536.0
+# the margin's share of the bake's CPU time on fragmented UVs (Extend margins)
+TARGET_MARGIN_SHARE = 0.1
+FRAGMENTED_SIZE = 2048
+FRAGMENTED_CASE = ("islands", "Extend margins")
 # per-megatexel time may wobble this much between sizes and still count as "no faster
 # than texel count" (timing noise on a shared machine)
 GROWTH_SLACK = 1.10
@@ -179,16 +186,18 @@ def islands_object(bpy):
     return obj
 
 
-def worker_quality(size, repeats):
+def worker_quality(size, repeats, cases=None):
     """Margin types and samples per texel against the default bake, the demo's paper displacement
     (and, for margins, the islands object with the same displacement): the median of ``repeats``
-    bakes each, in one process."""
+    bakes each, in one process. ``cases``: the labels of QUALITY_CASES to run (default all)."""
     bpy, demo = _scene()
     from displaced_normals.core.expression import PAPER_EXPRESSION
     from displaced_normals.operators.bridge.job import Job, bake_object
     objects = {"demo": demo, "islands": islands_object(bpy)}
     out = []
     for which, label, settings in QUALITY_CASES:
+        if cases is not None and (which, label) not in cases:
+            continue
         obj = objects[which]
         bake_object(obj, bpy.context.evaluated_depsgraph_get(), Job(expression=PAPER_EXPRESSION, width=64, height=64))
         walls, stages = [], []
@@ -204,17 +213,34 @@ def worker_quality(size, repeats):
     return {"method": "quality", "size": size, "cases": out}
 
 
+def report_fragmented(result, repeats):
+    """The margin's share of the bake on fragmented UVs (the islands object, Extend margins)."""
+    case = result["cases"][0]
+    stages = case["stages"]
+    share = stages["margin"] / max(sum(stages.values()), 1e-9)
+    return "\n".join(["", f"Fragmented UVs: the islands object (Smart UV Project, 64 islands) at {result['size']}, "
+                          f"Extend margin {MARGIN}, median of {repeats} bakes: {case['wall']:.2f} s; margin stage "
+                          f"{stages['margin']:.2f} of {sum(stages.values()):.2f} CPU s in all stages: a share of "
+                          f"{share:.3f} (target at most {TARGET_MARGIN_SHARE})."])
+
+
 def report_quality(result, repeats):
     size = result["size"]
     lines = ["", f"Quality settings against the default bake, {size}x{size}, the paper's displacement, tangent space, "
              f"margin {MARGIN}; median of {repeats} bakes each through the operator's code path, all in one process. "
              "Islands: Suzanne subdivided twice (15,744 triangles), Smart UV Project (64 islands).", "",
-             "| object | setting | ours (s) | against the default | seams stage (s) |", "|---|---|---:|---:|---:|"]
+             "| object | setting | ours (s) | against the default | seams stage (s) | margin stage (s) "
+             "| margin share |",
+             "|---|---|---:|---:|---:|---:|---:|"]
     base = {}
     for case in result["cases"]:
         base.setdefault(case["object"], case["wall"])
+        stages = case["stages"]
+        # the margin's part of the bake's CPU time (stages summed over the worker threads)
+        share = stages.get("margin", 0.0) / max(sum(stages.values()), 1e-9)
         lines.append(f"| {case['object']} | {case['label']} | {case['wall']:.2f} | "
-                     f"{case['wall'] / base[case['object']]:.2f}x | {case['stages'].get('seams', 0.0):.2f} |")
+                     f"{case['wall'] / base[case['object']]:.2f}x | {stages.get('seams', 0.0):.2f} | "
+                     f"{stages.get('margin', 0.0):.2f} | {share:.3f} |")
     return "\n".join(lines)
 
 
@@ -482,6 +508,8 @@ def main(argv=None):
     p.add_argument("--no-material", action="store_true", help="skip the material evaluation cost")
     p.add_argument("--no-quality", action="store_true",
                    help="skip the margin types and samples per texel against the default bake")
+    p.add_argument("--no-fragmented", action="store_true",
+                   help=f"skip the margin's share on fragmented UVs (the islands object at {FRAGMENTED_SIZE}, Extend)")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     p.add_argument("--batch", action="store_true", help="only the batch section: 16 jobs on 1 and 2 workers and Dask")
     p.add_argument("--no-batch", action="store_true", help="skip the batch section")
@@ -501,6 +529,8 @@ def main(argv=None):
             result = worker_material(size)
         elif kind == "quality":
             result = worker_quality(size, int(args.worker[3]))
+        elif kind == "fragmented":
+            result = worker_quality(size, int(args.worker[3]), [FRAGMENTED_CASE])
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -545,6 +575,11 @@ def main(argv=None):
         size = min(QUALITY_SIZE, max(sizes))
         print(f"# margin types and samples {size}x{size}...", file=sys.stderr, flush=True)
         quality = run_worker(["quality", str(size), "-", str(repeats)])
+    fragmented = None
+    if not args.no_fragmented:
+        size = min(FRAGMENTED_SIZE, max(sizes))
+        print(f"# fragmented UVs {size}x{size}...", file=sys.stderr, flush=True)
+        fragmented = run_worker(["fragmented", str(size), "-", str(repeats)])
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
@@ -556,6 +591,8 @@ def main(argv=None):
         print(report_material(material))
     if quality:
         print(report_quality(quality, repeats))
+    if fragmented:
+        print(report_fragmented(fragmented, repeats))
     return 0
 
 

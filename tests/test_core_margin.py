@@ -125,6 +125,38 @@ def test_tile_writes_only_inside_itself():
     np.testing.assert_array_equal(out[mask], values[mask])
 
 
+
+@pytest.mark.parametrize("sources,chosen", [
+    (((5, 3), (5, 7)), (5, 3)),  # two columns equally near: the left one
+    (((3, 5), (7, 5)), (3, 5)),  # one column, above and below equally near: the one above
+    (((5, 2), (2, 5)), (2, 5)),  # equally near, in its own column and in another: its own
+    (((3, 4), (7, 6), (3, 6)), (3, 4)),  # nearer columns first, then the left, then above
+])
+def test_ties_are_broken_by_column_side_and_row(sources, chosen):
+    """Where covered texels are equally near, the nearest column wins, then the left column,
+    then the texel above: the maps depend on it, so it is pinned."""
+    covered = np.zeros((11, 11), dtype=bool)
+    for y, x in sources:
+        covered[y, x] = True
+    sy, sx, _ = nearest_covered(covered, 6)
+    assert (int(sy[5, 5]), int(sx[5, 5])) == chosen
+
+
+def test_maps_without_whole_rows_fill_as_contiguous_ones():
+    """A map whose rows are not contiguous in memory (a slice of a wider array) fills exactly as
+    a contiguous copy of it does."""
+    rng = np.random.default_rng(6)
+    covered, values, margin = random_case(rng)
+    h, w = covered.shape
+    wide = np.zeros((h, w + 3, 3), dtype=np.float32)
+    wide[:, :w] = values
+    sliced, whole = wide[:, :w], values.copy()
+    for out in (sliced, whole):
+        extend_tile([out], covered, margin, 0, 0, w, h, [BG])
+    np.testing.assert_array_equal(sliced, whole)
+    check_fill(whole, covered, values, margin, BG)
+
+
 @pytest.mark.parametrize("space,neutral", [("TANGENT", NEUTRAL_TANGENT), ("OBJECT", NEUTRAL_OBJECT)])
 def test_bake_margins(space, neutral):
     """A square island in the middle of the map: within the margin the nearest texel of the
