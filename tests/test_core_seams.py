@@ -528,3 +528,15 @@ def test_best_of_groups_of_no_samples_is_empty():
     assert seams.best_of_groups(none, np.zeros(0), none).size == 0
     best = seams.best_of_groups(np.array([5, 3, 5, 3]), np.array([1.0, 2.0, 0.5, 2.0]), np.array([0, 1, 2, 0]))
     assert sorted(best.tolist()) == [2, 3]
+
+
+def test_a_tile_whose_ghost_samples_are_all_left_out_bakes(sphere):
+    """At 200 texels in tiles of 32 some tile's region meets ghosts only on texels its own island
+    covers (all left out); the maps are those of one tile (as the 30000 texel demo's tiles were,
+    where the bake failed)."""
+    soup, _, _ = sphere
+    ref = bake_sphere(soup, width=200, height=200, tile=512, threads=1)
+    r = bake_sphere(soup, width=200, height=200, tile=32, threads=1)
+    np.testing.assert_array_equal(r.coverage, ref.coverage)
+    for name in ref.maps:
+        np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=name)
