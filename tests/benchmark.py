@@ -72,7 +72,9 @@ TARGET_PEAK_MB_4096 = 1536.0
 # the margin's share of the bake's CPU time on fragmented UVs (Extend margins)
 TARGET_MARGIN_SHARE = 0.1
 FRAGMENTED_SIZE = 2048
-FRAGMENTED_CASE = ("islands", "Extend margins")
+FRAGMENTED_CASE = ("islands", "the paper's configuration")
+# what the comparison with Cycles bakes: the paper's method, Extend margins, one sample per texel
+PAPER_CONFIGURATION = {"method": "PAPER", "margin_type": "EXTEND", "samples": 1}
 # per-megatexel time may wobble this much between sizes and still count as "no faster
 # than texel count" (timing noise on a shared machine)
 GROWTH_SLACK = 1.10
@@ -124,7 +126,7 @@ def worker_ours(size, repeats, save=None, expression=None):
     peak_before = _maxrss_mb()
     runs = []
     for _ in range(repeats):
-        job = Job(expression=expression, width=size, height=size)
+        job = Job(expression=expression, width=size, height=size, **PAPER_CONFIGURATION)
         t0 = time.perf_counter()
         out = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
         wall = time.perf_counter() - t0
@@ -161,14 +163,18 @@ def worker_nodes(size):
     return {"method": "nodes", "size": size, **out}
 
 
-# the quality settings, timed against the default bake in one process (ratios measured in one run)
+# the defaults and the quality settings, each timed against the paper's configuration in one
+# process (ratios measured in one run)
 QUALITY_SIZE = 1024
-QUALITY_CASES = (("demo", "Adjacent Faces margins, 1 sample (the default)", {}),
-                 ("demo", "Extend margins", {"margin_type": "EXTEND"}),
-                 ("demo", "4 samples per texel", {"samples": 4}),
-                 ("demo", "16 samples per texel", {"samples": 16}),
-                 ("islands", "Adjacent Faces margins (the default)", {}),
-                 ("islands", "Extend margins", {"margin_type": "EXTEND"}))
+QUALITY_CASES = (("demo", "the paper's configuration", PAPER_CONFIGURATION),
+                 ("demo", "Adjacent Faces margins", {**PAPER_CONFIGURATION, "margin_type": "ADJACENT_FACES"}),
+                 ("demo", "the smooth method", {**PAPER_CONFIGURATION, "method": "SMOOTH"}),
+                 ("demo", "the defaults (smooth, Adjacent Faces, 1 sample)", {}),
+                 ("demo", "4 samples per texel", {**PAPER_CONFIGURATION, "samples": 4}),
+                 ("demo", "16 samples per texel", {**PAPER_CONFIGURATION, "samples": 16}),
+                 ("islands", "the paper's configuration", PAPER_CONFIGURATION),
+                 ("islands", "Adjacent Faces margins", {**PAPER_CONFIGURATION, "margin_type": "ADJACENT_FACES"}),
+                 ("islands", "the defaults (smooth, Adjacent Faces, 1 sample)", {}))
 
 
 def islands_object(bpy):
@@ -228,10 +234,11 @@ def report_fragmented(result, repeats):
 
 def report_quality(result, repeats):
     size = result["size"]
-    lines = ["", f"Quality settings against the default bake, {size}x{size}, the paper's displacement, tangent space, "
+    lines = ["", f"The defaults and quality settings against the paper's configuration, {size}x{size}, the paper's "
+             "displacement, tangent space, "
              f"margin {MARGIN}; median of {repeats} bakes each through the operator's code path, all in one process. "
              "Islands: Suzanne subdivided twice (15,744 triangles), Smart UV Project (64 islands).", "",
-             "| object | setting | ours (s) | against the default | seams stage (s) | margin stage (s) "
+             "| object | setting | ours (s) | against the paper's configuration | seams stage (s) | margin stage (s) "
              "| margin share |",
              "|---|---|---:|---:|---:|---:|---:|"]
     base = {}
@@ -714,7 +721,8 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
     cpu = os.cpu_count()
     what = f"the displacement `{expression}`" if expression else "the paper's displacement"
     lines.append(f"Demo: 192 x 100 UV sphere (38,016 triangles), {what}, tangent space, "
-                 f"margin {MARGIN}; {cpu} CPU cores, Python {platform.python_version()}, "
+                 f"margin {MARGIN}, in the paper's configuration (its method, Extend margins, one sample; the "
+                 f"defaults' own cost is the quality table's); {cpu} CPU cores, Python {platform.python_version()}, "
                  f"{_bpy_version()}. Ours: median of {repeats} bake(s) through the operator's code path. "
                  f"Cycles: CPU, 1 sample, Selected to Active from a {SUBDIVISION_LEVELS}-level "
                  f"Subdivision Surface copy displaced in numpy"
