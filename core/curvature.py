@@ -140,10 +140,8 @@ def corner_operators(positions, normals):
     a, b = turn(np.repeat(u, 3, axis=0), f3, vertex_normal), turn(np.repeat(w, 3, axis=0), f3, vertex_normal)
     area = np.repeat(0.5 * np.linalg.norm(np.cross(positions[:, 1] - positions[:, 0],
                                                    positions[:, 2] - positions[:, 0]), axis=1) * ok, 3)
-    total = np.zeros((first.size, 3))
-    weight = np.zeros(first.size)
-    np.add.at(total, ids, in_basis(faces, a, b, p, q) * area[:, None])
-    np.add.at(weight, ids, area)
+    total = _sums(ids, in_basis(faces, a, b, p, q) * area[:, None], first.size)
+    weight = np.bincount(ids, weights=area, minlength=first.size)
     means = total / np.where(weight > 0, weight, 1.0)[:, None]
     vertex = sharpen(means, ids.reshape(t, 3), normals.reshape(-1, 3)[first], weight > 0)
     # back into each face's plane: R' V R in the frame (u, w) is (a' V a, a' V b, b' V b)
@@ -179,18 +177,25 @@ def sharpen(means, ids, normals, known):
     """
     edges = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)
     edges = edges[(edges[:, 0] != edges[:, 1]) & known[edges].all(axis=1)]
-    pairs, uses = np.unique(edges, axis=0, return_counts=True)
-    boundary = np.zeros(len(means), dtype=bool)
+    vertices = len(means)
+    keys, uses = np.unique(edges[:, 0] * vertices + edges[:, 1], return_counts=True)
+    pairs = np.stack([keys // vertices, keys % vertices], axis=1)
+    boundary = np.zeros(vertices, dtype=bool)
     boundary[pairs[uses == 1].ravel()] = True
     i, j = np.concatenate([pairs, pairs[:, ::-1]]).T
     p, q = tangent_basis(normals)
     theirs = in_basis(means[j], turn(p[j], normals[j], normals[i]), turn(q[j], normals[j], normals[i]), p[i], q[i])
-    total = np.zeros_like(means)
-    np.add.at(total, i, theirs)
-    count = np.bincount(i, minlength=len(means))
-    keep = boundary | (count == 0) | ~known
-    around = total / np.maximum(count, 1)[:, None]
+    total = _sums(i, theirs, vertices)
+    neighbours = np.bincount(i, minlength=vertices)
+    keep = boundary | (neighbours == 0) | ~known
+    around = total / np.maximum(neighbours, 1)[:, None]
     return np.where(keep[:, None], means, means + SHARPEN * (means - around))
+
+
+def _sums(ids, values, size):
+    """(size, c) sums of the rows of ``values`` (m, c) per id ((m,) int in [0, size)): what
+    ``np.add.at`` gives, by one bincount per column (many times faster)."""
+    return np.stack([np.bincount(ids, weights=values[:, c], minlength=size) for c in range(values.shape[1])], axis=1)
 
 
 def normal_rates(coeffs, b, normal, steps):
