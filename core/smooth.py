@@ -170,13 +170,16 @@ class SmoothSurface:
         return out
 
     def _followable(self):
-        """Triangles whose base normal stays within FOLD_COS of the interpolated normal."""
+        """Triangles whose base normal stays within FOLD_COS of the interpolated normal (CHUNK
+        triangles at a time: the gathered coefficients of a chunk stay small)."""
         t = self.smooth.size
         ok = np.ones(t, dtype=bool)
-        coeffs = self.gather(np.arange(t))
-        for sample in _SAMPLES:
-            frame = evaluate(coeffs, [np.full(t, w) for w in sample])
-            ok &= _dot(frame.normal, frame.interpolated) > FOLD_COS
+        for lo in range(0, t, CHUNK):
+            part = np.arange(lo, min(lo + CHUNK, t))
+            coeffs = self.gather(part)
+            for sample in _SAMPLES:
+                frame = evaluate(coeffs, [np.full(part.size, w) for w in sample])
+                ok[part] &= _dot(frame.normal, frame.interpolated) > FOLD_COS
         return ok
 
 
