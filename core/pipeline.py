@@ -372,19 +372,11 @@ class _Baker:
             offsets = offsets[:count]
         bad = ~np.isfinite(offsets).all(axis=1)
         if bad.any():
-            halo = self.halo
             inner = np.zeros(covered.shape, dtype=bool)
-            inner[halo:-halo, halo:-halo] = True
-            count = int((bad & inner[covered]).sum())
-            with self.lock:
-                self.nonfinite += count
+            inner[self._inner(tile)] = True
+            self._count_nonfinite(bad & inner[covered])
             offsets[bad] = 0.0
-        grids = []
-        for c in range(3):
-            g = np.zeros(covered.shape)
-            g[covered] = offsets[:, c]
-            grids.append(g)
-        tile.offset = grids
+        tile.offset = _scatter(offsets.T, covered)
         self.clock.add("displace", time.perf_counter() - t0)
 
     def finish(self, tile):
@@ -427,26 +419,23 @@ class _Baker:
             valid = ~bad[count:]
             own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
             ghost_normals = tile.ghost.normal
-        written = covered | (own >= 0)
-        picked = own[own >= 0]
+        margin = own >= 0
+        picked = own[margin]
 
         def texels(values, dtype=np.float64):
-            """3 (H, W) arrays of (3, k) stencil values: the covered texels', then the written
+            """3 (H, W) arrays of (3, k) stencil values: the covered texels', then the baked
             margin texels'."""
-            out = []
+            out = _scatter([v[:count] for v in values], covered, dtype)
             for c in range(3):
-                a = np.zeros(covered.shape, dtype=dtype)
-                a[covered] = values[c][:count]
-                a[written & ~covered] = values[c][count:][picked]
-                out.append(a)
+                out[c][margin] = values[c][count:][picked]
             return out
         shading = [n.copy() for n in tile.normal]
         for c in range(3):
-            shading[c][written & ~covered] = ghost_normals[picked, c]
+            shading[c][margin] = ghost_normals[picked, c]
         base = texels(stencil.base)
         displaced = base if offsets is None else [b + d for b, d in zip(base, texels(offsets))]
         return _seams.TexelValues(
-            written=written, own=own, shading=shading,
+            written=covered | margin, own=own, shading=shading,
             geometric=texels(stencil.base_normal, dtype=np.float32),
             geometric_displaced=texels(normals, dtype=np.float32),
             position=base, displaced=displaced, origin=[0.0, 0.0, 0.0])
@@ -707,6 +696,17 @@ def iter_bake(soup, displacement, settings):
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
                       baker.rgba, _warnings(baker), baker.fraction)
+
+
+def _scatter(channels, mask, dtype=np.float64):
+    """3 arrays shaped like ``mask`` holding ``channels`` (3 (k,) arrays, k = mask.sum()) at its
+    texels, zero elsewhere."""
+    out = []
+    for values in channels:
+        a = np.zeros(mask.shape, dtype=dtype)
+        a[mask] = values
+        out.append(a)
+    return out
 
 
 def _warnings(baker):

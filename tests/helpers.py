@@ -1,11 +1,32 @@
 """Helpers shared by the tests (one module, as trimesh's ``tests/generic.py``): angles between
-vectors and between the normals that colours encode, and building blocks of Blender scenes.
+vectors and between the normals that colours encode, running bake.py and judging its refusals,
+and building blocks of Blender scenes.
 
-It imports numpy only, so the core tests use it without bpy; the functions that take ``bpy``
+It imports numpy and the standard library only, so the core tests use it without bpy; the functions that take ``bpy``
 get it from the ``bpy`` fixture (``conftest.py``) or from a script that imported it.
 """
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bake_py(*args, cwd=None, env=None):
+    """Run ``bake.py -- args`` in a fresh interpreter; returns (exit status, stdout, stderr)."""
+    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def assert_one_line_error(code, stderr, words):
+    """A user's mistake: exit status 2 and one ``error:`` line on stderr that contains ``words``."""
+    assert code == 2, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and words in lines[0], stderr
 
 
 def angle_deg(a, b):

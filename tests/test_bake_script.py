@@ -1,26 +1,17 @@
 """bake.py end to end, as a user runs it: `python bake.py -- ...` in a subprocess."""
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import assert_one_line_error, bake_py
+
 pytest.importorskip("bpy")
-
-
-def run(*args, cwd=None):
-    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
-    return proc.returncode, proc.stdout, proc.stderr
 
 
 def test_demo_all_maps_exr(tmp_path):
     from displaced_normals.core.files import read_exr
     out = tmp_path / "demo.exr"
-    code, stdout, stderr = run("--demo", "--size", "128", "--maps", "all", "--output", str(out))
+    code, stdout, stderr = bake_py("--demo", "--size", "128", "--maps", "all", "--output", str(out))
     assert code == 0, stderr
     assert "bake: 100%" in stdout and "baked 'DemoSphere' 128x128" in stdout
     layers = read_exr(str(out))
@@ -38,8 +29,8 @@ def test_demo_all_maps_exr(tmp_path):
 def test_png_output_is_16_bit_displaced_normal(tmp_path):
     from displaced_normals.core.files import read_exr, read_png
     png, exr = tmp_path / "n.png", tmp_path / "n.exr"
-    assert run("--demo", "--size", "64x32", "--output", str(png), "--quiet")[0] == 0
-    assert run("--demo", "--size", "64x32", "--output", str(exr), "--quiet")[0] == 0
+    assert bake_py("--demo", "--size", "64x32", "--output", str(png), "--quiet")[0] == 0
+    assert bake_py("--demo", "--size", "64x32", "--output", str(exr), "--quiet")[0] == 0
     data = png.read_bytes()
     assert data[24] == 16 and data[25] == 2  # IHDR bit depth 16, colour type RGB
     a, b = read_png(str(png)), read_exr(str(exr))["displaced_normal"]
@@ -55,7 +46,7 @@ def test_method_option(tmp_path):
     for method in ("smooth", "paper"):
         out = tmp_path / f"{method}.exr"
         args = ["--demo", "--size", "64x32", "--maps", "all", "--output", str(out), "--quiet"]
-        code, _, stderr = run(*(args if method == "smooth" else args + ["--method", method]))
+        code, _, stderr = bake_py(*(args if method == "smooth" else args + ["--method", method]))
         assert code == 0, stderr
         layers = read_exr(str(out))
         cov = layers["coverage"][..., 0] > 0.5
@@ -75,7 +66,7 @@ def test_blend_file_and_named_object(tmp_path):
     blend = tmp_path / "scene.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
     out = tmp_path / "rock.exr"
-    code, stdout, stderr = run("--blend", str(blend), "--object", "Rock", "--expr", "0.01*sin(30*u)",
+    code, stdout, stderr = bake_py("--blend", str(blend), "--object", "Rock", "--expr", "0.01*sin(30*u)",
                                "--size", "32", "--output", str(out))
     assert code == 0, stderr
     assert "baked 'Rock'" in stdout and out.exists()
@@ -96,10 +87,8 @@ def test_blend_file_and_named_object(tmp_path):
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
     size = [] if "--size" in args else ["--size", "16"]
-    code, stdout, stderr = run(*args, *size, cwd=tmp_path)
-    assert code == 2, (stdout, stderr)
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], stderr
+    code, stdout, stderr = bake_py(*args, *size, cwd=tmp_path)
+    assert_one_line_error(code, stderr, message)
     assert "Traceback" not in stderr
     assert list(tmp_path.iterdir()) == []
 
@@ -107,7 +96,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
 def test_half_float_exr(tmp_path):
     import OpenEXR
     out = tmp_path / "h.exr"
-    assert run("--demo", "--size", "32", "--half", "--output", str(out), "--quiet")[0] == 0
+    assert bake_py("--demo", "--size", "32", "--half", "--output", str(out), "--quiet")[0] == 0
     with OpenEXR.File(str(out), separate_channels=True) as f:
         pixels = f.channels()["displaced_normal.R"].pixels
     assert pixels.dtype == np.float16 and pixels.shape == (32, 32)
@@ -115,11 +104,11 @@ def test_half_float_exr(tmp_path):
 
 def test_expression_starting_with_a_minus(tmp_path):
     out = tmp_path / "m.png"
-    code, _, err = run("--demo", "--size", "16", "--expr", "-0.02*sin(40*u)", "--output", str(out), "--quiet")
+    code, _, err = bake_py("--demo", "--size", "16", "--expr", "-0.02*sin(40*u)", "--output", str(out), "--quiet")
     assert code == 0, err
     assert out.exists()
 
 
 def test_half_needs_an_exr_output(tmp_path):
-    code, _, err = run("--demo", "--size", "16", "--half", "--output", str(tmp_path / "x.png"))
+    code, _, err = bake_py("--demo", "--size", "16", "--half", "--output", str(tmp_path / "x.png"))
     assert code == 2 and err.strip() == "error: --half applies to .exr output: give --output FILE.exr"

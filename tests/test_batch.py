@@ -12,22 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import add_grid, add_sphere
+from helpers import add_grid, add_sphere, bake_py
 
 ROOT = Path(__file__).resolve().parents[1]
 bpy = pytest.importorskip("bpy")
 pytest.importorskip("distributed")
 psutil = pytest.importorskip("psutil")
-ROOT_DIR = Path(__file__).resolve().parents[1]
 
 
 EXPR = "0.02 * sin(20 * u) * cos(9 * v)"
 
-
-def bake_py(*args, cwd=None):
-    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=300)
-    return proc.returncode, proc.stdout, proc.stderr
 
 
 def spread_uvs(obj, factor):

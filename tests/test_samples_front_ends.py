@@ -1,20 +1,11 @@
 """Samples and bitangents reach the bake from bake.py and from the panel's settings."""
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import assert_one_line_error, bake_py
+
 pytest.importorskip("bpy")
-
-
-def run(*args):
-    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], capture_output=True, text=True,
-                          timeout=300)
-    return proc.returncode, proc.stdout, proc.stderr
 
 
 def test_bake_script_samples_and_bitangent(tmp_path):
@@ -23,7 +14,7 @@ def test_bake_script_samples_and_bitangent(tmp_path):
     for name, extra in (("one", []), ("four", ["--samples", "4"]), ("vertex", ["--samples", "4", "--bitangent",
                                                                               "vertex"])):
         out = tmp_path / f"{name}.exr"
-        code, _, stderr = run("--demo", "--size", "64", "--margin", "0", "--output", str(out), "--quiet", *extra)
+        code, _, stderr = bake_py("--demo", "--size", "64", "--margin", "0", "--output", str(out), "--quiet", *extra)
         assert code == 0, stderr
         maps[name] = read_exr(str(out))
     one, four, vertex = (maps[n]["displaced_normal"] for n in ("one", "four", "vertex"))
@@ -38,10 +29,8 @@ def test_bake_script_samples_and_bitangent(tmp_path):
 
 @pytest.mark.parametrize("value", ["3", "8", "100", "x"])
 def test_bake_script_refuses_other_sample_counts(tmp_path, value):
-    code, _, stderr = run("--demo", "--size", "32", "--samples", value, "--output", str(tmp_path / "x.exr"))
-    assert code == 2
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "samples" in lines[0], stderr
+    code, _, stderr = bake_py("--demo", "--size", "32", "--samples", value, "--output", str(tmp_path / "x.exr"))
+    assert_one_line_error(code, stderr, "samples")
     assert not (tmp_path / "x.exr").exists()
 
 

@@ -1,20 +1,11 @@
 """The margin type reaches the bake from bake.py and from the panel's settings."""
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import assert_one_line_error, bake_py
+
 pytest.importorskip("bpy")
-
-
-def run(*args):
-    proc = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", *args], capture_output=True, text=True,
-                          timeout=300)
-    return proc.returncode, proc.stdout, proc.stderr
 
 
 def smart_projected_sphere(bpy, name="Islands"):
@@ -37,7 +28,7 @@ def test_bake_script_margin_types(bpy, tmp_path):
     for name, extra in (("default", []), ("adjacent", ["--margin-type", "adjacent"]),
                         ("extend", ["--margin-type", "extend"])):
         out = tmp_path / f"{name}.exr"
-        code, _, stderr = run("--blend", str(blend), "--object", "Islands", "--size", "64", "--margin", "4",
+        code, _, stderr = bake_py("--blend", str(blend), "--object", "Islands", "--size", "64", "--margin", "4",
                               "--expr", "0.05*sin(9*Px)*sin(7*Py)", "--output", str(out), "--quiet", *extra)
         assert code == 0, stderr
         maps[name] = read_exr(str(out))
@@ -53,10 +44,8 @@ def test_bake_script_margin_types(bpy, tmp_path):
 
 
 def test_bake_script_refuses_another_margin_type(tmp_path):
-    code, _, stderr = run("--demo", "--size", "32", "--margin-type", "copy", "--output", str(tmp_path / "x.exr"))
-    assert code == 2
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "margin-type" in lines[0], stderr
+    code, _, stderr = bake_py("--demo", "--size", "32", "--margin-type", "copy", "--output", str(tmp_path / "x.exr"))
+    assert_one_line_error(code, stderr, "margin-type")
     assert not (tmp_path / "x.exr").exists()
 
 

@@ -395,13 +395,19 @@ def _run(bpy, args, t_start):
         labels = RENDER_LABELS + (f"|B - C| X{args.difference:g}",)
     maps = [objspace.result.maps[name] for name in MAPS]
     figure = compose(renders, maps, labels)
-    out = os.path.abspath(args.output)
+    save_figure(args.output, figure, t_start)
+    return 0
+
+
+def save_figure(path, figure, t_start):
+    """Write a figure ((h, w, 3) float) as an 8-bit PNG, its folder made if needed, and say so
+    with the time since ``t_start`` (``time.perf_counter()``)."""
+    out = os.path.abspath(path)
     os.makedirs(os.path.dirname(out), exist_ok=True)
     from displaced_normals.core.files import write_png
     write_png(out, figure, bits=8, small=True)
     print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}, {os.path.getsize(out) / 1024:.0f} KB) "
           f"in {time.perf_counter() - t_start:.1f} s", flush=True)
-    return 0
 
 
 if __name__ == "__main__":

@@ -129,12 +129,7 @@ def _run(bpy, args, t_start):
             print(f"render ({key}) {shown.name}: {args.render}x{args.render}, {args.samples} samples, "
                   f"{time.perf_counter() - t0:.1f} s", flush=True)
     figure = row(renders, LABELS)
-    out = os.path.abspath(args.output)
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    from displaced_normals.core.files import write_png
-    write_png(out, figure, bits=8, small=True)
-    print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}, {os.path.getsize(out) / 1024:.0f} KB) "
-          f"in {time.perf_counter() - t_start:.1f} s", flush=True)
+    rf.save_figure(args.output, figure, t_start)
     return 0
 
 

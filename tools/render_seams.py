@@ -28,7 +28,6 @@ import argparse
 import os
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -197,7 +196,6 @@ def main(argv=None):
 
 
 def _run(bpy, args, t_start):
-    from displaced_normals.core.files import write_png
     from displaced_normals.operators.bridge.job import Job, bake_object
     context, scene = bpy.context, bpy.context.scene
     obj = islands_sphere(bpy)
@@ -231,10 +229,7 @@ def _run(bpy, args, t_start):
     labels = tuple(label.format(mip=args.mip, gain=DIFFERENCE_GAIN) for label in LABELS)
     rf.MAP_LABELS = (f"MIP {args.mip} MAP, EXTEND", f"MIP {args.mip} MAP, ADJACENT FACES")
     figure = rf.compose(renders, crops, labels)
-    out = os.path.abspath(args.output)
-    os.makedirs(os.path.dirname(out), exist_ok=True)
-    write_png(out, figure, bits=8, small=True)
-    print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}) in {time.perf_counter() - t_start:.1f} s", flush=True)
+    rf.save_figure(args.output, figure, t_start)
     return 0
 
 
