@@ -12,6 +12,7 @@ time spent importing and compiling is reported as the bake's ``compile`` stage.
 
 import os
 import threading
+import time
 
 _lock = threading.Lock()
 _state = {}
@@ -24,6 +25,7 @@ def _load():
             if os.environ.get("DNB_ACCEL", "").strip().lower() == "numpy":
                 _state["numba"], _state["reason"] = None, "DNB_ACCEL=numpy"
             else:
+                t0 = time.perf_counter()
                 try:
                     import numba
                 except ImportError:
@@ -32,6 +34,7 @@ def _load():
                     _state["numba"], _state["reason"] = None, f"numba failed to import: {exc}"
                 else:
                     _state["numba"], _state["reason"] = numba, f"numba {numba.__version__}"
+                    _state["import_seconds"] = time.perf_counter() - t0
         return _state["numba"], _state["reason"]
 
 
@@ -49,3 +52,54 @@ def describe():
     """One line for a bake's summary: which path ran and why."""
     numba, reason = _load()
     return f"numba ({reason})" if numba is not None else f"numpy ({reason})"
+
+
+def _warm(k):
+    """Call every kernel once on tiny inputs of the bake's types and layouts: compiles them (or
+    reads numba's cache) before the bake's threads need them."""
+    import numpy as np
+    f32, f64 = np.float32, np.float64
+    tri = np.zeros((3, 3), np.int32)
+    bary = np.zeros((3, 3, 3), f64)
+    bary32 = np.zeros((3, 3, 3), f32)
+    k.rasterize(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
+                np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3, 0, 0, tri, bary)
+    corners32, corners64 = np.zeros((3, 3, 1), f32), np.zeros((3, 3, 1), f64)
+    chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)
+    for positions in (corners64, np.zeros((0, 0, 0), f64)):
+        k.interpolate(tri.astype(np.intp), bary, corners32, positions, bary32, chans32, chans32.copy(), chans64)
+    out = np.zeros((2, 2, 4), f32)[..., :3]
+    for bitangents in (np.zeros((3, 3, 1), f32), np.zeros((0, 0, 0), f32)):
+        for flag in (False, True):
+            k.paper_tile(chans64, chans64, np.zeros(3, f64), np.zeros((3, 3), f32), np.zeros((3, 3), np.int32), 1,
+                         np.zeros(1, f32), chans32, chans32, tri.astype(np.intp), chans32, np.zeros((3, 4, 1), f32),
+                         bitangents, flag, flag, out, 0, 0, 1, 1)
+
+
+def kernels():
+    """(the compiled kernels module, or None on the numpy path; seconds spent importing numba and
+    compiling or loading the kernels in this call, 0 after the first)."""
+    numba, _ = _load()
+    if numba is None or _state.get("forced"):
+        return None, 0.0
+    with _lock:
+        if "kernels" in _state:
+            return _state["kernels"], 0.0
+        t0 = time.perf_counter()
+        from . import fast_kernels
+        _warm(fast_kernels)
+        _state["kernels"] = fast_kernels
+        return fast_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
+
+
+class numpy_path:
+    """Context manager: bakes started inside it take the numpy path (tests compare the two)."""
+
+    def __enter__(self):
+        with _lock:
+            _state["forced"] = _state.get("forced", 0) + 1
+        return self
+
+    def __exit__(self, *exc):
+        with _lock:
+            _state["forced"] -= 1

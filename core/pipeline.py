@@ -30,13 +30,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import accel as _accel
 from . import displacement as _displacement
 from . import margin as _margin
 from . import seams as _seams
 from . import smooth as _smooth
 from .errors import BakeCancelled, DisplacementError, MeshError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
-from .raster import RasterSetup, rasterize
+from .raster import RasterSetup, rasterize, region_triangles
 from .settings import NORMAL_MAPS, BakeSettings
 from .soup import TriangleSoup
 from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame, corner_bitangents
@@ -227,6 +228,8 @@ class _Baker:
                            if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else None)
         t1 = time.perf_counter()
         clock.add("raster", t1 - t0)
+        self._compiled_path(soup, settings, clock)
+        t1 = time.perf_counter()
         if settings.method == "SMOOTH":
             self.surface = _smooth.SmoothSurface(soup, self.setup)
             self.step = _smooth.step_for(displacement)
@@ -246,6 +249,31 @@ class _Baker:
         self._continue_across_seams(soup, clock)
         self.nonfinite = 0
         self.lock = threading.Lock()
+
+    def _compiled_path(self, soup, settings, clock):
+        """The numba kernels (core.accel) and their corner tables, or ``self.fast = None`` (the
+        numpy path); ``self.fast_paper``: whether the paper method's tiles without ghost
+        samples finish in one compiled kernel (one map, one sample per texel)."""
+        self.fast, seconds = _accel.kernels()
+        self.path = "numba" if self.fast is not None else "numpy"
+        if seconds:
+            clock.add("compile", seconds)
+        self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
+                           and settings.maps != "ALL")
+        if self.fast is None:
+            return
+        t0 = time.perf_counter()
+
+        def table(corners, dtype):
+            return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
+        self.fast_normals = table(soup.normals, np.float32)
+        self.fast_positions = (table(soup.positions, np.float64) if settings.method == "PAPER"
+                               else np.zeros((0, 0, 0)))
+        none = np.zeros((0, 0, 0), dtype=np.float32)
+        self.fast_tangents = table(soup.tangents, np.float32) if self.tangents is not None else none
+        self.fast_bitangents = (table(corner_bitangents(soup.normals, soup.tangents), np.float32)
+                                if self.bitangents is not None else none)
+        clock.add("raster", time.perf_counter() - t0)
 
     def _continue_across_seams(self, soup, clock):
         """The ghost triangles (core.seams) that continue the surface across the seams: within
@@ -285,11 +313,19 @@ class _Baker:
         rx0, ry0 = max(x0 - halo, 0), max(y0 - halo, 0)
         rx1, ry1 = min(x1 + halo, width), min(y1 + halo, height)
         t0 = time.perf_counter()
-        tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
-        pad = ((ry0 - (y0 - halo), (y1 + halo) - ry1), (rx0 - (x0 - halo), (x1 + halo) - rx1))
-        if any(pad[0] + pad[1]):
-            tri = np.pad(tri, pad, constant_values=-1)
-            bary = np.pad(bary, pad + ((0, 0),))
+        if self.fast is not None:
+            s = self.setup
+            tri = np.full((y1 - y0 + 2 * halo, x1 - x0 + 2 * halo), -1, dtype=np.int32)
+            bary = np.zeros((3,) + tri.shape)
+            self.fast.rasterize(s.coef, s.unbias, s.oriented_area2, s.box, region_triangles(s, rx0, ry0, rx1, ry1),
+                                rx0, ry0, rx1, ry1, x0 - halo, y0 - halo, tri, bary)
+        else:
+            tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
+            pad = ((ry0 - (y0 - halo), (y1 + halo) - ry1), (rx0 - (x0 - halo), (x1 + halo) - rx1))
+            if any(pad[0] + pad[1]):
+                tri = np.pad(tri, pad, constant_values=-1)
+                bary = np.pad(bary, pad + ((0, 0),))
+            bary = np.moveaxis(bary, 2, 0)
         covered = tri >= 0
         triangle = np.where(covered, tri, 0).astype(np.intp)
         ghost = None
@@ -302,24 +338,39 @@ class _Baker:
         rows, cols = covered.shape
         if not covered[halo:rows - halo, halo:cols - halo].any() and (ghost is None or not ghost.primary.any()):
             return None
-        b64 = [np.ascontiguousarray(bary[..., k]) for k in range(3)]
-        b32 = [b.astype(np.float32) for b in b64]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            n_raw = _interp(self.normals, triangle, b32)
-            # a covered texel's UV is its centre (interpolating the snapped corners would
-            # only add the snapping's error)
-            u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / width
-            v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / height
-            tile = _Tile(box=box, covered=covered, triangle=triangle, bary=b64, bary32=b32,
-                         normal_raw=n_raw, normal=normalize_soa(n_raw),
-                         position=None if self.positions is None else _interp(self.positions, triangle, b64),
-                         uv=list(np.broadcast_arrays(u[None, :], v[:, None])), ghost=ghost)
+        # a covered texel's UV is its centre (interpolating the snapped corners would only add
+        # the snapping's error)
+        u = (np.arange(x0 - halo, x0 - halo + cols) + 0.5) / width
+        v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / height
+        tile = _Tile(box=box, covered=covered, triangle=triangle, bary=None, bary32=None, normal_raw=None,
+                     normal=None, position=None, uv=list(np.broadcast_arrays(u[None, :], v[:, None])), ghost=ghost)
+        self._interpolate(tile, bary)
         t2 = time.perf_counter()
         self.clock.add("interpolate", t2 - t1)
         if self.surface is not None:
             self._make_stencil(tile)
             self.clock.add("smooth base", time.perf_counter() - t2)
         return tile
+
+    def _interpolate(self, tile, bary):
+        """A tile's weights (float64 and float32), interpolated and unit normals and (the paper's
+        method) positions; ``bary`` (3, H, W) float64 weights."""
+        triangle = tile.triangle
+        if self.fast is not None:
+            shape = (3,) + triangle.shape
+            b32, n_raw, normal = (np.empty(shape, dtype=np.float32) for _ in range(3))
+            position = np.empty(shape) if self.positions is not None else np.zeros((0, 0, 0))
+            self.fast.interpolate(triangle, bary, self.fast_normals, self.fast_positions, b32, n_raw, normal,
+                                  position)
+            tile.bary, tile.bary32, tile.normal_raw, tile.normal = bary, b32, n_raw, normal
+            tile.position = position if self.positions is not None else None
+            return
+        b64 = [np.ascontiguousarray(b) for b in bary]
+        b32 = [b.astype(np.float32) for b in b64]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n_raw = _interp(self.normals, triangle, b32)
+            tile.bary, tile.bary32, tile.normal_raw, tile.normal = b64, b32, n_raw, normalize_soa(n_raw)
+            tile.position = None if self.positions is None else _interp(self.positions, triangle, b64)
 
     def _make_stencil(self, tile):
         """The smooth method's stencil of a tile: its covered texels, then its ghost layer's
@@ -383,6 +434,10 @@ class _Baker:
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             t0 = time.perf_counter()
+            if self.fast_paper and tile.ghost is None:
+                self._fast_finish(tile)
+                self.clock.add("kernel", time.perf_counter() - t0)
+                return
             if tile.stencil is not None:
                 values = self._smooth_values(tile)
             elif tile.ghost is None:
@@ -397,6 +452,30 @@ class _Baker:
                 vectors = self._to_tangent_space(tile, vectors, values)
             self._store(tile, vectors, values)
             self.clock.add("encode", time.perf_counter() - t1)
+
+    def _fast_finish(self, tile):
+        """Steps 2 to 4, tangent space and the colours of a tile without ghost samples, in one
+        compiled kernel (core.fast_kernels.paper_tile), as _kernels, _vectors,
+        _to_tangent_space and _store do on the numpy path."""
+        halo, covered = self.halo, tile.covered
+        position = np.asarray(tile.position)
+        origin = position.reshape(3, -1)[:, int(np.argmax(covered))].copy()
+        if self.settings.blur:
+            position = np.stack(self._blur([c - r for c, r in zip(position, origin)], covered, tile.triangle))
+            origin = np.zeros(3)
+        # every neighbour's island is compared (the numpy path skips that when the tile has one)
+        islands = np.take(self.islands, tile.triangle)
+        x0, y0, x1, y1 = tile.box
+        out = (slice(y0, y1), slice(x0, x1))
+        settings = self.settings
+        self.fast.paper_tile(position, np.asarray(tile.offset), origin, covered.astype(np.float32), islands, halo,
+                             self.winding, np.asarray(tile.normal), np.asarray(tile.normal_raw), tile.triangle,
+                             np.asarray(tile.bary32), self.fast_tangents, self.fast_bitangents,
+                             settings.space == "TANGENT", settings.green == "DIRECTX", self.maps["displaced_normal"],
+                             x0, y0, x1, y1)
+        self.coverage[out] = covered[self._inner(tile)]
+        if self.baked is not None:
+            self.baked[out] = False
 
     def _inner(self, tile):
         """Slices of the tile itself within its region."""
@@ -699,13 +778,11 @@ def iter_bake(soup, displacement, settings):
 
 
 def _scatter(channels, mask, dtype=np.float64):
-    """3 arrays shaped like ``mask`` holding ``channels`` (3 (k,) arrays, k = mask.sum()) at its
-    texels, zero elsewhere."""
-    out = []
-    for values in channels:
-        a = np.zeros(mask.shape, dtype=dtype)
+    """(c, *mask.shape) array holding ``channels`` (c (k,) arrays, k = mask.sum()) at the texels
+    of ``mask``, zero elsewhere."""
+    out = np.zeros((len(channels),) + mask.shape, dtype=dtype)
+    for a, values in zip(out, channels):
         a[mask] = values
-        out.append(a)
     return out
 
 

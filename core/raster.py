@@ -250,15 +250,21 @@ def rasterize_pairs(setup, x0, y0, x1, y1):
     return tuple(np.concatenate(a) for a in zip(*parts))
 
 
-def _region_chunks(setup, x0, y0, x1, y1):
-    """Generator of (row, col, triangle, weights) arrays of the covered texels of a region, a
-    chunk of at most about CANDIDATE_BUDGET candidates at a time, in triangle order."""
+def region_triangles(setup, x0, y0, x1, y1):
+    """(k,) int64 ascending: the triangles whose texel box meets the texels ``x0 <= x < x1``,
+    ``y0 <= y < y1`` (none for an empty region)."""
     if x1 <= x0 or y1 <= y0:
-        return
+        return np.zeros(0, dtype=np.int64)
     near = setup.bins.candidates(x0, y0, x1, y1)
     box = setup.box[near]
     touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)
-    ids = near[touch]
+    return near[touch]
+
+
+def _region_chunks(setup, x0, y0, x1, y1):
+    """Generator of (row, col, triangle, weights) arrays of the covered texels of a region, a
+    chunk of at most about CANDIDATE_BUDGET candidates at a time, in triangle order."""
+    ids = region_triangles(setup, x0, y0, x1, y1)
     if ids.size == 0:
         return
     bx0 = np.maximum(setup.box[ids, 0], x0)

@@ -1,0 +1,263 @@
+"""The numba kernels of the compiled path (imported by :mod:`core.accel` only when numba is).
+
+Each kernel repeats its numpy counterpart's operations in the same order and precision
+(float32 where the numpy path works in float32; every constant cast), so that both paths
+agree to the rounding of a few operations: the rasterizer exactly
+(:func:`core.raster.rasterize`), the interpolation (``core.pipeline._interp`` and
+:func:`core.normals.normalize_soa`), the fans with step 4 (:func:`core.normals.fan_normals_soa`,
+:func:`core.normals.displaced_normals_soa`) and the tangent-space encoding
+(:class:`core.tangent.TangentFrame`) into colours.
+"""
+
+import numba
+import numpy as np
+
+from .normals import DEGENERATE_FAN
+from .raster import _HALF, _ONE
+from .tangent import DEGENERATE_FRAME
+
+_F32 = np.float32
+_DEGENERATE_FAN = np.float32(DEGENERATE_FAN)
+_DEGENERATE_FRAME = np.float32(DEGENERATE_FRAME)
+_TINY32 = np.float32(np.finfo(np.float32).tiny)
+_JIT = {"nogil": True, "cache": True, "boundscheck": False, "error_model": "numpy"}
+
+
+@numba.njit(**_JIT)
+def rasterize(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, tri, bary):
+    """:func:`core.raster.rasterize` of the texels ``x0 <= x < x1``, ``y0 <= y < y1`` into
+    ``tri`` (int32, -1 filled) and ``bary`` (float64, (3, ...)) at ``[y - oy, x - ox]``, for the
+    candidate triangles ``ids`` (ascending; a later one wins a texel)."""
+    for k in range(ids.size):
+        t = ids[k]
+        bx0, bx1 = max(box[t, 0], x0), min(box[t, 1], x1 - 1)
+        by0, by1 = max(box[t, 2], y0), min(box[t, 3], y1 - 1)
+        if bx1 < bx0:
+            continue
+        area = np.float64(area2[t])
+        for ry in range(by0, by1 + 1):
+            fy = ry * _ONE + _HALF
+            lo, hi = bx0, bx1
+            a0, a1 = coef[0, t, 0], coef[1, t, 0]
+            rb0 = coef[0, t, 1] * fy + coef[0, t, 2]
+            rb1 = coef[1, t, 1] * fy + coef[1, t, 2]
+            for i in range(3):
+                a = coef[i, t, 0]
+                rb = coef[i, t, 1] * fy + coef[i, t, 2]
+                r = -rb - a * _HALF
+                if a > 0:
+                    lo = max(lo, -((-r) // (a * _ONE)))
+                elif a < 0:
+                    hi = min(hi, r // (a * _ONE))
+                elif rb < 0:
+                    hi = lo - 1
+            for px in range(lo, hi + 1):
+                fx = px * _ONE + _HALF
+                w0 = np.float64(a0 * fx + rb0 + unbias[0, t]) / area
+                w1 = np.float64(a1 * fx + rb1 + unbias[1, t]) / area
+                row, col = ry - oy, px - ox
+                tri[row, col] = t
+                bary[0, row, col] = w0
+                bary[1, row, col] = w1
+                bary[2, row, col] = 1.0 - w0 - w1
+
+
+@numba.njit(**_JIT)
+def interpolate(tri, bary, normals, positions, bary32, n_raw, normal, position):
+    """The tile's interpolated corner normals (float32, from float32 weights), their unit
+    normals and (when ``positions`` has corners) the float64 positions, at every texel of the
+    region (uncovered texels read triangle 0 with zero weights, as the numpy path does).
+
+    tri : (H, W) intp; bary : (3, H, W) float64 weights
+    normals : (3 corners, 3 channels, t) float32; positions : (3, 3, t) float64 or (0, 0, 0)
+    bary32, n_raw, normal : (3, H, W) float32 out; position : (3, H, W) float64 out (or unused)
+    """
+    H, W = tri.shape
+    with_positions = positions.shape[2] > 0
+    for y in range(H):
+        for x in range(W):
+            t = tri[y, x]
+            w0, w1, w2 = bary[0, y, x], bary[1, y, x], bary[2, y, x]
+            f0, f1, f2 = _F32(w0), _F32(w1), _F32(w2)
+            bary32[0, y, x], bary32[1, y, x], bary32[2, y, x] = f0, f1, f2
+            v0 = _interp32(normals, t, f0, f1, f2, 0)
+            v1 = _interp32(normals, t, f0, f1, f2, 1)
+            v2 = _interp32(normals, t, f0, f1, f2, 2)
+            n_raw[0, y, x], n_raw[1, y, x], n_raw[2, y, x] = v0, v1, v2
+            length = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            inv = _F32(1) / (length if length > 0 else _F32(1))
+            normal[0, y, x], normal[1, y, x], normal[2, y, x] = v0 * inv, v1 * inv, v2 * inv
+            if with_positions:
+                for c in range(3):
+                    p = positions[0, c, t] * w0
+                    p += positions[1, c, t] * w1
+                    p += positions[2, c, t] * w2
+                    position[c, y, x] = p
+
+
+@numba.njit(inline="always")
+def _mask(weight, labels, label, Y, X):
+    """The coverage of texel (Y, X) as the fan of a texel of island ``label`` counts it."""
+    return weight[Y, X] * _F32(labels[Y, X] == label)
+
+
+@numba.njit(inline="always")
+def _arm(P, Y, X, dy, dx, m):
+    """float32(P[(Y + dy, X + dx)] - P[(Y, X)]) * m, per channel."""
+    return (_F32(P[0, Y + dy, X + dx] - P[0, Y, X]) * m, _F32(P[1, Y + dy, X + dx] - P[1, Y, X]) * m,
+            _F32(P[2, Y + dy, X + dx] - P[2, Y, X]) * m)
+
+
+@numba.njit(inline="always")
+def _fan(P, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, winding, s0, s1, s2):
+    """:func:`core.normals.fan_normals_soa` at one covered texel (Y, X) of the positions ``P``
+    (3, H, W) float64, with the masks of its neighbours E NE N NW W SW S SE: its unit normal,
+    or the fallback ``s``. The arms (W, SW, S, SE negated, as core.normals.fan_arms keeps
+    them) are float64 differences cast to float32; sums in float32, in fan_sum's order."""
+    ex, ey, ez = _arm(P, Y, X, 0, 1, m0)
+    nex, ney, nez = _arm(P, Y, X, 1, 1, m1)
+    nx, ny, nz = _arm(P, Y, X, 1, 0, m2)
+    nwx, nwy, nwz = _arm(P, Y, X, 1, -1, m3)
+    wx, wy, wz = _arm(P, Y - 0, X - 1, 0, 1, m4)
+    swx, swy, swz = _arm(P, Y - 1, X - 1, 1, 1, m5)
+    sx, sy, sz = _arm(P, Y - 1, X, 1, 0, m6)
+    sex, sey, sez = _arm(P, Y - 1, X + 1, 1, -1, m7)
+    # NE x (N - E) - NW x (W + N) + SW x (S - W) - SE x (E + S)
+    b0, b1, b2 = nx - ex, ny - ey, nz - ez
+    ax, ay, az = (ney * b2) - nez * b1, (nez * b0) - nex * b2, (nex * b1) - ney * b0
+    b0, b1, b2 = wx + nx, wy + ny, wz + nz
+    ax, ay, az = (ax - nwy * b2) + nwz * b1, (ay - nwz * b0) + nwx * b2, (az - nwx * b1) + nwy * b0
+    b0, b1, b2 = sx - wx, sy - wy, sz - wz
+    ax, ay, az = (ax + swy * b2) - swz * b1, (ay + swz * b0) - swx * b2, (az + swx * b1) - swy * b0
+    b0, b1, b2 = ex + sx, ey + sy, ez + sz
+    ax, ay, az = (ax - sey * b2) + sez * b1, (ay - sez * b0) + sex * b2, (az - sex * b1) + sey * b0
+    scale = (ex * ex + ey * ey + ez * ez + nx * nx + ny * ny + nz * nz + wx * wx + wy * wy + wz * wz
+             + sx * sx + sy * sy + sz * sz)
+    length = np.sqrt(ax * ax + ay * ay + az * az)
+    if length > _DEGENERATE_FAN * scale and length > 0:
+        f = winding / length
+        return ax * f, ay * f, az * f
+    return s0, s1, s2
+
+
+@numba.njit(inline="always")
+def _normalize(x, y, z, fx, fy, fz):
+    length = np.sqrt(x * x + y * y + z * z)
+    if length > 0:
+        inv = _F32(1) / length
+        return x * inv, y * inv, z * inv
+    return fx, fy, fz
+
+
+@numba.njit(inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@numba.njit(inline="always")
+def _interp32(table, tri, f0, f1, f2, c):
+    s = table[0, c, tri] * f0
+    s += table[1, c, tri] * f1
+    s += table[2, c, tri] * f2
+    return s
+
+
+@numba.njit(inline="always")
+def _to_tangent(v0, v1, v2, n0, n1, n2, t0, t1, t2, b0, b1, b2):
+    """:meth:`core.tangent.TangentFrame.to_tangent` of one vector in one frame."""
+    r00, r01, r02 = _cross(b0, b1, b2, n0, n1, n2)
+    r10, r11, r12 = _cross(n0, n1, n2, t0, t1, t2)
+    r20, r21, r22 = _cross(t0, t1, t2, b0, b1, b2)
+    det = t0 * r00 + t1 * r01 + t2 * r02
+    scale = (t0 * t0 + t1 * t1 + t2 * t2) * (n0 * n0 + n1 * n1 + n2 * n2)
+    if not abs(det) > _DEGENERATE_FRAME * max(scale, _TINY32):
+        return _F32(0), _F32(0), _F32(1)
+    inv_det = _F32(1) / det
+    s0 = (r00 * v0 + r01 * v1 + r02 * v2) * inv_det
+    s1 = (r10 * v0 + r11 * v1 + r12 * v2) * inv_det
+    s2 = (r20 * v0 + r21 * v1 + r22 * v2) * inv_det
+    length = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    if not length > 0:
+        return _F32(0), _F32(0), _F32(1)
+    inv = _F32(1) / length
+    return s0 * inv, s1 * inv, s2 * inv
+
+
+@numba.njit(inline="always")
+def _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t, f0, f1, f2, Y, X):
+    """A texel's object-space vector in its tangent frame (``_Baker._to_tangent_space``)."""
+    t0 = _interp32(tangents, t, f0, f1, f2, 0)
+    t1 = _interp32(tangents, t, f0, f1, f2, 1)
+    t2 = _interp32(tangents, t, f0, f1, f2, 2)
+    sign = _F32(-1) if _interp32(tangents, t, f0, f1, f2, 3) < 0 else _F32(1)
+    n0, n1, n2 = n_raw[0, Y, X], n_raw[1, Y, X], n_raw[2, Y, X]
+    if per_vertex:
+        b0 = _interp32(bitangents, t, f0, f1, f2, 0)
+        b1 = _interp32(bitangents, t, f0, f1, f2, 1)
+        b2 = _interp32(bitangents, t, f0, f1, f2, 2)
+    else:
+        c0, c1, c2 = _cross(n0, n1, n2, t0, t1, t2)
+        b0, b1, b2 = sign * c0, sign * c1, sign * c2
+    return _to_tangent(vx, vy, vz, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+
+
+@numba.njit(inline="always")
+def _relative(pos, off, origin):
+    """The positions relative to the origin and the displaced ones, in float64 (as
+    ``_Baker._kernels`` has them)."""
+    base = np.empty_like(pos)
+    displaced = np.empty_like(pos)
+    for c in range(3):
+        for Y in range(pos.shape[1]):
+            for X in range(pos.shape[2]):
+                b = pos[c, Y, X] - origin[c]
+                base[c, Y, X] = b
+                displaced[c, Y, X] = b + off[c, Y, X]
+    return base, displaced
+
+
+@numba.njit(**_JIT)
+def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, tri, bary32,
+               tangents, bitangents, tangent_space, directx, out, x0, y0, x1, y1):
+    """Steps 2 to 4 of a tile that reads no ghost samples (``core.pipeline._Baker._kernels`` and
+    ``_vectors``), then tangent space (``_to_tangent_space``) and the colours into ``out``.
+
+    pos, off : (3, H, W) float64 positions and displacements; origin : (3,) float64
+    weight : (H, W) float32 coverage; labels : (H, W) int32 islands (a neighbour of another
+        island than the texel's counts as uncovered)
+    winding : (t,) float32; normal, n_raw : (3, H, W) float32 unit and interpolated normals
+    tri : (H, W) intp; bary32 : (3, H, W) float32
+    tangents : (3 corners, 4, t) float32; bitangents : (3, 3, t) float32 or (0, 0, 0)
+    out : (height, width, 3) float32, the map; the tile is ``x0 <= x < x1``, ``y0 <= y < y1``
+    (written at its covered texels only; always the RGB view of an RGBA map, one layout)
+    """
+    h, w = y1 - y0, x1 - x0
+    per_vertex = bitangents.shape[2] > 0
+    half = _F32(0.5)
+    base, displaced = _relative(pos, off, origin)
+    for y in range(h):
+        Y = y + halo
+        for x in range(w):
+            X = x + halo
+            # no early exit for uncovered texels (their values are finite and unused): the loop
+            # stays free of branches the compiler cannot turn into selects, so it vectorizes
+            t = tri[Y, X]
+            wind = winding[t]
+            sx, sy, sz = normal[0, Y, X], normal[1, Y, X], normal[2, Y, X]
+            lc = labels[Y, X]
+            m0, m1 = _mask(weight, labels, lc, Y, X + 1), _mask(weight, labels, lc, Y + 1, X + 1)
+            m2, m3 = _mask(weight, labels, lc, Y + 1, X), _mask(weight, labels, lc, Y + 1, X - 1)
+            m4, m5 = _mask(weight, labels, lc, Y, X - 1), _mask(weight, labels, lc, Y - 1, X - 1)
+            m6, m7 = _mask(weight, labels, lc, Y - 1, X), _mask(weight, labels, lc, Y - 1, X + 1)
+            gx, gy, gz = _fan(base, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
+            dx, dy, dz = _fan(displaced, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
+            vx, vy, vz = _normalize((sx + dx) - gx, (sy + dy) - gy, (sz + dz) - gz, dx, dy, dz)
+            if tangent_space:
+                vx, vy, vz = _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t,
+                                       bary32[0, Y, X], bary32[1, Y, X], bary32[2, Y, X], Y, X)
+                if directx:
+                    vy = -vy
+            if weight[Y, X] > 0:
+                out[y0 + y, x0 + x, 0] = vx * half + half
+                out[y0 + y, x0 + x, 1] = vy * half + half
+                out[y0 + y, x0 + x, 2] = vz * half + half
