@@ -2,7 +2,7 @@
 #   make demo    bake the paper's example into out/ (sets up .venv on first use)
 #   make test    lint (ruff.toml) and run the test suite (Blender 5.3 as the bpy module)
 #   make bench   benchmark against Blender's own Cycles bake
-#   make build   the extension zip (dist/), OpenEXR wheels included
+#   make build   the extension zips (dist/), one per platform, with its OpenEXR, numba and llvmlite wheels
 #   make test-lts  the test suite on Blender 4.2 LTS and 4.5 LTS (bpy on Python 3.11)
 
 VENV    := .venv
@@ -37,7 +37,9 @@ demo: venv
 	@echo "out/maps.png: the four object-space maps side by side (the paper's Figure 2, bottom row)"
 	@echo "out/figure.png: Cycles renders with the original normals, the geometric displaced and the displaced normal maps, over the four maps"
 
-# the extension zip, as Blender installs it, with the OpenEXR wheels for every platform
+# the extension zips, as Blender installs them: one per platform (linux_x64, macos_arm64, macos_x64,
+# windows_x64), each with that platform's OpenEXR, numba and llvmlite wheels for Python 3.11 and 3.13
+# (a wheel missing from the index: that zip goes without it, the build says so)
 build: venv
 	$(PY) tools/build.py --output-dir dist
 

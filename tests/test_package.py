@@ -1,7 +1,11 @@
 """The extension zip as users get it: built by tools/build.py (without wheels: offline), free of
 development files, accepted by Blender's validator, then installed through Blender's own
 extensions operator into throw-away user folders, baked with, written to EXR (also through
-the numpy writer, OpenEXR hidden), disabled and re-enabled without leftovers.
+the numpy writer, OpenEXR hidden), disabled and re-enabled without leftovers; there the numpy
+path runs. A linux-x64 zip with the numba and llvmlite wheels of the running Python (when they
+can be fetched, or are in pytest's cache folder; else skipped) installs them, and the installed
+extension takes the numba path with the zip's own numba. Each child hides the interpreter's own
+numba (see CHILD), so the path is chosen by what the zip brings.
 
 Blender runs in a subprocess: the user folders are chosen by environment variables read at
 start-up, and the bpy modules of 4.2 and 4.5 crash or hang at exit with an extension's
@@ -84,9 +88,30 @@ def test_build_refuses_a_zip_with_development_files(tmp_path):
 
 
 CHILD = r'''
-import json, os, sys, traceback
+import importlib.machinery, json, os, site, sys, sysconfig, traceback
 
 out = {}
+
+
+class HideInterpretersNumba:
+    """numba and llvmlite may come from anywhere on sys.path but this interpreter's own
+    site-packages (the venv's copies): first on sys.meta_path, so no other finder sees them."""
+
+    names = ("numba", "llvmlite")
+    own = {os.path.realpath(p) for p in (*site.getsitepackages(), sysconfig.get_paths()["purelib"],
+                                         sysconfig.get_paths()["platlib"])}
+
+    def find_spec(self, name, path=None, target=None):
+        if name not in self.names:
+            return None
+        elsewhere = [p for p in sys.path if os.path.realpath(p or ".") not in self.own]
+        spec = importlib.machinery.PathFinder.find_spec(name, elsewhere)
+        if spec is None:
+            raise ModuleNotFoundError(f"No module named {name!r} (the interpreter's own is hidden)", name=name)
+        return spec
+
+
+sys.meta_path.insert(0, HideInterpretersNumba())
 
 
 def finish():
@@ -119,11 +144,24 @@ def exr_channels(path):
         return {k: np.array(v.pixels) for k, v in f.channels().items()}
 
 
+def accel_facts(module):
+    """Which path the installed extension takes, and where numba and llvmlite came from."""
+    accel = __import__(module + ".core.accel", fromlist=["path"])
+    out["accel_path"], out["accel_describe"] = accel.path(), accel.describe()
+    for name in HideInterpretersNumba.names:
+        out[name + "_file"] = getattr(sys.modules.get(name), "__file__", None)
+
+
 try:
+    try:
+        import numba  # noqa: F401
+        out["numba_hidden"] = False
+    except ImportError:
+        out["numba_hidden"] = True
     import bpy
     import numpy as np
 
-    zip_path, work, module = sys.argv[1:4]
+    zip_path, work, module, mode = sys.argv[1:5]
     out["paths"] = {k: bpy.utils.user_resource(k) for k in ("CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES")}
     out["paths"]["USER"] = bpy.utils.resource_path("USER")
     repos = bpy.context.preferences.extensions.repos
@@ -137,6 +175,9 @@ try:
     out["enabled"] = module in bpy.context.preferences.addons
     out["module_file"] = sys.modules[module].__file__
     out["after_install"] = registered()
+    accel_facts(module)
+    if mode == "accel":
+        finish()
 
     bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12, radius=1.0, calc_uvs=True)
     obj = bpy.context.active_object
@@ -184,12 +225,16 @@ finish()
 '''
 
 
-def test_install_bake_and_disable_in_isolated_user_folders(package_zip, tmp_path):
+def run_installed(zip_path, tmp_path, mode):
+    """Run CHILD on a fresh Blender with every user folder inside tmp_path: ``mode`` "full"
+    installs, bakes, disables and re-enables; "accel" installs and reports core/accel.py's path.
+    Returns (the child's findings, the user folder)."""
     user = tmp_path / "blender-user"
     work = tmp_path / "work"
     work.mkdir()
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
+    env.pop("DNB_ACCEL", None)  # the path is chosen by what is installed
     # every user folder inside tmp_path: BLENDER_USER_RESOURCES roots them all (4.2 to 5.3), and
     # each one is also set on its own
     env["BLENDER_USER_RESOURCES"] = str(user)
@@ -197,13 +242,18 @@ def test_install_bake_and_disable_in_isolated_user_folders(package_zip, tmp_path
         env[f"BLENDER_USER_{kind}"] = str(user / kind.lower())
     child = tmp_path / "child.py"
     child.write_text(CHILD)
-    result = subprocess.run([sys.executable, str(child), str(package_zip), str(work), MODULE],
+    result = subprocess.run([sys.executable, str(child), str(zip_path), str(work), MODULE, mode],
                             cwd=str(work), env=env, capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT)
     lines = [line for line in result.stdout.splitlines() if line.startswith("RESULT ")]
     assert lines, f"no result (exit {result.returncode}):\n{result.stdout}\n{result.stderr}"
     out = json.loads(lines[-1][len("RESULT "):])
     assert "error" not in out, out["error"] + "\n" + result.stderr
+    assert out["numba_hidden"], "the interpreter's own numba was not hidden from the child"
+    return out, user
 
+
+def test_install_bake_and_disable_in_isolated_user_folders(package_zip, tmp_path):
+    out, user = run_installed(package_zip, tmp_path, "full")
     for path in out["paths"].values():
         assert Path(path).is_relative_to(user), out["paths"]
     assert Path(out["repo"]).is_relative_to(user)
@@ -217,6 +267,9 @@ def test_install_bake_and_disable_in_isolated_user_folders(package_zip, tmp_path
                                          "object.bake_displaced_normals", "node.dnb_new_displacement_group"}
 
     assert out["bake"] == ["FINISHED"]
+    # no wheels in the zip and the interpreter's numba hidden: the numpy path
+    assert out["accel_path"] == "numpy", out["accel_describe"]
+    assert out["numba_file"] is None
     assert out["image"]["size"] == [64, 32]
     assert out["image"]["float"] and out["image"]["colorspace"] == "Non-Color"
     assert out["image"]["unit_error"] < 1e-4
@@ -232,3 +285,61 @@ def test_install_bake_and_disable_in_isolated_user_folders(package_zip, tmp_path
     assert out["after_disable"] == []
     assert set(out["after_enable_again"]) == set(out["after_install"])
     assert out["after_disable_again"] == []
+
+
+@pytest.fixture(scope="module")
+def accel_zip(tmp_path_factory, request):
+    """A linux-x64 zip with the OpenEXR, numba and llvmlite wheels of the running Python only
+    (about 65 MB). The wheels are kept in pytest's cache folder, so only the first run needs the
+    network (or pip's own cache); without either the test is skipped, saying so."""
+    if not sys.platform.startswith("linux") or os.uname().machine != "x86_64":
+        pytest.skip("the bundled wheels are installed on linux-x64 only")
+    tmp = tmp_path_factory.mktemp("package-accel")
+    cache = (request.config.cache.mkdir("dnb-wheels-cache") if getattr(request.config, "cache", None)
+             else tmp / "wheels-cache")  # -p no:cacheprovider
+    python = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    env = dict(os.environ, PIP_RETRIES="0", PIP_TIMEOUT="15")  # offline: fail fast, then skip
+    result = subprocess.run([sys.executable, str(ROOT / "tools" / "build.py"), "--platform", "linux-x64",
+                             "--python", python, "--wheels-cache", str(cache),
+                             "--output-dir", str(tmp / "dist"), "--build-dir", str(tmp / "build")],
+                            capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT, env=env)
+    log = result.stdout + result.stderr
+    if result.returncode != 0 and "no wheel could be fetched" in log:
+        pytest.skip("no wheel could be fetched (no network, nothing in pip's cache):\n" + log)
+    assert result.returncode == 0, log
+    if "goes without numba" in log:
+        pytest.skip(f"no numba or llvmlite wheel for Python {python} on linux-x64 could be fetched:\n" + log)
+    zips = list((tmp / "dist").glob("*.zip"))
+    assert [z.name for z in zips] == ["displaced_normals-1.0.0-linux_x64.zip"], log
+    assert f"numba for Python {python}" in log
+    return zips[0]
+
+
+def test_accel_zip_lists_its_wheels_for_linux_only(accel_zip):
+    with zipfile.ZipFile(accel_zip) as z:
+        names = z.namelist()
+        manifest = tomllib.loads(z.read("blender_manifest.toml").decode())
+    wheels = sorted(n.split("/")[1].split("-")[0].lower() for n in names if n.startswith("wheels/"))
+    assert wheels == ["llvmlite", "numba", "openexr"]
+    assert all("x86_64" in n for n in names if n.startswith("wheels/"))
+    assert manifest["build"]["generated"]["platforms"] == ["linux-x64"]
+    assert sorted(manifest["build"]["generated"]["wheels"]) == sorted(
+        "./" + n for n in names if n.startswith("wheels/"))
+    _build_module().check_zip(str(accel_zip))
+
+
+def test_installed_accel_zip_takes_the_numba_path_with_its_own_numba(accel_zip, tmp_path):
+    """The zip's numba, not the interpreter's: the child hides the interpreter's own numba and
+    llvmlite (HideInterpretersNumba, first on sys.meta_path, finds them anywhere on sys.path but
+    in that site-packages; checked by an import before Blender starts), and both modules' files
+    must lie in the site-packages Blender installs bundled wheels into, under the throw-away
+    extensions folder (``.local/lib/python3.X/site-packages``)."""
+    out, user = run_installed(accel_zip, tmp_path, "accel")
+    assert out["install"] == ["FINISHED"] and out["enabled"]
+    assert out["accel_path"] == "numba", out["accel_describe"]
+    assert out["accel_describe"].startswith("numba (numba ")
+    site_packages = Path(out["paths"]["EXTENSIONS"]) / ".local" / "lib" / f"python3.{sys.version_info[1]}"
+    site_packages = site_packages / "site-packages"
+    assert Path(out["paths"]["EXTENSIONS"]).is_relative_to(user)
+    for name in ("numba", "llvmlite"):
+        assert out[f"{name}_file"] and Path(out[f"{name}_file"]).is_relative_to(site_packages), out
