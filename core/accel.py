@@ -68,6 +68,9 @@ def _warm(k):
     chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)
     for positions in (corners64, np.zeros((0, 0, 0), f64)):
         k.interpolate(tri.astype(np.intp), bary, corners32, positions, bary32, chans32, chans32.copy(), chans64)
+    covered = tri >= 0
+    k.gather(covered, tri.astype(np.intp), bary, chans64, chans32, 0, 0, 3, 3, np.zeros(9, np.intp),
+             *(np.zeros((9, c)) for c in (3, 3, 3, 2)))
     out = np.zeros((2, 2, 4), f32)[..., :3]
     for bitangents in (np.zeros((3, 3, 1), f32), np.zeros((0, 0, 0), f32)):
         for flag in (False, True):
@@ -103,3 +106,46 @@ class numpy_path:
     def __exit__(self, *exc):
         with _lock:
             _state["forced"] -= 1
+
+
+def expression_kernel(expression, grid=False):
+    """The numba kernel of an expression (core.expression.scalar_source, or with ``grid`` its
+    scalar_grid_source; compiled on first use, shared by expressions of the same source), or
+    None on the numpy path or for an expression without scalar source."""
+    source = getattr(expression, "scalar_grid_source" if grid else "scalar_source", None)
+    if source is None or kernels()[0] is None:
+        return None
+    with _lock:
+        compiled = _state.setdefault("expressions", {})
+        if source not in compiled:
+            compiled[source] = _compile_expression(source, grid)
+        return compiled[source]
+
+
+def _compile_expression(source, grid):
+    """njit the emitted source (core.expression: fixed names, numbers by repr(float), operators
+    and functions from fixed tables, never the user's text) and call it once (compiles)."""
+    import numpy as np
+    namespace = {"np": np}
+    exec(compile(source, "<displacement expression>", "exec"), namespace)  # noqa: S102
+    fn = namespace["grid_kernel" if grid else "kernel"]
+    kernel = _state["numba"].njit(nogil=True, error_model="numpy", boundscheck=False)(fn)
+    if grid:
+        chans = np.zeros((3, 1, 1))
+        kernel(np.ones((1, 1), dtype=bool), chans, np.zeros((3, 1, 1), np.float32), 0, 0, 1, 1, 0, 1.0, chans)
+    else:
+        f64 = np.zeros((1, 3))
+        kernel(f64, f64, np.zeros((1, 2)), np.zeros((3, 1)))
+    return kernel
+
+
+def prepare(displacement):
+    """Compile what the compiled path needs for a bake's displacement source (an expression,
+    or a source wrapping one in ``source``) before its tiles run; returns the seconds spent."""
+    t0 = time.perf_counter()
+    seen = 0
+    while displacement is not None and seen < 8:
+        expression_kernel(displacement)
+        expression_kernel(displacement, grid=True)
+        displacement, seen = getattr(displacement, "source", None), seen + 1
+    return time.perf_counter() - t0

@@ -25,7 +25,7 @@ import warnings
 
 import numpy as np
 
-from . import dual
+from . import accel, dual
 from .errors import BakeError
 
 VARIABLES = ("Px", "Py", "Pz", "Nx", "Ny", "Nz", "u", "v")
@@ -136,6 +136,8 @@ class Expression:
         self.components = components
         self._parts = parts
         self.names = frozenset(names)
+        # the compiled path's kernel source (see scalar_source), or None
+        self.scalar_source = self.scalar_grid_source = None
 
     @property
     def kind(self):
@@ -156,6 +158,13 @@ class Expression:
         positions = np.asarray(positions, dtype=np.float64)
         normals = np.asarray(normals, dtype=np.float64)
         k = positions.shape[0]
+        kernel = accel.expression_kernel(self)
+        if kernel is not None and positions.shape == normals.shape == (k, 3):
+            uv = np.empty((k, 2))
+            uv[:, 0], uv[:, 1] = u, v
+            out = np.empty((self.components, k))
+            kernel(np.ascontiguousarray(positions), np.ascontiguousarray(normals), uv, out)
+            return out[0] if self.components == 1 else out.T
         env = {"Px": positions[:, 0], "Py": positions[:, 1], "Pz": positions[:, 2],
                "Nx": normals[:, 0], "Ny": normals[:, 1], "Nz": normals[:, 2],
                "u": np.asarray(u, dtype=np.float64), "v": np.asarray(v, dtype=np.float64)}
@@ -252,7 +261,120 @@ def compile_expression(text):
             parts = [compiler.compile(body, 1)]
     except RecursionError:
         raise ExpressionError("the expression is nested too deeply") from None
-    return Expression(text, len(parts), parts, compiler.names)
+    expression = Expression(text, len(parts), parts, compiler.names)
+    try:
+        parts = elements if isinstance(body, ast.Tuple) else [body]
+        expression.scalar_source = scalar_source(parts)
+        expression.scalar_grid_source = scalar_grid_source(parts)
+    except RecursionError:  # nested too deeply for the emitter: the numpy closures serve
+        expression.scalar_source = expression.scalar_grid_source = None
+    return expression
+
+
+# the compiled path's scalar functions (numpy's scalar ufuncs under numba keep numpy's answers
+# for NaN, infinities, division by zero and negative bases)
+_SCALAR_FUNCTIONS = {
+    "sin": "np.sin", "cos": "np.cos", "tan": "np.tan", "asin": "np.arcsin", "acos": "np.arccos",
+    "atan": "np.arctan", "atan2": "np.arctan2", "sqrt": "np.sqrt", "exp": "np.exp", "log": "np.log",
+    "abs": "np.abs", "floor": "np.floor", "pow": "np.power",
+}
+_SCALAR_BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+_SCALAR_COMPARE = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">="}
+SCALAR_ARGUMENTS = "P, N, UV, out"
+
+
+def scalar_source(parts):
+    """The source of ``kernel(P, N, UV, out)``: for every point i of (k, 3) positions and normals
+    and (k, 2) UVs, ``out[c, i]`` = part c, as scalar code for numba (core.accel).
+
+    Emitted from a tree that compile_expression has already checked, and only from it: the
+    variables are the fixed names of VARIABLES, numbers are written by ``repr(float)``,
+    operators and functions come from fixed tables. No text of the user's reaches the source.
+    """
+    loads = "".join(f"        {name} = {array}[i, {col}]\n" for name, array, col in (
+        ("Px", "P", 0), ("Py", "P", 1), ("Pz", "P", 2), ("Nx", "N", 0), ("Ny", "N", 1), ("Nz", "N", 2),
+        ("u", "UV", 0), ("v", "UV", 1)))
+    body = "".join(f"        out[{c}, i] = {_emit(part)}\n" for c, part in enumerate(parts))
+    return f"def kernel({SCALAR_ARGUMENTS}):\n    for i in range(P.shape[0]):\n{loads}{body}"
+
+
+GRID_ARGUMENTS = "covered, pos, nor, x0, y0, width, height, halo, scale, out"
+
+
+def scalar_grid_source(parts):
+    """The source of ``grid_kernel(covered, pos, nor, x0, y0, width, height, halo, scale, out)``:
+    the offsets of a tile's covered texels (pos (3, H, W) float64, nor (3, H, W) unit normals,
+    texel-centre UVs of region texel (x0, y0) in a width x height map) times ``scale`` into
+    ``out`` (3, H, W), as core.displacement.evaluate makes them (a height along the normal);
+    texels whose offset is not finite get zero; returns how many of them lie inside the halo.
+    Emitted as :func:`scalar_source` is, from the checked tree only."""
+    pad = "                "
+    loads = "".join(f"{pad}{name} = {array}[{col}, Y, X]\n" for name, array, col in (
+        ("Px", "pos", 0), ("Py", "pos", 1), ("Pz", "pos", 2)))
+    loads += "".join(f"{pad}{name} = np.float64(nor[{col}, Y, X])\n" for name, col in (("Nx", 0), ("Ny", 1), ("Nz", 2)))
+    loads += f"{pad}u = (x0 + X + 0.5) / width\n{pad}v = (y0 + Y + 0.5) / height\n"
+    if len(parts) == 1:
+        body = (f"{pad}h = {_emit(parts[0])}\n{pad}d0 = h * Nx * scale\n{pad}d1 = h * Ny * scale\n"
+                f"{pad}d2 = h * Nz * scale\n")
+    else:
+        body = "".join(f"{pad}d{c} = ({_emit(part)}) * scale\n" for c, part in enumerate(parts))
+    store = (f"{pad}if np.isfinite(d0) and np.isfinite(d1) and np.isfinite(d2):\n"
+             f"{pad}    out[0, Y, X], out[1, Y, X], out[2, Y, X] = d0, d1, d2\n"
+             f"{pad}elif halo <= Y < H - halo and halo <= X < W - halo:\n{pad}    bad += 1\n")
+    return (f"def grid_kernel({GRID_ARGUMENTS}):\n    H, W = covered.shape\n    bad = 0\n"
+            f"    for Y in range(H):\n        for X in range(W):\n            if covered[Y, X]:\n"
+            f"{loads}{body}{store}    return bad\n")
+
+
+def _emit(node):
+    """Scalar source of a checked node (chains of + - and * / iteratively, as the compiler)."""
+    kind = type(node)
+    if kind is ast.Constant:
+        return repr(float(node.value))
+    if kind is ast.Name:
+        return node.id if node.id in VARIABLES else repr(float(CONSTANTS[node.id]))
+    if kind is ast.UnaryOp:
+        operand = _emit(node.operand)
+        return f"(-{operand})" if isinstance(node.op, ast.USub) else operand
+    if kind is ast.BinOp:
+        return _emit_binary(node)
+    if kind is ast.Compare:
+        terms = [_emit(t) for t in [node.left, *node.comparators]]
+        tests = " & ".join(f"({a} {_SCALAR_COMPARE[type(op)]} {b})"
+                           for op, a, b in zip(node.ops, terms, terms[1:]))
+        return f"(1.0 if ({tests}) else 0.0)"
+    if kind is ast.IfExp:
+        return f"({_emit(node.body)} if ({_emit(node.test)}) != 0.0 else {_emit(node.orelse)})"
+    return _emit_call(node.func.id, [_emit(a) for a in node.args])
+
+
+def _emit_binary(node):
+    spine = []
+    cur = node
+    group = _CHAINS.get(type(node.op))
+    while type(cur) is ast.BinOp and group is not None and _CHAINS.get(type(cur.op)) == group:
+        spine.append(cur)
+        cur = cur.left
+    if not spine:  # ** and %
+        name = "np.power" if type(node.op) is ast.Pow else "np.mod"
+        return f"{name}({_emit(node.left)}, {_emit(node.right)})"
+    out = _emit(cur)
+    for part in reversed(spine):
+        out = f"({out} {_SCALAR_BINARY[type(part.op)]} {_emit(part.right)})"
+    return out
+
+
+def _emit_call(name, args):
+    if name in ("min", "max"):
+        out = args[0]
+        for a in args[1:]:
+            out = f"np.{name}imum({out}, {a})"
+        return out
+    if name == "clamp":
+        return f"np.minimum(np.maximum({args[0]}, {args[1]}), {args[2]})"
+    if name == "mix":
+        return f"({args[0]} + ({args[1]} - {args[0]}) * {args[2]})"
+    return f"{_SCALAR_FUNCTIONS[name]}({', '.join(args)})"
 
 
 def _walk(tree):

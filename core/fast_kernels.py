@@ -261,3 +261,23 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
                 out[y0 + y, x0 + x, 0] = vx * half + half
                 out[y0 + y, x0 + x, 1] = vy * half + half
                 out[y0 + y, x0 + x, 2] = vz * half + half
+
+
+@numba.njit(**_JIT)
+def gather(covered, triangle, bary, position, normal, x0, y0, width, height, tri, weights, points, normals, uv):
+    """The covered texels of a tile, row after row, as ``core.pipeline._Baker.points`` lists them:
+    triangles (k,), weights (k, 3), positions (k, 3), float64 normals (k, 3) and texel-centre UVs
+    (k, 2); (x0, y0) is the region's first texel, ``width`` x ``height`` the map."""
+    H, W = covered.shape
+    k = 0
+    for Y in range(H):
+        for X in range(W):
+            if covered[Y, X]:
+                tri[k] = triangle[Y, X]
+                for c in range(3):
+                    weights[k, c] = bary[c, Y, X]
+                    points[k, c] = position[c, Y, X]
+                    normals[k, c] = np.float64(normal[c, Y, X])
+                uv[k, 0] = (x0 + X + 0.5) / width
+                uv[k, 1] = (y0 + Y + 0.5) / height
+                k += 1

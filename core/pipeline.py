@@ -256,6 +256,8 @@ class _Baker:
         samples finish in one compiled kernel (one map, one sample per texel)."""
         self.fast, seconds = _accel.kernels()
         self.path = "numba" if self.fast is not None else "numpy"
+        if self.fast is not None:
+            seconds += _accel.prepare(self.displacement)
         if seconds:
             clock.add("compile", seconds)
         self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
@@ -392,16 +394,23 @@ class _Baker:
         continues across a seam, with the UVs of the face they lie on), as a
         :class:`~core.displacement.SurfacePoints` record."""
         covered = tile.covered
-        parts = [[tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)],
-                 [np.stack([c[covered] for c in tile.position], axis=1)],
-                 [np.stack([c[covered] for c in tile.normal], axis=1).astype(np.float64)],
-                 [np.stack([c[covered] for c in tile.uv], axis=1)]]
+        if self.fast is not None:
+            k = int(np.count_nonzero(covered))
+            own = (np.empty(k, dtype=np.intp),) + tuple(np.empty((k, c)) for c in (3, 3, 3, 2))
+            x0, y0 = tile.box[0] * self.grid - self.halo, tile.box[1] * self.grid - self.halo
+            self.fast.gather(covered, tile.triangle, tile.bary, tile.position, tile.normal, x0, y0, *self.size, *own)
+            parts = [[a] for a in own]
+        else:
+            parts = [[tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)],
+                     [np.stack([c[covered] for c in tile.position], axis=1)],
+                     [np.stack([c[covered] for c in tile.normal], axis=1).astype(np.float64)],
+                     [np.stack([c[covered] for c in tile.uv], axis=1)]]
         if tile.ghost is not None:
             g = tile.ghost
             for part, extra in zip(parts, (self.continuation.ghosts.source[g.ghost], g.bary, g.position,
                                            g.normal.astype(np.float64), g.uv)):
                 part.append(extra)
-        triangle, barycentric, position, normal, uv = (np.concatenate(p) for p in parts)
+        triangle, barycentric, position, normal, uv = (p[0] if len(p) == 1 else np.concatenate(p) for p in parts)
         return _displacement.SurfacePoints(triangle=triangle, barycentric=barycentric, position=position,
                                            normal=normal, uv=uv, soup=self.soup)
 
@@ -414,6 +423,17 @@ class _Baker:
             self.clock.add("displace", time.perf_counter() - t0)
             return
         covered = tile.covered
+        grid_kernel = _accel.expression_kernel(self.displacement, grid=True) if tile.ghost is None else None
+        if grid_kernel is not None:
+            tile.offset = np.zeros((3,) + covered.shape)
+            x0, y0 = tile.box[0] * self.grid - self.halo, tile.box[1] * self.grid - self.halo
+            bad = grid_kernel(covered, tile.position, tile.normal, x0, y0, *self.size, self.halo,
+                              float(self.settings.scale), tile.offset)
+            if bad:
+                with self.lock:
+                    self.nonfinite += bad
+            self.clock.add("displace", time.perf_counter() - t0)
+            return
         offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
         count = int(covered.sum())
         if tile.ghost is not None:
