@@ -314,6 +314,8 @@ def _print_summary(obj, outcome):
     print(f"  steps (s): mesh {seconds['mesh']:.2f}, bake {seconds['bake']:.2f}, "
           f"file {seconds['file']:.2f}, images {seconds['images']:.2f}")
     print(f"  bake stages (s, summed over threads): {stages}")
+    if getattr(r, "path", ""):
+        print(f"  path: {r.path}")
     for path in outcome.files:
         print(f"  wrote {path}")
 

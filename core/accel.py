@@ -49,9 +49,15 @@ def path():
 
 
 def describe():
-    """One line for a bake's summary: which path ran and why."""
+    """Which path bakes take, for a summary: 'numba X.Y' or 'numpy (why)'."""
     numba, reason = _load()
-    return f"numba ({reason})" if numba is not None else f"numpy ({reason})"
+    return reason if numba is not None else f"numpy ({reason})"
+
+
+def why_numpy():
+    """Why a bake takes the numpy path: numba's absence, DNB_ACCEL, or a test's numpy_path."""
+    numba, reason = _load()
+    return reason if numba is None else "the numpy path was asked for"
 
 
 def _warm(k):
@@ -108,18 +114,19 @@ class numpy_path:
             _state["forced"] -= 1
 
 
-def expression_kernel(expression, grid=False):
+def expression_kernel(expression, grid=False, compile=False):
     """The numba kernel of an expression (core.expression.scalar_source, or with ``grid`` its
-    scalar_grid_source; compiled on first use, shared by expressions of the same source), or
-    None on the numpy path or for an expression without scalar source."""
+    scalar_grid_source), shared by expressions of the same source; compiled here only with
+    ``compile`` (:func:`prepare` does, for bakes large enough to pay for it). None on the
+    numpy path, for an expression without scalar source or one not compiled."""
     source = getattr(expression, "scalar_grid_source" if grid else "scalar_source", None)
     if source is None or kernels()[0] is None:
         return None
     with _lock:
         compiled = _state.setdefault("expressions", {})
-        if source not in compiled:
+        if source not in compiled and compile:
             compiled[source] = _compile_expression(source, grid)
-        return compiled[source]
+        return compiled.get(source)
 
 
 def _compile_expression(source, grid):
@@ -139,13 +146,22 @@ def _compile_expression(source, grid):
     return kernel
 
 
-def prepare(displacement):
-    """Compile what the compiled path needs for a bake's displacement source (an expression,
-    or a source wrapping one in ``source``) before its tiles run; returns the seconds spent."""
+# an expression is compiled for a bake of at least this many texels (sub-samples): compiling
+# takes 0.2 to 1 s, which numpy's evaluation of a smaller map does not cost
+COMPILE_EXPRESSIONS_FROM = 1024 * 1024
+
+
+def prepare(displacement, texels):
+    """Compile what the compiled path needs for a bake of ``texels`` texels (sub-samples) of a
+    displacement source (an expression, or a source wrapping one in ``source``) before its
+    tiles run; returns the seconds spent compiling (0 when nothing was compiled)."""
+    if texels < COMPILE_EXPRESSIONS_FROM:
+        return 0.0
     t0 = time.perf_counter()
+    before = len(_state.get("expressions", {}))
     seen = 0
     while displacement is not None and seen < 8:
-        expression_kernel(displacement)
-        expression_kernel(displacement, grid=True)
+        expression_kernel(displacement, compile=True)
+        expression_kernel(displacement, grid=True, compile=True)
         displacement, seen = getattr(displacement, "source", None), seen + 1
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0 if len(_state.get("expressions", {})) > before else 0.0

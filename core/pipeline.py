@@ -100,6 +100,8 @@ class BakeResult:
     warnings : list of str, what the user should know about a bake that succeeded
     fraction : (h, w) float32, the covered fraction of each texel's sub-samples, or None for
         one sample per texel (where it equals ``coverage``)
+    path : str, which code ran: 'numba X.Y' (core.accel's compiled kernels) or 'numpy (why not
+        numba)'
     """
 
     maps: dict
@@ -110,6 +112,7 @@ class BakeResult:
     rgba: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     fraction: np.ndarray = None
+    path: str = ""
 
     @property
     def coverage_values(self):
@@ -255,9 +258,9 @@ class _Baker:
         numpy path); ``self.fast_paper``: whether the paper method's tiles without ghost
         samples finish in one compiled kernel (one map, one sample per texel)."""
         self.fast, seconds = _accel.kernels()
-        self.path = "numba" if self.fast is not None else "numpy"
+        self.path = _accel.describe() if self.fast is not None else "numpy (" + _accel.why_numpy() + ")"
         if self.fast is not None:
-            seconds += _accel.prepare(self.displacement)
+            seconds += _accel.prepare(self.displacement, self.size[0] * self.size[1])
         if seconds:
             clock.add("compile", seconds)
         self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
@@ -794,7 +797,7 @@ def iter_bake(soup, displacement, settings):
         done += finished
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
-                      baker.rgba, _warnings(baker), baker.fraction)
+                      baker.rgba, _warnings(baker), baker.fraction, baker.path)
 
 
 def _scatter(channels, mask, dtype=np.float64):

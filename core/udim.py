@@ -170,6 +170,7 @@ class UdimResult:
     timings : dict of stage -> seconds, summed over tiles and threads
     skipped : int, triangles with zero UV area
     warnings : list of str
+    path : str, the path the tiles were baked by (BakeResult.path)
     """
 
     settings: BakeSettings
@@ -178,6 +179,7 @@ class UdimResult:
     timings: dict = field(default_factory=dict)
     skipped: int = 0
     warnings: list = field(default_factory=list)
+    path: str = ""
 
 
 class UdimBake:
@@ -240,6 +242,7 @@ class UdimBake:
                 per_tile = total
                 yield i * total + done, len(self.tiles) * total
             out.covered += result.covered
+            out.path = result.path
             for stage, seconds in result.timings.items():
                 out.timings[stage] = out.timings.get(stage, 0.0) + seconds
             consume(number, result)
@@ -266,7 +269,7 @@ def crop(result, extend, settings):
     box = (slice(extend, extend + settings.height), slice(extend, extend + settings.width))
     return BakeResult({k: v[box] for k, v in result.maps.items()}, result.coverage[box], settings,
                       result.timings, result.skipped, {k: v[box] for k, v in result.rgba.items()},
-                      list(result.warnings))
+                      list(result.warnings), path=result.path)
 
 
 def blank_result(settings):

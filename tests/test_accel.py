@@ -1,0 +1,204 @@
+"""The compiled path (core/accel.py, core/fast_kernels.py: numba) against the numpy path.
+
+Every accelerated stage must give the numpy path's maps within 1e-5 in the encoded colour (the
+kernels repeat the numpy operations in order and precision, so most cases agree bit for bit),
+the same coverage and the same refusals. Cases cover both methods, both spaces, DirectX green,
+per-vertex bitangents, blur, both margin types, all maps, sub-samples, ghost samples across seams
+(the four-island sphere), a torus whose UV square wraps, odd map sizes (tiles one texel wide) and
+UDIM tiles. Expressions compiled to scalar kernels are checked against the numpy closures on
+random points, special values included.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from displaced_normals.core import accel
+from displaced_normals.core.displacement import PointFunction
+from displaced_normals.core.errors import DisplacementError
+from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
+from displaced_normals.core.pipeline import BakeSettings, bake, drive
+from displaced_normals.core.udim import UdimBake
+
+from analytic import plane_mesh, sphere_mesh, torus_mesh
+from test_core_seams import island_sphere
+
+TOLERANCE = 1e-5
+
+pytestmark = pytest.mark.skipif(not accel.available(), reason="numba is not installed: no compiled path to compare")
+
+
+def both_paths(soup, displacement, settings):
+    accel.prepare(displacement, accel.COMPILE_EXPRESSIONS_FROM)  # compiled whatever the map's size
+    compiled = bake(soup, displacement, settings)
+    with accel.numpy_path():
+        reference = bake(soup, displacement, settings)
+    return compiled, reference
+
+
+def assert_same_maps(compiled, reference):
+    assert compiled.path.startswith("numba"), compiled.path
+    assert reference.path.startswith("numpy"), reference.path
+    assert np.array_equal(compiled.coverage, reference.coverage)
+    assert compiled.maps.keys() == reference.maps.keys()
+    for name in reference.maps:
+        difference = np.abs(compiled.maps[name].astype(np.float64) - reference.maps[name])
+        assert difference.max() <= TOLERANCE, (name, float(difference.max()), int((difference > TOLERANCE).sum()))
+
+
+CASES = [
+    ("torus", dict()),
+    ("torus", dict(space="OBJECT")),
+    ("torus", dict(green="DIRECTX", bitangent="VERTEX")),
+    ("torus", dict(blur=2)),
+    ("torus", dict(maps="ALL")),
+    ("islands", dict()),
+    ("islands", dict(margin_type="ADJACENT_FACES")),
+    ("islands", dict(blur=1, space="OBJECT")),
+    ("islands", dict(samples=4)),
+    ("islands", dict(method="SMOOTH", margin_type="ADJACENT_FACES")),
+    ("sphere", dict(method="SMOOTH")),
+    ("plane", dict(margin_type="ADJACENT_FACES", samples=4)),
+]
+SOUPS = {
+    "torus": lambda: torus_mesh(48, 24),
+    "islands": lambda: island_sphere(32, 16)[0],
+    "sphere": lambda: sphere_mesh(24, 12),
+    "plane": lambda: plane_mesh(6),
+}
+
+
+@pytest.mark.parametrize("surface,overrides", CASES, ids=[f"{s}-{'-'.join(f'{k}={v}' for k, v in o.items()) or 'paper'}"
+                                                          for s, o in CASES])
+def test_the_compiled_path_gives_the_numpy_paths_maps(surface, overrides):
+    settings = dict(width=193, height=131, method="PAPER", margin_type="EXTEND", margin=4, tile=64)
+    settings.update(overrides)
+    compiled, reference = both_paths(SOUPS[surface](), compile_expression(PAPER_EXPRESSION), BakeSettings(**settings))
+    assert_same_maps(compiled, reference)
+
+
+def test_other_sources_and_heights_agree_too():
+    """A plain function (no compiled expression: the generic gather) and a height expression."""
+    soup = island_sphere(32, 16)[0]
+    settings = BakeSettings(width=160, height=160, method="PAPER", margin_type="EXTEND", tile=48)
+    function = PointFunction(lambda P, N, u, v: 0.03 * np.sin(9 * P[:, 0]) * np.cos(7 * u))
+    for source in (function, compile_expression("0.02 * sin(40 * u) * cos(30 * v) + 0.01 * Px * Nz")):
+        assert_same_maps(*both_paths(soup, source, settings))
+
+
+def test_udim_tiles_agree():
+    soup = torus_mesh(32, 16)
+    soup.uvs[:, :, 0] = soup.uvs[:, :, 0] * 2.0  # two tiles side by side: 1001 and 1002
+    settings = BakeSettings(width=96, height=96, method="PAPER", margin_type="EXTEND")
+    results = {}
+    for path in ("numba", "numpy"):
+        maps = {}
+
+        def consume(number, result, maps=maps):
+            maps[number] = result.maps["displaced_normal"].copy()
+        run = UdimBake(soup, compile_expression(PAPER_EXPRESSION), settings)
+        if path == "numpy":
+            with accel.numpy_path():
+                out = drive(run.steps(consume))
+        else:
+            out = drive(run.steps(consume))
+        results[path] = (out, maps)
+    (fast, fast_maps), (slow, slow_maps) = results["numba"], results["numpy"]
+    assert fast.path.startswith("numba") and slow.path.startswith("numpy")
+    assert sorted(fast_maps) == sorted(slow_maps) == [1001, 1002]
+    for number in fast_maps:
+        assert np.abs(fast_maps[number] - slow_maps[number]).max() <= TOLERANCE
+
+
+def test_non_finite_displacement_is_counted_alike():
+    soup = torus_mesh(24, 12)
+    settings = BakeSettings(width=64, height=64, method="PAPER", margin_type="EXTEND", tile=32)
+    expression = compile_expression("0.01 * sqrt(u - 0.5)")  # NaN on the left half
+    messages = []
+    for context in (accel.numpy_path, None):
+        with pytest.raises(DisplacementError) as error:
+            if context is None:
+                bake(soup, expression, settings)
+            else:
+                with context():
+                    bake(soup, expression, settings)
+        messages.append(str(error.value))
+    assert messages[0] == messages[1]
+    assert "2048 texels" in messages[0]  # 32 of the 64 columns, every row
+
+
+SPECIAL = [
+    "1 / (u - u)", "(u - u) / (u - u)", "sqrt(-u)", "log(0 * u)", "log(-u)", "pow(-u, 0.5)", "pow(-u, 2)",
+    "(-u) ** 3", "u ** -1", "floor(u * 10) % 3", "(u - 0.5) % -0.3", "u % 0", "min(u, (u - u) / (u - u))",
+    "max(v, u, 0.5)", "clamp(u * 3 - 1, 0, 1)", "mix(u, v, Px)", "atan2(Py, Px) + asin(u) - acos(v)",
+    "exp(800 * u)", "tan(Nx * 1.5707963)", "1 if u < v <= 0.5 else -2 ** 3", "(u > 0.3) + (v >= 0.7) - (u <= v)",
+    "abs(Px - Nz) * -pi", "1 if (u - u) / (u - u) else 2",
+]
+
+
+@pytest.mark.parametrize("text", SPECIAL + [PAPER_EXPRESSION])
+def test_compiled_expressions_give_the_closures_values(text):
+    expression = compile_expression(text)
+    rng = np.random.default_rng(7)
+    k = 4001
+    P, N = rng.normal(size=(k, 3)), rng.normal(size=(k, 3))
+    u, v = rng.random(k), rng.random(k)
+    u[:5] = [0.0, 0.5, 1.0, 0.3, 0.7]
+    accel.prepare(expression, accel.COMPILE_EXPRESSIONS_FROM)
+    assert accel.expression_kernel(expression) is not None
+    fast = expression.evaluate(P, N, u, v)
+    with accel.numpy_path():
+        slow = expression.evaluate(P, N, u, v)
+    assert fast.shape == slow.shape
+    assert np.array_equal(np.isnan(fast), np.isnan(slow))
+    assert np.array_equal(np.isinf(fast) & (fast > 0), np.isinf(slow) & (slow > 0))
+    finite = np.isfinite(slow)
+    np.testing.assert_allclose(fast[finite], slow[finite], rtol=1e-12, atol=1e-300)
+
+
+def test_the_kernel_source_holds_no_user_text():
+    """Numbers are re-written by repr(float) and names come from the fixed tables: a number
+    written oddly or a long expression leaves nothing of its text in the source."""
+    expression = compile_expression("0x10 * u + 1_000.5e-3 * v + 00.250")
+    assert "0x10" not in expression.scalar_source and "1_000" not in expression.scalar_source
+    assert "16.0" in expression.scalar_source and "1.0005" in expression.scalar_source
+
+
+def test_compile_time_is_a_stage_of_its_own():
+    """A new expression compiles in the first bake that needs it, as a 'compile' stage; the next
+    bake of it has none. Smaller bakes do not compile it (numpy evaluates it faster than it
+    compiles) but use it once compiled."""
+    soup = plane_mesh(4)
+    small = BakeSettings(width=32, height=32, method="PAPER", margin_type="EXTEND")
+    large = BakeSettings(width=1024, height=1024, method="PAPER", margin_type="EXTEND")
+    expression = compile_expression(f"0.01 * sin({np.random.default_rng().integers(10**9)} * u)")
+    bake(soup, expression, small)
+    assert accel.expression_kernel(expression) is None
+    first = bake(soup, expression, large)
+    assert first.timings.get("compile", 0) > 0
+    assert accel.expression_kernel(compile_expression(expression.text)) is not None
+    again = bake(soup, compile_expression(expression.text), large)
+    assert "compile" not in again.timings
+
+
+def test_bake_py_says_which_path_ran(tmp_path):
+    from helpers import bake_py
+    env = dict(os.environ, DNB_ACCEL="numpy")
+    out = tmp_path / "n.png"
+    code, stdout, stderr = bake_py("--demo", "--size", "64", "--output", str(out), env=env)
+    assert code == 0, stderr
+    assert "path: numpy (DNB_ACCEL=numpy)" in stdout
+    code, stdout, stderr = bake_py("--demo", "--size", "64", "--output", str(out))
+    assert code == 0, stderr
+    assert "path: numba " in stdout
+
+
+def test_numba_is_imported_on_first_bake_not_at_registration():
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); import bake; bake.load_package(); "
+            "import displaced_normals.core.pipeline, displaced_normals.core.accel; print('numba' in sys.modules)")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    result = subprocess.run([sys.executable, "-c", code, root], capture_output=True, text=True, timeout=120)
+    assert result.stdout.strip() == "False", result.stdout + result.stderr
