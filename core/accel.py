@@ -71,13 +71,22 @@ def _warm(k):
     k.rasterize(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
                 np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3, 0, 0, tri, bary)
     corners32, corners64 = np.zeros((3, 3, 1), f32), np.zeros((3, 3, 1), f64)
+    none32 = np.zeros((0, 0, 0), f32)
     chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)
     for positions in (corners64, np.zeros((0, 0, 0), f64)):
         k.interpolate(tri.astype(np.intp), bary, corners32, positions, bary32, chans32, chans32.copy(), chans64)
     covered = tri >= 0
     k.gather(covered, tri.astype(np.intp), bary, chans64, chans32, 0, 0, 3, 3, np.zeros(9, np.intp),
              *(np.zeros((9, c)) for c in (3, 3, 3, 2)))
-    out = np.zeros((2, 2, 4), f32)[..., :3]
+    g = np.zeros((3, 1, 1), f32)
+    k.fans(chans64, chans64, np.zeros((3, 3), f32), np.zeros((1, 1), f32), g.copy(), g, g.copy())
+    g3 = np.zeros((1, 3))
+    k.composite(covered, np.full((3, 3), -1, np.intp), 0, 0, chans64, chans64, chans32, tri.astype(np.intp),
+                np.zeros(1, f32), g3, g3, g3.astype(f32), np.zeros(1, f32), np.zeros(3), chans64.copy(), chans64.copy(),
+                np.zeros((3, 3), f32), np.zeros((1, 1), f32), np.zeros((3, 1, 1), f32))
+    out = np.zeros((3, 3, 4), f32)[..., :3]
+    for frames in ((chans32, np.zeros((4, 3, 3), f32), chans32), (chans32, np.zeros((4, 3, 3), f32), none32)):
+        k.encode(chans32, chans32, chans32, covered, *frames, True, False, out, 0, 0)
     for bitangents in (np.zeros((3, 3, 1), f32), np.zeros((0, 0, 0), f32)):
         for flag in (False, True):
             k.paper_tile(chans64, chans64, np.zeros(3, f64), np.zeros((3, 3), f32), np.zeros((3, 3), np.int32), 1,

@@ -281,3 +281,120 @@ def gather(covered, triangle, bary, position, normal, x0, y0, width, height, tri
                 uv[k, 0] = (x0 + X + 0.5) / width
                 uv[k, 1] = (y0 + Y + 0.5) / height
                 k += 1
+
+
+@numba.njit(**_JIT)
+def fans(base, displaced, weight, winding, shading, geometric, geometric_displaced):
+    """:func:`core.normals.fan_normals_soa` of two position maps at once (the undisplaced and the
+    displaced one, one island's texels: no labels), as ``core.seams._island_fans`` calls it.
+
+    base, displaced : (3, H, W) float64; weight : (H, W) float32 coverage
+    winding : (H - 2, W - 2) float32; shading : (3, H - 2, W - 2) float32 fallbacks
+    geometric, geometric_displaced : (3, H - 2, W - 2) float32 out (fallback where invalid)
+    """
+    H, W = weight.shape
+    for y in range(H - 2):
+        Y = y + 1
+        for x in range(W - 2):
+            X = x + 1
+            s0, s1, s2 = shading[0, y, x], shading[1, y, x], shading[2, y, x]
+            if not weight[Y, X] > 0:
+                geometric[0, y, x], geometric[1, y, x], geometric[2, y, x] = s0, s1, s2
+                geometric_displaced[0, y, x], geometric_displaced[1, y, x], geometric_displaced[2, y, x] = s0, s1, s2
+                continue
+            m0, m1, m2, m3 = weight[Y, X + 1], weight[Y + 1, X + 1], weight[Y + 1, X], weight[Y + 1, X - 1]
+            m4, m5, m6, m7 = weight[Y, X - 1], weight[Y - 1, X - 1], weight[Y - 1, X], weight[Y - 1, X + 1]
+            w = winding[y, x]
+            g = _fan(base, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, w, s0, s1, s2)
+            d = _fan(displaced, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, w, s0, s1, s2)
+            geometric[0, y, x], geometric[1, y, x], geometric[2, y, x] = g
+            geometric_displaced[0, y, x], geometric_displaced[1, y, x], geometric_displaced[2, y, x] = d
+
+
+@numba.njit(**_JIT)
+def encode(shading, geometric, geometric_displaced, written, frame_n, frame_t, frame_b, tangent_space, directx,
+           out, x0, y0):
+    """Step 4, tangent space and colours of a tile's texel values (``core.pipeline._Baker``'s
+    _vectors, _to_tangent_space and _store, for tiles with ghost samples): ``out[y0 + y, x0 + x]``
+    at the ``written`` texels.
+
+    shading, geometric, geometric_displaced : (3, h, w) float32; written : (h, w) bool
+    frame_n : (3, h, w) float32 interpolated normals; frame_t : (4, h, w) float32 tangents and
+    signs; frame_b : (3, h, w) float32 bitangents or (0, 0, 0) (then sign * cross(N, T))
+    """
+    h, w = written.shape
+    per_vertex = frame_b.shape[0] > 0
+    half = _F32(0.5)
+    for y in range(h):
+        for x in range(w):
+            if not written[y, x]:
+                continue
+            dx, dy, dz = geometric_displaced[0, y, x], geometric_displaced[1, y, x], geometric_displaced[2, y, x]
+            vx, vy, vz = _normalize((shading[0, y, x] + dx) - geometric[0, y, x],
+                                    (shading[1, y, x] + dy) - geometric[1, y, x],
+                                    (shading[2, y, x] + dz) - geometric[2, y, x], dx, dy, dz)
+            if tangent_space:
+                n0, n1, n2 = frame_n[0, y, x], frame_n[1, y, x], frame_n[2, y, x]
+                t0, t1, t2 = frame_t[0, y, x], frame_t[1, y, x], frame_t[2, y, x]
+                sign = _F32(-1) if frame_t[3, y, x] < 0 else _F32(1)
+                if per_vertex:
+                    b0, b1, b2 = frame_b[0, y, x], frame_b[1, y, x], frame_b[2, y, x]
+                else:
+                    c0, c1, c2 = _cross(n0, n1, n2, t0, t1, t2)
+                    b0, b1, b2 = sign * c0, sign * c1, sign * c2
+                vx, vy, vz = _to_tangent(vx, vy, vz, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+                if directx:
+                    vy = -vy
+            out[y0 + y, x0 + x, 0] = vx * half + half
+            out[y0 + y, x0 + x, 1] = vy * half + half
+            out[y0 + y, x0 + x, 2] = vz * half + half
+
+
+@numba.njit(**_JIT)
+def composite(mine, dense, r0, c0, position, offset, normal, triangle, winding, g_position, g_offset, g_normal,
+              g_winding, origin, base, displaced, weight, wind, shading):
+    """One island's box of a tile with ghost samples, as ``core.seams._island_fans`` builds it:
+    its real texels (``mine``) and its ghost samples (``dense``: sample index or -1), positions
+    relative to ``origin``, the displaced ones, coverage, windings and shading normals.
+
+    mine, dense : (h, w) of the box at (r0, c0) of the tile's region; position, offset :
+    (3, H, W) float64, normal : (3, H, W) float32, triangle : (H, W) intp (region arrays);
+    winding : (t,) float32; g_* : the layer's samples ((k, 3) float64 / float32, (k,) float32)
+    out: base, displaced (3, h, w) float64, weight (h, w) float32, wind (h - 2, w - 2) float32,
+    shading (3, h - 2, w - 2) float32
+    """
+    h, w = mine.shape
+    for y in range(h):
+        for x in range(w):
+            Y, X = y + r0, x + c0
+            s = dense[y, x]
+            inner = 0 < y < h - 1 and 0 < x < w - 1
+            if mine[y, x]:
+                weight[y, x] = 1
+                for c in range(3):
+                    b = position[c, Y, X] - origin[c]
+                    base[c, y, x] = b
+                    displaced[c, y, x] = b + offset[c, Y, X]
+                    if inner:
+                        shading[c, y - 1, x - 1] = normal[c, Y, X]
+                if inner:
+                    wind[y - 1, x - 1] = winding[triangle[Y, X]]
+            elif s >= 0:
+                weight[y, x] = 1
+                for c in range(3):
+                    b = g_position[s, c] - origin[c]
+                    base[c, y, x] = b
+                    displaced[c, y, x] = b + g_offset[s, c]
+                    if inner:
+                        shading[c, y - 1, x - 1] = g_normal[s, c]
+                if inner:
+                    wind[y - 1, x - 1] = g_winding[s]
+            else:
+                weight[y, x] = 0
+                for c in range(3):
+                    base[c, y, x] = 0.0 - origin[c]
+                    displaced[c, y, x] = base[c, y, x] + 0.0
+                    if inner:
+                        shading[c, y - 1, x - 1] = 0
+                if inner:
+                    wind[y - 1, x - 1] = 0

@@ -426,15 +426,7 @@ class _Baker:
             self.clock.add("displace", time.perf_counter() - t0)
             return
         covered = tile.covered
-        grid_kernel = _accel.expression_kernel(self.displacement, grid=True) if tile.ghost is None else None
-        if grid_kernel is not None:
-            tile.offset = np.zeros((3,) + covered.shape)
-            x0, y0 = tile.box[0] * self.grid - self.halo, tile.box[1] * self.grid - self.halo
-            bad = grid_kernel(covered, tile.position, tile.normal, x0, y0, *self.size, self.halo,
-                              float(self.settings.scale), tile.offset)
-            if bad:
-                with self.lock:
-                    self.nonfinite += bad
+        if self._grid_displace(tile):
             self.clock.add("displace", time.perf_counter() - t0)
             return
         offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
@@ -453,6 +445,30 @@ class _Baker:
         tile.offset = _scatter(offsets.T, covered)
         self.clock.add("displace", time.perf_counter() - t0)
 
+    def _grid_displace(self, tile):
+        """A compiled expression on the tile's grid of covered texels (and, as points, on its
+        ghost samples): True, or False where it does not apply (the numpy path, other sources)."""
+        grid_kernel = _accel.expression_kernel(self.displacement, grid=True)
+        if grid_kernel is None:
+            return False
+        covered = tile.covered
+        tile.offset = np.zeros((3,) + covered.shape)
+        x0, y0 = tile.box[0] * self.grid - self.halo, tile.box[1] * self.grid - self.halo
+        bad = grid_kernel(covered, tile.position, tile.normal, x0, y0, *self.size, self.halo,
+                          float(self.settings.scale), tile.offset)
+        if bad:
+            with self.lock:
+                self.nonfinite += bad
+        g = tile.ghost
+        if g is not None:
+            points = _displacement.SurfacePoints(triangle=self.continuation.ghosts.source[g.ghost], barycentric=g.bary,
+                                                 position=g.position, normal=g.normal.astype(np.float64), uv=g.uv,
+                                                 soup=self.soup)
+            ghost = _displacement.evaluate(self.displacement, points, float(self.settings.scale))
+            g.valid = np.isfinite(ghost).all(axis=1)
+            g.offset = np.where(g.valid[:, None], ghost, 0.0)
+        return True
+
     def finish(self, tile):
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -467,7 +483,13 @@ class _Baker:
                 values = self._kernels(tile)
             else:
                 values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
-                                                  self.islands, KERNEL_DTYPE)
+                                                  self.islands, KERNEL_DTYPE, self.fast)
+                if self.fast_paper:
+                    t1 = time.perf_counter()
+                    self.clock.add("kernel", t1 - t0)
+                    self._fast_encode(tile, values)
+                    self.clock.add("encode", time.perf_counter() - t1)
+                    return
             vectors = self._vectors(values)
             t1 = time.perf_counter()
             self.clock.add("kernel", t1 - t0)
@@ -593,9 +615,28 @@ class _Baker:
                            geometric_displaced_normal=values.geometric_displaced)
         return vectors
 
-    def _to_tangent_space(self, tile, vectors, values):
-        """Object-space unit vectors into each texel's tangent frame (and the DirectX flip); a
-        baked margin texel takes the frame of its island's chart continued (core.seams)."""
+    def _fast_encode(self, tile, values):
+        """Step 4, tangent space and colours of a tile's texel values in one compiled kernel
+        (core.fast_kernels.encode), as _vectors, _to_tangent_space and _store do."""
+        none = np.zeros((0, 0, 0), dtype=np.float32)
+        frames = (none, none, none)
+        if self.settings.space == "TANGENT":
+            normal, tan, bitangents = self._frames(tile, values)
+            frames = (np.stack(normal), np.stack(tan), none if bitangents is None else np.stack(bitangents))
+        x0, y0, x1, y1 = tile.box
+        self.fast.encode(np.stack(values.shading), np.stack(values.geometric), np.stack(values.geometric_displaced),
+                         values.written, *frames, self.settings.space == "TANGENT", self.settings.green == "DIRECTX",
+                         self.maps["displaced_normal"], x0, y0)
+        out = (slice(y0, y1), slice(x0, x1))
+        covered = tile.covered[self._inner(tile)]
+        self.coverage[out] = covered
+        if self.baked is not None:
+            self.baked[out] = values.written & ~covered
+
+    def _frames(self, tile, values):
+        """The inner texels' tangent frames: interpolated normals and tangents (with their signs:
+        4 arrays) and per-vertex bitangents (or None); a baked margin texel takes the frame of its
+        island's chart continued (core.seams)."""
         inner = self._inner(tile)
         triangle, bary = tile.triangle[inner], [b[inner] for b in tile.bary32]
         tan = _interp(self.tangents, triangle, bary)
@@ -608,6 +649,11 @@ class _Baker:
                 for c in range(len(target or ())):
                     target[c] = target[c].copy()
                     target[c][mask] = source[:, c]
+        return normal, tan, bitangents
+
+    def _to_tangent_space(self, tile, vectors, values):
+        """Object-space unit vectors into each texel's tangent frame (and the DirectX flip)."""
+        normal, tan, bitangents = self._frames(tile, values)
         sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
         frame = TangentFrame(normal, tan[:3], sign, bitangents)
         out = {}

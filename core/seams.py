@@ -890,7 +890,7 @@ class TexelValues:
     origin: list
 
 
-def continued_kernels(tile, layer, halo, blur, winding, islands, dtype):
+def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None):
     """Steps 2 and 3 of a tile with ghost samples: each island's fans (and blur) on that island's
     texels continued by its ghost samples, so that a texel by a seam sees a full neighbourhood.
 
@@ -901,6 +901,7 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype):
     halo : int, blur : int, texels
     winding : (t,) float32, the real triangles' UV windings; islands : (t,) their islands
     dtype : dtype of the fan sums
+    fast : core.fast_kernels (the compiled path) or None
 
     Returns
     -------
@@ -926,7 +927,7 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype):
     for island in np.unique(label_map[inner][out.written]):
         centres = np.zeros((H, W), dtype=bool)
         centres[inner] = label_map[inner] == island
-        _island_fans(tile, layer, island, centres, real_label == island, halo, blur, winding, dtype, out)
+        _island_fans(tile, layer, island, centres, real_label == island, halo, blur, winding, dtype, out, fast)
     return out
 
 
@@ -942,7 +943,34 @@ def _composite(real, ghost, own, inner):
     return out
 
 
-def _island_fans(tile, layer, island, centres, mine, halo, blur, winding, dtype, out):
+def _numpy_island_fans(tile, layer, box, mine, dense, ghost, blur, winding, dtype, out, fast):
+    """The composite of :func:`_island_fans` and its fans, in numpy (the fans compiled with
+    ``fast``); returns base, displaced, geometric and geometric displaced channels."""
+    sample = np.where(ghost, dense, 0)
+
+    def channels(real, samples, fill=0.0):
+        return [np.where(mine, r[box], np.where(ghost, samples[sample, c], fill)) for c, r in enumerate(real)]
+    base = [c - o for c, o in zip(channels(tile.position, layer.position), out.origin)]
+    weight = (mine | ghost).astype(dtype)
+    if blur:
+        base = blur_soa(base, weight.astype(np.float64), blur)
+    displaced = [b + d for b, d in zip(base, channels(tile.offset, layer.offset))]
+    wind = np.where(mine, np.take(winding, tile.triangle[box]), np.where(ghost, layer.winding[sample], 0))
+    core = (slice(1, -1), slice(1, -1))
+    shading = [s[core] for s in channels(tile.normal, layer.normal.astype(np.float32))]
+    wind = wind[core].astype(np.float32)
+    if fast is not None and dtype == np.float32:
+        shading = np.stack(shading)
+        geometric, geometric_displaced = np.empty_like(shading), np.empty_like(shading)
+        fast.fans(np.stack(base), np.stack(displaced), weight, wind, shading, geometric, geometric_displaced)
+    else:
+        full = bool(weight.min() > 0)
+        geometric, _ = fan_normals_soa(base, weight, wind, shading, full)
+        geometric_displaced, _ = fan_normals_soa(displaced, weight, wind, shading, full)
+    return base, displaced, geometric, geometric_displaced
+
+
+def _island_fans(tile, layer, island, centres, mine, halo, blur, winding, dtype, out, fast=None):
     """The fans of one island's texels (``centres``, (H, W) bool) into ``out``, on the bounding box
     of those texels grown by the halo: its real texels (``mine``) and its ghost samples."""
     rows, cols = np.nonzero(centres)
@@ -957,22 +985,21 @@ def _island_fans(tile, layer, island, centres, mine, halo, blur, winding, dtype,
     dense = np.full(mine.shape, -1, dtype=np.intp)
     dense[pr[inside], pc[inside]] = pick[inside]
     ghost = dense >= 0
-    sample = np.where(ghost, dense, 0)
-
-    def channels(real, samples, fill=0.0):
-        return [np.where(mine, r[box], np.where(ghost, samples[sample, c], fill)) for c, r in enumerate(real)]
-    base = [c - o for c, o in zip(channels(tile.position, layer.position), out.origin)]
-    weight = (mine | ghost).astype(dtype)
-    if blur:
-        base = blur_soa(base, weight.astype(np.float64), blur)
-    displaced = [b + d for b, d in zip(base, channels(tile.offset, layer.offset))]
-    wind = np.where(mine, np.take(winding, tile.triangle[box]), np.where(ghost, layer.winding[sample], 0))
     core = (slice(1, -1), slice(1, -1))
-    shading = [s[core] for s in channels(tile.normal, layer.normal.astype(np.float32))]
-    wind = wind[core].astype(np.float32)
-    full = bool(weight.min() > 0)
-    geometric, _ = fan_normals_soa(base, weight, wind, shading, full)
-    geometric_displaced, _ = fan_normals_soa(displaced, weight, wind, shading, full)
+    if fast is not None and not blur and dtype == np.float32:
+        h, w = mine.shape
+        base, displaced = np.empty((3, h, w)), np.empty((3, h, w))
+        weight, wind, shading = (np.empty(shape, dtype=np.float32) for shape in ((h, w), (h - 2, w - 2),
+                                                                                (3, h - 2, w - 2)))
+        fast.composite(mine, dense, r0, c0, np.asarray(tile.position), np.asarray(tile.offset),
+                       np.asarray(tile.normal), tile.triangle, winding, layer.position, layer.offset,
+                       layer.normal.astype(np.float32), layer.winding, np.asarray(out.origin, dtype=np.float64),
+                       base, displaced, weight, wind, shading)
+        geometric, geometric_displaced = np.empty_like(shading), np.empty_like(shading)
+        fast.fans(base, displaced, weight, wind, shading, geometric, geometric_displaced)
+    else:
+        base, displaced, geometric, geometric_displaced = _numpy_island_fans(tile, layer, box, mine, dense, ghost,
+                                                                             blur, winding, dtype, out, fast)
     rr, cc = np.nonzero(centres[box][core])
     ti, tj = rr + r0 + 1 - halo, cc + c0 + 1 - halo
     for c in range(3):
