@@ -109,19 +109,42 @@ def _arm(P, Y, X, dy, dx, m):
 
 
 @numba.njit(inline="always")
+def _relative(pos, off, origin):
+    """The positions relative to the origin and the displaced ones, in float64 (as
+    ``_Baker._kernels`` has them)."""
+    base = np.empty_like(pos)
+    displaced = np.empty_like(pos)
+    for c in range(3):
+        for Y in range(pos.shape[1]):
+            for X in range(pos.shape[2]):
+                b = pos[c, Y, X] - origin[c]
+                base[c, Y, X] = b
+                displaced[c, Y, X] = b + off[c, Y, X]
+    return base, displaced
+
+
+@numba.njit(inline="always")
 def _fan(P, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, winding, s0, s1, s2):
     """:func:`core.normals.fan_normals_soa` at one covered texel (Y, X) of the positions ``P``
     (3, H, W) float64, with the masks of its neighbours E NE N NW W SW S SE: its unit normal,
     or the fallback ``s``. The arms (W, SW, S, SE negated, as core.normals.fan_arms keeps
     them) are float64 differences cast to float32; sums in float32, in fan_sum's order."""
-    ex, ey, ez = _arm(P, Y, X, 0, 1, m0)
-    nex, ney, nez = _arm(P, Y, X, 1, 1, m1)
-    nx, ny, nz = _arm(P, Y, X, 1, 0, m2)
-    nwx, nwy, nwz = _arm(P, Y, X, 1, -1, m3)
-    wx, wy, wz = _arm(P, Y - 0, X - 1, 0, 1, m4)
-    swx, swy, swz = _arm(P, Y - 1, X - 1, 1, 1, m5)
-    sx, sy, sz = _arm(P, Y - 1, X, 1, 0, m6)
-    sex, sey, sez = _arm(P, Y - 1, X + 1, 1, -1, m7)
+    return _fan_sum(_arm(P, Y, X, 0, 1, m0), _arm(P, Y, X, 1, 1, m1), _arm(P, Y, X, 1, 0, m2), _arm(P, Y, X, 1, -1, m3),
+                    _arm(P, Y, X - 1, 0, 1, m4), _arm(P, Y - 1, X - 1, 1, 1, m5), _arm(P, Y - 1, X, 1, 0, m6),
+                    _arm(P, Y - 1, X + 1, 1, -1, m7), winding, s0, s1, s2)
+
+
+@numba.njit(inline="always")
+def _fan_sum(e, ne, n, nw, w, sw, s, se, winding, s0, s1, s2):
+    """The fan's normal from its eight (masked) arms, in fan_sum's order (float32)."""
+    ex, ey, ez = e
+    nex, ney, nez = ne
+    nx, ny, nz = n
+    nwx, nwy, nwz = nw
+    wx, wy, wz = w
+    swx, swy, swz = sw
+    sx, sy, sz = s
+    sex, sey, sez = se
     # NE x (N - E) - NW x (W + N) + SW x (S - W) - SE x (E + S)
     b0, b1, b2 = nx - ex, ny - ey, nz - ez
     ax, ay, az = (ney * b2) - nez * b1, (nez * b0) - nex * b2, (nex * b1) - ney * b0
@@ -199,21 +222,6 @@ def _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t, f0, f1, f2
         c0, c1, c2 = _cross(n0, n1, n2, t0, t1, t2)
         b0, b1, b2 = sign * c0, sign * c1, sign * c2
     return _to_tangent(vx, vy, vz, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-
-
-@numba.njit(inline="always")
-def _relative(pos, off, origin):
-    """The positions relative to the origin and the displaced ones, in float64 (as
-    ``_Baker._kernels`` has them)."""
-    base = np.empty_like(pos)
-    displaced = np.empty_like(pos)
-    for c in range(3):
-        for Y in range(pos.shape[1]):
-            for X in range(pos.shape[2]):
-                b = pos[c, Y, X] - origin[c]
-                base[c, Y, X] = b
-                displaced[c, Y, X] = b + off[c, Y, X]
-    return base, displaced
 
 
 @numba.njit(**_JIT)

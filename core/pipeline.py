@@ -33,6 +33,7 @@ import numpy as np
 from . import accel as _accel
 from . import displacement as _displacement
 from . import margin as _margin
+from . import memory as _memory
 from . import seams as _seams
 from . import smooth as _smooth
 from .errors import BakeCancelled, DisplacementError, MeshError
@@ -482,8 +483,13 @@ class _Baker:
             elif tile.ghost is None:
                 values = self._kernels(tile)
             else:
+                # with the compiled kernels and no baked margins, the plain kernel bakes the whole
+                # tile first and the continued fans redo only the texels that read ghost samples
+                near_only = self.fast_paper and not self.bake_margins
+                if near_only:
+                    self._fast_finish(tile)
                 values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
-                                                  self.islands, KERNEL_DTYPE, self.fast)
+                                                  self.islands, KERNEL_DTYPE, self.fast, near_only)
                 if self.fast_paper:
                     t1 = time.perf_counter()
                     self.clock.add("kernel", t1 - t0)
@@ -809,7 +815,13 @@ def iter_bake(soup, displacement, settings):
     Yields ``(done, total)`` steps, repeating the last one while workers are busy (about
     every 50 ms), and returns the :class:`BakeResult` (``StopIteration.value``). Closing the
     generator stops the bake; nothing outside it has been changed. Arguments as :func:`bake`.
+    While it runs, numpy allocates without its huge-page hint (core.memory).
     """
+    with _memory.ordinary_pages():
+        return (yield from _iter_bake(soup, displacement, settings))
+
+
+def _iter_bake(soup, displacement, settings):
     if not isinstance(soup, TriangleSoup):
         raise TypeError("soup must be a TriangleSoup")
     settings.validate()

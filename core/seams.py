@@ -890,7 +890,7 @@ class TexelValues:
     origin: list
 
 
-def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None):
+def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False):
     """Steps 2 and 3 of a tile with ghost samples: each island's fans (and blur) on that island's
     texels continued by its ghost samples, so that a texel by a seam sees a full neighbourhood.
 
@@ -902,6 +902,9 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
     winding : (t,) float32, the real triangles' UV windings; islands : (t,) their islands
     dtype : dtype of the fan sums
     fast : core.fast_kernels (the compiled path) or None
+    near_only : only the texels within ``halo`` of a ghost sample of their island (the others'
+        fans read no ghost sample: the caller has them from the plain kernels); for layers
+        without primary samples (no baked margins)
 
     Returns
     -------
@@ -924,11 +927,36 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
                       geometric_displaced=[np.zeros(shape, dtype=np.float32) for _ in range(3)],
                       position=_composite(tile.position, layer.position, own, inner),
                       displaced=[np.zeros(shape) for _ in range(3)], origin=origin)
+    written = np.zeros(shape, dtype=bool) if near_only else out.written
     for island in np.unique(label_map[inner][out.written]):
         centres = np.zeros((H, W), dtype=bool)
         centres[inner] = label_map[inner] == island
+        if near_only:
+            centres &= _near_samples(layer, island, (H, W), halo)
+            if not centres.any():
+                continue
+            written |= centres[inner]
         _island_fans(tile, layer, island, centres, real_label == island, halo, blur, winding, dtype, out, fast)
+    out.written = written
     return out
+
+
+def _near_samples(layer, island, shape, reach):
+    """(H, W) bool: the texels within ``reach`` (a square) of a valid ghost sample of ``island``."""
+    near = np.zeros(shape, dtype=bool)
+    pick = (layer.label == island) & layer.valid
+    near.ravel()[layer.index[pick]] = True
+    for axis in (0, 1):
+        grown = near.copy()
+        for d in range(1, reach + 1):
+            if axis == 0:
+                grown[d:] |= near[:-d]
+                grown[:-d] |= near[d:]
+            else:
+                grown[:, d:] |= near[:, :-d]
+                grown[:, :-d] |= near[:, d:]
+        near = grown
+    return near
 
 
 def _composite(real, ghost, own, inner):
