@@ -66,8 +66,15 @@ MARGIN = 16
 # would take longer than this
 CYCLES_BUDGET_SECONDS = 300.0
 # targets of the product spec
-TARGET_SPEEDUP_1024 = 5.0
-AIM_SPEEDUP_1024 = 10.0
+# ours against Cycles' bake step at every size, in the paper's configuration
+TARGET_SPEEDUP = 10.0
+# a million-triangle mesh's bake step against the demo's, at DENSE_SIZE
+TARGET_DENSE_RATIO = 1.5
+DENSE_SIZE = 2048
+DENSE_SEGMENTS, DENSE_RINGS = 1000, 500  # a UV sphere of 998,000 triangles
+# bake.py of the demo at MEMORY_SIZE into an EXR, peak resident MB above a MEMORY_SMALL bake's
+MEMORY_SIZE, MEMORY_SMALL = 8192, 256
+TARGET_MEMORY_MB = 1536.0
 TARGET_PEAK_MB_4096 = 1536.0
 # the margin's share of the bake's CPU time on fragmented UVs (Extend margins)
 TARGET_MARGIN_SHARE = 0.1
@@ -131,14 +138,14 @@ def worker_ours(size, repeats, save=None, expression=None):
         out = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
         wall = time.perf_counter() - t0
         runs.append({"wall": wall, "steps": dict(out.seconds), "stages": dict(out.result.timings),
-                     "covered": out.result.covered})
+                     "covered": out.result.covered, "path": out.result.path})
         last = out.result.maps["displaced_normal"], out.result.coverage
         if not runs[1:]:
             peak_first = _maxrss_mb()
         del out
         gc.collect()
     peak = _maxrss_mb()
-    if save:
+    if save and save != "-":
         np.savez(save, colours=last[0], coverage=last[1])
     return {"method": "ours", "size": size, "baseline_mb": baseline, "peak_before_mb": peak_before,
             "peak_first_mb": peak_first, "peak_mb": peak, "runs": runs}
@@ -336,6 +343,68 @@ def _material(bpy, obj):
     return mat
 
 
+def worker_dense(size, repeats):
+    """A UV sphere of about a million triangles (DENSE_SEGMENTS x DENSE_RINGS) baked as the demo
+    is (the paper's configuration and displacement): its steps, the mesh step (Blender's
+    evaluation, tangents and triangulation, read into numpy) apart from the bake step."""
+    bpy, _ = _scene()
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=DENSE_SEGMENTS, ring_count=DENSE_RINGS)
+    obj = bpy.context.active_object
+    obj.data.shade_smooth()
+    runs = []
+    for _ in range(repeats):
+        job = Job(expression=PAPER_EXPRESSION, width=size, height=size, **PAPER_CONFIGURATION)
+        out = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
+        runs.append({"steps": dict(out.seconds), "stages": dict(out.result.timings)})
+    triangles = sum(len(p.vertices) - 2 for p in obj.data.polygons)
+    return {"method": "dense", "size": size, "triangles": triangles, "runs": runs}
+
+
+def report_dense(result, demo):
+    """The million-triangle bake step against the demo's at the same size (medians, compile out)."""
+    def bake_step(run):
+        return run["steps"]["bake"] - run["stages"].get("compile", 0.0)
+    dense = _median([bake_step(r) for r in result["runs"]])
+    mesh = _median([r["steps"]["mesh"] for r in result["runs"]])
+    ratio = dense / demo["steps"]["bake"]
+    stages = {k: _median([r["stages"].get(k, 0.0) for r in result["runs"]]) for k in result["runs"][0]["stages"]}
+    parts = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "compile")
+    verdict = "met" if ratio <= TARGET_DENSE_RATIO else "NOT met"
+    return "\n".join(["", f"Dense mesh: a UV sphere of {result['triangles']:,} triangles at {result['size']} in "
+                          f"the paper's configuration, median of {len(result['runs'])} bakes: bake step {dense:.2f} s "
+                          f"against the demo's {demo['steps']['bake']:.2f} s: {ratio:.2f}x (target at most "
+                          f"{TARGET_DENSE_RATIO}x: {verdict}); Blender's mesh step (evaluation, tangents, "
+                          f"triangulation) {mesh:.2f} s on top. Its stages (CPU s): {parts}."])
+
+
+def worker_memory(size):
+    """bake.py of the demo at ``size`` into an EXR in a child process; its peak resident MB."""
+    out = tempfile.mkdtemp(prefix="dnb_bench_mem_")
+    try:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, os.path.join(ROOT, "bake.py"), "--", "--demo", "--size", str(size),
+                               "--method", "paper", "--margin-type", "extend", "--output",
+                               os.path.join(out, "demo.exr"), "--quiet"], capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-2000:])
+        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    return {"method": "memory", "size": size, "peak_mb": peak, "wall": wall}
+
+
+def report_memory(large, small):
+    above = large["peak_mb"] - small["peak_mb"]
+    verdict = "met" if above <= TARGET_MEMORY_MB else "NOT met"
+    return "\n".join(["", f"Memory: bake.py of the demo at {large['size']} into an EXR (the paper's "
+                          f"configuration) peaked at {large['peak_mb']:.0f} MB resident, {above:.0f} MB above a "
+                          f"{small['size']} bake's {small['peak_mb']:.0f} MB (target at most {TARGET_MEMORY_MB:.0f} MB "
+                          f"above: {verdict}); {large['wall']:.1f} s from start to exit."])
+
+
 def worker_material(size, points=1_000_000):
     """The material source: a Noise Texture displacement evaluated by Cycles, (a) in the
     bake (its displace stage, against the same bake with a constant expression) and (b) on
@@ -490,13 +559,13 @@ def worker_cycles(size, save=None, expression=None):
 
 # ----------------------------------------------------------------------------- driver
 
-def run_worker(args, expression=None):
+def run_worker(args, expression=None, env=None):
     """Run one measurement in a fresh interpreter; returns its JSON result."""
     cmd = [sys.executable, os.path.abspath(__file__)]
     if expression:
         cmd += ["--expression", expression]
     cmd += ["--worker"] + args
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=None if env is None else {**os.environ, **env})
     for line in reversed(proc.stdout.splitlines()):
         if line.startswith("RESULT "):
             return json.loads(line[len("RESULT "):])
@@ -526,11 +595,15 @@ def _median(values):
 
 
 def summarize_ours(r):
+    """Medians of a worker's bakes; the compile stage (numba importing and compiling, or reading
+    its cache: the first bake after start-up only) is taken out of the wall time and kept apart."""
     runs = r["runs"]
     stages = sorted({k for run in runs for k in run["stages"]})
     steps = sorted({k for run in runs for k in run["steps"]})
     return {
-        "total": _median([run["wall"] for run in runs]),
+        "total": _median([run["wall"] - run["stages"].get("compile", 0.0) for run in runs]),
+        "compile": runs[0]["stages"].get("compile", 0.0),
+        "path": runs[0].get("path", ""),
         "first": runs[0]["wall"],
         "stages": {k: _median([run["stages"].get(k, 0.0) for run in runs]) for k in stages},
         "steps": {k: _median([run["steps"].get(k, 0.0) for run in runs]) for k in steps},
@@ -562,6 +635,11 @@ def main(argv=None):
     p.add_argument("--no-methods", action="store_true", help="skip the smooth method's cost against the paper's")
     p.add_argument("--no-fragmented", action="store_true",
                    help=f"skip the margin's share on fragmented UVs (the islands object at {FRAGMENTED_SIZE}, Extend)")
+    p.add_argument("--no-dense", action="store_true",
+                   help=f"skip the million-triangle mesh against the demo at {DENSE_SIZE}")
+    p.add_argument("--no-memory", action="store_true",
+                   help=f"skip bake.py's peak memory at {MEMORY_SIZE} against {MEMORY_SMALL}")
+    p.add_argument("--no-numpy", action="store_true", help="skip the numpy path's timings beside the compiled path's")
     p.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     p.add_argument("--batch", action="store_true", help="only the batch section: 16 jobs on 1 and 2 workers and Dask")
     p.add_argument("--no-batch", action="store_true", help="skip the batch section")
@@ -585,6 +663,10 @@ def main(argv=None):
             result = worker_methods(size, int(args.worker[3]), args.expression)
         elif kind == "fragmented":
             result = worker_quality(size, int(args.worker[3]), [FRAGMENTED_CASE])
+        elif kind == "dense":
+            result = worker_dense(size, int(args.worker[3]))
+        elif kind == "memory":
+            result = worker_memory(size)
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -599,9 +681,14 @@ def main(argv=None):
     def saved(kind, size):
         return os.path.join(tmp, f"{kind}_{size}.npz")
 
+    numpy_path = {}
     for size in sizes:
         print(f"# ours {size}x{size} ({repeats} bakes)...", file=sys.stderr, flush=True)
         ours[size] = summarize_ours(run_worker(["ours", str(size), saved("ours", size), str(repeats)], args.expression))
+        if not args.no_numpy:
+            print(f"# ours, the numpy path, {size}x{size} ({repeats} bakes)...", file=sys.stderr, flush=True)
+            numpy_path[size] = summarize_ours(run_worker(["ours", str(size), "-", str(repeats)], args.expression,
+                                                         env={"DNB_ACCEL": "numpy"}))
     if not args.no_cycles:
         previous = None
         for size in (sizes[:1] if args.quick else sizes):
@@ -639,9 +726,21 @@ def main(argv=None):
         size = min(FRAGMENTED_SIZE, max(sizes))
         print(f"# fragmented UVs {size}x{size}...", file=sys.stderr, flush=True)
         fragmented = run_worker(["fragmented", str(size), "-", str(repeats)])
+    dense = None
+    if not args.no_dense and DENSE_SIZE in ours:
+        print(f"# dense mesh {DENSE_SIZE}x{DENSE_SIZE}...", file=sys.stderr, flush=True)
+        dense = run_worker(["dense", str(DENSE_SIZE), "-", str(repeats)])
+    memory = None
+    if not args.no_memory:
+        print(f"# memory at {MEMORY_SIZE} and {MEMORY_SMALL}...", file=sys.stderr, flush=True)
+        memory = [run_worker(["memory", str(size), "-"]) for size in (MEMORY_SIZE, MEMORY_SMALL)]
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
-    print(report(sizes, ours, cycles, repeats, elapsed, args.expression))
+    print(report(sizes, ours, cycles, repeats, elapsed, args.expression, numpy_path))
+    if dense:
+        print(report_dense(dense, ours[DENSE_SIZE]))
+    if memory:
+        print(report_memory(*memory))
     if nodes:
         print(report_nodes(nodes))
     if not args.no_batch:
@@ -715,7 +814,7 @@ def report_batch(batch):
     return "\n".join(lines)
 
 
-def report(sizes, ours, cycles, repeats, elapsed, expression=None):
+def report(sizes, ours, cycles, repeats, elapsed, expression=None, numpy_path=None):
     import platform
     lines = []
     cpu = os.cpu_count()
@@ -728,19 +827,29 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
                  f"Subdivision Surface copy displaced in numpy"
                  + (f" ({next(iter(cycles.values()))['triangles']:,} triangles)" if cycles else "") + ".")
     lines.append("")
+    numpy_path = numpy_path or {}
     lines.append("| size | ours (s) | Cycles bake step (s) | Cycles end to end (s) | bake-step ratio "
-                 "| end-to-end ratio | our peak MB above baseline | Cycles peak MB above baseline |")
-    lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|")
+                 "| end-to-end ratio | our peak MB above baseline | Cycles peak MB above baseline "
+                 "| ours, numpy path (s) | numpy / ours |")
+    lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for s in sizes:
         o = ours[s]
         c = cycles.get(s)
+        n = numpy_path.get(s)
         bake = c["bake"] if c else None
         e2e = c["bake"] + c["build"] if c else None
         lines.append(f"| {s} | {fmt(o['total'])} | {fmt(bake)} | {fmt(e2e)} | "
                      f"{fmt(bake / o['total'], 1) + 'x' if c else '–'} | "
                      f"{fmt(e2e / o['total'], 1) + 'x' if c else '–'} | "
-                     f"{o['peak']:.0f} | {fmt(c['peak_mb'] - c['baseline_mb'], 0) if c else '–'} |")
+                     f"{o['peak']:.0f} | {fmt(c['peak_mb'] - c['baseline_mb'], 0) if c else '–'} | "
+                     f"{fmt(n['total']) if n else '–'} | {fmt(n['total'] / o['total'], 1) + 'x' if n else '–'} |")
     lines.append("")
+    first = ours[sizes[0]]
+    lines.append(f"- Path: {first['path'] or 'unknown'}. Its compile stage (importing numba, reading its kernels "
+                 f"from numba's cache or compiling them, compiling the expression) is left out of our times: "
+                 + ", ".join(f"{ours[s]['compile']:.2f} s in the first bake at {s}" for s in sizes)
+                 + " (each size runs in a fresh process)."
+                 + (f" The numpy path: {next(iter(numpy_path.values()))['path']}." if numpy_path else ""))
     note = "- Our peak is the first bake's, the Blender image included"
     if repeats > 1:
         rebakes = ", ".join(f"{ours[s]['peak_rebake']:.0f} MB at {s}" for s in sizes)
@@ -795,14 +904,13 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None):
     lines.append("")
     lines.append("Targets:")
     lines.append("")
-    if 1024 in ours and 1024 in cycles:
-        ratio = cycles[1024]["bake"] / ours[1024]["total"]
-        verdict = "met" if ratio >= TARGET_SPEEDUP_1024 else "NOT met"
-        aim = "aim of 10x reached" if ratio >= AIM_SPEEDUP_1024 else "aim of 10x not reached"
-        lines.append(f"- ours at 1024 at least {TARGET_SPEEDUP_1024:.0f}x faster than the Cycles bake step: "
-                     f"{ratio:.1f}x, {verdict} ({aim})")
-    else:
-        lines.append("- speed-up at 1024: not measured (needs size 1024 with Cycles)")
+    for s in sizes:
+        if s in cycles:
+            ratio = cycles[s]["bake"] / ours[s]["total"]
+            lines.append(f"- ours at {s} at least {TARGET_SPEEDUP:.0f}x faster than the Cycles bake step: "
+                         f"{ratio:.1f}x, {'met' if ratio >= TARGET_SPEEDUP else 'NOT met'}")
+        else:
+            lines.append(f"- speed-up at {s}: not measured (Cycles not run at this size)")
     if len(sizes) > 1:
         lines.append(f"- time grows no faster than texel count (s/Mtexel within {GROWTH_SLACK:.2f}x of the "
                      f"smallest size): {'met' if growth_ok else 'NOT met'}")

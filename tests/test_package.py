@@ -177,6 +177,15 @@ try:
     out["after_install"] = registered()
     accel_facts(module)
     if mode == "accel":
+        # one bake by the installed extension's compiled kernels (compiled here on first use)
+        job = __import__(module + ".operators.bridge.job", fromlist=["Job"])
+        bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12, radius=1.0, calc_uvs=True)
+        baked = job.bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(),
+                                job.Job(expression="0.02 * sin(40 * u)", width=64, height=32, method="PAPER",
+                                        margin_type="EXTEND"))
+        out["accel_bake"] = {"path": baked.result.path, "compile": baked.result.timings.get("compile", 0.0),
+                             "covered": baked.result.covered}
+        accel_facts(module)
         finish()
 
     bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12, radius=1.0, calc_uvs=True)
@@ -337,7 +346,9 @@ def test_installed_accel_zip_takes_the_numba_path_with_its_own_numba(accel_zip, 
     out, user = run_installed(accel_zip, tmp_path, "accel")
     assert out["install"] == ["FINISHED"] and out["enabled"]
     assert out["accel_path"] == "numba", out["accel_describe"]
-    assert out["accel_describe"].startswith("numba (numba ")
+    assert out["accel_describe"].startswith("numba ")
+    assert out["accel_bake"]["path"] == out["accel_describe"] and out["accel_bake"]["covered"] > 0
+    assert out["accel_bake"]["compile"] > 0
     site_packages = Path(out["paths"]["EXTENSIONS"]) / ".local" / "lib" / f"python3.{sys.version_info[1]}"
     site_packages = site_packages / "site-packages"
     assert Path(out["paths"]["EXTENSIONS"]).is_relative_to(user)
