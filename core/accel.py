@@ -54,8 +54,11 @@ def describe():
     return reason if numba is not None else f"numpy ({reason})"
 
 
-def why_numpy():
-    """Why a bake takes the numpy path: numba's absence, DNB_ACCEL, or a test's numpy_path."""
+def why_numpy(texels=None):
+    """Why a bake of ``texels`` takes the numpy path: numba's absence, DNB_ACCEL, a test's
+    numpy_path, or a small bake before numba was loaded."""
+    if texels is not None and texels < LOAD_FROM and "kernels" not in _state and "numba" not in _state:
+        return "a small bake: numba is loaded by bakes of 512 x 512 texels or more"
     numba, reason = _load()
     return reason if numba is None else "the numpy path was asked for"
 
@@ -94,9 +97,17 @@ def _warm(k):
                          bitangents, flag, flag, out, 0, 0, 1, 1)
 
 
-def kernels():
+# a bake of fewer texels (sub-samples) than this does not import numba (about a second with its
+# kernels' cache) but uses the kernels once loaded
+LOAD_FROM = 512 * 512
+
+
+def kernels(texels=None):
     """(the compiled kernels module, or None on the numpy path; seconds spent importing numba and
-    compiling or loading the kernels in this call, 0 after the first)."""
+    compiling or loading the kernels in this call, 0 after the first). ``texels``: the bake's
+    size, below LOAD_FROM the kernels are used only if already loaded (None: load them)."""
+    if texels is not None and texels < LOAD_FROM and "kernels" not in _state:
+        return None, 0.0
     numba, _ = _load()
     if numba is None or _state.get("forced"):
         return None, 0.0

@@ -258,10 +258,11 @@ class _Baker:
         """The numba kernels (core.accel) and their corner tables, or ``self.fast = None`` (the
         numpy path); ``self.fast_paper``: whether the paper method's tiles without ghost
         samples finish in one compiled kernel (one map, one sample per texel)."""
-        self.fast, seconds = _accel.kernels()
-        self.path = _accel.describe() if self.fast is not None else "numpy (" + _accel.why_numpy() + ")"
+        texels = self.size[0] * self.size[1]
+        self.fast, seconds = _accel.kernels(texels)
+        self.path = _accel.describe() if self.fast is not None else "numpy (" + _accel.why_numpy(texels) + ")"
         if self.fast is not None:
-            seconds += _accel.prepare(self.displacement, self.size[0] * self.size[1])
+            seconds += _accel.prepare(self.displacement, texels)
         if seconds:
             clock.add("compile", seconds)
         self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1

@@ -31,6 +31,12 @@ TOLERANCE = 1e-5
 pytestmark = pytest.mark.skipif(not accel.available(), reason="numba is not installed: no compiled path to compare")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def loaded_kernels():
+    """Small bakes use the kernels once loaded (larger ones load them)."""
+    accel.kernels()
+
+
 def both_paths(soup, displacement, settings):
     accel.prepare(displacement, accel.COMPILE_EXPRESSIONS_FROM)  # compiled whatever the map's size
     compiled = bake(soup, displacement, settings)
@@ -188,15 +194,18 @@ def test_bake_py_says_which_path_ran(tmp_path):
     from helpers import bake_py
     env = dict(os.environ, DNB_ACCEL="numpy")
     out = tmp_path / "n.png"
-    code, stdout, stderr = bake_py("--demo", "--size", "64", "--output", str(out), env=env)
+    code, stdout, stderr = bake_py("--demo", "--size", "512", "--method", "paper", "--output", str(out), env=env)
     assert code == 0, stderr
     assert "path: numpy (DNB_ACCEL=numpy)" in stdout
-    code, stdout, stderr = bake_py("--demo", "--size", "64", "--output", str(out))
+    code, stdout, stderr = bake_py("--demo", "--size", "512", "--method", "paper", "--output", str(out))
     assert code == 0, stderr
     assert "path: numba " in stdout
+    code, stdout, stderr = bake_py("--demo", "--size", "64", "--output", str(out))
+    assert code == 0, stderr
+    assert "path: numpy (a small bake: numba is loaded by bakes of 512 x 512 texels or more)" in stdout
 
 
-def test_numba_is_imported_on_first_bake_not_at_registration():
+def test_numba_is_imported_by_a_large_bake_not_at_registration():
     code = ("import sys; sys.path.insert(0, sys.argv[1]); import bake; bake.load_package(); "
             "import displaced_normals.core.pipeline, displaced_normals.core.accel; print('numba' in sys.modules)")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

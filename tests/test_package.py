@@ -181,7 +181,7 @@ try:
         job = __import__(module + ".operators.bridge.job", fromlist=["Job"])
         bpy.ops.mesh.primitive_uv_sphere_add(segments=24, ring_count=12, radius=1.0, calc_uvs=True)
         baked = job.bake_object(bpy.context.active_object, bpy.context.evaluated_depsgraph_get(),
-                                job.Job(expression="0.02 * sin(40 * u)", width=64, height=32, method="PAPER",
+                                job.Job(expression="0.02 * sin(40 * u)", width=512, height=512, method="PAPER",
                                         margin_type="EXTEND"))
         out["accel_bake"] = {"path": baked.result.path, "compile": baked.result.timings.get("compile", 0.0),
                              "covered": baked.result.covered}
