@@ -87,6 +87,8 @@ def _warm(k):
     k.composite(covered, np.full((3, 3), -1, np.intp), 0, 0, chans64, chans64, chans32, tri.astype(np.intp),
                 np.zeros(1, f32), g3, g3, g3.astype(f32), np.zeros(1, f32), np.zeros(3), chans64.copy(), chans64.copy(),
                 np.zeros((3, 3), f32), np.zeros((1, 1), f32), np.zeros((3, 1, 1), f32))
+    i32 = np.zeros((3, 3), np.int32)
+    k.margin_sources(i32, i32, i32, 1, covered, np.zeros(9, np.intp), *(np.zeros(9, np.int32) for _ in range(3)))
     out = np.zeros((3, 3, 4), f32)[..., :3]
     for frames in ((chans32, np.zeros((4, 3, 3), f32), chans32), (chans32, np.zeros((4, 3, 3), f32), none32)):
         k.encode(chans32, chans32, chans32, covered, *frames, True, False, out, 0, 0)

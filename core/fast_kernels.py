@@ -406,3 +406,37 @@ def composite(mine, dense, r0, c0, position, offset, normal, triangle, winding, 
                         shading[c, y - 1, x - 1] = 0
                 if inner:
                     wind[y - 1, x - 1] = 0
+
+
+@numba.njit(**_JIT)
+def margin_sources(dy2, above, below, reach, wanted, index, sy, sx, d2):
+    """``core.margin.nearest_sources`` after its column pass: for every uncovered texel (dy2 >= 1)
+    that is ``wanted``, the nearest covered texel within ``reach``, with its ties broken as
+    there (the nearer column, the left of two equally near, the row above); returns how many
+    were found, written to the front of ``index`` (flat, ascending), ``sy``, ``sx`` and ``d2``."""
+    h, w = dy2.shape
+    cap = (reach + 1) * (reach + 1)
+    count = 0
+    for y in range(h):
+        for x in range(w):
+            if dy2[y, x] < 1 or not wanted[y, x]:
+                continue
+            best = dy2[y, x]
+            offset = 0
+            for r in range(1, reach + 1):
+                if best <= r * r:
+                    break  # no farther column can be nearer, and a tie keeps the nearer column
+                for d in (-r, r):
+                    column = x + d
+                    value = (dy2[y, column] if 0 <= column < w else cap) + r * r
+                    if value < best:
+                        best, offset = value, d
+            if best <= reach * reach:
+                column = x + offset
+                over, under = above[y, column], below[y, column]
+                index[count] = y * w + x
+                sy[count] = over if y - over <= under - y else under
+                sx[count] = column
+                d2[count] = best
+                count += 1
+    return count

@@ -45,7 +45,7 @@ def nearest_covered(covered, reach, wanted=None):
     return sy.reshape(h, w), sx.reshape(h, w), d2.reshape(h, w)
 
 
-def nearest_sources(covered, reach, wanted=None):
+def nearest_sources(covered, reach, wanted=None, fast=None):
     """The uncovered texels (of those ``wanted``) with a covered texel within ``reach``, and a
     nearest covered texel of each: columns tried in order of distance, the nearer column on
     ties, the left one of two equally near, the row above in a column on ties.
@@ -55,10 +55,19 @@ def nearest_sources(covered, reach, wanted=None):
     index : (k,) intp, the texels as flat indices, ascending
     sy, sx : (k,) int32, row and column of a nearest covered texel
     d2 : (k,) int32, squared distance to it
+
+    ``fast``: core.fast_kernels (the compiled row pass, the same answers) or None.
     """
     h, w = covered.shape
     reach = max(int(reach), 0)
     above, below, dy2 = _column_pass(covered, reach)
+    if fast is not None:
+        k = h * w
+        out = (np.empty(k, dtype=np.intp), np.empty(k, dtype=np.int32), np.empty(k, dtype=np.int32),
+               np.empty(k, dtype=np.int32))
+        found = fast.margin_sources(dy2, above, below, reach, np.ones((h, w), bool) if wanted is None else wanted,
+                                    *out)
+        return tuple(a[:found] for a in out)
     todo = dy2 >= 1
     todo &= _near_any(dy2, reach)
     if wanted is not None:
@@ -144,7 +153,7 @@ def _row_pass(dy2, reach, todo):
     return distance, offset
 
 
-def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None):
+def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None, fast=None):
     """Fill the uncovered texels of one tile, in place.
 
     Parameters
@@ -156,13 +165,14 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None)
     backgrounds : list of (3,) colours beyond the margin, one per map
     baked : (H, W) bool or None, uncovered texels that already hold a value (margins baked
         from the surface across a seam): kept within the margin, the background beyond it
+    fast : core.fast_kernels or None (see :func:`nearest_sources`)
     """
     tile_cov = coverage[y0:y1, x0:x1]
     if tile_cov.all():
         return
     empty = ~tile_cov
     fill = np.zeros_like(empty)
-    fy, fx, src_y, src_x = _margin_sources(coverage, empty, margin, x0, y0)
+    fy, fx, src_y, src_x = _margin_sources(coverage, empty, margin, x0, y0, fast)
     fill[fy, fx] = True
     rest = empty & ~fill
     if baked is not None and fy.size:
@@ -181,7 +191,7 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None)
             channel[target] = channel[source]
 
 
-def _margin_sources(coverage, empty, margin, x0, y0):
+def _margin_sources(coverage, empty, margin, x0, y0, fast=None):
     """The uncovered texels of a tile (``empty``, (h, w) bool, at (x0, y0)) within ``margin``
     of a covered texel, in the tile, and their nearest covered texels, in the map: four (k,)
     int arrays (rows, columns, source rows, source columns)."""
@@ -201,6 +211,6 @@ def _margin_sources(coverage, empty, margin, x0, y0):
         return none, none, none, none
     wanted = np.zeros(region.shape, dtype=bool)
     wanted[ey0 - hy0:ey1 - hy0, ex0 - hx0:ex1 - hx0] = True
-    index, sy, sx, _ = nearest_sources(region, margin, wanted)
+    index, sy, sx, _ = nearest_sources(region, margin, wanted, fast)
     ry, rx = np.divmod(index, hx1 - hx0)
     return ry + (hy0 - y0), rx + (hx0 - x0), sy.astype(np.intp) + hy0, sx.astype(np.intp) + hx0

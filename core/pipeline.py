@@ -739,7 +739,7 @@ class _Baker:
         neutral = NEUTRAL_TANGENT if self.settings.space == "TANGENT" else NEUTRAL_OBJECT
         backgrounds = [neutral if n in NORMAL_MAPS else np.zeros(3) for n in names]
         _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.settings.margin,
-                            *box, backgrounds, baked=self.baked)
+                            *box, backgrounds, baked=self.baked, fast=self.fast)
         self.clock.add("margin", time.perf_counter() - t0)
 
 

@@ -211,3 +211,20 @@ def test_numba_is_imported_by_a_large_bake_not_at_registration():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     result = subprocess.run([sys.executable, "-c", code, root], capture_output=True, text=True, timeout=120)
     assert result.stdout.strip() == "False", result.stdout + result.stderr
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
+    """Random coverage (sparse dots, blobs, lines: many ties), with and without ``wanted``."""
+    from displaced_normals.core.margin import nearest_sources
+    kernels, _ = accel.kernels()
+    rng = np.random.default_rng(seed)
+    h, w = rng.integers(20, 90, size=2)
+    covered = rng.random((h, w)) < (0.02, 0.3, 0.7)[seed % 3]
+    covered[rng.integers(h), :] |= seed % 2 == 0
+    wanted = None if seed < 3 else rng.random((h, w)) < 0.5
+    for reach in (0, 1, 3, 8, 17):
+        slow = nearest_sources(covered, reach, wanted)
+        fast = nearest_sources(covered, reach, wanted, kernels)
+        for a, b in zip(fast, slow):
+            assert np.array_equal(a, b), reach
