@@ -2,6 +2,7 @@
 shipped code is longer than MAX_FUNCTION_LINES (short functions with one job each)."""
 
 import ast
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +23,10 @@ def shipped_files():
 
 
 def core_modules():
-    return sorted(f"displaced_normals.core.{p.stem}" for p in (ROOT / "core").glob("*.py") if p.stem != "__init__")
+    """Every core module (the compiled kernels only where numba is installed: core.accel imports
+    them only then)."""
+    skip = {"__init__"} | ({"fast_kernels"} if importlib.util.find_spec("numba") is None else set())
+    return sorted(f"displaced_normals.core.{p.stem}" for p in (ROOT / "core").glob("*.py") if p.stem not in skip)
 
 
 def test_every_core_module_imports_without_bpy():
