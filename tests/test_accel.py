@@ -228,3 +228,28 @@ def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
         fast = nearest_sources(covered, reach, wanted, kernels)
         for a, b in zip(fast, slow):
             assert np.array_equal(a, b), reach
+
+
+@pytest.mark.parametrize("config", [dict(method="PAPER", margin_type="EXTEND"),
+                                    dict(method="PAPER", margin_type="ADJACENT_FACES", space="OBJECT"),
+                                    dict()], ids=["paper-extend", "paper-adjacent-object", "defaults"])
+def test_blenders_own_meshes_agree(bpy, config):
+    """Blender's UV sphere and Suzanne (smart-projected: many islands), as the operator reads them."""
+    from displaced_normals.operators.bridge.job import Job, bake_object
+
+    from helpers import add_sphere
+    add_sphere(bpy, 48, 24)
+    sphere = bpy.context.active_object
+    bpy.ops.mesh.primitive_monkey_add(location=(3, 0, 0))
+    monkey = bpy.context.active_object
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.uv.smart_project(island_margin=0.02)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    monkey.data.shade_smooth()
+    for obj in (sphere, monkey):
+        job = Job(expression=PAPER_EXPRESSION, width=256, height=192, **config)
+        compiled = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job).result
+        with accel.numpy_path():
+            reference = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job).result
+        assert_same_maps(compiled, reference)
