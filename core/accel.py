@@ -89,6 +89,10 @@ def _warm(k):
                 np.zeros((3, 3), f32), np.zeros((1, 1), f32), np.zeros((3, 1, 1), f32))
     i32 = np.zeros((3, 3), np.int32)
     k.margin_sources(i32, i32, i32, 1, covered, np.zeros(9, np.intp), *(np.zeros(9, np.int32) for _ in range(3)))
+    k.column_pass(covered, 1, i32, i32.copy(), i32.copy())
+    idx = np.zeros(1, np.intp)
+    for m in (np.zeros((3, 3, 4), f32)[..., :3], np.zeros((3, 3, 3), f32)):
+        k.copy_texels(idx, idx, idx, idx, m)
     out = np.zeros((3, 3, 4), f32)[..., :3]
     for frames in ((chans32, np.zeros((4, 3, 3), f32), chans32), (chans32, np.zeros((4, 3, 3), f32), none32)):
         k.encode(chans32, chans32, chans32, covered, *frames, True, False, out, 0, 0)

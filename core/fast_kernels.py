@@ -440,3 +440,34 @@ def margin_sources(dy2, above, below, reach, wanted, index, sy, sx, d2):
                 d2[count] = best
                 count += 1
     return count
+
+
+@numba.njit(**_JIT)
+def column_pass(covered, reach, above, below, dy2):
+    """``core.margin._column_pass`` into (h, w) int32 ``above``, ``below`` and ``dy2``."""
+    h, w = covered.shape
+    far = np.int32(1 << 30)
+    cap = np.int32(reach + 1)
+    for x in range(w):
+        last = -far
+        for y in range(h):
+            if covered[y, x]:
+                last = np.int32(y)
+            above[y, x] = last
+        last = far
+        for y in range(h - 1, -1, -1):
+            if covered[y, x]:
+                last = np.int32(y)
+            below[y, x] = last
+        for y in range(h):
+            d = min(np.int32(y) - above[y, x], below[y, x] - np.int32(y), cap)
+            dy2[y, x] = d * d
+
+
+@numba.njit(**_JIT)
+def copy_texels(target_y, target_x, source_y, source_x, m):
+    """``m[target] = m[source]`` for (k,) texel lists of an (H, W, c) map (sources covered,
+    targets not: no texel is both)."""
+    for i in range(target_y.size):
+        for c in range(m.shape[2]):
+            m[target_y[i], target_x[i], c] = m[source_y[i], source_x[i], c]

@@ -60,7 +60,11 @@ def nearest_sources(covered, reach, wanted=None, fast=None):
     """
     h, w = covered.shape
     reach = max(int(reach), 0)
-    above, below, dy2 = _column_pass(covered, reach)
+    if fast is not None:
+        above, below, dy2 = (np.empty((h, w), dtype=np.int32) for _ in range(3))
+        fast.column_pass(covered, reach, above, below, dy2)
+    else:
+        above, below, dy2 = _column_pass(covered, reach)
     if fast is not None:
         k = h * w
         out = (np.empty(k, dtype=np.intp), np.empty(k, dtype=np.int32), np.empty(k, dtype=np.int32),
@@ -182,6 +186,9 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None,
     target, source = (fy + y0) * W + fx + x0, src_y * W + src_x
     for m, bg in zip(maps, backgrounds):
         np.copyto(m[y0:y1, x0:x1], bg, where=rest[..., None])
+        if fast is not None:
+            fast.copy_texels(fy + y0, fx + x0, src_y, src_x, m)
+            continue
         flat = m.reshape(-1, m.shape[-1])
         if not np.may_share_memory(flat, m):  # not a view: the map's rows are not whole
             m[np.divmod(target, W)] = m[np.divmod(source, W)]
