@@ -143,10 +143,16 @@ class numpy_path:
 def expression_kernel(expression, grid=False, compile=False):
     """The numba kernel of an expression (core.expression.scalar_source, or with ``grid`` its
     scalar_grid_source), shared by expressions of the same source; compiled here only with
-    ``compile`` (:func:`prepare` does, for bakes large enough to pay for it). None on the
-    numpy path, for an expression without scalar source or one not compiled."""
+    ``compile`` (:func:`prepare` does, for bakes large enough to pay for it; only then is numba
+    loaded here). None on the numpy path, for an expression without scalar source or one not
+    compiled."""
     source = getattr(expression, "scalar_grid_source" if grid else "scalar_source", None)
-    if source is None or kernels()[0] is None:
+    if source is None:
+        return None
+    if compile:
+        if kernels()[0] is None:
+            return None
+    elif "kernels" not in _state or _state.get("forced"):
         return None
     with _lock:
         compiled = _state.setdefault("expressions", {})

@@ -63,15 +63,13 @@ def nearest_sources(covered, reach, wanted=None, fast=None):
     if fast is not None:
         above, below, dy2 = (np.empty((h, w), dtype=np.int32) for _ in range(3))
         fast.column_pass(covered, reach, above, below, dy2)
-    else:
-        above, below, dy2 = _column_pass(covered, reach)
-    if fast is not None:
         k = h * w
         out = (np.empty(k, dtype=np.intp), np.empty(k, dtype=np.int32), np.empty(k, dtype=np.int32),
                np.empty(k, dtype=np.int32))
         found = fast.margin_sources(dy2, above, below, reach, np.ones((h, w), bool) if wanted is None else wanted,
                                     *out)
         return tuple(a[:found] for a in out)
+    above, below, dy2 = _column_pass(covered, reach)
     todo = dy2 >= 1
     todo &= _near_any(dy2, reach)
     if wanted is not None:

@@ -411,9 +411,7 @@ class _Baker:
                      [np.stack([c[covered] for c in tile.normal], axis=1).astype(np.float64)],
                      [np.stack([c[covered] for c in tile.uv], axis=1)]]
         if tile.ghost is not None:
-            g = tile.ghost
-            for part, extra in zip(parts, (self.continuation.ghosts.source[g.ghost], g.bary, g.position,
-                                           g.normal.astype(np.float64), g.uv)):
+            for part, extra in zip(parts, self._ghost_points(tile.ghost)):
                 part.append(extra)
         triangle, barycentric, position, normal, uv = (p[0] if len(p) == 1 else np.concatenate(p) for p in parts)
         return _displacement.SurfacePoints(triangle=triangle, barycentric=barycentric, position=position,
@@ -434,9 +432,7 @@ class _Baker:
         offsets = _displacement.evaluate(self.displacement, self.points(tile), float(self.settings.scale))
         count = int(covered.sum())
         if tile.ghost is not None:
-            ghost = offsets[count:]
-            tile.ghost.valid = np.isfinite(ghost).all(axis=1)
-            tile.ghost.offset = np.where(tile.ghost.valid[:, None], ghost, 0.0)
+            _set_ghost_offsets(tile.ghost, offsets[count:])
             offsets = offsets[:count]
         bad = ~np.isfinite(offsets).all(axis=1)
         if bad.any():
@@ -450,7 +446,7 @@ class _Baker:
     def _grid_displace(self, tile):
         """A compiled expression on the tile's grid of covered texels (and, as points, on its
         ghost samples): True, or False where it does not apply (the numpy path, other sources)."""
-        grid_kernel = _accel.expression_kernel(self.displacement, grid=True)
+        grid_kernel = None if self.fast is None else _accel.expression_kernel(self.displacement, grid=True)
         if grid_kernel is None:
             return False
         covered = tile.covered
@@ -461,15 +457,18 @@ class _Baker:
         if bad:
             with self.lock:
                 self.nonfinite += bad
-        g = tile.ghost
-        if g is not None:
-            points = _displacement.SurfacePoints(triangle=self.continuation.ghosts.source[g.ghost], barycentric=g.bary,
-                                                 position=g.position, normal=g.normal.astype(np.float64), uv=g.uv,
-                                                 soup=self.soup)
-            ghost = _displacement.evaluate(self.displacement, points, float(self.settings.scale))
-            g.valid = np.isfinite(ghost).all(axis=1)
-            g.offset = np.where(g.valid[:, None], ghost, 0.0)
+        if tile.ghost is not None:
+            triangle, barycentric, position, normal, uv = self._ghost_points(tile.ghost)
+            points = _displacement.SurfacePoints(triangle=triangle, barycentric=barycentric, position=position,
+                                                 normal=normal, uv=uv, soup=self.soup)
+            _set_ghost_offsets(tile.ghost, _displacement.evaluate(self.displacement, points,
+                                                                  float(self.settings.scale)))
         return True
+
+    def _ghost_points(self, g):
+        """A ghost layer's samples as SurfacePoints fields: triangles of the real faces across the
+        seam, weights, positions, float64 normals, the faces' own UVs."""
+        return self.continuation.ghosts.source[g.ghost], g.bary, g.position, g.normal.astype(np.float64), g.uv
 
     def finish(self, tile):
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
@@ -857,6 +856,12 @@ def _iter_bake(soup, displacement, settings):
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
                       baker.rgba, _warnings(baker), baker.fraction, baker.path)
+
+
+def _set_ghost_offsets(layer, offsets):
+    """A ghost layer's displacement (k, 3): where finite, and zero with ``valid`` False elsewhere."""
+    layer.valid = np.isfinite(offsets).all(axis=1)
+    layer.offset = np.where(layer.valid[:, None], offsets, 0.0)
 
 
 def _scatter(channels, mask, dtype=np.float64):

@@ -943,20 +943,9 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
 
 def _near_samples(layer, island, shape, reach):
     """(H, W) bool: the texels within ``reach`` (a square) of a valid ghost sample of ``island``."""
-    near = np.zeros(shape, dtype=bool)
-    pick = (layer.label == island) & layer.valid
-    near.ravel()[layer.index[pick]] = True
-    for axis in (0, 1):
-        grown = near.copy()
-        for d in range(1, reach + 1):
-            if axis == 0:
-                grown[d:] |= near[:-d]
-                grown[:-d] |= near[d:]
-            else:
-                grown[:, d:] |= near[:, :-d]
-                grown[:, :-d] |= near[:, d:]
-        near = grown
-    return near
+    samples = np.zeros(shape, dtype=bool)
+    samples.ravel()[layer.index[(layer.label == island) & layer.valid]] = True
+    return box_dilate(samples, reach)
 
 
 def _composite(real, ghost, own, inner):

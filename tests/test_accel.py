@@ -206,11 +206,28 @@ def test_bake_py_says_which_path_ran(tmp_path):
 
 
 def test_numba_is_imported_by_a_large_bake_not_at_registration():
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); import bake; bake.load_package(); "
-            "import displaced_normals.core.pipeline, displaced_normals.core.accel; print('numba' in sys.modules)")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    result = subprocess.run([sys.executable, "-c", code, root], capture_output=True, text=True, timeout=120)
-    assert result.stdout.strip() == "False", result.stdout + result.stderr
+    """Importing the core, a small bake and evaluating an expression leave numba unloaded; a
+    bake of 512 x 512 texels loads it and takes the compiled path."""
+    code = "\n".join([
+        "import sys; sys.path.insert(0, sys.argv[1]); sys.path.insert(0, sys.argv[2]); import bake",
+        "bake.load_package()",
+        "from displaced_normals.core.pipeline import BakeSettings, bake",
+        "from displaced_normals.core.expression import compile_expression",
+        "from analytic import torus_mesh",
+        "import numpy as np",
+        "seen = ['numba' in sys.modules]",
+        "e = compile_expression('0.01 * sin(30 * u)')",
+        "small = bake(torus_mesh(24, 12), e, BakeSettings(width=64, height=64, method='PAPER'))",
+        "e.evaluate(np.zeros((5, 3)), np.ones((5, 3)), np.zeros(5), np.zeros(5))",
+        "seen.append('numba' in sys.modules)",
+        "large = bake(torus_mesh(24, 12), e, BakeSettings(width=512, height=512, method='PAPER'))",
+        "seen.append('numba' in sys.modules)",
+        "print(seen, small.path.split(' (')[0], large.path.split(' ')[0])",
+    ])
+    tests = os.path.dirname(os.path.abspath(__file__))
+    result = subprocess.run([sys.executable, "-c", code, os.path.dirname(tests), tests], capture_output=True,
+                            text=True, timeout=300)
+    assert result.stdout.strip() == "[False, False, True] numpy numba", result.stdout + result.stderr
 
 
 @pytest.mark.parametrize("seed", range(6))
