@@ -639,6 +639,18 @@ def border_frames(ghosts, soup, bitangents=False):
     return normals, tangents, out
 
 
+def dilated_at(mask, radius, row, col):
+    """:func:`box_dilate` of ``mask`` read at texels (row, col) only: worked on the bounding box
+    of those texels grown by ``radius`` (what their neighbourhoods can reach), not the whole
+    mask. (k,) bool."""
+    if row.size == 0:
+        return np.zeros(0, dtype=bool)
+    H, W = mask.shape
+    r0, c0 = max(int(row.min()) - radius, 0), max(int(col.min()) - radius, 0)
+    r1, c1 = min(int(row.max()) + radius + 1, H), min(int(col.max()) + radius + 1, W)
+    return box_dilate(mask[r0:r1, c0:c1], radius)[row - r0, col - c0]
+
+
 def box_dilate(mask, radius):
     """(h, w) bool: texels within ``radius`` texels (Chebyshev) of a true texel of ``mask``."""
     out = mask
@@ -695,11 +707,11 @@ def _nearest_samples(pairs, ghosts, scale, region, real_label, faces, wanted):
     """From the (texel, ghost) pairs of a region: the best sample per (texel, island) (nearest
     to its border edge, then shallowest, then lowest ghost id: the same whatever the tiling),
     leaving out samples under their own island, samples outside the strip of their border
-    edge (another border edge is nearer there) and texels not ``wanted`` ((H, W) bool). Returns
+    edge (another border edge is nearer there) and pairs not ``wanted`` ((k,) bool). Returns
     (index, label, ghost, bary, distance, tie) with ``tie`` the (depth, ghost) order as one int64."""
     row, col, g, w = pairs
     index = row * real_label.shape[1] + col
-    keep = wanted.ravel()[index]
+    keep = wanted
     row, col, g, w, index = row[keep], col[keep], g[keep], w[keep], index[keep]
     label = ghosts.label[g]
     x, y = col + region[0] + 0.5, row + region[1] + 0.5
@@ -757,16 +769,8 @@ def _read_by_fans(index, label, primary, real_label, halo):
     flat = inner.ravel()
     flat[index[primary]] = label[primary]
     for island in np.unique(label):
-        rows, cols = np.nonzero(inner == island)
-        if rows.size == 0:
-            continue
-        r0, c0 = max(rows.min() - halo, 0), max(cols.min() - halo, 0)
-        r1, c1 = min(rows.max() + halo + 1, H), min(cols.max() + halo + 1, W)
-        near = box_dilate(inner[r0:r1, c0:c1] == island, halo)
         mine = np.flatnonzero(label == island)
-        r, c = index[mine] // W - r0, index[mine] % W - c0
-        inside = (r >= 0) & (r < r1 - r0) & (c >= 0) & (c < c1 - c0)
-        keep[mine[inside]] = near[r[inside], c[inside]]
+        keep[mine] = dilated_at(inner == island, halo, index[mine] // W, index[mine] % W)
     return keep
 
 
@@ -826,9 +830,9 @@ class Continuation:
         if pairs[0].size == 0:
             return None
         # only texels a fan can read: by a covered texel, or an uncovered one (a margin texel)
-        wanted = box_dilate(real_label >= 0, halo)
+        wanted = dilated_at(real_label >= 0, halo, pairs[0], pairs[1])
         if margins:
-            wanted |= real_label < 0
+            wanted |= real_label[pairs[0], pairs[1]] < 0
         index, label, ghost, bary, distance, tie = _nearest_samples(pairs, self.ghosts, self.scale, region, real_label,
                                                                     self.faces, wanted)
         H, W = real_label.shape
@@ -928,7 +932,11 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
                       position=_composite(tile.position, layer.position, own, inner),
                       displaced=[np.zeros(shape) for _ in range(3)], origin=origin)
     written = np.zeros(shape, dtype=bool) if near_only else out.written
-    for island in np.unique(label_map[inner][out.written]):
+    # near only: the islands with a valid ghost sample (no other island's texel is near one)
+    present = layer.label[layer.valid] if near_only else label_map[inner][out.written]
+    for island in np.flatnonzero(np.bincount(present + 1)) - 1 if present.size else ():
+        if island < 0:
+            continue
         centres = np.zeros((H, W), dtype=bool)
         centres[inner] = label_map[inner] == island
         if near_only:
@@ -943,9 +951,17 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
 
 def _near_samples(layer, island, shape, reach):
     """(H, W) bool: the texels within ``reach`` (a square) of a valid ghost sample of ``island``."""
-    samples = np.zeros(shape, dtype=bool)
-    samples.ravel()[layer.index[(layer.label == island) & layer.valid]] = True
-    return box_dilate(samples, reach)
+    index = layer.index[(layer.label == island) & layer.valid]
+    out = np.zeros(shape, dtype=bool)
+    if index.size == 0:
+        return out
+    rows, cols = index // shape[1], index % shape[1]
+    r0, c0 = max(int(rows.min()) - reach, 0), max(int(cols.min()) - reach, 0)
+    r1, c1 = min(int(rows.max()) + reach + 1, shape[0]), min(int(cols.max()) + reach + 1, shape[1])
+    samples = np.zeros((r1 - r0, c1 - c0), dtype=bool)
+    samples[rows - r0, cols - c0] = True
+    out[r0:r1, c0:c1] = box_dilate(samples, reach)
+    return out
 
 
 def _composite(real, ghost, own, inner):
