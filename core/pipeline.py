@@ -486,10 +486,15 @@ class _Baker:
                 # with the compiled kernels and no baked margins, the plain kernel bakes the whole
                 # tile first and the continued fans redo only the texels that read ghost samples
                 near_only = self.fast_paper and not self.bake_margins
+                origin = None
                 if near_only:
-                    self._fast_finish(tile)
+                    origin = self._fast_finish(tile)
+                    tile = self._near_ghosts(tile)
+                    if tile is None:
+                        self.clock.add("kernel", time.perf_counter() - t0)
+                        return
                 values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
-                                                  self.islands, KERNEL_DTYPE, self.fast, near_only)
+                                                  self.islands, KERNEL_DTYPE, self.fast, near_only, origin)
                 if self.fast_paper:
                     t1 = time.perf_counter()
                     self.clock.add("kernel", t1 - t0)
@@ -504,13 +509,48 @@ class _Baker:
             self._store(tile, vectors, values)
             self.clock.add("encode", time.perf_counter() - t1)
 
+    def _near_ghosts(self, tile):
+        """The part of a tile (a :class:`_Tile` of contiguous copies, its own halo included) whose
+        inner texels lie within the halo of a valid ghost sample, with the layer's samples in it;
+        None when no sample is valid. The continued fans of those texels are the same on the
+        part as on the whole tile (given the whole tile's origin)."""
+        layer, halo = tile.ghost, self.halo
+        H, W = tile.covered.shape
+        index = layer.index[layer.valid]
+        if index.size == 0:
+            return None
+        rows, cols = index // W, index % W
+        # the texels to redo, inside the tile; the part adds a halo around them
+        r0, r1 = max(int(rows.min()) - halo, halo), min(int(rows.max()) + halo + 1, H - halo)
+        c0, c1 = max(int(cols.min()) - halo, halo), min(int(cols.max()) + halo + 1, W - halo)
+        if r1 <= r0 or c1 <= c0:
+            return None
+        r0, r1, c0, c1 = r0 - halo, r1 + halo, c0 - halo, c1 + halo
+        region = (slice(r0, r1), slice(c0, c1))
+        rows, cols = layer.index // W, layer.index % W
+        inside = (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
+        part = layer.take(inside)
+        part.index = (rows[inside] - r0) * (c1 - c0) + (cols[inside] - c0)
+
+        def crop(channels):
+            return None if channels is None else np.ascontiguousarray(np.asarray(channels)[:, r0:r1, c0:c1])
+        # (one sample per texel: the compiled paper tiles' case) region texel (r, c) is map texel
+        # (box y0 - halo + r, box x0 - halo + c)
+        x0, y0 = tile.box[0] - halo, tile.box[1] - halo
+        box = (x0 + c0 + halo, y0 + r0 + halo, x0 + c1 - halo, y0 + r1 - halo)
+        return _Tile(box=box, covered=np.ascontiguousarray(tile.covered[region]),
+                     triangle=np.ascontiguousarray(tile.triangle[region]), bary=None,
+                     bary32=crop(tile.bary32), normal_raw=crop(tile.normal_raw), normal=crop(tile.normal),
+                     position=crop(tile.position), uv=None, offset=crop(tile.offset), ghost=part)
+
     def _fast_finish(self, tile):
         """Steps 2 to 4, tangent space and the colours of a tile without ghost samples, in one
         compiled kernel (core.fast_kernels.paper_tile), as _kernels, _vectors,
-        _to_tangent_space and _store do on the numpy path."""
+        _to_tangent_space and _store do on the numpy path; returns the origin of the tile's
+        relative positions (3 floats)."""
         halo, covered = self.halo, tile.covered
         position = np.asarray(tile.position)
-        origin = position.reshape(3, -1)[:, int(np.argmax(covered))].copy()
+        origin = first = position.reshape(3, -1)[:, int(np.argmax(covered))].copy()
         if self.settings.blur:
             position = np.stack(self._blur([c - r for c, r in zip(position, origin)], covered, tile.triangle))
             origin = np.zeros(3)
@@ -527,6 +567,7 @@ class _Baker:
         self.coverage[out] = covered[self._inner(tile)]
         if self.baked is not None:
             self.baked[out] = False
+        return list(first)
 
     def _inner(self, tile):
         """Slices of the tile itself within its region."""
@@ -624,33 +665,44 @@ class _Baker:
     def _fast_encode(self, tile, values):
         """Step 4, tangent space and colours of a tile's texel values in one compiled kernel
         (core.fast_kernels.encode), as _vectors, _to_tangent_space and _store do."""
-        none = np.zeros((0, 0, 0), dtype=np.float32)
-        frames = (none, none, none)
-        if self.settings.space == "TANGENT":
-            normal, tan, bitangents = self._frames(tile, values)
-            frames = (np.stack(normal), np.stack(tan), none if bitangents is None else np.stack(bitangents))
         x0, y0, x1, y1 = tile.box
-        self.fast.encode(np.stack(values.shading), np.stack(values.geometric), np.stack(values.geometric_displaced),
-                         values.written, *frames, self.settings.space == "TANGENT", self.settings.green == "DIRECTX",
-                         self.maps["displaced_normal"], x0, y0)
         out = (slice(y0, y1), slice(x0, x1))
+        # only the written texels' bounding box (near the seams, when the plain kernel did the rest)
+        rows, cols = np.nonzero(values.written.any(axis=1))[0], np.nonzero(values.written.any(axis=0))[0]
+        if rows.size:
+            box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+            none = np.zeros((0, 0, 0), dtype=np.float32)
+            frames = (none, none, none)
+            if self.settings.space == "TANGENT":
+                normal, tan, bitangents = self._frames(tile, values, box)
+                frames = (np.stack(normal), np.stack(tan), none if bitangents is None else np.stack(bitangents))
+            self.fast.encode(*(np.stack([c[box] for c in chans]) for chans in
+                               (values.shading, values.geometric, values.geometric_displaced)),
+                             values.written[box], *frames, self.settings.space == "TANGENT",
+                             self.settings.green == "DIRECTX", self.maps["displaced_normal"],
+                             x0 + box[1].start, y0 + box[0].start)
         covered = tile.covered[self._inner(tile)]
         self.coverage[out] = covered
         if self.baked is not None:
             self.baked[out] = values.written & ~covered
 
-    def _frames(self, tile, values):
-        """The inner texels' tangent frames: interpolated normals and tangents (with their signs:
-        4 arrays) and per-vertex bitangents (or None); a baked margin texel takes the frame of its
-        island's chart continued (core.seams)."""
+    def _frames(self, tile, values, box=None):
+        """The inner texels' tangent frames (or those of ``box``, slices of the inner texels):
+        interpolated normals and tangents (with their signs: 4 arrays) and per-vertex bitangents
+        (or None); a baked margin texel takes the frame of its island's chart continued
+        (core.seams)."""
         inner = self._inner(tile)
+        own = values.own
+        if box is not None:
+            inner = tuple(slice(i.start + b.start, i.start + b.stop) for i, b in zip(inner, box))
+            own = None if own is None else own[box]
         triangle, bary = tile.triangle[inner], [b[inner] for b in tile.bary32]
         tan = _interp(self.tangents, triangle, bary)
         normal = [n[inner] for n in tile.normal_raw]
         bitangents = None if self.bitangents is None else _interp(self.bitangents, triangle, bary)
-        if values.own is not None and (values.own >= 0).any():
-            mask = values.own >= 0
-            n, t, b = self.continuation.frames(tile.ghost, values.own[mask])
+        if own is not None and (own >= 0).any():
+            mask = own >= 0
+            n, t, b = self.continuation.frames(tile.ghost, own[mask])
             for target, source in ((normal, n), (tan, t), (bitangents, b)):
                 for c in range(len(target or ())):
                     target[c] = target[c].copy()

@@ -894,7 +894,7 @@ class TexelValues:
     origin: list
 
 
-def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False):
+def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False, origin=None):
     """Steps 2 and 3 of a tile with ghost samples: each island's fans (and blur) on that island's
     texels continued by its ghost samples, so that a texel by a seam sees a full neighbourhood.
 
@@ -909,6 +909,8 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
     near_only : only the texels within ``halo`` of a ghost sample of their island (the others'
         fans read no ghost sample: the caller has them from the plain kernels); for layers
         without primary samples (no baked margins)
+    origin : 3 floats, the origin of the relative positions (None: the tile's first covered
+        texel, or its first sample)
 
     Returns
     -------
@@ -923,7 +925,8 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
     own[layer.index[mine_own]] = np.flatnonzero(mine_own)
     own = own.reshape(H, W)
     label_map = np.where(covered, real_label, np.where(own >= 0, layer.label[own], -1))
-    origin = [c[covered][0] for c in tile.position] if covered.any() else list(layer.position[0])
+    if origin is None:
+        origin = [c[covered][0] for c in tile.position] if covered.any() else list(layer.position[0])
     shape = (H - 2 * halo, W - 2 * halo)
     out = TexelValues(written=label_map[inner] >= 0, own=own[inner],
                       shading=_composite(tile.normal, layer.normal.astype(np.float32), own, inner),
