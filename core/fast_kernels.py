@@ -224,8 +224,18 @@ def _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t, f0, f1, f2
     return _to_tangent(vx, vy, vz, n0, n1, n2, t0, t1, t2, b0, b1, b2)
 
 
+@numba.njit(inline="always")
+def _inside_face(tri, t, Y, X, m0, m1, m2, m3, m4, m5, m6, m7):
+    """Texel (Y, X)'s eight neighbours covered (their masks) by its own triangle ``t``
+    (core.normals.inside_faces), without a branch per neighbour."""
+    covered = (m0 > 0) & (m1 > 0) & (m2 > 0) & (m3 > 0) & (m4 > 0) & (m5 > 0) & (m6 > 0) & (m7 > 0)
+    same = ((tri[Y, X + 1] == t) & (tri[Y + 1, X + 1] == t) & (tri[Y + 1, X] == t) & (tri[Y + 1, X - 1] == t)
+            & (tri[Y, X - 1] == t) & (tri[Y - 1, X - 1] == t) & (tri[Y - 1, X] == t) & (tri[Y - 1, X + 1] == t))
+    return covered & same
+
+
 @numba.njit(**_JIT)
-def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, tri, bary32,
+def paper_tile(pos, off, origin, weight, labels, halo, winding, faces, normal, n_raw, tri, bary32,
                tangents, bitangents, tangent_space, directx, out, x0, y0, x1, y1):
     """Steps 2 to 4 of a tile that reads no ghost samples (``core.pipeline._Baker._kernels`` and
     ``_vectors``), then tangent space (``_to_tangent_space``) and the colours into ``out``.
@@ -233,7 +243,9 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
     pos, off : (3, H, W) float64 positions and displacements; origin : (3,) float64
     weight : (H, W) float32 coverage; labels : (H, W) int32 islands (a neighbour of another
         island than the texel's counts as uncovered)
-    winding : (t,) float32; normal, n_raw : (3, H, W) float32 unit and interpolated normals
+    winding : (t,) float32; faces : (t, 3) float32 face normals (NaN rows: thin faces) for the
+        texels inside one face (core.normals.with_face_normals), or (0, 3): fans everywhere
+    normal, n_raw : (3, H, W) float32 unit and interpolated normals
     tri : (H, W) intp; bary32 : (3, H, W) float32
     tangents : (3 corners, 4, t) float32; bitangents : (3, 3, t) float32 or (0, 0, 0)
     out : (height, width, 3) float32, the map; the tile is ``x0 <= x < x1``, ``y0 <= y < y1``
@@ -257,7 +269,14 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
             m2, m3 = _mask(weight, labels, lc, Y + 1, X), _mask(weight, labels, lc, Y + 1, X - 1)
             m4, m5 = _mask(weight, labels, lc, Y, X - 1), _mask(weight, labels, lc, Y - 1, X - 1)
             m6, m7 = _mask(weight, labels, lc, Y - 1, X), _mask(weight, labels, lc, Y - 1, X + 1)
-            gx, gy, gz = _fan(base, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
+            inside = False
+            if faces.shape[0] > 0 and weight[Y, X] > 0 and _inside_face(tri, t, Y, X, m0, m1, m2, m3, m4, m5, m6, m7):
+                gx = faces[t, 0]
+                if gx == gx:  # not NaN: a well-shaped face
+                    gy, gz = faces[t, 1], faces[t, 2]
+                    inside = True
+            if not inside:
+                gx, gy, gz = _fan(base, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
             dx, dy, dz = _fan(displaced, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
             vx, vy, vz = _normalize((sx + dx) - gx, (sy + dy) - gy, (sz + dz) - gz, dx, dy, dz)
             if tangent_space:

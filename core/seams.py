@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .normals import blur_soa, fan_normals_soa
+from .normals import blur_soa, fan_normals_soa, with_face_normals
 from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
 
 # unfolding stops after this many triangles even if ghosts are still within reach (a guard
@@ -894,7 +894,8 @@ class TexelValues:
     origin: list
 
 
-def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False, origin=None):
+def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False, origin=None,
+                      faces=None):
     """Steps 2 and 3 of a tile with ghost samples: each island's fans (and blur) on that island's
     texels continued by its ghost samples, so that a texel by a seam sees a full neighbourhood.
 
@@ -911,6 +912,8 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
         without primary samples (no baked margins)
     origin : 3 floats, the origin of the relative positions (None: the tile's first covered
         texel, or its first sample)
+    faces : (t, 3) float32 face normals for the texels inside one face (without blur;
+        core.normals.with_face_normals), or None
 
     Returns
     -------
@@ -936,10 +939,7 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
                       displaced=[np.zeros(shape) for _ in range(3)], origin=origin)
     written = np.zeros(shape, dtype=bool) if near_only else out.written
     # near only: the islands with a valid ghost sample (no other island's texel is near one)
-    present = layer.label[layer.valid] if near_only else label_map[inner][out.written]
-    for island in np.flatnonzero(np.bincount(present + 1)) - 1 if present.size else ():
-        if island < 0:
-            continue
+    for island in _labels_of(layer.label[layer.valid] if near_only else label_map[inner][out.written]):
         centres = np.zeros((H, W), dtype=bool)
         centres[inner] = label_map[inner] == island
         if near_only:
@@ -949,7 +949,18 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
             written |= centres[inner]
         _island_fans(tile, layer, island, centres, real_label == island, halo, blur, winding, dtype, out, fast)
     out.written = written
+    if faces is not None and not blur:
+        ring = (slice(halo - 1, H - halo + 1), slice(halo - 1, W - halo + 1))
+        with_face_normals(out.geometric, tile.triangle[ring], covered[ring], faces)
     return out
+
+
+def _labels_of(labels):
+    """The distinct non-negative labels of an int array, ascending."""
+    if labels.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    present = np.flatnonzero(np.bincount(np.maximum(labels, -1) + 1)) - 1
+    return present[present >= 0]
 
 
 def _near_samples(layer, island, shape, reach):

@@ -275,3 +275,69 @@ def test_displaced_normals_fold_falls_back_to_geometric_displaced():
     gd = g - ns
     np.testing.assert_array_equal(ns + gd - g, 0.0)  # exactly zero in floating point
     np.testing.assert_array_equal(displaced_normals(ns, g, gd), gd)
+
+
+# --------------------------------------------------------------------------- texels inside a face
+
+def _triangle_patch(rng, mirrored):
+    """A random triangle in space with random UVs (clockwise when ``mirrored``) and the 3x3
+    patch of texel positions its affine map gives around a point inside it (x, y: texels)."""
+    p = rng.normal(size=(3, 3))
+    uv = np.array([[0.0, 0.0], [7.0, 1.0], [2.0, 6.0]]) + rng.normal(scale=0.5, size=(3, 2))
+    if mirrored:
+        uv = uv[[0, 2, 1]]
+    # P(x, y) = p0 + J @ ((x, y) - uv0), with J the 3x2 derivative of the face's map
+    J = np.stack([p[1] - p[0], p[2] - p[0]], 1) @ np.linalg.inv(np.stack([uv[1] - uv[0], uv[2] - uv[0]], 1))
+    centre = uv.mean(axis=0)
+    y, x = np.mgrid[-1:2, -1:2].astype(np.float64)
+    chans = [p[0][c] + J[c, 0] * (x + centre[0] - uv[0, 0]) + J[c, 1] * (y + centre[1] - uv[0, 1]) for c in range(3)]
+    det = np.linalg.det(np.stack([uv[1] - uv[0], uv[2] - uv[0]], 1))
+    return p, chans, np.sign(det)
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_a_faces_normal_is_its_inner_texels_fan(mirrored):
+    """face_normals is what the fan gives a texel whose neighbours all lie in the face, with
+    clockwise UVs too (the fan's winding and the face's cancel)."""
+    from displaced_normals.core.normals import face_normals, fan_normals_soa
+    rng = np.random.default_rng(7 if mirrored else 3)
+    worst = 0.0
+    for _ in range(50):
+        p, chans, winding = _triangle_patch(rng, mirrored)
+        assert winding == (-1 if mirrored else 1)
+        fan, valid = fan_normals_soa(chans, np.ones((3, 3)), np.full((1, 1), winding), [np.zeros((1, 1))] * 3)
+        assert valid.all()
+        face = face_normals(p[None])[0]
+        worst = max(worst, float(np.abs(np.array([c[0, 0] for c in fan]) - face).max()))
+    assert worst < 1e-6
+
+
+def test_thin_faces_keep_their_fans():
+    from displaced_normals.core.normals import WELL_SHAPED_FACE, face_normals
+    p = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]],                       # well shaped
+                  [[0, 0, 0], [1, 0, 0], [2, WELL_SHAPED_FACE / 10, 0]],    # a sliver
+                  [[0, 0, 0], [1, 1, 1], [2, 2, 2]],                        # no area
+                  [[1, 1, 1], [1, 1, 1], [1, 1, 1]]], dtype=np.float64)     # a point
+    faces = face_normals(p)
+    np.testing.assert_array_equal(faces[0], [0, 0, 1])
+    assert np.isnan(faces[1:, 0]).all()
+
+
+def test_with_face_normals_sets_only_texels_inside_one_face():
+    from displaced_normals.core.normals import face_normals, inside_faces, with_face_normals
+    triangle = np.zeros((6, 7), dtype=np.intp)
+    triangle[:, 4:] = 1
+    covered = np.ones((6, 7), dtype=bool)
+    covered[0, 0] = False
+    inside = inside_faces(triangle, covered)
+    # inner texels (4, 5) are the map's rows 1..4, columns 1..5; a texel beside the border of
+    # faces 0 and 1 (map columns 3 and 4) or beside the uncovered corner is not inside
+    expected = np.array([[0, 1, 0, 0, 1], [1, 1, 0, 0, 1], [1, 1, 0, 0, 1], [1, 1, 0, 0, 1]], dtype=bool)
+    np.testing.assert_array_equal(inside, expected)
+    faces = face_normals(np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 0, 1], [0, 1, 0]]], float))
+    geometric = [np.full((4, 5), 9.0, dtype=np.float32) for _ in range(3)]
+    with_face_normals(geometric, triangle, covered, faces)
+    got = np.stack(geometric, -1)
+    np.testing.assert_array_equal(got[~expected], 9.0)
+    np.testing.assert_array_equal(got[expected & (np.arange(5) < 3)], [[0, 0, 1]] * 7)
+    np.testing.assert_array_equal(got[expected & (np.arange(5) == 4)], [[-1, 0, 0]] * 4)
