@@ -5,12 +5,16 @@ colour; tests/test_accel.py).
 numba is imported on the first bake that asks for it, not when the extension registers
 (importing it takes about a second). Its kernels are compiled on first use and cached on disk
 (``cache=True``: beside the module, or numba's own cache folder where that is read-only); the
-time spent importing and compiling is reported as the bake's ``compile`` stage.
+time spent importing and compiling is reported as the bake's ``compile`` stage. An expression's
+kernels are emitted as a module into the user's cache folder (:func:`cache_folder`) and cached
+by numba from there, so a later session reads them instead of compiling them again.
 
 ``DNB_ACCEL=numpy`` in the environment forces the numpy path.
 """
 
+import hashlib
 import os
+import sys
 import threading
 import time
 
@@ -162,14 +166,70 @@ def expression_kernel(expression, grid=False, compile=False):
         return compiled.get(source)
 
 
+def cache_folder():
+    """Where expression kernels are kept between sessions: ``DNB_CACHE_DIR``, else the user's
+    cache folder (XDG_CACHE_HOME or ~/.cache, ~/Library/Caches, %LOCALAPPDATA%) under
+    ``displaced_normals/expressions``."""
+    folder = os.environ.get("DNB_CACHE_DIR", "").strip()
+    if not folder:
+        if sys.platform == "win32":
+            root = os.environ.get("LOCALAPPDATA") or os.path.expanduser("~\\AppData\\Local")
+        elif sys.platform == "darwin":
+            root = os.path.expanduser("~/Library/Caches")
+        else:
+            root = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+        folder = os.path.join(root, "displaced_normals")
+    return os.path.join(folder, "expressions")
+
+
+def _source_module(source):
+    """The emitted source as a module file in :func:`cache_folder` (numba caches only functions
+    read from a file), imported; None where the folder cannot be written (then the kernel is
+    compiled in every session). The file is named by the source's hash and rewritten only when
+    its content differs, so numba's cache of it stays valid."""
+    import importlib.util
+    name = "dnb_expression_" + hashlib.sha256(source.encode()).hexdigest()[:24]
+    folder = cache_folder()
+    path = os.path.join(folder, name + ".py")
+    try:
+        with open(path, encoding="utf-8") as f:
+            current = f.read()
+    except OSError:
+        current = None
+    try:
+        if current != source:
+            os.makedirs(folder, exist_ok=True)
+            temporary = f"{path}.{os.getpid()}.{threading.get_ident()}.tmp"
+            with open(temporary, "w", encoding="utf-8") as f:
+                f.write(source)
+            os.replace(temporary, path)
+        if name in sys.modules:
+            return sys.modules[name]
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    except (OSError, ImportError, SyntaxError):
+        return None
+    # numba's cache finds a kernel's module by name when it loads the kernel
+    sys.modules[name] = module
+    return module
+
+
 def _compile_expression(source, grid):
     """njit the emitted source (core.expression: fixed names, numbers by repr(float), operators
-    and functions from fixed tables, never the user's text) and call it once (compiles)."""
+    and functions from fixed tables, never the user's text) and call it once (compiles, or
+    loads numba's cache of it from an earlier session)."""
     import numpy as np
-    namespace = {"np": np}
-    exec(compile(source, "<displacement expression>", "exec"), namespace)  # noqa: S102
-    fn = namespace["grid_kernel" if grid else "kernel"]
-    kernel = _state["numba"].njit(nogil=True, error_model="numpy", boundscheck=False)(fn)
+    module = _source_module("import numpy as np\n\n\n" + source)
+    options = {"nogil": True, "error_model": "numpy", "boundscheck": False}
+    name = "grid_kernel" if grid else "kernel"
+    if module is not None:
+        fn, options["cache"] = getattr(module, name), True
+    else:
+        namespace = {"np": np}
+        exec(compile(source, "<displacement expression>", "exec"), namespace)  # noqa: S102
+        fn = namespace[name]
+    kernel = _state["numba"].njit(**options)(fn)
     if grid:
         chans = np.zeros((3, 1, 1))
         kernel(np.ones((1, 1), dtype=bool), chans, np.zeros((3, 1, 1), np.float32), 0, 0, 1, 1, 0, 1.0, chans)

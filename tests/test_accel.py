@@ -287,3 +287,38 @@ def test_texels_inside_a_face_take_its_normal_on_both_paths(monkeypatch):
         a, b = faces.maps["displaced_normal"], fan.maps["displaced_normal"]
         assert np.abs(a - b).max() <= 2.5e-7
         assert (a != b).mean() > 0.01  # the faces were used (their normals round differently)
+
+
+_CACHED_EXPRESSION = """
+import sys
+sys.path.insert(0, {root!r})
+import bake
+bake.load_package()
+from displaced_normals.core import accel
+from displaced_normals.core.expression import compile_expression
+accel.kernels()
+e = compile_expression("0.01 * sin(41 * u) * cos(29 * v) + 0.003 * Pz")
+accel.prepare(e, accel.COMPILE_EXPRESSIONS_FROM)
+print(len(accel.expression_kernel(e).stats.cache_hits), len(accel.expression_kernel(e, grid=True).stats.cache_hits))
+"""
+
+
+def test_expression_kernels_are_cached_between_sessions(tmp_path):
+    """The second session reads both kernels of an expression from the cache folder (numba's
+    cache of the emitted module); a folder that cannot be written only costs the cache."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = _CACHED_EXPRESSION.format(root=root)
+
+    def session(folder):
+        env = {**os.environ, "DNB_CACHE_DIR": str(folder)}
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split()
+    assert session(tmp_path) == ["0", "0"]
+    assert session(tmp_path) == ["1", "1"]
+    modules = list((tmp_path / "expressions").glob("dnb_expression_*.py"))
+    assert len(modules) == 2
+    assert sorted("def grid_kernel(" in m.read_text() for m in modules) == [False, True]
+    blocked = tmp_path / "a file"
+    blocked.write_text("not a folder")
+    assert session(blocked) == ["0", "0"]
