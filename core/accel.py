@@ -220,13 +220,13 @@ def _compile_expression(source, grid):
     and functions from fixed tables, never the user's text) and call it once (compiles, or
     loads numba's cache of it from an earlier session)."""
     import numpy as np
-    module = _source_module("import numpy as np\n\n\n" + source)
+    module = _source_module("import numba\nimport numpy as np\n\n\n" + source)
     options = {"nogil": True, "error_model": "numpy", "boundscheck": False}
     name = "grid_kernel" if grid else "kernel"
     if module is not None:
         fn, options["cache"] = getattr(module, name), True
     else:
-        namespace = {"np": np}
+        namespace = {"np": np, "numba": _state["numba"]}
         exec(compile(source, "<displacement expression>", "exec"), namespace)  # noqa: S102
         fn = namespace[name]
     kernel = _state["numba"].njit(**options)(fn)

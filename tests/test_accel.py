@@ -322,3 +322,65 @@ def test_expression_kernels_are_cached_between_sessions(tmp_path):
     blocked = tmp_path / "a file"
     blocked.write_text("not a folder")
     assert session(blocked) == ["0", "0"]
+
+
+VECTOR = ["sin(1e6 * u) + cos(70000 * v)", "sin(u / (u - u)) + cos(-v / (u - u))", "sin((u - u) / (u - u))",
+          "sin(sin(3 * u) * 40) + cos(cos(Px) * sin(Nz * 9)) - sin(3 * u)", "cos(Px) if u < 0.5 else sin(Py)",
+          "sin(1e300 * u) * 0 + 1", "cos(pi / 2 * floor(u * 8)) + sin(pi * floor(v * 8))", "0.05 * sin(Px), cos(Py), u"]
+
+
+def _grid_against_closures(text, rtol, atol, seed=11):
+    """The grid kernel of ``text`` on a random tile against the numpy closures."""
+    expression = compile_expression(text)
+    accel.prepare(expression, accel.COMPILE_EXPRESSIONS_FROM)
+    kernel = accel.expression_kernel(expression, grid=True)
+    assert kernel is not None
+    rng = np.random.default_rng(seed)
+    H, W, x0, y0, width, height, halo, scale = 37, 53, 40, 9, 300, 200, 2, 0.7
+    covered = rng.random((H, W)) < 0.8
+    pos = rng.normal(size=(3, H, W))
+    nor = rng.normal(size=(3, H, W)).astype(np.float32)
+    out = np.zeros((3, H, W))
+    bad = kernel(covered, pos, nor, x0, y0, width, height, halo, scale, out)
+    Y, X = np.nonzero(covered)
+    u, v = (x0 + X + 0.5) / width, (y0 + Y + 0.5) / height
+    N = nor[:, Y, X].T.astype(np.float64)
+    with accel.numpy_path():
+        values = expression.evaluate(pos[:, Y, X].T, N, u, v)
+    offsets = (values[:, None] * N if values.ndim == 1 else values) * scale
+    finite = np.isfinite(offsets).all(axis=1)
+    got = out[:, Y, X].T
+    np.testing.assert_allclose(got[finite], offsets[finite], rtol=rtol, atol=atol, err_msg=text)
+    assert not got[~finite].any()
+    inside = (Y >= halo) & (Y < H - halo) & (X >= halo) & (X < W - halo)
+    assert bad == int((~finite & inside).sum())
+    assert not out[:, ~covered].any()
+
+
+@pytest.mark.parametrize("text", SPECIAL + VECTOR + [PAPER_EXPRESSION])
+def test_the_grid_kernel_gives_the_closures_offsets(text):
+    """The grid kernel (sines and cosines a row at a time, vectorized; numpy's for arguments of
+    2**16 or more, infinite or NaN) against the numpy closures on a tile's texels: the same
+    offsets within 1e-12 relative or 1e-13 absolute (a sine's last bit, 1e-16, grows with what
+    the expression multiplies it by: 40 in one case here), zero and counted inside the halo
+    where not finite."""
+    _grid_against_closures(text, 1e-12, 1e-13)
+
+
+def test_the_grid_kernel_of_generated_expressions():
+    """Valid expressions of the fuzz corpus (nested calls, conditionals, every function) by the
+    grid kernel against the closures (within 1e-9, the corpus's own check: a generated
+    expression can multiply a last-bit difference by a lot)."""
+    import random
+
+    from test_expression_fuzz import SEED, valid_expression
+    rng = random.Random(SEED + 2)
+    tried = 0
+    while tried < 12:
+        text = valid_expression(rng)
+        try:
+            compile_expression(text)
+        except Exception:  # noqa: BLE001 - refused (not finite, overflow): the corpus's other half
+            continue
+        _grid_against_closures(text, 1e-9, 1e-9, seed=tried)
+        tried += 1
