@@ -102,9 +102,8 @@ def _warm(k):
         k.encode(chans32, chans32, chans32, covered, *frames, True, False, out, 0, 0)
     for bitangents in (np.zeros((3, 3, 1), f32), np.zeros((0, 0, 0), f32)):
         for flag in (False, True):
-            faces = np.zeros((1 if flag else 0, 3), f32)
             k.paper_tile(chans64, chans64, np.zeros(3, f64), np.zeros((3, 3), f32), np.zeros((3, 3), np.int32), 1,
-                         np.zeros(1, f32), faces, chans32, chans32, tri.astype(np.intp), chans32,
+                         np.zeros(1, f32), chans32, chans32, tri.astype(np.intp), chans32,
                          np.zeros((3, 4, 1), f32), bitangents, flag, flag, out, 0, 0, 1, 1)
 
 

@@ -225,17 +225,61 @@ def _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t, f0, f1, f2
 
 
 @numba.njit(inline="always")
-def _inside_face(tri, t, Y, X, m0, m1, m2, m3, m4, m5, m6, m7):
-    """Texel (Y, X)'s eight neighbours covered (their masks) by its own triangle ``t``
-    (core.normals.inside_faces), without a branch per neighbour."""
-    covered = (m0 > 0) & (m1 > 0) & (m2 > 0) & (m3 > 0) & (m4 > 0) & (m5 > 0) & (m6 > 0) & (m7 > 0)
-    same = ((tri[Y, X + 1] == t) & (tri[Y + 1, X + 1] == t) & (tri[Y + 1, X] == t) & (tri[Y + 1, X - 1] == t)
-            & (tri[Y, X - 1] == t) & (tri[Y - 1, X - 1] == t) & (tri[Y - 1, X] == t) & (tri[Y - 1, X + 1] == t))
-    return covered & same
+def _same(labels, label, Y, X):
+    """1 where texel (Y, X) has the label (:func:`_row_fans`), else 0 (float32)."""
+    return _F32(1) if labels[Y, X] == label else _F32(0)
+
+
+@numba.njit(inline="always")
+def _arm_to(P, Y, X, Yn, Xn, m):
+    """float32(P[Yn, Xn] - P[Y, X]) * m, per channel (:func:`_arm` with unsigned indices)."""
+    return (_F32(P[0, Yn, Xn] - P[0, Y, X]) * m, _F32(P[1, Yn, Xn] - P[1, Y, X]) * m,
+            _F32(P[2, Yn, Xn] - P[2, Y, X]) * m)
+
+
+@numba.njit(inline="always")
+def _row_fans(P, labels, Y, halo, w, fan):
+    """The fans of texels (Y, halo .. halo + w - 1) of positions ``P`` (3, H, W) into ``fan``
+    (3, w): unit and unwound (winding 1), or zero where degenerate (the caller applies the
+    winding and the fallback); ``labels`` (H, W) float64: the texel's island + 1 where covered,
+    0 elsewhere, so that one comparison masks a neighbour as :func:`_mask` does.
+
+    The indices are unsigned, so that numba adds no negative-index wraparound: the loop then
+    vectorizes (8 texels at a time), about 6 ns a fan against 25."""
+    one, zero, k = _F32(1), _F32(0), np.uint64(1)
+    Yc = np.uint64(Y)
+    Ym, Yp = Yc - k, Yc + k
+    first = np.uint64(halo)
+    for x in range(np.uint64(w)):
+        X = x + first
+        Xm, Xp = X - k, X + k
+        lc = labels[Yc, X]
+        m0, m1 = _same(labels, lc, Yc, Xp), _same(labels, lc, Yp, Xp)
+        m2, m3 = _same(labels, lc, Yp, X), _same(labels, lc, Yp, Xm)
+        m4, m5 = _same(labels, lc, Yc, Xm), _same(labels, lc, Ym, Xm)
+        m6, m7 = _same(labels, lc, Ym, X), _same(labels, lc, Ym, Xp)
+        # the arms as _fan takes them: E NE N NW, then W SW S SE negated (from the neighbour)
+        f0, f1, f2 = _fan_sum(_arm_to(P, Yc, X, Yc, Xp, m0), _arm_to(P, Yc, X, Yp, Xp, m1),
+                              _arm_to(P, Yc, X, Yp, X, m2), _arm_to(P, Yc, X, Yp, Xm, m3),
+                              _arm_to(P, Yc, Xm, Yc, X, m4), _arm_to(P, Ym, Xm, Yc, X, m5),
+                              _arm_to(P, Ym, X, Yc, X, m6), _arm_to(P, Ym, Xp, Yc, X, m7), one, zero, zero, zero)
+        fan[0, x] = f0
+        fan[1, x] = f1
+        fan[2, x] = f2
+
+
+@numba.njit(inline="always")
+def _wound(fan, x, wind, s0, s1, s2):
+    """A fan of :func:`_row_fans` with its winding, or the fallback where it was degenerate
+    (``_fan_sum``'s ``ax * (winding / length)``: the same float32 for a winding of +-1)."""
+    f0, f1, f2 = fan[0, x], fan[1, x], fan[2, x]
+    if f0 == 0 and f1 == 0 and f2 == 0:
+        return s0, s1, s2
+    return f0 * wind, f1 * wind, f2 * wind
 
 
 @numba.njit(**_JIT)
-def paper_tile(pos, off, origin, weight, labels, halo, winding, faces, normal, n_raw, tri, bary32,
+def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, tri, bary32,
                tangents, bitangents, tangent_space, directx, out, x0, y0, x1, y1):
     """Steps 2 to 4 of a tile that reads no ghost samples (``core.pipeline._Baker._kernels`` and
     ``_vectors``), then tangent space (``_to_tangent_space``) and the colours into ``out``.
@@ -243,51 +287,49 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, faces, normal, n
     pos, off : (3, H, W) float64 positions and displacements; origin : (3,) float64
     weight : (H, W) float32 coverage; labels : (H, W) int32 islands (a neighbour of another
         island than the texel's counts as uncovered)
-    winding : (t,) float32; faces : (t, 3) float32 face normals (NaN rows: thin faces) for the
-        texels inside one face (core.normals.with_face_normals), or (0, 3): fans everywhere
-    normal, n_raw : (3, H, W) float32 unit and interpolated normals
+    winding : (t,) float32; normal, n_raw : (3, H, W) float32 unit and interpolated normals
     tri : (H, W) intp; bary32 : (3, H, W) float32
     tangents : (3 corners, 4, t) float32; bitangents : (3, 3, t) float32 or (0, 0, 0)
     out : (height, width, 3) float32, the map; the tile is ``x0 <= x < x1``, ``y0 <= y < y1``
     (written at its covered texels only; always the RGB view of an RGBA map, one layout)
+
+    Row by row: both fans of the row's texels in vectorized loops (:func:`_row_fans`), then each
+    covered texel's winding and fallback, step 4, frame and colour.
     """
+    H, W = weight.shape
     h, w = y1 - y0, x1 - x0
     per_vertex = bitangents.shape[2] > 0
     half = _F32(0.5)
     base, displaced = _relative(pos, off, origin)
+    # island + 1 where covered, 0 elsewhere (exact in float64 for any island count)
+    covered_label = np.empty((H, W))
+    for Y in range(H):
+        for X in range(W):
+            covered_label[Y, X] = np.float64(labels[Y, X]) + 1.0 if weight[Y, X] > 0 else 0.0
+    geometric = np.empty((3, w), dtype=np.float32)
+    geometric_displaced = np.empty((3, w), dtype=np.float32)
     for y in range(h):
         Y = y + halo
+        _row_fans(base, covered_label, Y, halo, w, geometric)
+        _row_fans(displaced, covered_label, Y, halo, w, geometric_displaced)
         for x in range(w):
             X = x + halo
-            # no early exit for uncovered texels (their values are finite and unused): the loop
-            # stays free of branches the compiler cannot turn into selects, so it vectorizes
+            if not weight[Y, X] > 0:
+                continue
             t = tri[Y, X]
             wind = winding[t]
             sx, sy, sz = normal[0, Y, X], normal[1, Y, X], normal[2, Y, X]
-            lc = labels[Y, X]
-            m0, m1 = _mask(weight, labels, lc, Y, X + 1), _mask(weight, labels, lc, Y + 1, X + 1)
-            m2, m3 = _mask(weight, labels, lc, Y + 1, X), _mask(weight, labels, lc, Y + 1, X - 1)
-            m4, m5 = _mask(weight, labels, lc, Y, X - 1), _mask(weight, labels, lc, Y - 1, X - 1)
-            m6, m7 = _mask(weight, labels, lc, Y - 1, X), _mask(weight, labels, lc, Y - 1, X + 1)
-            inside = False
-            if faces.shape[0] > 0 and weight[Y, X] > 0 and _inside_face(tri, t, Y, X, m0, m1, m2, m3, m4, m5, m6, m7):
-                gx = faces[t, 0]
-                if gx == gx:  # not NaN: a well-shaped face
-                    gy, gz = faces[t, 1], faces[t, 2]
-                    inside = True
-            if not inside:
-                gx, gy, gz = _fan(base, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
-            dx, dy, dz = _fan(displaced, Y, X, m0, m1, m2, m3, m4, m5, m6, m7, wind, sx, sy, sz)
+            gx, gy, gz = _wound(geometric, x, wind, sx, sy, sz)
+            dx, dy, dz = _wound(geometric_displaced, x, wind, sx, sy, sz)
             vx, vy, vz = _normalize((sx + dx) - gx, (sy + dy) - gy, (sz + dz) - gz, dx, dy, dz)
             if tangent_space:
                 vx, vy, vz = _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t,
                                        bary32[0, Y, X], bary32[1, Y, X], bary32[2, Y, X], Y, X)
                 if directx:
                     vy = -vy
-            if weight[Y, X] > 0:
-                out[y0 + y, x0 + x, 0] = vx * half + half
-                out[y0 + y, x0 + x, 1] = vy * half + half
-                out[y0 + y, x0 + x, 2] = vz * half + half
+            out[y0 + y, x0 + x, 0] = vx * half + half
+            out[y0 + y, x0 + x, 1] = vy * half + half
+            out[y0 + y, x0 + x, 2] = vz * half + half
 
 
 @numba.njit(**_JIT)

@@ -18,58 +18,6 @@ FAN_OFFSETS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, 
 _RING = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")
 # a fan whose summed area is below this fraction of its squared arm lengths is degenerate
 DEGENERATE_FAN = 1e-12
-# a face whose area is at least this fraction of its two edges' squared lengths gives its own
-# normal to the texels inside it (face_normals); thinner faces keep their texels' fans
-WELL_SHAPED_FACE = 1e-6
-
-
-def face_normals(positions):
-    """The unit normal of every triangle, float32 (t, 3): the undisplaced fan of a texel whose
-    eight neighbours lie in its own triangle (one plane), without its rounding.
-
-    On a plane P(x, y) = P0 + x Px + y Py the fan sums to a positive multiple of Px x Py, times
-    the UV winding; with the face's UV winding that is the direction of (p1 - p0) x (p2 - p0)
-    whichever way its UVs wind. Rows of faces too thin for that (area under WELL_SHAPED_FACE of
-    the edges' squared lengths, or none) are NaN: their texels keep the fan.
-
-    positions : (t, 3, 3) float, corner positions
-    """
-    p = np.asarray(positions, dtype=np.float64)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    cross = np.cross(e1, e2)
-    length = np.sqrt(np.einsum("ij,ij->i", cross, cross))
-    shaped = length > WELL_SHAPED_FACE * (np.einsum("ij,ij->i", e1, e1) + np.einsum("ij,ij->i", e2, e2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = cross / np.where(shaped, length, 1)[:, None]
-    out[~shaped] = np.nan
-    return out.astype(np.float32)
-
-
-def inside_faces(triangle, covered):
-    """(h, w) bool for the inner texels of (h + 2, w + 2) maps: covered texels whose eight
-    neighbours are covered by the same triangle."""
-    centre = triangle[1:-1, 1:-1]
-    inside = covered[1:-1, 1:-1].copy()
-    H, W = triangle.shape
-    for dx, dy in FAN_OFFSETS:
-        window = (slice(1 + dy, H - 1 + dy), slice(1 + dx, W - 1 + dx))
-        inside &= covered[window] & (triangle[window] == centre)
-    return inside
-
-
-def with_face_normals(geometric, triangle, covered, faces):
-    """The undisplaced fans (3 (h, w) arrays, in place) of the texels inside one well-shaped
-    face (:func:`inside_faces`, with ``triangle`` and ``covered`` (h + 2, w + 2)) set to the
-    face's normal (:func:`face_normals`)."""
-    inside = inside_faces(triangle, covered)
-    t = triangle[1:-1, 1:-1][inside]
-    normals = faces[t]
-    shaped = ~np.isnan(normals[:, 0])
-    rows, cols = np.nonzero(inside)
-    rows, cols, normals = rows[shaped], cols[shaped], normals[shaped]
-    for c in range(3):
-        geometric[c][rows, cols] = normals[:, c]
-    return geometric
 
 
 def fan_normals(positions, covered, winding, fallback):

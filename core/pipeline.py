@@ -37,7 +37,7 @@ from . import memory as _memory
 from . import seams as _seams
 from . import smooth as _smooth
 from .errors import BakeCancelled, DisplacementError, MeshError
-from .normals import blur_soa, displaced_normals_soa, face_normals, fan_normals_soa, normalize_soa, with_face_normals
+from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize, region_triangles
 from .settings import NORMAL_MAPS, BakeSettings
 from .soup import TriangleSoup
@@ -46,9 +46,6 @@ from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame, corner_bitan
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
 KERNEL_DTYPE = np.float32
-# the paper's method gives the texels inside one face its normal (core.normals.face_normals)
-# when the map has at least this many texels (sub-samples) per face
-FACE_NORMALS_FROM = 16
 # rough bytes per texel of a tile's float64 temporaries, per worker thread (measured with
 # tracemalloc at 256 x 256 texels: 555 for the paper's method, 850 for the smooth one, whose
 # stencil holds the base, its normal and two directions of motion per texel)
@@ -225,14 +222,9 @@ class _Baker:
         self.setup = RasterSetup(soup.uvs, *self.size)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
-        self.surface = self.positions = self.faces = None
-        self._no_faces = np.zeros((0, 3), dtype=np.float32)
+        self.surface = self.positions = None
         if settings.method == "PAPER":
             self.positions = _corner_tables(soup.positions, np.float64)
-            # texels inside one face take its normal as their undisplaced fan; on a mesh of few
-            # texels per face (hardly any texel inside one) the table would cost more than it saves
-            if self.size[0] * self.size[1] >= FACE_NORMALS_FROM * len(soup):
-                self.faces = face_normals(soup.positions)
         self.normals = _corner_tables(soup.normals, np.float32)
         self.tangents = (_corner_tables(soup.tangents, np.float32)
                          if settings.space == "TANGENT" else None)
@@ -502,8 +494,7 @@ class _Baker:
                         self.clock.add("kernel", time.perf_counter() - t0)
                         return
                 values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
-                                                  self.islands, KERNEL_DTYPE, self.fast, near_only, origin,
-                                                  self.faces)
+                                                  self.islands, KERNEL_DTYPE, self.fast, near_only, origin)
                 if self.fast_paper:
                     t1 = time.perf_counter()
                     self.clock.add("kernel", t1 - t0)
@@ -568,9 +559,8 @@ class _Baker:
         x0, y0, x1, y1 = tile.box
         out = (slice(y0, y1), slice(x0, x1))
         settings = self.settings
-        faces = self.faces if self.faces is not None and not self.settings.blur else self._no_faces
         self.fast.paper_tile(position, np.asarray(tile.offset), origin, covered.astype(np.float32), islands, halo,
-                             self.winding, faces, np.asarray(tile.normal), np.asarray(tile.normal_raw), tile.triangle,
+                             self.winding, np.asarray(tile.normal), np.asarray(tile.normal_raw), tile.triangle,
                              np.asarray(tile.bary32), self.fast_tangents, self.fast_bitangents,
                              settings.space == "TANGENT", settings.green == "DIRECTX", self.maps["displaced_normal"],
                              x0, y0, x1, y1)
@@ -651,14 +641,11 @@ class _Baker:
         labels = islands if seen.min() != seen.max() else None
         geometric, _ = fan_normals_soa([b[ring] for b in base], weight[ring], winding, shading, full,
                                        labels=labels)
-        geometric = [x.astype(np.float32, copy=False) for x in geometric]
-        if self.faces is not None and not self.settings.blur:
-            with_face_normals(geometric, tile.triangle[ring], covered[ring], self.faces)
         geometric_displaced, _ = fan_normals_soa([d[ring] for d in displaced], weight[ring], winding,
                                                  shading, full, labels=labels)
         return _seams.TexelValues(
             written=inner_covered, own=None, shading=shading,
-            geometric=geometric,
+            geometric=[x.astype(np.float32, copy=False) for x in geometric],
             geometric_displaced=[x.astype(np.float32, copy=False) for x in geometric_displaced],
             position=[p[inner] for p in tile.position], displaced=[d[inner] for d in displaced], origin=origin)
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .normals import blur_soa, fan_normals_soa, with_face_normals
+from .normals import blur_soa, fan_normals_soa
 from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
 
 # unfolding stops after this many triangles even if ghosts are still within reach (a guard
@@ -894,8 +894,7 @@ class TexelValues:
     origin: list
 
 
-def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False, origin=None,
-                      faces=None):
+def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=None, near_only=False, origin=None):
     """Steps 2 and 3 of a tile with ghost samples: each island's fans (and blur) on that island's
     texels continued by its ghost samples, so that a texel by a seam sees a full neighbourhood.
 
@@ -912,8 +911,6 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
         without primary samples (no baked margins)
     origin : 3 floats, the origin of the relative positions (None: the tile's first covered
         texel, or its first sample)
-    faces : (t, 3) float32 face normals for the texels inside one face (without blur;
-        core.normals.with_face_normals), or None
 
     Returns
     -------
@@ -949,9 +946,6 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
             written |= centres[inner]
         _island_fans(tile, layer, island, centres, real_label == island, halo, blur, winding, dtype, out, fast)
     out.written = written
-    if faces is not None and not blur:
-        ring = (slice(halo - 1, H - halo + 1), slice(halo - 1, W - halo + 1))
-        with_face_normals(out.geometric, tile.triangle[ring], covered[ring], faces)
     return out
 
 

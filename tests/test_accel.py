@@ -272,23 +272,6 @@ def test_blenders_own_meshes_agree(bpy, config):
         assert_same_maps(compiled, reference)
 
 
-def test_texels_inside_a_face_take_its_normal_on_both_paths(monkeypatch):
-    """The undisplaced fan of a texel inside one face is that face's normal (core.normals
-    .face_normals): both paths take it, and the maps move by rounding only (a float32 step or
-    two) against fans everywhere (FACE_NORMALS_FROM out of reach)."""
-    from displaced_normals.core import pipeline
-    soup, expression = torus_mesh(24, 12), compile_expression(PAPER_EXPRESSION)
-    settings = BakeSettings(width=256, height=128, method="PAPER", margin_type="EXTEND", tile=64)
-    with_faces = both_paths(soup, expression, settings)
-    assert_same_maps(*with_faces)
-    monkeypatch.setattr(pipeline, "FACE_NORMALS_FROM", 1 << 40)
-    fans = both_paths(soup, expression, settings)
-    for faces, fan in zip(with_faces, fans):
-        a, b = faces.maps["displaced_normal"], fan.maps["displaced_normal"]
-        assert np.abs(a - b).max() <= 2.5e-7
-        assert (a != b).mean() > 0.01  # the faces were used (their normals round differently)
-
-
 _CACHED_EXPRESSION = """
 import sys
 sys.path.insert(0, {root!r})
