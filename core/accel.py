@@ -77,6 +77,8 @@ def _warm(k):
     bary32 = np.zeros((3, 3, 3), f32)
     k.rasterize(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
                 np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3, 0, 0, tri, bary)
+    k.rasterize_pairs(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
+                      np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3)
     corners32, corners64 = np.zeros((3, 3, 1), f32), np.zeros((3, 3, 1), f64)
     none32 = np.zeros((0, 0, 0), f32)
     chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)

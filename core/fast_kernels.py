@@ -62,6 +62,67 @@ def rasterize(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, tri, bary):
                 bary[2, row, col] = 1.0 - w0 - w1
 
 
+@numba.njit(inline="always")
+def _span(coef, t, ry, bx0, bx1):
+    """The columns lo..hi of row ``ry`` whose texel centres triangle ``t`` covers (as
+    :func:`rasterize` solves them); hi < lo for none."""
+    fy = ry * _ONE + _HALF
+    lo, hi = bx0, bx1
+    for i in range(3):
+        a = coef[i, t, 0]
+        rb = coef[i, t, 1] * fy + coef[i, t, 2]
+        r = -rb - a * _HALF
+        if a > 0:
+            lo = max(lo, -((-r) // (a * _ONE)))
+        elif a < 0:
+            hi = min(hi, r // (a * _ONE))
+        elif rb < 0:
+            hi = lo - 1
+    return lo, hi
+
+
+@numba.njit(**_JIT)
+def rasterize_pairs(coef, unbias, area2, box, ids, x0, y0, x1, y1):
+    """:func:`core.raster.rasterize_pairs`: every (texel, triangle) pair of the region whose
+    texel centre the triangle covers, in the numpy code's order (triangle, row, column):
+    (row, col, tri) int64 relative to (x0, y0) and (k, 3) float64 weights."""
+    count = 0
+    for k in range(ids.size):
+        t = ids[k]
+        bx0, bx1 = max(box[t, 0], x0), min(box[t, 1], x1 - 1)
+        by0, by1 = max(box[t, 2], y0), min(box[t, 3], y1 - 1)
+        if bx1 < bx0:
+            continue
+        for ry in range(by0, by1 + 1):
+            lo, hi = _span(coef, t, ry, bx0, bx1)
+            count += max(hi - lo + 1, 0)
+    rows = np.empty(count, dtype=np.int64)
+    cols = np.empty(count, dtype=np.int64)
+    tris = np.empty(count, dtype=np.int64)
+    weights = np.empty((count, 3), dtype=np.float64)
+    n = 0
+    for k in range(ids.size):
+        t = ids[k]
+        bx0, bx1 = max(box[t, 0], x0), min(box[t, 1], x1 - 1)
+        by0, by1 = max(box[t, 2], y0), min(box[t, 3], y1 - 1)
+        if bx1 < bx0:
+            continue
+        area = np.float64(area2[t])
+        for ry in range(by0, by1 + 1):
+            lo, hi = _span(coef, t, ry, bx0, bx1)
+            fy = ry * _ONE + _HALF
+            rb0 = coef[0, t, 1] * fy + coef[0, t, 2]
+            rb1 = coef[1, t, 1] * fy + coef[1, t, 2]
+            for px in range(lo, hi + 1):
+                fx = px * _ONE + _HALF
+                w0 = np.float64(coef[0, t, 0] * fx + rb0 + unbias[0, t]) / area
+                w1 = np.float64(coef[1, t, 0] * fx + rb1 + unbias[1, t]) / area
+                rows[n], cols[n], tris[n] = ry - y0, px - x0, t
+                weights[n, 0], weights[n, 1], weights[n, 2] = w0, w1, 1.0 - w0 - w1
+                n += 1
+    return rows, cols, tris, weights
+
+
 @numba.njit(**_JIT)
 def interpolate(tri, bary, normals, positions, bary32, n_raw, normal, position):
     """The tile's interpolated corner normals (float32, from float32 weights), their unit
