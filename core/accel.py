@@ -103,6 +103,34 @@ def _warm(k):
                          bitangents, flag, flag, out, 0, 0, 1, 1)
 
 
+def _warm_setup(k):
+    """:func:`_warm` for the set-up kernels (core.fast_setup), with the layouts the set-up
+    passes (C-contiguous)."""
+    import numpy as np
+    i64 = np.int64
+    uvs = np.array([[[0.1, 0.1], [0.9, 0.1], [0.1, 0.9]], [[0.9, 0.1], [0.9, 0.9], [0.1, 0.9]]])
+    t = uvs.shape[0]
+    fixed, area2, winding = np.zeros((t, 3, 2), i64), np.zeros(t, i64), np.zeros(t)
+    box, coef = np.zeros((t, 4), i64), np.zeros((3, t, 3), i64)
+    unbias, oriented = np.zeros((3, t), i64), np.zeros(t, i64)
+    for clip in (True, False):
+        count = k.raster_setup(uvs, 4, 4, clip, fixed, area2, winding, box, coef, unbias, oriented)
+    active = k.active_triangles(box, count)
+    k.bin_triangles(box, active, 128, 1, 1)
+    k.cell_triangles(box, active, 4, 1)
+    islands = k.island_labels(fixed)
+    vertex = np.array([[0, 1, 2], [1, 3, 2]], i64)
+    k.distinct_rows(vertex)
+    neighbour, edge = np.full((t, 3), -1, i64), np.full((t, 3), -1, i64)
+    k.edge_pairs(vertex, neighbour, edge)
+    k.edge_flags(neighbour, edge, vertex, fixed, area2, islands, np.zeros((t, 3), bool), np.zeros((t, 3), bool))
+    k.border_partners(fixed, area2, islands)
+    corners = np.zeros((t, 3, 3))
+    for dtype in (np.float32, np.float64):
+        k.transpose_corners(corners, np.zeros((3, 3, t), dtype))
+    k.transpose_corners(np.zeros((t, 3, 4)), np.zeros((3, 4, t), np.float32))
+
+
 # a bake of fewer texels (sub-samples) than this does not import numba (about a second with its
 # kernels' cache) but uses the kernels once loaded
 LOAD_FROM = 512 * 512
@@ -121,10 +149,20 @@ def kernels(texels=None):
         if "kernels" in _state:
             return _state["kernels"], 0.0
         t0 = time.perf_counter()
-        from . import fast_kernels
+        from . import fast_kernels, fast_setup
         _warm(fast_kernels)
+        _warm_setup(fast_setup)
+        _state["setup"] = fast_setup
         _state["kernels"] = fast_kernels
         return fast_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
+
+
+def setup_kernels():
+    """The compiled set-up kernels (core.fast_setup) once :func:`kernels` has loaded the compiled
+    path (and no :class:`numpy_path` forces numpy), else None: the set-up never loads numba."""
+    if "kernels" not in _state or _state.get("forced"):
+        return None
+    return _state.get("setup")
 
 
 class numpy_path:

@@ -140,10 +140,20 @@ def _tiles(width, height, size):
             for y in range(0, height, size) for x in range(0, width, size)]
 
 
-def _corner_tables(corners, dtype):
-    """(t, 3, c) corner data -> [[(t,) array per channel] per corner], contiguous."""
-    return [[np.ascontiguousarray(corners[:, k, c], dtype=dtype) for c in range(corners.shape[2])]
-            for k in range(3)]
+def _transposed(corners, dtype):
+    """(t, 3, c) corner data -> (3, c, t) contiguous ``dtype`` (the compiled path's tables)."""
+    fast = _accel.setup_kernels()
+    if fast is None:
+        return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
+    out = np.empty((corners.shape[1], corners.shape[2], corners.shape[0]), dtype=dtype)
+    fast.transpose_corners(np.ascontiguousarray(corners, dtype=np.float64), out)
+    return out
+
+
+def _corner_tables(table):
+    """(3, c, t) corner table (:func:`_transposed`) -> [[(t,) array per channel] per corner],
+    contiguous views of it."""
+    return [[table[k, c] for c in range(table.shape[1])] for k in range(table.shape[0])]
 
 
 def _interp(tables, tri, weights):
@@ -218,21 +228,29 @@ class _Baker:
         # many times as large (fans and blur then work at the sub-sample spacing)
         self.grid = settings.grid
         self.size = (settings.width * self.grid, settings.height * self.grid)
+        # the kernels first: the set-up below is compiled too once they are loaded
+        self.fast, seconds = _accel.kernels(self.size[0] * self.size[1])
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, *self.size)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
         self.surface = self.positions = None
+        none = np.zeros((0, 0, 0), dtype=np.float32)
+        self.fast_positions = _transposed(soup.positions, np.float64) if settings.method == "PAPER" else None
+        self.fast_normals = _transposed(soup.normals, np.float32)
+        self.fast_tangents = _transposed(soup.tangents, np.float32) if settings.space == "TANGENT" else none
+        self.fast_bitangents = (_transposed(corner_bitangents(soup.normals, soup.tangents), np.float32)
+                                if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else none)
         if settings.method == "PAPER":
-            self.positions = _corner_tables(soup.positions, np.float64)
-        self.normals = _corner_tables(soup.normals, np.float32)
-        self.tangents = (_corner_tables(soup.tangents, np.float32)
-                         if settings.space == "TANGENT" else None)
-        self.bitangents = (_corner_tables(corner_bitangents(soup.normals, soup.tangents), np.float32)
-                           if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else None)
+            self.positions = _corner_tables(self.fast_positions)
+        self.normals = _corner_tables(self.fast_normals)
+        self.tangents = _corner_tables(self.fast_tangents) if settings.space == "TANGENT" else None
+        self.bitangents = _corner_tables(self.fast_bitangents) if self.fast_bitangents.size else None
+        if self.fast_positions is None:
+            self.fast_positions = np.zeros((0, 0, 0))
         t1 = time.perf_counter()
         clock.add("raster", t1 - t0)
-        self._compiled_path(soup, settings, clock)
+        self._compiled_path(settings, clock, seconds)
         t1 = time.perf_counter()
         if settings.method == "SMOOTH":
             self.surface = _smooth.SmoothSurface(soup, self.setup)
@@ -254,12 +272,12 @@ class _Baker:
         self.nonfinite = 0
         self.lock = threading.Lock()
 
-    def _compiled_path(self, soup, settings, clock):
-        """The numba kernels (core.accel) and their corner tables, or ``self.fast = None`` (the
-        numpy path); ``self.fast_paper``: whether the paper method's tiles without ghost
-        samples finish in one compiled kernel (one map, one sample per texel)."""
+    def _compiled_path(self, settings, clock, seconds):
+        """The compiled path's expression kernels (core.accel; ``self.fast``, loaded in
+        ``__init__`` in ``seconds``, is None on the numpy path); ``self.fast_paper``: whether the
+        paper method's tiles without ghost samples finish in one compiled kernel (one map, one
+        sample per texel)."""
         texels = self.size[0] * self.size[1]
-        self.fast, seconds = _accel.kernels(texels)
         self.path = _accel.describe() if self.fast is not None else "numpy (" + _accel.why_numpy(texels) + ")"
         if self.fast is not None:
             seconds += _accel.prepare(self.displacement, texels)
@@ -267,20 +285,6 @@ class _Baker:
             clock.add("compile", seconds)
         self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
                            and settings.maps != "ALL")
-        if self.fast is None:
-            return
-        t0 = time.perf_counter()
-
-        def table(corners, dtype):
-            return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
-        self.fast_normals = table(soup.normals, np.float32)
-        self.fast_positions = (table(soup.positions, np.float64) if settings.method == "PAPER"
-                               else np.zeros((0, 0, 0)))
-        none = np.zeros((0, 0, 0), dtype=np.float32)
-        self.fast_tangents = table(soup.tangents, np.float32) if self.tangents is not None else none
-        self.fast_bitangents = (table(corner_bitangents(soup.normals, soup.tangents), np.float32)
-                                if self.bitangents is not None else none)
-        clock.add("raster", time.perf_counter() - t0)
 
     def _continue_across_seams(self, soup, clock):
         """The ghost triangles (core.seams) that continue the surface across the seams: within

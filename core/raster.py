@@ -13,6 +13,8 @@ bounding boxes of the triangles that touch a region, in chunks of at most
 
 import numpy as np
 
+from . import accel as _accel
+
 SUBPIXEL_BITS = 8
 # triangles are binned on a grid of square bins of at least BIN_TEXELS texels, and at most
 # MAX_BINS bins along each side, so that a region finds its candidates without a pass over
@@ -48,6 +50,10 @@ class RasterSetup:
             raise ValueError(f"uvs must have shape (t, 3, 2), got {uvs.shape}")
         self.width = int(width)
         self.height = int(height)
+        fast = _accel.setup_kernels()
+        if fast is not None:
+            self._compiled(fast, np.ascontiguousarray(uvs), clip)
+            return
         scaled = uvs * np.array([self.width, self.height], dtype=np.float64)
         sane = np.isfinite(scaled).all(axis=(1, 2)) & (np.abs(scaled) < MAX_TEXEL_COORD).all(axis=(1, 2))
         scaled = np.where(sane[:, None, None], scaled, 0.0)
@@ -96,6 +102,21 @@ class RasterSetup:
         self.active = np.nonzero((x1 >= x0) & (y1 >= y0))[0]
         self.bins = TriangleBins(self.box, self.active, self.width, self.height)
 
+    def _compiled(self, fast, uvs, clip):
+        """The attributes by the compiled set-up (core.fast_setup), the same as the numpy code's."""
+        t = uvs.shape[0]
+        self.fixed = np.empty((t, 3, 2), dtype=np.int64)
+        self.area2 = np.empty(t, dtype=np.int64)
+        self.winding = np.empty(t, dtype=np.float64)
+        self.box = np.empty((t, 4), dtype=np.int64)
+        self.coef = np.empty((3, t, 3), dtype=np.int64)
+        self.unbias = np.empty((3, t), dtype=np.int64)
+        self.oriented_area2 = np.empty(t, dtype=np.int64)
+        count = fast.raster_setup(uvs, self.width, self.height, bool(clip), self.fixed, self.area2, self.winding,
+                                  self.box, self.coef, self.unbias, self.oriented_area2)
+        self.active = fast.active_triangles(self.box, count)
+        self.bins = TriangleBins(self.box, self.active, self.width, self.height)
+
     @property
     def islands(self):
         """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
@@ -126,6 +147,13 @@ class TriangleBins:
         self.size = max(BIN_TEXELS, -(-max(width, height) // MAX_BINS))
         self.columns = -(-width // self.size)
         self.rows = -(-height // self.size)
+        self.box = box
+        fast = _accel.setup_kernels()
+        if fast is not None:
+            self.start, self.triangles, self._column = fast.bin_triangles(
+                np.ascontiguousarray(box, dtype=np.int64), np.ascontiguousarray(active, dtype=np.int64), self.size,
+                self.columns, self.rows)
+            return
         b = self._bin_of(box[active])  # bins of x0, x1, y0, y1 (inclusive)
         nx, ny = b[:, 1] - b[:, 0] + 1, b[:, 3] - b[:, 2] + 1
         owner, index = _segments(nx * ny)
@@ -136,7 +164,6 @@ class TriangleBins:
         self.triangles = active[owner[order]]
         self._column = bx[order]  # the bin column of each entry
         self.start = np.searchsorted(key[order], np.arange(self.columns * self.rows + 1))
-        self.box = box
 
     def _bin_of(self, box):
         """Bins of texel boxes (t, 4): x0, x1, y0, y1 inclusive; boxes beyond the map (set-ups
@@ -176,6 +203,9 @@ def uv_islands(fixed):
     (t,) int32 labels, the smallest triangle index of each island
     """
     t = fixed.shape[0]
+    fast = _accel.setup_kernels()
+    if fast is not None:
+        return fast.island_labels(np.ascontiguousarray(fixed, dtype=np.int64))
     labels = np.arange(t, dtype=np.int64)
     if t < 2:
         return labels.astype(np.int32)

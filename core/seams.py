@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import accel as _accel
 from .normals import blur_soa, fan_normals_soa
 from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
 
@@ -86,6 +87,14 @@ def vertex_ids(positions):
     """(t, 3) int64 ids of the corners' positions: equal positions (exactly; -0.0 equals 0.0),
     equal ids."""
     flat = positions.reshape(-1, 3) + 0.0
+    fast = _accel.setup_kernels()
+    if fast is not None:
+        # the distinct positions by hashing, then ranked by the same sort (of far fewer rows)
+        first_id, first = fast.distinct_rows(np.ascontiguousarray(flat).view(np.int64))
+        distinct = flat[first]
+        rank = np.empty(first.size, dtype=np.int64)
+        rank[np.lexsort((distinct[:, 2], distinct[:, 1], distinct[:, 0]))] = np.arange(first.size)
+        return rank[first_id].reshape(-1, 3)
     order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
     ordered = flat[order]
     new = np.ones(order.size, dtype=bool)
@@ -109,6 +118,11 @@ def mesh_adjacency(positions):
     """
     t = positions.shape[0]
     vertex = vertex_ids(positions)
+    fast = _accel.setup_kernels()
+    if fast is not None:
+        neighbour, edge = np.full((t, 3), -1, dtype=np.int64), np.full((t, 3), -1, dtype=np.int64)
+        fast.edge_pairs(np.ascontiguousarray(vertex), neighbour, edge)
+        return Adjacency(vertex, neighbour, edge)
     a, b = vertex[:, _NEXT], vertex[:, _PREV]
     count = int(vertex.max()) + 1
     key = (np.minimum(a, b) * count + np.maximum(a, b)).ravel()
@@ -146,6 +160,9 @@ def seam_edges(adjacency, fixed, area2, islands):
     tri, edge : (s,) int64, each seam edge as (triangle, edge index); the face across it has
         UV area and lies in another island or has other UVs on that edge
     """
+    flags = _edge_flags(adjacency, fixed, area2, islands)
+    if flags is not None:
+        return np.nonzero(flags[0])
     tri, edge = np.nonzero(adjacency.neighbour >= 0)
     other = adjacency.neighbour[tri, edge]
     ok = (area2[tri] != 0) & (area2[other] != 0)
@@ -154,6 +171,20 @@ def seam_edges(adjacency, fixed, area2, islands):
                & (fixed[tri, _PREV[edge]] == fixed[other, b]).all(axis=1))
     seam = ok & ((islands[tri] != islands[other]) | ~same_uv)
     return tri[seam], edge[seam]
+
+
+def _edge_flags(adjacency, fixed, area2, islands):
+    """(seam, half): the (t, 3) bool edges of :func:`seam_edges` and :func:`half_seams` by the
+    compiled set-up, or None on the numpy path."""
+    fast = _accel.setup_kernels()
+    if fast is None:
+        return None
+    seam, half = np.empty(adjacency.neighbour.shape, dtype=bool), np.empty(adjacency.neighbour.shape, dtype=bool)
+    c = np.ascontiguousarray
+    fast.edge_flags(c(adjacency.neighbour, dtype=np.int64), c(adjacency.edge, dtype=np.int64),
+                    c(adjacency.vertex, dtype=np.int64), c(fixed, dtype=np.int64), c(area2, dtype=np.int64),
+                    c(islands, dtype=np.int32), seam, half)
+    return seam, half
 
 
 def _matched_corners(adjacency, tri, edge):
@@ -352,6 +383,13 @@ def _border_neighbours(setup, uvs, tri, edge):
     """For border edges (tri, edge) of islands: at each end, the far end (UV) of another border
     edge of the same island meeting it there, seam or true boundary (NaN where none does).
     Returns the (r, 2) float64 far ends at the edges' first (_NEXT) and second (_PREV) ends."""
+    fast = _accel.setup_kernels()
+    if fast is not None:
+        edges, other = fast.border_partners(np.ascontiguousarray(setup.fixed, dtype=np.int64),
+                                            np.ascontiguousarray(setup.area2, dtype=np.int64),
+                                            np.ascontiguousarray(setup.islands, dtype=np.int32))
+        t, k = edges // 3, edges % 3
+        return _border_ends(uvs, t, k, other, setup.area2.size, tri, edge)
     t, k = np.nonzero(np.repeat((setup.area2 != 0)[:, None], 3, axis=1))
     pa, pb = _point_keys(setup.fixed[t, _NEXT[k]]), _point_keys(setup.fixed[t, _PREV[k]])
     label = setup.islands[t].astype(np.int64)
@@ -361,7 +399,7 @@ def _border_neighbours(setup, uvs, tri, edge):
     border[order[start][size == 1]] = True  # a UV edge of one face: the island ends there
     t, k, pa, pb, label = t[border], k[border], pa[border], pb[border], label[border]
     n = t.size
-    point, far = np.concatenate([pa, pb]), np.concatenate([uvs[t, _PREV[k]], uvs[t, _NEXT[k]]])
+    point = np.concatenate([pa, pb])
     order, start = _runs(point, np.concatenate([label, label]))
     group = np.cumsum(start) - 1
     first = np.flatnonzero(start)[group]
@@ -369,7 +407,15 @@ def _border_neighbours(setup, uvs, tri, edge):
     partner = np.where(np.arange(order.size) < last, np.arange(order.size) + 1, first)  # cyclic in the run
     other = np.full(2 * n, -1)
     other[order] = np.where(partner != np.arange(order.size), order[partner], -1)
-    index = np.full(3 * setup.area2.size, -1)
+    return _border_ends(uvs, t, k, other, setup.area2.size, tri, edge)
+
+
+def _border_ends(uvs, t, k, other, faces, tri, edge):
+    """The end of :func:`_border_neighbours`: from the n border edges (t, k) and the (2n,)
+    partner of each of their ends (-1: none), the far ends at the edges (tri, edge)."""
+    n = t.size
+    far = np.concatenate([uvs[t, _PREV[k]], uvs[t, _NEXT[k]]])
+    index = np.full(3 * faces, -1)
     index[t * 3 + k] = np.arange(n)
     ids = index[tri * 3 + edge]
     out = []
@@ -412,6 +458,10 @@ def half_seams(adjacency, fixed):
     every edge at the pole of a UV sphere has (its pole vertex has a UV per face): across them a
     face is a rotation of its neighbour about the shared end, which fills the gap between their
     UVs, but unfolding on across them only circles the vertex."""
+    if _accel.setup_kernels() is not None:
+        # area and islands only decide the seams, not returned here
+        zero = np.zeros(adjacency.neighbour.shape[0], dtype=np.int64)
+        return _edge_flags(adjacency, fixed, zero, zero.astype(np.int32))[1]
     tri, edge = np.nonzero(adjacency.neighbour >= 0)
     other = adjacency.neighbour[tri, edge]
     a, b = _matched_corners(adjacency, tri, edge)
@@ -572,6 +622,12 @@ class CoverageLocator:
         c0, c1 = box[:, 0] // self.cell, box[:, 1] // self.cell
         r0, r1 = box[:, 2] // self.cell, box[:, 3] // self.cell
         self.columns = int(c1.max()) + 1 if ids.size else 1
+        fast = _accel.setup_kernels()
+        if fast is not None and ids.size and box[:, 0].min() >= 0 and box[:, 2].min() >= 0:
+            self.cells, self.triangles = fast.cell_triangles(np.ascontiguousarray(setup.box, dtype=np.int64),
+                                                             np.ascontiguousarray(ids, dtype=np.int64), self.cell,
+                                                             self.columns)
+            return
         w, h = c1 - c0 + 1, r1 - r0 + 1
         owner = np.repeat(np.arange(ids.size), w * h)
         index = np.arange(owner.size) - np.repeat(np.cumsum(w * h) - w * h, w * h)

@@ -1,0 +1,184 @@
+"""The compiled per-triangle set-up (core.fast_setup) against the numpy set-up: the same arrays,
+bit for bit (vertex ids, adjacency, seams, islands, bins, ghosts...), on meshes with seams,
+coincident vertices, degenerate triangles and random soups, and the same maps from a whole bake.
+"""
+
+import numpy as np
+import pytest
+
+from displaced_normals.core import accel, seams
+from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
+from displaced_normals.core.pipeline import BakeSettings, _corner_tables, _transposed, bake
+from displaced_normals.core.raster import RasterSetup, region_triangles
+from displaced_normals.core.soup import TriangleSoup
+
+from analytic import plane_mesh, sphere_mesh, torus_mesh
+from test_core_seams import island_sphere, torus
+
+pytestmark = [pytest.mark.skipif(not accel.available(), reason="numba is not installed: no compiled set-up"),
+              # the awkward soup's zero-area face: its ghosts' density ratio divides by zero (both paths)
+              pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def loaded_kernels():
+    accel.kernels()
+
+
+def split_plane():
+    """A plane whose right half's UVs are moved away (a split seam down the middle) and whose
+    top row is mirrored in UV (another seam, mirrored)."""
+    soup = plane_mesh(8)
+    uvs = soup.uvs.copy()
+    centre = soup.positions[:, :, 0].mean(axis=1)
+    uvs[centre > 0.5] += [0.2, 0.0]
+    top = soup.positions[:, :, 1].mean(axis=1) > 0.8
+    uvs[top, :, 0] = 1.2 - uvs[top, :, 0]
+    return TriangleSoup(soup.positions, soup.normals, uvs * 0.8, soup.tangents)
+
+
+def awkward_soup():
+    """Coincident duplicated faces (an edge of three faces and more), a triangle with two equal
+    corners, -0.0 against 0.0, zero-UV-area triangles (a point and a line in UV)."""
+    soup = plane_mesh(6)
+    pos, nor, uvs, tan = (a.copy() for a in (soup.positions, soup.normals, soup.uvs, soup.tangents))
+    pos[pos == 0.0] = -0.0  # every zero negative here, positive in the copies below
+    extra = np.arange(0, len(pos), 5)
+    pos = np.concatenate([pos, np.abs(pos[extra])])
+    nor, tan = np.concatenate([nor, nor[extra]]), np.concatenate([tan, tan[extra]])
+    uvs = np.concatenate([uvs, uvs[extra][:, ::-1]])  # the copies' UVs in reverse order: clockwise
+    pos[3, 2] = pos[3, 1]  # two equal corners
+    uvs[7] = uvs[7, 0]  # a UV point
+    uvs[9, 2] = uvs[9, 1]  # a UV segment
+    return TriangleSoup(pos, nor, uvs, tan)
+
+
+def random_soup(seed, count=400):
+    """Triangles with corners drawn from few points (shared edges, often more than two faces on
+    one, repeated corners) and UVs drawn from few points (shared UV edges, degenerate UVs)."""
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(60, 3))
+    points[:5] = 0.0
+    uv_points = rng.uniform(-0.2, 1.2, size=(40, 2))
+    pos = points[rng.integers(0, len(points), size=(count, 3))]
+    uvs = uv_points[rng.integers(0, len(uv_points), size=(count, 3))]
+    nor = np.tile([0.0, 0.0, 1.0], (count, 3, 1))
+    tan = np.tile([1.0, 0.0, 0.0, 1.0], (count, 3, 1))
+    return TriangleSoup(pos, nor, uvs, tan)
+
+
+SOUPS = {
+    "plane": lambda: plane_mesh(6),
+    "sphere": lambda: sphere_mesh(24, 12),
+    "torus": lambda: torus_mesh(32, 16),
+    "wrapping torus": lambda: torus(32, 16),
+    "island sphere": lambda: island_sphere(32, 16)[0],
+    "split plane": split_plane,
+    "awkward": awkward_soup,
+    **{f"random {seed}": (lambda seed=seed: random_soup(seed)) for seed in range(4)},
+}
+
+
+def setup_arrays(soup, width, height):
+    """Every array the set-up makes for a soup (the real triangles' raster set-up, clipped and
+    not, islands, bins, adjacency, seams, border neighbours, coverage cells, ghosts, tables)."""
+    out = {}
+    for clip in (True, False):
+        s = RasterSetup(soup.uvs, width, height, clip=clip)
+        for name in ("fixed", "area2", "winding", "box", "coef", "unbias", "oriented_area2", "active", "islands"):
+            out[f"{name} {clip}"] = getattr(s, name)
+        for name in ("start", "triangles", "_column"):
+            out[f"bins.{name} {clip}"] = getattr(s.bins, name)
+        out[f"region {clip}"] = region_triangles(s, -3, 2, width // 2, height + 5)
+    s = RasterSetup(soup.uvs, width, height)
+    adjacency = seams.mesh_adjacency(soup.positions)
+    out.update(vertex=adjacency.vertex, neighbour=adjacency.neighbour, edge=adjacency.edge)
+    tri, edge = seams.seam_edges(adjacency, s.fixed, s.area2, s.islands)
+    out.update(seam_tri=tri, seam_edge=edge, half=seams.half_seams(adjacency, s.fixed))
+    out["before"], out["after"] = seams._border_neighbours(s, soup.uvs, tri, edge)
+    locator = seams.CoverageLocator(s)
+    out.update(cells=locator.cells, cell_triangles=locator.triangles, cell=np.array(locator.cell),
+               columns=np.array(locator.columns))
+    ghosts = seams.build_ghosts(soup, s, adjacency, 6.0, 3.0, 5000)
+    for name in ghosts.__dataclass_fields__:
+        out[f"ghosts.{name}"] = getattr(ghosts, name)
+    ghost_setup = RasterSetup(ghosts.chart, width, height, clip=False)
+    out.update(ghost_box=ghost_setup.box, ghost_coef=ghost_setup.coef, ghost_bins=ghost_setup.bins.triangles)
+    for name, dtype in (("positions", np.float64), ("normals", np.float32), ("tangents", np.float32)):
+        table = _transposed(getattr(soup, name), dtype)
+        out[f"table {name}"] = table
+        out[f"tables {name}"] = np.array(_corner_tables(table))
+    return out
+
+
+@pytest.mark.parametrize("name", list(SOUPS))
+def test_the_compiled_set_up_gives_the_numpy_set_ups_arrays(name):
+    soup = SOUPS[name]()
+    assert accel.setup_kernels() is not None
+    compiled = setup_arrays(soup, 97, 64)
+    with accel.numpy_path():
+        assert accel.setup_kernels() is None
+        reference = setup_arrays(soup, 97, 64)
+    assert compiled.keys() == reference.keys()
+    for key, expected in reference.items():
+        got = compiled[key]
+        assert got.dtype == expected.dtype and got.shape == expected.shape, (key, got.dtype, expected.dtype)
+        assert np.array_equal(got, expected, equal_nan=got.dtype.kind == "f"), key
+    if name in ("island sphere", "split plane", "wrapping torus"):
+        assert reference["seam_tri"].size > 0 and reference["ghosts.source"].size > 0  # the cases test seams
+    if name == "awkward":
+        assert (reference["area2 True"] == 0).sum() >= 2 and (reference["neighbour"] < 0).any()
+
+
+def test_broken_uvs_are_skipped_alike():
+    """Non-finite and far-out UVs (the raster set-up's sanity test), and a map not square."""
+    rng = np.random.default_rng(7)
+    uvs = rng.uniform(-0.5, 1.5, size=(300, 3, 2))
+    uvs[::7, 1, 0] = np.inf
+    uvs[3::11, 2, 1] = np.nan
+    uvs[5::13, 0, 0] = 1e6
+    uvs[6::13] = np.round(uvs[6::13] * 4) / 4  # texel-centre and corner coincidences
+    for clip in (True, False):
+        compiled = RasterSetup(uvs, 33, 250, clip=clip)
+        with accel.numpy_path():
+            reference = RasterSetup(uvs, 33, 250, clip=clip)
+        assert reference.skipped > 40
+        for name in ("fixed", "area2", "winding", "box", "coef", "unbias", "oriented_area2", "active"):
+            assert np.array_equal(getattr(compiled, name), getattr(reference, name)), name
+        assert np.array_equal(compiled.islands, reference.islands)
+        assert np.array_equal(compiled.bins.start, reference.bins.start)
+        assert np.array_equal(compiled.bins.triangles, reference.bins.triangles)
+
+
+def test_vertex_ids_rank_positions_like_the_sort():
+    """Ids are the ranks of the distinct positions in (x, y, z) order, -0.0 equal to 0.0."""
+    positions = np.array([[[1.0, 0.0, 0.0], [0.0, -0.0, 2.0], [0.0, 0.0, 2.0]],
+                          [[-1.0, 5.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -3.0]]])
+    assert accel.setup_kernels() is not None
+    assert seams.vertex_ids(positions).tolist() == [[3, 2, 2], [0, 3, 1]]
+    with accel.numpy_path():
+        assert seams.vertex_ids(positions).tolist() == [[3, 2, 2], [0, 3, 1]]
+
+
+@pytest.mark.parametrize("surface,overrides", [
+    ("island sphere", dict()),
+    ("island sphere", dict(margin_type="ADJACENT_FACES", bitangent="VERTEX")),
+    ("wrapping torus", dict(samples=4)),
+    ("split plane", dict(method="SMOOTH", margin_type="ADJACENT_FACES")),
+    ("awkward", dict(space="OBJECT", maps="ALL")),
+])
+def test_a_bake_with_the_compiled_set_up_gives_the_same_maps(monkeypatch, surface, overrides):
+    settings = BakeSettings(**{**dict(width=160, height=96, method="PAPER", margin_type="EXTEND", margin=4,
+                                      tile=64), **overrides})
+    soup, displacement = SOUPS[surface](), compile_expression(PAPER_EXPRESSION)
+    accel.prepare(displacement, accel.COMPILE_EXPRESSIONS_FROM)
+    compiled = bake(soup, displacement, settings)
+    calls = []
+    with monkeypatch.context() as m:
+        m.setattr(accel, "setup_kernels", lambda: calls.append(1))  # returns None: the numpy set-up
+        reference = bake(soup, displacement, settings)
+    assert calls and compiled.path == reference.path and compiled.path.startswith("numba")
+    assert np.array_equal(compiled.coverage, reference.coverage) and compiled.coverage.any()
+    assert compiled.maps.keys() == reference.maps.keys()
+    for name in reference.maps:
+        assert np.array_equal(compiled.maps[name], reference.maps[name], equal_nan=True), name
