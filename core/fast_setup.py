@@ -22,85 +22,152 @@ _M3 = np.int64(1609587929392839161)
 
 
 @numba.njit(inline="always")
-def _table_size(n):
-    size = 16
-    while size < 2 * n:
-        size <<= 1
-    return size
-
-
-@numba.njit(inline="always")
 def _slot(a, b, c, mask):
     h = a * _M1 ^ b * _M2 ^ c * _M3
     return (h ^ (h >> 29) ^ (h >> 47)) & mask
 
 
 @numba.njit(**_JIT)
-def distinct_rows(bits):
-    """Distinct rows of an (n, 3) int64 array: (the (n,) index of each row's distinct value,
-    numbered in order of first occurrence; the (u,) row of each distinct value's first
-    occurrence)."""
-    n = bits.shape[0]
-    size = _table_size(n)
+def _rehash(keys, u, size):
+    """A table of ``size`` slots (-1: empty) holding the ids 0..u-1 of the distinct rows of
+    ``keys`` (their first u rows; a third column of zeros for two)."""
     mask = size - 1
     table = np.full(size, -1, np.int64)
+    for d in range(u):
+        h = _slot(keys[d, 0], keys[d, 1], keys[d, 2], mask)
+        while table[h] >= 0:
+            h = (h + 1) & mask
+        table[h] = d
+    return table
+
+
+@numba.njit(**_JIT)
+def _distinct(rows):
+    """Distinct rows of an (n, 2) or (n, 3) int64 array: (the (n,) id of each row's distinct value,
+    numbered in order of first occurrence; the (u,) row of each distinct value's first
+    occurrence). The table of distinct values grows as they come (kept at most half full), so
+    that it stays small for a mesh's corners (each vertex's repeated)."""
+    n = rows.shape[0]
+    size = 1024
+    table = np.full(size, -1, np.int64)
+    keys = np.zeros((n, 3), np.int64)
     ids = np.empty(n, np.int64)
     first = np.empty(n, np.int64)
+    three = rows.shape[1] == 3
     u = 0
     for i in range(n):
-        a, b, c = bits[i, 0], bits[i, 1], bits[i, 2]
+        a, b, c = rows[i, 0], rows[i, 1], rows[i, 2] if three else 0
+        mask = size - 1
         h = _slot(a, b, c, mask)
         while True:
-            j = table[h]
-            if j < 0:
-                table[h] = i
+            d = table[h]
+            if d < 0:
+                table[h] = u
+                keys[u, 0], keys[u, 1], keys[u, 2] = a, b, c
                 first[u] = i
                 ids[i] = u
                 u += 1
+                if 2 * u > size:
+                    size *= 4
+                    table = _rehash(keys, u, size)
                 break
-            if bits[j, 0] == a and bits[j, 1] == b and bits[j, 2] == c:
-                ids[i] = ids[j]
+            if keys[d, 0] == a and keys[d, 1] == b and keys[d, 2] == c:
+                ids[i] = d
                 break
             h = (h + 1) & mask
     return ids, first[:u]
 
 
 @numba.njit(**_JIT)
+def distinct_rows(bits):
+    """Distinct rows of an (n, 3) int64 array (the float64 bits of positions): see
+    :func:`_distinct`."""
+    return _distinct(bits)
+
+
+@numba.njit(**_JIT)
+def _sort_by(key, count, order):
+    """``order`` (entries) stably sorted by ``key[entry]`` (ints in [0, count)): a counting
+    sort."""
+    start = np.zeros(count + 1, np.int64)
+    for e in order:
+        start[key[e] + 1] += 1
+    for b in range(count):
+        start[b + 1] += start[b]
+    out = np.empty(order.size, np.int64)
+    for e in order:
+        out[start[key[e]]] = e
+        start[key[e]] += 1
+    return out
+
+
+@numba.njit(**_JIT)
+def _grouped(entries, lo, hi, count):
+    """The entries sorted by (lo, hi) (``lo`` ints in [0, count), ``hi`` any int64), equal pairs
+    in the order they had: a counting sort by lo, then each bucket sorted by hi (insertion sort
+    for the few entries a bucket has on any sane mesh, merge sort for more). Returns the sorted
+    entries, their hi keys and where each bucket of lo starts ((count + 1,))."""
+    n = entries.size
+    start = np.zeros(count + 1, np.int64)
+    for e in entries:
+        start[lo[e] + 1] += 1
+    for b in range(count):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    key = np.empty(n, np.int64)
+    for e in entries:
+        at = fill[lo[e]]
+        order[at], key[at] = e, hi[e]
+        fill[lo[e]] = at + 1
+    for b in range(count):
+        s0, s1 = start[b], start[b + 1]
+        if s1 - s0 > 32:
+            idx = np.argsort(key[s0:s1], kind="mergesort")
+            order[s0:s1], key[s0:s1] = order[s0:s1][idx], key[s0:s1][idx]
+        else:
+            for x in range(s0 + 1, s1):
+                e, k = order[x], key[x]
+                y = x - 1
+                while y >= s0 and key[y] > k:
+                    order[y + 1], key[y + 1] = order[y], key[y]
+                    y -= 1
+                order[y + 1], key[y + 1] = e, k
+    return order, key, start
+
+
+@numba.njit(**_JIT)
 def edge_pairs(vertex, neighbour, edge):
     """:func:`core.seams.mesh_adjacency`'s matching: edges of triangles with three distinct
-    vertex ids (t, 3) int64 met by exactly two such edges are paired; fills ``neighbour`` and
-    ``edge`` ((t, 3) int64, -1 filled)."""
+    vertex ids ((t, 3) int64, dense from 0) met by exactly two such edges are paired; fills
+    ``neighbour`` and ``edge`` ((t, 3) int64, -1 filled)."""
     t = vertex.shape[0]
-    size = _table_size(3 * t)
-    mask = size - 1
-    lo_key = np.empty(size, np.int64)
-    hi_key = np.empty(size, np.int64)
-    one = np.full(size, -1, np.int64)
-    two = np.full(size, -1, np.int64)
-    count = np.zeros(size, np.int64)
+    lo = np.empty(3 * t, np.int64)
+    hi = np.empty(3 * t, np.int64)
+    proper = np.empty(3 * t, np.int64)
+    n = count = 0
     for i in range(t):
         v0, v1, v2 = vertex[i, 0], vertex[i, 1], vertex[i, 2]
+        count = max(count, v0 + 1, v1 + 1, v2 + 1)
         if v0 == v1 or v1 == v2 or v0 == v2:
             continue
         for k in range(3):
             a, b = vertex[i, _NEXT[k]], vertex[i, _PREV[k]]
-            lo, hi = min(a, b), max(a, b)
-            h = _slot(lo, hi, 0, mask)
-            while True:
-                if count[h] == 0:
-                    lo_key[h], hi_key[h], one[h], count[h] = lo, hi, 3 * i + k, 1
-                    break
-                if lo_key[h] == lo and hi_key[h] == hi:
-                    count[h] += 1
-                    if count[h] == 2:
-                        two[h] = 3 * i + k
-                    break
-                h = (h + 1) & mask
-    for h in range(size):
-        if count[h] == 2:
-            e1, e2 = one[h], two[h]
-            neighbour[e1 // 3, e1 % 3], edge[e1 // 3, e1 % 3] = e2 // 3, e2 % 3
-            neighbour[e2 // 3, e2 % 3], edge[e2 // 3, e2 % 3] = e1 // 3, e1 % 3
+            lo[3 * i + k], hi[3 * i + k] = min(a, b), max(a, b)
+            proper[n] = 3 * i + k
+            n += 1
+    order, key, start = _grouped(proper[:n], lo, hi, count)
+    for b in range(count):
+        x = start[b]
+        while x < start[b + 1]:
+            y = x + 1
+            while y < start[b + 1] and key[y] == key[x]:
+                y += 1
+            if y - x == 2:
+                e1, e2 = order[x], order[x + 1]
+                neighbour[e1 // 3, e1 % 3], edge[e1 // 3, e1 % 3] = e2 // 3, e2 % 3
+                neighbour[e2 // 3, e2 % 3], edge[e2 // 3, e2 % 3] = e1 // 3, e1 % 3
+            x = y
 
 
 @numba.njit(**_JIT)
@@ -135,120 +202,117 @@ def _point_key(fixed, i, c):
 
 
 @numba.njit(**_JIT)
-def island_labels(fixed):
-    """:func:`core.raster.uv_islands`: (t,) int32, the smallest triangle of each set of
-    triangles connected by shared UV edges (the same two snapped points)."""
-    t = fixed.shape[0]
+def point_ids(fixed):
+    """Dense ids of the snapped UV points of (t, 3, 2) int64 corners: ((3 t,) int64 per corner,
+    the number of distinct points); equal points, equal ids."""
+    ids, first = _distinct(fixed.reshape(-1, 2))
+    return ids, first.size
+
+
+@numba.njit(inline="always")
+def _root(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(**_JIT)
+def island_labels(point, count):
+    """:func:`core.raster.uv_islands` of the corners' UV point ids (``point_ids``): (t,) int32,
+    the smallest triangle of each set of triangles connected by shared UV edges."""
+    t = point.size // 3
     parent = np.arange(t)
-    size = _table_size(3 * t)
-    mask = size - 1
-    lo_key = np.empty(size, np.int64)
-    hi_key = np.empty(size, np.int64)
-    owner = np.full(size, -1, np.int64)
+    lo = np.empty(3 * t, np.int64)
+    hi = np.empty(3 * t, np.int64)
     for i in range(t):
         for k in range(3):
-            a, b = _point_key(fixed, i, k), _point_key(fixed, i, _NEXT[k])
-            lo, hi = min(a, b), max(a, b)
-            h = _slot(lo, hi, 0, mask)
-            while True:
-                j = owner[h]
-                if j < 0:
-                    lo_key[h], hi_key[h], owner[h] = lo, hi, i
-                    break
-                if lo_key[h] == lo and hi_key[h] == hi:
-                    # union, the smaller root the root: a root is its set's smallest triangle
-                    ra = i
-                    while parent[ra] != ra:
-                        parent[ra] = parent[parent[ra]]
-                        ra = parent[ra]
-                    rb = j
-                    while parent[rb] != rb:
-                        parent[rb] = parent[parent[rb]]
-                        rb = parent[rb]
-                    if ra < rb:
-                        parent[rb] = ra
-                    elif rb < ra:
-                        parent[ra] = rb
-                    break
-                h = (h + 1) & mask
+            a, b = point[3 * i + k], point[3 * i + _NEXT[k]]
+            lo[3 * i + k], hi[3 * i + k] = min(a, b), max(a, b)
+    order, key, start = _grouped(np.arange(3 * t), lo, hi, count)
+    for g in range(count):
+        x = start[g]
+        while x < start[g + 1]:
+            first = order[x]
+            y = x + 1
+            while y < start[g + 1] and key[y] == key[x]:
+                # union, the smaller root the root: a root is its set's smallest triangle
+                ra, rb = _root(parent, first // 3), _root(parent, order[y] // 3)
+                if ra < rb:
+                    parent[rb] = ra
+                elif rb < ra:
+                    parent[ra] = rb
+                y += 1
+            x = y
     labels = np.empty(t, np.int32)
     for i in range(t):
-        r = i
-        while parent[r] != r:
-            r = parent[r]
-        labels[i] = r
+        labels[i] = _root(parent, i)
     return labels
 
 
 @numba.njit(**_JIT)
-def border_partners(fixed, area2, islands):
-    """:func:`core.seams._border_neighbours`' grouping. Returns the flat indices (3 triangle +
-    edge, ascending) of the n UV-border edges (edges of triangles with UV area whose two snapped
-    points no other such edge of the island has) and the (2n,) partner of each of their ends
-    (first ends then second ends: the next end, in that order, at the same point of the same
-    island, cyclically; -1 when it is the only one)."""
-    t = fixed.shape[0]
-    size = _table_size(3 * t)
-    mask = size - 1
-    k0 = np.empty(size, np.int64)
-    k1 = np.empty(size, np.int64)
-    k2 = np.empty(size, np.int64)
-    count = np.zeros(size, np.int64)
-    slot = np.full(3 * t, -1, np.int64)
+def border_partners(point, count, area2, islands):
+    """:func:`core.seams._border_neighbours`' grouping, from the corners' UV point ids
+    (``point_ids``). Returns the flat indices (3 triangle + edge, ascending) of the n UV-border
+    edges (edges of triangles with UV area whose two snapped points no other such edge of the
+    island has) and the (2n,) partner of each of their ends (first ends then second ends: the
+    next end, in that order, at the same point of the same island, cyclically; -1 when it is the
+    only one)."""
+    t = area2.size
+    lo = np.empty(3 * t, np.int64)
+    hi = np.empty(3 * t, np.int64)
+    label = np.empty(3 * t, np.int64)
+    edges = np.empty(3 * t, np.int64)
+    n = 0
     for i in range(t):
         if area2[i] == 0:
             continue
-        label = np.int64(islands[i])
         for k in range(3):
-            pa, pb = _point_key(fixed, i, _NEXT[k]), _point_key(fixed, i, _PREV[k])
-            hi, lo = max(pa, pb), min(pa, pb)
-            h = _slot(hi, lo, label, mask)
-            while True:
-                if count[h] == 0:
-                    k0[h], k1[h], k2[h], count[h] = hi, lo, label, 1
-                    break
-                if k0[h] == hi and k1[h] == lo and k2[h] == label:
-                    count[h] += 1
-                    break
-                h = (h + 1) & mask
-            slot[3 * i + k] = h
-    n = 0
-    for e in range(3 * t):
-        if slot[e] >= 0 and count[slot[e]] == 1:
+            a, b = point[3 * i + _NEXT[k]], point[3 * i + _PREV[k]]
+            e = 3 * i + k
+            lo[e], hi[e], label[e] = min(a, b), max(a, b), islands[i]
+            edges[n] = e
             n += 1
-    border = np.empty(n, np.int64)
-    n = 0
+    # (hi, island) as one key: hi < count and an island < t (the caller checks count t fits)
+    for j in range(n):
+        hi[edges[j]] = hi[edges[j]] * t + label[edges[j]]
+    order, key, start = _grouped(edges[:n], lo, hi, count)
+    border = np.zeros(3 * t, np.bool_)
+    for g in range(count):
+        x = start[g]
+        while x < start[g + 1]:
+            y = x + 1
+            while y < start[g + 1] and key[y] == key[x]:
+                y += 1
+            if y - x == 1:
+                border[order[x]] = True  # a UV edge of one face: the island ends there
+            x = y
+    m = 0
     for e in range(3 * t):
-        if slot[e] >= 0 and count[slot[e]] == 1:
-            border[n] = e
-            n += 1
-    # the ends: (point, island) groups, each end linked to the next of its group
-    size = _table_size(2 * n)
-    mask = size - 1
-    point = np.empty(size, np.int64)
-    label_of = np.empty(size, np.int64)
-    head = np.full(size, -1, np.int64)
-    tail = np.full(size, -1, np.int64)
-    other = np.full(2 * n, -1, np.int64)
-    for j in range(2 * n):
-        e = border[j % n]
+        if border[e]:
+            edges[m] = e
+            m += 1
+    # the ends (first ends, then second ends) grouped by (island, point)
+    end_point = np.empty(2 * m, np.int64)
+    end_label = np.empty(2 * m, np.int64)
+    for j in range(m):
+        e = edges[j]
         i, k = e // 3, e % 3
-        p = _point_key(fixed, i, _NEXT[k]) if j < n else _point_key(fixed, i, _PREV[k])
-        label = np.int64(islands[i])
-        h = _slot(p, label, 0, mask)
-        while True:
-            if head[h] < 0:
-                point[h], label_of[h], head[h], tail[h] = p, label, j, j
-                break
-            if point[h] == p and label_of[h] == label:
-                other[tail[h]] = j
-                tail[h] = j
-                break
-            h = (h + 1) & mask
-    for h in range(size):
-        if head[h] >= 0 and head[h] != tail[h]:
-            other[tail[h]] = head[h]
-    return border, other
+        end_point[j], end_point[m + j] = point[3 * i + _NEXT[k]], point[3 * i + _PREV[k]]
+        end_label[j] = end_label[m + j] = islands[i]
+    order = _sort_by(end_label, t, _sort_by(end_point, count, np.arange(2 * m)))
+    other = np.full(2 * m, -1, np.int64)
+    x = 0
+    while x < 2 * m:
+        j = order[x]
+        y = x + 1
+        while y < 2 * m and end_point[order[y]] == end_point[j] and end_label[order[y]] == end_label[j]:
+            other[order[y - 1]] = order[y]
+            y += 1
+        if y - x > 1:
+            other[order[y - 1]] = j
+        x = y
+    return edges[:m].copy(), other
 
 
 @numba.njit(**_JIT)

@@ -122,8 +122,16 @@ class RasterSetup:
         """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
         snapped UV points) are in the same island. Computed on first use."""
         if getattr(self, "_islands", None) is None:
-            self._islands = uv_islands(self.fixed)
+            fast = _accel.setup_kernels()
+            self._islands = uv_islands(self.fixed) if fast is None else fast.island_labels(*self.uv_points(fast))
         return self._islands
+
+    def uv_points(self, fast):
+        """The compiled set-up's ids of the snapped UV points (``fast.point_ids`` of ``fixed``:
+        (3 t,) int64 per corner, and their number), computed on first use."""
+        if getattr(self, "_points", None) is None:
+            self._points = fast.point_ids(np.ascontiguousarray(self.fixed, dtype=np.int64))
+        return self._points
 
     @property
     def skipped(self):
@@ -205,7 +213,7 @@ def uv_islands(fixed):
     t = fixed.shape[0]
     fast = _accel.setup_kernels()
     if fast is not None:
-        return fast.island_labels(np.ascontiguousarray(fixed, dtype=np.int64))
+        return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)))
     labels = np.arange(t, dtype=np.int64)
     if t < 2:
         return labels.astype(np.int32)

@@ -384,9 +384,8 @@ def _border_neighbours(setup, uvs, tri, edge):
     edge of the same island meeting it there, seam or true boundary (NaN where none does).
     Returns the (r, 2) float64 far ends at the edges' first (_NEXT) and second (_PREV) ends."""
     fast = _accel.setup_kernels()
-    if fast is not None:
-        edges, other = fast.border_partners(np.ascontiguousarray(setup.fixed, dtype=np.int64),
-                                            np.ascontiguousarray(setup.area2, dtype=np.int64),
+    if fast is not None and setup.uv_points(fast)[1] * (setup.area2.size + 1) < 1 << 62:  # the kernel's keys
+        edges, other = fast.border_partners(*setup.uv_points(fast), np.ascontiguousarray(setup.area2, dtype=np.int64),
                                             np.ascontiguousarray(setup.islands, dtype=np.int32))
         t, k = edges // 3, edges % 3
         return _border_ends(uvs, t, k, other, setup.area2.size, tri, edge)
