@@ -116,7 +116,9 @@ def _warm_setup(k):
     for clip in (True, False):
         count = k.raster_setup(uvs, 4, 4, clip, fixed, area2, winding, box, coef, unbias, oriented)
     active = k.active_triangles(box, count)
-    k.bin_triangles(box, active, 128, 1, 1)
+    start, triangles, column = k.bin_triangles(box, active, 128, 1, 1)
+    k.region_triangles(start, triangles, column, box, 128, 1, 1, 0, 0, 4, 4)
+    k.surface_areas(np.zeros((t, 3, 3)))
     k.cell_triangles(box, active, 4, 1)
     points = k.point_ids(fixed)
     islands = k.island_labels(*points)

@@ -453,3 +453,51 @@ def transpose_corners(corners, out):
         for k in range(n):
             for c in range(m):
                 out[k, c, i] = corners[i, k, c]
+
+
+@numba.njit(inline="always")
+def _bin(v, size, top):
+    return min(max(v // size, 0), top)
+
+
+@numba.njit(**_JIT)
+def region_triangles(start, triangles, column, box, size, columns, rows, x0, y0, x1, y1):
+    """:func:`core.raster.region_triangles` from :class:`core.raster.TriangleBins`' tables
+    (``start``, ``triangles``, ``column``, of bins of ``size`` texels): (k,) int64 ascending,
+    the triangles whose texel box meets the texels ``x0 <= x < x1``, ``y0 <= y < y1`` (a
+    non-empty region), each counted in the first of its bins the region meets."""
+    cx0, cx1 = _bin(x0, size, columns - 1), _bin(x1 - 1, size, columns - 1)
+    cy0, cy1 = _bin(y0, size, rows - 1), _bin(y1 - 1, size, rows - 1)
+    total = 0
+    for by in range(cy0, cy1 + 1):
+        total += start[by * columns + cx1 + 1] - start[by * columns + cx0]
+    out = np.empty(total, np.int64)
+    n = 0
+    for by in range(cy0, cy1 + 1):
+        for at in range(start[by * columns + cx0], start[by * columns + cx1 + 1]):
+            t = triangles[at]
+            if (max(_bin(box[t, 0], size, columns - 1), cx0) == column[at]
+                    and max(_bin(box[t, 2], size, rows - 1), cy0) == by
+                    and box[t, 0] < x1 and box[t, 1] >= x0 and box[t, 2] < y1 and box[t, 3] >= y0):
+                out[n] = t
+                n += 1
+    out = out[:n]
+    if cy0 != cy1 or cx0 != cx1:
+        out.sort()
+    return out
+
+
+@numba.njit(**_JIT)
+def surface_areas(positions):
+    """:func:`core.seams.surface_areas` of (t, 3, 3) float64 positions, in its operations'
+    order."""
+    t = positions.shape[0]
+    out = np.empty(t)
+    for i in range(t):
+        ax, ay, az = positions[i, 1, 0] - positions[i, 0, 0], positions[i, 1, 1] - positions[i, 0, 1], \
+            positions[i, 1, 2] - positions[i, 0, 2]
+        bx, by, bz = positions[i, 2, 0] - positions[i, 0, 0], positions[i, 2, 1] - positions[i, 0, 1], \
+            positions[i, 2, 2] - positions[i, 0, 2]
+        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        out[i] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+    return out

@@ -293,6 +293,11 @@ def region_triangles(setup, x0, y0, x1, y1):
     ``y0 <= y < y1`` (none for an empty region)."""
     if x1 <= x0 or y1 <= y0:
         return np.zeros(0, dtype=np.int64)
+    fast = _accel.setup_kernels()
+    bins = setup.bins
+    if fast is not None:
+        return fast.region_triangles(bins.start, bins.triangles, bins._column, bins.box, bins.size, bins.columns,
+                                     bins.rows, int(x0), int(y0), int(x1), int(y1))
     near = setup.bins.candidates(x0, y0, x1, y1)
     box = setup.box[near]
     touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)

@@ -486,6 +486,9 @@ def _next_level(ghosts, adjacency, uvs, area2, half):
 
 def surface_areas(positions):
     """(t,) float64 areas of the triangles on the surface."""
+    fast = _accel.setup_kernels()
+    if fast is not None:
+        return fast.surface_areas(np.ascontiguousarray(positions, dtype=np.float64))
     return 0.5 * np.linalg.norm(np.cross(positions[:, 1] - positions[:, 0], positions[:, 2] - positions[:, 0]), axis=1)
 
 

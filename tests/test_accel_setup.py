@@ -91,6 +91,7 @@ def setup_arrays(soup, width, height):
             out[f"bins.{name} {clip}"] = getattr(s.bins, name)
         out[f"region {clip}"] = region_triangles(s, -3, 2, width // 2, height + 5)
     s = RasterSetup(soup.uvs, width, height)
+    out["surface areas"] = seams.surface_areas(soup.positions)
     adjacency = seams.mesh_adjacency(soup.positions)
     out.update(vertex=adjacency.vertex, neighbour=adjacency.neighbour, edge=adjacency.edge)
     tri, edge = seams.seam_edges(adjacency, s.fixed, s.area2, s.islands)
@@ -148,6 +149,32 @@ def test_broken_uvs_are_skipped_alike():
         assert np.array_equal(compiled.islands, reference.islands)
         assert np.array_equal(compiled.bins.start, reference.bins.start)
         assert np.array_equal(compiled.bins.triangles, reference.bins.triangles)
+
+
+def test_regions_find_the_same_triangles_over_many_bins():
+    """Regions over several bins of a map of 1100 x 700 texels (bins of 128), inside it and
+    past its border, against set-ups that clip and that do not."""
+    rng = np.random.default_rng(3)
+    corner = rng.uniform(-0.1, 1.05, size=(3000, 1, 2))
+    uvs = corner + rng.uniform(-0.02, 0.02, size=(3000, 3, 2)) * rng.choice([1, 10], size=(3000, 1, 1))
+    regions = [(0, 0, 1100, 700), (100, 120, 400, 140), (-20, -20, 10, 10), (1000, 600, 1200, 800),
+               (127, 127, 129, 129), (256, 0, 384, 700), (5, 5, 6, 6)]
+    for _ in range(30):
+        (x0, x1), (y0, y1) = np.sort(rng.integers(-50, 1200, size=2)), np.sort(rng.integers(-50, 800, size=2))
+        regions.append((int(x0), int(y0), int(x1), int(y1)))
+    for clip in (True, False):
+        compiled = RasterSetup(uvs, 1100, 700, clip=clip)
+        with accel.numpy_path():
+            reference = RasterSetup(uvs, 1100, 700, clip=clip)
+        assert compiled.bins.columns * compiled.bins.rows > 20
+        found = 0
+        for x0, y0, x1, y1 in regions:
+            got = region_triangles(compiled, x0, y0, x1, y1)
+            with accel.numpy_path():
+                expected = region_triangles(reference, x0, y0, x1, y1)
+            assert got.dtype == expected.dtype and np.array_equal(got, expected), (x0, y0, x1, y1)
+            found += expected.size
+        assert found > 3000
 
 
 def test_vertex_ids_rank_positions_like_the_sort():
