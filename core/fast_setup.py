@@ -417,30 +417,31 @@ def cell_triangles(box, ids, cell, columns):
     """:class:`core.seams.CoverageLocator`'s tables: (cells, triangles), every (grid cell of
     ``cell`` texels, triangle) pair of the boxes of ``ids`` sorted by cell (stable: triangles in
     the order of ``ids`` within a cell). Cells must be >= 0."""
+    n = ids.size
+    cells_of = np.empty((n, 4), np.int64)  # the first and last cell column and row
     top = 0
     total = 0
-    for j in range(ids.size):
+    for j in range(n):
         t = ids[j]
-        c1, r1 = box[t, 1] // cell, box[t, 3] // cell
-        top = max(top, r1 * columns + c1)
-        total += (c1 - box[t, 0] // cell + 1) * (r1 - box[t, 2] // cell + 1)
+        for d in range(4):
+            cells_of[j, d] = box[t, d] // cell
+        top = max(top, cells_of[j, 3] * columns + cells_of[j, 1])
+        total += (cells_of[j, 1] - cells_of[j, 0] + 1) * (cells_of[j, 3] - cells_of[j, 2] + 1)
     start = np.zeros(top + 2, np.int64)
-    for j in range(ids.size):
-        t = ids[j]
-        for r in range(box[t, 2] // cell, box[t, 3] // cell + 1):
-            for c in range(box[t, 0] // cell, box[t, 1] // cell + 1):
+    for j in range(n):
+        for r in range(cells_of[j, 2], cells_of[j, 3] + 1):
+            for c in range(cells_of[j, 0], cells_of[j, 1] + 1):
                 start[r * columns + c + 1] += 1
     for i in range(top + 1):
         start[i + 1] += start[i]
     cells = np.empty(total, np.int64)
     triangles = np.empty(total, np.int64)
-    for j in range(ids.size):
-        t = ids[j]
-        for r in range(box[t, 2] // cell, box[t, 3] // cell + 1):
-            for c in range(box[t, 0] // cell, box[t, 1] // cell + 1):
+    for j in range(n):
+        for r in range(cells_of[j, 2], cells_of[j, 3] + 1):
+            for c in range(cells_of[j, 0], cells_of[j, 1] + 1):
                 k = r * columns + c
                 at = start[k]
-                cells[at], triangles[at] = k, t
+                cells[at], triangles[at] = k, ids[j]
                 start[k] = at + 1
     return cells, triangles
 
