@@ -292,7 +292,13 @@ def border_partners(point, count, area2, islands):
         if border[e]:
             edges[m] = e
             m += 1
-    # the ends (first ends, then second ends) grouped by (island, point)
+    return edges[:m].copy(), _end_partners(edges[:m], point, count, islands)
+
+
+@numba.njit(**_JIT)
+def _end_partners(edges, point, count, islands):
+    """:func:`border_partners`' (2m,) partners of the ends of the m border edges (flat indices)."""
+    m, t = edges.size, islands.size
     end_point = np.empty(2 * m, np.int64)
     end_label = np.empty(2 * m, np.int64)
     for j in range(m):
@@ -312,7 +318,7 @@ def border_partners(point, count, area2, islands):
         if y - x > 1:
             other[order[y - 1]] = j
         x = y
-    return edges[:m].copy(), other
+    return other
 
 
 @numba.njit(**_JIT)

@@ -25,7 +25,7 @@ def shipped_files():
 def core_modules():
     """Every core module (the compiled kernels only where numba is installed: core.accel imports
     them only then)."""
-    skip = {"__init__"} | ({"fast_kernels"} if importlib.util.find_spec("numba") is None else set())
+    skip = {"__init__"} | ({"fast_kernels", "fast_setup"} if importlib.util.find_spec("numba") is None else set())
     return sorted(f"displaced_normals.core.{p.stem}" for p in (ROOT / "core").glob("*.py") if p.stem not in skip)
 
 
