@@ -3,9 +3,10 @@
 
 Each kernel gives exactly what its numpy counterpart gives, in the same order: the numpy code
 sorts to group equal keys, the kernels hash them (open addressing, keys compared in full, so a
-collision costs a probe, never a wrong group) and keep the sorted code's order where an output
-depends on it (ranks by the numpy code's own sort of the few distinct keys, counting sorts for
-stable sorts of small integers).
+collision costs a probe, never a wrong group) into dense ids and group those by counting sorts,
+which are stable like the numpy code's sorts where an output depends on the order. One output
+differs, equivalently: vertex ids (:func:`core.seams.vertex_ids`) are numbered in order of first
+occurrence, not of sorted positions; every use of them compares them only.
 """
 
 import numba
@@ -419,18 +420,35 @@ def bin_triangles(box, active, size, columns, rows):
 
 
 @numba.njit(**_JIT)
-def cell_triangles(box, ids, cell, columns):
-    """:class:`core.seams.CoverageLocator`'s tables: (cells, triangles), every (grid cell of
-    ``cell`` texels, triangle) pair of the boxes of ``ids`` sorted by cell (stable: triangles in
-    the order of ``ids`` within a cell). Cells must be >= 0."""
+def box_spans(box, ids):
+    """(the (n,) int64 larger side in texels of the boxes of triangles ``ids``, the smallest
+    first column or row of them)."""
+    span = np.empty(ids.size, np.int64)
+    lowest = 0
+    for j in range(ids.size):
+        t = ids[j]
+        span[j] = max(box[t, 1] - box[t, 0], box[t, 3] - box[t, 2]) + 1
+        lowest = min(lowest, box[t, 0], box[t, 2])
+    return span, lowest
+
+
+@numba.njit(**_JIT)
+def cell_triangles(box, ids, cell):
+    """:class:`core.seams.CoverageLocator`'s tables: (cells, triangles, columns), every (grid
+    cell of ``cell`` texels, triangle) pair of the boxes of ``ids`` sorted by cell (stable:
+    triangles in the order of ``ids`` within a cell), and the grid's columns (the last box's
+    column + 1). Boxes must not be left of or below texel 0."""
     n = ids.size
     cells_of = np.empty((n, 4), np.int64)  # the first and last cell column and row
-    top = 0
-    total = 0
+    columns = 1
     for j in range(n):
         t = ids[j]
         for d in range(4):
             cells_of[j, d] = box[t, d] // cell
+        columns = max(columns, cells_of[j, 1] + 1)
+    top = 0
+    total = 0
+    for j in range(n):
         top = max(top, cells_of[j, 3] * columns + cells_of[j, 1])
         total += (cells_of[j, 1] - cells_of[j, 0] + 1) * (cells_of[j, 3] - cells_of[j, 2] + 1)
     start = np.zeros(top + 2, np.int64)
@@ -449,7 +467,7 @@ def cell_triangles(box, ids, cell, columns):
                 at = start[k]
                 cells[at], triangles[at] = k, ids[j]
                 start[k] = at + 1
-    return cells, triangles
+    return cells, triangles, columns
 
 
 @numba.njit(**_JIT)

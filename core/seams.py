@@ -85,16 +85,13 @@ class Adjacency:
 
 def vertex_ids(positions):
     """(t, 3) int64 ids of the corners' positions: equal positions (exactly; -0.0 equals 0.0),
-    equal ids."""
+    equal ids, from 0 up without gaps. Only their equality means anything (every use compares
+    them): the numpy path numbers the positions in sorted order, the compiled set-up (by hashing)
+    in order of first occurrence."""
     flat = positions.reshape(-1, 3) + 0.0
     fast = _accel.setup_kernels()
     if fast is not None:
-        # the distinct positions by hashing, then ranked by the same sort (of far fewer rows)
-        first_id, first = fast.distinct_rows(np.ascontiguousarray(flat).view(np.int64))
-        distinct = flat[first]
-        rank = np.empty(first.size, dtype=np.int64)
-        rank[np.lexsort((distinct[:, 2], distinct[:, 1], distinct[:, 0]))] = np.arange(first.size)
-        return rank[first_id].reshape(-1, 3)
+        return fast.distinct_rows(np.ascontiguousarray(flat).view(np.int64))[0].reshape(-1, 3)
     order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
     ordered = flat[order]
     new = np.ones(order.size, dtype=bool)
@@ -618,18 +615,20 @@ class CoverageLocator:
     def __init__(self, setup):
         self.setup = setup
         ids = setup.active
+        fast = _accel.setup_kernels()
+        if fast is not None and ids.size:
+            box, ids = np.ascontiguousarray(setup.box, dtype=np.int64), np.ascontiguousarray(ids, dtype=np.int64)
+            span, lowest = fast.box_spans(box, ids)
+            if lowest >= 0:
+                self.cell = int(np.clip(np.median(span), 4, 256))
+                self.cells, self.triangles, self.columns = fast.cell_triangles(box, ids, self.cell)
+                return
         box = setup.box[ids]
         span = np.maximum(box[:, 1] - box[:, 0], box[:, 3] - box[:, 2]) + 1
         self.cell = int(np.clip(np.median(span) if ids.size else 1, 4, 256))
         c0, c1 = box[:, 0] // self.cell, box[:, 1] // self.cell
         r0, r1 = box[:, 2] // self.cell, box[:, 3] // self.cell
         self.columns = int(c1.max()) + 1 if ids.size else 1
-        fast = _accel.setup_kernels()
-        if fast is not None and ids.size and box[:, 0].min() >= 0 and box[:, 2].min() >= 0:
-            self.cells, self.triangles = fast.cell_triangles(np.ascontiguousarray(setup.box, dtype=np.int64),
-                                                             np.ascontiguousarray(ids, dtype=np.int64), self.cell,
-                                                             self.columns)
-            return
         w, h = c1 - c0 + 1, r1 - r0 + 1
         owner = np.repeat(np.arange(ids.size), w * h)
         index = np.arange(owner.size) - np.repeat(np.cumsum(w * h) - w * h, w * h)

@@ -79,6 +79,15 @@ SOUPS = {
 }
 
 
+def first_occurrence(ids):
+    """Ids renumbered from 0 in order of first occurrence: equal for two numberings of the same
+    partition (the compiled vertex ids are already so numbered)."""
+    _, first, inverse = np.unique(ids.ravel(), return_index=True, return_inverse=True)
+    renumber = np.empty(first.size, dtype=np.int64)
+    renumber[np.argsort(first)] = np.arange(first.size)
+    return renumber[inverse].reshape(ids.shape)
+
+
 def setup_arrays(soup, width, height):
     """Every array the set-up makes for a soup (the real triangles' raster set-up, clipped and
     not, islands, bins, adjacency, seams, border neighbours, coverage cells, ghosts, tables)."""
@@ -93,7 +102,7 @@ def setup_arrays(soup, width, height):
     s = RasterSetup(soup.uvs, width, height)
     out["surface areas"] = seams.surface_areas(soup.positions)
     adjacency = seams.mesh_adjacency(soup.positions)
-    out.update(vertex=adjacency.vertex, neighbour=adjacency.neighbour, edge=adjacency.edge)
+    out.update(vertex=first_occurrence(adjacency.vertex), neighbour=adjacency.neighbour, edge=adjacency.edge)
     tri, edge = seams.seam_edges(adjacency, s.fixed, s.area2, s.islands)
     out.update(seam_tri=tri, seam_edge=edge, half=seams.half_seams(adjacency, s.fixed))
     out["before"], out["after"] = seams._border_neighbours(s, soup.uvs, tri, edge)
@@ -127,6 +136,7 @@ def test_the_compiled_set_up_gives_the_numpy_set_ups_arrays(name):
         assert np.array_equal(got, expected, equal_nan=got.dtype.kind == "f"), key
     if name in ("island sphere", "split plane", "wrapping torus"):
         assert reference["seam_tri"].size > 0 and reference["ghosts.source"].size > 0  # the cases test seams
+    assert np.array_equal(seams.vertex_ids(soup.positions), compiled["vertex"])  # numbered by first occurrence
     if name == "awkward":
         assert (reference["area2 True"] == 0).sum() >= 2 and (reference["neighbour"] < 0).any()
 
@@ -177,12 +187,13 @@ def test_regions_find_the_same_triangles_over_many_bins():
         assert found > 3000
 
 
-def test_vertex_ids_rank_positions_like_the_sort():
-    """Ids are the ranks of the distinct positions in (x, y, z) order, -0.0 equal to 0.0."""
+def test_vertex_ids_number_the_distinct_positions():
+    """The numpy path numbers the distinct positions in (x, y, z) order, the compiled set-up in
+    order of first occurrence; -0.0 equals 0.0 in both."""
     positions = np.array([[[1.0, 0.0, 0.0], [0.0, -0.0, 2.0], [0.0, 0.0, 2.0]],
                           [[-1.0, 5.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -3.0]]])
     assert accel.setup_kernels() is not None
-    assert seams.vertex_ids(positions).tolist() == [[3, 2, 2], [0, 3, 1]]
+    assert seams.vertex_ids(positions).tolist() == [[0, 1, 1], [2, 0, 3]]
     with accel.numpy_path():
         assert seams.vertex_ids(positions).tolist() == [[3, 2, 2], [0, 3, 1]]
 
