@@ -219,16 +219,19 @@ def _root(parent, a):
 
 
 @numba.njit(**_JIT)
-def island_labels(point, count):
+def island_labels(point, count, area2):
     """:func:`core.raster.uv_islands` of the corners' UV point ids (``point_ids``): (t,) int32,
-    the smallest triangle of each set of triangles connected by shared UV edges."""
+    the smallest triangle of each set of triangles connected by shared UV edges; and the (3 t,)
+    bool UV-border edges (3 triangle + edge, edge k between corners k + 1 and k + 2) of
+    :func:`core.seams._border_neighbours`: the edges of triangles with UV area (``area2``) whose
+    two snapped points no other such edge of the island has."""
     t = point.size // 3
     parent = np.arange(t)
     lo = np.empty(3 * t, np.int64)
     hi = np.empty(3 * t, np.int64)
     for i in range(t):
         for k in range(3):
-            a, b = point[3 * i + k], point[3 * i + _NEXT[k]]
+            a, b = point[3 * i + _NEXT[k]], point[3 * i + _PREV[k]]
             lo[3 * i + k], hi[3 * i + k] = min(a, b), max(a, b)
     order, key, start = _grouped(np.arange(3 * t), lo, hi, count)
     for g in range(count):
@@ -248,57 +251,51 @@ def island_labels(point, count):
     labels = np.empty(t, np.int32)
     for i in range(t):
         labels[i] = _root(parent, i)
-    return labels
+    return labels, _borders(order, key, start, labels, area2)
 
 
 @numba.njit(**_JIT)
-def border_partners(point, count, area2, islands):
-    """:func:`core.seams._border_neighbours`' grouping, from the corners' UV point ids
-    (``point_ids``). Returns the flat indices (3 triangle + edge, ascending) of the n UV-border
-    edges (edges of triangles with UV area whose two snapped points no other such edge of the
-    island has) and the (2n,) partner of each of their ends (first ends then second ends: the
-    next end, in that order, at the same point of the same island, cyclically; -1 when it is the
-    only one)."""
-    t = area2.size
-    lo = np.empty(3 * t, np.int64)
-    hi = np.empty(3 * t, np.int64)
-    label = np.empty(3 * t, np.int64)
-    edges = np.empty(3 * t, np.int64)
-    n = 0
-    for i in range(t):
-        if area2[i] == 0:
-            continue
-        for k in range(3):
-            a, b = point[3 * i + _NEXT[k]], point[3 * i + _PREV[k]]
-            e = 3 * i + k
-            lo[e], hi[e], label[e] = min(a, b), max(a, b), islands[i]
-            edges[n] = e
-            n += 1
-    # (hi, island) as one key: hi < count and an island < t (the caller checks count t fits)
-    for j in range(n):
-        hi[edges[j]] = hi[edges[j]] * t + label[edges[j]]
-    order, key, start = _grouped(edges[:n], lo, hi, count)
-    border = np.zeros(3 * t, np.bool_)
-    for g in range(count):
+def _borders(order, key, start, labels, area2):
+    """:func:`island_labels`' border edges, from its edges grouped by UV edge."""
+    border = np.zeros(order.size, np.bool_)
+    for g in range(start.size - 1):
         x = start[g]
         while x < start[g + 1]:
             y = x + 1
             while y < start[g + 1] and key[y] == key[x]:
                 y += 1
+            # the run's edges of faces with UV area, by island: those alone in theirs are borders
             if y - x == 1:
-                border[order[x]] = True  # a UV edge of one face: the island ends there
+                border[order[x]] = area2[order[x] // 3] != 0
+            elif y - x == 2:
+                e1, e2 = order[x], order[x + 1]
+                a1, a2 = area2[e1 // 3] != 0, area2[e2 // 3] != 0
+                other_island = labels[e1 // 3] != labels[e2 // 3]
+                border[e1] = a1 and (not a2 or other_island)
+                border[e2] = a2 and (not a1 or other_island)
+            else:
+                own = np.empty(y - x, np.int64)
+                m = 0
+                for z in range(x, y):
+                    if area2[order[z] // 3] != 0:
+                        own[m] = labels[order[z] // 3]
+                        m += 1
+                ranked = np.sort(own[:m])
+                for z in range(x, y):
+                    e = order[z]
+                    if area2[e // 3] != 0:
+                        at = np.searchsorted(ranked, labels[e // 3])
+                        border[e] = at + 1 >= m or ranked[at + 1] != ranked[at]
             x = y
-    m = 0
-    for e in range(3 * t):
-        if border[e]:
-            edges[m] = e
-            m += 1
-    return edges[:m].copy(), _end_partners(edges[:m], point, count, islands)
+    return border
 
 
 @numba.njit(**_JIT)
-def _end_partners(edges, point, count, islands):
-    """:func:`border_partners`' (2m,) partners of the ends of the m border edges (flat indices)."""
+def end_partners(edges, point, count, islands):
+    """:func:`core.seams._border_neighbours`' grouping of the ends of the m UV-border edges
+    (flat indices, ascending; :func:`island_labels`) by the corners' UV point ids: the (2m,)
+    partner of each end (first ends then second ends: the next end, in that order, at the same
+    point of the same island, cyclically; -1 when it is the only one)."""
     m, t = edges.size, islands.size
     end_point = np.empty(2 * m, np.int64)
     end_label = np.empty(2 * m, np.int64)

@@ -123,8 +123,17 @@ class RasterSetup:
         snapped UV points) are in the same island. Computed on first use."""
         if getattr(self, "_islands", None) is None:
             fast = _accel.setup_kernels()
-            self._islands = uv_islands(self.fixed) if fast is None else fast.island_labels(*self.uv_points(fast))
+            if fast is None:
+                self._islands = uv_islands(self.fixed)
+            else:
+                self._islands, self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)
         return self._islands
+
+    def uv_border(self, fast):
+        """The compiled set-up's UV-border edges (``fast.island_labels``), with the islands."""
+        if getattr(self, "_uv_border", None) is None:
+            self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)[1]
+        return self._uv_border
 
     def uv_points(self, fast):
         """The compiled set-up's ids of the snapped UV points (``fast.point_ids`` of ``fixed``:
@@ -213,7 +222,8 @@ def uv_islands(fixed):
     t = fixed.shape[0]
     fast = _accel.setup_kernels()
     if fast is not None:
-        return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)))
+        return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)),
+                                  np.zeros(t, dtype=np.int64))[0]
     labels = np.arange(t, dtype=np.int64)
     if t < 2:
         return labels.astype(np.int32)

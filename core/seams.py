@@ -381,9 +381,9 @@ def _border_neighbours(setup, uvs, tri, edge):
     edge of the same island meeting it there, seam or true boundary (NaN where none does).
     Returns the (r, 2) float64 far ends at the edges' first (_NEXT) and second (_PREV) ends."""
     fast = _accel.setup_kernels()
-    if fast is not None and setup.uv_points(fast)[1] * (setup.area2.size + 1) < 1 << 62:  # the kernel's keys
-        edges, other = fast.border_partners(*setup.uv_points(fast), np.ascontiguousarray(setup.area2, dtype=np.int64),
-                                            np.ascontiguousarray(setup.islands, dtype=np.int32))
+    if fast is not None:
+        edges = np.flatnonzero(setup.uv_border(fast))
+        other = fast.end_partners(edges, *setup.uv_points(fast), np.ascontiguousarray(setup.islands, dtype=np.int32))
         t, k = edges // 3, edges % 3
         return _border_ends(uvs, t, k, other, setup.area2.size, tri, edge)
     t, k = np.nonzero(np.repeat((setup.area2 != 0)[:, None], 3, axis=1))
