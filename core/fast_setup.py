@@ -29,29 +29,37 @@ def _slot(a, b, c, mask):
 
 
 @numba.njit(**_JIT)
-def _rehash(keys, u, size):
-    """A table of ``size`` slots (-1: empty) holding the ids 0..u-1 of the distinct rows of
-    ``keys`` (their first u rows; a third column of zeros for two)."""
-    mask = size - 1
-    table = np.full(size, -1, np.int64)
-    for d in range(u):
-        h = _slot(keys[d, 0], keys[d, 1], keys[d, 2], mask)
-        while table[h] >= 0:
-            h = (h + 1) & mask
-        table[h] = d
+def _empty_table(size):
+    """A hash table of ``size`` slots: rows (key, key, key, id), id -1 where empty."""
+    table = np.empty((size, 4), np.int64)
+    table[:, 3] = -1
     return table
+
+
+@numba.njit(**_JIT)
+def _grown(table, size):
+    """The entries of ``table`` in an empty table of ``size`` slots."""
+    mask = size - 1
+    out = _empty_table(size)
+    for old in range(table.shape[0]):
+        if table[old, 3] >= 0:
+            h = _slot(table[old, 0], table[old, 1], table[old, 2], mask)
+            while out[h, 3] >= 0:
+                h = (h + 1) & mask
+            out[h] = table[old]
+    return out
 
 
 @numba.njit(**_JIT)
 def _distinct(rows):
     """Distinct rows of an (n, 2) or (n, 3) int64 array: (the (n,) id of each row's distinct value,
     numbered in order of first occurrence; the (u,) row of each distinct value's first
-    occurrence). The table of distinct values grows as they come (kept at most half full), so
-    that it stays small for a mesh's corners (each vertex's repeated)."""
+    occurrence). The table of distinct values (each slot its key and id: one memory line per
+    probe) grows as they come, kept at most half full, so that it stays small for a mesh's
+    corners (each vertex's repeated)."""
     n = rows.shape[0]
     size = 1024
-    table = np.full(size, -1, np.int64)
-    keys = np.zeros((n, 3), np.int64)
+    table = _empty_table(size)
     ids = np.empty(n, np.int64)
     first = np.empty(n, np.int64)
     three = rows.shape[1] == 3
@@ -61,18 +69,17 @@ def _distinct(rows):
         mask = size - 1
         h = _slot(a, b, c, mask)
         while True:
-            d = table[h]
+            d = table[h, 3]
             if d < 0:
-                table[h] = u
-                keys[u, 0], keys[u, 1], keys[u, 2] = a, b, c
+                table[h, 0], table[h, 1], table[h, 2], table[h, 3] = a, b, c, u
                 first[u] = i
                 ids[i] = u
                 u += 1
                 if 2 * u > size:
                     size *= 4
-                    table = _rehash(keys, u, size)
+                    table = _grown(table, size)
                 break
-            if keys[d, 0] == a and keys[d, 1] == b and keys[d, 2] == c:
+            if table[h, 0] == a and table[h, 1] == b and table[h, 2] == c:
                 ids[i] = d
                 break
             h = (h + 1) & mask
