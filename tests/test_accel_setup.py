@@ -67,7 +67,22 @@ def random_soup(seed, count=400):
     return TriangleSoup(pos, nor, uvs, tan)
 
 
+def fan_soup(count=3000):
+    """A cone: ``count`` triangles around one apex (a vertex and a UV point of very high valence),
+    plus a copy of it with every UV at one point (a mesh without a UV map) and a copy stacked on
+    the same UVs (every UV edge of more than two faces)."""
+    angle = np.linspace(0.0, 2 * np.pi, count + 1)
+    rim = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], -1)
+    pos = np.stack([np.broadcast_to([0.0, 0.0, 1.0], (count, 3)), rim[:-1], rim[1:]], axis=1)
+    uvs = 0.5 + 0.4 * np.concatenate([np.zeros((count, 1, 2)), pos[:, 1:, :2]], axis=1)
+    pos = np.concatenate([pos, pos + [3.0, 0.0, 0.0], pos + [0.0, 3.0, 0.0]])
+    uvs = np.concatenate([uvs, np.zeros_like(uvs), uvs])
+    nor = np.tile([0.0, 0.0, 1.0], (len(pos), 3, 1))
+    return TriangleSoup(pos, nor, uvs, np.tile([1.0, 0.0, 0.0, 1.0], (len(pos), 3, 1)))
+
+
 SOUPS = {
+    "fan": fan_soup,
     "plane": lambda: plane_mesh(6),
     "sphere": lambda: sphere_mesh(24, 12),
     "torus": lambda: torus_mesh(32, 16),
