@@ -13,6 +13,8 @@ bounding boxes of the triangles that touch a region, in chunks of at most
 
 import numpy as np
 
+from . import accel as _accel
+
 SUBPIXEL_BITS = 8
 # triangles are binned on a grid of square bins of at least BIN_TEXELS texels, and at most
 # MAX_BINS bins along each side, so that a region finds its candidates without a pass over
@@ -48,6 +50,10 @@ class RasterSetup:
             raise ValueError(f"uvs must have shape (t, 3, 2), got {uvs.shape}")
         self.width = int(width)
         self.height = int(height)
+        fast = _accel.setup_kernels()
+        if fast is not None:
+            self._compiled(fast, np.ascontiguousarray(uvs), clip)
+            return
         scaled = uvs * np.array([self.width, self.height], dtype=np.float64)
         sane = np.isfinite(scaled).all(axis=(1, 2)) & (np.abs(scaled) < MAX_TEXEL_COORD).all(axis=(1, 2))
         scaled = np.where(sane[:, None, None], scaled, 0.0)
@@ -96,13 +102,45 @@ class RasterSetup:
         self.active = np.nonzero((x1 >= x0) & (y1 >= y0))[0]
         self.bins = TriangleBins(self.box, self.active, self.width, self.height)
 
+    def _compiled(self, fast, uvs, clip):
+        """The attributes by the compiled set-up (core.fast_setup), the same as the numpy code's."""
+        t = uvs.shape[0]
+        self.fixed = np.empty((t, 3, 2), dtype=np.int64)
+        self.area2 = np.empty(t, dtype=np.int64)
+        self.winding = np.empty(t, dtype=np.float64)
+        self.box = np.empty((t, 4), dtype=np.int64)
+        self.coef = np.empty((3, t, 3), dtype=np.int64)
+        self.unbias = np.empty((3, t), dtype=np.int64)
+        self.oriented_area2 = np.empty(t, dtype=np.int64)
+        count = fast.raster_setup(uvs, self.width, self.height, bool(clip), self.fixed, self.area2, self.winding,
+                                  self.box, self.coef, self.unbias, self.oriented_area2)
+        self.active = fast.active_triangles(self.box, count)
+        self.bins = TriangleBins(self.box, self.active, self.width, self.height)
+
     @property
     def islands(self):
         """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
         snapped UV points) are in the same island. Computed on first use."""
         if getattr(self, "_islands", None) is None:
-            self._islands = uv_islands(self.fixed)
+            fast = _accel.setup_kernels()
+            if fast is None:
+                self._islands = uv_islands(self.fixed)
+            else:
+                self._islands, self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)
         return self._islands
+
+    def uv_border(self, fast):
+        """The compiled set-up's UV-border edges (``fast.island_labels``), with the islands."""
+        if getattr(self, "_uv_border", None) is None:
+            self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)[1]
+        return self._uv_border
+
+    def uv_points(self, fast):
+        """The compiled set-up's ids of the snapped UV points (``fast.point_ids`` of ``fixed``:
+        (3 t,) int64 per corner, and their number), computed on first use."""
+        if getattr(self, "_points", None) is None:
+            self._points = fast.point_ids(np.ascontiguousarray(self.fixed, dtype=np.int64))
+        return self._points
 
     @property
     def skipped(self):
@@ -126,6 +164,13 @@ class TriangleBins:
         self.size = max(BIN_TEXELS, -(-max(width, height) // MAX_BINS))
         self.columns = -(-width // self.size)
         self.rows = -(-height // self.size)
+        self.box = box
+        fast = _accel.setup_kernels()
+        if fast is not None:
+            self.start, self.triangles, self._column = fast.bin_triangles(
+                np.ascontiguousarray(box, dtype=np.int64), np.ascontiguousarray(active, dtype=np.int64), self.size,
+                self.columns, self.rows)
+            return
         b = self._bin_of(box[active])  # bins of x0, x1, y0, y1 (inclusive)
         nx, ny = b[:, 1] - b[:, 0] + 1, b[:, 3] - b[:, 2] + 1
         owner, index = _segments(nx * ny)
@@ -136,7 +181,6 @@ class TriangleBins:
         self.triangles = active[owner[order]]
         self._column = bx[order]  # the bin column of each entry
         self.start = np.searchsorted(key[order], np.arange(self.columns * self.rows + 1))
-        self.box = box
 
     def _bin_of(self, box):
         """Bins of texel boxes (t, 4): x0, x1, y0, y1 inclusive; boxes beyond the map (set-ups
@@ -176,6 +220,10 @@ def uv_islands(fixed):
     (t,) int32 labels, the smallest triangle index of each island
     """
     t = fixed.shape[0]
+    fast = _accel.setup_kernels()
+    if fast is not None:
+        return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)),
+                                  np.zeros(t, dtype=np.int64))[0]
     labels = np.arange(t, dtype=np.int64)
     if t < 2:
         return labels.astype(np.int32)
@@ -255,6 +303,11 @@ def region_triangles(setup, x0, y0, x1, y1):
     ``y0 <= y < y1`` (none for an empty region)."""
     if x1 <= x0 or y1 <= y0:
         return np.zeros(0, dtype=np.int64)
+    fast = _accel.setup_kernels()
+    bins = setup.bins
+    if fast is not None:
+        return fast.region_triangles(bins.start, bins.triangles, bins._column, bins.box, bins.size, bins.columns,
+                                     bins.rows, int(x0), int(y0), int(x1), int(y1))
     near = setup.bins.candidates(x0, y0, x1, y1)
     box = setup.box[near]
     touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)
