@@ -167,6 +167,14 @@ def kernels(texels=None):
         return fast_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
 
 
+def loaded_kernels():
+    """:func:`setup_kernels` for the bake's own kernels (core.fast_kernels): the module once
+    :func:`kernels` has loaded it (and no :class:`numpy_path` forces numpy), else None."""
+    if "kernels" not in _state or _state.get("forced"):
+        return None
+    return _state["kernels"]
+
+
 def setup_kernels():
     """The compiled set-up kernels (core.fast_setup) once :func:`kernels` has loaded the compiled
     path (and no :class:`numpy_path` forces numpy), else None: the set-up never loads numba."""

@@ -62,11 +62,13 @@ def nearest_sources(covered, reach, wanted=None, fast=None):
     reach = max(int(reach), 0)
     if fast is not None:
         above, below, dy2 = (np.empty((h, w), dtype=np.int32) for _ in range(3))
+        covered = np.ascontiguousarray(covered)  # one layout: the kernels compiled before the bake
         fast.column_pass(covered, reach, above, below, dy2)
         k = h * w
         out = (np.empty(k, dtype=np.intp), np.empty(k, dtype=np.int32), np.empty(k, dtype=np.int32),
                np.empty(k, dtype=np.int32))
-        found = fast.margin_sources(dy2, above, below, reach, np.ones((h, w), bool) if wanted is None else wanted,
+        found = fast.margin_sources(dy2, above, below, reach,
+                                    np.ones((h, w), bool) if wanted is None else np.ascontiguousarray(wanted),
                                     *out)
         return tuple(a[:found] for a in out)
     above, below, dy2 = _column_pass(covered, reach)

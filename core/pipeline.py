@@ -682,7 +682,7 @@ class _Baker:
                 frames = (np.stack(normal), np.stack(tan), none if bitangents is None else np.stack(bitangents))
             self.fast.encode(*(np.stack([c[box] for c in chans]) for chans in
                                (values.shading, values.geometric, values.geometric_displaced)),
-                             values.written[box], *frames, self.settings.space == "TANGENT",
+                             np.ascontiguousarray(values.written[box]), *frames, self.settings.space == "TANGENT",
                              self.settings.green == "DIRECTX", self.maps["displaced_normal"],
                              x0 + box[1].start, y0 + box[0].start)
         covered = tile.covered[self._inner(tile)]

@@ -292,6 +292,11 @@ def rasterize_pairs(setup, x0, y0, x1, y1):
     tri : (k,) int64, the triangle
     bary : (k, 3) float64, its barycentric weights at the texel centre
     """
+    fast = _accel.loaded_kernels()
+    if fast is not None and x1 > x0 and y1 > y0:
+        ids = np.ascontiguousarray(region_triangles(setup, x0, y0, x1, y1), dtype=np.int64)
+        return fast.rasterize_pairs(setup.coef, setup.unbias, setup.oriented_area2, setup.box, ids,
+                                    int(x0), int(y0), int(x1), int(y1))
     parts = [(py - y0, px - x0, t, w) for py, px, t, w in _region_chunks(setup, x0, y0, x1, y1)]
     if not parts:
         return (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros((0, 3)),)

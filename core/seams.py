@@ -1089,10 +1089,11 @@ def _island_fans(tile, layer, island, centres, mine, halo, blur, winding, dtype,
         base, displaced = np.empty((3, h, w)), np.empty((3, h, w))
         weight, wind, shading = (np.empty(shape, dtype=np.float32) for shape in ((h, w), (h - 2, w - 2),
                                                                                 (3, h - 2, w - 2)))
-        fast.composite(mine, dense, r0, c0, np.asarray(tile.position), np.asarray(tile.offset),
-                       np.asarray(tile.normal), tile.triangle, winding, layer.position, layer.offset,
-                       layer.normal.astype(np.float32), layer.winding, np.asarray(out.origin, dtype=np.float64),
-                       base, displaced, weight, wind, shading)
+        # contiguous, the layouts the kernel was compiled for before the bake
+        c = np.ascontiguousarray
+        fast.composite(c(mine), dense, r0, c0, c(tile.position), c(tile.offset), c(tile.normal), c(tile.triangle),
+                       winding, c(layer.position), c(layer.offset), c(layer.normal, dtype=np.float32),
+                       c(layer.winding), c(out.origin, dtype=np.float64), base, displaced, weight, wind, shading)
         geometric, geometric_displaced = np.empty_like(shading), np.empty_like(shading)
         fast.fans(base, displaced, weight, wind, shading, geometric, geometric_displaced)
     else:

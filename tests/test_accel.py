@@ -367,3 +367,27 @@ def test_the_grid_kernel_of_generated_expressions():
             continue
         _grid_against_closures(text, 1e-9, 1e-9, seed=tried)
         tried += 1
+
+
+def test_no_kernel_compiles_during_a_bake():
+    """The warm-up (core.accel._warm) compiles every kernel for the types and layouts the bakes
+    pass, so compiling stays in the compile stage: after bakes of every configuration no kernel
+    has a signature more than it had (a strided view passed where the warm-up passed a
+    contiguous array would add one)."""
+    from displaced_normals.core import fast_kernels, fast_setup
+
+    def signatures():
+        return {(m.__name__, n): len(getattr(m, n).signatures) for m in (fast_kernels, fast_setup)
+                for n in dir(m) if hasattr(getattr(m, n), "signatures")}
+    before = signatures()
+    expression = compile_expression(PAPER_EXPRESSION)
+    accel.prepare(expression, accel.COMPILE_EXPRESSIONS_FROM)
+    for surface in ("islands", "torus"):
+        for overrides in (dict(), dict(margin_type="ADJACENT_FACES"), dict(space="OBJECT"), dict(blur=2),
+                          dict(maps="ALL"), dict(samples=4), dict(method="SMOOTH"),
+                          dict(green="DIRECTX", bitangent="VERTEX"), dict(tile=32)):
+            settings = dict(width=300, height=200, method="PAPER", margin_type="EXTEND", margin=6, tile=64)
+            settings.update(overrides)
+            bake(SOUPS[surface](), expression, BakeSettings(**settings))
+    after = signatures()
+    assert {k: (before[k], v) for k, v in after.items() if v != before.get(k)} == {}
