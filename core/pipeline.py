@@ -135,6 +135,12 @@ class _Clock:
             self.totals[stage] = self.totals.get(stage, 0.0) + seconds
 
 
+def _timed(fn, *args):
+    """(fn(*args), the seconds it took)."""
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0
+
+
 def _tiles(width, height, size):
     return [(x, y, min(x + size, width), min(y + size, height))
             for y in range(0, height, size) for x in range(0, width, size)]
@@ -230,6 +236,23 @@ class _Baker:
         self.size = (settings.width * self.grid, settings.height * self.grid)
         # the kernels first: the set-up below is compiled too once they are loaded
         self.fast, seconds = _accel.kernels(self.size[0] * self.size[1])
+        self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
+        # the mesh's edge matching (for the seams) needs only its positions: on a second thread
+        # while this one sets up the rasterizer, its islands and the corner tables
+        adjacency = None
+        if (settings.method == "PAPER" or self.bake_margins) and settings.worker_count > 1:
+            with ThreadPoolExecutor(max_workers=1) as pool:
+                adjacency = pool.submit(_timed, _seams.mesh_adjacency, soup.positions)
+                self._set_up(soup, settings, clock, seconds)
+        else:
+            self._set_up(soup, settings, clock, seconds)
+        self._continue_across_seams(soup, clock, adjacency)
+        self.nonfinite = 0
+        self.lock = threading.Lock()
+
+    def _set_up(self, soup, settings, clock, seconds):
+        """The rasterizer's set-up, the corner tables, the compiled path, the smooth method's
+        base and the output maps."""
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, *self.size)
         self.winding = self.setup.winding.astype(np.float32)
@@ -254,7 +277,7 @@ class _Baker:
         t1 = time.perf_counter()
         if settings.method == "SMOOTH":
             self.surface = _smooth.SmoothSurface(soup, self.setup)
-            self.step = _smooth.step_for(displacement)
+            self.step = _smooth.step_for(self.displacement)
             clock.add("smooth base", time.perf_counter() - t1)
         h, w = settings.height, settings.width
         self.rgba = {}
@@ -268,9 +291,6 @@ class _Baker:
                 self.maps[name] = np.zeros((h, w, 3), dtype=np.float32)
         self.coverage = np.zeros((h, w), dtype=bool)
         self.fraction = np.zeros((h, w), dtype=np.float32) if self.grid > 1 else None
-        self._continue_across_seams(soup, clock)
-        self.nonfinite = 0
-        self.lock = threading.Lock()
 
     def _compiled_path(self, settings, clock, seconds):
         """The compiled path's expression kernels (core.accel; ``self.fast``, loaded in
@@ -286,13 +306,16 @@ class _Baker:
         self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
                            and settings.maps != "ALL")
 
-    def _continue_across_seams(self, soup, clock):
+    def _continue_across_seams(self, soup, clock, adjacency=None):
         """The ghost triangles (core.seams) that continue the surface across the seams: within
         the halo of every island border, and within the margin too where margins are baked
-        (Adjacent Faces); ``baked`` marks the uncovered texels given a baked value."""
+        (Adjacent Faces); ``baked`` marks the uncovered texels given a baked value.
+        ``adjacency``: a future of (:func:`core.seams.mesh_adjacency`, seconds), or None."""
         t0 = time.perf_counter()
         settings = self.settings
-        self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
+        if adjacency is not None:
+            adjacency, seconds = adjacency.result()
+            clock.add("seams", seconds)
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         self.continuation = None
         if settings.method == "SMOOTH" and not self.bake_margins:
@@ -300,7 +323,7 @@ class _Baker:
         reach = self.halo + 1 + (settings.margin * self.grid if self.bake_margins else 0)
         frames = settings.bitangent if settings.space == "TANGENT" else None
         budget = _seams.ghost_budget(settings.width, settings.height)
-        self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget)
+        self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget, adjacency)
         if len(self.continuation) == 0:
             self.continuation = None
         clock.add("seams", time.perf_counter() - t0)

@@ -852,10 +852,11 @@ class Continuation:
     beyond : float, how far beyond the map's border they are needed
     frames : str or None, "PIXEL" or "VERTEX" for tangent-space bakes (their bitangents), None
     budget : int or None, see :func:`build_ghosts`
+    adjacency : the soup's :func:`mesh_adjacency` when already computed, or None
     """
 
-    def __init__(self, soup, setup, reach, beyond, frames=None, budget=None):
-        self.adjacency = mesh_adjacency(soup.positions)
+    def __init__(self, soup, setup, reach, beyond, frames=None, budget=None, adjacency=None):
+        self.adjacency = mesh_adjacency(soup.positions) if adjacency is None else adjacency
         g = self.ghosts = build_ghosts(soup, setup, self.adjacency, reach, beyond, budget)
         self.scale = np.array([setup.width, setup.height], dtype=np.float64)
         self.faces = len(soup)
