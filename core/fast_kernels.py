@@ -539,13 +539,28 @@ def margin_sources(dy2, above, below, reach, wanted, index, sy, sx, d2):
     h, w = dy2.shape
     cap = (reach + 1) * (reach + 1)
     count = 0
+    # per row, how far each texel is from the nearest column with a covered texel within reach
+    # (dy2 < cap): nearer columns cannot give a source, so the search starts there, and a texel
+    # with none within reach (the map's empty space) is skipped at once
+    near = np.empty(w, dtype=np.int64)
+    far = np.int64(1) << 40
     for y in range(h):
+        last = -far
         for x in range(w):
-            if dy2[y, x] < 1 or not wanted[y, x]:
+            if dy2[y, x] < cap:
+                last = x
+            near[x] = x - last
+        last = far
+        for x in range(w - 1, -1, -1):
+            if dy2[y, x] < cap:
+                last = x
+            near[x] = min(near[x], last - x)
+        for x in range(w):
+            if dy2[y, x] < 1 or not wanted[y, x] or near[x] > reach:
                 continue
             best = dy2[y, x]
             offset = 0
-            for r in range(1, reach + 1):
+            for r in range(max(near[x], 1), reach + 1):
                 if best <= r * r:
                     break  # no farther column can be nearer, and a tie keeps the nearer column
                 for d in (-r, r):

@@ -157,7 +157,7 @@ def _row_pass(dy2, reach, todo):
     return distance, offset
 
 
-def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None, fast=None):
+def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None, fast=None, prefilled=False):
     """Fill the uncovered texels of one tile, in place.
 
     Parameters
@@ -170,6 +170,8 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None,
     baked : (H, W) bool or None, uncovered texels that already hold a value (margins baked
         from the surface across a seam): kept within the margin, the background beyond it
     fast : core.fast_kernels or None (see :func:`nearest_sources`)
+    prefilled : the maps were made holding their backgrounds: only baked texels beyond the
+        margin are set to it
     """
     tile_cov = coverage[y0:y1, x0:x1]
     if tile_cov.all():
@@ -182,10 +184,14 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None,
     if baked is not None and fy.size:
         copy = ~baked[fy + y0, fx + x0]
         fy, fx, src_y, src_x = fy[copy], fx[copy], src_y[copy], src_x[copy]
+    if prefilled:
+        rest = rest & baked[y0:y1, x0:x1] if baked is not None else None
+    beyond = rest is not None and rest.any()
     W = coverage.shape[1]
     target, source = (fy + y0) * W + fx + x0, src_y * W + src_x
     for m, bg in zip(maps, backgrounds):
-        np.copyto(m[y0:y1, x0:x1], bg, where=rest[..., None])
+        if beyond:
+            np.copyto(m[y0:y1, x0:x1], bg, where=rest[..., None])
         if fast is not None:
             fast.copy_texels(fy + y0, fx + x0, src_y, src_x, m)
             continue

@@ -284,9 +284,11 @@ class _Baker:
         self.maps = {}
         for name in settings.map_names:
             if name in NORMAL_MAPS:
-                # RGBA, so that Blender images take the pixels without another copy
+                # RGBA, so that Blender images take the pixels without another copy; made holding
+                # the background, which the texels beyond the margin keep
                 self.rgba[name] = np.ones((h, w, 4), dtype=np.float32)
                 self.maps[name] = self.rgba[name][..., :3]
+                self.maps[name][...] = self._background(name)
             else:
                 self.maps[name] = np.zeros((h, w, 3), dtype=np.float32)
         self.coverage = np.zeros((h, w), dtype=bool)
@@ -811,13 +813,18 @@ class _Baker:
                 o[mine] = b[mine]
         return out
 
+    def _background(self, name):
+        """The colour of a map's texels beyond the margin: the neutral normal, or zero."""
+        if name not in NORMAL_MAPS:
+            return np.zeros(3)
+        return NEUTRAL_TANGENT if self.settings.space == "TANGENT" else NEUTRAL_OBJECT
+
     def margin_tile(self, box):
         t0 = time.perf_counter()
         names = list(self.maps)
-        neutral = NEUTRAL_TANGENT if self.settings.space == "TANGENT" else NEUTRAL_OBJECT
-        backgrounds = [neutral if n in NORMAL_MAPS else np.zeros(3) for n in names]
         _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.settings.margin,
-                            *box, backgrounds, baked=self.baked, fast=self.fast)
+                            *box, [self._background(n) for n in names], baked=self.baked, fast=self.fast,
+                            prefilled=True)
         self.clock.add("margin", time.perf_counter() - t0)
 
 
