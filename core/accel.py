@@ -159,12 +159,33 @@ def kernels(texels=None):
         if "kernels" in _state:
             return _state["kernels"], 0.0
         t0 = time.perf_counter()
-        from . import fast_kernels, fast_setup
+        from . import fast_kernels
         _warm(fast_kernels)
-        _warm_setup(fast_setup)
-        _state["setup"] = fast_setup
         _state["kernels"] = fast_kernels
         return fast_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
+
+
+# the set-up is compiled (core.fast_setup) for a mesh of at least this many triangles: its
+# kernels take about 14 s to compile the first time after installing (0.06 s from numba's cache
+# later), where numpy sets up a mesh in about 4 us per triangle
+SETUP_FROM = 250_000
+
+
+def load_setup(triangles=None):
+    """Load the compiled set-up kernels (once the bake's kernels are loaded) for a mesh of
+    ``triangles`` (None: whatever its size); returns the seconds spent compiling or reading
+    them (0 when they were loaded already or are not wanted). Once loaded they serve every
+    later bake: their arrays are the numpy set-up's."""
+    if "kernels" not in _state or (triangles is not None and triangles < SETUP_FROM):
+        return 0.0
+    with _lock:
+        if "setup" in _state:
+            return 0.0
+        t0 = time.perf_counter()
+        from . import fast_setup
+        _warm_setup(fast_setup)
+        _state["setup"] = fast_setup
+        return time.perf_counter() - t0
 
 
 def loaded_kernels():
@@ -176,8 +197,8 @@ def loaded_kernels():
 
 
 def setup_kernels():
-    """The compiled set-up kernels (core.fast_setup) once :func:`kernels` has loaded the compiled
-    path (and no :class:`numpy_path` forces numpy), else None: the set-up never loads numba."""
+    """The compiled set-up kernels (core.fast_setup) once :func:`load_setup` has loaded them (and
+    no :class:`numpy_path` forces numpy), else None: the set-up never loads numba."""
     if "kernels" not in _state or _state.get("forced"):
         return None
     return _state.get("setup")

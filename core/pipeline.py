@@ -236,6 +236,8 @@ class _Baker:
         self.size = (settings.width * self.grid, settings.height * self.grid)
         # the kernels first: the set-up below is compiled too once they are loaded
         self.fast, seconds = _accel.kernels(self.size[0] * self.size[1])
+        if self.fast is not None:
+            seconds += _accel.load_setup(len(soup))
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         # the mesh's edge matching (for the seams) needs only its positions: on a second thread
         # while this one sets up the rasterizer, its islands and the corner tables

@@ -23,6 +23,7 @@ pytestmark = [pytest.mark.skipif(not accel.available(), reason="numba is not ins
 @pytest.fixture(autouse=True, scope="module")
 def loaded_kernels():
     accel.kernels()
+    accel.load_setup()
 
 
 def split_plane():
@@ -235,3 +236,36 @@ def test_a_bake_with_the_compiled_set_up_gives_the_same_maps(monkeypatch, surfac
     assert compiled.maps.keys() == reference.maps.keys()
     for name in reference.maps:
         assert np.array_equal(compiled.maps[name], reference.maps[name], equal_nan=True), name
+
+
+_SETUP_LOADING = """
+import sys
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {tests!r})
+import bake
+bake.load_package()
+from displaced_normals.core import accel
+from displaced_normals.core.expression import compile_expression
+from displaced_normals.core.pipeline import BakeSettings, bake as run
+from analytic import torus_mesh
+soup = torus_mesh(24, 12)
+settings = BakeSettings(width=1024, height=512, method="PAPER", margin_type="EXTEND")
+run(soup, compile_expression("0.01 * sin(20 * u)"), settings)
+print("setup" in accel._state)
+accel.SETUP_FROM = len(soup)
+result = run(soup, compile_expression("0.01 * sin(20 * u)"), settings)
+print("setup" in accel._state, result.timings.get("compile", 0) > 0)
+"""
+
+
+def test_the_set_up_is_compiled_for_large_meshes_only():
+    """A bake of a mesh under SETUP_FROM triangles leaves the set-up kernels unloaded (their
+    first compile takes seconds); one of a mesh that large loads them, in its compile stage."""
+    import os
+    import subprocess
+    import sys
+    tests = os.path.dirname(os.path.abspath(__file__))
+    code = _SETUP_LOADING.format(root=os.path.dirname(tests), tests=tests)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "True", "True"]
