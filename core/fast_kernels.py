@@ -23,49 +23,16 @@ _TINY32 = np.float32(np.finfo(np.float32).tiny)
 _JIT = {"nogil": True, "cache": True, "boundscheck": False, "error_model": "numpy"}
 
 
-@numba.njit(**_JIT)
-def rasterize(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, tri, bary):
-    """:func:`core.raster.rasterize` of the texels ``x0 <= x < x1``, ``y0 <= y < y1`` into
-    ``tri`` (int32, -1 filled) and ``bary`` (float64, (3, ...)) at ``[y - oy, x - ox]``, for the
-    candidate triangles ``ids`` (ascending; a later one wins a texel)."""
-    for k in range(ids.size):
-        t = ids[k]
-        bx0, bx1 = max(box[t, 0], x0), min(box[t, 1], x1 - 1)
-        by0, by1 = max(box[t, 2], y0), min(box[t, 3], y1 - 1)
-        if bx1 < bx0:
-            continue
-        area = np.float64(area2[t])
-        for ry in range(by0, by1 + 1):
-            fy = ry * _ONE + _HALF
-            lo, hi = bx0, bx1
-            a0, a1 = coef[0, t, 0], coef[1, t, 0]
-            rb0 = coef[0, t, 1] * fy + coef[0, t, 2]
-            rb1 = coef[1, t, 1] * fy + coef[1, t, 2]
-            for i in range(3):
-                a = coef[i, t, 0]
-                rb = coef[i, t, 1] * fy + coef[i, t, 2]
-                r = -rb - a * _HALF
-                if a > 0:
-                    lo = max(lo, -((-r) // (a * _ONE)))
-                elif a < 0:
-                    hi = min(hi, r // (a * _ONE))
-                elif rb < 0:
-                    hi = lo - 1
-            for px in range(lo, hi + 1):
-                fx = px * _ONE + _HALF
-                w0 = np.float64(a0 * fx + rb0 + unbias[0, t]) / area
-                w1 = np.float64(a1 * fx + rb1 + unbias[1, t]) / area
-                row, col = ry - oy, px - ox
-                tri[row, col] = t
-                bary[0, row, col] = w0
-                bary[1, row, col] = w1
-                bary[2, row, col] = 1.0 - w0 - w1
+@numba.njit(inline="always")
+def _clipped_box(box, t, x0, y0, x1, y1):
+    """Triangle ``t``'s texel box within the region: (bx0, bx1, by0, by1), inclusive."""
+    return max(box[t, 0], x0), min(box[t, 1], x1 - 1), max(box[t, 2], y0), min(box[t, 3], y1 - 1)
 
 
 @numba.njit(inline="always")
 def _span(coef, t, ry, bx0, bx1):
-    """The columns lo..hi of row ``ry`` whose texel centres triangle ``t`` covers (as
-    :func:`rasterize` solves them); hi < lo for none."""
+    """The columns lo..hi of row ``ry`` whose texel centres triangle ``t`` covers, solved in
+    integers as core.raster does; hi < lo for none."""
     fy = ry * _ONE + _HALF
     lo, hi = bx0, bx1
     for i in range(3):
@@ -81,6 +48,34 @@ def _span(coef, t, ry, bx0, bx1):
     return lo, hi
 
 
+@numba.njit(inline="always")
+def _weights(coef, unbias, t, ry, px, area):
+    """Triangle ``t``'s float64 barycentric weights at the centre of texel (px, ry)."""
+    fy, fx = ry * _ONE + _HALF, px * _ONE + _HALF
+    w0 = np.float64(coef[0, t, 0] * fx + (coef[0, t, 1] * fy + coef[0, t, 2]) + unbias[0, t]) / area
+    w1 = np.float64(coef[1, t, 0] * fx + (coef[1, t, 1] * fy + coef[1, t, 2]) + unbias[1, t]) / area
+    return w0, w1, 1.0 - w0 - w1
+
+
+@numba.njit(**_JIT)
+def rasterize(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, tri, bary):
+    """:func:`core.raster.rasterize` of the texels ``x0 <= x < x1``, ``y0 <= y < y1`` into
+    ``tri`` (int32, -1 filled) and ``bary`` (float64, (3, ...)) at ``[y - oy, x - ox]``, for the
+    candidate triangles ``ids`` (ascending; a later one wins a texel)."""
+    for k in range(ids.size):
+        t = ids[k]
+        bx0, bx1, by0, by1 = _clipped_box(box, t, x0, y0, x1, y1)
+        if bx1 < bx0:
+            continue
+        area = np.float64(area2[t])
+        for ry in range(by0, by1 + 1):
+            lo, hi = _span(coef, t, ry, bx0, bx1)
+            for px in range(lo, hi + 1):
+                row, col = ry - oy, px - ox
+                tri[row, col] = t
+                bary[0, row, col], bary[1, row, col], bary[2, row, col] = _weights(coef, unbias, t, ry, px, area)
+
+
 @numba.njit(**_JIT)
 def rasterize_pairs(coef, unbias, area2, box, ids, x0, y0, x1, y1):
     """:func:`core.raster.rasterize_pairs`: every (texel, triangle) pair of the region whose
@@ -89,8 +84,7 @@ def rasterize_pairs(coef, unbias, area2, box, ids, x0, y0, x1, y1):
     count = 0
     for k in range(ids.size):
         t = ids[k]
-        bx0, bx1 = max(box[t, 0], x0), min(box[t, 1], x1 - 1)
-        by0, by1 = max(box[t, 2], y0), min(box[t, 3], y1 - 1)
+        bx0, bx1, by0, by1 = _clipped_box(box, t, x0, y0, x1, y1)
         if bx1 < bx0:
             continue
         for ry in range(by0, by1 + 1):
@@ -103,22 +97,15 @@ def rasterize_pairs(coef, unbias, area2, box, ids, x0, y0, x1, y1):
     n = 0
     for k in range(ids.size):
         t = ids[k]
-        bx0, bx1 = max(box[t, 0], x0), min(box[t, 1], x1 - 1)
-        by0, by1 = max(box[t, 2], y0), min(box[t, 3], y1 - 1)
+        bx0, bx1, by0, by1 = _clipped_box(box, t, x0, y0, x1, y1)
         if bx1 < bx0:
             continue
         area = np.float64(area2[t])
         for ry in range(by0, by1 + 1):
             lo, hi = _span(coef, t, ry, bx0, bx1)
-            fy = ry * _ONE + _HALF
-            rb0 = coef[0, t, 1] * fy + coef[0, t, 2]
-            rb1 = coef[1, t, 1] * fy + coef[1, t, 2]
             for px in range(lo, hi + 1):
-                fx = px * _ONE + _HALF
-                w0 = np.float64(coef[0, t, 0] * fx + rb0 + unbias[0, t]) / area
-                w1 = np.float64(coef[1, t, 0] * fx + rb1 + unbias[1, t]) / area
                 rows[n], cols[n], tris[n] = ry - y0, px - x0, t
-                weights[n, 0], weights[n, 1], weights[n, 2] = w0, w1, 1.0 - w0 - w1
+                weights[n, 0], weights[n, 1], weights[n, 2] = _weights(coef, unbias, t, ry, px, area)
                 n += 1
     return rows, cols, tris, weights
 

@@ -696,15 +696,20 @@ def border_frames(ghosts, soup, bitangents=False):
     return normals, tangents, out
 
 
+def grown_box(row, col, radius, shape):
+    """(r0, r1, c0, c1): the bounding box of texels (row, col) (k > 0) grown by ``radius``,
+    within an array of ``shape``."""
+    r0, c0 = max(int(row.min()) - radius, 0), max(int(col.min()) - radius, 0)
+    return r0, min(int(row.max()) + radius + 1, shape[0]), c0, min(int(col.max()) + radius + 1, shape[1])
+
+
 def dilated_at(mask, radius, row, col):
     """:func:`box_dilate` of ``mask`` read at texels (row, col) only: worked on the bounding box
     of those texels grown by ``radius`` (what their neighbourhoods can reach), not the whole
     mask. (k,) bool."""
     if row.size == 0:
         return np.zeros(0, dtype=bool)
-    H, W = mask.shape
-    r0, c0 = max(int(row.min()) - radius, 0), max(int(col.min()) - radius, 0)
-    r1, c1 = min(int(row.max()) + radius + 1, H), min(int(col.max()) + radius + 1, W)
+    r0, r1, c0, c1 = grown_box(row, col, radius, mask.shape)
     return box_dilate(mask[r0:r1, c0:c1], radius)[row - r0, col - c0]
 
 
@@ -1011,7 +1016,7 @@ def _labels_of(labels):
     """The distinct non-negative labels of an int array, ascending."""
     if labels.size == 0:
         return np.zeros(0, dtype=np.int64)
-    present = np.flatnonzero(np.bincount(np.maximum(labels, -1) + 1)) - 1
+    present = np.flatnonzero(np.bincount(labels + 1)) - 1  # labels >= -1 (-1: none)
     return present[present >= 0]
 
 
@@ -1022,8 +1027,7 @@ def _near_samples(layer, island, shape, reach):
     if index.size == 0:
         return out
     rows, cols = index // shape[1], index % shape[1]
-    r0, c0 = max(int(rows.min()) - reach, 0), max(int(cols.min()) - reach, 0)
-    r1, c1 = min(int(rows.max()) + reach + 1, shape[0]), min(int(cols.max()) + reach + 1, shape[1])
+    r0, r1, c0, c1 = grown_box(rows, cols, reach, shape)
     samples = np.zeros((r1 - r0, c1 - c0), dtype=bool)
     samples[rows - r0, cols - c0] = True
     out[r0:r1, c0:c1] = box_dilate(samples, reach)
