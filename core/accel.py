@@ -79,7 +79,7 @@ def _warm(k):
                 np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3, 0, 0, tri, bary)
     k.rasterize_pairs(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
                       np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3)
-    corners32, corners64 = np.zeros((3, 3, 1), f32), np.zeros((3, 3, 1), f64)
+    corners32, corners64 = np.zeros((1, 3, 3), f32), np.zeros((1, 3, 3), f64)
     none32 = np.zeros((0, 0, 0), f32)
     chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)
     for positions in (corners64, np.zeros((0, 0, 0), f64)):
@@ -102,11 +102,11 @@ def _warm(k):
     out = np.zeros((3, 3, 4), f32)[..., :3]
     for frames in ((chans32, np.zeros((4, 3, 3), f32), chans32), (chans32, np.zeros((4, 3, 3), f32), none32)):
         k.encode(chans32, chans32, chans32, covered, *frames, True, False, out, 0, 0)
-    for bitangents in (np.zeros((3, 3, 1), f32), np.zeros((0, 0, 0), f32)):
+    for bitangents in (np.zeros((1, 3, 3), f32), np.zeros((0, 0, 0), f32)):
         for flag in (False, True):
             k.paper_tile(chans64, chans64, np.zeros(3, f64), np.zeros((3, 3), f32), np.zeros((3, 3), np.int32), 1,
                          np.zeros(1, f32), chans32, chans32, tri.astype(np.intp), chans32,
-                         np.zeros((3, 4, 1), f32), bitangents, flag, flag, out, 0, 0, 1, 1)
+                         np.zeros((1, 3, 4), f32), bitangents, flag, flag, out, 0, 0, 1, 1)
 
 
 def _warm_setup(k):

@@ -117,11 +117,11 @@ def interpolate(tri, bary, normals, positions, bary32, n_raw, normal, position):
     region (uncovered texels read triangle 0 with zero weights, as the numpy path does).
 
     tri : (H, W) intp; bary : (3, H, W) float64 weights
-    normals : (3 corners, 3 channels, t) float32; positions : (3, 3, t) float64 or (0, 0, 0)
+    normals : (t, 3 corners, 3 channels) float32; positions : (t, 3, 3) float64 or (0, 0, 0)
     bary32, n_raw, normal : (3, H, W) float32 out; position : (3, H, W) float64 out (or unused)
     """
     H, W = tri.shape
-    with_positions = positions.shape[2] > 0
+    with_positions = positions.shape[0] > 0
     for y in range(H):
         for x in range(W):
             t = tri[y, x]
@@ -137,9 +137,9 @@ def interpolate(tri, bary, normals, positions, bary32, n_raw, normal, position):
             normal[0, y, x], normal[1, y, x], normal[2, y, x] = v0 * inv, v1 * inv, v2 * inv
             if with_positions:
                 for c in range(3):
-                    p = positions[0, c, t] * w0
-                    p += positions[1, c, t] * w1
-                    p += positions[2, c, t] * w2
+                    p = positions[t, 0, c] * w0
+                    p += positions[t, 1, c] * w1
+                    p += positions[t, 2, c] * w2
                     position[c, y, x] = p
 
 
@@ -227,9 +227,11 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 @numba.njit(inline="always")
 def _interp32(table, tri, f0, f1, f2, c):
-    s = table[0, c, tri] * f0
-    s += table[1, c, tri] * f1
-    s += table[2, c, tri] * f2
+    """Channel ``c`` of corner table ``table`` ((t, 3 corners, c) float32: a triangle's corners
+    in one or two memory lines) at triangle ``tri`` with weights f0, f1, f2."""
+    s = table[tri, 0, c] * f0
+    s += table[tri, 1, c] * f1
+    s += table[tri, 2, c] * f2
     return s
 
 
@@ -337,7 +339,7 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
         island than the texel's counts as uncovered)
     winding : (t,) float32; normal, n_raw : (3, H, W) float32 unit and interpolated normals
     tri : (H, W) intp; bary32 : (3, H, W) float32
-    tangents : (3 corners, 4, t) float32; bitangents : (3, 3, t) float32 or (0, 0, 0)
+    tangents : (t, 3 corners, 4) float32; bitangents : (t, 3, 3) float32 or (0, 0, 0)
     out : (height, width, 3) float32, the map; the tile is ``x0 <= x < x1``, ``y0 <= y < y1``
     (written at its covered texels only; always the RGB view of an RGBA map, one layout)
 
@@ -346,7 +348,7 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
     """
     H, W = weight.shape
     h, w = y1 - y0, x1 - x0
-    per_vertex = bitangents.shape[2] > 0
+    per_vertex = bitangents.shape[0] > 0
     half = _F32(0.5)
     base, displaced = _relative(pos, off, origin)
     # island + 1 where covered, 0 elsewhere (exact in float64 for any island count)

@@ -147,7 +147,8 @@ def _tiles(width, height, size):
 
 
 def _transposed(corners, dtype):
-    """(t, 3, c) corner data -> (3, c, t) contiguous ``dtype`` (the compiled path's tables)."""
+    """(t, 3, c) corner data -> (3, c, t) contiguous ``dtype`` (the numpy path's tables: each
+    corner's channel a contiguous row for ``np.take``)."""
     fast = _accel.setup_kernels()
     if fast is None:
         return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
@@ -156,20 +157,48 @@ def _transposed(corners, dtype):
     return out
 
 
+def _triangle_major(corners, dtype):
+    """(t, 3, c) corner data as a contiguous ``dtype`` array of that shape (the compiled path's
+    tables: a triangle's corners in one or two memory lines, where a texel reads them all)."""
+    return np.ascontiguousarray(corners, dtype=dtype)
+
+
 def _corner_tables(table):
     """(3, c, t) corner table (:func:`_transposed`) -> [[(t,) array per channel] per corner],
     contiguous views of it."""
     return [[table[k, c] for c in range(table.shape[1])] for k in range(table.shape[0])]
 
 
+def _corner_views(table):
+    """:func:`_corner_tables` of a (t, 3, c) table (:func:`_triangle_major`): a list per corner of
+    its channels' strided views, which :func:`_interp` reads through the table itself."""
+    return _Corners(table)
+
+
+class _Corners(list):
+    """The per-corner, per-channel views of a (t, 3, c) table (``table``), for :func:`_interp`."""
+
+    def __init__(self, table):
+        super().__init__([table[:, k, c] for c in range(table.shape[2])] for k in range(table.shape[1]))
+        self.table = table
+
+
 def _interp(tables, tri, weights):
     """Interpolate corner tables at texels: tri (h, w) intp, weights 3 arrays (h, w).
     Returns one (h, w) array per channel."""
+    take = np.take
+    if isinstance(tables, _Corners):
+        # a triangle's corners gathered at once (np.take would copy each strided view whole)
+        rows = tables.table[tri]
+        tables = [[rows[..., k, c] for c in range(rows.shape[-1])] for k in range(3)]
+
+        def take(values, _):
+            return values
     out = []
     for c in range(len(tables[0])):
-        v = np.take(tables[0][c], tri) * weights[0]
-        v += np.take(tables[1][c], tri) * weights[1]
-        v += np.take(tables[2][c], tri) * weights[2]
+        v = take(tables[0][c], tri) * weights[0]
+        v += take(tables[1][c], tri) * weights[1]
+        v += take(tables[2][c], tri) * weights[2]
         out.append(v)
     return out
 
@@ -261,16 +290,19 @@ class _Baker:
         self.islands = self.setup.islands
         self.surface = self.positions = None
         none = np.zeros((0, 0, 0), dtype=np.float32)
-        self.fast_positions = _transposed(soup.positions, np.float64) if settings.method == "PAPER" else None
-        self.fast_normals = _transposed(soup.normals, np.float32)
-        self.fast_tangents = _transposed(soup.tangents, np.float32) if settings.space == "TANGENT" else none
-        self.fast_bitangents = (_transposed(corner_bitangents(soup.normals, soup.tangents), np.float32)
+        # the compiled kernels' tables hold a triangle's corners together, numpy's a channel of a
+        # corner for all triangles (fast_*: the tables as the kernels take them)
+        table, views = (_triangle_major, _corner_views) if self.fast is not None else (_transposed, _corner_tables)
+        self.fast_positions = table(soup.positions, np.float64) if settings.method == "PAPER" else None
+        self.fast_normals = table(soup.normals, np.float32)
+        self.fast_tangents = table(soup.tangents, np.float32) if settings.space == "TANGENT" else none
+        self.fast_bitangents = (table(corner_bitangents(soup.normals, soup.tangents), np.float32)
                                 if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else none)
         if settings.method == "PAPER":
-            self.positions = _corner_tables(self.fast_positions)
-        self.normals = _corner_tables(self.fast_normals)
-        self.tangents = _corner_tables(self.fast_tangents) if settings.space == "TANGENT" else None
-        self.bitangents = _corner_tables(self.fast_bitangents) if self.fast_bitangents.size else None
+            self.positions = views(self.fast_positions)
+        self.normals = views(self.fast_normals)
+        self.tangents = views(self.fast_tangents) if settings.space == "TANGENT" else None
+        self.bitangents = views(self.fast_bitangents) if self.fast_bitangents.size else None
         if self.fast_positions is None:
             self.fast_positions = np.zeros((0, 0, 0))
         t1 = time.perf_counter()
