@@ -75,15 +75,17 @@ def _warm(k):
     tri = np.zeros((3, 3), np.int32)
     bary = np.zeros((3, 3, 3), f64)
     bary32 = np.zeros((3, 3, 3), f32)
-    k.rasterize(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
-                np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3, 0, 0, tri, bary)
+    corners32, corners64, tangents = np.zeros((1, 3, 3), f32), np.zeros((1, 3, 3), f64), np.zeros((1, 3, 4), f32)
+    none32, none64 = np.zeros((0, 0, 0), f32), np.zeros((0, 0, 0), f64)
+    chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)
+    for positions, frames in ((corners64, (tangents, corners32)), (none64, (none32, none32))):
+        k.raster_tile(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
+                      np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3, 0, 0, corners32, positions,
+                      *frames, np.zeros(1, np.int32), np.zeros(1, f32), np.full((3, 3), -1, np.int32), bary.copy(),
+                      bary32.copy(), chans32.copy(), chans32.copy(), chans64.copy(), np.zeros((3, 3), np.int32),
+                      np.zeros((3, 3), f32), np.zeros((4, 3, 3), f32), chans32.copy())
     k.rasterize_pairs(np.zeros((3, 1, 3), np.int64), np.zeros((3, 1), np.int64), np.ones(1, np.int64),
                       np.zeros((1, 4), np.int64), np.zeros(1, np.int64), 0, 0, 3, 3)
-    corners32, corners64 = np.zeros((1, 3, 3), f32), np.zeros((1, 3, 3), f64)
-    none32 = np.zeros((0, 0, 0), f32)
-    chans32, chans64 = np.zeros((3, 3, 3), f32), np.zeros((3, 3, 3), f64)
-    for positions in (corners64, np.zeros((0, 0, 0), f64)):
-        k.interpolate(tri.astype(np.intp), bary, corners32, positions, bary32, chans32, chans32.copy(), chans64)
     covered = tri >= 0
     k.gather(covered, tri.astype(np.intp), bary, chans64, chans32, 0, 0, 3, 3, np.zeros(9, np.intp),
              *(np.zeros((9, c)) for c in (3, 3, 3, 2)))
@@ -102,11 +104,11 @@ def _warm(k):
     out = np.zeros((3, 3, 4), f32)[..., :3]
     for frames in ((chans32, np.zeros((4, 3, 3), f32), chans32), (chans32, np.zeros((4, 3, 3), f32), none32)):
         k.encode(chans32, chans32, chans32, covered, *frames, True, False, out, 0, 0)
-    for bitangents in (np.zeros((1, 3, 3), f32), np.zeros((0, 0, 0), f32)):
+    for bitangent in (chans32, none32):
         for flag in (False, True):
             k.paper_tile(chans64, chans64, np.zeros(3, f64), np.zeros((3, 3), f32), np.zeros((3, 3), np.int32), 1,
-                         np.zeros(1, f32), chans32, chans32, tri.astype(np.intp), chans32,
-                         np.zeros((1, 3, 4), f32), bitangents, flag, flag, out, 0, 0, 1, 1)
+                         np.zeros((3, 3), f32), chans32, chans32, np.zeros((4, 3, 3), f32), bitangent, flag, flag, out,
+                         0, 0, 1, 1)
 
 
 def _warm_setup(k):
@@ -123,7 +125,8 @@ def _warm_setup(k):
         count = k.raster_setup(uvs, 4, 4, clip, fixed, area2, winding, box, coef, unbias, oriented)
     active = k.active_triangles(box, count)
     start, triangles, column = k.bin_triangles(box, active, 128, 1, 1)
-    k.region_triangles(start, triangles, column, box, 128, 1, 1, 0, 0, 4, 4)
+    for ordered in (True, False):
+        k.region_triangles(start, triangles, column, box, 128, 1, 1, 0, 0, 4, 4, ordered)
     k.surface_areas(np.zeros((t, 3, 3)))
     k.box_spans(box, active)
     k.cell_triangles(box, active, 4)

@@ -58,22 +58,78 @@ def _weights(coef, unbias, t, ry, px, area):
 
 
 @numba.njit(**_JIT)
-def rasterize(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, tri, bary):
+def raster_tile(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, normals, positions, tangents, bitangents,
+                islands, winding, tri, bary, bary32, n_raw, normal, position, label, wind, tangent, bitangent):
     """:func:`core.raster.rasterize` of the texels ``x0 <= x < x1``, ``y0 <= y < y1`` into
-    ``tri`` (int32, -1 filled) and ``bary`` (float64, (3, ...)) at ``[y - oy, x - ox]``, for the
-    candidate triangles ``ids`` (ascending; a later one wins a texel)."""
-    for k in range(ids.size):
-        t = ids[k]
-        bx0, bx1, by0, by1 = _clipped_box(box, t, x0, y0, x1, y1)
-        if bx1 < bx0:
-            continue
+    ``tri`` (int32, -1 filled) and ``bary`` (float64, (3, ...), zero filled) at
+    ``[y - oy, x - ox]``, with each texel's values interpolated as the triangle covers it: the
+    float32 weights, the interpolated corner normal (from the float32 weights) and its unit
+    normal, the float64 position, the island, the winding, the tangent (with its sign) and the
+    bitangent. The corner tables are so read triangle after triangle, where reading them texel
+    after texel would jump between distant triangles (a mesh's faces are seldom in UV order).
+
+    ids : the candidate triangles in any order: the highest index wins a texel, as the last one
+        does in core.raster's ascending order
+    normals, positions, tangents, bitangents : (t, 3 corners, c) corner tables ((0, 0, 0): not
+        wanted); islands : (t,) int32; winding : (t,) float32
+    bary32, n_raw, normal : (3, H, W) float32 out; position : (3, H, W) float64 out; label :
+        (H, W) int32 (the island); wind : (H, W) float32; tangent : (4, H, W) float32;
+        bitangent : (3, H, W) float32 (each unused where its table is not wanted)
+
+    Uncovered texels read triangle 0 with zero weights, as the numpy path does: a last pass
+    over the tile after the candidates (one loop body, written out: a kernel call per texel
+    with this many arrays costs ten times the texel's work).
+    """
+    H, W = tri.shape
+    zero = np.float64(0)
+    for k in range(ids.size + 1):
+        rest = k == ids.size
+        t = 0 if rest else ids[k]
+        if rest:
+            bx0, bx1, by0, by1 = ox, ox + W - 1, oy, oy + H - 1
+        else:
+            bx0, bx1, by0, by1 = _clipped_box(box, t, x0, y0, x1, y1)
+            if bx1 < bx0:
+                continue
         area = np.float64(area2[t])
         for ry in range(by0, by1 + 1):
-            lo, hi = _span(coef, t, ry, bx0, bx1)
+            lo, hi = (bx0, bx1) if rest else _span(coef, t, ry, bx0, bx1)
             for px in range(lo, hi + 1):
-                row, col = ry - oy, px - ox
-                tri[row, col] = t
-                bary[0, row, col], bary[1, row, col], bary[2, row, col] = _weights(coef, unbias, t, ry, px, area)
+                y, x = ry - oy, px - ox
+                if rest:
+                    if tri[y, x] >= 0:
+                        continue
+                    w0 = w1 = w2 = zero
+                else:
+                    if t < tri[y, x]:
+                        continue
+                    tri[y, x] = t
+                    w0, w1, w2 = _weights(coef, unbias, t, ry, px, area)
+                    bary[0, y, x], bary[1, y, x], bary[2, y, x] = w0, w1, w2
+                # core.pipeline._interp's and core.normals.normalize_soa's operations
+                f0, f1, f2 = _F32(w0), _F32(w1), _F32(w2)
+                bary32[0, y, x], bary32[1, y, x], bary32[2, y, x] = f0, f1, f2
+                v0 = _interp32(normals, t, f0, f1, f2, 0)
+                v1 = _interp32(normals, t, f0, f1, f2, 1)
+                v2 = _interp32(normals, t, f0, f1, f2, 2)
+                n_raw[0, y, x], n_raw[1, y, x], n_raw[2, y, x] = v0, v1, v2
+                length = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                inv = _F32(1) / (length if length > 0 else _F32(1))
+                normal[0, y, x], normal[1, y, x], normal[2, y, x] = v0 * inv, v1 * inv, v2 * inv
+                if positions.shape[0] > 0:
+                    for c in range(3):
+                        p = positions[t, 0, c] * w0
+                        p += positions[t, 1, c] * w1
+                        p += positions[t, 2, c] * w2
+                        position[c, y, x] = p
+                label[y, x] = islands[t]
+                wind[y, x] = winding[t]
+                if tangents.shape[0] > 0:
+                    for c in range(4):
+                        tangent[c, y, x] = _interp32(tangents, t, f0, f1, f2, c)
+                if bitangents.shape[0] > 0:
+                    for c in range(3):
+                        bitangent[c, y, x] = _interp32(bitangents, t, f0, f1, f2, c)
 
 
 @numba.njit(**_JIT)
@@ -108,39 +164,6 @@ def rasterize_pairs(coef, unbias, area2, box, ids, x0, y0, x1, y1):
                 weights[n, 0], weights[n, 1], weights[n, 2] = _weights(coef, unbias, t, ry, px, area)
                 n += 1
     return rows, cols, tris, weights
-
-
-@numba.njit(**_JIT)
-def interpolate(tri, bary, normals, positions, bary32, n_raw, normal, position):
-    """The tile's interpolated corner normals (float32, from float32 weights), their unit
-    normals and (when ``positions`` has corners) the float64 positions, at every texel of the
-    region (uncovered texels read triangle 0 with zero weights, as the numpy path does).
-
-    tri : (H, W) intp; bary : (3, H, W) float64 weights
-    normals : (t, 3 corners, 3 channels) float32; positions : (t, 3, 3) float64 or (0, 0, 0)
-    bary32, n_raw, normal : (3, H, W) float32 out; position : (3, H, W) float64 out (or unused)
-    """
-    H, W = tri.shape
-    with_positions = positions.shape[0] > 0
-    for y in range(H):
-        for x in range(W):
-            t = tri[y, x]
-            w0, w1, w2 = bary[0, y, x], bary[1, y, x], bary[2, y, x]
-            f0, f1, f2 = _F32(w0), _F32(w1), _F32(w2)
-            bary32[0, y, x], bary32[1, y, x], bary32[2, y, x] = f0, f1, f2
-            v0 = _interp32(normals, t, f0, f1, f2, 0)
-            v1 = _interp32(normals, t, f0, f1, f2, 1)
-            v2 = _interp32(normals, t, f0, f1, f2, 2)
-            n_raw[0, y, x], n_raw[1, y, x], n_raw[2, y, x] = v0, v1, v2
-            length = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-            inv = _F32(1) / (length if length > 0 else _F32(1))
-            normal[0, y, x], normal[1, y, x], normal[2, y, x] = v0 * inv, v1 * inv, v2 * inv
-            if with_positions:
-                for c in range(3):
-                    p = positions[t, 0, c] * w0
-                    p += positions[t, 1, c] * w1
-                    p += positions[t, 2, c] * w2
-                    position[c, y, x] = p
 
 
 @numba.njit(inline="always")
@@ -257,17 +280,15 @@ def _to_tangent(v0, v1, v2, n0, n1, n2, t0, t1, t2, b0, b1, b2):
 
 
 @numba.njit(inline="always")
-def _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t, f0, f1, f2, Y, X):
-    """A texel's object-space vector in its tangent frame (``_Baker._to_tangent_space``)."""
-    t0 = _interp32(tangents, t, f0, f1, f2, 0)
-    t1 = _interp32(tangents, t, f0, f1, f2, 1)
-    t2 = _interp32(tangents, t, f0, f1, f2, 2)
-    sign = _F32(-1) if _interp32(tangents, t, f0, f1, f2, 3) < 0 else _F32(1)
+def _in_frame(vx, vy, vz, n_raw, tangent, bitangent, Y, X):
+    """A texel's object-space vector in its tangent frame (``_Baker._to_tangent_space``), from
+    the texel's interpolated normal, tangent (with its sign) and bitangent ((0, 0, 0): from the
+    sign and the cross product)."""
+    t0, t1, t2 = tangent[0, Y, X], tangent[1, Y, X], tangent[2, Y, X]
+    sign = _F32(-1) if tangent[3, Y, X] < 0 else _F32(1)
     n0, n1, n2 = n_raw[0, Y, X], n_raw[1, Y, X], n_raw[2, Y, X]
-    if per_vertex:
-        b0 = _interp32(bitangents, t, f0, f1, f2, 0)
-        b1 = _interp32(bitangents, t, f0, f1, f2, 1)
-        b2 = _interp32(bitangents, t, f0, f1, f2, 2)
+    if bitangent.shape[0] > 0:
+        b0, b1, b2 = bitangent[0, Y, X], bitangent[1, Y, X], bitangent[2, Y, X]
     else:
         c0, c1, c2 = _cross(n0, n1, n2, t0, t1, t2)
         b0, b1, b2 = sign * c0, sign * c1, sign * c2
@@ -329,17 +350,17 @@ def _wound(fan, x, wind, s0, s1, s2):
 
 
 @numba.njit(**_JIT)
-def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, tri, bary32,
-               tangents, bitangents, tangent_space, directx, out, x0, y0, x1, y1):
+def paper_tile(pos, off, origin, weight, labels, halo, wind, normal, n_raw, tangent, bitangent, tangent_space,
+               directx, out, x0, y0, x1, y1):
     """Steps 2 to 4 of a tile that reads no ghost samples (``core.pipeline._Baker._kernels`` and
     ``_vectors``), then tangent space (``_to_tangent_space``) and the colours into ``out``.
 
     pos, off : (3, H, W) float64 positions and displacements; origin : (3,) float64
     weight : (H, W) float32 coverage; labels : (H, W) int32 islands (a neighbour of another
         island than the texel's counts as uncovered)
-    winding : (t,) float32; normal, n_raw : (3, H, W) float32 unit and interpolated normals
-    tri : (H, W) intp; bary32 : (3, H, W) float32
-    tangents : (t, 3 corners, 4) float32; bitangents : (t, 3, 3) float32 or (0, 0, 0)
+    wind : (H, W) float32 windings; normal, n_raw : (3, H, W) float32 unit and interpolated
+        normals; tangent : (4, H, W) float32, bitangent : (3, H, W) float32 or (0, 0, 0), the
+        texels' interpolated frames (:func:`raster_tile`; unused in object space)
     out : (height, width, 3) float32, the map; the tile is ``x0 <= x < x1``, ``y0 <= y < y1``
     (written at its covered texels only; always the RGB view of an RGBA map, one layout)
 
@@ -348,7 +369,6 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
     """
     H, W = weight.shape
     h, w = y1 - y0, x1 - x0
-    per_vertex = bitangents.shape[0] > 0
     half = _F32(0.5)
     base, displaced = _relative(pos, off, origin)
     # island + 1 where covered, 0 elsewhere (exact in float64 for any island count)
@@ -366,15 +386,13 @@ def paper_tile(pos, off, origin, weight, labels, halo, winding, normal, n_raw, t
             X = x + halo
             if not weight[Y, X] > 0:
                 continue
-            t = tri[Y, X]
-            wind = winding[t]
+            winding = wind[Y, X]
             sx, sy, sz = normal[0, Y, X], normal[1, Y, X], normal[2, Y, X]
-            gx, gy, gz = _wound(geometric, x, wind, sx, sy, sz)
-            dx, dy, dz = _wound(geometric_displaced, x, wind, sx, sy, sz)
+            gx, gy, gz = _wound(geometric, x, winding, sx, sy, sz)
+            dx, dy, dz = _wound(geometric_displaced, x, winding, sx, sy, sz)
             vx, vy, vz = _normalize((sx + dx) - gx, (sy + dy) - gy, (sz + dz) - gz, dx, dy, dz)
             if tangent_space:
-                vx, vy, vz = _in_frame(vx, vy, vz, n_raw, tangents, bitangents, per_vertex, t,
-                                       bary32[0, Y, X], bary32[1, Y, X], bary32[2, Y, X], Y, X)
+                vx, vy, vz = _in_frame(vx, vy, vz, n_raw, tangent, bitangent, Y, X)
                 if directx:
                     vy = -vy
             out[y0 + y, x0 + x, 0] = vx * half + half

@@ -490,11 +490,12 @@ def _bin(v, size, top):
 
 
 @numba.njit(**_JIT)
-def region_triangles(start, triangles, column, box, size, columns, rows, x0, y0, x1, y1):
+def region_triangles(start, triangles, column, box, size, columns, rows, x0, y0, x1, y1, ordered):
     """:func:`core.raster.region_triangles` from :class:`core.raster.TriangleBins`' tables
-    (``start``, ``triangles``, ``column``, of bins of ``size`` texels): (k,) int64 ascending,
-    the triangles whose texel box meets the texels ``x0 <= x < x1``, ``y0 <= y < y1`` (a
-    non-empty region), each counted in the first of its bins the region meets."""
+    (``start``, ``triangles``, ``column``, of bins of ``size`` texels): (k,) int64, the
+    triangles whose texel box meets the texels ``x0 <= x < x1``, ``y0 <= y < y1`` (a
+    non-empty region), each counted in the first of its bins the region meets; ascending if
+    ``ordered``, else bin after bin (ascending within each)."""
     cx0, cx1 = _bin(x0, size, columns - 1), _bin(x1 - 1, size, columns - 1)
     cy0, cy1 = _bin(y0, size, rows - 1), _bin(y1 - 1, size, rows - 1)
     total = 0
@@ -511,7 +512,7 @@ def region_triangles(start, triangles, column, box, size, columns, rows, x0, y0,
                 out[n] = t
                 n += 1
     out = out[:n]
-    if cy0 != cy1 or cx0 != cx1:
+    if ordered and (cy0 != cy1 or cx0 != cx1):
         out.sort()
     return out
 

@@ -226,6 +226,10 @@ class _Tile:
     offset : 3 arrays (H, W) float64, the displacement (zero where uncovered), or None
         before :meth:`_Baker.displace` (the paper's method; the smooth one keeps its offsets
         with its rates)
+    label, wind : (H, W) int32 islands and float32 windings of the covering triangles, or None
+        (the compiled path has them from its rasterizer, the numpy path takes them as needed)
+    tangent, bitangent : (4, H, W) and (3, H, W) float32 interpolated tangents (with their
+        signs) and per-vertex bitangents, or None: the compiled paper kernel's frames
     ghost : :class:`~core.seams.GhostLayer` or None, the samples of the surface continued
         across seams that the tile reads (None: the tile needs none)
     stencil : the smooth method's :class:`~core.smooth.Stencil` of the covered texels, then of
@@ -244,6 +248,10 @@ class _Tile:
     position: list
     uv: list
     offset: list = None
+    label: np.ndarray = None
+    wind: np.ndarray = None
+    tangent: np.ndarray = None
+    bitangent: np.ndarray = None
     ghost: object = None
     stencil: object = None
     rates: object = None
@@ -288,6 +296,7 @@ class _Baker:
         self.setup = RasterSetup(soup.uvs, *self.size)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
+        self.islands32 = np.asarray(self.islands, dtype=np.int32)
         self.surface = self.positions = None
         none = np.zeros((0, 0, 0), dtype=np.float32)
         # the compiled kernels' tables hold a triangle's corners together, numpy's a channel of a
@@ -384,11 +393,8 @@ class _Baker:
         rx1, ry1 = min(x1 + halo, width), min(y1 + halo, height)
         t0 = time.perf_counter()
         if self.fast is not None:
-            s = self.setup
-            tri = np.full((y1 - y0 + 2 * halo, x1 - x0 + 2 * halo), -1, dtype=np.int32)
-            bary = np.zeros((3,) + tri.shape)
-            self.fast.rasterize(s.coef, s.unbias, s.oriented_area2, s.box, region_triangles(s, rx0, ry0, rx1, ry1),
-                                rx0, ry0, rx1, ry1, x0 - halo, y0 - halo, tri, bary)
+            tri, bary, values = self._raster_tile(x0 - halo, y0 - halo, (y1 - y0 + 2 * halo, x1 - x0 + 2 * halo),
+                                                  (rx0, ry0, rx1, ry1))
         else:
             tri, bary = rasterize(self.setup, rx0, ry0, rx1, ry1)
             pad = ((ry0 - (y0 - halo), (y1 + halo) - ry1), (rx0 - (x0 - halo), (x1 + halo) - rx1))
@@ -396,11 +402,13 @@ class _Baker:
                 tri = np.pad(tri, pad, constant_values=-1)
                 bary = np.pad(bary, pad + ((0, 0),))
             bary = np.moveaxis(bary, 2, 0)
+            values = None
         covered = tri >= 0
         triangle = np.where(covered, tri, 0).astype(np.intp)
         ghost = None
         if self.continuation is not None:
-            real_label = np.where(covered, np.take(self.islands, triangle), -1)
+            label = np.take(self.islands, triangle) if values is None else values["label"]
+            real_label = np.where(covered, label, -1)
             ghost = self.continuation.layer((x0 - halo, y0 - halo, x1 + halo, y1 + halo), real_label, halo,
                                             self.bake_margins)
         t1 = time.perf_counter()
@@ -414,7 +422,12 @@ class _Baker:
         v = (np.arange(y0 - halo, y0 - halo + rows) + 0.5) / height
         tile = _Tile(box=box, covered=covered, triangle=triangle, bary=None, bary32=None, normal_raw=None,
                      normal=None, position=None, uv=list(np.broadcast_arrays(u[None, :], v[:, None])), ghost=ghost)
-        self._interpolate(tile, bary)
+        if values is None:
+            self._interpolate(tile, bary)
+        else:
+            tile.bary = bary
+            for name, value in values.items():
+                setattr(tile, name, value)
         t2 = time.perf_counter()
         self.clock.add("interpolate", t2 - t1)
         if self.surface is not None:
@@ -422,19 +435,39 @@ class _Baker:
             self.clock.add("smooth base", time.perf_counter() - t2)
         return tile
 
+    def _raster_tile(self, ox, oy, shape, region):
+        """The compiled rasterizer with the interpolation (core.fast_kernels.raster_tile) of a
+        region (x0, y0, x1, y1) of the raster into arrays of ``shape`` whose first texel is
+        (ox, oy): (tri (H, W) int32, -1 where uncovered; bary (3, H, W) float64; the tile's
+        interpolated values by name: bary32, normal_raw, normal, position (None for the smooth
+        method), label (the island), wind (the winding), and with the paper kernel in tangent
+        space its frames: tangent (4, H, W), bitangent (3, H, W) or None)."""
+        s, f32 = self.setup, np.float32
+        tri = np.full(shape, -1, dtype=np.int32)
+        bary = np.zeros((3,) + shape)
+        b32, n_raw, normal = (np.empty((3,) + shape, dtype=f32) for _ in range(3))
+        position = np.empty((3,) + shape) if self.positions is not None else np.zeros((0, 0, 0))
+        label, wind = np.empty(shape, dtype=np.int32), np.empty(shape, dtype=f32)
+        none = np.zeros((0, 0, 0), dtype=f32)
+        frames = self.fast_paper and self.settings.space == "TANGENT"
+        tangents = self.fast_tangents if frames else none
+        bitangents = self.fast_bitangents if frames else none
+        tangent = np.empty((4,) + shape, dtype=f32) if frames else none
+        bitangent = np.empty((3,) + shape, dtype=f32) if bitangents.size else none
+        # in bin order: the rasterizer lets the highest index win, as the numpy path's last
+        ids = region_triangles(s, *region, ordered=False)
+        self.fast.raster_tile(s.coef, s.unbias, s.oriented_area2, s.box, ids, *region, ox, oy, self.fast_normals,
+                              self.fast_positions, tangents, bitangents, self.islands32, self.winding, tri, bary,
+                              b32, n_raw, normal, position, label, wind, tangent, bitangent)
+        return tri, bary, {"bary32": b32, "normal_raw": n_raw, "normal": normal,
+                           "position": position if self.positions is not None else None, "label": label,
+                           "wind": wind, "tangent": tangent if frames else None,
+                           "bitangent": bitangent if bitangents.size else None}
+
     def _interpolate(self, tile, bary):
-        """A tile's weights (float64 and float32), interpolated and unit normals and (the paper's
-        method) positions; ``bary`` (3, H, W) float64 weights."""
+        """The numpy path's tile weights (float64 and float32), interpolated and unit normals and
+        (the paper's method) positions; ``bary`` (3, H, W) float64 weights."""
         triangle = tile.triangle
-        if self.fast is not None:
-            shape = (3,) + triangle.shape
-            b32, n_raw, normal = (np.empty(shape, dtype=np.float32) for _ in range(3))
-            position = np.empty(shape) if self.positions is not None else np.zeros((0, 0, 0))
-            self.fast.interpolate(triangle, bary, self.fast_normals, self.fast_positions, b32, n_raw, normal,
-                                  position)
-            tile.bary, tile.bary32, tile.normal_raw, tile.normal = bary, b32, n_raw, normal
-            tile.position = position if self.positions is not None else None
-            return
         b64 = [np.ascontiguousarray(b) for b in bary]
         b32 = [b.astype(np.float32) for b in b64]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -618,15 +651,15 @@ class _Baker:
             position = np.stack(self._blur([c - r for c, r in zip(position, origin)], covered, tile.triangle))
             origin = np.zeros(3)
         # every neighbour's island is compared (the numpy path skips that when the tile has one)
-        islands = np.take(self.islands, tile.triangle)
         x0, y0, x1, y1 = tile.box
         out = (slice(y0, y1), slice(x0, x1))
         settings = self.settings
-        self.fast.paper_tile(position, np.asarray(tile.offset), origin, covered.astype(np.float32), islands, halo,
-                             self.winding, np.asarray(tile.normal), np.asarray(tile.normal_raw), tile.triangle,
-                             np.asarray(tile.bary32), self.fast_tangents, self.fast_bitangents,
-                             settings.space == "TANGENT", settings.green == "DIRECTX", self.maps["displaced_normal"],
-                             x0, y0, x1, y1)
+        none = np.zeros((0, 0, 0), dtype=np.float32)
+        self.fast.paper_tile(position, np.asarray(tile.offset), origin, covered.astype(np.float32), tile.label, halo,
+                             tile.wind, np.asarray(tile.normal), np.asarray(tile.normal_raw),
+                             none if tile.tangent is None else tile.tangent,
+                             none if tile.bitangent is None else tile.bitangent, settings.space == "TANGENT",
+                             settings.green == "DIRECTX", self.maps["displaced_normal"], x0, y0, x1, y1)
         self.coverage[out] = covered[self._inner(tile)]
         if self.baked is not None:
             self.baked[out] = False

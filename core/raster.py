@@ -303,16 +303,17 @@ def rasterize_pairs(setup, x0, y0, x1, y1):
     return tuple(np.concatenate(a) for a in zip(*parts))
 
 
-def region_triangles(setup, x0, y0, x1, y1):
-    """(k,) int64 ascending: the triangles whose texel box meets the texels ``x0 <= x < x1``,
-    ``y0 <= y < y1`` (none for an empty region)."""
+def region_triangles(setup, x0, y0, x1, y1, ordered=True):
+    """(k,) int64: the triangles whose texel box meets the texels ``x0 <= x < x1``,
+    ``y0 <= y < y1`` (none for an empty region), ascending (``ordered`` False: in any order,
+    for a rasterizer where the highest index wins a texel)."""
     if x1 <= x0 or y1 <= y0:
         return np.zeros(0, dtype=np.int64)
     fast = _accel.setup_kernels()
     bins = setup.bins
     if fast is not None:
         return fast.region_triangles(bins.start, bins.triangles, bins._column, bins.box, bins.size, bins.columns,
-                                     bins.rows, int(x0), int(y0), int(x1), int(y1))
+                                     bins.rows, int(x0), int(y0), int(x1), int(y1), bool(ordered))
     near = setup.bins.candidates(x0, y0, x1, y1)
     box = setup.box[near]
     touch = (box[:, 0] < x1) & (box[:, 1] >= x0) & (box[:, 2] < y1) & (box[:, 3] >= y0)

@@ -8,8 +8,9 @@ import pytest
 
 from displaced_normals.core import accel, seams
 from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
-from displaced_normals.core.pipeline import BakeSettings, _corner_tables, _transposed, bake
-from displaced_normals.core.raster import RasterSetup, region_triangles
+from displaced_normals.core.normals import normalize_soa
+from displaced_normals.core.pipeline import BakeSettings, _corner_tables, _interp, _transposed, bake
+from displaced_normals.core.raster import RasterSetup, rasterize, rasterize_pairs, region_triangles
 from displaced_normals.core.soup import TriangleSoup
 
 from analytic import plane_mesh, sphere_mesh, torus_mesh
@@ -199,8 +200,68 @@ def test_regions_find_the_same_triangles_over_many_bins():
             with accel.numpy_path():
                 expected = region_triangles(reference, x0, y0, x1, y1)
             assert got.dtype == expected.dtype and np.array_equal(got, expected), (x0, y0, x1, y1)
+            unordered = region_triangles(compiled, x0, y0, x1, y1, ordered=False)
+            assert np.array_equal(np.sort(unordered), expected), (x0, y0, x1, y1)
             found += expected.size
         assert found > 3000
+
+
+def test_the_compiled_rasterizer_takes_candidates_in_any_order():
+    """Overlapping triangles: the compiled rasterizer fed the regions' candidates in bin order or
+    shuffled gives the numpy rasterizer's triangles and weights (its last, ascending, is the
+    highest index), and the numpy interpolation's values of the winning triangle at each texel
+    (triangle 0 with zero weights where uncovered), bit for bit."""
+    rng = np.random.default_rng(5)
+    t = 4000
+    corner = rng.uniform(0.0, 1.0, size=(t, 1, 2))
+    uvs = corner + rng.uniform(-0.03, 0.03, size=(t, 3, 2))
+    setup = RasterSetup(uvs, 700, 500)
+    tables = {"normal_raw": rng.normal(size=(t, 3, 3)).astype(np.float32), "position": rng.normal(size=(t, 3, 3)),
+              "tangent": rng.normal(size=(t, 3, 4)).astype(np.float32),
+              "bitangent": rng.normal(size=(t, 3, 3)).astype(np.float32)}
+    islands, winding = rng.integers(0, 9, t).astype(np.int32), rng.choice([-1.0, 1.0], t).astype(np.float32)
+    kernels = accel.loaded_kernels()
+    overlapped = 0
+    # a region inside the map, one past its corner (the arrays reach beyond the region)
+    for x0, y0, x1, y1, pad in ((0, 0, 700, 500, 0), (100, 90, 390, 330, 0), (600, 400, 700, 500, 3)):
+        with accel.numpy_path():
+            expected_tri, expected_bary = rasterize(setup, x0, y0, x1, y1)
+        expected_tri = np.pad(expected_tri, ((0, pad), (0, pad)), constant_values=-1)
+        expected_bary = np.moveaxis(np.pad(expected_bary, ((0, pad), (0, pad), (0, 0))), 2, 0)
+        triangle = np.where(expected_tri >= 0, expected_tri, 0)
+        bary32 = [b.astype(np.float32) for b in expected_bary]
+        expected = {name: _interp(_corner_tables(_transposed(table, table.dtype)), triangle,
+                                  expected_bary if name == "position" else bary32)
+                    for name, table in tables.items()}
+        shape = expected_tri.shape
+        for ids in (region_triangles(setup, x0, y0, x1, y1, ordered=False),
+                    rng.permutation(region_triangles(setup, x0, y0, x1, y1))):
+            tri, bary = np.full(shape, -1, dtype=np.int32), np.zeros((3,) + shape)
+            out = {"bary32": np.empty((3,) + shape, np.float32), "normal_raw": np.empty((3,) + shape, np.float32),
+                   "normal": np.empty((3,) + shape, np.float32), "position": np.empty((3,) + shape),
+                   "label": np.empty(shape, np.int32), "wind": np.empty(shape, np.float32),
+                   "tangent": np.empty((4,) + shape, np.float32), "bitangent": np.empty((3,) + shape, np.float32)}
+            kernels.raster_tile(setup.coef, setup.unbias, setup.oriented_area2, setup.box,
+                                np.ascontiguousarray(ids, dtype=np.int64), x0, y0, x1, y1, x0, y0,
+                                tables["normal_raw"], tables["position"], tables["tangent"], tables["bitangent"],
+                                islands, winding, tri, bary, *out.values())
+            assert np.array_equal(tri, expected_tri), (x0, y0, x1, y1)
+            assert np.array_equal(bary, expected_bary)
+            assert np.array_equal(out["bary32"], np.array(bary32))
+            for name, values in expected.items():
+                assert np.array_equal(out[name], np.array(values)), name
+            assert np.array_equal(out["normal"], np.array(normalize_soa(expected["normal_raw"])))
+            assert np.array_equal(out["label"], islands[triangle]) and np.array_equal(out["wind"], winding[triangle])
+        overlapped += int((rasterize_count(setup, x0, y0, x1, y1) > 1).sum())
+    assert overlapped > 1000
+
+
+def rasterize_count(setup, x0, y0, x1, y1):
+    """How many triangles cover each texel of a region."""
+    row, col, _, _ = rasterize_pairs(setup, x0, y0, x1, y1)
+    count = np.zeros((y1 - y0, x1 - x0), dtype=np.int64)
+    np.add.at(count, (row, col), 1)
+    return count
 
 
 def test_vertex_ids_number_the_distinct_positions():
