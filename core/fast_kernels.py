@@ -60,37 +60,23 @@ def _weights(coef, unbias, t, ry, px, area):
 @numba.njit(**_JIT)
 def raster_tile(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, normals, positions, tangents, bitangents,
                 islands, winding, tri, bary, bary32, n_raw, normal, position, label, wind, tangent, bitangent):
-    """:func:`core.raster.rasterize` of the texels ``x0 <= x < x1``, ``y0 <= y < y1`` into
-    ``tri`` (int32, -1 filled) and ``bary`` (float64, (3, ...), zero filled) at
-    ``[y - oy, x - ox]``, with each texel's values interpolated as the triangle covers it: the
-    float32 weights, the interpolated corner normal (from the float32 weights) and its unit
-    normal, the float64 position, the island, the winding, the tangent (with its sign) and the
-    bitangent. The corner tables are so read triangle after triangle, where reading them texel
-    after texel would jump between distant triangles (a mesh's faces are seldom in UV order).
-
-    ids : the candidate triangles in any order: the highest index wins a texel, as the last one
-        does in core.raster's ascending order
-    normals, positions, tangents, bitangents : (t, 3 corners, c) corner tables ((0, 0, 0): not
-        wanted); islands : (t,) int32; winding : (t,) float32
-    bary32, n_raw, normal : (3, H, W) float32 out; position : (3, H, W) float64 out; label :
-        (H, W) int32 (the island); wind : (H, W) float32; tangent : (4, H, W) float32;
-        bitangent : (3, H, W) float32 (each unused where its table is not wanted)
-
-    Uncovered texels read triangle 0 with zero weights, as the numpy path does: a last pass
-    over the tile after the candidates (one loop body, written out: a kernel call per texel
-    with this many arrays costs ten times the texel's work).
-    """
+    """:func:`core.raster.rasterize` of texels ``x0 <= x < x1``, ``y0 <= y < y1`` into ``tri``
+    (int32, -1 filled), ``bary`` (3, H, W) (zero filled) at ``[y - oy, x - ox]``, interpolating
+    as each triangle covers a texel (its corner tables read once, not texel after texel: a
+    mesh's faces are seldom in UV order): float32 weights, corner normal (float32 weights) and
+    unit normal, float64 position, island, winding, tangent and bitangent, into bary32 .. bitangent
+    ((C, H, W) or (H, W)). Tables are (t, 3 corners, c), (0, 0, 0) when not wanted. ``ids`` in any
+    order: the highest index wins a texel (core.raster's last, ascending). Uncovered texels read
+    triangle 0 with zero weights, as the numpy path, in a last pass (one loop body, written out:
+    a call per texel with this many arrays costs ten times the texel's work)."""
     H, W = tri.shape
     zero = np.float64(0)
     for k in range(ids.size + 1):
         rest = k == ids.size
         t = 0 if rest else ids[k]
-        if rest:
-            bx0, bx1, by0, by1 = ox, ox + W - 1, oy, oy + H - 1
-        else:
-            bx0, bx1, by0, by1 = _clipped_box(box, t, x0, y0, x1, y1)
-            if bx1 < bx0:
-                continue
+        bx0, bx1, by0, by1 = (ox, ox + W - 1, oy, oy + H - 1) if rest else _clipped_box(box, t, x0, y0, x1, y1)
+        if bx1 < bx0:
+            continue
         area = np.float64(area2[t])
         for ry in range(by0, by1 + 1):
             lo, hi = (bx0, bx1) if rest else _span(coef, t, ry, bx0, bx1)

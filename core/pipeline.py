@@ -25,7 +25,7 @@ near an island are baked from them; the rest of the margin follows in a second t
 
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -276,18 +276,68 @@ class _Baker:
         if self.fast is not None:
             seconds += _accel.load_setup(len(soup))
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
-        # the mesh's edge matching (for the seams) needs only its positions: on a second thread
-        # while this one sets up the rasterizer, its islands and the corner tables
-        adjacency = None
-        if (settings.method == "PAPER" or self.bake_margins) and settings.worker_count > 1:
-            with ThreadPoolExecutor(max_workers=1) as pool:
-                adjacency = pool.submit(_timed, _seams.mesh_adjacency, soup.positions)
+        self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
+        self._continuing = settings.method == "PAPER" or self.bake_margins
+        self._continuation = self._helper = None
+        if self._continuing and settings.worker_count > 1:
+            # on a helper thread: the mesh's edge matching (it needs only the positions) while this
+            # one sets up the rasterizer, its islands and the corner tables; then the ghosts, while
+            # the tiles that read none begin (:meth:`_ghost_layer`)
+            self._helper = ThreadPoolExecutor(max_workers=1)
+            adjacency = self._helper.submit(_timed, _seams.mesh_adjacency, soup.positions)
+            try:
                 self._set_up(soup, settings, clock, seconds)
+            except BaseException:
+                self.close()
+                raise
+            self._continuation = self._helper.submit(self._continue_across_seams, soup, clock, adjacency)
         else:
             self._set_up(soup, settings, clock, seconds)
-        self._continue_across_seams(soup, clock, adjacency)
+            if self._continuing:
+                self._continuation = self._continue_across_seams(soup, clock)
         self.nonfinite = 0
         self.lock = threading.Lock()
+
+    @property
+    def continuation(self):
+        """The bake's :class:`~core.seams.Continuation`, or None (no seam to continue across, or
+        the smooth method without baked margins); waits for the helper thread building it."""
+        if isinstance(self._continuation, Future):
+            self._continuation = self._continuation.result()
+        return self._continuation
+
+    def tile_order(self, tiles):
+        """The tiles (map boxes) in the order to bake them: while the ghosts are being built, the
+        tiles likely to read no ghost sample first: away from the map's border (a halo past it
+        is uncovered) and over bins of triangles (core.raster.TriangleBins) of one island."""
+        if not isinstance(self._continuation, Future) or len(tiles) < 2:
+            return tiles
+        bins = self.setup.bins
+        count = np.diff(bins.start)
+        if bins.triangles.size == 0:
+            return tiles
+        island = np.asarray(self.islands)[bins.triangles]
+        full = count > 0
+        lo, hi = np.zeros(count.size, dtype=island.dtype), np.zeros(count.size, dtype=island.dtype)
+        lo[full] = np.minimum.reduceat(island, bins.start[:-1][full])
+        hi[full] = np.maximum.reduceat(island, bins.start[:-1][full])
+        mixed = (~full | (lo != hi)).reshape(bins.rows, bins.columns)
+        size = max(bins.size // self.grid, 1)  # bins in raster texels, tiles in map texels
+
+        width, height = self.settings.width, self.settings.height
+
+        def waits(box):
+            x0, y0, x1, y1 = box
+            if x0 == 0 or y0 == 0 or x1 == width or y1 == height:
+                return True
+            return bool(mixed[(y0 - 1) // size:y1 // size + 1, (x0 - 1) // size:x1 // size + 1].any())
+        return sorted(tiles, key=waits)
+
+    def close(self):
+        """Let the helper thread go (its work is done or no longer wanted)."""
+        if self._helper is not None:
+            self._helper.shutdown(wait=False, cancel_futures=True)
+            self._helper = None
 
     def _set_up(self, soup, settings, clock, seconds):
         """The rasterizer's set-up, the corner tables, the compiled path, the smooth method's
@@ -354,24 +404,31 @@ class _Baker:
     def _continue_across_seams(self, soup, clock, adjacency=None):
         """The ghost triangles (core.seams) that continue the surface across the seams: within
         the halo of every island border, and within the margin too where margins are baked
-        (Adjacent Faces); ``baked`` marks the uncovered texels given a baked value.
+        (Adjacent Faces): a :class:`~core.seams.Continuation`, or None when there are none.
         ``adjacency``: a future of (:func:`core.seams.mesh_adjacency`, seconds), or None."""
         t0 = time.perf_counter()
         settings = self.settings
         if adjacency is not None:
             adjacency, seconds = adjacency.result()
             clock.add("seams", seconds)
-        self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
-        self.continuation = None
-        if settings.method == "SMOOTH" and not self.bake_margins:
-            return  # the smooth method reads no neighbour: ghosts serve its baked margins only
         reach = self.halo + 1 + (settings.margin * self.grid if self.bake_margins else 0)
         frames = settings.bitangent if settings.space == "TANGENT" else None
         budget = _seams.ghost_budget(settings.width, settings.height)
-        self.continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget, adjacency)
-        if len(self.continuation) == 0:
-            self.continuation = None
+        continuation = _seams.Continuation(soup, self.setup, reach, self.halo, frames, budget, adjacency)
         clock.add("seams", time.perf_counter() - t0)
+        return continuation if len(continuation) else None
+
+    def _ghost_layer(self, region, covered, label):
+        """The ghost layer (core.seams) of a tile's region, or None. A tile covered wholly by one
+        island reads no ghost sample (the layers leave out samples under their own island, and
+        such a tile has no margin texel): it does not wait for the ghosts to be built."""
+        if isinstance(self._continuation, Future) and not self._continuation.done():
+            if covered.all() and label.min() == label.max():
+                return None
+        continuation = self.continuation
+        if continuation is None:
+            return None
+        return continuation.layer(region, np.where(covered, label, -1), self.halo, self.bake_margins)
 
     def tile(self, box):
         """All of one tile's work, on whichever thread runs it."""
@@ -406,11 +463,9 @@ class _Baker:
         covered = tri >= 0
         triangle = np.where(covered, tri, 0).astype(np.intp)
         ghost = None
-        if self.continuation is not None:
+        if self._continuing:
             label = np.take(self.islands, triangle) if values is None else values["label"]
-            real_label = np.where(covered, label, -1)
-            ghost = self.continuation.layer((x0 - halo, y0 - halo, x1 + halo, y1 + halo), real_label, halo,
-                                            self.bake_margins)
+            ghost = self._ghost_layer((x0 - halo, y0 - halo, x1 + halo, y1 + halo), covered, label)
         t1 = time.perf_counter()
         self.clock.add("raster", t1 - t0)
         rows, cols = covered.shape
@@ -982,6 +1037,13 @@ def _iter_bake(soup, displacement, settings):
         raise MeshError("tangent space needs tangents; bake in object space or supply them")
     clock = _Clock()
     baker = _Baker(soup, displacement, settings, clock)
+    try:
+        return (yield from _bake_tiles(baker, soup, displacement, settings, clock))
+    finally:
+        baker.close()
+
+
+def _bake_tiles(baker, soup, displacement, settings, clock):
     if baker.setup.active.size == 0:
         raise _no_texel(soup)
     # a tile of the map holds grid**2 sub-samples per texel: as many points as ``tile``**2
@@ -990,15 +1052,17 @@ def _iter_bake(soup, displacement, settings):
     total = 2 * len(tiles)
     done = 0
     yield done, total
+    order = baker.tile_order(tiles)
     if _displacement.is_exclusive(displacement):
-        steps = _run(tiles, baker.tile, 1)
+        steps = _run(order, baker.tile, 1)
     elif _displacement.is_thread_safe(displacement):
-        steps = _run(tiles, baker.tile, workers)
+        steps = _run(order, baker.tile, workers)
     else:
-        steps = _run_split(baker, tiles, workers)
+        steps = _run_split(baker, order, workers)
     for finished in steps:
         done += finished
         yield done, total
+    baker.continuation  # noqa: B018 - the helper thread's errors, where no tile read its ghosts
     if baker.nonfinite:
         where = "sub-samples" if settings.grid > 1 else "texels"
         raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} {where}")

@@ -540,3 +540,18 @@ def test_a_tile_whose_ghost_samples_are_all_left_out_bakes(sphere):
     np.testing.assert_array_equal(r.coverage, ref.coverage)
     for name in ref.maps:
         np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=name)
+
+
+@pytest.mark.parametrize("margin_type", ["EXTEND", "ADJACENT_FACES"])
+def test_ghosts_built_beside_the_tiles_give_the_same_maps(margin_type):
+    """With two threads the ghosts are built on a helper thread while the tiles covered wholly
+    by one island bake (those first, then the rest, which wait for the ghosts): the maps are the
+    one-thread bake's, bit for bit, whichever thread is first."""
+    soup = torus(48, 24)
+    settings = dict(width=256, height=256, margin=4, margin_type=margin_type, method="PAPER", tile=32)
+    ref = bake(soup, HEIGHT, BakeSettings(threads=1, **settings))
+    for _ in range(3):
+        r = bake(soup, HEIGHT, BakeSettings(threads=2, **settings))
+        np.testing.assert_array_equal(r.coverage, ref.coverage)
+        for name in ref.maps:
+            np.testing.assert_array_equal(r.maps[name], ref.maps[name], err_msg=name)
