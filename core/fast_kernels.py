@@ -153,12 +153,6 @@ def rasterize_pairs(coef, unbias, area2, box, ids, x0, y0, x1, y1):
 
 
 @numba.njit(inline="always")
-def _mask(weight, labels, label, Y, X):
-    """The coverage of texel (Y, X) as the fan of a texel of island ``label`` counts it."""
-    return weight[Y, X] * _F32(labels[Y, X] == label)
-
-
-@numba.njit(inline="always")
 def _arm(P, Y, X, dy, dx, m):
     """float32(P[(Y + dy, X + dx)] - P[(Y, X)]) * m, per channel."""
     return (_F32(P[0, Y + dy, X + dx] - P[0, Y, X]) * m, _F32(P[1, Y + dy, X + dx] - P[1, Y, X]) * m,
@@ -299,7 +293,8 @@ def _row_fans(P, labels, Y, halo, w, fan):
     """The fans of texels (Y, halo .. halo + w - 1) of positions ``P`` (3, H, W) into ``fan``
     (3, w): unit and unwound (winding 1), or zero where degenerate (the caller applies the
     winding and the fallback); ``labels`` (H, W) float64: the texel's island + 1 where covered,
-    0 elsewhere, so that one comparison masks a neighbour as :func:`_mask` does.
+    0 elsewhere, so that one comparison masks a neighbour (its coverage times the sameness of
+    its island, as core.normals.fan_normals_soa's labels do).
 
     The indices are unsigned, so that numba adds no negative-index wraparound: the loop then
     vectorizes (8 texels at a time), about 6 ns a fan against 25."""

@@ -169,36 +169,21 @@ def _corner_tables(table):
     return [[table[k, c] for c in range(table.shape[1])] for k in range(table.shape[0])]
 
 
-def _corner_views(table):
-    """:func:`_corner_tables` of a (t, 3, c) table (:func:`_triangle_major`): a list per corner of
-    its channels' strided views, which :func:`_interp` reads through the table itself."""
-    return _Corners(table)
-
-
-class _Corners(list):
-    """The per-corner, per-channel views of a (t, 3, c) table (``table``), for :func:`_interp`."""
-
-    def __init__(self, table):
-        super().__init__([table[:, k, c] for c in range(table.shape[2])] for k in range(table.shape[1]))
-        self.table = table
-
-
 def _interp(tables, tri, weights):
-    """Interpolate corner tables at texels: tri (h, w) intp, weights 3 arrays (h, w).
-    Returns one (h, w) array per channel."""
-    take = np.take
-    if isinstance(tables, _Corners):
-        # a triangle's corners gathered at once (np.take would copy each strided view whole)
-        rows = tables.table[tri]
-        tables = [[rows[..., k, c] for c in range(rows.shape[-1])] for k in range(3)]
-
-        def take(values, _):
-            return values
+    """Interpolate corner tables at texels: tri (h, w) intp, weights 3 arrays (h, w); ``tables``
+    a list per corner of (t,) arrays per channel (:func:`_corner_tables`), or a (t, 3, c) table
+    (:func:`_triangle_major`). Returns one (h, w) array per channel."""
+    if isinstance(tables, np.ndarray):
+        # the texels' triangles gathered at once, their corners together
+        rows = tables[tri]
+        corners = [[rows[..., k, c] for c in range(rows.shape[-1])] for k in range(3)]
+    else:
+        corners = [[np.take(channel, tri) for channel in corner] for corner in tables]
     out = []
-    for c in range(len(tables[0])):
-        v = take(tables[0][c], tri) * weights[0]
-        v += take(tables[1][c], tri) * weights[1]
-        v += take(tables[2][c], tri) * weights[2]
+    for c in range(len(corners[0])):
+        v = corners[0][c] * weights[0]
+        v += corners[1][c] * weights[1]
+        v += corners[2][c] * weights[2]
         out.append(v)
     return out
 
@@ -313,17 +298,15 @@ class _Baker:
         if not isinstance(self._continuation, Future) or len(tiles) < 2:
             return tiles
         bins = self.setup.bins
-        count = np.diff(bins.start)
         if bins.triangles.size == 0:
             return tiles
-        island = np.asarray(self.islands)[bins.triangles]
-        full = count > 0
-        lo, hi = np.zeros(count.size, dtype=island.dtype), np.zeros(count.size, dtype=island.dtype)
+        island = self.islands32[bins.triangles]
+        full = np.diff(bins.start) > 0
+        lo, hi = np.zeros(full.size, dtype=island.dtype), np.zeros(full.size, dtype=island.dtype)
         lo[full] = np.minimum.reduceat(island, bins.start[:-1][full])
         hi[full] = np.maximum.reduceat(island, bins.start[:-1][full])
         mixed = (~full | (lo != hi)).reshape(bins.rows, bins.columns)
         size = max(bins.size // self.grid, 1)  # bins in raster texels, tiles in map texels
-
         width, height = self.settings.width, self.settings.height
 
         def waits(box):
@@ -351,7 +334,7 @@ class _Baker:
         none = np.zeros((0, 0, 0), dtype=np.float32)
         # the compiled kernels' tables hold a triangle's corners together, numpy's a channel of a
         # corner for all triangles (fast_*: the tables as the kernels take them)
-        table, views = (_triangle_major, _corner_views) if self.fast is not None else (_transposed, _corner_tables)
+        table, views = (_triangle_major, lambda t: t) if self.fast is not None else (_transposed, _corner_tables)
         self.fast_positions = table(soup.positions, np.float64) if settings.method == "PAPER" else None
         self.fast_normals = table(soup.normals, np.float32)
         self.fast_tangents = table(soup.tangents, np.float32) if settings.space == "TANGENT" else none
@@ -418,13 +401,17 @@ class _Baker:
         clock.add("seams", time.perf_counter() - t0)
         return continuation if len(continuation) else None
 
-    def _ghost_layer(self, region, covered, label):
-        """The ghost layer (core.seams) of a tile's region, or None. A tile covered wholly by one
-        island reads no ghost sample (the layers leave out samples under their own island, and
-        such a tile has no margin texel): it does not wait for the ghosts to be built."""
-        if isinstance(self._continuation, Future) and not self._continuation.done():
-            if covered.all() and label.min() == label.max():
-                return None
+    def _ghost_layer(self, region, covered, triangle, label=None):
+        """The ghost layer (core.seams) of a tile's region, or None; ``label`` the texels' islands
+        (None: taken from ``triangle``). A tile covered wholly by one island reads no ghost sample
+        (the layers leave out samples under their own island, and such a tile has no margin
+        texel): it does not wait for the ghosts to be built."""
+        pending = isinstance(self._continuation, Future) and not self._continuation.done()
+        if not pending and self.continuation is None:
+            return None
+        label = np.take(self.islands, triangle) if label is None else label
+        if pending and covered.all() and label.min() == label.max():
+            return None
         continuation = self.continuation
         if continuation is None:
             return None
@@ -464,8 +451,8 @@ class _Baker:
         triangle = np.where(covered, tri, 0).astype(np.intp)
         ghost = None
         if self._continuing:
-            label = np.take(self.islands, triangle) if values is None else values["label"]
-            ghost = self._ghost_layer((x0 - halo, y0 - halo, x1 + halo, y1 + halo), covered, label)
+            ghost = self._ghost_layer((x0 - halo, y0 - halo, x1 + halo, y1 + halo), covered, triangle,
+                                      None if values is None else values["label"])
         t1 = time.perf_counter()
         self.clock.add("raster", t1 - t0)
         rows, cols = covered.shape

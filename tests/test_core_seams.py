@@ -16,7 +16,7 @@ within BORDER_RATIO of the inside texels' mean error, margins within MARGIN_RATI
 import numpy as np
 import pytest
 
-from displaced_normals.core import seams
+from displaced_normals.core import pipeline, seams
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.errors import SettingsError
 from displaced_normals.core.pipeline import BakeSettings, bake
@@ -543,15 +543,31 @@ def test_a_tile_whose_ghost_samples_are_all_left_out_bakes(sphere):
 
 
 @pytest.mark.parametrize("margin_type", ["EXTEND", "ADJACENT_FACES"])
-def test_ghosts_built_beside_the_tiles_give_the_same_maps(margin_type):
+def test_ghosts_built_beside_the_tiles_give_the_same_maps(margin_type, monkeypatch):
     """With two threads the ghosts are built on a helper thread while the tiles covered wholly
     by one island bake (those first, then the rest, which wait for the ghosts): the maps are the
-    one-thread bake's, bit for bit, whichever thread is first."""
+    one-thread bake's, bit for bit. The ghosts are held back a moment, so that tiles do bake
+    before them; the torus's one island covers its middle tiles wholly."""
+    import threading
+    import time
     soup = torus(48, 24)
     settings = dict(width=256, height=256, margin=4, margin_type=margin_type, method="PAPER", tile=32)
     ref = bake(soup, HEIGHT, BakeSettings(threads=1, **settings))
-    for _ in range(3):
-        r = bake(soup, HEIGHT, BakeSettings(threads=2, **settings))
-        np.testing.assert_array_equal(r.coverage, ref.coverage)
-        for name in ref.maps:
-            np.testing.assert_array_equal(r.maps[name], ref.maps[name], err_msg=name)
+    built, early = [], []
+
+    class Late(seams.Continuation):
+        def __init__(self, *args, **kw):
+            time.sleep(0.5)
+            super().__init__(*args, **kw)
+            built.append(threading.current_thread())
+
+    def tile(self, box, _tile=pipeline._Baker.tile):
+        _tile(self, box)
+        early.append(not built)  # done before the ghosts were
+    monkeypatch.setattr(seams, "Continuation", Late)
+    monkeypatch.setattr(pipeline._Baker, "tile", tile)
+    r = bake(soup, HEIGHT, BakeSettings(threads=2, **settings))
+    np.testing.assert_array_equal(r.coverage, ref.coverage)
+    for name in ref.maps:
+        np.testing.assert_array_equal(r.maps[name], ref.maps[name], err_msg=name)
+    assert built[0] is not threading.main_thread() and len(early) == 64 and sum(early) >= 8
