@@ -94,6 +94,41 @@ def distinct_rows(bits):
 
 
 @numba.njit(**_JIT)
+def vertex_rows(bits, index):
+    """:func:`distinct_rows` of (n, 3) int64 rows whose equal ``index`` ((n,) int64 >= 0, the
+    corners' mesh vertices) mark equal rows: a row hashed per vertex, not per corner, the
+    vertices taken in order of their first corner, so that the ids are distinct_rows' own.
+    Empty when two rows of one index differ (the index does not describe the rows)."""
+    n = bits.shape[0]
+    count = 0
+    for i in range(n):
+        count = max(count, index[i] + 1)
+    first = np.full(count, -1, np.int64)
+    order = np.empty(count, np.int64)  # the vertices by first corner
+    u = 0
+    for i in range(n):
+        v = index[i]
+        f = first[v]
+        if f < 0:
+            first[v] = i
+            order[u] = v
+            u += 1
+        elif bits[i, 0] != bits[f, 0] or bits[i, 1] != bits[f, 1] or bits[i, 2] != bits[f, 2]:
+            return np.empty(0, np.int64)
+    rows = np.empty((u, 3), np.int64)
+    for j in range(u):
+        f = first[order[j]]
+        rows[j, 0], rows[j, 1], rows[j, 2] = bits[f, 0], bits[f, 1], bits[f, 2]
+    ids_of, _ = _distinct(rows)
+    for j in range(u):
+        first[order[j]] = ids_of[j]
+    ids = np.empty(n, np.int64)
+    for i in range(n):
+        ids[i] = first[index[i]]
+    return ids
+
+
+@numba.njit(**_JIT)
 def _sort_by(key, count, order):
     """``order`` (entries) stably sorted by ``key[entry]`` (ints in [0, count)): a counting
     sort."""

@@ -83,15 +83,22 @@ class Adjacency:
     edge: np.ndarray
 
 
-def vertex_ids(positions):
+def vertex_ids(positions, vertex_index=None):
     """(t, 3) int64 ids of the corners' positions: equal positions (exactly; -0.0 equals 0.0),
     equal ids, from 0 up without gaps. Only their equality means anything (every use compares
     them): the numpy path numbers the positions in sorted order, the compiled set-up (by hashing)
-    in order of first occurrence."""
+    in order of first occurrence. ``vertex_index`` ((t, 3) ints or None, the soup's): the
+    compiled set-up hashes a position per vertex instead of per corner (the same ids), unless
+    two corners of a vertex differ in position."""
     flat = positions.reshape(-1, 3) + 0.0
     fast = _accel.setup_kernels()
     if fast is not None:
-        return fast.distinct_rows(np.ascontiguousarray(flat).view(np.int64))[0].reshape(-1, 3)
+        bits = np.ascontiguousarray(flat).view(np.int64)
+        if vertex_index is not None:
+            ids = fast.vertex_rows(bits, np.ascontiguousarray(vertex_index, dtype=np.int64).ravel())
+            if ids.size == bits.shape[0]:
+                return ids.reshape(-1, 3)
+        return fast.distinct_rows(bits)[0].reshape(-1, 3)
     order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
     ordered = flat[order]
     new = np.ones(order.size, dtype=bool)
@@ -101,12 +108,13 @@ def vertex_ids(positions):
     return ids.reshape(-1, 3)
 
 
-def mesh_adjacency(positions):
+def mesh_adjacency(positions, vertex_index=None):
     """Triangles sharing an edge, matched by the exact positions of the edge's two corners.
 
     Parameters
     ----------
     positions : (t, 3, 3) float64
+    vertex_index : (t, 3) ints or None, the corners' mesh vertices (:func:`vertex_ids`)
 
     Returns
     -------
@@ -114,7 +122,7 @@ def mesh_adjacency(positions):
     of triangles with two equal corners
     """
     t = positions.shape[0]
-    vertex = vertex_ids(positions)
+    vertex = vertex_ids(positions, vertex_index)
     fast = _accel.setup_kernels()
     if fast is not None:
         neighbour, edge = np.full((t, 3), -1, dtype=np.int64), np.full((t, 3), -1, dtype=np.int64)
@@ -861,7 +869,7 @@ class Continuation:
     """
 
     def __init__(self, soup, setup, reach, beyond, frames=None, budget=None, adjacency=None):
-        self.adjacency = mesh_adjacency(soup.positions) if adjacency is None else adjacency
+        self.adjacency = mesh_adjacency(soup.positions, soup.vertex_index) if adjacency is None else adjacency
         g = self.ghosts = build_ghosts(soup, setup, self.adjacency, reach, beyond, budget)
         self.scale = np.array([setup.width, setup.height], dtype=np.float64)
         self.faces = len(soup)

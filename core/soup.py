@@ -8,6 +8,9 @@ Every array is indexed ``[triangle, corner, component]``:
 - ``tangents``  : (t, 3, 4) float64, MikkTSpace tangent xyz and bitangent sign (w)
 - ``attributes``: dict of name -> (t, 3, c) float64, further corner data a displacement
   source may interpolate (other UV maps, colours); empty unless the front end reads some
+- ``vertex_index``: (t, 3) int64, the shared vertex of each corner, or None: corners of one
+  vertex have one position, so that the set-up can tell equal positions apart by vertex, not
+  by corner (a mesh's vertex has about six corners); never required, and checked where used
 """
 
 import numpy as np
@@ -30,13 +33,22 @@ def _coerce(name, array, width=None, count=None):
     return arr
 
 
+def _vertex_index(index, count):
+    arr = np.asarray(index)
+    if arr.shape != (count, 3) or arr.dtype.kind not in "iu":
+        raise MeshError(f"vertex_index must be (t, 3) integers, got {arr.shape} {arr.dtype}")
+    if arr.size and arr.min() < 0:
+        raise MeshError("vertex_index must not be negative")
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
 class TriangleSoup:
     """Validated per-corner mesh arrays (see the module docstring for shapes).
 
     ``tangents`` may be None, in which case only object-space output is possible.
     """
 
-    def __init__(self, positions, normals, uvs, tangents=None, attributes=None):
+    def __init__(self, positions, normals, uvs, tangents=None, attributes=None, vertex_index=None):
         self.positions = _coerce("positions", positions, 3)
         count = self.positions.shape[0]
         if count == 0:
@@ -46,6 +58,7 @@ class TriangleSoup:
         self.tangents = None if tangents is None else _coerce("tangents", tangents, 4, count)
         self.attributes = {str(k): _coerce(f"attribute '{k}'", v, None, count)
                            for k, v in (attributes or {}).items()}
+        self.vertex_index = None if vertex_index is None else _vertex_index(vertex_index, count)
 
     def __len__(self):
         return self.positions.shape[0]
@@ -79,4 +92,4 @@ class TriangleSoup:
                 np.add.at(vn, tris[:, k], face)
             vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
             normals = vn
-        return cls(pos, corner(normals), corner(uvs), corner(tangents))
+        return cls(pos, corner(normals), corner(uvs), corner(tangents), vertex_index=tris)

@@ -206,9 +206,11 @@ class UdimBake:
         near = ((hi > np.array([ut, vt]) - reach) & (lo < np.array([ut + 1, vt + 1]) + reach)).all(axis=1)
         ids = np.flatnonzero(near)
         uvs = ((self.soup.uvs[ids] - np.array([ut, vt])) * size + e) / grown
-        part = TriangleSoup(self.soup.positions[ids], self.soup.normals[ids], uvs,
-                            None if self.soup.tangents is None else self.soup.tangents[ids],
-                            {k: v[ids] for k, v in self.soup.attributes.items()}) if ids.size else None
+        soup = self.soup
+        part = TriangleSoup(soup.positions[ids], soup.normals[ids], uvs,
+                            None if soup.tangents is None else soup.tangents[ids],
+                            {k: v[ids] for k, v in soup.attributes.items()},
+                            None if soup.vertex_index is None else soup.vertex_index[ids]) if ids.size else None
         displacement = TileDisplacement(self.displacement, self.soup, ids, grown / size,
                                         np.array([ut, vt]) - e / size)
         settings = BakeSettings(**{**vars(s), "width": s.width + 2 * e, "height": s.height + 2 * e})

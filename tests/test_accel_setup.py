@@ -3,10 +3,13 @@ bit for bit (vertex ids, adjacency, seams, islands, bins, ghosts...), on meshes 
 coincident vertices, degenerate triangles and random soups, and the same maps from a whole bake.
 """
 
+import re
+
 import numpy as np
 import pytest
 
 from displaced_normals.core import accel, seams
+from displaced_normals.core.errors import MeshError
 from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
 from displaced_normals.core.normals import normalize_soa
 from displaced_normals.core.pipeline import BakeSettings, _corner_tables, _interp, _transposed, bake
@@ -330,3 +333,58 @@ def test_the_set_up_is_compiled_for_large_meshes_only():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "True", "True"]
+
+
+@pytest.mark.parametrize("name", list(SOUPS))
+def test_vertex_ids_through_the_mesh_vertices_are_the_corners_own(name):
+    """The compiled set-up's ids hashed per vertex (the soup's vertex_index) equal those hashed
+    per corner, bit for bit: for the vertices of the positions, for vertices split into several
+    at one position (equal positions must still meet), and for an index that does not describe
+    the positions (two corners of one vertex apart: the set-up hashes the corners instead)."""
+    soup = SOUPS[name]()
+    assert accel.setup_kernels() is not None
+    corners = soup.positions.reshape(-1, 3) + 0.0
+    expected = seams.vertex_ids(soup.positions)
+    _, of_position = np.unique(corners, axis=0, return_inverse=True)
+    of_position = of_position.reshape(-1, 3)
+    split = of_position * 2 + np.arange(of_position.size).reshape(-1, 3) % 2  # two vertices per position
+    wrong = np.zeros_like(of_position)
+    indices = [of_position, split, wrong] + ([soup.vertex_index] if soup.vertex_index is not None else [])
+    for index in indices:
+        assert np.array_equal(seams.vertex_ids(soup.positions, index), expected)
+    adjacency = seams.mesh_adjacency(soup.positions)
+    for index in indices:
+        with_index = seams.mesh_adjacency(soup.positions, index)
+        assert np.array_equal(with_index.neighbour, adjacency.neighbour)
+        assert np.array_equal(with_index.edge, adjacency.edge)
+    with accel.numpy_path():  # the numpy path sorts the positions; the index changes nothing
+        assert np.array_equal(seams.vertex_ids(soup.positions, wrong), seams.vertex_ids(soup.positions))
+
+
+def test_the_vertex_index_check_finds_one_stray_corner():
+    """One corner moved off its vertex's position: the per-vertex hashing is refused (empty),
+    and vertex_ids tells that corner apart."""
+    soup = plane_mesh(6)
+    assert soup.vertex_index is not None and accel.setup_kernels() is not None
+    positions = soup.positions.copy()
+    positions[7, 1] += 1e-9
+    bits = np.ascontiguousarray(positions.reshape(-1, 3) + 0.0).view(np.int64)
+    fast = accel.setup_kernels()
+    assert fast.vertex_rows(bits, soup.vertex_index.ravel()).size == 0
+    assert fast.vertex_rows(np.ascontiguousarray(soup.positions.reshape(-1, 3) + 0.0).view(np.int64),
+                            soup.vertex_index.ravel()).size == bits.shape[0]
+    ids = seams.vertex_ids(positions, soup.vertex_index)
+    assert np.array_equal(ids, seams.vertex_ids(positions))
+    assert (ids == ids[7, 1]).sum() == 1  # the stray corner is alone at its position
+
+
+@pytest.mark.parametrize("index, words", [
+    (np.zeros((2, 2), dtype=np.int64), "vertex_index must be (t, 3) integers"),
+    (np.zeros((2, 3)), "vertex_index must be (t, 3) integers"),
+    (-np.ones((2, 3), dtype=np.int64), "vertex_index must not be negative"),
+])
+def test_a_soups_vertex_index_is_checked(index, words):
+    pos = np.zeros((2, 3, 3))
+    nor = np.tile([0.0, 0.0, 1.0], (2, 3, 1))
+    with pytest.raises(MeshError, match=re.escape(words)):
+        TriangleSoup(pos, nor, pos[..., :2], vertex_index=index)

@@ -106,6 +106,19 @@ def test_surface_across_three_tiles_is_one_big_map(blur):
     assert big.coverage[:, w - 1:w + 1].all(axis=1).sum() > h // 2
 
 
+def test_a_tiles_part_keeps_its_triangles_vertices():
+    """A tile's soup carries the vertex index of the triangles it takes (the set-up's vertex
+    ids hash it), so that its corners still name their mesh vertices."""
+    v, t, uv = grid(7, 5, lambda x, y: np.stack([0.05 + 2.9 * x, 0.08 + 0.84 * y], 1))
+    soup = soup_of([(v, t, uv)])
+    bake_set = udim.UdimBake(soup, HEIGHT, BakeSettings(width=64, height=64, margin=2))
+    part, _, _ = bake_set.tile_bake(1002)
+    assert 0 < len(part) < len(soup)
+    rows = [np.flatnonzero((soup.positions == p).all(axis=(1, 2)))[0] for p in part.positions]
+    assert np.array_equal(part.vertex_index, soup.vertex_index[rows])
+    assert np.array_equal(part.positions.reshape(-1, 3), v[part.vertex_index.ravel()])
+
+
 def test_separate_islands_equal_each_part_baked_alone():
     """Three islands, one per tile (1001, 1002, 1013), none touching a border: each tile is the
     island baked alone with its UVs moved into 0..1, and the displacement sees the true UVs."""

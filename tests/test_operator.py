@@ -135,6 +135,22 @@ def test_ngons_are_baked(bpy):
     assert np.abs(rgb - np.array([0.5, 0.5, 1.0])).max() < FLOAT_TOL
 
 
+def test_the_soup_names_each_corners_vertex(bpy):
+    """The evaluated mesh's soup carries each corner's vertex (its position that vertex's, so
+    that the seams' set-up hashes vertices, not corners), modifiers applied."""
+    from displaced_normals.core import seams
+    from displaced_normals.operators.bridge.mesh_data import extract_soup
+    obj = add_sphere(bpy, 24, 12)
+    obj.modifiers.new("Subdivision", 'SUBSURF').levels = 1
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    soup, _ = extract_soup(obj, depsgraph)
+    mesh = obj.evaluated_get(depsgraph).data
+    verts = np.array([v.co[:] for v in mesh.vertices])
+    assert soup.vertex_index.shape == (len(soup), 3) and soup.vertex_index.max() == len(verts) - 1
+    assert np.array_equal(soup.positions, verts[soup.vertex_index])
+    assert np.array_equal(seams.vertex_ids(soup.positions, soup.vertex_index), seams.vertex_ids(soup.positions))
+
+
 def test_modifiers_count(bpy):
     obj = add_grid(bpy, size=2.0, cuts=2)
     mod = obj.modifiers.new("Subdivision", 'SUBSURF')

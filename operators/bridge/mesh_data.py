@@ -190,8 +190,9 @@ def extract_soup(obj, depsgraph, uv_map="", need_tangents=True, extra=()):
         loop_vert = _read(mesh.loops, "vertex_index", n_loops, 1, np.int32)
         uvs = _read(mesh.uv_layers[uv_name].uv, "vector", n_loops, 2)
         attributes = _read_extra(mesh, extra, n_loops, corners, uv_name, tangents) if extra else None
-        soup = TriangleSoup(verts[loop_vert[corners]], normals[corners], uvs[corners],
-                            None if tangents is None else tangents[corners], attributes)
+        vertex_index = loop_vert[corners]
+        soup = TriangleSoup(verts[vertex_index], normals[corners], uvs[corners],
+                            None if tangents is None else tangents[corners], attributes, vertex_index)
     finally:
         bpy.data.meshes.remove(mesh)
     return soup, uv_name
