@@ -263,19 +263,24 @@ class _Baker:
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         self._continuing = settings.method == "PAPER" or self.bake_margins
-        self._continuation = self._helper = None
+        self._continuation = self._helper = self._cores = None
+        self._thread = threading.local()
         if self._continuing and settings.worker_count > 1:
             # on a helper thread: the mesh's edge matching (it needs only the positions) while this
             # one sets up the rasterizer, its islands and the corner tables; then the ghosts, while
-            # the tiles that read none begin (:meth:`_ghost_layer`)
+            # the tiles that read none begin (:meth:`_ghost_layer`). The helper holds one of the
+            # worker_count cores until it is done, the tiles the others (:meth:`tile`): more
+            # threads than cores at work would only take turns, evicting each other's caches.
+            self._cores = threading.Semaphore(settings.worker_count - 1)
             self._helper = ThreadPoolExecutor(max_workers=1)
-            adjacency = self._helper.submit(_timed, _seams.mesh_adjacency, soup.positions)
+            adjacency = self._helper.submit(_timed, _seams.mesh_adjacency, soup.positions, soup.vertex_index)
             try:
                 self._set_up(soup, settings, clock, seconds)
             except BaseException:
                 self.close()
                 raise
             self._continuation = self._helper.submit(self._continue_across_seams, soup, clock, adjacency)
+            self._continuation.add_done_callback(lambda _: self._cores.release())
         else:
             self._set_up(soup, settings, clock, seconds)
             if self._continuing:
@@ -287,8 +292,16 @@ class _Baker:
     def continuation(self):
         """The bake's :class:`~core.seams.Continuation`, or None (no seam to continue across, or
         the smooth method without baked margins); waits for the helper thread building it."""
-        if isinstance(self._continuation, Future):
-            self._continuation = self._continuation.result()
+        pending = self._continuation
+        if isinstance(pending, Future):
+            waits = getattr(self._thread, "core", False) and not pending.done()
+            if waits:
+                self._cores.release()  # another tile may run while this one waits
+            try:
+                self._continuation = pending.result()
+            finally:
+                if waits:
+                    self._cores.acquire()
         return self._continuation
 
     def tile_order(self, tiles):
@@ -418,11 +431,21 @@ class _Baker:
         return continuation.layer(region, np.where(covered, label, -1), self.halo, self.bake_margins)
 
     def tile(self, box):
-        """All of one tile's work, on whichever thread runs it."""
-        tile = self.prepare(box)
-        if tile is not None:
-            self.displace(tile)
-            self.finish(tile)
+        """All of one tile's work, on whichever thread runs it (on one of the cores the helper
+        thread leaves while it works: see ``__init__``)."""
+        cores = self._cores
+        if cores is not None:
+            cores.acquire()  # a semaphore with as many counts as cores
+            self._thread.core = True
+        try:
+            tile = self.prepare(box)
+            if tile is not None:
+                self.displace(tile)
+                self.finish(tile)
+        finally:
+            if cores is not None:
+                self._thread.core = False
+                cores.release()
 
     def prepare(self, box):
         """Rasterize a tile with its halo and interpolate the texel values: a :class:`_Tile`,
