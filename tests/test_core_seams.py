@@ -571,3 +571,38 @@ def test_ghosts_built_beside_the_tiles_give_the_same_maps(margin_type, monkeypat
     for name in ref.maps:
         np.testing.assert_array_equal(r.maps[name], ref.maps[name], err_msg=name)
     assert built[0] is not threading.main_thread() and len(early) == 64 and sum(early) >= 8
+
+
+def test_the_helper_thread_and_the_tiles_share_the_cores(monkeypatch):
+    """With two threads, the helper building the ghosts and the tiles never work three at a
+    time: while the helper works, one tile at a time (a tile waiting for the ghosts lets
+    another run); the maps are the one-thread bake's."""
+    import threading
+    import time
+    soup = torus(48, 24)
+    settings = dict(width=256, height=256, margin=4, method="PAPER", tile=32)
+    ref = bake(soup, HEIGHT, BakeSettings(threads=1, **settings))
+    lock, busy, most = threading.Lock(), [0], [0]
+
+    def working(seconds):
+        with lock:
+            busy[0] += 1
+            most[0] = max(most[0], busy[0])
+        time.sleep(seconds)
+        with lock:
+            busy[0] -= 1
+
+    class Late(seams.Continuation):
+        def __init__(self, *args, **kw):
+            working(0.4)
+            super().__init__(*args, **kw)
+
+    def displace(self, tile, _displace=pipeline._Baker.displace):
+        working(0.01)
+        _displace(self, tile)
+    monkeypatch.setattr(seams, "Continuation", Late)
+    monkeypatch.setattr(pipeline._Baker, "displace", displace)
+    r = bake(soup, HEIGHT, BakeSettings(threads=2, **settings))
+    assert most[0] == 2
+    for name in ref.maps:
+        np.testing.assert_array_equal(r.maps[name], ref.maps[name], err_msg=name)
