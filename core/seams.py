@@ -83,6 +83,10 @@ class Adjacency:
     edge: np.ndarray
 
 
+# vertex_ids hashes positions per vertex while the vertex indices stay below this many per corner
+VERTEX_INDEX_PER_CORNER = 4
+
+
 def vertex_ids(positions, vertex_index=None):
     """(t, 3) int64 ids of the corners' positions: equal positions (exactly; -0.0 equals 0.0),
     equal ids, from 0 up without gaps. Only their equality means anything (every use compares
@@ -94,8 +98,10 @@ def vertex_ids(positions, vertex_index=None):
     fast = _accel.setup_kernels()
     if fast is not None:
         bits = np.ascontiguousarray(flat).view(np.int64)
-        if vertex_index is not None:
-            ids = fast.vertex_rows(bits, np.ascontiguousarray(vertex_index, dtype=np.int64).ravel())
+        index = None if vertex_index is None else np.ascontiguousarray(vertex_index, dtype=np.int64).ravel()
+        # (the kernel's tables have a row per vertex index: not for indices far beyond the corners)
+        if index is not None and index.size and index.max() < VERTEX_INDEX_PER_CORNER * index.size:
+            ids = fast.vertex_rows(bits, index)
             if ids.size == bits.shape[0]:
                 return ids.reshape(-1, 3)
         return fast.distinct_rows(bits)[0].reshape(-1, 3)

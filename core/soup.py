@@ -9,8 +9,8 @@ Every array is indexed ``[triangle, corner, component]``:
 - ``attributes``: dict of name -> (t, 3, c) float64, further corner data a displacement
   source may interpolate (other UV maps, colours); empty unless the front end reads some
 - ``vertex_index``: (t, 3) int64, the shared vertex of each corner, or None: corners of one
-  vertex have one position, so that the set-up can tell equal positions apart by vertex, not
-  by corner (a mesh's vertex has about six corners); never required, and checked where used
+  vertex have one position, so that the set-up can find equal positions vertex by vertex,
+  not corner by corner (a mesh's vertex has about six corners); never required, and checked where used
 """
 
 import numpy as np

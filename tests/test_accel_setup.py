@@ -376,6 +376,9 @@ def test_the_vertex_index_check_finds_one_stray_corner():
     ids = seams.vertex_ids(positions, soup.vertex_index)
     assert np.array_equal(ids, seams.vertex_ids(positions))
     assert (ids == ids[7, 1]).sum() == 1  # the stray corner is alone at its position
+    far = soup.vertex_index.copy()
+    far[far == far[0, 0]] = 10 ** 12  # a vertex index far beyond the corners: hashed by corner
+    assert np.array_equal(seams.vertex_ids(soup.positions, far), seams.vertex_ids(soup.positions))
 
 
 @pytest.mark.parametrize("index, words", [
