@@ -94,15 +94,13 @@ def distinct_rows(bits):
 
 
 @numba.njit(**_JIT)
-def vertex_rows(bits, index):
-    """:func:`distinct_rows` of (n, 3) int64 rows whose equal ``index`` ((n,) int64 >= 0, the
-    corners' mesh vertices) mark equal rows: a row hashed per vertex, not per corner, the
-    vertices taken in order of their first corner, so that the ids are distinct_rows' own.
-    Empty when two rows of one index differ (the index does not describe the rows)."""
+def vertex_rows(bits, index, count):
+    """:func:`distinct_rows` of (n, 3) int64 rows whose equal ``index`` ((n,) int64 in
+    [0, count), the corners' mesh vertices) mark equal rows: a row hashed per vertex, not per
+    corner, the vertices taken in order of their first corner, so that the ids are
+    distinct_rows' own. Empty when two rows of one index differ (the index does not describe
+    the rows)."""
     n = bits.shape[0]
-    count = 0
-    for i in range(n):
-        count = max(count, index[i] + 1)
     first = np.full(count, -1, np.int64)
     order = np.empty(count, np.int64)  # the vertices by first corner
     u = 0

@@ -269,7 +269,7 @@ class _Baker:
             # on a helper thread: the mesh's edge matching (it needs only the positions) while this
             # one sets up the rasterizer, its islands and the corner tables; then the ghosts, while
             # the tiles that read none begin (:meth:`_ghost_layer`). The helper holds one of the
-            # worker_count cores until it is done, the tiles the others (:meth:`tile`): more
+            # worker_count cores until it is done, the tiles the others (:meth:`working`): more
             # threads than cores at work would only take turns, evicting each other's caches.
             self._cores = threading.Semaphore(settings.worker_count - 1)
             self._helper = ThreadPoolExecutor(max_workers=1)
@@ -430,22 +430,26 @@ class _Baker:
             return None
         return continuation.layer(region, np.where(covered, label, -1), self.halo, self.bake_margins)
 
-    def tile(self, box):
-        """All of one tile's work, on whichever thread runs it (on one of the cores the helper
-        thread leaves while it works: see ``__init__``)."""
+    def working(self, fn, *args):
+        """``fn(*args)`` on one of the cores the helper thread leaves while it works (see
+        ``__init__``): the pools' threads run their tasks through this."""
         cores = self._cores
-        if cores is not None:
-            cores.acquire()  # a semaphore with as many counts as cores
-            self._thread.core = True
+        if cores is None:
+            return fn(*args)
+        cores.acquire()
+        self._thread.core = True
         try:
-            tile = self.prepare(box)
-            if tile is not None:
-                self.displace(tile)
-                self.finish(tile)
+            return fn(*args)
         finally:
-            if cores is not None:
-                self._thread.core = False
-                cores.release()
+            self._thread.core = False
+            cores.release()
+
+    def tile(self, box):
+        """All of one tile's work, on whichever thread runs it."""
+        tile = self.prepare(box)
+        if tile is not None:
+            self.displace(tile)
+            self.finish(tile)
 
     def prepare(self, box):
         """Rasterize a tile with its halo and interpolate the texel values: a :class:`_Tile`,
@@ -973,16 +977,17 @@ def _wait(future):
             yield False
 
 
-def _run(tasks, fn, workers):
-    """Generator: run fn over tasks on a pool of ``workers`` threads; yields True per task done
-    and False while waiting. Closing it cancels the tasks not yet started."""
+def _run(tasks, fn, workers, working=None):
+    """Generator: run fn over tasks on a pool of ``workers`` threads (each task through
+    ``working(fn, task)`` when given: :meth:`_Baker.working`); yields True per task done and
+    False while waiting. Closing it cancels the tasks not yet started."""
     if workers <= 1:
         for task in tasks:
             fn(task)
             yield True
         return
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(fn, task) for task in tasks]
+        futures = [pool.submit(fn, task) if working is None else pool.submit(working, fn, task) for task in tasks]
         try:
             for f in futures:
                 yield from _wait(f)
@@ -995,23 +1000,25 @@ def _run(tasks, fn, workers):
 
 def _run_split(baker, tiles, workers):
     """Generator for tiles whose displacement must stay on this thread: the pool rasterizes
-    and finishes tiles while this thread evaluates the displacement, a few tiles ahead."""
+    and finishes tiles while this thread evaluates the displacement, a few tiles ahead (the
+    pool on the cores the helper thread leaves: :meth:`_Baker.working`; this thread is Blender's
+    and not counted)."""
     if workers <= 1:
         yield from _run(tiles, baker.tile, 1)
         return
     ahead = workers + 1
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        prepared = [pool.submit(baker.prepare, box) for box in tiles[:ahead]]
+        prepared = [pool.submit(baker.working, baker.prepare, box) for box in tiles[:ahead]]
         finishing = []
         try:
             for i in range(len(tiles)):
                 tile = yield from _wait(prepared[i])
                 prepared[i] = None
                 if i + ahead < len(tiles):
-                    prepared.append(pool.submit(baker.prepare, tiles[i + ahead]))
+                    prepared.append(pool.submit(baker.working, baker.prepare, tiles[i + ahead]))
                 if tile is not None:
                     baker.displace(tile)
-                    finishing.append(pool.submit(baker.finish, tile))
+                    finishing.append(pool.submit(baker.working, baker.finish, tile))
                 else:
                     yield True
                 while finishing and (finishing[0].done() or len(finishing) > ahead):
@@ -1066,7 +1073,7 @@ def _bake_tiles(baker, soup, displacement, settings, clock):
     if _displacement.is_exclusive(displacement):
         steps = _run(order, baker.tile, 1)
     elif _displacement.is_thread_safe(displacement):
-        steps = _run(order, baker.tile, workers)
+        steps = _run(order, baker.tile, workers, baker.working)
     else:
         steps = _run_split(baker, order, workers)
     for finished in steps:

@@ -100,8 +100,9 @@ def vertex_ids(positions, vertex_index=None):
         bits = np.ascontiguousarray(flat).view(np.int64)
         index = None if vertex_index is None else np.ascontiguousarray(vertex_index, dtype=np.int64).ravel()
         # (the kernel's tables have a row per vertex index: not for indices far beyond the corners)
-        if index is not None and index.size and index.max() < VERTEX_INDEX_PER_CORNER * index.size:
-            ids = fast.vertex_rows(bits, index)
+        count = int(index.max()) + 1 if index is not None and index.size else 0
+        if 0 < count <= VERTEX_INDEX_PER_CORNER * index.size:
+            ids = fast.vertex_rows(bits, index, count)
             if ids.size == bits.shape[0]:
                 return ids.reshape(-1, 3)
         return fast.distinct_rows(bits)[0].reshape(-1, 3)

@@ -370,9 +370,10 @@ def test_the_vertex_index_check_finds_one_stray_corner():
     positions[7, 1] += 1e-9
     bits = np.ascontiguousarray(positions.reshape(-1, 3) + 0.0).view(np.int64)
     fast = accel.setup_kernels()
-    assert fast.vertex_rows(bits, soup.vertex_index.ravel()).size == 0
+    count = int(soup.vertex_index.max()) + 1
+    assert fast.vertex_rows(bits, soup.vertex_index.ravel(), count).size == 0
     assert fast.vertex_rows(np.ascontiguousarray(soup.positions.reshape(-1, 3) + 0.0).view(np.int64),
-                            soup.vertex_index.ravel()).size == bits.shape[0]
+                            soup.vertex_index.ravel(), count).size == bits.shape[0]
     ids = seams.vertex_ids(positions, soup.vertex_index)
     assert np.array_equal(ids, seams.vertex_ids(positions))
     assert (ids == ids[7, 1]).sum() == 1  # the stray corner is alone at its position

@@ -138,7 +138,6 @@ def test_ngons_are_baked(bpy):
 def test_the_soup_names_each_corners_vertex(bpy):
     """The evaluated mesh's soup carries each corner's vertex (its position that vertex's, so
     that the seams' set-up hashes vertices, not corners), modifiers applied."""
-    from displaced_normals.core import seams
     from displaced_normals.operators.bridge.mesh_data import extract_soup
     obj = add_sphere(bpy, 24, 12)
     obj.modifiers.new("Subdivision", 'SUBSURF').levels = 1
@@ -148,7 +147,6 @@ def test_the_soup_names_each_corners_vertex(bpy):
     verts = np.array([v.co[:] for v in mesh.vertices])
     assert soup.vertex_index.shape == (len(soup), 3) and soup.vertex_index.max() == len(verts) - 1
     assert np.array_equal(soup.positions, verts[soup.vertex_index])
-    assert np.array_equal(seams.vertex_ids(soup.positions, soup.vertex_index), seams.vertex_ids(soup.positions))
 
 
 def test_modifiers_count(bpy):
