@@ -199,6 +199,19 @@ def kill_in_the_middle(proc, folder, times):
     return kills
 
 
+def communicate_or_kill(proc, timeout):
+    """``proc.communicate()``; a run still going after ``timeout`` seconds is killed with its
+    workers (nothing of it outlives the test) and the test fails with its last words."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        for child in psutil.Process(proc.pid).children(recursive=True):
+            child.kill()
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"bake.py still ran after {timeout} s; its stderr ends: {err[-2000:]}")
+
+
 @pytest.mark.parametrize("runner, times", [(["--workers", "1"], 1), (["--dask", "local:1"], 1),
                                            (["--workers", "1"], 2), (["--dask", "local:1"], 2)])
 def test_a_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, runner, times):
@@ -211,7 +224,7 @@ def test_a_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, runner, times)
                              "--report", "report.json"], cwd=folder, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=dict(os.environ, TMPDIR=str(scratch)))
     kills = kill_in_the_middle(proc, folder, times)
-    out, err = proc.communicate(timeout=300)
+    out, err = communicate_or_kill(proc, 300)
     assert kills == times, (out, err)
     assert os.listdir(scratch) == [], "temporaries left behind"
     report = json.loads((folder / "report.json").read_text())["jobs"]

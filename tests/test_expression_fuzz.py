@@ -12,6 +12,7 @@ and the node-count and depth limits bound evaluation time and memory.
 
 import ast
 import builtins
+import gc
 import math
 import random
 import sys
@@ -280,6 +281,9 @@ def test_corpus_never_escapes(monkeypatch, capfd):
     capfd.readouterr()
     outcomes = {"compiled": 0, "refused": 0}
     slowest = (0.0, "")
+    # objects other tests left in reference cycles (a failed test's traceback holding a
+    # subprocess) are finalized now, not inside the traps (a finalizer may warn and import)
+    gc.collect()
     trap = Trap(monkeypatch)
     start = time.process_time()
     with warnings.catch_warnings(record=True) as caught:
