@@ -211,7 +211,7 @@ class UdimBake:
                             None if soup.tangents is None else soup.tangents[ids],
                             {k: v[ids] for k, v in soup.attributes.items()},
                             None if soup.vertex_index is None else soup.vertex_index[ids]) if ids.size else None
-        displacement = TileDisplacement(self.displacement, self.soup, ids, grown / size,
+        displacement = TileDisplacement(self.displacement, soup, ids, grown / size,
                                         np.array([ut, vt]) - e / size)
         settings = BakeSettings(**{**vars(s), "width": s.width + 2 * e, "height": s.height + 2 * e})
         return part, displacement, settings

@@ -336,22 +336,33 @@ def test_the_set_up_is_compiled_for_large_meshes_only():
 
 
 @pytest.mark.parametrize("name", list(SOUPS))
-def test_vertex_ids_through_the_mesh_vertices_are_the_corners_own(name):
+def test_vertex_ids_through_the_mesh_vertices_are_the_corners_own(name, monkeypatch):
     """The compiled set-up's ids hashed per vertex (the soup's vertex_index) equal those hashed
     per corner, bit for bit: for the vertices of the positions, for vertices split into several
     at one position (equal positions must still meet), and for an index that does not describe
     the positions (two corners of one vertex apart: the set-up hashes the corners instead)."""
     soup = SOUPS[name]()
-    assert accel.setup_kernels() is not None
+    fast = accel.setup_kernels()
+    assert fast is not None
     corners = soup.positions.reshape(-1, 3) + 0.0
     expected = seams.vertex_ids(soup.positions)
     _, of_position = np.unique(corners, axis=0, return_inverse=True)
     of_position = of_position.reshape(-1, 3)
     split = of_position * 2 + np.arange(of_position.size).reshape(-1, 3) % 2  # two vertices per position
     wrong = np.zeros_like(of_position)
-    indices = [of_position, split, wrong] + ([soup.vertex_index] if soup.vertex_index is not None else [])
+    describing = [of_position, split] + ([soup.vertex_index] if soup.vertex_index is not None else [])
+    indices = describing + [wrong]
+    bits = np.ascontiguousarray(corners).view(np.int64)
+    for index in describing:  # the kernel itself, whatever vertex_ids chooses
+        got = fast.vertex_rows(bits, index.ravel().astype(np.int64), int(index.max()) + 1)
+        assert np.array_equal(got, fast.distinct_rows(bits)[0])
+    assert fast.vertex_rows(bits, wrong.ravel(), 1).size == 0
+    hashed = []
+    monkeypatch.setattr(fast, "vertex_rows", lambda *a, _f=fast.vertex_rows: hashed.append(1) or _f(*a))
     for index in indices:
+        hashed.clear()
         assert np.array_equal(seams.vertex_ids(soup.positions, index), expected)
+        assert hashed == [1]  # vertex_ids tried the vertices first
     adjacency = seams.mesh_adjacency(soup.positions)
     for index in indices:
         with_index = seams.mesh_adjacency(soup.positions, index)
