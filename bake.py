@@ -5,7 +5,9 @@
     python bake.py -- --jobs FILE.toml [--workers N | --dask ADDRESS] [--report FILE.json]
 
 Exit status: 0 on success, 2 (with one line "error: ..." on stderr) for bad input,
-1 for an internal failure, 3 when some objects or jobs failed and others were baked.
+1 for an internal failure (a bug), 3 when some objects failed and others were baked.
+A job run: 0 when every job is done or skipped, 3 when any job failed (whether or not others
+were baked), 2 for bad input before any job runs, 1 only for an internal failure.
 Settings not given on the command line come from the scene's Displaced Normals panel
 settings (or their defaults).
 """
@@ -56,6 +58,9 @@ def _parser():
     jobs.add_argument("--jobs", metavar="FILE.toml", help="run the bakes of a job file")
     jobs.add_argument("--workers", metavar="N", help="local worker processes (default 1)")
     jobs.add_argument("--dask", metavar="ADDRESS", help="run on a Dask scheduler (tcp://HOST:8786), or local:N")
+    jobs.add_argument("--worker-timeout", metavar="SECONDS",
+                      help="with --dask: end the jobs left as failed once no worker has been alive for this long "
+                           "(default 120)")
     jobs.add_argument("--report", metavar="FILE.json", help="write every job's outcome as JSON")
     jobs.add_argument("--skip-existing", action="store_true",
                       help="skip jobs whose files exist with the fingerprint of the same inputs and settings")
@@ -72,7 +77,7 @@ def parse(argv):
     args = _parser().parse_args(argv)
     if args.jobs is not None:
         return _parse_jobs(args)
-    extra = [k for k in ("workers", "dask", "report") if getattr(args, k) is not None] + (
+    extra = [k for k in ("workers", "dask", "worker_timeout", "report") if getattr(args, k) is not None] + (
         ["skip_existing"] if args.skip_existing else [])
     if extra:
         raise UsageError(f"--{extra[0].replace('_', '-')} runs the jobs of a job file: give --jobs FILE.toml")
@@ -108,8 +113,8 @@ def _parse_jobs(args):
     front = ("blend", "object", "all", "demo", "output")
     given = [k for k in front + tuple(o.key for o in options.AVAILABLE) if getattr(args, k) not in (None, False)]
     if given:
-        raise UsageError(f"with --jobs, only --workers, --dask, --report, --skip-existing and --quiet may be "
-                         f"given: put --{given[0].replace('_', '-')} in the job file")
+        raise UsageError(f"with --jobs, only --workers, --dask, --worker-timeout, --report, --skip-existing and "
+                         f"--quiet may be given: put --{given[0].replace('_', '-')} in the job file")
     if args.workers is not None and args.dask is not None:
         raise UsageError("give --workers or --dask, not both")
     if args.workers is not None:
@@ -120,6 +125,16 @@ def _parse_jobs(args):
         count = args.dask[6:]
         if not count.isdecimal() or int(count) < 1:
             raise UsageError(f"--dask local:N needs a number of workers, got '{args.dask}'")
+    if args.worker_timeout is not None:
+        if args.dask is None:
+            raise UsageError("--worker-timeout applies to --dask runs (local workers are started by the run)")
+        try:
+            seconds = float(args.worker_timeout)
+        except ValueError:
+            seconds = float("nan")
+        if not seconds > 0 or seconds == float("inf"):
+            raise UsageError(f"--worker-timeout must be a number of seconds above 0, got '{args.worker_timeout}'")
+        args.worker_timeout = seconds
     return args
 
 
@@ -174,7 +189,9 @@ def _refuse(message):
 
 
 def _run_jobs(args):
-    """A job file's bakes on worker processes; returns the exit status."""
+    """A job file's bakes on worker processes; returns the exit status: 2 for bad input before
+    any job runs, then 0 when every job is done or skipped, 3 when any failed (whatever became
+    of the workers and the scheduler: every job ends with a status)."""
     from displaced_normals.core.errors import BakeError
     from displaced_normals.operators.bridge import batch
     try:
@@ -182,9 +199,7 @@ def _run_jobs(args):
     except BakeError as exc:
         return _refuse(exc)
     try:
-        return run.run(args.workers or 1, args.dask, _PLAIN_PATH)
-    except BakeError as exc:
-        return _refuse(exc)
+        return run.run(args.workers or 1, args.dask, _PLAIN_PATH, args.worker_timeout)
     finally:
         if args.report:
             run.write_report(args.report)

@@ -171,7 +171,11 @@ size = 16
 def workers_of(pid):
     """The worker processes under bake.py: local workers, or Dask's (spawned by its nanny)."""
     out = []
-    for child in psutil.Process(pid).children(recursive=True):
+    try:
+        children = psutil.Process(pid).children(recursive=True)
+    except psutil.Error:  # it has ended
+        return out
+    for child in children:
         try:
             line = " ".join(child.cmdline())
         except psutil.Error:
@@ -260,7 +264,154 @@ def test_several_objects_one_failing(scenes, tmp_path):
     assert code == 0, err
     assert {"all_Grid.exr", "all_Rock.exr"} <= set(os.listdir(out))
     code, _, err = bake_py("--jobs", "x.toml", "--size", "16")
-    assert code == 2 and err.strip() == ("error: with --jobs, only --workers, --dask, --report, --skip-existing "
-                                         "and --quiet may be given: put --size in the job file")
+    assert code == 2 and err.strip() == ("error: with --jobs, only --workers, --dask, --worker-timeout, --report, "
+                                         "--skip-existing and --quiet may be given: put --size in the job file")
     code, _, err = bake_py("--workers", "2", "--size", "16")
     assert code == 2 and "--workers runs the jobs of a job file: give --jobs FILE.toml" in err
+
+
+# --------------------------------------------------------------------------- runs that cannot go on
+
+def start_run(folder, *args):
+    scratch = folder / "tmp"
+    scratch.mkdir(exist_ok=True)
+    return subprocess.Popen([sys.executable, str(ROOT / "bake.py"), "--", "--jobs", "jobs.toml", *args,
+                             "--report", "report.json"], cwd=folder, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, TMPDIR=str(scratch)))
+
+
+def check_all_failed(folder, proc, out, err, words):
+    """Exit status 3, every job in the report failed with ``words`` in its reason, one error
+    line per job and no traceback, no file and no temporary left."""
+    assert proc.returncode == 3, (out, err)
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert [e["status"] for e in report] == ["failed", "failed"], report
+    assert all(words in e["error"] for e in report), report
+    assert "Traceback" not in err and "Traceback" not in out, err
+    assert err.count("error: job ") == 2, err
+    assert os.listdir(folder / "out") == []
+    assert os.listdir(folder / "tmp") == [], "temporaries left behind"
+    return report
+
+
+def kill_every_worker(proc, stop):
+    """Kill every worker process of ``proc`` as soon as it appears, until ``stop`` is set."""
+    killed = 0
+    while not stop.is_set() and proc.poll() is None:
+        for worker in workers_of(proc.pid):
+            try:
+                worker.kill()
+                killed += 1
+            except psutil.Error:
+                pass
+        time.sleep(0.002)
+    return killed
+
+
+@pytest.mark.parametrize("runner, words", [(["--workers", "2"], "the job crashed its worker twice"),
+                                           (["--dask", "local:1", "--worker-timeout", "10"], "")])
+def test_every_worker_killed_as_soon_as_it_appears(scenes, tmp_path, runner, words):
+    """Workers that never live: every job ends failed with its reason, no traceback, no hang."""
+    import threading
+    folder = job_folder(scenes, tmp_path, SLOW)
+    proc = start_run(folder, *runner)
+    stop, kills = threading.Event(), []
+    killer = threading.Thread(target=lambda: kills.append(kill_every_worker(proc, stop)), daemon=True)
+    killer.start()
+    try:
+        out, err = communicate_or_kill(proc, 240)
+    finally:
+        stop.set()
+        killer.join(10)
+    assert kills and kills[0] >= 1, (out, err)
+    report = check_all_failed(folder, proc, out, err, words)
+    if runner[0] == "--dask":  # the cluster could not start, or it never kept a worker for 10 s
+        assert all(e["error"].startswith(("the local Dask cluster could not start",
+                                          "no Dask worker was alive for 10 s",
+                                          "the job crashed its worker twice")) for e in report), report
+
+
+@pytest.fixture
+def scheduler(tmp_path):
+    """A Dask scheduler of its own process (as a farm's is), on a free port; its address."""
+    info = tmp_path / "scheduler.json"
+    proc = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                             "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not info.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert info.exists(), "the scheduler did not start"
+    time.sleep(0.2)  # the file is written whole
+    yield proc, json.loads(info.read_text())["address"]
+    proc.kill()
+    proc.wait(30)
+
+
+def dask_worker(address, folder):
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                             "--no-dashboard", "--local-directory", str(folder)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=dict(os.environ, TMPDIR=str(folder)))
+
+
+def test_no_worker_ever_joins(scenes, tmp_path, scheduler):
+    """A farm's scheduler with no worker: the jobs end failed after --worker-timeout."""
+    folder = job_folder(scenes, tmp_path, SLOW)
+    t0 = time.monotonic()
+    proc = start_run(folder, "--dask", scheduler[1], "--worker-timeout", "4")
+    out, err = communicate_or_kill(proc, 120)
+    check_all_failed(folder, proc, out, err, "no Dask worker was alive for 4 s (--worker-timeout)")
+    assert time.monotonic() - t0 < 90
+
+
+def test_scheduler_unreachable(scenes, tmp_path):
+    import socket
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    folder = job_folder(scenes, tmp_path, SLOW)
+    proc = start_run(folder, "--dask", f"tcp://127.0.0.1:{port}")
+    out, err = communicate_or_kill(proc, 150)
+    check_all_failed(folder, proc, out, err, f"cannot reach the Dask scheduler at tcp://127.0.0.1:{port}")
+
+
+def test_scheduler_killed_during_the_run(scenes, tmp_path, scheduler):
+    """The farm's scheduler dies while a job bakes: the jobs not done end failed with that
+    reason, none is reported done without its file, and no temporary of the run is left."""
+    sched, address = scheduler
+    folder = job_folder(scenes, tmp_path, SLOW)
+    worker_tmp = tmp_path / "worker"
+    worker_tmp.mkdir()
+    worker = dask_worker(address, worker_tmp)
+    try:
+        proc = start_run(folder, "--dask", address, "--worker-timeout", "60")
+        deadline = time.monotonic() + 180
+        while (proc.poll() is None and time.monotonic() < deadline
+               and not any(n.startswith(".slow.") for n in os.listdir(folder / "out"))):
+            time.sleep(0.01)
+        sched.kill()
+        out, err = communicate_or_kill(proc, 200)
+    finally:
+        for child in psutil.Process(worker.pid).children(recursive=True):
+            child.kill()
+        worker.kill()
+        worker.wait(30)
+    assert proc.returncode == 3, (out, err)
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert report[0]["status"] == "failed", report
+    assert "lost the Dask scheduler at " + address in report[0]["error"], report
+    for entry in report:
+        assert entry["status"] in ("done", "failed")
+        assert all(os.path.exists(p) for p in entry["output"]) and bool(entry["output"]) == (entry["status"] == "done")
+    assert "Traceback" not in err, err
+
+
+def test_worker_timeout_option(tmp_path):
+    (tmp_path / "jobs.toml").write_text("")
+    code, _, err = bake_py("--jobs", "jobs.toml", "--worker-timeout", "5", cwd=tmp_path)
+    assert code == 2 and err.strip() == ("error: --worker-timeout applies to --dask runs (local workers are "
+                                         "started by the run)")
+    for bad in ("0", "-3", "soon", "inf", "nan"):
+        code, _, err = bake_py("--jobs", "jobs.toml", "--dask", "local:1", "--worker-timeout", bad, cwd=tmp_path)
+        assert code == 2 and err.strip() == f"error: --worker-timeout must be a number of seconds above 0, got '{bad}'"

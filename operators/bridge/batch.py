@@ -32,6 +32,16 @@ DASK_ALLOWED_FAILURES = 8
 COUNTER_SECONDS = 60
 # seconds a worker let go has to leave once the run's last answer is in, before it is killed
 LEAVE_SECONDS = 30
+# seconds with no worker alive (lost, or none ever joined) before the jobs not done end failed
+# (--worker-timeout)
+WORKER_TIMEOUT = 120.0
+# Dask: seconds to reach the scheduler, for each question to it, and to close a client or a
+# LocalCluster; how often the futures are polled and the workers asked for
+CONNECT_SECONDS = 30
+ASK_SECONDS = 30
+CLOSE_SECONDS = 30
+POLL_SECONDS = 0.1
+CHECK_SECONDS = 2.0
 CRASHED = "the job crashed its worker twice (the worker process died while baking it: out of memory, or a crash)"
 # a local worker: its answers on the stdout it was started with, Blender's own prints (from the
 # import of bpy on) to the null device
@@ -118,7 +128,7 @@ class _Worker:
     """One local worker process and the reader thread that hands its answers to ``inbox``."""
 
     def __init__(self, number, inbox, scratch):
-        self.number, self.task = number, None
+        self.number, self.task, self.seen = number, None, time.monotonic()
         self.tmp = tempfile.mkdtemp(prefix=f"worker{number}-", dir=scratch)
         env = dict(os.environ, TMPDIR=self.tmp, TEMP=self.tmp, TMP=self.tmp)
         self.process = subprocess.Popen([sys.executable, "-c", _BOOT, os.path.join(_ROOT, "bake.py")],
@@ -136,8 +146,11 @@ class _Worker:
 
     def give(self, task):
         self.task = task
-        self.process.stdin.write(json.dumps(task) + "\n")
-        self.process.stdin.flush()
+        try:
+            self.process.stdin.write(json.dumps(task) + "\n")
+            self.process.stdin.flush()
+        except OSError:  # it died already: its reader reports the loss, and the task is tried again
+            self.stop()
 
     def stop(self):
         try:
@@ -148,6 +161,7 @@ class _Worker:
     def reap(self, timeout=None):
         """Wait for the ended process (killed if it has not left within ``timeout`` seconds);
         its exit status. Removes its temporary folder."""
+        self.stop()  # a pipe with unsent bytes would raise when collected, once the process is gone
         try:
             code = self.process.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -158,7 +172,11 @@ class _Worker:
 
 
 class LocalPool:
-    """``workers`` local worker processes running tasks; ``done(task, entry)`` as each ends."""
+    """``workers`` local worker processes running tasks; ``done(task, entry)`` as each ends.
+
+    Every task ends with an entry: a worker that dies is replaced and its task tried once more
+    (TRIES in all); when no worker process can be started and none is left, the tasks not done
+    end failed with that reason."""
 
     def __init__(self, workers, done):
         self.workers, self.done = workers, done
@@ -171,9 +189,13 @@ class LocalPool:
         self.scratch = tempfile.mkdtemp(prefix="dnb-workers-")
         try:
             for _ in range(min(self.workers, len(self.todo))):
-                self._next(self._spawn())
+                self._start()
             while self.pool:
-                worker, entry = self.inbox.get()
+                try:
+                    worker, entry = self.inbox.get(timeout=CHECK_SECONDS)
+                except queue.Empty:
+                    self._check()
+                    continue
                 if worker not in self.pool:
                     continue  # the end of a worker already let go
                 if entry is None:
@@ -189,11 +211,30 @@ class LocalPool:
                 worker.reap(timeout=LEAVE_SECONDS)
             shutil.rmtree(self.scratch, ignore_errors=True)
 
-    def _spawn(self):
+    def _check(self):
+        """No answer for a while: a worker whose process has ended without its reader saying
+        so (a child of it holding the pipe) is lost all the same."""
+        now = time.monotonic()
+        for worker in list(self.pool):
+            if worker.process.poll() is None:
+                worker.seen = now
+            elif now - worker.seen > CHECK_SECONDS:
+                self._lost(worker)
+
+    def _start(self):
+        """A new worker with the next task; when none can be started and no other is left to
+        take the tasks, they end failed."""
         self.started += 1
-        worker = _Worker(self.started, self.inbox, self.scratch)
+        try:
+            worker = _Worker(self.started, self.inbox, self.scratch)
+        except OSError as exc:
+            if not self.pool:
+                for task in self.todo:
+                    self.done(task, failed_entry(task, f"cannot start a worker process: {exc}"))
+                self.todo.clear()
+            return
         self.pool.append(worker)
-        return worker
+        self._next(worker)
 
     def _next(self, worker):
         """Give the worker the next task, or let it go."""
@@ -208,7 +249,7 @@ class LocalPool:
     def _lost(self, worker):
         """A worker died: its task is tried again (at most TRIES times in all), on a new worker."""
         self.pool.remove(worker)
-        code = worker.reap()
+        code = worker.reap(timeout=LEAVE_SECONDS)
         task = worker.task
         if task is not None:
             sweep_temporaries(task["output"])
@@ -218,7 +259,7 @@ class LocalPool:
             else:
                 self.done(task, failed_entry(task, f"{CRASHED}; its last exit status was {code}"))
         if self.todo:
-            self._next(self._spawn())
+            self._start()
 
 
 def failed_entry(task, error):
@@ -312,20 +353,38 @@ def package_zip(folder):
     return out, digest
 
 
-def run_dask(tasks, address, done, quiet=True, plain_path=None):
+def run_dask(tasks, address, done, quiet=True, plain_path=None, worker_timeout=None):
     """Run ``tasks`` on a Dask cluster: the scheduler at ``address``, or with ``local:N`` a
     LocalCluster of N single-threaded worker processes started here (from ``plain_path``, the
-    module search path without Blender's entries, while the run lasts)."""
+    module search path without Blender's entries, while the run lasts).
+
+    Every task ends with ``done(task, entry)``, whatever happens to the cluster: a scheduler
+    that cannot be reached or is lost, a LocalCluster that cannot start, or no worker alive for
+    ``worker_timeout`` seconds (WORKER_TIMEOUT by default) end the tasks not done as failed,
+    with that reason. Nothing here waits without a timeout."""
     saved = list(sys.path)
     if plain_path is not None:
         sys.path[:] = plain_path
+    pending = {task["slot"]: task for task in tasks}
+
+    def finish(task, entry):
+        if pending.pop(task["slot"], None) is not None:
+            done(task, entry)
     try:
-        _run_dask(tasks, address, done, quiet)
+        reason = _run_dask(tasks, address, finish, quiet, WORKER_TIMEOUT if worker_timeout is None
+                           else worker_timeout)
     finally:
         sys.path[:] = saved
+    for task in list(pending.values()):
+        finish(task, failed_entry(task, reason or "not run: the Dask run ended before it"))
 
 
-def _run_dask(tasks, address, done, quiet):
+class _ClusterLost(Exception):
+    """The run on the cluster cannot go on: its message is the reason of the jobs not done."""
+
+
+def _run_dask(tasks, address, done, quiet, worker_timeout):
+    """The run on the cluster; returns the reason the jobs not done failed ('' when all ended)."""
     import dask
     from distributed import Client, LocalCluster
     cluster = None
@@ -337,47 +396,138 @@ def _run_dask(tasks, address, done, quiet):
     with tempfile.TemporaryDirectory(prefix="dnb-dask-") as folder, dask.config.set(
             {"distributed.scheduler.allowed-failures": DASK_ALLOWED_FAILURES, "temporary-directory": folder,
              "distributed.scheduler.worker-saturation": 1.0}):
-        if address.startswith("local:"):
-            cluster = LocalCluster(n_workers=int(address[6:]), threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=50 if quiet else 30,
-                                   env=dict(TMPDIR=folder, TEMP=folder, TMP=folder))
         try:
+            if address.startswith("local:"):
+                try:
+                    cluster = LocalCluster(n_workers=int(address[6:]), threads_per_worker=1, processes=True,
+                                           dashboard_address=":0", silence_logs=50 if quiet else 30,
+                                           env=dict(TMPDIR=folder, TEMP=folder, TMP=folder))
+                except Exception as exc:  # noqa: BLE001 - whatever stopped it, the jobs end failed
+                    raise _ClusterLost(f"the local Dask cluster could not start: {_reason(exc)}") from None
             client = _connect(Client, cluster or address)
-            with client:
+            try:
                 zipped, code = package_zip(folder)
-                client.upload_file(zipped)
-                _submit_all(client, tasks, code, done)
+                try:
+                    client.upload_file(zipped)
+                except Exception as exc:  # noqa: BLE001
+                    raise _ClusterLost(f"cannot send the extension's code to the Dask workers: "
+                                       f"{_reason(exc)}") from None
+                _submit_all(client, tasks, code, done, _Watch(client, worker_timeout, address, cluster))
+            finally:
+                _close(client.close)
+            return ""
+        except _ClusterLost as exc:
+            return str(exc)
         finally:
             if cluster is not None:
-                cluster.close()
+                _close(cluster.close)
+            if address.startswith("local:"):
+                _kill_spawned()
 
 
-def _submit_all(client, tasks, code, done):
+def _reason(exc):
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[-1]}" if text else type(exc).__name__
+
+
+def _close(close):
+    """``close(timeout=CLOSE_SECONDS)`` of a client or a cluster, whatever it raises (the run
+    is over: a cluster that does not close cleanly is killed after it)."""
+    try:
+        close(timeout=CLOSE_SECONDS)
+    except Exception:  # noqa: BLE001, S110 - the jobs have their entries; what is left is killed
+        pass
+
+
+def _kill_spawned():
+    """Kill what is left of a LocalCluster's worker processes (spawned children of this
+    process), so that nothing of the run outlives it."""
+    import psutil
+    for child in psutil.Process().children(recursive=True):
+        try:
+            if "spawn_main" in " ".join(child.cmdline()):
+                child.kill()
+        except psutil.Error:
+            pass
+
+
+def _submit_all(client, tasks, code, done, watch):
     """Submit every task with its start counter; ``done`` as each ends. Each result is released
     once read (a worker lost afterwards must not run its job again), and the counters are
-    deleted only when the run ends (a job run again would wait for its counter)."""
-    from distributed import Variable, as_completed
+    deleted only when the run ends (a job run again would wait for its counter).
+
+    The futures are polled, never waited on without a timeout, and the cluster is watched
+    (``watch``, a _Watch: raises _ClusterLost when the run cannot go on)."""
+    from distributed import Variable
     token, call, futures, counters = os.urandom(6).hex(), _trampoline(), {}, []
     try:
         for i, task in enumerate(tasks):
             task = dict(task, key=f"dnb-{token}-{i}")
-            counters.append(Variable(task["key"] + "-starts", client=client))
-            counters[-1].set(0)
+            counter = Variable(task["key"] + "-starts", client=client)
+            counter.set(0, timeout=ASK_SECONDS)
+            counters.append(counter)
             futures[client.submit(call, task, code, key=task["key"], pure=False)] = task
-        for future in as_completed(futures):
-            entry = _dask_entry(future, futures[future])
-            future.release()
-            done(futures[future], entry)
+        while futures:
+            for future in [f for f in futures if f.status != "pending"]:
+                task = futures.pop(future)
+                if future.status == "cancelled":
+                    watch.check(force=True)  # a lost scheduler cancels every future
+                entry = _dask_entry(future, task)
+                future.release()
+                done(task, entry)
+            if futures:
+                watch.check()
+                time.sleep(POLL_SECONDS)
+    except _ClusterLost:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a comm error of the client: the scheduler is gone
+        raise _ClusterLost(f"lost the Dask scheduler at {watch.address}: {_reason(exc)}") from None
     finally:
-        for counter in counters:
-            counter.delete()
+        if client.status == "running":
+            for counter in counters:
+                try:
+                    counter.delete()
+                except Exception:  # noqa: BLE001, S110 - the run is over; the scheduler forgets them
+                    pass
+
+
+class _Watch:
+    """The cluster seen from the client, every CHECK_SECONDS: the scheduler must answer
+    (within ASK_SECONDS), and some worker must have been alive within ``timeout`` seconds.
+
+    A LocalCluster is also kept whole: Dask's nanny restarts a killed worker, but a restart
+    that fails (the new process killed or dying as it starts) closes the nanny for good; the
+    cluster then forgets it and never starts another, and the jobs would wait for a worker
+    forever. ``cluster.scale`` starts the workers missing from the cluster's specification."""
+
+    def __init__(self, client, timeout, address, cluster=None):
+        self.client, self.timeout, self.address, self.cluster = client, timeout, address, cluster
+        self.asked = self.alive = time.monotonic()
+
+    def check(self, force=False):
+        now = time.monotonic()
+        if not force and now - self.asked < CHECK_SECONDS:
+            return
+        self.asked = now
+        if self.client.status in ("closing", "closed", "failed"):  # its reconnection timed out
+            raise _ClusterLost(f"lost the Dask scheduler at {self.address} (the client is {self.client.status})")
+        try:
+            workers = self.client.nthreads(callback_timeout=ASK_SECONDS)
+        except Exception as exc:  # noqa: BLE001 - no answer in time, or no connection
+            raise _ClusterLost(f"lost the Dask scheduler at {self.address}: {_reason(exc)}") from None
+        if workers:
+            self.alive = now
+        elif now - self.alive > self.timeout:
+            raise _ClusterLost(f"no Dask worker was alive for {self.timeout:g} s (--worker-timeout)")
+        if self.cluster is not None and len(workers) < len(self.cluster.worker_spec):
+            self.cluster.scale(len(self.cluster.worker_spec))
 
 
 def _connect(Client, where):
     try:
-        return Client(where, timeout="30s")
-    except OSError as exc:
-        raise BakeError(f"cannot reach the Dask scheduler at {where}: {exc}") from None
+        return Client(where, timeout=f"{CONNECT_SECONDS}s")
+    except (OSError, TimeoutError) as exc:
+        raise _ClusterLost(f"cannot reach the Dask scheduler at {where}: {_reason(exc)}") from None
 
 
 def _dask_entry(future, task):
@@ -465,15 +615,16 @@ class JobRun:
             print(f"[{finished}/{len(self.entries)}] {entry['status']}: {where} -> {files} "
                   f"({entry['seconds']:.1f} s)", file=self.out, flush=True)
 
-    def run(self, workers=1, dask=None, plain_path=None):
-        """Run the tasks not skipped; returns the exit status (0, or 3 when some failed)."""
+    def run(self, workers=1, dask=None, plain_path=None, worker_timeout=None):
+        """Run the tasks not skipped; returns the exit status: 0 when every job is done or
+        skipped, 3 when any failed. Every task ends with an entry, whatever its workers do."""
         cores = os.cpu_count() or 1
         share = int(dask[6:]) if dask and dask.startswith("local:") else (0 if dask else workers)
         for task in self.todo:
             task["threads"] = max(1, cores // share) if share else 0
         try:
             if dask:
-                run_dask(self.todo, dask, self.done, self.quiet, plain_path)
+                run_dask(self.todo, dask, self.done, self.quiet, plain_path, worker_timeout)
             else:
                 LocalPool(workers, self.done).run(self.todo)
         finally:
