@@ -415,3 +415,33 @@ def test_worker_timeout_option(tmp_path):
     for bad in ("0", "-3", "soon", "inf", "nan"):
         code, _, err = bake_py("--jobs", "jobs.toml", "--dask", "local:1", "--worker-timeout", bad, cwd=tmp_path)
         assert code == 2 and err.strip() == f"error: --worker-timeout must be a number of seconds above 0, got '{bad}'"
+
+
+def test_a_local_cluster_whose_nanny_gives_up_gets_its_worker_back(scenes, tmp_path):
+    """Dask's nanny restarts a killed worker, but one whose restarted process dies as it starts
+    closes for good, and the LocalCluster never starts another: the run used to wait forever.
+    The worker is killed while it bakes, then each new one 50 ms after it appears, for 20 s
+    (the nanny gives up within a few); the run brings a worker back and bakes both jobs."""
+    folder = job_folder(scenes, tmp_path, SLOW)
+    proc = start_run(folder, "--dask", "local:1", "--worker-timeout", "60")
+    deadline = time.monotonic() + 180
+    while (proc.poll() is None and time.monotonic() < deadline
+           and not any(n.startswith(".slow.") for n in os.listdir(folder / "out"))):
+        time.sleep(0.005)
+    seen, end = set(), time.monotonic() + 20
+    while proc.poll() is None and time.monotonic() < end:
+        for worker in workers_of(proc.pid):
+            if worker.pid not in seen:
+                time.sleep(0.05)
+                try:
+                    worker.kill()
+                except psutil.Error:
+                    pass
+                seen.add(worker.pid)
+        time.sleep(0.005)
+    out, err = communicate_or_kill(proc, 240)
+    assert len(seen) >= 3, (out, err)
+    assert proc.returncode == 0, err
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert [e["status"] for e in report] == ["done", "done"], report
+    assert sorted(os.listdir(folder / "out")) == ["rock.exr"] + [f"slow.{n}.exr" for n in (1001, 1002, 1003)]

@@ -498,7 +498,7 @@ class _Watch:
     A LocalCluster is also kept whole: Dask's nanny restarts a killed worker, but a restart
     that fails (the new process killed or dying as it starts) closes the nanny for good; the
     cluster then forgets it and never starts another, and the jobs would wait for a worker
-    forever. ``cluster.scale`` starts the workers missing from the cluster's specification."""
+    forever. ``_heal`` starts the workers missing from the cluster's specification."""
 
     def __init__(self, client, timeout, address, cluster=None):
         self.client, self.timeout, self.address, self.cluster = client, timeout, address, cluster
@@ -520,7 +520,21 @@ class _Watch:
         elif now - self.alive > self.timeout:
             raise _ClusterLost(f"no Dask worker was alive for {self.timeout:g} s (--worker-timeout)")
         if self.cluster is not None and len(workers) < len(self.cluster.worker_spec):
-            self.cluster.scale(len(self.cluster.worker_spec))
+            try:
+                self.cluster.sync(_heal, self.cluster, callback_timeout=ASK_SECONDS)
+            except Exception:  # noqa: BLE001, S110 - the new worker did not start: tried again at the next check
+                pass
+
+
+async def _heal(cluster):
+    """On the LocalCluster's loop: forget its closed nannies (Dask keeps one that failed to
+    start among its workers, and one that gave up until the scheduler's lost-worker timeout),
+    then start the workers its specification misses."""
+    from distributed.core import Status
+    for name, nanny in list(cluster.workers.items()):
+        if nanny.status in (Status.closing, Status.closed, Status.failed):
+            del cluster.workers[name]
+    await cluster._correct_state()
 
 
 def _connect(Client, where):
