@@ -239,12 +239,14 @@ def _bake_one(bpy, name, job, args, several):
 
 
 def _check_outputs(path, names):
-    """Several objects need ``{object}`` in the output, and names that stay apart in it."""
-    from displaced_normals.core import paths
+    """Several objects need ``{object}`` in the output, and names that stay apart in it; every
+    object's file must be possible (its folder writable, or one that can be made) before any
+    object is baked."""
+    from displaced_normals.core import files, paths
     from displaced_normals.core.errors import OutputError
-    if not path or len(names) < 2:
+    if not path:
         return
-    if not paths.has_object_token(path):
+    if len(names) > 1 and not paths.has_object_token(path):
         stem, ext = os.path.splitext(os.path.basename(path))
         raise OutputError(f"{len(names)} objects bake into one file: put {paths.OBJECT_TOKEN} in --output, "
                           f"as in {stem}_{paths.OBJECT_TOKEN}{ext}")
@@ -254,6 +256,7 @@ def _check_outputs(path, names):
         if other != name:
             raise OutputError(f"'{other}' and '{name}' would write the same file "
                               f"{paths.object_path(path, name)}: rename one of them")
+        files.check_output_path(paths.object_path(path, name))
 
 
 def _open_blend(bpy, blend):

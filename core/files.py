@@ -28,22 +28,71 @@ _FILE_MODE = _default_mode()
 
 
 def check_output_path(path):
-    """Refuse an output path before any baking: bad extension, missing or read-only folder.
+    """Refuse an output path before any baking: a bad extension, a folder that cannot be
+    written, or made. A missing folder is made (with its parents) when the file is written,
+    as Blender's render output does: here its first existing ancestor must be a folder this
+    process may write in. Of a folder whose name holds ``{object}`` or ``<UDIM>`` (one per
+    object or tile) the fixed part above it is checked. Nothing is created.
 
     Returns the absolute path.
     """
+    from .paths import fixed_folder
     path = os.path.abspath(os.path.expanduser(str(path)))
     ext = os.path.splitext(path)[1].lower()
     if ext not in EXTENSIONS:
         raise OutputError(f"unsupported output type '{ext or path}': use .exr or .png")
-    folder = os.path.dirname(path)
-    if not os.path.isdir(folder):
-        raise OutputError(f"the output folder does not exist: {folder}")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise OutputError(f"the output folder is not writable: {folder}")
+    folder = fixed_folder(path)
+    existing = _first_existing(folder)
+    if not os.path.isdir(existing):
+        what = "a file" if os.path.lexists(existing) else "missing"
+        raise OutputError(f"cannot make the output folder {os.path.dirname(path)}: {existing} is {what}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        if existing == os.path.dirname(path):
+            raise OutputError(f"the output folder is not writable: {existing}")
+        raise OutputError(f"cannot make the output folder {os.path.dirname(path)}: {existing} is not writable")
     if os.path.isdir(path):
         raise OutputError(f"the output path is a folder: {path}")
     return path
+
+
+def _first_existing(folder):
+    """``folder`` or its nearest ancestor that exists (a file, a folder or a dangling link)."""
+    while not os.path.lexists(folder):
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+    return folder
+
+
+def make_folders(folder):
+    """Make ``folder`` and its missing parents; returns the folders made, the top one first.
+    Refuses (OutputError) a folder that cannot be made."""
+    missing = []
+    probe = os.path.abspath(folder)
+    while not os.path.isdir(probe):
+        missing.append(probe)
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not missing:
+        return []
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot make the output folder {folder}: {exc.strerror or exc}") from None
+    return missing[::-1]
+
+
+def remove_folders(made):
+    """Remove the folders :func:`make_folders` made (``made``, the top one first) that are
+    still empty, the deepest first."""
+    for folder in reversed(made):
+        try:
+            os.rmdir(folder)
+        except OSError:
+            pass
 
 
 def atomic_write(path, write):
@@ -60,11 +109,13 @@ def atomic_write(path, write):
 class StagedFiles:
     """Files written to temporaries beside their targets and moved in together by
     :meth:`commit` (a UDIM tile set: a failure before the commit leaves the old set whole).
-    :meth:`discard` removes the temporaries; as a context manager, leaving by an exception
-    discards them."""
+    A target's missing folders are made when its temporary is written. :meth:`discard`
+    removes the temporaries, and the folders made for them (when empty); as a context
+    manager, leaving by an exception discards them."""
 
     def __init__(self):
         self.staged = []  # (temporary, target)
+        self.made = []  # folders made for the temporaries, the top ones first
 
     def __enter__(self):
         return self
@@ -83,10 +134,22 @@ class StagedFiles:
         path = os.path.abspath(path)
         folder, name = os.path.split(path)
         ext = os.path.splitext(name)[1]
+        made = []
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
+            for attempt in range(2):
+                made += make_folders(folder)
+                try:
+                    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{ext}", dir=folder)
+                    break
+                except FileNotFoundError:
+                    # another process removed the folder it had made (its bake failed): make it again
+                    if attempt:
+                        raise
             os.close(fd)
         except OSError as exc:
+            remove_folders(made)
+            if isinstance(exc, OutputError):
+                raise
             raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
         try:
             write(tmp)
@@ -94,6 +157,7 @@ class StagedFiles:
                 os.fsync(f.fileno())
         except BaseException as exc:
             _remove(tmp)
+            remove_folders(made)
             if isinstance(exc, OSError) and not isinstance(exc, OutputError):
                 raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
             if type(exc) is RuntimeError and tmp in str(exc):
@@ -102,6 +166,7 @@ class StagedFiles:
                 raise OutputError(f"cannot write {path}: {_library_reason(exc, tmp, path)}") from None
             raise
         self.staged.append((tmp, path))
+        self.made += made
 
     def commit(self):
         """Move every temporary onto its target (keeping an existing target's permissions)."""
@@ -115,6 +180,7 @@ class StagedFiles:
                 os.chmod(tmp, mode)
                 os.replace(tmp, path)
                 self.staged.pop(0)
+            self.made = []
         except OSError as exc:
             self.discard()
             raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
@@ -123,10 +189,13 @@ class StagedFiles:
                 self.discard()
 
     def discard(self):
-        """Remove the temporaries not yet moved in."""
+        """Remove the temporaries not yet moved in, then the folders made for them that
+        are left empty."""
         for tmp, _ in self.staged:
             _remove(tmp)
         self.staged = []
+        remove_folders(self.made)
+        self.made = []
 
 
 def _remove(path):
@@ -138,15 +207,17 @@ def _remove(path):
 
 def temporaries_of(path):
     """Temporaries of ``path`` that a killed writer left behind (named as :class:`StagedFiles`
-    names them)."""
+    names them): of every tile's file for a ``<UDIM>`` pattern (in the file's name or a
+    folder's). None when the folder does not exist."""
+    import glob
+
+    from .paths import UDIM_TOKEN
+
+    def pattern(text):
+        return glob.escape(text).replace(glob.escape(UDIM_TOKEN), "[0-9]" * 4)
     folder, name = os.path.split(os.path.abspath(path))
     ext = os.path.splitext(name)[1]
-    try:
-        entries = os.listdir(folder)
-    except OSError:
-        return []
-    return [os.path.join(folder, e) for e in entries
-            if e.startswith(f".{name}.") and e.endswith(f".tmp{ext}")]
+    return glob.glob(os.path.join(pattern(folder), f".{pattern(name)}.*.tmp{glob.escape(ext)}"))
 
 
 def _library_reason(exc, tmp, path):

@@ -55,9 +55,8 @@ def up_to_date(output, fingerprint):
     ``fingerprint``. Returns the list of those files, or None."""
     if not paths.has_udim_token(output):
         return [output] if files.read_fingerprint(output) == fingerprint else None
-    folder, base = os.path.split(output)
-    found = sorted(glob.glob(os.path.join(glob.escape(folder), glob.escape(base).replace(
-        glob.escape(paths.UDIM_TOKEN), "[0-9]" * 4))))
+    # <UDIM> in the file's name, or a folder's (a folder per tile)
+    found = sorted(glob.glob(glob.escape(output).replace(glob.escape(paths.UDIM_TOKEN), "[0-9]" * 4)))
     for path in found:
         mark = files.read_fingerprint(path)
         digest, _, tiles = mark.partition(";")

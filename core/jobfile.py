@@ -155,7 +155,7 @@ def check_output(output, objects, values, where):
     if values.get("half") and not output.lower().endswith(".exr"):
         raise JobFileError(f"{where}: half applies to .exr output")
     try:
-        files.check_output_path(output.replace(paths.OBJECT_TOKEN, "x").replace(paths.UDIM_TOKEN, "1001"))
+        files.check_output_path(output)
     except BakeError as exc:
         raise JobFileError(f"{where}: {exc}") from None
 
@@ -163,8 +163,10 @@ def check_output(output, objects, values, where):
 def tasks(jobs, list_objects):
     """One task per job and object: dicts ``{"index", "blend", "object" (None: the active
     object), "output", "values"}``. ``list_objects(blend)`` names the objects of an
-    ``all = true`` job (it opens the .blend). Refuses two tasks writing the same file."""
-    out = []
+    ``all = true`` job (it opens the .blend). Refuses two tasks writing the same file, and a
+    task whose folder (one per object, with ``{object}`` in a folder's name) cannot be made.
+    Creates nothing: the folders are made as the files are written."""
+    out, per_object = [], []
     for job in jobs:
         objects = job["objects"]
         names = list_objects(job["blend"]) if objects == "ALL" else (objects or [None])
@@ -172,7 +174,14 @@ def tasks(jobs, list_objects):
             output = paths.object_path(job["output"], name) if name is not None else job["output"]
             out.append({"index": job["index"], "blend": job["blend"], "object": name, "output": output,
                         "values": dict(job["values"])})
+            if name is not None and paths.has_object_token(os.path.dirname(job["output"])):
+                per_object.append(out[-1])
     check_collisions(out)
+    for task in per_object:  # its own folder: load() checked the fixed part above it
+        try:
+            files.check_output_path(task["output"])
+        except BakeError as exc:
+            raise JobFileError(f"job {task['index']} '{task['object']}': {exc}") from None
     return out
 
 

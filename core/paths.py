@@ -2,7 +2,8 @@
 
 ``rock_{object}.<UDIM>.exr`` bakes object ``Tree`` into ``rock_Tree.1001.exr``,
 ``rock_Tree.1002.exr``, ... Characters that cannot stand in a file name on some system become
-``_`` when a name is put into a path.
+``_`` when a name is put into a path. The tokens stand anywhere in the path: in a folder's name
+(``maps/{object}/<UDIM>/normal.exr``) they make that folder one per object or per tile.
 """
 
 import os
@@ -25,25 +26,34 @@ def safe_file_name(name):
 
 
 def has_object_token(path):
-    return OBJECT_TOKEN in os.path.basename(str(path))
+    return OBJECT_TOKEN in str(path)
 
 
 def has_udim_token(path):
-    return UDIM_TOKEN in os.path.basename(str(path))
+    return UDIM_TOKEN in str(path)
 
 
 def object_path(pattern, name):
-    """``pattern`` with ``{object}`` replaced by ``name`` made safe for a file name."""
+    """``pattern`` with every ``{object}`` (in the file's name or a folder's) replaced by
+    ``name`` made safe for a file name."""
     if not pattern:
         return pattern
-    folder, base = os.path.split(pattern)
-    return os.path.join(folder, base.replace(OBJECT_TOKEN, safe_file_name(name)))
+    return str(pattern).replace(OBJECT_TOKEN, safe_file_name(name))
 
 
 def tile_path(pattern, number):
-    """``pattern`` with ``<UDIM>`` replaced by the tile ``number``."""
-    folder, base = os.path.split(pattern)
-    return os.path.join(folder, base.replace(UDIM_TOKEN, str(int(number))))
+    """``pattern`` with every ``<UDIM>`` (in the file's name or a folder's) replaced by the
+    tile ``number``."""
+    return str(pattern).replace(UDIM_TOKEN, str(int(number)))
+
+
+def fixed_folder(path):
+    """The deepest folder of ``path`` whose own path holds no token: the folders below it are
+    one per object or per tile (``/out/{object}/maps/x.exr`` -> ``/out``)."""
+    folder = os.path.dirname(str(path))
+    cut = min((i for i in (folder.find(OBJECT_TOKEN), folder.find(UDIM_TOKEN)) if i >= 0), default=-1)
+    # the parent of the folder whose name holds the token
+    return folder if cut < 0 else os.path.dirname(folder[:cut] + "x")
 
 
 def tile_paths(pattern, numbers):

@@ -59,10 +59,16 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         return True
 
     def _start(self, context):
+        from dataclasses import replace
+
+        from ..core import paths
         from .bridge.job import BakeRun, Job
         status.clear(context.scene)
         job = Job.from_settings(context.scene.displaced_normals)
-        return BakeRun(context.active_object, context.evaluated_depsgraph_get(), job)
+        obj = context.active_object
+        # {object} in the file's or a folder's name stands for the object's name, as in Bake Selected
+        job = replace(job, filepath=paths.object_path(job.filepath, obj.name))
+        return BakeRun(obj, context.evaluated_depsgraph_get(), job)
 
     def _refuse(self, exc):
         """The one way a bake ends on a user's mistake: an error report, nothing changed."""

@@ -1,5 +1,6 @@
 """Map files: EXR layers and row order (checked with OpenEXR directly), 16-bit PNG (checked
-with an independent chunk parser), atomic writes and output-path refusals."""
+with an independent chunk parser), atomic writes, output-path refusals and the output folders
+made as files are written."""
 
 import os
 import struct
@@ -8,12 +9,15 @@ import zlib
 import numpy as np
 import pytest
 
+from displaced_normals.core import paths
 from displaced_normals.core.files import (
     OutputError,
+    StagedFiles,
     atomic_write,
     check_output_path,
     read_exr,
     read_png,
+    temporaries_of,
     write_exr,
     write_png,
 )
@@ -240,12 +244,25 @@ def test_check_output_path(tmp_path):
     for bad in ("a.jpg", "a.tif", "noext", "a.exr.bak"):
         with pytest.raises(OutputError, match="unsupported output type"):
             check_output_path(tmp_path / bad)
-    with pytest.raises(OutputError, match="folder does not exist"):
-        check_output_path(tmp_path / "missing" / "a.exr")
+    # a missing folder is made when the file is written, not while checking
+    deep = tmp_path / "missing" / "deeper" / "a.exr"
+    assert check_output_path(deep) == str(deep)
+    assert check_output_path(tmp_path / "m" / "{object}" / "<UDIM>" / "a.exr")
     (tmp_path / "dir.png").mkdir()
     with pytest.raises(OutputError, match="is a folder"):
         check_output_path(tmp_path / "dir.png")
     assert listing(tmp_path) == ["dir.png"]  # nothing written while checking
+
+
+@pytest.mark.parametrize("below", ["a.exr", "sub/a.exr", "sub/deeper/a.exr", "{object}/a.exr",
+                                   "sub/<UDIM>/a.exr", "x_{object}_y/a.png"])
+def test_a_folder_under_a_plain_file_is_refused(tmp_path, below):
+    (tmp_path / "plain").write_bytes(b"a file")
+    target = os.path.join(tmp_path, "plain", below)
+    with pytest.raises(OutputError) as info:
+        check_output_path(target)
+    assert str(info.value) == f"cannot make the output folder {os.path.dirname(target)}: {tmp_path / 'plain'} is a file"
+    assert listing(tmp_path) == ["plain"]
 
 
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root can write anywhere")
@@ -254,10 +271,96 @@ def test_check_output_path_read_only_folder(tmp_path):
     ro.mkdir()
     os.chmod(ro, 0o500)
     try:
-        with pytest.raises(OutputError, match="not writable"):
+        with pytest.raises(OutputError, match="the output folder is not writable"):
             check_output_path(ro / "a.exr")
+        with pytest.raises(OutputError) as info:
+            check_output_path(ro / "new" / "deeper" / "a.exr")
+        assert str(info.value) == f"cannot make the output folder {ro / 'new' / 'deeper'}: {ro} is not writable"
+        # the write itself, had the check been skipped, refuses as clearly and makes nothing
+        with pytest.raises(OutputError, match=r"cannot make the output folder .*new.*: Permission denied"):
+            write_png(str(ro / "new" / "a.png"), np.zeros((2, 2, 3)))
+        assert listing(ro) == []
     finally:
         os.chmod(ro, 0o700)
+
+
+def test_a_missing_folder_is_asked_of_its_first_existing_ancestor(tmp_path, monkeypatch):
+    """What the permission check asks (also where the tests run as root, whom permissions do
+    not stop): the first ancestor that exists, for writing and entering."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    asked = []
+    real = os.access
+
+    def access(path, mode):
+        asked.append((str(path), mode))
+        return False if str(path) == str(ro) else real(path, mode)
+    monkeypatch.setattr(os, "access", access)
+    with pytest.raises(OutputError) as info:
+        check_output_path(ro / "new" / "{object}" / "a.exr")
+    assert str(info.value) == f"cannot make the output folder {ro / 'new' / '{object}'}: {ro} is not writable"
+    assert asked == [(str(ro), os.W_OK | os.X_OK)]
+    assert check_output_path(tmp_path / "other" / "a.exr")
+    assert asked[-1] == (str(tmp_path), os.W_OK | os.X_OK)
+    assert listing(tmp_path) == ["ro"] and listing(ro) == []
+
+
+# --------------------------------------------------------------------------- folders made on writing
+
+def test_writing_makes_the_missing_folders(tmp_path):
+    target = tmp_path / "out" / "new" / "deeper" / "x.png"
+    write_png(str(target), np.full((2, 3, 3), 0.5))
+    assert read_png(str(target)).shape == (2, 3, 3)
+    assert listing(target.parent) == ["x.png"]  # no temporary left
+    mask = os.umask(0)
+    os.umask(mask)
+    assert os.stat(target.parent).st_mode & 0o777 == 0o777 & ~mask  # as os.makedirs (and Blender) make them
+
+
+def test_a_failed_write_removes_the_folders_it_made(tmp_path):
+    (tmp_path / "out").mkdir()
+
+    def writer(tmp):
+        with open(tmp, "wb") as f:
+            f.write(b"half")
+        raise OSError(28, "No space left on device")
+    with pytest.raises(OutputError, match="No space left on device"):
+        atomic_write(str(tmp_path / "out" / "new" / "deeper" / "x.exr"), writer)
+    assert listing(tmp_path) == ["out"] and listing(tmp_path / "out") == []  # the existing folder stays
+
+
+def test_a_folder_per_tile_and_object_made_and_discarded_with_its_set(tmp_path):
+    pattern = paths.object_path(str(tmp_path / "maps" / "{object}" / "<UDIM>" / "n_{object}.png"), "Rock")
+    assert pattern == str(tmp_path / "maps" / "Rock" / "<UDIM>" / "n_Rock.png")
+    rgb = np.zeros((2, 2, 3))
+    with pytest.raises(RuntimeError, match="tile 1003 failed"), StagedFiles() as staged:
+        for n in (1001, 1002):
+            write_png(paths.tile_path(pattern, n), rgb, staged=staged)
+        assert sorted(temporaries_of(pattern)) == sorted(t for t, _ in staged.staged)
+        assert len(temporaries_of(pattern)) == 2
+        raise RuntimeError("tile 1003 failed")
+    assert listing(tmp_path) == []  # the set failed: the folders it made went with it
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "keep.txt").write_text("mine")
+    staged = StagedFiles()
+    for n in (1001, 1002):
+        write_png(paths.tile_path(pattern, n), rgb, staged=staged)
+    staged.commit()
+    assert listing(tmp_path / "maps" / "Rock") == ["1001", "1002"]
+    assert listing(tmp_path / "maps" / "Rock" / "1002") == ["n_Rock.png"]
+    assert temporaries_of(pattern) == [] and temporaries_of(str(tmp_path / "none" / "<UDIM>" / "x.png")) == []
+
+
+def test_tokens_in_folder_names(tmp_path):
+    pattern = os.path.join("out", "{object}_maps", "<UDIM>", "a_{object}.<UDIM>.exr")
+    assert paths.has_object_token(pattern) and paths.has_udim_token(pattern)
+    assert paths.has_udim_token(os.path.join("out", "<UDIM>", "a.exr"))
+    assert not paths.has_object_token(os.path.join("out", "object", "a.exr"))
+    assert paths.object_path(pattern, "a/b") == os.path.join("out", "a_b_maps", "<UDIM>", "a_a_b.<UDIM>.exr")
+    assert paths.tile_path(pattern, 1012) == os.path.join("out", "{object}_maps", "1012", "a_{object}.1012.exr")
+    assert paths.fixed_folder(pattern) == "out"
+    assert paths.fixed_folder(os.path.join("out", "sub", "a_{object}.exr")) == os.path.join("out", "sub")
+    assert paths.fixed_folder(os.path.join(os.sep, "<UDIM>", "a.exr")) == os.sep
 
 
 def test_small_png_is_the_same_picture_in_a_smaller_file(tmp_path):

@@ -76,7 +76,14 @@ def test_values_set_a_job_through_the_table():
     ('[[job]]\nblend = "missing.blend"\noutput = "out/x.exr"\n', r"job 1: no such .blend file: .*missing\.blend$"),
     ('[[job]]\noutput = "out/x.exr"\n', r"job 1: no blend: give blend"),
     ('[[job]]\nblend = "a.blend"\n', r"job 1: no output: give output"),
-    ('[[job]]\nblend = "a.blend"\noutput = "nowhere/x.exr"\n', r"the output folder does not exist"),
+    ('[[job]]\nblend = "a.blend"\noutput = "a.blend/x.exr"\n',
+     r"job 1: cannot make the output folder .*a\.blend: .*a\.blend is a file$"),
+    ('[[job]]\nblend = "a.blend"\nobject = ["A", "B"]\noutput = "a.blend/new/{object}/x.exr"\n',
+     r"job 1: cannot make the output folder .*\{object\}: .*a\.blend is a file$"),
+    ('[[job]]\nblend = "a.blend"\nobject = ["A", "plain"]\noutput = "out/{object}/x.exr"\n',
+     r"job 1 'plain': cannot make the output folder .*out/plain: .*out/plain is a file$"),
+    ('[[job]]\nblend = "a.blend"\nall = true\noutput = "out/{object}/x.exr"\n',
+     r"job 1 'plain': cannot make the output folder"),
     ('[[job]]\nblend = "a.blend"\noutput = "out/x.jpg"\n', r"unsupported output type '\.jpg'"),
     ('[[job]]\nblend = "a.blend"\nobject = ["A", "B"]\noutput = "out/x.exr"\n',
      r"several objects bake into one file: put \{object\} in the output name, as in x_\{object\}\.exr"),
@@ -98,11 +105,42 @@ def test_refusals_before_any_job(folder, body, message):
     import re
     if "material" in body and "MATERIAL" in options.SOURCES:
         pytest.skip("this build has the material source")
+    (folder / "out" / "plain").write_bytes(b"a file where a folder per object would go")
+    before = sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
     with pytest.raises(jobfile.JobFileError) as info:
-        jobfile.tasks(load(folder, body), list_objects=lambda blend: [])
+        jobfile.tasks(load(folder, body), list_objects=lambda blend: ["A", "plain"])
     text = str(info.value)
     assert re.search(message, text), text
     assert "\n" not in text
+    assert sorted(str(p.relative_to(folder)) for p in folder.rglob("*")) == sorted(before + ["jobs.toml"])
+
+
+def test_two_jobs_into_missing_folders_are_checked_and_create_nothing(folder):
+    """Folders that do not exist are no refusal: they are made as the files are written, so
+    checking a job file creates none (a refused one leaves nothing behind)."""
+    jobs = load(folder, BASE + '''
+[[job]]
+blend = "a.blend"
+object = "Rock"
+output = "new/deeper/rock.<UDIM>.exr"
+
+[[job]]
+blend = "b.blend"
+object = ["Oak", "Pine"]
+output = "new/{object}/<UDIM>/bark.png"
+''')
+    tasks = jobfile.tasks(jobs, list_objects=None)
+    assert [(t["object"], os.path.relpath(t["output"], folder)) for t in tasks] == [
+        ("Rock", os.path.join("new", "deeper", "rock.<UDIM>.exr")),
+        ("Oak", os.path.join("new", "Oak", "<UDIM>", "bark.png")),
+        ("Pine", os.path.join("new", "Pine", "<UDIM>", "bark.png"))]
+    assert not (folder / "new").exists()
+    # the same file with a third job refused: still nothing made
+    path = folder / "jobs.toml"
+    path.write_text(path.read_text() + '[[job]]\nblend = "a.blend"\nobject = "X"\noutput = "a.blend/x.exr"\n')
+    with pytest.raises(jobfile.JobFileError, match="job 3: cannot make the output folder"):
+        jobfile.load(str(path))
+    assert not (folder / "new").exists()
 
 
 def test_fingerprints_change_with_the_blend_the_settings_and_are_read_back(folder):
@@ -127,3 +165,9 @@ def test_fingerprints_change_with_the_blend_the_settings_and_are_read_back(folde
     assert fingerprint.up_to_date(pattern, fp) == [pattern.replace("<UDIM>", n) for n in ("1001", "1002")]
     os.unlink(pattern.replace("<UDIM>", "1002"))
     assert fingerprint.up_to_date(pattern, fp) is None
+    # and one whose tiles each have their folder (<UDIM> in a folder's name)
+    pattern = str(folder / "out" / "<UDIM>" / "t.png")
+    assert fingerprint.up_to_date(pattern, fp) is None
+    for n in (1001, 1002):
+        write_png(pattern.replace("<UDIM>", str(n)), rgb, fingerprint=mark)
+    assert fingerprint.up_to_date(pattern, fp) == [pattern.replace("<UDIM>", n) for n in ("1001", "1002")]

@@ -20,7 +20,7 @@ import time
 import traceback
 from collections import deque
 
-from ...core import fingerprint, jobfile, options, paths
+from ...core import fingerprint, jobfile, options
 from ...core.errors import BakeError
 
 # a job may take down its worker this many times before it is given up
@@ -229,15 +229,7 @@ def failed_entry(task, error):
 def sweep_temporaries(output):
     """Remove the temporaries a killed worker left beside ``output`` (every tile of a set)."""
     from ...core import files
-    if paths.has_udim_token(output):
-        folder, base = os.path.split(output)
-        stem = base.split(paths.UDIM_TOKEN)
-        suffix = ".tmp" + os.path.splitext(base)[1]
-        candidates = [os.path.join(folder, e) for e in os.listdir(folder)
-                      if e.startswith(f".{stem[0]}") and stem[1] in e and e.endswith(suffix)]
-    else:
-        candidates = files.temporaries_of(output)
-    for path in candidates:
+    for path in files.temporaries_of(output):
         try:
             os.unlink(path)
         except OSError:

@@ -200,6 +200,9 @@ class BakeRun:
                                                need_tangents=self.settings.space == 'TANGENT',
                                                extra=getattr(self.displacement, "corner_data", ()))
         self.udim_bake = UdimBake(self.soup, self.displacement, self.settings) if self.udim else None
+        if self.udim and self.path and os.path.dirname(self.path) != paths.fixed_folder(self.path):
+            for number in self.udim_bake.tiles:  # a folder per tile: each must be possible
+                files.check_output_path(paths.tile_path(self.path, number))
         self.staged, self.image_dir = None, None
         self.seconds = {"mesh": time.perf_counter() - t0, "file": 0.0}
 
