@@ -1,5 +1,7 @@
 """bake.py end to end, as a user runs it: `python bake.py -- ...` in a subprocess."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -82,15 +84,71 @@ def test_blend_file_and_named_object(tmp_path):
     (["--expr", "Px.__class__"], "attribute access not allowed"),
     (["--blend", "/nonexistent/x.blend"], "no such .blend file"),
     (["--object", "Nothing"], "no object named 'Nothing'"),
-    (["--output", "/nonexistent/folder/x.exr"], "the output folder does not exist"),
+    (["--output", "plain/folder/x.exr"], "cannot make the output folder"),
     (["--output", "x.jpg"], "unsupported output type '.jpg'"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
     size = [] if "--size" in args else ["--size", "16"]
+    (tmp_path / "plain").write_bytes(b"a file")
     code, stdout, stderr = bake_py(*args, *size, cwd=tmp_path)
     assert_one_line_error(code, stderr, message)
     assert "Traceback" not in stderr
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == ["plain"]
+
+
+def tree(folder):
+    """Every file and folder under ``folder``, relative to it."""
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_missing_output_folders_are_made(tmp_path):
+    """As Blender's render output: the folders of --output are made with their parents, also
+    where {object} or <UDIM> stand in a folder's name (a folder per object, per tile)."""
+    from displaced_normals.core.files import read_exr, read_png
+    (tmp_path / "out").mkdir()
+    code, stdout, stderr = bake_py("--demo", "--size", "16", "--maps", "all",
+                                   "--output", str(tmp_path / "out/new/deeper/{object}/x.exr"))
+    assert code == 0 and stderr == "", stderr
+    made = tmp_path / "out/new/deeper/DemoSphere/x.exr"
+    assert f"wrote {made}" in stdout
+    assert tree(tmp_path) == ["out", "out/new", "out/new/deeper", "out/new/deeper/DemoSphere",
+                              "out/new/deeper/DemoSphere/x.exr"]  # no temporary left
+    assert read_exr(str(made))["displaced_normal"].shape == (16, 16, 3)
+    code, _, stderr = bake_py("--demo", "--size", "16", "--quiet", "--output", "tiles/<UDIM>/n_{object}.png",
+                              cwd=tmp_path)
+    assert code == 0, stderr
+    assert [p for p in tree(tmp_path) if p.startswith("tiles")] == [
+        "tiles", "tiles/1001", "tiles/1001/n_DemoSphere.png"]
+    assert read_png(str(tmp_path / "tiles/1001/n_DemoSphere.png")).shape == (16, 16, 3)
+
+
+@pytest.mark.parametrize("output", ["plain/x.exr", "plain/new/deeper/x.exr", "plain/{object}/x.png",
+                                    "out/plain/<UDIM>/x.png"])
+def test_a_folder_under_a_plain_file_is_refused_before_baking(tmp_path, output):
+    (tmp_path / "plain").write_bytes(b"a file")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "plain").write_bytes(b"a file")
+    before = tree(tmp_path)
+    code, stdout, stderr = bake_py("--demo", "--size", "16", "--output", output, cwd=tmp_path)
+    assert_one_line_error(code, stderr, "cannot make the output folder ")
+    assert stderr.rstrip().endswith("plain is a file")
+    assert "bake:" not in stdout and "baked" not in stdout  # refused before anything ran
+    assert tree(tmp_path) == before
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root ignores permissions")
+def test_a_folder_under_a_read_only_one_is_refused(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o500)
+    try:
+        code, stdout, stderr = bake_py("--demo", "--size", "16", "--output", str(ro / "new" / "deeper" / "x.exr"))
+        assert_one_line_error(code, stderr, f"cannot make the output folder {ro / 'new' / 'deeper'}: "
+                                            f"{ro} is not writable")
+        assert "baked" not in stdout
+        assert tree(tmp_path) == ["ro"]
+    finally:
+        os.chmod(ro, 0o700)
 
 
 def test_half_float_exr(tmp_path):

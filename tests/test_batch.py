@@ -264,3 +264,71 @@ def test_several_objects_one_failing(scenes, tmp_path):
                                          "and --quiet may be given: put --size in the job file")
     code, _, err = bake_py("--workers", "2", "--size", "16")
     assert code == 2 and "--workers runs the jobs of a job file: give --jobs FILE.toml" in err
+
+
+FOLDER_JOBS = f'''
+[defaults]
+size = 24
+expr = "{EXPR}"
+
+[[job]]
+blend = "a.blend"
+object = ["Rock", "Grid"]
+output = "new/deeper/{{object}}/a.exr"
+
+[[job]]
+blend = "b.blend"
+object = "Tile"
+output = "new/tiles/<UDIM>/tile.png"
+margin = 3
+'''
+
+
+def tree(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_job_file_into_missing_folders(scenes, references, tmp_path):
+    """Two jobs into folders that do not exist: made with their parents (a folder per object,
+    per tile), and the files are those of the same bakes run alone."""
+    folder = job_folder(scenes, tmp_path, FOLDER_JOBS)
+    code, out, err = bake_py("--jobs", "jobs.toml", "--workers", "1", "--quiet", cwd=folder)
+    assert code == 0 and err == "", err
+    made = [p for p in tree(folder) if p.startswith("new")]
+    assert made == ["new", "new/deeper", "new/deeper/Grid", "new/deeper/Grid/a.exr", "new/deeper/Rock",
+                    "new/deeper/Rock/a.exr", "new/tiles"] + [
+        p for n in (1001, 1002, 1003) for p in (f"new/tiles/{n}", f"new/tiles/{n}/tile.png")]
+    for path, ref in (("new/deeper/Rock/a.exr", "Rock.exr"), ("new/deeper/Grid/a.exr", "Grid.exr")) + tuple(
+            (f"new/tiles/{n}/tile.png", f"tile.{n}.png") for n in (1001, 1002, 1003)):
+        assert same_maps(folder / path, references / ref), path
+
+
+@pytest.mark.parametrize("third", ['output = "a.blend/x.exr"', 'object = ["Rock", "plain"]\n'
+                                   'output = "new/{object}/x.exr"'])
+def test_job_file_with_a_folder_that_cannot_be_made_creates_nothing(scenes, tmp_path, third):
+    """A job whose folder cannot be made (a plain file in its path) refuses the whole file
+    before any job runs: exit 2, one line, and not one folder of the other jobs made."""
+    folder = job_folder(scenes, tmp_path, FOLDER_JOBS + f'\n[[job]]\nblend = "a.blend"\n{third}\n')
+    (folder / "new").mkdir()
+    (folder / "new" / "plain").write_bytes(b"a file")
+    before = tree(folder)
+    code, out, err = bake_py("--jobs", "jobs.toml", "--workers", "1", "--report", "report.json", cwd=folder)
+    assert code == 2, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "job 3" in lines[0], err
+    assert "cannot make the output folder " in lines[0] and lines[0].endswith(" is a file"), err
+    assert "Traceback" not in err and "done:" not in out
+    assert tree(folder) == before  # no folder made, no report
+
+
+def test_several_objects_with_a_folder_that_cannot_be_made(scenes, tmp_path):
+    """bake.py checks every object's folder before it bakes any."""
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "Rock").write_bytes(b"a file where Rock's folder would go")
+    code, out, err = bake_py("--blend", str(scenes / "a.blend"), "--all", "--size", "16", "--expr", EXPR,
+                             "--output", str(tmp_path / "maps" / "{object}" / "n.png"))
+    assert code == 2, err
+    assert err.strip() == (f"error: cannot make the output folder {tmp_path / 'maps' / 'Rock'}: "
+                           f"{tmp_path / 'maps' / 'Rock'} is a file")
+    assert "baked" not in out
+    assert tree(tmp_path) == ["maps", "maps/Rock"]  # Grid was not baked either

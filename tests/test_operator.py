@@ -113,6 +113,45 @@ def test_all_maps_and_exr_file(bpy, tmp_path, method):
         assert np.abs(r - 1).max() < SMOOTH_RADIUS_TOL
 
 
+def tree(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_file_output_makes_its_missing_folders(bpy, tmp_path):
+    """The panel's File makes its folders as Blender's render output does, {object} and
+    <UDIM> in a folder's name included (a folder per object, per tile)."""
+    from displaced_normals.core.files import read_png
+    obj = add_sphere(bpy, name="Rock")
+    settings(bpy, width=16, height=16, filepath=str(tmp_path / "new" / "deeper" / "{object}" / "n.png"))
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert tree(tmp_path) == ["new", "new/deeper", "new/deeper/Rock", "new/deeper/Rock/n.png"]
+    image = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"])
+    assert np.abs(read_png(str(tmp_path / "new/deeper/Rock/n.png")) - image).max() < 1 / 65535 + 1e-6
+    # Bake Selected: a folder per object and per tile
+    grids = [add_grid(bpy, cuts=2, name=name) for name in ("A", "B")]
+    obj.select_set(False)
+    for grid in grids:
+        grid.select_set(True)
+    settings(bpy, filepath=str(tmp_path / "sel" / "{object}" / "<UDIM>" / "n.png"))
+    assert bpy.ops.object.bake_displaced_normals_selected() == {'FINISHED'}
+    assert [p for p in tree(tmp_path) if p.startswith("sel")] == [
+        "sel", "sel/A", "sel/A/1001", "sel/A/1001/n.png", "sel/B", "sel/B/1001", "sel/B/1001/n.png"]
+
+
+def test_file_output_under_a_plain_file_is_refused_and_makes_nothing(bpy, tmp_path):
+    add_sphere(bpy, name="Rock")
+    (tmp_path / "plain").write_bytes(b"a file")
+    for path in ("plain/new/n.exr", "plain/{object}/n.png", "plain/<UDIM>/n.png"):
+        settings(bpy, width=16, height=16, filepath=str(tmp_path / path))
+        with pytest.raises(RuntimeError) as info:
+            bpy.ops.object.bake_displaced_normals()
+        report = str(info.value).strip()
+        assert len(report.splitlines()) == 1 and "Cannot make the output folder " in report, report
+        assert report.endswith(f"{tmp_path / 'plain'} is a file"), report
+        assert "Rock_displaced_normal" not in bpy.data.images
+        assert tree(tmp_path) == ["plain"]
+
+
 def test_flat_shading_gives_face_normals(bpy):
     bpy.ops.mesh.primitive_cube_add()
     obj = bpy.context.active_object
