@@ -13,7 +13,7 @@ import time
 
 import bpy
 
-from ..core import paths
+from ..core import files, paths
 from ..core.errors import BakeError, OutputError
 from . import bake_displaced_normals as single
 from .bridge import status
@@ -33,6 +33,10 @@ def check_selection(props, objects):
         raise OutputError("an image name takes one object's map: clear Image to bake several objects")
     if len(objects) > 1 and props.filepath and not paths.has_object_token(props.filepath):
         raise OutputError(f"several objects bake into one file: put {paths.OBJECT_TOKEN} in the file name")
+    if props.filepath:  # every object's file possible (its folder writable, or one that can be made)
+        pattern = bpy.path.abspath(props.filepath)
+        for obj in objects:
+            files.check_output_path(paths.object_path(pattern, obj.name))
 
 
 class SelectedBake:

@@ -150,6 +150,15 @@ def test_file_output_under_a_plain_file_is_refused_and_makes_nothing(bpy, tmp_pa
         assert report.endswith(f"{tmp_path / 'plain'} is a file"), report
         assert "Rock_displaced_normal" not in bpy.data.images
         assert tree(tmp_path) == ["plain"]
+    # Bake Selected checks every object's folder before it bakes any
+    grids = [add_grid(bpy, cuts=2, name=name) for name in ("A", "plain")]
+    for grid in grids:
+        grid.select_set(True)
+    settings(bpy, filepath=str(tmp_path / "{object}" / "n.png"))
+    with pytest.raises(RuntimeError, match=r"Cannot make the output folder .*plain: .*plain is a file"):
+        bpy.ops.object.bake_displaced_normals_selected()
+    assert "A_displaced_normal" not in bpy.data.images
+    assert tree(tmp_path) == ["plain"]
 
 
 def test_flat_shading_gives_face_normals(bpy):
