@@ -208,7 +208,7 @@ def _remove(path):
 def temporaries_of(path):
     """Temporaries of ``path`` that a killed writer left behind (named as :class:`StagedFiles`
     names them): of every tile's file for a ``<UDIM>`` pattern (in the file's name or a
-    folder's). None when the folder does not exist."""
+    folder's). An empty list where the folder does not exist."""
     import glob
 
     from .paths import UDIM_TOKEN

@@ -67,7 +67,8 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         job = Job.from_settings(context.scene.displaced_normals)
         obj = context.active_object
         # {object} in the file's or a folder's name stands for the object's name, as in Bake Selected
-        job = replace(job, filepath=paths.object_path(job.filepath, obj.name))
+        if obj is not None:
+            job = replace(job, filepath=paths.object_path(job.filepath, obj.name))
         return BakeRun(obj, context.evaluated_depsgraph_get(), job)
 
     def _refuse(self, exc):
