@@ -185,13 +185,14 @@ def workers_of(pid):
     return out
 
 
-def kill_in_the_middle(proc, folder, times):
+def kill_in_the_middle(proc, folder, times, root=None):
     """Kill the worker baking the slow UDIM job once its first tile is written (to a
-    temporary), ``times`` times. Returns the number of kills."""
+    temporary), ``times`` times: a worker process under bake.py, or under the process
+    ``root`` (a farm's worker). Returns the number of kills."""
     kills, deadline, old = 0, time.monotonic() + 240, set()
     while kills < times and proc.poll() is None and time.monotonic() < deadline:
         staged = {n for n in os.listdir(folder / "out") if n.startswith(".slow.")} - old
-        workers = workers_of(proc.pid) if staged else []
+        workers = workers_of(root or proc.pid) if staged else []
         if workers:
             for worker in workers:
                 worker.kill()
@@ -513,3 +514,34 @@ def test_several_objects_with_a_folder_that_cannot_be_made(scenes, tmp_path):
                            f"{tmp_path / 'maps' / 'Rock'} is a file")
     assert "baked" not in out
     assert tree(tmp_path) == ["maps", "maps/Rock"]  # Grid was not baked either
+
+
+@pytest.mark.parametrize("times", [1, 2])
+def test_a_farm_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, scheduler, times):
+    """On a scheduler of its own (Dask's defaults: a task survives three deaths of its worker,
+    and the client cannot change that), the job is still tried exactly once more: killed
+    once, it is done; killed twice, it ends failed and the other job is done."""
+    folder = job_folder(scenes, tmp_path, SLOW)
+    worker_tmp = tmp_path / "worker"
+    worker_tmp.mkdir()
+    worker = dask_worker(scheduler[1], worker_tmp)  # the nanny restarts its killed worker
+    try:
+        proc = start_run(folder, "--dask", scheduler[1])
+        kills = kill_in_the_middle(proc, folder, times, root=worker.pid)
+        out, err = communicate_or_kill(proc, 300)
+    finally:
+        for child in psutil.Process(worker.pid).children(recursive=True):
+            child.kill()
+        worker.kill()
+        worker.wait(30)
+    assert kills == times, (out, err)
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    assert report[1]["status"] == "done", (report, err)
+    if times == 1:
+        assert proc.returncode == 0, err
+        assert report[0]["status"] == "done", report
+        assert sorted(os.listdir(folder / "out")) == ["rock.exr"] + [f"slow.{n}.exr" for n in (1001, 1002, 1003)]
+    else:
+        assert proc.returncode == 3, err
+        assert report[0]["status"] == "failed" and report[0]["error"].startswith("the job crashed its worker twice")
+        assert sorted(os.listdir(folder / "out")) == ["rock.exr"]
