@@ -135,6 +135,7 @@ def _warm_setup(k):
     vertex = np.array([[0, 1, 2], [1, 3, 2]], i64)
     k.distinct_rows(vertex)
     k.vertex_rows(vertex, vertex.ravel(), 4)
+    k.near_roots(np.zeros((2, 3)), np.zeros(2, i64), np.zeros(3), 2e-6, 1e-6)
     neighbour, edge = np.full((t, 3), -1, i64), np.full((t, 3), -1, i64)
     k.edge_pairs(vertex, neighbour, edge)
     k.edge_flags(neighbour, edge, vertex, fixed, area2, islands, np.zeros((t, 3), bool), np.zeros((t, 3), bool))

@@ -7,10 +7,10 @@ The shape operator ``W`` of a surface takes a step along it to the change of its
 - Per triangle, the symmetric part of the map of its plane that takes its two edges
   ``e_a = P_a - P_0`` to the changes ``n_a - n_0`` of its corner normals along them (their
   in-plane parts).
-- Per vertex (corners welded by equal position and equal normal, so that a sharp edge keeps its
-  two sides apart), the area-weighted mean of the operators of the triangles around it, each
-  turned into the vertex's tangent plane by the rotation that takes the face normal to the
-  vertex normal.
+- Per vertex (corners welded by equal position and equal normal, within ``core.tolerances``, so
+  that a sharp edge keeps its two sides apart and a seam's split vertices are one), the
+  area-weighted mean of the operators of the triangles around it, each turned into the vertex's
+  tangent plane by the rotation that takes the face normal to the vertex normal.
 - Sharpened: a mean over the triangles around a vertex is a mean over a neighbourhood, below a
   peak of curvature and above a trough (a second-order smoothing). The difference between the
   vertex's mean and its neighbours' means (turned into its tangent plane) estimates that
@@ -32,10 +32,11 @@ Arrays are SoA as in ``core/smooth.py``: (3, k) for vectors over ``k`` points; a
 
 import numpy as np
 
+from . import tolerances
+from . import weld as _weld
+
 # a triangle whose edges span less than this fraction of their squared lengths is degenerate
 DEGENERATE = 1e-12
-# corners closer than this (relative to the mesh's largest coordinate, and for normals) are one vertex
-WELD = 1e-9
 # the share of the difference to the neighbours' means added back to a vertex's operator:
 # measured on coarse latitude-longitude ellipsoids and tori of 768 triangles (regular and with
 # jittered vertices), 0.5 lowers the 99th percentile error of a bake by 10 to 35% on the ellipsoids
@@ -88,20 +89,27 @@ def turn(x, a, b):
 
 
 def weld(positions, normals):
-    """Vertex ids: corners with the same position and the same normal share one (equal to WELD
-    of the mesh's size and of a unit normal: a UV seam's corners made by two formulas weld too).
+    """Vertex ids: corners with the same position and the same normal share one: positions
+    within ``tolerances.POSITION`` of the mesh's size (:func:`core.weld.vertex_ids`, the seam
+    matching's own ids), and normals within ``tolerances.NORMAL`` at one position, so that a
+    UV seam's corners split or made by two formulas weld too and a sharp edge keeps its sides
+    apart.
 
     Returns
     -------
     ids : (t, 3) int64
     first : (vertices,) int64, the flat index (corner 3 i + j) of each vertex's first corner
     """
-    size = max(float(np.abs(positions).max()), np.finfo(np.float64).tiny)
-    keys = np.concatenate([np.rint(positions / (size * WELD)), np.rint(normals / WELD)], axis=2)
-    keys = np.ascontiguousarray(keys.reshape(-1, 6).astype(np.int64))
-    # each row as one opaque value: a one-dimensional unique, faster than unique over rows
-    _, first, ids = np.unique(keys.view(np.dtype((np.void, 6 * 8))).ravel(), return_index=True,
-                              return_inverse=True)
+    vertex = _weld.vertex_ids(positions).ravel()
+    flat = np.ascontiguousarray(normals.reshape(-1, 3) + 0.0)
+    keys = np.ascontiguousarray(np.concatenate([vertex[:, None], flat.view(np.int64)], axis=1))
+    # the exact (vertex, normal) pairs, each row as one opaque value (a one-dimensional unique,
+    # faster than unique over rows), then their normals joined within the tolerance per vertex
+    _, first, inverse = np.unique(keys.view(np.dtype((np.void, 4 * 8))).ravel(), return_index=True,
+                                  return_inverse=True)
+    roots = _weld.near_roots(flat[first], tolerances.NORMAL, group=vertex[first])
+    ids = _weld.dense_ids(roots)[inverse.ravel()]
+    _, first = np.unique(ids, return_index=True)
     return ids.reshape(-1, 3), first
 
 

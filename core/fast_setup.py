@@ -4,9 +4,9 @@
 Each kernel gives exactly what its numpy counterpart gives, in the same order: the numpy code
 sorts to group equal keys, the kernels hash them (open addressing, keys compared in full, so a
 collision costs a probe, never a wrong group) into dense ids and group those by counting sorts,
-which are stable like the numpy code's sorts where an output depends on the order. One output
-differs, equivalently: vertex ids (:func:`core.seams.vertex_ids`) are numbered in order of first
-occurrence, not of sorted positions; every use of them compares them only.
+which are stable like the numpy code's sorts where an output depends on the order (the numpy
+code numbers vertex ids, :func:`core.weld.vertex_ids`, in order of first occurrence too).
+:func:`near_roots` joins the points within a tolerance (:mod:`core.weld`).
 """
 
 import numba
@@ -564,3 +564,84 @@ def surface_areas(positions):
         cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
         out[i] = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
     return out
+
+
+_M4 = np.int64(-8796714831421723037)
+
+
+@numba.njit(inline="always")
+def _cell_slot(g, a, b, c, mask):
+    h = g * _M1 ^ a * _M2 ^ b * _M3 ^ c * _M4
+    return (h ^ (h >> 29) ^ (h >> 47)) & mask
+
+
+@numba.njit(**_JIT)
+def near_roots(values, group, lo, cell, tol):
+    """:func:`core.weld.near_roots_numpy`, the same (n,) int64 array: for each row of ``values``
+    ((n, 3) float64) the smallest index of the rows joined to it by chains of near pairs (the
+    same ``group``, every coordinate within ``tol``), found in the row's own cell (of width
+    ``cell`` from ``lo``) and the neighbouring cells across the borders it lies within ``tol``
+    of. The cells are hashed (each slot the last row of its cell, compared in full; each row
+    links to the row of its cell before it), the components joined by union, the smaller root
+    the root."""
+    n = values.shape[0]
+    q = np.empty((n, 3), np.int64)
+    step = np.empty((n, 3), np.int8)  # the neighbour to search along each axis (0: none)
+    edge = tol / cell
+    for i in range(n):
+        for k in range(3):
+            r = (values[i, k] - lo[k]) / cell
+            f = np.floor(r)
+            q[i, k] = np.int64(f)
+            frac = r - f
+            step[i, k] = -1 if frac <= edge else (1 if frac >= 1.0 - edge else 0)
+    size = 1024
+    while size < 2 * n:
+        size *= 2
+    mask = size - 1
+    table = np.full(size, -1, np.int32)
+    following = np.full(n, -1, np.int32)
+    for i in range(n):
+        g, a, b, c = group[i], q[i, 0], q[i, 1], q[i, 2]
+        h = _cell_slot(g, a, b, c, mask)
+        while True:
+            j = table[h]
+            if j < 0:
+                table[h] = i
+                break
+            if group[j] == g and q[j, 0] == a and q[j, 1] == b and q[j, 2] == c:
+                following[i] = j
+                table[h] = i
+                break
+            h = (h + 1) & mask
+    parent = np.arange(n)
+    for i in range(n):
+        g = group[i]
+        for d in range(8):
+            if ((d & 1 and step[i, 0] == 0) or (d & 2 and step[i, 1] == 0) or (d & 4 and step[i, 2] == 0)):
+                continue
+            if d == 0:
+                j = following[i]  # the rows of its cell before it (each pair once)
+            else:
+                a = q[i, 0] + (step[i, 0] if d & 1 else 0)
+                b = q[i, 1] + (step[i, 1] if d & 2 else 0)
+                c = q[i, 2] + (step[i, 2] if d & 4 else 0)
+                h = _cell_slot(g, a, b, c, mask)
+                while True:
+                    j = table[h]
+                    if j < 0 or (group[j] == g and q[j, 0] == a and q[j, 1] == b and q[j, 2] == c):
+                        break
+                    h = (h + 1) & mask
+            while j >= 0:
+                if (abs(values[i, 0] - values[j, 0]) <= tol and abs(values[i, 1] - values[j, 1]) <= tol
+                        and abs(values[i, 2] - values[j, 2]) <= tol):
+                    ra, rb = _root(parent, i), _root(parent, j)
+                    if ra < rb:
+                        parent[rb] = ra
+                    elif rb < ra:
+                        parent[ra] = rb
+                j = following[j]
+    roots = np.empty(n, np.int64)
+    for i in range(n):
+        roots[i] = _root(parent, i)
+    return roots

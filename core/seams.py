@@ -17,9 +17,11 @@ renderer reads a margin texel only through filtering (bilinear, mip levels) at p
 border, where it decodes with that triangle's interpolated frame, so the margin continues that
 very field; across a mirrored seam it keeps the island's handedness, not the neighbour's.
 
-Mesh edges are matched by the exact 3-D positions of their corners (the soup has no indices;
-shared vertices have identical values); an edge with one face, or more than two, is a true
-boundary and gets no ghost.
+Mesh edges are matched by the 3-D positions of their corners (the soup's vertex indices only
+speed that up: a mesh split along its seams has two vertices there), equal within
+``tolerances.POSITION`` of the mesh's bounding-box diagonal (:func:`core.weld.vertex_ids`), so
+that split vertices whose positions differ by float rounding are one; an edge with one face,
+or more than two, is a true boundary and gets no ghost.
 
 Arrays follow ``core.soup``: ``[triangle, corner, component]``; edge ``k`` of a triangle is the
 one opposite its corner ``k``. Charts are in UV units; the raster works in (sub-)texels.
@@ -30,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import accel as _accel
+from . import weld as _weld
 from .normals import blur_soa, fan_normals_soa
 from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
 
@@ -73,7 +76,7 @@ class Adjacency:
 
     Attributes
     ----------
-    vertex : (t, 3) int64, a vertex id per corner (equal positions, equal ids)
+    vertex : (t, 3) int64, a vertex id per corner (equal positions within the tolerance, equal ids)
     neighbour : (t, 3) int64, the triangle across edge k, -1 on a boundary
     edge : (t, 3) int64, the index of that edge in the neighbour
     """
@@ -83,40 +86,16 @@ class Adjacency:
     edge: np.ndarray
 
 
-# vertex_ids hashes positions per vertex while the vertex indices stay below this many per corner
-VERTEX_INDEX_PER_CORNER = 4
-
-
 def vertex_ids(positions, vertex_index=None):
-    """(t, 3) int64 ids of the corners' positions: equal positions (exactly; -0.0 equals 0.0),
-    equal ids, from 0 up without gaps. Only their equality means anything (every use compares
-    them): the numpy path numbers the positions in sorted order, the compiled set-up (by hashing)
-    in order of first occurrence. ``vertex_index`` ((t, 3) ints or None, the soup's): the
-    compiled set-up hashes a position per vertex instead of per corner (the same ids), unless
-    two corners of a vertex differ in position."""
-    flat = positions.reshape(-1, 3) + 0.0
-    fast = _accel.setup_kernels()
-    if fast is not None:
-        bits = np.ascontiguousarray(flat).view(np.int64)
-        index = None if vertex_index is None else np.ascontiguousarray(vertex_index, dtype=np.int64).ravel()
-        # (the kernel's tables have a row per vertex index: not for indices far beyond the corners)
-        count = int(index.max()) + 1 if index is not None and index.size else 0
-        if 0 < count <= VERTEX_INDEX_PER_CORNER * index.size:
-            ids = fast.vertex_rows(bits, index, count)
-            if ids.size == bits.shape[0]:
-                return ids.reshape(-1, 3)
-        return fast.distinct_rows(bits)[0].reshape(-1, 3)
-    order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
-    ordered = flat[order]
-    new = np.ones(order.size, dtype=bool)
-    new[1:] = (ordered[1:] != ordered[:-1]).any(axis=1)
-    ids = np.empty(order.size, dtype=np.int64)
-    ids[order] = np.cumsum(new) - 1
-    return ids.reshape(-1, 3)
+    """(t, 3) int64 ids of the corners' positions: positions within ``tolerances.POSITION`` of
+    the mesh's bounding-box diagonal share one (:func:`core.weld.vertex_ids`, the same ids on
+    the numpy and the compiled path)."""
+    return _weld.vertex_ids(positions, vertex_index)
 
 
 def mesh_adjacency(positions, vertex_index=None):
-    """Triangles sharing an edge, matched by the exact positions of the edge's two corners.
+    """Triangles sharing an edge, matched by the positions of the edge's two corners (equal
+    within ``tolerances.POSITION`` of the mesh's size: :func:`vertex_ids`).
 
     Parameters
     ----------

@@ -86,6 +86,15 @@ def fan_soup(count=3000):
     return TriangleSoup(pos, nor, uvs, np.tile([1.0, 0.0, 0.0, 1.0], (len(pos), 3, 1)))
 
 
+def rounded_island_sphere():
+    """island_sphere with every corner moved on its own by up to 1e-7 of the mesh's size (a mesh
+    split along every edge, its corners rounded): one within tolerances.POSITION."""
+    soup = island_sphere(32, 16)[0]
+    rng = np.random.default_rng(5)
+    moved = soup.positions + rng.uniform(-1e-7, 1e-7, soup.positions.shape)
+    return TriangleSoup(moved, soup.normals, soup.uvs, soup.tangents)
+
+
 SOUPS = {
     "fan": fan_soup,
     "plane": lambda: plane_mesh(6),
@@ -93,19 +102,11 @@ SOUPS = {
     "torus": lambda: torus_mesh(32, 16),
     "wrapping torus": lambda: torus(32, 16),
     "island sphere": lambda: island_sphere(32, 16)[0],
+    "rounded island sphere": rounded_island_sphere,
     "split plane": split_plane,
     "awkward": awkward_soup,
     **{f"random {seed}": (lambda seed=seed: random_soup(seed)) for seed in range(4)},
 }
-
-
-def first_occurrence(ids):
-    """Ids renumbered from 0 in order of first occurrence: equal for two numberings of the same
-    partition (the compiled vertex ids are already so numbered)."""
-    _, first, inverse = np.unique(ids.ravel(), return_index=True, return_inverse=True)
-    renumber = np.empty(first.size, dtype=np.int64)
-    renumber[np.argsort(first)] = np.arange(first.size)
-    return renumber[inverse].reshape(ids.shape)
 
 
 def setup_arrays(soup, width, height):
@@ -122,7 +123,7 @@ def setup_arrays(soup, width, height):
     s = RasterSetup(soup.uvs, width, height)
     out["surface areas"] = seams.surface_areas(soup.positions)
     adjacency = seams.mesh_adjacency(soup.positions)
-    out.update(vertex=first_occurrence(adjacency.vertex), neighbour=adjacency.neighbour, edge=adjacency.edge)
+    out.update(vertex=adjacency.vertex, neighbour=adjacency.neighbour, edge=adjacency.edge)
     tri, edge = seams.seam_edges(adjacency, s.fixed, s.area2, s.islands)
     out.update(seam_tri=tri, seam_edge=edge, half=seams.half_seams(adjacency, s.fixed))
     out["before"], out["after"] = seams._border_neighbours(s, soup.uvs, tri, edge)
@@ -154,9 +155,9 @@ def test_the_compiled_set_up_gives_the_numpy_set_ups_arrays(name):
         got = compiled[key]
         assert got.dtype == expected.dtype and got.shape == expected.shape, (key, got.dtype, expected.dtype)
         assert np.array_equal(got, expected, equal_nan=got.dtype.kind == "f"), key
-    if name in ("island sphere", "split plane", "wrapping torus"):
+    if name in ("island sphere", "rounded island sphere", "split plane", "wrapping torus"):
         assert reference["seam_tri"].size > 0 and reference["ghosts.source"].size > 0  # the cases test seams
-    assert np.array_equal(seams.vertex_ids(soup.positions), compiled["vertex"])  # numbered by first occurrence
+    assert np.array_equal(seams.vertex_ids(soup.positions), compiled["vertex"])
     if name == "awkward":
         assert (reference["area2 True"] == 0).sum() >= 2 and (reference["neighbour"] < 0).any()
 
@@ -268,14 +269,46 @@ def rasterize_count(setup, x0, y0, x1, y1):
 
 
 def test_vertex_ids_number_the_distinct_positions():
-    """The numpy path numbers the distinct positions in (x, y, z) order, the compiled set-up in
-    order of first occurrence; -0.0 equals 0.0 in both."""
+    """Both paths number the distinct positions in order of first occurrence; -0.0 equals 0.0."""
     positions = np.array([[[1.0, 0.0, 0.0], [0.0, -0.0, 2.0], [0.0, 0.0, 2.0]],
                           [[-1.0, 5.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -3.0]]])
     assert accel.setup_kernels() is not None
     assert seams.vertex_ids(positions).tolist() == [[0, 1, 1], [2, 0, 3]]
     with accel.numpy_path():
-        assert seams.vertex_ids(positions).tolist() == [[3, 2, 2], [0, 3, 1]]
+        assert seams.vertex_ids(positions).tolist() == [[0, 1, 1], [2, 0, 3]]
+
+
+def test_points_within_the_tolerance_are_one_on_both_paths():
+    """The compiled near_roots against the numpy twin and against every pair compared: clouds of
+    points on a lattice of about the tolerance (near pairs across cell borders, chains, groups)."""
+    from displaced_normals.core import fast_setup, weld
+    rng = np.random.default_rng(11)
+    tol = 1e-6
+    joined = 0
+    for _ in range(60):
+        n = int(rng.integers(2, 300))
+        points = rng.integers(0, 6, (n, 3)) * tol * rng.choice([0.5, 1.0, 3.0]) + rng.normal(0, 0.2 * tol, (n, 3))
+        group = rng.integers(0, 3, n)
+        lo, cell = points.min(axis=0), weld.CELL_WIDTH * tol
+        got = fast_setup.near_roots(points, group, lo, cell, tol)
+        np.testing.assert_array_equal(got, weld.near_roots_numpy(points, group, lo, cell, tol))
+        near = (np.abs(points[:, None] - points[None]) <= tol).all(axis=-1) & (group[:, None] == group[None])
+        label = np.arange(n)
+        while True:  # each point's smallest index reachable through near pairs
+            new = np.minimum(label, np.where(near, label[None, :], n).min(axis=1))
+            if np.array_equal(new, label):
+                break
+            label = new
+        np.testing.assert_array_equal(got, label)
+        joined += int((got != np.arange(n)).sum())
+    assert joined > 1000
+    # a soup whose corners are rounded apart: the exact soup's ids, on both paths
+    exact = seams.vertex_ids(island_sphere(32, 16)[0].positions)
+    rounded = rounded_island_sphere().positions
+    assert np.unique(rounded.reshape(-1, 3), axis=0).shape[0] == rounded.size // 3  # no two corners equal
+    np.testing.assert_array_equal(seams.vertex_ids(rounded), exact)
+    with accel.numpy_path():
+        np.testing.assert_array_equal(seams.vertex_ids(rounded), exact)
 
 
 @pytest.mark.parametrize("surface,overrides", [
@@ -283,6 +316,7 @@ def test_vertex_ids_number_the_distinct_positions():
     ("island sphere", dict(margin_type="ADJACENT_FACES", bitangent="VERTEX")),
     ("wrapping torus", dict(samples=4)),
     ("split plane", dict(method="SMOOTH", margin_type="ADJACENT_FACES")),
+    ("rounded island sphere", dict(method="SMOOTH", margin_type="ADJACENT_FACES")),
     ("awkward", dict(space="OBJECT", maps="ALL")),
 ])
 def test_a_bake_with_the_compiled_set_up_gives_the_same_maps(monkeypatch, surface, overrides):
@@ -374,11 +408,15 @@ def test_vertex_ids_through_the_mesh_vertices_are_the_corners_own(name, monkeypa
 
 def test_the_vertex_index_check_finds_one_stray_corner():
     """One corner moved off its vertex's position: the per-vertex hashing is refused (empty),
-    and vertex_ids tells that corner apart."""
+    and vertex_ids tells that corner apart (moved beyond tolerances.POSITION), or keeps it
+    with its vertex (moved by a rounding)."""
     soup = plane_mesh(6)
     assert soup.vertex_index is not None and accel.setup_kernels() is not None
     positions = soup.positions.copy()
     positions[7, 1] += 1e-9
+    rounded = seams.vertex_ids(positions, soup.vertex_index)
+    assert np.array_equal(rounded, seams.vertex_ids(soup.positions))
+    positions[7, 1] += 1e-4
     bits = np.ascontiguousarray(positions.reshape(-1, 3) + 0.0).view(np.int64)
     fast = accel.setup_kernels()
     count = int(soup.vertex_index.max()) + 1

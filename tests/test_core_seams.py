@@ -264,17 +264,36 @@ def test_neighbours_are_unfolded_onto_the_seam_as_the_chart_continues(sphere):
         assert (tangents[..., 3][islands == k] == np.sign(np.linalg.det(LAYOUTS[k][0]))).all(), k
 
 
-def test_edges_of_different_positions_are_boundaries():
-    """Matching is by exact positions: the analytic sphere_mesh's last column differs from its
-    first by a rounding of sin(2 pi) (1e-16), so its u seam is a boundary, while island_sphere's
-    (copied positions) is not."""
+def test_edges_match_within_the_position_tolerance():
+    """Edges are matched by positions equal within tolerances.POSITION (1e-6) of the mesh's
+    bounding-box diagonal: the analytic sphere_mesh's last column differs from its first by a
+    rounding of sin(2 pi) (1e-16) and its u seam continues, as island_sphere's (copied
+    positions) does; every corner moved on its own by 1e-7 of the diagonal (a mesh split along
+    every edge, its corners rounded) keeps every edge; corners moved by 1e-5 make every edge a
+    boundary."""
+    from displaced_normals.core import tolerances
+
     from analytic import sphere_mesh
-    for soup, closed in ((sphere_mesh(16, 8), False), (island_sphere(16, 8, [(np.eye(2), np.zeros(2))])[0], True)):
+    assert tolerances.POSITION == 1e-6
+    exact = island_sphere(16, 8, [(np.eye(2), np.zeros(2))])[0]
+    reference = seams.mesh_adjacency(exact.positions)
+    rng = np.random.default_rng(3)
+    diagonal = np.linalg.norm(np.ptp(exact.positions.reshape(-1, 3), axis=0))
+    for soup, closed in ((sphere_mesh(16, 8), True), (exact, True)):
         adjacency = seams.mesh_adjacency(soup.positions)
         first = soup.uvs[:, :, 0].max(axis=1) <= 1 / 16 + 1e-12
         last = soup.uvs[:, :, 0].min(axis=1) >= 15 / 16 - 1e-12
         across = last[np.where(adjacency.neighbour >= 0, adjacency.neighbour, 0)] & (adjacency.neighbour >= 0)
         assert across[first].any(axis=1).sum() == (8 if closed else 0), closed  # one face per row
+    for jitter, kept in ((1e-7, True), (1e-5, False)):
+        moved = exact.positions + rng.uniform(-1, 1, exact.positions.shape) * jitter * diagonal
+        adjacency = seams.mesh_adjacency(moved)
+        if kept:
+            np.testing.assert_array_equal(adjacency.neighbour, reference.neighbour)
+            np.testing.assert_array_equal(adjacency.edge, reference.edge)
+        else:
+            assert (adjacency.neighbour == -1).all()
+    assert (reference.neighbour >= 0).sum() > 0.8 * reference.neighbour.size  # (the poles' triangles have none)
 
 
 # =========================================================================== full neighbourhoods
