@@ -1,11 +1,12 @@
 """UDIM tile sets: one map per UV tile, each baked as an ordinary bake.
 
 Tile ``1001 + u_tile + 10 v_tile`` holds the UVs ``u_tile <= u <= u_tile + 1``,
-``v_tile <= v <= v_tile + 1``; ``u_tile`` runs from 0 to 9 and ``v_tile`` from 0 to 99 (tiles
-1001 to 2000). Every tile the UVs touch (a triangle's UV area overlaps it) is baked at the
-map size through :func:`core.pipeline.iter_bake`, one tile at a time, so memory is that of one
-tile. A triangle that crosses a tile border is split between the tiles: each tile rasterizes
-its own part.
+``v_tile <= v <= v_tile + 1``, and those within ``tolerances.UV`` (1e-5) outside its border (a
+rounding error: Smart UV Project leaves islands 1e-7 outside the square); ``u_tile`` runs from 0
+to 9 and ``v_tile`` from 0 to 99 (tiles 1001 to 2000). Every tile the UVs touch (a triangle's
+UV area overlaps it) is baked at the map size through :func:`core.pipeline.iter_bake`, one tile
+at a time, so memory is that of one tile. A triangle that crosses a tile border is split
+between the tiles: each tile rasterizes its own part.
 
 Each tile is baked as a map larger than the tile by ``extend = margin + 1 + 2 blur`` texels on
 every side, with the tile's UVs shifted into place, then cut to the tile: the ring around the
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import tolerances
 from .displacement import SurfaceDirection, SurfacePoints, has_derivatives
 from .errors import MeshError
 from .pipeline import NO_TEXEL, BakeResult, NoTexelError, iter_bake
@@ -66,9 +68,18 @@ def _overlaps(tri, cells):
     return keep
 
 
+def on_borders(uvs):
+    """UVs within ``tolerances.UV`` of a tile border (an integer) moved onto it: a rounding error
+    outside a tile's border belongs to the tile (float64 array of the same shape)."""
+    uvs = np.asarray(uvs, dtype=np.float64)
+    border = np.rint(uvs)
+    return np.where(np.abs(uvs - border) <= tolerances.UV, border, uvs)
+
+
 def tile_cells(uvs):
     """The unit UV cells ``(u_tile, v_tile)`` whose interior a triangle of positive UV area
-    overlaps.
+    overlaps, its corners within ``tolerances.UV`` of a tile border taken on it (a triangle
+    reaching no farther into a cell covers no texel there: see ``core.tolerances``).
 
     Parameters
     ----------
@@ -83,6 +94,7 @@ def tile_cells(uvs):
     for start in range(0, uvs.shape[0], _CHUNK):
         tri = uvs[start:start + _CHUNK]
         tri = tri[np.isfinite(tri).all(axis=(1, 2)) & (_tri_area2(tri) != 0)]
+        tri = on_borders(tri)
         lo = np.floor(tri.min(axis=1)).astype(np.int64)
         hi = np.ceil(tri.max(axis=1)).astype(np.int64) - 1
         span = hi - lo + 1

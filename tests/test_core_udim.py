@@ -157,3 +157,38 @@ def test_a_grazed_tile_is_baked_as_background_and_a_set_without_texels_is_refuse
                         tiny, np.tile([1, 0, 0, 1.0], (1, 3, 1)))
     with pytest.raises(MeshError, match="the UV map covers no texel"):
         bake_udim(soup, HEIGHT, BakeSettings(width=8, height=8))
+
+
+def test_uvs_a_rounding_error_outside_a_tile_belong_to_it():
+    """UVs within tolerances.UV (1e-5) of a tile's border, outside it, count as inside: in the
+    tile checks (no neighbouring tile touched, none refused, no hint for the 0..1 square) and in
+    the bake (the rasterizer covers no texel of the tile beyond, at any map size: the
+    tolerance is less than half a texel of the largest map). A grid in tile 1002 whose border
+    UVs lie 1e-7 outside it (a float32 rounding) bakes as the same grid exactly inside."""
+    from displaced_normals.core import tolerances
+    from displaced_normals.core.settings import MAX_SIZE
+    assert tolerances.UV == 1e-5 and tolerances.UV * MAX_SIZE < 0.5
+    below = np.array([[[1.2, -8.8e-8], [1.8, -8.8e-8], [1.5, 0.7]]])  # Smart UV Project's Suzanne
+    assert udim.tiles_of(below) == [1002]
+    assert udim.tiles_of(np.array([[[9.2, 0.2], [10.0 + 9.5e-7, 0.2], [9.5, 0.6]]])) == [1010]  # u near 10
+    assert udim.tiles_of(np.array([[[0.2, 0.2], [1.0 + 9e-6, 0.2], [0.5, 1.0 + 9e-6]]])) == [1001]
+    assert udim.tile_hint(np.array([[[0.2, 0.2], [1.0 + 1e-7, 0.2], [0.5, 1.0 + 1e-7]]])) == ""
+    # beyond the tolerance the next tile is touched (and below v = 0 refused)
+    assert udim.tiles_of(np.array([[[0.2, 0.2], [1.0 + 2e-5, 0.2], [0.5, 0.6]]])) == [1001, 1002]
+    with pytest.raises(MeshError, match="v -2e-05 to"):
+        udim.tiles_of(below - [0.0, 2e-5 - 8.8e-8])
+
+    v, t, uv = grid(6, 6, lambda x, y: np.stack([1.0 + x, y], 1))
+    rounded = uv.copy()
+    for axis, border, outward in ((0, 1.0, -1), (0, 2.0, 1), (1, 0.0, -1), (1, 1.0, 1)):
+        rounded[rounded[:, axis] == border, axis] += outward * 1e-7
+    assert (rounded[:, 0] < 1.0).any() and (rounded[:, 0] > 2.0).any() and (rounded[:, 1] < 0.0).any()
+    assert (rounded[:, 1] > 1.0).any()
+    settings = BakeSettings(width=32, height=32, maps="ALL", margin=4)
+    ref, ref_tiles = bake_udim(soup_of([(v, t, uv)]), HEIGHT, settings)
+    got, got_tiles = bake_udim(soup_of([(v, t, rounded)]), HEIGHT, settings)
+    assert ref.tiles == got.tiles == [1002] == sorted(got_tiles)
+    maps, coverage = got_tiles[1002]
+    assert np.array_equal(coverage, ref_tiles[1002][1]) and coverage.all()
+    for name, values in maps.items():
+        assert np.abs(values - ref_tiles[1002][0][name]).max() < 1e-6, name

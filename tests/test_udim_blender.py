@@ -114,3 +114,39 @@ def test_bake_selected_with_one_failing_object(bpy, tmp_path):
     assert "A_displaced_normal" in bpy.data.images and "C_displaced_normal" not in bpy.data.images
     from displaced_normals.operators.bridge import status
     assert any(w.startswith("C: the UV map covers no texel") for w in status.warnings(bpy.context.scene))
+
+
+def test_smart_projected_suzanne_in_tile_1002_bakes_as_that_tile(bpy, tmp_path):
+    """Smart UV Project leaves Suzanne's islands a rounding error outside the 0..1 square (v
+    down to -1e-7); moved into tile 1002 they bake as that tile alone, as the same UVs clamped
+    into the tile do: the UVs within tolerances.UV of a tile's border belong to the tile."""
+    from displaced_normals.core.files import read_exr
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    bpy.ops.mesh.primitive_monkey_add()
+    obj = bpy.context.active_object
+    obj.name = "Suzanne"
+    bpy.ops.object.mode_set(mode='EDIT')
+    bpy.ops.mesh.select_all(action='SELECT')
+    bpy.ops.uv.smart_project()
+    bpy.ops.object.mode_set(mode='OBJECT')
+    move_uvs_raw(obj, 1.0, 0.0)
+    layer = obj.data.uv_layers[0].uv
+    uv = np.empty(len(layer) * 2, dtype=np.float32)
+    layer.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2)
+    outside = max(1.0 - uv[:, 0].min(), uv[:, 0].max() - 2.0, -uv[:, 1].min(), uv[:, 1].max() - 1.0)
+    assert 0 < outside < 1e-5  # Smart UV Project's rounding (1e-7 below v = 0 on Blender 4.2 to 5.3)
+    job = dict(expression="0.03 * sin(9 * Px) * cos(7 * Pz)", width=64, height=64, margin=4, images=False)
+    outcome = bake_object(obj, bpy.context.evaluated_depsgraph_get(),
+                          Job(**job, filepath=str(tmp_path / "suzanne.<UDIM>.exr")))
+    assert outcome.result.tiles == [1002]
+    assert outcome.files == [str(tmp_path / "suzanne.1002.exr")]
+    got = read_exr(outcome.files[0])
+    layer.foreach_set("vector", np.clip(uv, [1.0, 0.0], [2.0, 1.0]).astype(np.float32).ravel())
+    clamped = bake_object(obj, bpy.context.evaluated_depsgraph_get(),
+                          Job(**job, filepath=str(tmp_path / "clamped.<UDIM>.exr")))
+    assert clamped.result.tiles == [1002]
+    ref = read_exr(clamped.files[0])
+    assert (ref["coverage"][..., 0] > 0).sum() > 1000
+    for name in ("displaced_normal", "coverage"):
+        assert np.abs(got[name] - ref[name]).max() < 1e-6, name
