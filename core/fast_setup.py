@@ -576,17 +576,13 @@ def _cell_slot(g, a, b, c, mask):
 
 
 @numba.njit(**_JIT)
-def near_roots(values, group, lo, cell, tol):
-    """:func:`core.weld.near_roots_numpy`, the same (n,) int64 array: for each row of ``values``
-    ((n, 3) float64) the smallest index of the rows joined to it by chains of near pairs (the
-    same ``group``, every coordinate within ``tol``), found in the row's own cell (of width
-    ``cell`` from ``lo``) and the neighbouring cells across the borders it lies within ``tol``
-    of. The cells are hashed (each slot the last row of its cell, compared in full; each row
-    links to the row of its cell before it), the components joined by union, the smaller root
-    the root."""
+def _near_cells(values, lo, cell, tol):
+    """Each row's cell ((n, 3) int64) and the neighbouring cell to search along each axis ((n, 3)
+    int8: -1 within ``tol`` of the lower border, +1 of the upper one, 0 none):
+    :func:`core.weld._cells`."""
     n = values.shape[0]
     q = np.empty((n, 3), np.int64)
-    step = np.empty((n, 3), np.int8)  # the neighbour to search along each axis (0: none)
+    step = np.empty((n, 3), np.int8)
     edge = tol / cell
     for i in range(n):
         for k in range(3):
@@ -595,43 +591,61 @@ def near_roots(values, group, lo, cell, tol):
             q[i, k] = np.int64(f)
             frac = r - f
             step[i, k] = -1 if frac <= edge else (1 if frac >= 1.0 - edge else 0)
+    return q, step
+
+
+@numba.njit(inline="always")
+def _cell_head(table, q, group, g, a, b, c, mask):
+    """The slot of cell (g, a, b, c) in ``table`` (its last row), or the empty slot it would take."""
+    h = _cell_slot(g, a, b, c, mask)
+    while True:
+        j = table[h]
+        if j < 0 or (group[j] == g and q[j, 0] == a and q[j, 1] == b and q[j, 2] == c):
+            return h
+        h = (h + 1) & mask
+
+
+@numba.njit(**_JIT)
+def _cell_lists(q, group):
+    """The rows by cell: a hash table (a slot per cell, its last row, -1 where empty; size a
+    power of two at least twice the rows) and, per row, the row of its cell before it (-1)."""
+    n = q.shape[0]
     size = 1024
     while size < 2 * n:
         size *= 2
-    mask = size - 1
     table = np.full(size, -1, np.int32)
     following = np.full(n, -1, np.int32)
     for i in range(n):
-        g, a, b, c = group[i], q[i, 0], q[i, 1], q[i, 2]
-        h = _cell_slot(g, a, b, c, mask)
-        while True:
-            j = table[h]
-            if j < 0:
-                table[h] = i
-                break
-            if group[j] == g and q[j, 0] == a and q[j, 1] == b and q[j, 2] == c:
-                following[i] = j
-                table[h] = i
-                break
-            h = (h + 1) & mask
+        h = _cell_head(table, q, group, group[i], q[i, 0], q[i, 1], q[i, 2], size - 1)
+        following[i] = table[h]
+        table[h] = i
+    return table, following
+
+
+@numba.njit(**_JIT)
+def near_roots(values, group, lo, cell, tol):
+    """:func:`core.weld.near_roots_numpy`, the same (n,) int64 array: for each row of ``values``
+    ((n, 3) float64) the smallest index of the rows joined to it by chains of near pairs (the
+    same ``group``, every coordinate within ``tol``), found in the row's own cell (of width
+    ``cell`` from ``lo``) and the neighbouring cells across the borders it lies within ``tol``
+    of. The cells are hashed (:func:`_cell_lists`), the components joined by union, the smaller
+    root the root."""
+    n = values.shape[0]
+    q, step = _near_cells(values, lo, cell, tol)
+    table, following = _cell_lists(q, group)
+    mask = table.size - 1
     parent = np.arange(n)
     for i in range(n):
-        g = group[i]
         for d in range(8):
-            if ((d & 1 and step[i, 0] == 0) or (d & 2 and step[i, 1] == 0) or (d & 4 and step[i, 2] == 0)):
-                continue
+            if (d & 1 and step[i, 0] == 0) or (d & 2 and step[i, 1] == 0) or (d & 4 and step[i, 2] == 0):
+                continue  # not near that border
             if d == 0:
                 j = following[i]  # the rows of its cell before it (each pair once)
             else:
                 a = q[i, 0] + (step[i, 0] if d & 1 else 0)
                 b = q[i, 1] + (step[i, 1] if d & 2 else 0)
                 c = q[i, 2] + (step[i, 2] if d & 4 else 0)
-                h = _cell_slot(g, a, b, c, mask)
-                while True:
-                    j = table[h]
-                    if j < 0 or (group[j] == g and q[j, 0] == a and q[j, 1] == b and q[j, 2] == c):
-                        break
-                    h = (h + 1) & mask
+                j = table[_cell_head(table, q, group, group[i], a, b, c, mask)]
             while j >= 0:
                 if (abs(values[i, 0] - values[j, 0]) <= tol and abs(values[i, 1] - values[j, 1]) <= tol
                         and abs(values[i, 2] - values[j, 2]) <= tol):

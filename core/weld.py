@@ -10,7 +10,8 @@ cell's border, in the neighbouring cell across that border; so a row searches it
 the (usually no) neighbours it is that close to. :func:`near_roots` gives, for each row, the
 smallest index of its component; the compiled set-up (``core.fast_setup.near_roots``, by
 hashing the cells) gives the same array as the numpy code here (by sorting them): both test the
-same candidates with the same arithmetic.
+same candidates with the same arithmetic (a pair apart by the tolerance itself, to within a
+rounding of the cell coordinates, may go unfound: alike on both paths).
 
 The vertex ids of a soup's corners (:func:`vertex_ids`): exactly equal positions first (most
 corners of a mesh share a vertex: those are many, and cheap to hash), then the distinct
