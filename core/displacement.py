@@ -31,9 +31,12 @@ class Displacement(Protocol):
 
     ``thread_safe`` : bool. False keeps every call on the thread that started the bake (the
     pool then rasterizes and finishes tiles around it); True lets worker threads call it.
-    Optional ``exclusive`` : bool, True for a source that must run alone: no worker thread
-    works while it is called (the whole bake then runs on one thread between its calls too;
-    Cycles' bake operator on Blender 4.5 has crashed with Python threads running beside it).
+    Optional ``exclusive`` : bool, True for a source that must run alone: no other thread of
+    the bake exists while it is called (no worker and no helper thread: the whole bake then
+    runs on one thread between its calls too). Cycles' bake operator needs that on the bpy
+    of Blender 4.2 and 4.5 (Python 3.11): it runs without the GIL and reads the context
+    override's Python dict while another Python thread may hold the GIL (Blender then takes
+    it for its own), and segfaults when that thread lets the GIL go meanwhile.
 
     Optional methods, called by the front ends when present: ``prepare()`` once before the
     first call (make temporary data), ``release()`` once after the last, also when the bake

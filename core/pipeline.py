@@ -265,7 +265,9 @@ class _Baker:
         self._continuing = settings.method == "PAPER" or self.bake_margins
         self._continuation = self._helper = self._cores = None
         self._thread = threading.local()
-        if self._continuing and settings.worker_count > 1:
+        # an exclusive source (Cycles' bake) runs with no other thread of the bake alive: the
+        # ghosts are then built here, before the first tile, and no helper thread is started
+        if self._continuing and settings.worker_count > 1 and not _displacement.is_exclusive(displacement):
             # on a helper thread: the mesh's edge matching (it needs only the positions) while this
             # one sets up the rasterizer, its islands and the corner tables; then the ghosts, while
             # the tiles that read none begin (:meth:`_ghost_layer`). The helper holds one of the

@@ -761,6 +761,31 @@ def test_apply_to_material_keeps_the_displacement_and_warns(scene):
                for w in outcome.warnings), outcome.warnings
 
 
+@pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])
+def test_cycles_bakes_with_no_other_thread_of_the_bake_alive(scene, monkeypatch, method):
+    """Every Cycles bake of a material bake runs with no thread of ours beside it, with the
+    settings that start the pipeline's helper thread (baked Adjacent Faces margins, the paper
+    method, two threads): on Blender 4.2 and 4.5 the bake operator segfaulted (1 bake in 219)
+    when that thread, building the seams' ghosts, held and let go the GIL meanwhile."""
+    import threading
+
+    from displaced_normals.operators.bridge import material_eval
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    before = set(threading.enumerate())
+    others = []
+    original = material_eval.run_bake
+
+    def run_bake():
+        others.append([th.name for th in threading.enumerate() if th not in before])
+        original()
+    monkeypatch.setattr(material_eval, "run_bake", run_bake)
+    bake(bpy, obj, source='MATERIAL', method=method, margin=16, margin_type='ADJACENT_FACES', threads=2)
+    assert others and not any(others), others
+
+
 def test_bake_script_material(scene, tmp_path):
     bpy = scene
     obj = add_sphere(bpy)

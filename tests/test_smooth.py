@@ -394,21 +394,26 @@ def test_a_source_that_must_stay_on_one_thread_bakes_the_same():
     np.testing.assert_array_equal(a.maps["displaced_normal"], b.maps["displaced_normal"])
 
 
-def test_an_exclusive_source_runs_with_no_worker_thread_working():
+@pytest.mark.parametrize("method, margin", [("SMOOTH", 0), ("SMOOTH", 8), ("PAPER", 0), ("PAPER", 8)])
+def test_an_exclusive_source_runs_with_no_other_thread_alive(method, margin):
     """A source that must run alone (``exclusive``: Cycles' bake, for the material source) is
-    called while no worker thread of the bake exists, and bakes the same maps."""
+    called while no other thread of the bake exists: neither a worker nor the helper thread that
+    builds the ghosts across the seams (the paper method, and baked Adjacent Faces margins,
+    started it beside the first tiles: Blender 4.5's bake then crashed), and bakes the same maps."""
     import threading
     soup = sphere_mesh(16, 8)
-    s = BakeSettings(width=128, height=64, margin=0, threads=2, tile=32)
-    workers_seen = []
+    s = BakeSettings(width=128, height=64, margin=margin, threads=2, tile=32, method=method)
+    before = set(threading.enumerate())
+    others_seen = []
 
     class Alone(PointFunction):
         exclusive = True
 
         def __call__(self, points):
-            workers_seen.append(sum(t.name.startswith("ThreadPoolExecutor") for t in threading.enumerate()))
+            others_seen.append([t.name for t in threading.enumerate()
+                                if t not in before and t is not threading.current_thread()])
             return super().__call__(points)
     a = bake(soup, PointFunction(offset_n), s)
     b = bake(soup, Alone(offset_n, thread_safe=False), s)
     np.testing.assert_array_equal(a.maps["displaced_normal"], b.maps["displaced_normal"])
-    assert len(workers_seen) > 4 and max(workers_seen) == 0
+    assert len(others_seen) > 4 and not any(others_seen), others_seen

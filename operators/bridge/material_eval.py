@@ -323,9 +323,12 @@ class MaterialDisplacement:
     displacement, evaluated by Cycles. Returns (k, 3) object-space offsets.
 
     Not thread safe: Cycles' bake operator runs on the thread that started the bake; and
-    exclusive: the bake runs on that one thread (Blender 4.5 has crashed in Cycles' bake while
-    the pipeline's worker threads ran numpy beside it). ``corner_data`` lists the mesh data the
-    front end reads into the soup's attributes.
+    exclusive: the whole bake runs on that one thread, with no worker or helper thread alive
+    (on the bpy of Blender 4.2 and 4.5, Python 3.11, the operator reads the ``temp_override``
+    dict without the GIL while another Python thread holds it, and segfaults in
+    ``BPY_context_member_get`` when that thread lets it go: 1 bake in 219 with the pipeline's
+    seams helper thread beside it, within 6 with a thread calling ``time.sleep(0)``).
+    ``corner_data`` lists the mesh data the front end reads into the soup's attributes.
     """
 
     thread_safe = False
