@@ -332,9 +332,12 @@ class _Baker:
         return sorted(tiles, key=waits)
 
     def close(self):
-        """Let the helper thread go (its work is done or no longer wanted)."""
+        """Let the helper thread go (its work is done or no longer wanted), and wait for it to
+        end: a bake (or a failed or cancelled one) leaves no thread of its own running behind it,
+        beside the next bake's exclusive source (Cycles' bake; up to a second of seams work on
+        a million triangles when the bake stops early)."""
         if self._helper is not None:
-            self._helper.shutdown(wait=False, cancel_futures=True)
+            self._helper.shutdown(wait=True, cancel_futures=True)
             self._helper = None
 
     def _set_up(self, soup, settings, clock, seconds):

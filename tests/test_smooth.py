@@ -399,7 +399,8 @@ def test_an_exclusive_source_runs_with_no_other_thread_alive(method, margin):
     """A source that must run alone (``exclusive``: Cycles' bake, for the material source) is
     called while no other thread of the bake exists: neither a worker nor the helper thread that
     builds the ghosts across the seams (the paper method, and baked Adjacent Faces margins,
-    started it beside the first tiles: Blender 4.5's bake then crashed), and bakes the same maps."""
+    started it beside the first tiles: Blender 4.5's bake then crashed; and the helper of the
+    bake before, let go without waiting, could still be running), and bakes the same maps."""
     import threading
     soup = sphere_mesh(16, 8)
     s = BakeSettings(width=128, height=64, margin=margin, threads=2, tile=32, method=method)
@@ -414,6 +415,8 @@ def test_an_exclusive_source_runs_with_no_other_thread_alive(method, margin):
                                 if t not in before and t is not threading.current_thread()])
             return super().__call__(points)
     a = bake(soup, PointFunction(offset_n), s)
+    # the bake before (with its helper thread for a shared source) leaves none running either
+    assert set(threading.enumerate()) <= before, set(threading.enumerate()) - before
     b = bake(soup, Alone(offset_n, thread_safe=False), s)
     np.testing.assert_array_equal(a.maps["displaced_normal"], b.maps["displaced_normal"])
     assert len(others_seen) > 4 and not any(others_seen), others_seen
