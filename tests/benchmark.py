@@ -40,7 +40,7 @@ against the default bake of the same object in the same process, with the margin
 of the bake's CPU time; the fragmented-UV case (the many-island object at 2048, Extend margins)
 prints that share against its target.
 
-The output is Markdown, ready to paste into the README.
+The output is Markdown, ready to paste into docs/speed.md.
 """
 
 import argparse

@@ -6,7 +6,7 @@ to the nearest point of the smooth surface the mesh stands for (a unit sphere, a
 ellipsoid), the displacement is applied there with that surface's normal and the texel's own
 UV, and the normal of the displaced surface is taken exactly. Meshes have their vertices on
 the surface and exact vertex normals. Run with ``pytest -s`` to see the tables;
-``tools/accuracy.py`` prints the README's table of both methods at three tessellations and
+``tools/accuracy.py`` prints docs/accuracy.md's table of both methods at three tessellations and
 1024 x 1024.
 
 Where the tolerances come from: the goal is the paper method's error halved on coarse meshes

@@ -1,4 +1,4 @@
-"""The README's accuracy table: both methods against the nearest-point reference of
+"""The accuracy table of docs/accuracy.md: both methods against the nearest-point reference of
 ``tests/analytic.py`` (the displaced smooth surface as each mesh's UVs map onto it) on a unit
 sphere, a torus and an ellipsoid at three tessellations, for a height and a normal-dependent
 offset.
