@@ -18,12 +18,29 @@ def _pages():
     return sorted(DOCS.glob("*.md"))
 
 
-def _relative_links(path):
+def _relative_links(path, anchors=False):
+    """The relative link targets of a page (URLs left out): files, or with ``anchors`` (file,
+    anchor) pairs, file '' for an anchor of the page itself."""
     out = []
     for target in LINK.findall(path.read_text(encoding="utf-8")):
-        if re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("#"):
-            continue  # a URL or an anchor of the page itself
-        out.append(target.split("#", 1)[0])
+        if re.match(r"[a-z][a-z0-9+.-]*:", target):
+            continue
+        file, _, anchor = target.partition("#")
+        if anchors:
+            out.append((file, anchor))
+        elif file:
+            out.append(file)
+    return out
+
+
+def _anchors(path):
+    """GitHub's anchors of a page's headings (outside code blocks)."""
+    out, fenced = set(), False
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        elif not fenced and re.match(r"#+ ", line):
+            out.add(re.sub(r"[^\w\- ]", "", line.lstrip("#").strip().lower()).replace(" ", "-"))
     return out
 
 
@@ -78,6 +95,10 @@ def test_every_relative_link_resolves():
         for target in _relative_links(path):
             if not (path.parent / target).exists():
                 broken.append(f"{path.relative_to(ROOT)}: {target}")
+        for file, anchor in _relative_links(path, anchors=True):
+            page = (path.parent / file) if file else path
+            if anchor and page.suffix == ".md" and page.exists() and anchor not in _anchors(page):
+                broken.append(f"{path.relative_to(ROOT)}: {file}#{anchor}")
     assert broken == []
 
 
@@ -111,5 +132,8 @@ def test_the_checks_see_what_is_missing(tmp_path):
     assert shipped_modules(tmp_path) == ["bake.py", "__init__.py", "core/a.py", "ui/__init__.py",
                                          "operators/bridge/b.py"]
     page = tmp_path / "page.md"
-    page.write_text("[a](missing.md) [b](page.md#x) [c](https://example.org) [d](#here)")
+    page.write_text("## Headless: `bake.py`\n```\n# not a heading\n```\n"
+                    "[a](missing.md) [b](page.md#x) [c](https://example.org) [d](#here)")
     assert _relative_links(page) == ["missing.md", "page.md"]
+    assert _relative_links(page, anchors=True) == [("missing.md", ""), ("page.md", "x"), ("", "here")]
+    assert _anchors(page) == {"headless-bakepy"}
