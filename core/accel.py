@@ -10,6 +10,11 @@ kernels are emitted as a module into the user's cache folder (:func:`cache_folde
 by numba from there, so a later session reads them instead of compiling them again.
 
 ``DNB_ACCEL=numpy`` in the environment forces the numpy path.
+
+Each bake asks :func:`bake_kernels` which path it takes (the one place it is decided) and the
+answer is recorded: :func:`paths_taken` lists them since :func:`reset`, which also forgets the
+loaded kernels, so that the next bake decides as in a fresh process (the tests reset between
+modules and check the path a test means to cover).
 """
 
 import hashlib
@@ -20,6 +25,8 @@ import time
 
 _lock = threading.Lock()
 _state = {}
+# the path of every bake since the last reset(), in the order they were decided
+_taken = []
 
 
 def _load():
@@ -60,8 +67,12 @@ def describe():
 
 def why_numpy(texels=None):
     """Why a bake of ``texels`` takes the numpy path: numba's absence, DNB_ACCEL, a test's
-    numpy_path, or a small bake before numba was loaded."""
-    if texels is not None and texels < LOAD_FROM and "kernels" not in _state and "numba" not in _state:
+    numpy_path, or a small bake before the kernels were loaded."""
+    if _state.get("forced"):
+        return "the numpy path was asked for"
+    if "numba" in _state and _state["numba"] is None:
+        return _state["reason"]
+    if texels is not None and texels < LOAD_FROM and "kernels" not in _state:
         return "a small bake: numba is loaded by bakes of 512 x 512 texels or more"
     numba, reason = _load()
     return reason if numba is None else "the numpy path was asked for"
@@ -175,6 +186,38 @@ def kernels(texels=None):
 SETUP_FROM = 250_000
 
 
+def bake_kernels(texels, triangles):
+    """A bake's path, decided here for every bake (core.pipeline; the UDIM tiles and every front
+    end bake through it) and recorded for :func:`paths_taken`: (the compiled kernels module, or
+    None on the numpy path; seconds spent loading them and, for a mesh of ``triangles``, the
+    compiled set-up: :func:`kernels`, :func:`load_setup`). ``texels``: the bake's size in
+    sub-samples."""
+    fast, seconds = kernels(texels)
+    if fast is not None:
+        seconds += load_setup(triangles)
+    with _lock:
+        _taken.append("numpy" if fast is None else "numba")
+    return fast, seconds
+
+
+def paths_taken():
+    """The path of every bake decided since :func:`reset` (or since the process began), in
+    order: a list of 'numba' and 'numpy'."""
+    with _lock:
+        return list(_taken)
+
+
+def reset():
+    """Forget the loaded kernels, the compiled set-up and expressions, any :class:`numpy_path`
+    in force and the record of :func:`paths_taken`: the next bake decides its path as in a fresh
+    process. numba's import (and DNB_ACCEL's verdict) stays: importing it again would change
+    nothing, and the kernels load again from numba's cache."""
+    with _lock:
+        for key in ("kernels", "setup", "expressions", "forced"):
+            _state.pop(key, None)
+        _taken.clear()
+
+
 def load_setup(triangles=None):
     """Load the compiled set-up kernels (once the bake's kernels are loaded) for a mesh of
     ``triangles`` (None: whatever its size); returns the seconds spent compiling or reading
@@ -218,7 +261,8 @@ class numpy_path:
 
     def __exit__(self, *exc):
         with _lock:
-            _state["forced"] -= 1
+            # 0 after a reset() inside the context
+            _state["forced"] = max(_state.get("forced", 0) - 1, 0)
 
 
 def expression_kernel(expression, grid=False, compile=False):

@@ -257,9 +257,7 @@ class _Baker:
         self.grid = settings.grid
         self.size = (settings.width * self.grid, settings.height * self.grid)
         # the kernels first: the set-up below is compiled too once they are loaded
-        self.fast, seconds = _accel.kernels(self.size[0] * self.size[1])
-        if self.fast is not None:
-            seconds += _accel.load_setup(len(soup))
+        self.fast, seconds = _accel.bake_kernels(self.size[0] * self.size[1], len(soup))
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         self._continuing = settings.method == "PAPER" or self.bake_margins
