@@ -39,7 +39,7 @@ SHIPPED_FILES = ("__init__.py", "bake.py", MANIFEST)
 SHIPPED_OPTIONAL = ("README.md", "LICENSE")
 SHIPPED_DIRS = ("core", "operators", "ui")
 # top-level names that must never reach the zip
-FORBIDDEN = ("tests", "tools", "docs", "out", "build", "dist", "Makefile", ".venv", ".ci", ".git",
+FORBIDDEN = ("tests", "tools", "docs", "out", "build", "dist", "Makefile", "pytest.ini", ".venv", ".ci", ".git",
              "wheels-cache")
 
 # Python versions of the Blender releases we support
