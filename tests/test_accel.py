@@ -28,13 +28,9 @@ from test_core_seams import island_sphere
 
 TOLERANCE = 1e-5
 
-pytestmark = pytest.mark.skipif(not accel.available(), reason="numba is not installed: no compiled path to compare")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def loaded_kernels():
-    """Small bakes use the kernels once loaded (larger ones load them)."""
-    accel.kernels()
+# the kernels loaded (small bakes then use them; skipped without numba) and no bake run unless a
+# test says otherwise: those comparing the two paths take both (conftest.bake_path)
+pytestmark = pytest.mark.bake_path("numba", baked=False)
 
 
 def both_paths(soup, displacement, settings):
@@ -77,6 +73,7 @@ SOUPS = {
 }
 
 
+@pytest.mark.bake_path("both")
 @pytest.mark.parametrize("surface,overrides", CASES, ids=[f"{s}-{'-'.join(f'{k}={v}' for k, v in o.items()) or 'paper'}"
                                                           for s, o in CASES])
 def test_the_compiled_path_gives_the_numpy_paths_maps(surface, overrides):
@@ -86,6 +83,7 @@ def test_the_compiled_path_gives_the_numpy_paths_maps(surface, overrides):
     assert_same_maps(compiled, reference)
 
 
+@pytest.mark.bake_path("both")
 def test_other_sources_and_heights_agree_too():
     """A plain function (no compiled expression: the generic gather) and a height expression."""
     soup = island_sphere(32, 16)[0]
@@ -95,6 +93,7 @@ def test_other_sources_and_heights_agree_too():
         assert_same_maps(*both_paths(soup, source, settings))
 
 
+@pytest.mark.bake_path("both")
 def test_udim_tiles_agree():
     soup = torus_mesh(32, 16)
     soup.uvs[:, :, 0] = soup.uvs[:, :, 0] * 2.0  # two tiles side by side: 1001 and 1002
@@ -119,6 +118,7 @@ def test_udim_tiles_agree():
         assert np.abs(fast_maps[number] - slow_maps[number]).max() <= TOLERANCE
 
 
+@pytest.mark.bake_path("both")
 def test_non_finite_displacement_is_counted_alike():
     soup = torus_mesh(24, 12)
     settings = BakeSettings(width=64, height=64, method="PAPER", margin_type="EXTEND", tile=32)
@@ -173,6 +173,7 @@ def test_the_kernel_source_holds_no_user_text():
     assert "16.0" in expression.scalar_source and "1.0005" in expression.scalar_source
 
 
+@pytest.mark.bake_path("numba")
 def test_compile_time_is_a_stage_of_its_own():
     """A new expression compiles in the first bake that needs it, as a 'compile' stage; the next
     bake of it has none. Smaller bakes do not compile it (numpy evaluates it faster than it
@@ -247,6 +248,7 @@ def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
             assert np.array_equal(a, b), reach
 
 
+@pytest.mark.bake_path("both")
 @pytest.mark.parametrize("config", [dict(method="PAPER", margin_type="EXTEND"),
                                     dict(method="PAPER", margin_type="ADJACENT_FACES", space="OBJECT"),
                                     dict()], ids=["paper-extend", "paper-adjacent-object", "defaults"])
@@ -369,6 +371,7 @@ def test_the_grid_kernel_of_generated_expressions():
         tried += 1
 
 
+@pytest.mark.bake_path("numba", setup=True)
 def test_no_kernel_compiles_during_a_bake():
     """The warm-up (core.accel._warm) compiles every kernel for the types and layouts the bakes
     pass, so compiling stays in the compile stage: after bakes of every configuration no kernel

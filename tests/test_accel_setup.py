@@ -19,15 +19,13 @@ from displaced_normals.core.soup import TriangleSoup
 from analytic import plane_mesh, sphere_mesh, torus_mesh
 from test_core_seams import island_sphere, torus
 
-pytestmark = [pytest.mark.skipif(not accel.available(), reason="numba is not installed: no compiled set-up"),
-              # the awkward soup's zero-area face: its ghosts' density ratio divides by zero (both paths)
-              pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def loaded_kernels():
-    accel.kernels()
-    accel.load_setup()
+pytestmark = [
+    # the kernels and the compiled set-up loaded (skipped without numba): most tests run the set-up
+    # alone, and forced to numpy for the reference (conftest.bake_path)
+    pytest.mark.bake_path("numba", setup=True, baked=False),
+    # the awkward soup's zero-area face: its ghosts' density ratio divides by zero (both paths)
+    pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning"),
+]
 
 
 def split_plane():
@@ -278,6 +276,7 @@ def test_vertex_ids_number_the_distinct_positions():
         assert seams.vertex_ids(positions).tolist() == [[3, 2, 2], [0, 3, 1]]
 
 
+@pytest.mark.bake_path("numba", setup=True)  # both bakes: the reference has the numpy set-up only
 @pytest.mark.parametrize("surface,overrides", [
     ("island sphere", dict()),
     ("island sphere", dict(margin_type="ADJACENT_FACES", bitangent="VERTEX")),

@@ -47,6 +47,10 @@ from analytic import (
 )
 from helpers import angle_deg, decode_colours
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it)
+pytestmark = pytest.mark.bake_path("numpy")
+
 FAN_CONSTANT = 5.0 / 12.0
 # The tiles compute in float32 (positions relative to a point of the tile): the fan's cross
 # products of texel-sized differences carry ~20 float32 epsilons (1.2e-7) of relative error,

@@ -13,6 +13,10 @@ from displaced_normals.core.pipeline import BakeSettings, DisplacementError, bak
 
 from analytic import plane_mesh
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it); a test that bakes says so
+pytestmark = pytest.mark.bake_path("numpy", baked=False)
+
 # numpy ufuncs and math agree to a few ulps; the compiled tree applies the same ufuncs
 VALUE_RTOL = 1e-13
 VALUE_ATOL = 1e-15
@@ -134,6 +138,7 @@ def test_height_and_offset_kinds():
     np.testing.assert_array_equal(compile_expression("2.5").evaluate(P, N, U, V), np.full(K, 2.5))
 
 
+@pytest.mark.bake_path("numpy")
 def test_height_bakes_like_the_same_offset_along_the_normal():
     """'h' and 'h*Nx, h*Ny, h*Nz' are the same displacement: identical maps."""
     soup = plane_mesh(4, normals=lambda x, y: np.stack([0.3 * x - 0.1, 0.2 * y, np.ones_like(x)], 1))
@@ -146,6 +151,7 @@ def test_height_bakes_like_the_same_offset_along_the_normal():
     np.testing.assert_allclose(a, b, atol=1e-6)
 
 
+@pytest.mark.bake_path("numpy")
 def test_non_finite_expression_is_refused_by_the_bake():
     soup = plane_mesh(2)
     with pytest.raises(DisplacementError, match="not finite"):

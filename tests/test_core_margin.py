@@ -13,6 +13,10 @@ from displaced_normals.core.tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT
 
 from analytic import plane_mesh
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it); a test that bakes says so
+pytestmark = pytest.mark.bake_path("numpy", baked=False)
+
 BG = np.array([0.5, 0.5, 1.0])
 BG2 = np.array([0.0, 0.0, 0.0])
 
@@ -158,6 +162,7 @@ def test_maps_without_whole_rows_fill_as_contiguous_ones():
 
 
 @pytest.mark.parametrize("space,neutral", [("TANGENT", NEUTRAL_TANGENT), ("OBJECT", NEUTRAL_OBJECT)])
+@pytest.mark.bake_path("numpy")
 def test_bake_margins(space, neutral):
     """A square island in the middle of the map: within the margin the nearest texel of the
     island, beyond it the neutral colour (zero for position maps), the same with small tiles.

@@ -10,6 +10,10 @@ import pytest
 from displaced_normals.core import raster
 from displaced_normals.core.raster import RasterSetup, rasterize
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it); a test that bakes says so
+pytestmark = pytest.mark.bake_path("numpy", baked=False)
+
 # UVs are snapped to 1/2**SUBPIXEL_BITS texel; a texel centre closer than this to an edge of
 # the unsnapped triangle may legitimately fall either way, so brute-force comparisons on
 # arbitrary float UVs ignore those texels.

@@ -21,6 +21,10 @@ from displaced_normals.core.settings import SAMPLE_COUNTS
 from analytic import plane_mesh, sphere_mesh, texel_centres
 from helpers import angle_deg, decode_colours
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it)
+pytestmark = pytest.mark.bake_path("numpy")
+
 SIZE = 48
 # detail of about four texels per wave: one sample per texel aliases (about 3.6 degrees mean
 # from the footprint average); the error of n x n samples falls about as 1 / n**2 (near the
@@ -55,6 +59,7 @@ def test_samples_are_a_larger_bake_box_filtered():
         assert err.max() < SAME_AS_LARGER_BAKE_DEG, (n, err.max())
 
 
+@pytest.mark.bake_path("numba")  # the reference: a bake of 576 x 576 texels, which loads the kernels
 def test_samples_come_closer_to_the_footprint_average():
     reference = footprint_average(plane_bake(SIZE * 12).maps["displaced_normal"], 12)
     errors = {}
@@ -103,6 +108,7 @@ def test_samples_give_identical_maps_across_threads_and_tiles(samples):
             np.testing.assert_array_equal(other[name], maps[0][0][name], err_msg=name)
 
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_sample_counts_other_than_squares_are_refused():
     for bad in (2, 3, 8, 81, 0):
         with pytest.raises(SettingsError, match="samples must be one of 1, 4, 9"):

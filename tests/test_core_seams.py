@@ -35,6 +35,10 @@ from analytic import (
 )
 from helpers import angle_deg, decode_colours
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it)
+pytestmark = pytest.mark.bake_path("numpy")
+
 BORDER_RATIO = 1.25
 MARGIN_RATIO = 1.25
 # Extend copies the border texel outward: against the surface that continues it is this many
@@ -209,6 +213,7 @@ def bake_sphere(soup, **kw):
 
 # =========================================================================== unfolding
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_neighbours_are_unfolded_onto_the_seam_as_the_chart_continues(sphere):
     """Every ghost of the four-island sphere lies where its island's chart, continued, puts its
     face: the similarity onto the shared UV edge is the chart's own continuation here (each
@@ -264,6 +269,7 @@ def test_neighbours_are_unfolded_onto_the_seam_as_the_chart_continues(sphere):
         assert (tangents[..., 3][islands == k] == np.sign(np.linalg.det(LAYOUTS[k][0]))).all(), k
 
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_edges_of_different_positions_are_boundaries():
     """Matching is by exact positions: the analytic sphere_mesh's last column differs from its
     first by a rounding of sin(2 pi) (1e-16), so its u seam is a boundary, while island_sphere's
@@ -496,6 +502,7 @@ def test_a_source_that_fails_beyond_the_texels_leaves_those_margins_to_extend(sp
     np.testing.assert_array_equal(r.maps["displaced_normal"][margin], extend.maps["displaced_normal"][margin])
 
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_margin_type_is_checked():
     for bad in ("ADJACENT", "extend", "", None):
         with pytest.raises(SettingsError, match="margin_type must be one of adjacent_faces, extend"):
@@ -521,6 +528,7 @@ def test_margins_are_the_same_whatever_the_tiles_and_threads(sphere, samples):
             np.testing.assert_allclose(r.maps[name], ref.maps[name], atol=2e-6, rtol=0, err_msg=f"{name} tile {tile}")
 
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_best_of_groups_of_no_samples_is_empty():
     """A tile whose candidate samples are all left out (under their own island, outside their
     strip) has no groups: no sample, and no error."""

@@ -11,6 +11,10 @@ from displaced_normals.core.pipeline import bake
 from displaced_normals.core.settings import BakeSettings
 from displaced_normals.core.soup import TriangleSoup
 
+# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# one with it)
+pytestmark = pytest.mark.bake_path("numpy")
+
 
 def grid(nx, ny, uv_of, x0=0.0, y0=0.0, sx=1.0, sy=1.0):
     """A flat grid in the XY plane over [x0, x0 + sx] x [y0, y0 + sy], UVs uv_of(x, y)."""
@@ -52,6 +56,7 @@ def bake_udim(soup, displacement, settings):
             return stop.value, tiles
 
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_tile_numbers_and_touched_tiles():
     assert udim.tile_number(0, 0) == 1001 and udim.tile_number(9, 0) == 1010 and udim.tile_number(2, 1) == 1013
     assert udim.tile_offset(1013) == (2, 1)
@@ -68,6 +73,7 @@ def test_tile_numbers_and_touched_tiles():
 
 
 @pytest.mark.parametrize("uv, words", [((-0.5, 0.2), "u -0.5"), ((10.5, 0.2), "to 10.8"), ((0.5, -1.0), "v -1")])
+@pytest.mark.bake_path("numpy", baked=False)
 def test_uvs_outside_the_tile_range_are_refused(uv, words):
     uvs = np.array([[[0.2, 0.2], [0.6, 0.2], [0.6, 0.6]], [[uv[0], uv[1]], [uv[0] + 0.3, uv[1]], [uv[0], uv[1] + 0.3]]])
     with pytest.raises(MeshError, match="UDIM tiles hold UVs from u 0 to 10") as info:
@@ -106,6 +112,7 @@ def test_surface_across_three_tiles_is_one_big_map(blur):
     assert big.coverage[:, w - 1:w + 1].all(axis=1).sum() > h // 2
 
 
+@pytest.mark.bake_path("numpy", baked=False)
 def test_a_tiles_part_keeps_its_triangles_vertices():
     """A tile's soup carries the vertex index of the triangles it takes (the set-up's vertex
     ids hash it), so that its corners still name their mesh vertices."""

@@ -43,6 +43,11 @@ from analytic import (
 )
 from helpers import angle_deg, decode_colours
 
+# the compiled path, whatever ran before (conftest.bake_path): its bakes of 1024 x 1024 load the
+# kernels anyway (the numpy path takes about twice as long at that size); tests/test_accel.py
+# compares the two paths
+pytestmark = pytest.mark.bake_path("numba")
+
 # map size per tessellation: the goal's 1024 on coarse meshes; 512 on fine ones keeps the suite
 # short (tools/accuracy.py prints both methods at 1024 on every tessellation)
 SIZES = {"coarse": 1024, "fine": 512}
@@ -122,6 +127,7 @@ def frame_at(surface, tri, bary):
     return smooth.evaluate(surface.gather(tri), [np.ascontiguousarray(bary[:, i]) for i in range(3)])
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_base_is_the_sphere_and_its_nearest_point_map():
     """Radial corner normals: every base point is the radial projection of its flat point, and
     its normal the sphere's."""
@@ -138,6 +144,7 @@ def test_base_is_the_sphere_and_its_nearest_point_map():
     assert np.linalg.norm(flat, axis=1).min() < 0.98
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_base_of_a_plane_is_the_plane():
     soup = plane_mesh(4)
     surface, tri, bary = rasterized(soup)
@@ -147,6 +154,7 @@ def test_base_of_a_plane_is_the_plane():
     assert np.abs(frame.normal.T - [0, 0, 1]).max() < 1e-15
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_base_meets_the_corners_and_agrees_along_shared_edges():
     """At a corner the base is the corner (position and normal); along an edge it depends on the
     edge's two corners only, so the two triangles on a shared edge meet without a crack."""
@@ -172,6 +180,7 @@ def test_base_meets_the_corners_and_agrees_along_shared_edges():
         assert np.linalg.norm(p1 - chord, axis=0).max() > 1e-3
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_base_derivatives_match_differences():
     """The base's analytic tangents (first derivatives of the cubic) and the interpolated
     normal's rates against central differences of the base itself."""
@@ -187,6 +196,7 @@ def test_base_derivatives_match_differences():
         assert np.abs(rate - frame.interpolated_rates[a]).max() < 1e-7 * np.abs(frame.interpolated_rates[a]).max()
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_vertex_shape_operators_are_exact_on_a_sphere_and_weld_by_normal():
     """On a sphere of radius 2 with radial normals every vertex operator is the identity over 2:
     the normal turns at half the rate of a step, normal to itself. Splitting the normals at the
@@ -223,6 +233,7 @@ def _ellipsoid_trace(points):
     return ((2 / a2).sum() - (n * n * 2 / a2).sum(axis=-1)) / length
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_sharpening_brings_the_vertex_operators_nearer_a_peak_of_curvature(monkeypatch):
     """The coarse ellipsoid's equator is a ridge of curvature (1 / 0.3 across it): the means of
     the faces around an equator vertex fall below it, and the sharpened operators come nearer
@@ -243,6 +254,7 @@ def test_sharpening_brings_the_vertex_operators_nearer_a_peak_of_curvature(monke
     assert plain > 0.03 and sharpened < 0.5 * plain
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_vertices_on_a_mesh_boundary_keep_their_means():
     """A vertex whose neighbours lie on one side only (a mesh boundary) is not sharpened: on an
     open strip every vertex is on the boundary, and the operators are the plain means."""
@@ -300,6 +312,7 @@ def test_exact_and_differenced_derivatives_agree():
     "0.01*clamp(Nx, -0.2, 0.3) + 0.01*mix(Px, Py, u) + 0.01*max(Px, Py, Nz) + 0.01*min(Pz, u)",
     "0.01*(Px if Py > 0 else Nz) + 0.01*(Px % 0.3) + 0.01*floor(3*u) + 0.01*abs(Py) + 0.01*(u if v else 1)",
 ])
+@pytest.mark.bake_path("numba", baked=False)
 def test_expression_derivatives_match_differences(text):
     """Every function and operator of the language: values identical to the plain evaluation,
     derivatives equal to central differences of it (away from the kinks and jumps of abs,
@@ -329,6 +342,7 @@ def test_expression_derivatives_match_differences(text):
         assert err[smooth_there].max() < 1e-6
 
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_a_kink_is_differenced():
     """sqrt(max(Px - c, 0)) at a texel where Px == c: the exact derivative is infinite there, the
     bake differences it instead (one side rises like a square root) and stays finite."""
@@ -346,6 +360,7 @@ def test_a_kink_is_differenced():
 
 # ------------------------------------------------------------------ settings and maps
 
+@pytest.mark.bake_path("numba", baked=False)
 def test_method_is_checked():
     with pytest.raises(SettingsError, match=r"method must be one of smooth, paper, got 'BEST'"):
         BakeSettings(method="BEST").validate()
