@@ -231,6 +231,50 @@ def test_numba_is_imported_by_a_large_bake_not_at_registration():
     assert result.stdout.strip() == "[False, False, True] numpy numba", result.stdout + result.stderr
 
 
+_RESET = """
+import sys
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {tests!r})
+import bake
+bake.load_package()
+from displaced_normals.core import accel
+from displaced_normals.core.expression import compile_expression
+from displaced_normals.core.pipeline import BakeSettings, bake as run, drive
+from displaced_normals.core.udim import UdimBake
+from analytic import torus_mesh
+e, small = compile_expression("0.01 * sin(20 * u)"), BakeSettings(width=32, height=32, method="PAPER")
+run(torus_mesh(12, 6), e, small)
+accel.kernels()
+run(torus_mesh(12, 6), e, small)
+with accel.numpy_path():
+    run(torus_mesh(12, 6), e, small)
+print(accel.paths_taken())
+accel.reset()
+print(accel.paths_taken(), accel.loaded_kernels() is None)
+soup = torus_mesh(12, 6)
+soup.uvs[:, :, 0] *= 2.0
+drive(UdimBake(soup, e, small).steps(lambda number, result: None))
+print(accel.paths_taken())
+with accel.numpy_path():
+    accel.reset()
+accel.kernels()
+run(torus_mesh(12, 6), e, small)
+print(accel.paths_taken())
+"""
+
+
+def test_reset_forgets_the_kernels_and_the_record():
+    """A small bake takes numba once the kernels are loaded and numpy again after reset(), as in a
+    fresh process (a reset inside numpy_path leaves nothing forced after it); every bake, each
+    UDIM tile's too, is recorded once."""
+    tests = os.path.dirname(os.path.abspath(__file__))
+    code = _RESET.format(root=os.path.dirname(tests), tests=tests)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["['numpy', 'numba', 'numpy']", "[] True", "['numpy', 'numpy']",
+                                     "['numba']"]
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
     """Random coverage (sparse dots, blobs, lines: many ties), with and without ``wanted``."""
