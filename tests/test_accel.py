@@ -28,13 +28,9 @@ from test_core_seams import island_sphere
 
 TOLERANCE = 1e-5
 
-pytestmark = pytest.mark.skipif(not accel.available(), reason="numba is not installed: no compiled path to compare")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def loaded_kernels():
-    """Small bakes use the kernels once loaded (larger ones load them)."""
-    accel.kernels()
+# the kernels loaded (small bakes then use them; skipped without numba) and no bake run unless a
+# test says otherwise: those comparing the two paths take both (conftest.bake_path)
+pytestmark = pytest.mark.bake_path("numba", baked=False)
 
 
 def both_paths(soup, displacement, settings):
@@ -77,6 +73,7 @@ SOUPS = {
 }
 
 
+@pytest.mark.bake_path("both")
 @pytest.mark.parametrize("surface,overrides", CASES, ids=[f"{s}-{'-'.join(f'{k}={v}' for k, v in o.items()) or 'paper'}"
                                                           for s, o in CASES])
 def test_the_compiled_path_gives_the_numpy_paths_maps(surface, overrides):
@@ -86,6 +83,7 @@ def test_the_compiled_path_gives_the_numpy_paths_maps(surface, overrides):
     assert_same_maps(compiled, reference)
 
 
+@pytest.mark.bake_path("both")
 def test_other_sources_and_heights_agree_too():
     """A plain function (no compiled expression: the generic gather) and a height expression."""
     soup = island_sphere(32, 16)[0]
@@ -95,6 +93,7 @@ def test_other_sources_and_heights_agree_too():
         assert_same_maps(*both_paths(soup, source, settings))
 
 
+@pytest.mark.bake_path("both")
 def test_udim_tiles_agree():
     soup = torus_mesh(32, 16)
     soup.uvs[:, :, 0] = soup.uvs[:, :, 0] * 2.0  # two tiles side by side: 1001 and 1002
@@ -119,6 +118,7 @@ def test_udim_tiles_agree():
         assert np.abs(fast_maps[number] - slow_maps[number]).max() <= TOLERANCE
 
 
+@pytest.mark.bake_path("both")
 def test_non_finite_displacement_is_counted_alike():
     soup = torus_mesh(24, 12)
     settings = BakeSettings(width=64, height=64, method="PAPER", margin_type="EXTEND", tile=32)
@@ -173,6 +173,7 @@ def test_the_kernel_source_holds_no_user_text():
     assert "16.0" in expression.scalar_source and "1.0005" in expression.scalar_source
 
 
+@pytest.mark.bake_path("numba")
 def test_compile_time_is_a_stage_of_its_own():
     """A new expression compiles in the first bake that needs it, as a 'compile' stage; the next
     bake of it has none. Smaller bakes do not compile it (numpy evaluates it faster than it
@@ -230,6 +231,50 @@ def test_numba_is_imported_by_a_large_bake_not_at_registration():
     assert result.stdout.strip() == "[False, False, True] numpy numba", result.stdout + result.stderr
 
 
+_RESET = """
+import sys
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {tests!r})
+import bake
+bake.load_package()
+from displaced_normals.core import accel
+from displaced_normals.core.expression import compile_expression
+from displaced_normals.core.pipeline import BakeSettings, bake as run, drive
+from displaced_normals.core.udim import UdimBake
+from analytic import torus_mesh
+e, small = compile_expression("0.01 * sin(20 * u)"), BakeSettings(width=32, height=32, method="PAPER")
+run(torus_mesh(12, 6), e, small)
+accel.kernels()
+run(torus_mesh(12, 6), e, small)
+with accel.numpy_path():
+    run(torus_mesh(12, 6), e, small)
+print(accel.paths_taken())
+accel.reset()
+print(accel.paths_taken(), accel.loaded_kernels() is None)
+soup = torus_mesh(12, 6)
+soup.uvs[:, :, 0] *= 2.0
+drive(UdimBake(soup, e, small).steps(lambda number, result: None))
+print(accel.paths_taken())
+with accel.numpy_path():
+    accel.reset()
+accel.kernels()
+run(torus_mesh(12, 6), e, small)
+print(accel.paths_taken())
+"""
+
+
+def test_reset_forgets_the_kernels_and_the_record():
+    """A small bake takes numba once the kernels are loaded and numpy again after reset(), as in a
+    fresh process (a reset inside numpy_path leaves nothing forced after it); every bake, each
+    UDIM tile's too, is recorded once."""
+    tests = os.path.dirname(os.path.abspath(__file__))
+    code = _RESET.format(root=os.path.dirname(tests), tests=tests)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["['numpy', 'numba', 'numpy']", "[] True", "['numpy', 'numpy']",
+                                     "['numba']"]
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
     """Random coverage (sparse dots, blobs, lines: many ties), with and without ``wanted``."""
@@ -247,6 +292,7 @@ def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
             assert np.array_equal(a, b), reach
 
 
+@pytest.mark.bake_path("both")
 @pytest.mark.parametrize("config", [dict(method="PAPER", margin_type="EXTEND"),
                                     dict(method="PAPER", margin_type="ADJACENT_FACES", space="OBJECT"),
                                     dict()], ids=["paper-extend", "paper-adjacent-object", "defaults"])
@@ -369,6 +415,7 @@ def test_the_grid_kernel_of_generated_expressions():
         tried += 1
 
 
+@pytest.mark.bake_path("numba", setup=True)
 def test_no_kernel_compiles_during_a_bake():
     """The warm-up (core.accel._warm) compiles every kernel for the types and layouts the bakes
     pass, so compiling stays in the compile stage: after bakes of every configuration no kernel
