@@ -460,7 +460,8 @@ def _submit_all(client, tasks, code, done, watch):
             counters.append(counter)
             futures[client.submit(call, task, code, key=task["key"], pure=False)] = task
         while futures:
-            for future in [f for f in futures if f.status != "pending"]:
+            # ended ones only: a "lost" future (its result's worker died) is computed again
+            for future in [f for f in futures if f.status in ("finished", "error", "cancelled")]:
                 task = futures.pop(future)
                 if future.status == "cancelled":
                     watch.check(force=True)  # a lost scheduler cancels every future
@@ -538,7 +539,7 @@ def _connect(Client, where):
 
 def _dask_entry(future, task):
     try:
-        return future.result()
+        return future.result(timeout=ASK_SECONDS)
     except Exception as exc:  # noqa: BLE001 - whatever the cluster raised ends this job only
         from distributed import KilledWorker
         if isinstance(exc, KilledWorker):
