@@ -443,6 +443,7 @@ def test_a_local_cluster_whose_nanny_gives_up_gets_its_worker_back(scenes, tmp_p
     out, err = communicate_or_kill(proc, 240)
     assert len(seen) >= 3, (out, err)
     assert proc.returncode == 0, err
+    assert "Traceback" not in err, err  # Dask's own records of the nanny's end, one line each
     report = json.loads((folder / "report.json").read_text())["jobs"]
     assert [e["status"] for e in report] == ["done", "done"], report
     assert sorted(os.listdir(folder / "out")) == ["rock.exr"] + [f"slow.{n}.exr" for n in (1001, 1002, 1003)]

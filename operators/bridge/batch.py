@@ -363,12 +363,43 @@ def run_dask(tasks, address, done, quiet=True, plain_path=None, worker_timeout=N
         if pending.pop(task["slot"], None) is not None:
             done(task, entry)
     try:
-        reason = _run_dask(tasks, address, finish, quiet, WORKER_TIMEOUT if worker_timeout is None
-                           else worker_timeout)
+        with _one_line_logs():
+            reason = _run_dask(tasks, address, finish, quiet, WORKER_TIMEOUT if worker_timeout is None
+                               else worker_timeout)
     finally:
         sys.path[:] = saved
     for task in list(pending.values()):
         finish(task, failed_entry(task, reason or "not run: the Dask run ended before it"))
+
+
+class _OneLine:
+    """A logging filter: Dask's own records without their tracebacks (a lost scheduler or a
+    nanny that gave up logs its internals' CancelledError), and those that were only one."""
+
+    def filter(self, record):
+        record.exc_info = record.exc_text = record.stack_info = None
+        return bool(record.getMessage().strip())
+
+
+class _one_line_logs:
+    """While a Dask run lasts, the records of Dask's loggers' handlers (distributed's own
+    configuration puts one on its top logger) pass through :class:`_OneLine`; what becomes of
+    the jobs is in their entries."""
+
+    def __enter__(self):
+        import logging
+
+        import distributed  # noqa: F401 - its import configures its loggers' handlers
+        self.filter, self.handlers = _OneLine(), []
+        for name in ("distributed", "tornado", ""):
+            for handler in logging.getLogger(name).handlers:
+                handler.addFilter(self.filter)
+                self.handlers.append(handler)
+
+    def __exit__(self, *exc):
+        for handler in self.handlers:
+            handler.removeFilter(self.filter)
+        return False
 
 
 class _ClusterLost(Exception):
