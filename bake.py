@@ -38,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser():
-    from displaced_normals.core import options
+    from displaced_normals.core.jobs import options
     p = _Parser(prog="bake.py", description="Bake displaced normal maps in texture space.",
                 epilog="Options go after '--': blender -b file.blend -P bake.py -- --output out.exr")
     p.add_argument("--blend", metavar="FILE", help="open this .blend file first")
@@ -95,9 +95,9 @@ def parse(argv):
 
 
 def _values(args):
-    """The bake settings given, converted (core.options); a usage error for a bad one."""
-    from displaced_normals.core import options
+    """The bake settings given, converted (core.jobs.options); a usage error for a bad one."""
     from displaced_normals.core.errors import SettingsError
+    from displaced_normals.core.jobs import options
     given = [o for o in options.AVAILABLE if getattr(args, o.key) not in (None, False)]
     sources = [o.flag for o in given if o.source]
     if len(sources) > 1:
@@ -109,7 +109,7 @@ def _values(args):
 
 
 def _parse_jobs(args):
-    from displaced_normals.core import options
+    from displaced_normals.core.jobs import options
     front = ("blend", "object", "all", "demo", "output")
     given = [k for k in front + tuple(o.key for o in options.AVAILABLE) if getattr(args, k) not in (None, False)]
     if given:
@@ -232,9 +232,9 @@ def _bake_one(bpy, name, job, args, several):
     """Bake the object ``name``; prints its error, warnings and summary. True when baked."""
     from dataclasses import replace
 
-    from displaced_normals.core import paths
     from displaced_normals.core.errors import BakeError
-    from displaced_normals.core.progress import ProgressPrinter
+    from displaced_normals.core.io import paths
+    from displaced_normals.core.jobs.progress import ProgressPrinter
     from displaced_normals.operators.bridge.job import bake_object
     progress = None if args.quiet else ProgressPrinter(f"bake '{name}':" if several else "bake:")
     try:
@@ -257,8 +257,8 @@ def _check_outputs(path, names):
     """Several objects need ``{object}`` in the output, and names that stay apart in it; every
     object's file must be possible (its folder writable, or one that can be made) before any
     object is baked."""
-    from displaced_normals.core import files, paths
     from displaced_normals.core.errors import OutputError
+    from displaced_normals.core.io import files, paths
     if not path:
         return
     if len(names) > 1 and not paths.has_object_token(path):
@@ -314,7 +314,7 @@ def _target_objects(bpy, args, job):
 
 def _apply_args(job, args):
     """The command line's settings over the job's (the scene's panel settings)."""
-    from displaced_normals.core import options
+    from displaced_normals.core.jobs import options
     options.apply(job, args.values)
     job.filepath = os.path.abspath(args.output) if args.output else ""
     job.apply_material = False

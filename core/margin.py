@@ -56,7 +56,7 @@ def nearest_sources(covered, reach, wanted=None, fast=None):
     sy, sx : (k,) int32, row and column of a nearest covered texel
     d2 : (k,) int32, squared distance to it
 
-    ``fast``: core.fast_kernels (the compiled row pass, the same answers) or None.
+    ``fast``: core.compiled.kernels (the compiled row pass, the same answers) or None.
     """
     h, w = covered.shape
     reach = max(int(reach), 0)
@@ -169,7 +169,7 @@ def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None,
     backgrounds : list of (3,) colours beyond the margin, one per map
     baked : (H, W) bool or None, uncovered texels that already hold a value (margins baked
         from the surface across a seam): kept within the margin, the background beyond it
-    fast : core.fast_kernels or None (see :func:`nearest_sources`)
+    fast : core.compiled.kernels or None (see :func:`nearest_sources`)
     prefilled : the maps were made holding their backgrounds: only baked texels beyond the
         margin are set to it
     """

@@ -17,7 +17,7 @@ The map is cut into tiles; for the paper's method each tile is rasterized with a
 texel for the kernel, plus twice the blur radius; the smooth method reads no neighbour and
 needs none) so tiles are independent: they run on a thread pool (numpy
 releases the GIL) and memory stays bounded at any resolution. Where an island ends at a seam,
-its texels read the surface continued across it (core/seams.py: ghost faces, rasterized with
+its texels read the surface continued across it (core/seams/__init__.py: ghost faces, rasterized with
 the tile, beyond the map's border too), and with Adjacent Faces margins the uncovered texels
 near an island are baked from them; the rest of the margin follows in a second tiled pass
 (Extend).
@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import accel as _accel
+from . import compiled as _compiled
 from . import displacement as _displacement
 from . import margin as _margin
 from . import memory as _memory
@@ -101,7 +101,7 @@ class BakeResult:
     warnings : list of str, what the user should know about a bake that succeeded
     fraction : (h, w) float32, the covered fraction of each texel's sub-samples, or None for
         one sample per texel (where it equals ``coverage``)
-    path : str, which code ran: 'numba X.Y' (core.accel's compiled kernels) or 'numpy (why not
+    path : str, which code ran: 'numba X.Y' (core.compiled's compiled kernels) or 'numpy (why not
         numba)'
     """
 
@@ -149,7 +149,7 @@ def _tiles(width, height, size):
 def _transposed(corners, dtype):
     """(t, 3, c) corner data -> (3, c, t) contiguous ``dtype`` (the numpy path's tables: each
     corner's channel a contiguous row for ``np.take``)."""
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is None:
         return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
     out = np.empty((corners.shape[1], corners.shape[2], corners.shape[0]), dtype=dtype)
@@ -257,7 +257,7 @@ class _Baker:
         self.grid = settings.grid
         self.size = (settings.width * self.grid, settings.height * self.grid)
         # the kernels first: the set-up below is compiled too once they are loaded
-        self.fast, seconds = _accel.bake_kernels(self.size[0] * self.size[1], len(soup))
+        self.fast, seconds = _compiled.bake_kernels(self.size[0] * self.size[1], len(soup))
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         self._continuing = settings.method == "PAPER" or self.bake_margins
@@ -387,14 +387,14 @@ class _Baker:
         self.fraction = np.zeros((h, w), dtype=np.float32) if self.grid > 1 else None
 
     def _compiled_path(self, settings, clock, seconds):
-        """The compiled path's expression kernels (core.accel; ``self.fast``, loaded in
+        """The compiled path's expression kernels (core.compiled; ``self.fast``, loaded in
         ``__init__`` in ``seconds``, is None on the numpy path); ``self.fast_paper``: whether the
         paper method's tiles without ghost samples finish in one compiled kernel (one map, one
         sample per texel)."""
         texels = self.size[0] * self.size[1]
-        self.path = _accel.describe() if self.fast is not None else "numpy (" + _accel.why_numpy(texels) + ")"
+        self.path = _compiled.describe() if self.fast is not None else "numpy (" + _compiled.why_numpy(texels) + ")"
         if self.fast is not None:
-            seconds += _accel.prepare(self.displacement, texels)
+            seconds += _compiled.prepare(self.displacement, texels)
         if seconds:
             clock.add("compile", seconds)
         self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
@@ -508,7 +508,7 @@ class _Baker:
         return tile
 
     def _raster_tile(self, ox, oy, shape, region):
-        """The compiled rasterizer with the interpolation (core.fast_kernels.raster_tile) of a
+        """The compiled rasterizer with the interpolation (core.compiled.kernels.raster_tile) of a
         region (x0, y0, x1, y1) of the raster into arrays of ``shape`` whose first texel is
         (ox, oy): (tri (H, W) int32, -1 where uncovered; bary (3, H, W) float64; the tile's
         interpolated values by name: bary32, normal_raw, normal, position (None for the smooth
@@ -614,7 +614,7 @@ class _Baker:
     def _grid_displace(self, tile):
         """A compiled expression on the tile's grid of covered texels (and, as points, on its
         ghost samples): True, or False where it does not apply (the numpy path, other sources)."""
-        grid_kernel = None if self.fast is None else _accel.expression_kernel(self.displacement, grid=True)
+        grid_kernel = None if self.fast is None else _compiled.expression_kernel(self.displacement, grid=True)
         if grid_kernel is None:
             return False
         covered = tile.covered
@@ -713,7 +713,7 @@ class _Baker:
 
     def _fast_finish(self, tile):
         """Steps 2 to 4, tangent space and the colours of a tile without ghost samples, in one
-        compiled kernel (core.fast_kernels.paper_tile), as _kernels, _vectors,
+        compiled kernel (core.compiled.kernels.paper_tile), as _kernels, _vectors,
         _to_tangent_space and _store do on the numpy path; returns the origin of the tile's
         relative positions (3 floats)."""
         halo, covered = self.halo, tile.covered
@@ -832,7 +832,7 @@ class _Baker:
 
     def _fast_encode(self, tile, values):
         """Step 4, tangent space and colours of a tile's texel values in one compiled kernel
-        (core.fast_kernels.encode), as _vectors, _to_tangent_space and _store do."""
+        (core.compiled.kernels.encode), as _vectors, _to_tangent_space and _store do."""
         x0, y0, x1, y1 = tile.box
         out = (slice(y0, y1), slice(x0, x1))
         # only the written texels' bounding box (near the seams, when the plain kernel did the rest)

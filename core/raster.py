@@ -13,21 +13,15 @@ bounding boxes of the triangles that touch a region, in chunks of at most
 
 import numpy as np
 
-from . import accel as _accel
+from . import compiled as _compiled
+from .fixed import HALF, MAX_TEXEL_COORD, ONE, SUBPIXEL_BITS  # noqa: F401 - SUBPIXEL_BITS: part of the rasterizer's API
 
-SUBPIXEL_BITS = 8
 # triangles are binned on a grid of square bins of at least BIN_TEXELS texels, and at most
 # MAX_BINS bins along each side, so that a region finds its candidates without a pass over
 # every triangle of the mesh
 BIN_TEXELS = 128
 MAX_BINS = 64
 CANDIDATE_BUDGET = 1 << 20
-# UVs beyond this many texels from the origin are treated as broken and skipped: it keeps
-# every edge-function product well inside int64.
-MAX_TEXEL_COORD = 1 << 20
-
-_ONE = 1 << SUBPIXEL_BITS
-_HALF = _ONE >> 1
 
 
 class RasterSetup:
@@ -50,14 +44,14 @@ class RasterSetup:
             raise ValueError(f"uvs must have shape (t, 3, 2), got {uvs.shape}")
         self.width = int(width)
         self.height = int(height)
-        fast = _accel.setup_kernels()
+        fast = _compiled.setup_kernels()
         if fast is not None:
             self._compiled(fast, np.ascontiguousarray(uvs), clip)
             return
         scaled = uvs * np.array([self.width, self.height], dtype=np.float64)
         sane = np.isfinite(scaled).all(axis=(1, 2)) & (np.abs(scaled) < MAX_TEXEL_COORD).all(axis=(1, 2))
         scaled = np.where(sane[:, None, None], scaled, 0.0)
-        fixed = np.rint(scaled * _ONE).astype(np.int64)
+        fixed = np.rint(scaled * ONE).astype(np.int64)
         a, b, c = fixed[:, 0], fixed[:, 1], fixed[:, 2]
         area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
         area2 = np.where(sane, area2, 0)
@@ -67,10 +61,10 @@ class RasterSetup:
         lo = fixed.min(axis=1)
         hi = fixed.max(axis=1)
         # texel x is a candidate when its centre (2x + 1) * HALF lies within [lo, hi]
-        x0 = -((-(lo[:, 0] - _HALF)) // _ONE)
-        x1 = (hi[:, 0] - _HALF) // _ONE
-        y0 = -((-(lo[:, 1] - _HALF)) // _ONE)
-        y1 = (hi[:, 1] - _HALF) // _ONE
+        x0 = -((-(lo[:, 0] - HALF)) // ONE)
+        x1 = (hi[:, 0] - HALF) // ONE
+        y0 = -((-(lo[:, 1] - HALF)) // ONE)
+        y1 = (hi[:, 1] - HALF) // ONE
         if clip:
             x0 = np.maximum(x0, 0)
             y0 = np.maximum(y0, 0)
@@ -103,7 +97,7 @@ class RasterSetup:
         self.bins = TriangleBins(self.box, self.active, self.width, self.height)
 
     def _compiled(self, fast, uvs, clip):
-        """The attributes by the compiled set-up (core.fast_setup), the same as the numpy code's."""
+        """The attributes by the compiled set-up (core.compiled.setup), the same as the numpy code's."""
         t = uvs.shape[0]
         self.fixed = np.empty((t, 3, 2), dtype=np.int64)
         self.area2 = np.empty(t, dtype=np.int64)
@@ -122,7 +116,7 @@ class RasterSetup:
         """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
         snapped UV points) are in the same island. Computed on first use."""
         if getattr(self, "_islands", None) is None:
-            fast = _accel.setup_kernels()
+            fast = _compiled.setup_kernels()
             if fast is None:
                 self._islands = uv_islands(self.fixed)
             else:
@@ -165,7 +159,7 @@ class TriangleBins:
         self.columns = -(-width // self.size)
         self.rows = -(-height // self.size)
         self.box = box
-        fast = _accel.setup_kernels()
+        fast = _compiled.setup_kernels()
         if fast is not None:
             self.start, self.triangles, self._column = fast.bin_triangles(
                 np.ascontiguousarray(box, dtype=np.int64), np.ascontiguousarray(active, dtype=np.int64), self.size,
@@ -220,7 +214,7 @@ def uv_islands(fixed):
     (t,) int32 labels, the smallest triangle index of each island
     """
     t = fixed.shape[0]
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is not None:
         return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)),
                                   np.zeros(t, dtype=np.int64))[0]
@@ -292,7 +286,7 @@ def rasterize_pairs(setup, x0, y0, x1, y1):
     tri : (k,) int64, the triangle
     bary : (k, 3) float64, its barycentric weights at the texel centre
     """
-    fast = _accel.loaded_kernels()
+    fast = _compiled.loaded_kernels()
     if fast is not None and x1 > x0 and y1 > y0:
         ids = np.ascontiguousarray(region_triangles(setup, x0, y0, x1, y1), dtype=np.int64)
         return fast.rasterize_pairs(setup.coef, setup.unbias, setup.oriented_area2, setup.box, ids,
@@ -309,7 +303,7 @@ def region_triangles(setup, x0, y0, x1, y1, ordered=True):
     for a rasterizer where the highest index wins a texel)."""
     if x1 <= x0 or y1 <= y0:
         return np.zeros(0, dtype=np.int64)
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     bins = setup.bins
     if fast is not None:
         return fast.region_triangles(bins.start, bins.triangles, bins._column, bins.box, bins.size, bins.columns,
@@ -362,7 +356,7 @@ def _rasterize_chunk(setup, ids, bx0, by0, bw, counts):
     rows = counts // bw
     r_owner, r_index = _segments(rows)
     ry = by0[r_owner] + r_index
-    fy = ry * _ONE + _HALF
+    fy = ry * ONE + HALF
     lo = bx0[r_owner].copy()
     hi = lo + bw[r_owner] - 1
     t_rows = ids[r_owner]
@@ -372,8 +366,8 @@ def _rasterize_chunk(setup, ids, bx0, by0, bw, counts):
         a = c[t_rows, 0]
         rb = c[t_rows, 1] * fy + c[t_rows, 2]
         # inside: a * (ONE x + HALF) + rb >= 0  <=>  a * ONE * x >= r
-        r = -rb - a * _HALF
-        d = a * _ONE
+        r = -rb - a * HALF
+        d = a * ONE
         pos, neg, flat = a > 0, a < 0, a == 0
         safe = np.where(a == 0, 1, d)
         lo = np.where(pos, np.maximum(lo, -((-r) // safe)), lo)
@@ -388,7 +382,7 @@ def _rasterize_chunk(setup, ids, bx0, by0, bw, counts):
     px = lo[t_owner] + t_index
     py = ry[t_owner]
     t = t_rows[t_owner]
-    fx = px * _ONE + _HALF
+    fx = px * ONE + HALF
     area = setup.oriented_area2[t].astype(np.float64)
     w = np.empty((px.size, 3), dtype=np.float64)
     for i in (0, 1):

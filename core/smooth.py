@@ -49,7 +49,7 @@ import numpy as np
 
 from . import curvature as _curvature
 from . import displacement as _displacement
-from .raster import SUBPIXEL_BITS
+from .fixed import ONE
 
 # ordered corner pairs (i, j) of the slope coefficients A_ij, and the edges of k_ij
 PAIRS = ((0, 1), (1, 0), (1, 2), (2, 1), (2, 0), (0, 2))
@@ -187,7 +187,7 @@ def _texel_jacobian(setup):
     """(3, 2, t): d b_i / d x and d b_i / d y per texel, from the rasterizer's edge functions
     (zero for triangles it skips)."""
     area = setup.oriented_area2.astype(np.float64)
-    inv = np.where(area != 0, (1 << SUBPIXEL_BITS) / np.where(area != 0, area, 1), 0.0)
+    inv = np.where(area != 0, ONE / np.where(area != 0, area, 1), 0.0)
     jac = np.empty((3, 2, area.size))
     for i in (0, 1):
         for axis in (0, 1):

@@ -8,7 +8,7 @@ rows' order). Near pairs are found on a grid of cells ``CELL_WIDTH`` tolerances 
 near rows lie in its own cell or, along an axis on which it lies within the tolerance of its
 cell's border, in the neighbouring cell across that border; so a row searches its own cell and
 the (usually no) neighbours it is that close to. :func:`near_roots` gives, for each row, the
-smallest index of its component; the compiled set-up (``core.fast_setup.near_roots``, by
+smallest index of its component; the compiled set-up (``core.compiled.setup.near_roots``, by
 hashing the cells) gives the same array as the numpy code here (by sorting them): both test the
 same candidates with the same arithmetic (a pair apart by the tolerance itself, to within a
 rounding of the cell coordinates, may go unfound: alike on both paths).
@@ -21,7 +21,7 @@ number the ids in order of first occurrence.
 
 import numpy as np
 
-from . import accel as _accel
+from . import compiled as _compiled
 from . import tolerances
 
 # the cells' width in tolerances: a row searches a neighbouring cell along an axis only within
@@ -69,7 +69,7 @@ def _components(i, j, n):
 
 
 def near_roots_numpy(values, group, lo, cell, tol):
-    """The numpy twin of ``core.fast_setup.near_roots``: for each row of ``values`` ((n, 3)
+    """The numpy twin of ``core.compiled.setup.near_roots``: for each row of ``values`` ((n, 3)
     float64) the smallest index of its component (module docstring), ((n,) int64; rows with no
     near row their own index). ``group`` (n,) int64; ``lo`` (3,) float64, the grid's origin
     (at most the rows' least coordinates); ``cell`` the grid's spacing (``CELL_WIDTH`` ``tol``)."""
@@ -115,7 +115,7 @@ def near_roots(values, tol, group=None):
     group = np.zeros(n, dtype=np.int64) if group is None else np.ascontiguousarray(group, dtype=np.int64)
     lo = values.min(axis=0)
     cell = CELL_WIDTH * float(tol)
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is not None:
         return fast.near_roots(values, group, lo, cell, float(tol))
     return near_roots_numpy(values, group, lo, cell, float(tol))
@@ -140,7 +140,7 @@ def exact_ids(flat, vertex_index=None):
     in order of first occurrence. ``vertex_index`` ((n,) int64 or None): the compiled set-up
     hashes a row per vertex instead of per corner (the same ids) unless two corners of a vertex
     differ."""
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is not None:
         bits = np.ascontiguousarray(flat).view(np.int64)
         # (the kernel's tables have a row per vertex index: not for indices far beyond the corners)

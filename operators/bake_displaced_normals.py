@@ -11,7 +11,7 @@ import time
 import bpy
 
 from ..core.errors import BakeError
-from ..core.progress import ProgressPrinter
+from ..core.jobs.progress import ProgressPrinter
 from .bridge import status
 from .bridge.mesh_data import cannot_bake
 from .bridge.status import sentence
@@ -61,7 +61,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
     def _start(self, context):
         from dataclasses import replace
 
-        from ..core import paths
+        from ..core.io import paths
         from .bridge.job import BakeRun, Job
         status.clear(context.scene)
         job = Job.from_settings(context.scene.displaced_normals)

@@ -13,8 +13,8 @@ import time
 
 import bpy
 
-from ..core import files, paths
 from ..core.errors import BakeError, OutputError
+from ..core.io import files, paths
 from . import bake_displaced_normals as single
 from .bridge import status
 from .bridge.status import sentence

@@ -1,6 +1,6 @@
 """Test set-up: the repository is loaded as the package ``displaced_normals`` whatever its
 folder is called, Blender tests get a fresh file, every test module starts with the bake path
-undecided (as in a fresh process: core.accel.reset) and a test that means to cover one path says
+undecided (as in a fresh process: core.compiled.reset) and a test that means to cover one path says
 which with ``@pytest.mark.bake_path(...)`` (:func:`bake_path`)."""
 
 import contextlib
@@ -26,7 +26,7 @@ _load_package()
 if str(ROOT / "tests") not in sys.path:
     sys.path.insert(0, str(ROOT / "tests"))
 
-from displaced_normals.core import accel  # noqa: E402 - the package is loaded above
+from displaced_normals.core import compiled  # noqa: E402 - the package is loaded above
 
 BAKE_PATHS = ("numba", "numpy", "both")
 
@@ -37,7 +37,7 @@ def pytest_configure(config):
         "markers",
         "bake_path(path, setup=False, baked=True): the test runs on that path ('numba': the compiled "
         "kernels loaded, and with setup=True the compiled set-up; skipped without numba. 'numpy': "
-        "core.accel.numpy_path. 'both': the kernels loaded, the test forcing numpy on its reference "
+        "core.compiled.numpy_path. 'both': the kernels loaded, the test forcing numpy on its reference "
         "side) and every bake it runs must take it ('both': each path at least once); baked=False: the "
         "test may run no bake")
 
@@ -56,15 +56,15 @@ def fresh_bake_path():
     """Every test module starts as a fresh process would: no kernels, set-up or expressions
     compiled, nothing forced, no bake recorded (a module that loads the kernels cannot change the
     path of the next module's small bakes)."""
-    accel.reset()
+    compiled.reset()
     yield
-    accel.reset()
+    compiled.reset()
 
 
 @pytest.fixture(autouse=True)
 def bake_path(request):
     """Put a test marked ``@pytest.mark.bake_path(path, setup=False, baked=True)`` on that path,
-    and after it check that every bake it ran (core.accel.paths_taken) took it; unmarked tests
+    and after it check that every bake it ran (core.compiled.paths_taken) took it; unmarked tests
     are left alone. Bakes in a subprocess (bake.py) are not seen: their process is fresh anyway."""
     marker = request.node.get_closest_marker("bake_path")
     if marker is None:
@@ -75,20 +75,20 @@ def bake_path(request):
     if path not in BAKE_PATHS or set(marker.kwargs) - {"path", "setup", "baked"}:
         pytest.fail(f"bake_path takes one of {BAKE_PATHS} and setup=, baked=: {marker}", pytrace=False)
     if path in ("numba", "both"):
-        if not accel.available():
-            pytest.skip(f"the compiled path cannot run: {accel.describe()}")
-        accel.kernels()
+        if not compiled.available():
+            pytest.skip(f"the compiled path cannot run: {compiled.describe()}")
+        compiled.kernels()
         if setup:
-            accel.load_setup()
+            compiled.load_setup()
         context = contextlib.nullcontext()
     else:
-        context = accel.numpy_path()
-    before = len(accel.paths_taken())
+        context = compiled.numpy_path()
+    before = len(compiled.paths_taken())
     with context:
         yield path
     if not getattr(request.node, "bake_path_call_passed", False):
         return  # the test's own failure says more
-    taken = accel.paths_taken()[before:]
+    taken = compiled.paths_taken()[before:]
     wanted = {"numba", "numpy"} if path == "both" else {path}
     if baked:
         assert taken, f"the test ran no bake on the {path} path (bake_path(..., baked=False) if it means none)"

@@ -1,4 +1,4 @@
-"""The compiled path (core/accel.py, core/fast_kernels.py: numba) against the numpy path.
+"""The compiled path (core/compiled/__init__.py, core/compiled/kernels.py: numba) against the numpy path.
 
 Every accelerated stage must give the numpy path's maps within 1e-5 in the encoded colour (the
 kernels repeat the numpy operations in order and precision, so most cases agree bit for bit),
@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from displaced_normals.core import accel
+from displaced_normals.core import compiled as accel
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.errors import DisplacementError
 from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
@@ -237,7 +237,7 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {tests!r})
 import bake
 bake.load_package()
-from displaced_normals.core import accel
+from displaced_normals.core import compiled as accel
 from displaced_normals.core.expression import compile_expression
 from displaced_normals.core.pipeline import BakeSettings, bake as run, drive
 from displaced_normals.core.udim import UdimBake
@@ -323,7 +323,7 @@ import sys
 sys.path.insert(0, {root!r})
 import bake
 bake.load_package()
-from displaced_normals.core import accel
+from displaced_normals.core import compiled as accel
 from displaced_normals.core.expression import compile_expression
 accel.kernels()
 e = compile_expression("0.01 * sin(41 * u) * cos(29 * v) + 0.003 * Pz")
@@ -417,11 +417,12 @@ def test_the_grid_kernel_of_generated_expressions():
 
 @pytest.mark.bake_path("numba", setup=True)
 def test_no_kernel_compiles_during_a_bake():
-    """The warm-up (core.accel._warm) compiles every kernel for the types and layouts the bakes
+    """The warm-up (core.compiled._warm) compiles every kernel for the types and layouts the bakes
     pass, so compiling stays in the compile stage: after bakes of every configuration no kernel
     has a signature more than it had (a strided view passed where the warm-up passed a
     contiguous array would add one)."""
-    from displaced_normals.core import fast_kernels, fast_setup
+    from displaced_normals.core.compiled import kernels as fast_kernels
+    from displaced_normals.core.compiled import setup as fast_setup
 
     def signatures():
         return {(m.__name__, n): len(getattr(m, n).signatures) for m in (fast_kernels, fast_setup)

@@ -1,4 +1,4 @@
-"""The compiled per-triangle set-up (core.fast_setup) against the numpy set-up: the same arrays,
+"""The compiled per-triangle set-up (core.compiled.setup) against the numpy set-up: the same arrays,
 bit for bit (vertex ids, adjacency, seams, islands, bins, ghosts...), on meshes with seams,
 coincident vertices, degenerate triangles and random soups, and the same maps from a whole bake.
 """
@@ -8,7 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from displaced_normals.core import accel, seams
+from displaced_normals.core import compiled as accel
+from displaced_normals.core import seams
 from displaced_normals.core.errors import MeshError
 from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
 from displaced_normals.core.normals import normalize_soa
@@ -279,7 +280,8 @@ def test_vertex_ids_number_the_distinct_positions():
 def test_points_within_the_tolerance_are_one_on_both_paths():
     """The compiled near_roots against the numpy twin and against every pair compared: clouds of
     points on a lattice of about the tolerance (near pairs across cell borders, chains, groups)."""
-    from displaced_normals.core import fast_setup, weld
+    from displaced_normals.core import weld
+    from displaced_normals.core.compiled import setup as fast_setup
     rng = np.random.default_rng(11)
     tol = 1e-6
     joined = 0
@@ -341,7 +343,7 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {tests!r})
 import bake
 bake.load_package()
-from displaced_normals.core import accel
+from displaced_normals.core import compiled as accel
 from displaced_normals.core.expression import compile_expression
 from displaced_normals.core.pipeline import BakeSettings, bake as run
 from analytic import torus_mesh

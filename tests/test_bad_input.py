@@ -252,7 +252,7 @@ def results(files, tmp_path_factory):
 def reference_counts(files, tmp_path_factory):
     """Texels where each non-finite case's expression is not finite, counted independently
     of the expression: from the coverage and position layers of zero-displacement bakes."""
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     folder = tmp_path_factory.mktemp("reference")
     counts = {}
     for name, obj, size in (("non-finite-column", "Quad", "15x9"), ("non-finite-sqrt", "Sphere", "32")):

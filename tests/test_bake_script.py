@@ -11,7 +11,7 @@ pytest.importorskip("bpy")
 
 
 def test_demo_all_maps_exr(tmp_path):
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     out = tmp_path / "demo.exr"
     code, stdout, stderr = bake_py("--demo", "--size", "128", "--maps", "all", "--output", str(out))
     assert code == 0, stderr
@@ -29,7 +29,7 @@ def test_demo_all_maps_exr(tmp_path):
 
 
 def test_png_output_is_16_bit_displaced_normal(tmp_path):
-    from displaced_normals.core.files import read_exr, read_png
+    from displaced_normals.core.io.files import read_exr, read_png
     png, exr = tmp_path / "n.png", tmp_path / "n.exr"
     assert bake_py("--demo", "--size", "64x32", "--output", str(png), "--quiet")[0] == 0
     assert bake_py("--demo", "--size", "64x32", "--output", str(exr), "--quiet")[0] == 0
@@ -43,7 +43,7 @@ def test_png_output_is_16_bit_displaced_normal(tmp_path):
 def test_method_option(tmp_path):
     """--method paper bakes the paper's way (its position map lies on the flat facets of the
     demo's UV sphere), the default the smooth way (on the sphere the corner normals describe)."""
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     radius = {}
     for method in ("smooth", "paper"):
         out = tmp_path / f"{method}.exr"
@@ -104,7 +104,7 @@ def tree(folder):
 def test_missing_output_folders_are_made(tmp_path):
     """As Blender's render output: the folders of --output are made with their parents, also
     where {object} or <UDIM> stand in a folder's name (a folder per object, per tile)."""
-    from displaced_normals.core.files import read_exr, read_png
+    from displaced_normals.core.io.files import read_exr, read_png
     (tmp_path / "out").mkdir()
     code, stdout, stderr = bake_py("--demo", "--size", "16", "--maps", "all",
                                    "--output", str(tmp_path / "out/new/deeper/{object}/x.exr"))

@@ -93,7 +93,7 @@ def references(scenes, tmp_path_factory):
 
 
 def same_maps(path, reference):
-    from displaced_normals.core.files import read_exr, read_png
+    from displaced_normals.core.io.files import read_exr, read_png
     if str(path).endswith(".png"):
         return np.array_equal(read_png(str(path)), read_png(str(reference)))
     a, b = read_exr(str(path)), read_exr(str(reference))
@@ -132,7 +132,7 @@ def test_skip_existing_keeps_files_with_the_same_fingerprint(scenes, references,
     check_run(folder, references, code, out, err)
     stamps = {p: p.stat().st_mtime_ns for p in (folder / "out").iterdir()}
     # a file without a fingerprint is baked again; the rest are skipped
-    from displaced_normals.core.files import read_exr, write_exr
+    from displaced_normals.core.io.files import read_exr, write_exr
     grid = folder / "out" / "a_Grid.exr"
     layers = read_exr(str(grid))
     write_exr(str(grid), {k: v for k, v in layers.items() if k != "coverage"}, layers["coverage"][..., 0] > 0.5)

@@ -280,7 +280,7 @@ def test_expressions_cannot_run_code(tmp_path):
 
 def test_repeated_sub_expressions_are_evaluated_once(monkeypatch):
     """Of the numpy closures (a compiled kernel leaves common sub-expressions to its compiler)."""
-    from displaced_normals.core import accel
+    from displaced_normals.core import compiled
     from displaced_normals.core import expression as ex
     calls = []
 
@@ -292,13 +292,13 @@ def test_repeated_sub_expressions_are_evaluated_once(monkeypatch):
     rng = np.random.default_rng(1)
     P, N = rng.random((50, 3)), rng.random((50, 3))
     u, v = rng.random(50), rng.random(50)
-    with accel.numpy_path():
+    with compiled.numpy_path():
         out = e.evaluate(P, N, u, v)
     assert len(calls) == 2  # sin(600*u*v) once, sin(u) once
     s = np.sin(600 * u * v)
     np.testing.assert_allclose(out[:, 0], s + N[:, 0] * s, rtol=1e-15)
     np.testing.assert_allclose(out[:, 2], -s + np.sin(u), rtol=1e-15)
     calls.clear()
-    with accel.numpy_path():
+    with compiled.numpy_path():
         e.evaluate(P, N, u, v)  # the cache lives for one evaluation only
     assert len(calls) == 2

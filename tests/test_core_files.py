@@ -9,8 +9,8 @@ import zlib
 import numpy as np
 import pytest
 
-from displaced_normals.core import paths
-from displaced_normals.core.files import (
+from displaced_normals.core.io import paths
+from displaced_normals.core.io.files import (
     OutputError,
     StagedFiles,
     atomic_write,
@@ -368,7 +368,7 @@ def test_small_png_is_the_same_picture_in_a_smaller_file(tmp_path):
     back the same pixels; a smooth picture compresses better with them."""
     import zlib as _zlib
 
-    from displaced_normals.core.files import encode_png
+    from displaced_normals.core.io.files import encode_png
     y, x = np.mgrid[0:300, 0:200] / 300.0
     rgb = np.stack([x, y, 0.5 + 0.5 * np.sin(8 * x + 5 * y)], axis=-1)
     plain, small = encode_png(rgb, bits=8), encode_png(rgb, bits=8, small=True)

@@ -5,8 +5,9 @@ import os
 
 import pytest
 
-from displaced_normals.core import fingerprint, jobfile, options
-from displaced_normals.core.files import write_exr, write_png
+from displaced_normals.core.io import fingerprint
+from displaced_normals.core.io.files import write_exr, write_png
+from displaced_normals.core.jobs import jobfile, options
 
 
 @pytest.fixture

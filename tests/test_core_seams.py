@@ -1,5 +1,5 @@
 """Neighbourhoods continued across UV seams, and margins baked from the surface across the seam
-(core/seams.py: ghost triangles).
+(core/seams/__init__.py: ghost triangles).
 
 Shapes of their own, closed where the surface is: a UV sphere whose seam and pole vertices have
 identical positions, cut into four islands laid out rotated, mirrored and rescaled; a torus whose

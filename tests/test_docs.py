@@ -47,7 +47,7 @@ def _anchors(path):
 def shipped_modules(root=ROOT):
     """Every shipped .py file, as a path relative to ``root`` with '/' separators."""
     files = [root / "bake.py", root / "__init__.py"]
-    files += sorted((root / "core").glob("*.py")) + sorted((root / "ui").glob("*.py"))
+    files += sorted((root / "core").rglob("*.py")) + sorted((root / "ui").glob("*.py"))
     files += sorted((root / "operators").rglob("*.py"))
     return [f.relative_to(root).as_posix() for f in files]
 
@@ -67,7 +67,7 @@ def bake_options():
 
 
 def job_keys():
-    from displaced_normals.core import jobfile
+    from displaced_normals.core.jobs import jobfile
     return list(jobfile.all_keys())
 
 
@@ -123,7 +123,7 @@ def test_the_checks_see_what_is_missing(tmp_path):
     assert missing_options("`--margin-type adjacent|extend`", ["--margin"]) == ["--margin"]
     assert missing_options("`--margin N` and `--margin-type T`", ["--margin", "--margin-type"]) == []
     assert missing_keys("`margin_type`", ["margin"]) == ["margin"]
-    assert missing_modules("`core/seams.py`", ["core/seams.py", "core/weld.py"]) == ["core/weld.py"]
+    assert missing_modules("`core/seams/__init__.py`", ["core/seams/__init__.py", "core/weld.py"]) == ["core/weld.py"]
     (tmp_path / "core").mkdir()
     (tmp_path / "operators" / "bridge").mkdir(parents=True)
     (tmp_path / "ui").mkdir()

@@ -1,4 +1,4 @@
-"""The numpy + zlib EXR writer (core/exr_writer.py), the fallback of write_exr without the
+"""The numpy + zlib EXR writer (core/io/exr_writer.py), the fallback of write_exr without the
 OpenEXR package: its files read back bit for bit by the OpenEXR library, and loaded by
 Blender itself, single-layer pixels and multilayer passes, for odd sizes and partial blocks."""
 
@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from displaced_normals.core import exr_writer, files
-from displaced_normals.core.files import OutputError, read_exr, write_exr
+from displaced_normals.core.io import exr_writer, files
+from displaced_normals.core.io.files import OutputError, read_exr, write_exr
 
 OpenEXR = pytest.importorskip("OpenEXR")
 

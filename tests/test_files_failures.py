@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from displaced_normals.core import files
 from displaced_normals.core.errors import BakeCancelled, OutputError
+from displaced_normals.core.io import files
 
 from helpers import add_sphere, image_rgb
 
@@ -40,7 +40,7 @@ def a_map(h=32, w=48, seed=0):
 # --------------------------------------------------------------------------- a full disk
 
 class FullDisk:
-    """A disk with ``free`` bytes left, for every writer of core/files.py and its fallback
+    """A disk with ``free`` bytes left, for every writer of core/io/files.py and its fallback
     EXR writer: files opened for writing take bytes until the disk is full, then raise
     OSError(ENOSPC) (or ``error``) with the bytes that fitted already written; the OpenEXR
     package's writer fails the way the library does, with a RuntimeError naming the file.
@@ -62,7 +62,7 @@ class FullDisk:
             return f
         monkeypatch.setattr(files, "open", fake_open, raising=False)
         try:
-            from displaced_normals.core import exr_writer
+            from displaced_normals.core.io import exr_writer
         except ImportError:
             exr_writer = None
         if exr_writer is not None:
@@ -153,7 +153,7 @@ def full_size(kind, tmp_path):
 @pytest.mark.parametrize("kind, library", [("png", "zlib"), ("exr", "OpenEXR"), ("exr", "fallback")])
 def test_disk_full_half_way_keeps_the_old_file(kind, library, tmp_path, monkeypatch):
     if library == "fallback":
-        if importlib.util.find_spec("displaced_normals.core.exr_writer") is None:
+        if importlib.util.find_spec("displaced_normals.core.io.exr_writer") is None:
             pytest.skip("no fallback EXR writer")
         monkeypatch.setitem(sys.modules, "OpenEXR", None)  # import OpenEXR fails: the fallback writes
     elif library == "OpenEXR":
@@ -215,7 +215,7 @@ FSIZE_SCRIPT = textwrap.dedent("""
     sys.path.insert(0, sys.argv[1])
     import conftest  # the package as displaced_normals
     import numpy as np
-    from displaced_normals.core import files
+    from displaced_normals.core.io import files
     folder, limit = sys.argv[2], int(sys.argv[3])
     old = b"the previous map, which must survive\\n" * 40
     m = np.random.default_rng(0).random((128, 128, 3)).astype(np.float32)

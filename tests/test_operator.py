@@ -91,7 +91,7 @@ def test_rebake_reuses_and_resizes_the_same_image(bpy):
 
 @pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])
 def test_all_maps_and_exr_file(bpy, tmp_path, method):
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     obj = add_sphere(bpy)
     path = tmp_path / "maps.exr"
     settings(bpy, width=64, height=64, maps='ALL', filepath=str(path), method=method)
@@ -120,7 +120,7 @@ def tree(folder):
 def test_file_output_makes_its_missing_folders(bpy, tmp_path):
     """The panel's File makes its folders as Blender's render output does, {object} and
     <UDIM> in a folder's name included (a folder per object, per tile)."""
-    from displaced_normals.core.files import read_png
+    from displaced_normals.core.io.files import read_png
     obj = add_sphere(bpy, name="Rock")
     settings(bpy, width=16, height=16, filepath=str(tmp_path / "new" / "deeper" / "{object}" / "n.png"))
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}

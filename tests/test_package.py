@@ -57,7 +57,7 @@ def test_zip_holds_only_what_ships_and_validates(package_zip):
     tops = {n.split("/", 1)[0] for n in names}
     assert tops == {"__init__.py", "bake.py", "blender_manifest.toml", "core", "operators", "ui"} | (
         tops & {"README.md", "LICENSE"})
-    for name in ("core/exr_writer.py", "core/files.py", "operators/__init__.py", "ui/__init__.py"):
+    for name in ("core/io/exr_writer.py", "core/io/files.py", "operators/__init__.py", "ui/__init__.py"):
         assert name in names
     assert not any("__pycache__" in n or n.endswith(".pyc") for n in names)
     with zipfile.ZipFile(package_zip) as z:
@@ -80,7 +80,7 @@ def test_build_refuses_a_zip_with_development_files(tmp_path):
     build = _build_module()
     bad = tmp_path / "bad.zip"
     with zipfile.ZipFile(bad, "w") as z:
-        for name in ("__init__.py", "bake.py", "blender_manifest.toml", "core/exr_writer.py",
+        for name in ("__init__.py", "bake.py", "blender_manifest.toml", "core/io/exr_writer.py",
                      "operators/__init__.py", "ui/__init__.py", "tests/test_x.py", "Makefile"):
             z.writestr(name, "")
     with pytest.raises(build.BuildError, match="Makefile, tests"):
@@ -146,7 +146,7 @@ def exr_channels(path):
 
 def accel_facts(module):
     """Which path the installed extension takes, and where numba and llvmlite came from."""
-    accel = __import__(module + ".core.accel", fromlist=["path"])
+    accel = __import__(module + ".core.compiled", fromlist=["path"])
     out["accel_path"], out["accel_describe"] = accel.path(), accel.describe()
     for name in HideInterpretersNumba.names:
         out[name + "_file"] = getattr(sys.modules.get(name), "__file__", None)
@@ -236,7 +236,7 @@ finish()
 
 def run_installed(zip_path, tmp_path, mode):
     """Run CHILD on a fresh Blender with every user folder inside tmp_path: ``mode`` "full"
-    installs, bakes, disables and re-enables; "accel" installs and reports core/accel.py's path.
+    installs, bakes, disables and re-enables; "accel" installs and reports core/compiled/__init__.py's path.
     Returns (the child's findings, the user folder)."""
     user = tmp_path / "blender-user"
     work = tmp_path / "work"

@@ -9,7 +9,7 @@ pytest.importorskip("bpy")
 
 
 def test_bake_script_samples_and_bitangent(tmp_path):
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     maps = {}
     for name, extra in (("one", []), ("four", ["--samples", "4"]), ("vertex", ["--samples", "4", "--bitangent",
                                                                               "vertex"])):

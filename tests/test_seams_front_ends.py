@@ -26,7 +26,7 @@ def test_bake_script_margin_types(bpy, tmp_path):
     blend = tmp_path / "islands.blend"
     smart_projected_sphere(bpy)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     maps = {}
     for name, extra in (("default", []), ("adjacent", ["--margin-type", "adjacent"]),
                         ("extend", ["--margin-type", "extend"])):
@@ -122,23 +122,23 @@ def test_a_mesh_split_along_its_seams_bakes_as_the_welded_one(bpy, method, path)
     read both sides, as on the welded mesh: every texel within 0.03 degree of the welded
     mesh's (the custom normals' 16-bit storage costs up to 5e-5 of the corner normals: 0.01
     degree where the seam is split exactly, unperturbed)."""
-    from displaced_normals.core import accel
+    from displaced_normals.core import compiled
     from displaced_normals.operators.bridge.job import Job, bake_object
 
     from helpers import colour_angle_deg
     if path == "numba":
-        if not accel.available():
+        if not compiled.available():
             pytest.skip("numba is not installed")
-        accel.kernels()
-        accel.load_setup()  # the compiled set-up (its hash of the positions) for this small mesh too
+        compiled.kernels()
+        compiled.load_setup()  # the compiled set-up (its hash of the positions) for this small mesh too
     welded = smart_projected_sphere(bpy)
     split, moved = split_along_seams(bpy, welded, 1e-7)
     assert moved.sum() > 100
     job = Job(width=64, height=64, margin=6, method=method, image_name="check", images=False,
               expression="0.05*sin(9*Px)*sin(7*Py)")
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    with accel.numpy_path() if path == "numpy" else contextlib.nullcontext():
-        assert (accel.setup_kernels() is None) == (path == "numpy")
+    with compiled.numpy_path() if path == "numpy" else contextlib.nullcontext():
+        assert (compiled.setup_kernels() is None) == (path == "numpy")
         ref, got = (bake_object(o, depsgraph, job).result for o in (welded, split))
     np.testing.assert_array_equal(got.coverage, ref.coverage)
     a, b = ref.maps["displaced_normal"], got.maps["displaced_normal"]

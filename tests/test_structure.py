@@ -23,10 +23,23 @@ def shipped_files():
 
 
 def core_modules():
-    """Every core module (the compiled kernels only where numba is installed: core.accel imports
-    them only then)."""
-    skip = {"__init__"} | ({"fast_kernels", "fast_setup"} if importlib.util.find_spec("numba") is None else set())
-    return sorted(f"displaced_normals.core.{p.stem}" for p in (ROOT / "core").glob("*.py") if p.stem not in skip)
+    """Every module of core/ and its subpackages (the compiled kernels only where numba is
+    installed: core.compiled imports them only then)."""
+    skip = {"compiled.kernels", "compiled.setup"} if importlib.util.find_spec("numba") is None else set()
+    names = []
+    for path in sorted((ROOT / "core").rglob("*.py")):
+        parts = path.relative_to(ROOT / "core").with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        if name not in skip:
+            names.append("displaced_normals.core" + (f".{name}" if name else ""))
+    return names
+
+
+def test_core_modules_include_the_subpackages():
+    """The no-bpy check sees every family of core/ (a flat glob once dropped subpackages)."""
+    modules = core_modules()
+    for name in ("compiled", "expression.dual", "io.files", "jobs.options", "seams"):
+        assert f"displaced_normals.core.{name}" in modules
 
 
 def test_every_core_module_imports_without_bpy():

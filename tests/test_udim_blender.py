@@ -21,7 +21,7 @@ def move_uvs(obj, du, dv=0.0):
 
 def tiles_of_image(image, folder):
     """Every tile of a tiled image, saved and read back: {number: (h, w, 3)}."""
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     image.save(filepath=str(folder / "saved.<UDIM>.exr"))
     return {int(n.split(".")[1]): read_exr(str(folder / n))[""] for n in os.listdir(folder) if n.startswith("saved.")}
 
@@ -29,7 +29,7 @@ def tiles_of_image(image, folder):
 def test_object_over_three_tiles_against_each_part_alone(bpy, tmp_path):
     from mathutils import Matrix
 
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     from displaced_normals.operators.bridge.job import Job, bake_object
     parts = []
     for i, (du, dv) in enumerate(((0, 0), (1, 0), (2, 1))):
@@ -120,7 +120,7 @@ def test_smart_projected_suzanne_in_tile_1002_bakes_as_that_tile(bpy, tmp_path):
     """Smart UV Project leaves Suzanne's islands a rounding error outside the 0..1 square (v
     down to -1e-7); moved into tile 1002 they bake as that tile alone, as the same UVs clamped
     into the tile do: the UVs within tolerances.UV of a tile's border belong to the tile."""
-    from displaced_normals.core.files import read_exr
+    from displaced_normals.core.io.files import read_exr
     from displaced_normals.operators.bridge.job import Job, bake_object
     bpy.ops.mesh.primitive_monkey_add()
     obj = bpy.context.active_object

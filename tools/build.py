@@ -5,7 +5,7 @@
 
 Stages what ships (``__init__.py``, ``bake.py``, ``core/``, ``operators/``, ``ui/``, the
 manifest, README.md and LICENSE when present) into ``<build-dir>/stage``, fetches the wheels
-pinned in requirements.txt (OpenEXR, and numba with llvmlite for core/accel.py) for Python 3.11
+pinned in requirements.txt (OpenEXR, and numba with llvmlite for core/compiled/__init__.py) for Python 3.11
 (Blender 4.2 to 5.0) and 3.13 (Blender 5.1 and later) on Linux x64, macOS arm64 and x64 and
 Windows x64 into ``<build-dir>/wheels-cache`` (reused when present), lists them as ``wheels``
 and the platforms as ``platforms`` in the staged manifest only, and builds with Blender's own
@@ -18,7 +18,7 @@ runs. Every zip's contents are checked afterwards.
 ``--platform NAME`` builds that platform's zip only; ``--python X.Y`` fetches the wheels of that
 Python only. ``--no-accel`` leaves numba and llvmlite out: one zip for every platform with the
 OpenEXR wheels (or the one platform's, with ``--platform``). ``--no-wheels`` builds one zip
-without wheels and without the network: EXR files are then written by ``core/exr_writer.py``.
+without wheels and without the network: EXR files are then written by ``core/io/exr_writer.py``.
 ``--validate-only`` checks the source manifest and stops.
 """
 
@@ -53,7 +53,7 @@ PLATFORMS = {
     "windows-x64": ("win_amd64",),
 }
 # numba and llvmlite for Apple silicon are built for macOS 12 and later: on macOS 11 (which Blender
-# 4.2 to 5.x still run on) they fail to load and core/accel.py takes the numpy path
+# 4.2 to 5.x still run on) they fail to load and core/compiled/__init__.py takes the numpy path
 ACCEL_PLATFORMS = {**PLATFORMS, "macos-arm64": ("macosx_12_0_arm64",)}
 # what a wheel's platform tag must match to serve a Blender platform
 PLATFORM_PATTERNS = {
@@ -64,7 +64,7 @@ PLATFORM_PATTERNS = {
 }
 # what Blender bundles: a wheel may need it at run time, and else only wheels shipped beside it
 BUNDLED = {"numpy"}
-# the optional compiled path (core/accel.py): numba and the one dependency Blender lacks, llvmlite;
+# the optional compiled path (core/compiled/__init__.py): numba and the one dependency Blender lacks, llvmlite;
 # shipped only together, llvmlite first
 ACCEL = ("llvmlite", "numba")
 
@@ -242,7 +242,7 @@ def check_zip(path):
     bad += sorted(n for n in names if "__pycache__/" in n or n.endswith(".pyc"))
     if bad:
         raise BuildError(f"{path} holds what must not ship: {', '.join(bad)}")
-    missing = [n for n in (*SHIPPED_FILES, "core/exr_writer.py", "operators/__init__.py", "ui/__init__.py")
+    missing = [n for n in (*SHIPPED_FILES, "core/io/exr_writer.py", "operators/__init__.py", "ui/__init__.py")
                if n not in names]
     if missing:
         raise BuildError(f"{path} lacks {', '.join(missing)}")

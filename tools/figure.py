@@ -15,7 +15,7 @@ FIGURE_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "disp
 
 def _files():
     sys.path.insert(0, ROOT)
-    import core.files as files  # noqa: E402
+    import core.io.files as files  # noqa: E402
     return files
 
 

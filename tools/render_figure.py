@@ -404,7 +404,7 @@ def save_figure(path, figure, t_start):
     with the time since ``t_start`` (``time.perf_counter()``)."""
     out = os.path.abspath(path)
     os.makedirs(os.path.dirname(out), exist_ok=True)
-    from displaced_normals.core.files import write_png
+    from displaced_normals.core.io.files import write_png
     write_png(out, figure, bits=8, small=True)
     print(f"wrote {out} ({figure.shape[1]}x{figure.shape[0]}, {os.path.getsize(out) / 1024:.0f} KB) "
           f"in {time.perf_counter() - t_start:.1f} s", flush=True)

@@ -20,8 +20,9 @@ import time
 import traceback
 from collections import deque
 
-from ...core import fingerprint, jobfile, options
 from ...core.errors import BakeError
+from ...core.io import fingerprint
+from ...core.jobs import jobfile, options
 
 # a job may take down its worker this many times before it is given up
 TRIES = 2
@@ -55,7 +56,7 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__
 # --------------------------------------------------------------------------- one job, in a worker
 
 def run_task(task):
-    """Bake one task (``core.jobfile.tasks``, with ``fingerprint`` and ``threads``) in this
+    """Bake one task (``core.jobs.jobfile.tasks``, with ``fingerprint`` and ``threads``) in this
     process's Blender; returns its report entry. Never raises for a job's failure."""
     t0 = time.perf_counter()
     entry = {"blend": task["blend"], "object": task["object"] or "", "output": [], "status": "failed",
@@ -269,7 +270,7 @@ def failed_entry(task, error):
 
 def sweep_temporaries(output):
     """Remove the temporaries a killed worker left beside ``output`` (every tile of a set)."""
-    from ...core import files
+    from ...core.io import files
     for path in files.temporaries_of(output):
         try:
             os.unlink(path)
@@ -672,7 +673,7 @@ class JobRun:
 
     def write_report(self, path):
         """The report (``--report``): every job's entry, in the job file's order."""
-        from ...core.files import atomic_write
+        from ...core.io.files import atomic_write
         entries = [e if e is not None else failed_entry(t, "not run: the run was stopped")
                    for e, t in zip(self.entries, self.tasks)]
         text = json.dumps({"jobs": entries}, indent=2) + "\n"

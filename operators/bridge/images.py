@@ -4,7 +4,7 @@ import bpy
 import numpy as np
 
 from ...core.errors import BakeError
-from ...core.paths import safe_file_name
+from ...core.io.paths import safe_file_name
 from ...core.settings import NORMAL_MAPS
 from .compat import clip_name
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field, fields, replace
 import bpy
 
 from ...core import displacement as core_displacement
-from ...core import files, paths
 from ...core.errors import OutputError, SettingsError
 from ...core.expression import compile_expression
-from ...core.fingerprint import recorded
+from ...core.io import files, paths
+from ...core.io.fingerprint import recorded
 from ...core.pipeline import drive, estimate_memory, iter_bake
 from ...core.settings import DEFAULT_EXPRESSION, IMAGE_BYTES, BakeSettings
 from ...core.udim import UdimBake
@@ -56,7 +56,7 @@ class Job:
     image_name: str = ""
     apply_material: bool = False
     # not panel settings: threads of the bake (0: one per core), the fingerprint recorded in
-    # the files written (see core.fingerprint), and whether the maps also go into Blender
+    # the files written (see core.io.fingerprint), and whether the maps also go into Blender
     # images (bake.py and batch jobs write files only: images would be saved nowhere)
     threads: int = 0
     fingerprint: str = ""
@@ -236,7 +236,7 @@ class BakeRun:
         """One finished tile: its file (staged) and its Blender image tiles (temporary files)."""
         t0 = time.perf_counter()
         if self.path:
-            # a UDIM set's files record its tiles too (core.fingerprint)
+            # a UDIM set's files record its tiles too (core.io.fingerprint)
             mark = recorded(self.job.fingerprint, self.udim_bake.tiles) if self.job.fingerprint else ""
             write_file(paths.tile_path(self.path, number), result, self.job.half, mark, self.staged)
         for name in self.settings.normal_map_names if self.job.images else ():
@@ -292,7 +292,7 @@ def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
 
 def write_file(path, result, half=False, fingerprint="", staged=None):
     """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map,
-    with the job's fingerprint; into ``staged`` (core.files.StagedFiles) or atomically now."""
+    with the job's fingerprint; into ``staged`` (core.io.files.StagedFiles) or atomically now."""
     if path.lower().endswith(".exr"):
         files.write_exr(path, result.maps, result.coverage_values, half=half, fingerprint=fingerprint,
                         staged=staged)

@@ -123,7 +123,7 @@ def _warm(k):
 
 
 def _warm_setup(k):
-    """:func:`_warm` for the set-up kernels (core.fast_setup), with the layouts the set-up
+    """:func:`_warm` for the set-up kernels (core.compiled.setup), with the layouts the set-up
     passes (C-contiguous)."""
     import numpy as np
     i64 = np.int64
@@ -175,13 +175,13 @@ def kernels(texels=None):
         if "kernels" in _state:
             return _state["kernels"], 0.0
         t0 = time.perf_counter()
-        from . import fast_kernels
-        _warm(fast_kernels)
-        _state["kernels"] = fast_kernels
-        return fast_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
+        from . import kernels as compiled_kernels
+        _warm(compiled_kernels)
+        _state["kernels"] = compiled_kernels
+        return compiled_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
 
 
-# the set-up is compiled (core.fast_setup) for a mesh of at least this many triangles: its
+# the set-up is compiled (core.compiled.setup) for a mesh of at least this many triangles: its
 # kernels take about 14 s to compile the first time after installing (0.06 s from numba's cache
 # later), where numpy sets up a mesh in about 4 us per triangle
 SETUP_FROM = 250_000
@@ -230,14 +230,14 @@ def load_setup(triangles=None):
         if "setup" in _state:
             return 0.0
         t0 = time.perf_counter()
-        from . import fast_setup
-        _warm_setup(fast_setup)
-        _state["setup"] = fast_setup
+        from . import setup as compiled_setup
+        _warm_setup(compiled_setup)
+        _state["setup"] = compiled_setup
         return time.perf_counter() - t0
 
 
 def loaded_kernels():
-    """:func:`setup_kernels` for the bake's own kernels (core.fast_kernels): the module once
+    """:func:`setup_kernels` for the bake's own kernels (core.compiled.kernels): the module once
     :func:`kernels` has loaded it (and no :class:`numpy_path` forces numpy), else None."""
     if "kernels" not in _state or _state.get("forced"):
         return None
@@ -245,7 +245,7 @@ def loaded_kernels():
 
 
 def setup_kernels():
-    """The compiled set-up kernels (core.fast_setup) once :func:`load_setup` has loaded them (and
+    """The compiled set-up kernels (core.compiled.setup) once :func:`load_setup` has loaded them (and
     no :class:`numpy_path` forces numpy), else None: the set-up never loads numba."""
     if "kernels" not in _state or _state.get("forced"):
         return None

@@ -25,8 +25,9 @@ import warnings
 
 import numpy as np
 
-from . import accel, dual
-from .errors import BakeError
+from .. import compiled as accel
+from ..errors import BakeError
+from . import dual
 
 VARIABLES = ("Px", "Py", "Pz", "Nx", "Ny", "Nz", "u", "v")
 CONSTANTS = {"pi": math.pi}
@@ -182,7 +183,7 @@ class Expression:
     def derivatives(self, points, directions):
         """Values at ``points`` and their exact derivatives along ``directions`` (records with
         ``position`` (k, 3), ``normal`` (k, 3) and ``uv`` (k, 2) rates), by evaluating the same
-        closures on :class:`~core.dual.Dual` numbers, DUAL_CHUNK points at a time.
+        closures on :class:`~core.expression.dual.Dual` numbers, DUAL_CHUNK points at a time.
 
         Returns
         -------
@@ -285,7 +286,7 @@ SCALAR_ARGUMENTS = "P, N, UV, out"
 
 def scalar_source(parts):
     """The source of ``kernel(P, N, UV, out)``: for every point i of (k, 3) positions and normals
-    and (k, 2) UVs, ``out[c, i]`` = part c, as scalar code for numba (core.accel).
+    and (k, 2) UVs, ``out[c, i]`` = part c, as scalar code for numba (core.compiled).
 
     Emitted from a tree that compile_expression has already checked, and only from it: the
     variables are the fixed names of VARIABLES, numbers are written by ``repr(float)``,

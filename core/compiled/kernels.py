@@ -1,4 +1,4 @@
-"""The numba kernels of the compiled path (imported by :mod:`core.accel` only when numba is).
+"""The numba kernels of the compiled path (imported by :mod:`core.compiled` only when numba is).
 
 Each kernel repeats its numpy counterpart's operations in the same order and precision
 (float32 where the numpy path works in float32; every constant cast), so that both paths
@@ -12,9 +12,9 @@ agree to the rounding of a few operations: the rasterizer exactly
 import numba
 import numpy as np
 
-from .normals import DEGENERATE_FAN
-from .raster import _HALF, _ONE
-from .tangent import DEGENERATE_FRAME
+from ..fixed import HALF, ONE
+from ..normals import DEGENERATE_FAN
+from ..tangent import DEGENERATE_FRAME
 
 _F32 = np.float32
 _DEGENERATE_FAN = np.float32(DEGENERATE_FAN)
@@ -33,16 +33,16 @@ def _clipped_box(box, t, x0, y0, x1, y1):
 def _span(coef, t, ry, bx0, bx1):
     """The columns lo..hi of row ``ry`` whose texel centres triangle ``t`` covers, solved in
     integers as core.raster does; hi < lo for none."""
-    fy = ry * _ONE + _HALF
+    fy = ry * ONE + HALF
     lo, hi = bx0, bx1
     for i in range(3):
         a = coef[i, t, 0]
         rb = coef[i, t, 1] * fy + coef[i, t, 2]
-        r = -rb - a * _HALF
+        r = -rb - a * HALF
         if a > 0:
-            lo = max(lo, -((-r) // (a * _ONE)))
+            lo = max(lo, -((-r) // (a * ONE)))
         elif a < 0:
-            hi = min(hi, r // (a * _ONE))
+            hi = min(hi, r // (a * ONE))
         elif rb < 0:
             hi = lo - 1
     return lo, hi
@@ -51,7 +51,7 @@ def _span(coef, t, ry, bx0, bx1):
 @numba.njit(inline="always")
 def _weights(coef, unbias, t, ry, px, area):
     """Triangle ``t``'s float64 barycentric weights at the centre of texel (px, ry)."""
-    fy, fx = ry * _ONE + _HALF, px * _ONE + _HALF
+    fy, fx = ry * ONE + HALF, px * ONE + HALF
     w0 = np.float64(coef[0, t, 0] * fx + (coef[0, t, 1] * fy + coef[0, t, 2]) + unbias[0, t]) / area
     w1 = np.float64(coef[1, t, 0] * fx + (coef[1, t, 1] * fy + coef[1, t, 2]) + unbias[1, t]) / area
     return w0, w1, 1.0 - w0 - w1

@@ -2,7 +2,7 @@
 
 A job's fingerprint is a digest of the .blend file's content, the job's object and settings
 and the extension's version. Every file a job writes records it (an EXR header attribute, a
-PNG text chunk; ``core.files``), followed, for a UDIM set, by the tiles of the set:
+PNG text chunk; ``core.io.files``), followed, for a UDIM set, by the tiles of the set:
 ``<digest>;1001,1002``. A job is up to date when every file it would write exists and records
 its fingerprint.
 """
@@ -38,7 +38,7 @@ def file_digest(path):
 
 
 def of_task(task, blend_digest, version):
-    """The fingerprint of a task (``core.jobfile.tasks``): hex digest of its inputs."""
+    """The fingerprint of a task (``core.jobs.jobfile.tasks``): hex digest of its inputs."""
     record = {"blend": blend_digest, "object": task["object"], "values": task["values"], "version": version,
               "format": os.path.splitext(task["output"])[1].lower()}
     text = json.dumps(record, sort_keys=True, default=list)

@@ -1,6 +1,6 @@
 """Scanline OpenEXR files from numpy and zlib alone.
 
-The fallback of :func:`core.files.write_exr` where the OpenEXR package is missing (an
+The fallback of :func:`core.io.files.write_exr` where the OpenEXR package is missing (an
 installed extension on a platform without a bundled wheel). It writes what the OpenEXR
 library writes for a single-part scanline image: version 2, the eight required header
 attributes, the offset table, then one chunk per block of scanlines.

@@ -31,10 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import accel as _accel
-from . import weld as _weld
-from .normals import blur_soa, fan_normals_soa
-from .raster import SUBPIXEL_BITS, RasterSetup, rasterize_pairs
+from .. import compiled as _compiled
+from .. import weld as _weld
+from ..fixed import HALF, ONE
+from ..normals import blur_soa, fan_normals_soa
+from ..raster import RasterSetup, rasterize_pairs
 
 # unfolding stops after this many triangles even if ghosts are still within reach (a guard
 # against pathological meshes; the reach stops it long before on any mesh of sane density)
@@ -63,9 +64,9 @@ GHOST_BYTES = 800
 def ghost_budget(width, height):
     """How many ghosts beyond depth 2 a width x height map may have (for its margins)."""
     return int(min(max(GHOSTS_PER_TEXEL * width * height, MIN_GHOSTS), MAX_GHOSTS))
-# the other two corners of each corner's opposite edge
-# the fixed-point steps per texel of the rasterizer's snapped UVs
-SNAP = 1 << SUBPIXEL_BITS
+
+
+# the other two corners of each corner: its opposite edge runs from _NEXT to _PREV
 _NEXT = np.array([1, 2, 0])
 _PREV = np.array([2, 0, 1])
 
@@ -109,7 +110,7 @@ def mesh_adjacency(positions, vertex_index=None):
     """
     t = positions.shape[0]
     vertex = vertex_ids(positions, vertex_index)
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is not None:
         neighbour, edge = np.full((t, 3), -1, dtype=np.int64), np.full((t, 3), -1, dtype=np.int64)
         fast.edge_pairs(np.ascontiguousarray(vertex), neighbour, edge)
@@ -167,7 +168,7 @@ def seam_edges(adjacency, fixed, area2, islands):
 def _edge_flags(adjacency, fixed, area2, islands):
     """(seam, half): the (t, 3) bool edges of :func:`seam_edges` and :func:`half_seams` by the
     compiled set-up, or None on the numpy path."""
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is None:
         return None
     seam, half = np.empty(adjacency.neighbour.shape, dtype=bool), np.empty(adjacency.neighbour.shape, dtype=bool)
@@ -374,7 +375,7 @@ def _border_neighbours(setup, uvs, tri, edge):
     """For border edges (tri, edge) of islands: at each end, the far end (UV) of another border
     edge of the same island meeting it there, seam or true boundary (NaN where none does).
     Returns the (r, 2) float64 far ends at the edges' first (_NEXT) and second (_PREV) ends."""
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is not None:
         edges = np.flatnonzero(setup.uv_border(fast))
         other = fast.end_partners(edges, *setup.uv_points(fast), np.ascontiguousarray(setup.islands, dtype=np.int32))
@@ -448,7 +449,7 @@ def half_seams(adjacency, fixed):
     every edge at the pole of a UV sphere has (its pole vertex has a UV per face): across them a
     face is a rotation of its neighbour about the shared end, which fills the gap between their
     UVs, but unfolding on across them only circles the vertex."""
-    if _accel.setup_kernels() is not None:
+    if _compiled.setup_kernels() is not None:
         # area and islands only decide the seams, not returned here
         zero = np.zeros(adjacency.neighbour.shape[0], dtype=np.int64)
         return _edge_flags(adjacency, fixed, zero, zero.astype(np.int32))[1]
@@ -477,7 +478,7 @@ def _next_level(ghosts, adjacency, uvs, area2, half):
 
 def surface_areas(positions):
     """(t,) float64 areas of the triangles on the surface."""
-    fast = _accel.setup_kernels()
+    fast = _compiled.setup_kernels()
     if fast is not None:
         return fast.surface_areas(np.ascontiguousarray(positions, dtype=np.float64))
     return 0.5 * np.linalg.norm(np.cross(positions[:, 1] - positions[:, 0], positions[:, 2] - positions[:, 0]), axis=1)
@@ -579,7 +580,7 @@ class _Seen:
         visit = ghosts.origin * self.faces + ghosts.source
         cell = np.stack([ghosts.label * self.faces + ghosts.source,
                          (centre[:, 0] + (1 << 30)) * (1 << 31) + centre[:, 1] + (1 << 30)], axis=1)
-        fixed = np.rint(ghosts.chart * scale * SNAP).astype(np.int64)
+        fixed = np.rint(ghosts.chart * scale * ONE).astype(np.int64)
         on_itself = ((setup.islands[ghosts.source] == ghosts.label)
                      & (fixed == setup.fixed[ghosts.source]).all(axis=(1, 2)))
         # every visit counts, kept or not: a face is unfolded once per border edge
@@ -609,7 +610,7 @@ class CoverageLocator:
     def __init__(self, setup):
         self.setup = setup
         ids = setup.active
-        fast = _accel.setup_kernels()
+        fast = _compiled.setup_kernels()
         if fast is not None and ids.size:
             box, ids = np.ascontiguousarray(setup.box, dtype=np.int64), np.ascontiguousarray(ids, dtype=np.int64)
             span, lowest = fast.box_spans(box, ids)
@@ -642,8 +643,7 @@ class CoverageLocator:
         count = hi - lo
         point = np.repeat(np.arange(points.shape[0]), count)
         tri = self.triangles[np.repeat(lo, count) + np.arange(point.size) - np.repeat(np.cumsum(count) - count, count)]
-        one = 1 << SUBPIXEL_BITS
-        fx, fy = tx[point] * one + one // 2, ty[point] * one + one // 2
+        fx, fy = tx[point] * ONE + HALF, ty[point] * ONE + HALF
         hit = setup.islands[tri] == labels[point]
         for i in range(3):
             c = setup.coef[i]
@@ -962,7 +962,7 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
     halo : int, blur : int, texels
     winding : (t,) float32, the real triangles' UV windings; islands : (t,) their islands
     dtype : dtype of the fan sums
-    fast : core.fast_kernels (the compiled path) or None
+    fast : core.compiled.kernels (the compiled path) or None
     near_only : only the texels within ``halo`` of a ghost sample of their island (the others'
         fans read no ghost sample: the caller has them from the plain kernels); for layers
         without primary samples (no baked margins)

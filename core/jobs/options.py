@@ -9,8 +9,8 @@ setting this build does not have (``available`` false) are neither options nor k
 
 from dataclasses import dataclass
 
-from . import settings as core_settings
-from .errors import SettingsError
+from .. import settings as core_settings
+from ..errors import SettingsError
 
 
 @dataclass(frozen=True)
@@ -162,7 +162,7 @@ def check_values(values):
             fields[option.fields[0]] = value
     core_settings.BakeSettings(**fields).validate()
     if "expr" in values:
-        from .expression import compile_expression
+        from ..expression import compile_expression
         compile_expression(values["expr"])
 
 

@@ -15,7 +15,7 @@
     output = "out/{object}.<UDIM>.png"
     node_group = "Bark"
 
-Keys are ``bake.py``'s long options with ``_`` for ``-`` (the table of ``core.options``) and
+Keys are ``bake.py``'s long options with ``_`` for ``-`` (the table of ``core.jobs.options``) and
 ``blend``, ``object``, ``all``, ``output``. A job's keys override ``[defaults]`` (which override
 the .blend's panel settings); a job's source (``expr``, ``node_group``...) replaces the
 defaults' source. Relative paths are relative to the job file's folder. Everything that can
@@ -26,8 +26,9 @@ import os
 import re
 import tomllib
 
-from . import files, options, paths
-from .errors import BakeError
+from ..errors import BakeError
+from ..io import files, paths
+from . import options
 
 FRONT_KEYS = ("blend", "object", "all", "output")
 
@@ -39,7 +40,7 @@ class JobFileError(BakeError, ValueError):
 def load(path):
     """The jobs of a job file, checked: a list of dicts ``{"index", "blend", "objects"
     (list of names, None for the .blend's active object, "ALL"), "output", "values"}``, with
-    absolute paths and ``values`` as ``core.options.convert`` returns them."""
+    absolute paths and ``values`` as ``core.jobs.options.convert`` returns them."""
     where = os.path.basename(path)
     try:
         with open(path, "rb") as f:

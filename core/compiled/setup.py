@@ -1,5 +1,5 @@
-"""The numba kernels of the compiled per-triangle set-up (imported by :mod:`core.accel` with
-:mod:`core.fast_kernels`, only when numba is).
+"""The numba kernels of the compiled per-triangle set-up (imported by :mod:`core.compiled` with
+:mod:`core.compiled.kernels`, only when numba is).
 
 Each kernel gives exactly what its numpy counterpart gives, in the same order: the numpy code
 sorts to group equal keys, the kernels hash them (open addressing, keys compared in full, so a
@@ -12,7 +12,7 @@ code numbers vertex ids, :func:`core.weld.vertex_ids`, in order of first occurre
 import numba
 import numpy as np
 
-from .raster import _HALF, _ONE, MAX_TEXEL_COORD
+from ..fixed import HALF, MAX_TEXEL_COORD, ONE
 
 _JIT = {"nogil": True, "cache": True, "boundscheck": False, "error_model": "numpy"}
 _NEXT = (1, 2, 0)
@@ -378,7 +378,7 @@ def raster_setup(uvs, width, height, clip, fixed, area2, winding, box, coef, unb
                     sane = False
         for c in range(3):
             for d in range(2):
-                fixed[i, c, d] = np.int64(np.rint((s[c, d] if sane else 0.0) * _ONE))
+                fixed[i, c, d] = np.int64(np.rint((s[c, d] if sane else 0.0) * ONE))
         ax, ay = fixed[i, 0, 0], fixed[i, 0, 1]
         bx, by = fixed[i, 1, 0], fixed[i, 1, 1]
         cx, cy = fixed[i, 2, 0], fixed[i, 2, 1]
@@ -387,10 +387,10 @@ def raster_setup(uvs, width, height, clip, fixed, area2, winding, box, coef, unb
         winding[i] = -1.0 if a2 < 0 else 1.0
         lox, hix = min(ax, bx, cx), max(ax, bx, cx)
         loy, hiy = min(ay, by, cy), max(ay, by, cy)
-        x0 = -((-(lox - _HALF)) // _ONE)
-        x1 = (hix - _HALF) // _ONE
-        y0 = -((-(loy - _HALF)) // _ONE)
-        y1 = (hiy - _HALF) // _ONE
+        x0 = -((-(lox - HALF)) // ONE)
+        x1 = (hix - HALF) // ONE
+        y0 = -((-(loy - HALF)) // ONE)
+        y1 = (hiy - HALF) // ONE
         if clip:
             x0, y0 = max(x0, 0), max(y0, 0)
             x1, y1 = min(x1, width - 1), min(y1, height - 1)

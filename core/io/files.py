@@ -1,4 +1,4 @@
-"""Map files: multi-layer EXR (OpenEXR package, or core/exr_writer.py without it), 16-bit PNG.
+"""Map files: multi-layer EXR (OpenEXR package, or core/io/exr_writer.py without it), 16-bit PNG.
 
 Maps are ``(h, w, 3)`` arrays with row 0 at the bottom (v = 0); files store the top row
 first, so rows are flipped on the way out. Every file is written to a hidden temporary name
@@ -13,7 +13,7 @@ import zlib
 
 import numpy as np
 
-from .errors import OutputError
+from ..errors import OutputError
 
 EXTENSIONS = (".exr", ".png")
 
@@ -253,7 +253,7 @@ def write_exr(path, layers, coverage=None, half=False, fingerprint="", staged=No
     staged : StagedFiles or None, to write to a temporary moved in by its commit (else atomically now)
 
     Written with the OpenEXR package where it is installed and the image is small, otherwise
-    with :mod:`core.exr_writer` (numpy and zlib), which writes a block of scanlines at a time
+    with :mod:`core.io.exr_writer` (numpy and zlib), which writes a block of scanlines at a time
     (the package takes every channel whole: a copy of the maps); ZIP-compressed either way,
     the same file contents.
     """
