@@ -88,26 +88,26 @@ def turn(x, a, b):
     return x - (np.einsum("md,md->m", b, x) / np.where(c > 1e-12, c, 1e-12))[:, None] * (a + b)
 
 
-def weld(positions, normals):
+def weld(positions, normals, fast=None):
     """Vertex ids: corners with the same position and the same normal share one: positions
     within ``tolerances.POSITION`` of the mesh's size (:func:`core.weld.vertex_ids`, the seam
     matching's own ids), and normals within ``tolerances.NORMAL`` at one position, so that a
     UV seam's corners split or made by two formulas weld too and a sharp edge keeps its sides
-    apart.
+    apart. ``fast``: the compiled set-up (core.compiled.setup) or None.
 
     Returns
     -------
     ids : (t, 3) int64
     first : (vertices,) int64, the flat index (corner 3 i + j) of each vertex's first corner
     """
-    vertex = _weld.vertex_ids(positions).ravel()
+    vertex = _weld.vertex_ids(positions, fast=fast).ravel()
     flat = np.ascontiguousarray(normals.reshape(-1, 3) + 0.0)
     keys = np.ascontiguousarray(np.concatenate([vertex[:, None], flat.view(np.int64)], axis=1))
     # the exact (vertex, normal) pairs, each row as one opaque value (a one-dimensional unique,
     # faster than unique over rows), then their normals joined within the tolerance per vertex
     _, first, inverse = np.unique(keys.view(np.dtype((np.void, 4 * 8))).ravel(), return_index=True,
                                   return_inverse=True)
-    roots = _weld.near_roots(flat[first], tolerances.NORMAL, group=vertex[first])
+    roots = _weld.near_roots(flat[first], tolerances.NORMAL, group=vertex[first], fast=fast)
     ids = _weld.dense_ids(roots)[inverse.ravel()]
     _, first = np.unique(ids, return_index=True)
     return ids.reshape(-1, 3), first
@@ -121,12 +121,13 @@ def tangent_basis(n):
     return p, np.cross(n, p)
 
 
-def corner_operators(positions, normals):
+def corner_operators(positions, normals, fast=None):
     """The vertex operators at each triangle's corners, in the triangle's plane.
 
     Parameters
     ----------
     positions, normals : (t, 3, 3) float64, corner positions and unit corner normals
+    fast : the compiled set-up (core.compiled.setup) for the welding, or None
 
     Returns
     -------
@@ -138,7 +139,7 @@ def corner_operators(positions, normals):
     t = positions.shape[0]
     u, w, f, ok = frames(positions, normals)
     faces = np.repeat(face_operators(positions, normals, u, w, ok), 3, axis=0)  # per corner
-    ids, first = weld(positions, normals)
+    ids, first = weld(positions, normals, fast)
     ids = ids.ravel()
     vertex_normal = normals.reshape(-1, 3)[first][ids]
     p, q = tangent_basis(vertex_normal)

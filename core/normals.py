@@ -46,7 +46,8 @@ def fan_normals(positions, covered, winding, fallback):
 
 
 def fan_normals_soa(chans, weight, winding, fallback, full=None, dtype=None, labels=None):
-    """The Figure 1 kernel on channel arrays with a one-texel border (the fast path).
+    """The Figure 1 kernel on channel arrays with a one-texel border (the numpy path; its compiled twin
+    is core.compiled.kernels.fans, inside the paper tile kernel).
 
     Parameters
     ----------

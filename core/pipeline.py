@@ -148,13 +148,9 @@ def _tiles(width, height, size):
 
 def _transposed(corners, dtype):
     """(t, 3, c) corner data -> (3, c, t) contiguous ``dtype`` (the numpy path's tables: each
-    corner's channel a contiguous row for ``np.take``)."""
-    fast = _compiled.setup_kernels()
-    if fast is None:
-        return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
-    out = np.empty((corners.shape[1], corners.shape[2], corners.shape[0]), dtype=dtype)
-    fast.transpose_corners(np.ascontiguousarray(corners, dtype=np.float64), out)
-    return out
+    corner's channel a contiguous row for ``np.take``; the compiled path's are
+    :func:`_triangle_major`)."""
+    return np.ascontiguousarray(np.transpose(corners, (1, 2, 0)), dtype=dtype)
 
 
 def _triangle_major(corners, dtype):
@@ -256,8 +252,10 @@ class _Baker:
         # many times as large (fans and blur then work at the sub-sample spacing)
         self.grid = settings.grid
         self.size = (settings.width * self.grid, settings.height * self.grid)
-        # the kernels first: the set-up below is compiled too once they are loaded
-        self.fast, seconds = _compiled.bake_kernels(self.size[0] * self.size[1], len(soup))
+        # the bake's path, decided once here: every stage below takes these kernels (or, where
+        # one is None, its numpy twin)
+        self.kernels = _compiled.decide(self.size[0] * self.size[1], len(soup))
+        seconds = self.kernels.seconds
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         self._continuing = settings.method == "PAPER" or self.bake_margins
@@ -273,7 +271,8 @@ class _Baker:
             # threads than cores at work would only take turns, evicting each other's caches.
             self._cores = threading.Semaphore(settings.worker_count - 1)
             self._helper = ThreadPoolExecutor(max_workers=1)
-            adjacency = self._helper.submit(_timed, _seams.mesh_adjacency, soup.positions, soup.vertex_index)
+            adjacency = self._helper.submit(_timed, _seams.mesh_adjacency, soup.positions, soup.vertex_index,
+                                             self.kernels.setup)
             try:
                 self._set_up(soup, settings, clock, seconds)
             except BaseException:
@@ -342,27 +341,27 @@ class _Baker:
         """The rasterizer's set-up, the corner tables, the compiled path, the smooth method's
         base and the output maps."""
         t0 = time.perf_counter()
-        self.setup = RasterSetup(soup.uvs, *self.size)
+        self.setup = RasterSetup(soup.uvs, *self.size, kernels=self.kernels)
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
         self.islands32 = np.asarray(self.islands, dtype=np.int32)
         self.surface = self.positions = None
         none = np.zeros((0, 0, 0), dtype=np.float32)
         # the compiled kernels' tables hold a triangle's corners together, numpy's a channel of a
-        # corner for all triangles (fast_*: the tables as the kernels take them)
-        table, views = (_triangle_major, lambda t: t) if self.fast is not None else (_transposed, _corner_tables)
-        self.fast_positions = table(soup.positions, np.float64) if settings.method == "PAPER" else None
-        self.fast_normals = table(soup.normals, np.float32)
-        self.fast_tangents = table(soup.tangents, np.float32) if settings.space == "TANGENT" else none
-        self.fast_bitangents = (table(corner_bitangents(soup.normals, soup.tangents), np.float32)
+        # corner for all triangles (*_table: the tables as this path's kernels take them)
+        table, views = (_triangle_major, lambda t: t) if self.kernels.compiled else (_transposed, _corner_tables)
+        self.position_table = table(soup.positions, np.float64) if settings.method == "PAPER" else None
+        self.normal_table = table(soup.normals, np.float32)
+        self.tangent_table = table(soup.tangents, np.float32) if settings.space == "TANGENT" else none
+        self.bitangent_table = (table(corner_bitangents(soup.normals, soup.tangents), np.float32)
                                 if settings.space == "TANGENT" and settings.bitangent == "VERTEX" else none)
         if settings.method == "PAPER":
-            self.positions = views(self.fast_positions)
-        self.normals = views(self.fast_normals)
-        self.tangents = views(self.fast_tangents) if settings.space == "TANGENT" else None
-        self.bitangents = views(self.fast_bitangents) if self.fast_bitangents.size else None
-        if self.fast_positions is None:
-            self.fast_positions = np.zeros((0, 0, 0))
+            self.positions = views(self.position_table)
+        self.normals = views(self.normal_table)
+        self.tangents = views(self.tangent_table) if settings.space == "TANGENT" else None
+        self.bitangents = views(self.bitangent_table) if self.bitangent_table.size else None
+        if self.position_table is None:
+            self.position_table = np.zeros((0, 0, 0))
         t1 = time.perf_counter()
         clock.add("raster", t1 - t0)
         self._compiled_path(settings, clock, seconds)
@@ -387,17 +386,17 @@ class _Baker:
         self.fraction = np.zeros((h, w), dtype=np.float32) if self.grid > 1 else None
 
     def _compiled_path(self, settings, clock, seconds):
-        """The compiled path's expression kernels (core.compiled; ``self.fast``, loaded in
-        ``__init__`` in ``seconds``, is None on the numpy path); ``self.fast_paper``: whether the
+        """The compiled path's expression kernels (core.compiled; ``self.kernels``, decided in
+        ``__init__`` in ``seconds``); ``self.paper_in_one_kernel``: whether the
         paper method's tiles without ghost samples finish in one compiled kernel (one map, one
         sample per texel)."""
         texels = self.size[0] * self.size[1]
-        self.path = _compiled.describe() if self.fast is not None else "numpy (" + _compiled.why_numpy(texels) + ")"
-        if self.fast is not None:
+        self.path = self.kernels.path
+        if self.kernels.compiled:
             seconds += _compiled.prepare(self.displacement, texels)
         if seconds:
             clock.add("compile", seconds)
-        self.fast_paper = (self.fast is not None and settings.method == "PAPER" and self.grid == 1
+        self.paper_in_one_kernel = (self.kernels.compiled and settings.method == "PAPER" and self.grid == 1
                            and settings.maps != "ALL")
 
     def _continue_across_seams(self, soup, clock, adjacency=None):
@@ -466,7 +465,7 @@ class _Baker:
         rx0, ry0 = max(x0 - halo, 0), max(y0 - halo, 0)
         rx1, ry1 = min(x1 + halo, width), min(y1 + halo, height)
         t0 = time.perf_counter()
-        if self.fast is not None:
+        if self.kernels.compiled:
             tri, bary, values = self._raster_tile(x0 - halo, y0 - halo, (y1 - y0 + 2 * halo, x1 - x0 + 2 * halo),
                                                   (rx0, ry0, rx1, ry1))
         else:
@@ -521,16 +520,18 @@ class _Baker:
         position = np.empty((3,) + shape) if self.positions is not None else np.zeros((0, 0, 0))
         label, wind = np.empty(shape, dtype=np.int32), np.empty(shape, dtype=f32)
         none = np.zeros((0, 0, 0), dtype=f32)
-        frames = self.fast_paper and self.settings.space == "TANGENT"
-        tangents = self.fast_tangents if frames else none
-        bitangents = self.fast_bitangents if frames else none
+        frames = self.paper_in_one_kernel and self.settings.space == "TANGENT"
+        tangents = self.tangent_table if frames else none
+        bitangents = self.bitangent_table if frames else none
         tangent = np.empty((4,) + shape, dtype=f32) if frames else none
         bitangent = np.empty((3,) + shape, dtype=f32) if bitangents.size else none
         # in bin order: the rasterizer lets the highest index win, as the numpy path's last
         ids = region_triangles(s, *region, ordered=False)
-        self.fast.raster_tile(s.coef, s.unbias, s.oriented_area2, s.box, ids, *region, ox, oy, self.fast_normals,
-                              self.fast_positions, tangents, bitangents, self.islands32, self.winding, tri, bary,
-                              b32, n_raw, normal, position, label, wind, tangent, bitangent)
+        compiled = self.kernels.bake
+        compiled.raster_tile(s.coef, s.unbias, s.oriented_area2, s.box, ids,
+                             *region, ox, oy, self.normal_table, self.position_table, tangents, bitangents,
+                             self.islands32, self.winding, tri, bary, b32, n_raw, normal, position, label, wind,
+                             tangent, bitangent)
         return tri, bary, {"bary32": b32, "normal_raw": n_raw, "normal": normal,
                            "position": position if self.positions is not None else None, "label": label,
                            "wind": wind, "tangent": tangent if frames else None,
@@ -567,11 +568,13 @@ class _Baker:
         continues across a seam, with the UVs of the face they lie on), as a
         :class:`~core.displacement.SurfacePoints` record."""
         covered = tile.covered
-        if self.fast is not None:
+        if self.kernels.compiled:
             k = int(np.count_nonzero(covered))
             own = (np.empty(k, dtype=np.intp),) + tuple(np.empty((k, c)) for c in (3, 3, 3, 2))
             x0, y0 = tile.box[0] * self.grid - self.halo, tile.box[1] * self.grid - self.halo
-            self.fast.gather(covered, tile.triangle, tile.bary, tile.position, tile.normal, x0, y0, *self.size, *own)
+            compiled = self.kernels.bake
+            compiled.gather(covered, tile.triangle, tile.bary, tile.position,
+                            tile.normal, x0, y0, *self.size, *own)
             parts = [[a] for a in own]
         else:
             parts = [[tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)],
@@ -614,7 +617,7 @@ class _Baker:
     def _grid_displace(self, tile):
         """A compiled expression on the tile's grid of covered texels (and, as points, on its
         ghost samples): True, or False where it does not apply (the numpy path, other sources)."""
-        grid_kernel = None if self.fast is None else _compiled.expression_kernel(self.displacement, grid=True)
+        grid_kernel = None if not self.kernels.compiled else self.kernels.expression(self.displacement, grid=True)
         if grid_kernel is None:
             return False
         covered = tile.covered
@@ -642,8 +645,8 @@ class _Baker:
         """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             t0 = time.perf_counter()
-            if self.fast_paper and tile.ghost is None:
-                self._fast_finish(tile)
+            if self.paper_in_one_kernel and tile.ghost is None:
+                self._compiled_finish(tile)
                 self.clock.add("kernel", time.perf_counter() - t0)
                 return
             if tile.stencil is not None:
@@ -653,20 +656,20 @@ class _Baker:
             else:
                 # with the compiled kernels and no baked margins, the plain kernel bakes the whole
                 # tile first and the continued fans redo only the texels that read ghost samples
-                near_only = self.fast_paper and not self.bake_margins
+                near_only = self.paper_in_one_kernel and not self.bake_margins
                 origin = None
                 if near_only:
-                    origin = self._fast_finish(tile)
+                    origin = self._compiled_finish(tile)
                     tile = self._near_ghosts(tile)
                     if tile is None:
                         self.clock.add("kernel", time.perf_counter() - t0)
                         return
                 values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
-                                                  self.islands, KERNEL_DTYPE, self.fast, near_only, origin)
-                if self.fast_paper:
+                                                  self.islands, KERNEL_DTYPE, self.kernels.bake, near_only, origin)
+                if self.paper_in_one_kernel:
                     t1 = time.perf_counter()
                     self.clock.add("kernel", t1 - t0)
-                    self._fast_encode(tile, values)
+                    self._compiled_encode(tile, values)
                     self.clock.add("encode", time.perf_counter() - t1)
                     return
             vectors = self._vectors(values)
@@ -711,7 +714,7 @@ class _Baker:
                      bary32=crop(tile.bary32), normal_raw=crop(tile.normal_raw), normal=crop(tile.normal),
                      position=crop(tile.position), uv=None, offset=crop(tile.offset), ghost=part)
 
-    def _fast_finish(self, tile):
+    def _compiled_finish(self, tile):
         """Steps 2 to 4, tangent space and the colours of a tile without ghost samples, in one
         compiled kernel (core.compiled.kernels.paper_tile), as _kernels, _vectors,
         _to_tangent_space and _store do on the numpy path; returns the origin of the tile's
@@ -727,11 +730,12 @@ class _Baker:
         out = (slice(y0, y1), slice(x0, x1))
         settings = self.settings
         none = np.zeros((0, 0, 0), dtype=np.float32)
-        self.fast.paper_tile(position, np.asarray(tile.offset), origin, covered.astype(np.float32), tile.label, halo,
-                             tile.wind, np.asarray(tile.normal), np.asarray(tile.normal_raw),
-                             none if tile.tangent is None else tile.tangent,
-                             none if tile.bitangent is None else tile.bitangent, settings.space == "TANGENT",
-                             settings.green == "DIRECTX", self.maps["displaced_normal"], x0, y0, x1, y1)
+        compiled = self.kernels.bake
+        compiled.paper_tile(position, np.asarray(tile.offset), origin,
+                            covered.astype(np.float32), tile.label, halo, tile.wind, np.asarray(tile.normal),
+                            np.asarray(tile.normal_raw), none if tile.tangent is None else tile.tangent,
+                            none if tile.bitangent is None else tile.bitangent, settings.space == "TANGENT",
+                            settings.green == "DIRECTX", self.maps["displaced_normal"], x0, y0, x1, y1)
         self.coverage[out] = covered[self._inner(tile)]
         if self.baked is not None:
             self.baked[out] = False
@@ -830,7 +834,7 @@ class _Baker:
                            geometric_displaced_normal=values.geometric_displaced)
         return vectors
 
-    def _fast_encode(self, tile, values):
+    def _compiled_encode(self, tile, values):
         """Step 4, tangent space and colours of a tile's texel values in one compiled kernel
         (core.compiled.kernels.encode), as _vectors, _to_tangent_space and _store do."""
         x0, y0, x1, y1 = tile.box
@@ -844,7 +848,7 @@ class _Baker:
             if self.settings.space == "TANGENT":
                 normal, tan, bitangents = self._frames(tile, values, box)
                 frames = (np.stack(normal), np.stack(tan), none if bitangents is None else np.stack(bitangents))
-            self.fast.encode(*(np.stack([c[box] for c in chans]) for chans in
+            self.kernels.bake.encode(*(np.stack([c[box] for c in chans]) for chans in
                                (values.shading, values.geometric, values.geometric_displaced)),
                              np.ascontiguousarray(values.written[box]), *frames, self.settings.space == "TANGENT",
                              self.settings.green == "DIRECTX", self.maps["displaced_normal"],
@@ -962,7 +966,7 @@ class _Baker:
         t0 = time.perf_counter()
         names = list(self.maps)
         _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.settings.margin,
-                            *box, [self._background(n) for n in names], baked=self.baked, fast=self.fast,
+                            *box, [self._background(n) for n in names], baked=self.baked, fast=self.kernels.bake,
                             prefilled=True)
         self.clock.add("margin", time.perf_counter() - t0)
 

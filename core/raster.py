@@ -13,7 +13,7 @@ bounding boxes of the triangles that touch a region, in chunks of at most
 
 import numpy as np
 
-from . import compiled as _compiled
+from .compiled import NUMPY
 from .fixed import HALF, MAX_TEXEL_COORD, ONE, SUBPIXEL_BITS  # noqa: F401 - SUBPIXEL_BITS: part of the rasterizer's API
 
 # triangles are binned on a grid of square bins of at least BIN_TEXELS texels, and at most
@@ -38,13 +38,16 @@ class RasterSetup:
     box : (t, 4) int64, inclusive texel bounds x0, x1, y0, y1 (x1 < x0 when empty)
     """
 
-    def __init__(self, uvs, width, height, clip=True):
+    def __init__(self, uvs, width, height, clip=True, kernels=NUMPY):
         uvs = np.asarray(uvs, dtype=np.float64)
         if uvs.ndim != 3 or uvs.shape[1:] != (3, 2):
             raise ValueError(f"uvs must have shape (t, 3, 2), got {uvs.shape}")
         self.width = int(width)
         self.height = int(height)
-        fast = _compiled.setup_kernels()
+        # the bake's core.compiled.Kernels: the set-up's kernels here, and every stage that
+        # takes this set-up reads its path from it
+        self.kernels = kernels
+        fast = kernels.setup
         if fast is not None:
             self._compiled(fast, np.ascontiguousarray(uvs), clip)
             return
@@ -109,14 +112,14 @@ class RasterSetup:
         count = fast.raster_setup(uvs, self.width, self.height, bool(clip), self.fixed, self.area2, self.winding,
                                   self.box, self.coef, self.unbias, self.oriented_area2)
         self.active = fast.active_triangles(self.box, count)
-        self.bins = TriangleBins(self.box, self.active, self.width, self.height)
+        self.bins = TriangleBins(self.box, self.active, self.width, self.height, fast)
 
     @property
     def islands(self):
         """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
         snapped UV points) are in the same island. Computed on first use."""
         if getattr(self, "_islands", None) is None:
-            fast = _compiled.setup_kernels()
+            fast = self.kernels.setup
             if fast is None:
                 self._islands = uv_islands(self.fixed)
             else:
@@ -152,14 +155,15 @@ class TriangleBins:
     start : (columns * rows + 1,) int64, where each bin's triangles begin in ``triangles``
     triangles : (n,) int64, triangle indices, bin after bin, ascending within a bin
     box : (t, 4) int64, the triangles' texel boxes (``RasterSetup.box``)
+
+    ``fast``: the compiled set-up (core.compiled.setup.bin_triangles) or None.
     """
 
-    def __init__(self, box, active, width, height):
+    def __init__(self, box, active, width, height, fast=None):
         self.size = max(BIN_TEXELS, -(-max(width, height) // MAX_BINS))
         self.columns = -(-width // self.size)
         self.rows = -(-height // self.size)
         self.box = box
-        fast = _compiled.setup_kernels()
         if fast is not None:
             self.start, self.triangles, self._column = fast.bin_triangles(
                 np.ascontiguousarray(box, dtype=np.int64), np.ascontiguousarray(active, dtype=np.int64), self.size,
@@ -202,8 +206,9 @@ class TriangleBins:
         return np.sort(found[(first_x == column) & (first_y == row)])
 
 
-def uv_islands(fixed):
-    """Connected components of triangles over shared UV edges.
+def uv_islands(fixed, fast=None):
+    """Connected components of triangles over shared UV edges (compiled twin:
+    core.compiled.setup.island_labels, run where ``fast``, the compiled set-up, is given).
 
     Parameters
     ----------
@@ -214,7 +219,6 @@ def uv_islands(fixed):
     (t,) int32 labels, the smallest triangle index of each island
     """
     t = fixed.shape[0]
-    fast = _compiled.setup_kernels()
     if fast is not None:
         return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)),
                                   np.zeros(t, dtype=np.int64))[0]
@@ -285,8 +289,10 @@ def rasterize_pairs(setup, x0, y0, x1, y1):
     row, col : (k,) int64, the texel relative to (x0, y0)
     tri : (k,) int64, the triangle
     bary : (k, 3) float64, its barycentric weights at the texel centre
+
+    Compiled twin: core.compiled.kernels.rasterize_pairs, on the set-up's compiled path.
     """
-    fast = _compiled.loaded_kernels()
+    fast = setup.kernels.bake
     if fast is not None and x1 > x0 and y1 > y0:
         ids = np.ascontiguousarray(region_triangles(setup, x0, y0, x1, y1), dtype=np.int64)
         return fast.rasterize_pairs(setup.coef, setup.unbias, setup.oriented_area2, setup.box, ids,
@@ -300,10 +306,11 @@ def rasterize_pairs(setup, x0, y0, x1, y1):
 def region_triangles(setup, x0, y0, x1, y1, ordered=True):
     """(k,) int64: the triangles whose texel box meets the texels ``x0 <= x < x1``,
     ``y0 <= y < y1`` (none for an empty region), ascending (``ordered`` False: in any order,
-    for a rasterizer where the highest index wins a texel)."""
+    for a rasterizer where the highest index wins a texel). Compiled twin:
+    core.compiled.setup.region_triangles, where the set-up is compiled."""
     if x1 <= x0 or y1 <= y0:
         return np.zeros(0, dtype=np.int64)
-    fast = _compiled.setup_kernels()
+    fast = setup.kernels.setup
     bins = setup.bins
     if fast is not None:
         return fast.region_triangles(bins.start, bins.triangles, bins._column, bins.box, bins.size, bins.columns,

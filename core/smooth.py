@@ -140,7 +140,7 @@ class SmoothSurface:
         tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
         face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
         tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
-        shape, u, w, f, area = _curvature.corner_operators(P, n)
+        shape, u, w, f, area = _curvature.corner_operators(P, n, setup.kernels.setup)
         tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
         self.curved = area
         # one (rows, t) array, so that a gather is one take

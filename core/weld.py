@@ -21,7 +21,6 @@ number the ids in order of first occurrence.
 
 import numpy as np
 
-from . import compiled as _compiled
 from . import tolerances
 
 # the cells' width in tolerances: a row searches a neighbouring cell along an axis only within
@@ -103,11 +102,12 @@ def near_roots_numpy(values, group, lo, cell, tol):
     return _components(np.concatenate(rows), np.concatenate(found), n)
 
 
-def near_roots(values, tol, group=None):
+def near_roots(values, tol, group=None, fast=None):
     """For each row of ``values`` ((n, 3) float, finite) the smallest index of the rows it is
     one with (module docstring): (n,) int64, ``arange(n)`` where no two rows are near. ``group``
     ((n,) ints or None: one group): rows of different groups are never near. ``tol`` <= 0 joins
-    nothing (and so does an infinite one). By the compiled set-up when it is loaded, else by numpy: the same array."""
+    nothing (and so does an infinite one). By ``fast``, the compiled set-up (its ``near_roots``),
+    where given, else by numpy (:func:`near_roots_numpy`): the same array."""
     values = np.ascontiguousarray(values, dtype=np.float64)
     n = values.shape[0]
     if n < 2 or not (tol > 0 and np.isfinite(tol)):
@@ -115,7 +115,6 @@ def near_roots(values, tol, group=None):
     group = np.zeros(n, dtype=np.int64) if group is None else np.ascontiguousarray(group, dtype=np.int64)
     lo = values.min(axis=0)
     cell = CELL_WIDTH * float(tol)
-    fast = _compiled.setup_kernels()
     if fast is not None:
         return fast.near_roots(values, group, lo, cell, float(tol))
     return near_roots_numpy(values, group, lo, cell, float(tol))
@@ -135,12 +134,11 @@ def _first_occurrence(ids):
     return rank[ids]
 
 
-def exact_ids(flat, vertex_index=None):
+def exact_ids(flat, vertex_index=None, fast=None):
     """(n,) int64 ids of exactly equal rows of ``flat`` ((n, 3) float64, -0.0 made 0.0), from 0
     in order of first occurrence. ``vertex_index`` ((n,) int64 or None): the compiled set-up
     hashes a row per vertex instead of per corner (the same ids) unless two corners of a vertex
-    differ."""
-    fast = _compiled.setup_kernels()
+    differ. ``fast``: the compiled set-up (its ``vertex_rows`` and ``distinct_rows``), or None."""
     if fast is not None:
         bits = np.ascontiguousarray(flat).view(np.int64)
         # (the kernel's tables have a row per vertex index: not for indices far beyond the corners)
@@ -166,20 +164,21 @@ def position_tolerance(flat):
     return tolerances.POSITION * float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
 
 
-def vertex_ids(positions, vertex_index=None):
+def vertex_ids(positions, vertex_index=None, fast=None):
     """(t, 3) int64 ids of the corners' positions ((t, 3, 3) float): positions within
     ``tolerances.POSITION`` of the mesh's bounding-box diagonal (every coordinate; chains of
     such pairs) share an id, exactly equal ones (-0.0 equals 0.0) always; from 0 up without
     gaps, in order of first occurrence, the same on the numpy and the compiled path.
-    ``vertex_index`` ((t, 3) ints or None, the soup's): see :func:`exact_ids`."""
+    ``vertex_index`` ((t, 3) ints or None, the soup's): see :func:`exact_ids`; ``fast`` the
+    compiled set-up or None."""
     flat = positions.reshape(-1, 3) + 0.0
     index = None if vertex_index is None else np.ascontiguousarray(vertex_index, dtype=np.int64).ravel()
-    ids = exact_ids(flat, index)
+    ids = exact_ids(flat, index, fast)
     if ids.size == 0:
         return ids.reshape(-1, 3)
     points = np.empty((int(ids.max()) + 1, 3), dtype=np.float64)
     points[ids] = flat
-    roots = near_roots(points, position_tolerance(flat))
+    roots = near_roots(points, position_tolerance(flat), fast=fast)
     if (roots != np.arange(roots.size)).any():
         ids = dense_ids(roots)[ids]
     return ids.reshape(-1, 3)

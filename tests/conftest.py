@@ -77,7 +77,7 @@ def bake_path(request):
     if path in ("numba", "both"):
         if not compiled.available():
             pytest.skip(f"the compiled path cannot run: {compiled.describe()}")
-        compiled.kernels()
+        compiled.load_kernels()
         if setup:
             compiled.load_setup()
         context = contextlib.nullcontext()

@@ -244,20 +244,20 @@ from displaced_normals.core.udim import UdimBake
 from analytic import torus_mesh
 e, small = compile_expression("0.01 * sin(20 * u)"), BakeSettings(width=32, height=32, method="PAPER")
 run(torus_mesh(12, 6), e, small)
-accel.kernels()
+accel.load_kernels()
 run(torus_mesh(12, 6), e, small)
 with accel.numpy_path():
     run(torus_mesh(12, 6), e, small)
 print(accel.paths_taken())
 accel.reset()
-print(accel.paths_taken(), accel.loaded_kernels() is None)
+print(accel.paths_taken(), accel.loaded().bake is None)
 soup = torus_mesh(12, 6)
 soup.uvs[:, :, 0] *= 2.0
 drive(UdimBake(soup, e, small).steps(lambda number, result: None))
 print(accel.paths_taken())
 with accel.numpy_path():
     accel.reset()
-accel.kernels()
+accel.load_kernels()
 run(torus_mesh(12, 6), e, small)
 print(accel.paths_taken())
 """
@@ -279,7 +279,7 @@ def test_reset_forgets_the_kernels_and_the_record():
 def test_the_compiled_margin_finds_the_same_nearest_texels(seed):
     """Random coverage (sparse dots, blobs, lines: many ties), with and without ``wanted``."""
     from displaced_normals.core.margin import nearest_sources
-    kernels, _ = accel.kernels()
+    kernels, _ = accel.load_kernels()
     rng = np.random.default_rng(seed)
     h, w = rng.integers(20, 90, size=2)
     covered = rng.random((h, w)) < (0.02, 0.3, 0.7)[seed % 3]
@@ -325,7 +325,7 @@ import bake
 bake.load_package()
 from displaced_normals.core import compiled as accel
 from displaced_normals.core.expression import compile_expression
-accel.kernels()
+accel.load_kernels()
 e = compile_expression("0.01 * sin(41 * u) * cos(29 * v) + 0.003 * Pz")
 accel.prepare(e, accel.COMPILE_EXPRESSIONS_FROM)
 print(len(accel.expression_kernel(e).stats.cache_hits), len(accel.expression_kernel(e, grid=True).stats.cache_hits))

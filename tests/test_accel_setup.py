@@ -108,47 +108,43 @@ SOUPS = {
 }
 
 
-def setup_arrays(soup, width, height):
-    """Every array the set-up makes for a soup (the real triangles' raster set-up, clipped and
-    not, islands, bins, adjacency, seams, border neighbours, coverage cells, ghosts, tables)."""
+def setup_arrays(soup, width, height, kernels):
+    """Every array the set-up makes for a soup with ``kernels`` (core.compiled.Kernels: the
+    real triangles' raster set-up, clipped and not, islands, bins, adjacency, seams, border
+    neighbours, coverage cells, ghosts)."""
     out = {}
+    fast = kernels.setup
     for clip in (True, False):
-        s = RasterSetup(soup.uvs, width, height, clip=clip)
+        s = RasterSetup(soup.uvs, width, height, clip=clip, kernels=kernels)
         for name in ("fixed", "area2", "winding", "box", "coef", "unbias", "oriented_area2", "active", "islands"):
             out[f"{name} {clip}"] = getattr(s, name)
         for name in ("start", "triangles", "_column"):
             out[f"bins.{name} {clip}"] = getattr(s.bins, name)
         out[f"region {clip}"] = region_triangles(s, -3, 2, width // 2, height + 5)
-    s = RasterSetup(soup.uvs, width, height)
-    out["surface areas"] = seams.surface_areas(soup.positions)
-    adjacency = seams.mesh_adjacency(soup.positions)
+    s = RasterSetup(soup.uvs, width, height, kernels=kernels)
+    out["surface areas"] = seams.surface_areas(soup.positions, fast)
+    adjacency = seams.mesh_adjacency(soup.positions, None, fast)
     out.update(vertex=adjacency.vertex, neighbour=adjacency.neighbour, edge=adjacency.edge)
-    tri, edge = seams.seam_edges(adjacency, s.fixed, s.area2, s.islands)
-    out.update(seam_tri=tri, seam_edge=edge, half=seams.half_seams(adjacency, s.fixed))
-    out["before"], out["after"] = seams._border_neighbours(s, soup.uvs, tri, edge)
+    tri, edge = seams.seam_edges(adjacency, s.fixed, s.area2, s.islands, fast)
+    out.update(seam_tri=tri, seam_edge=edge, half=seams.half_seams(adjacency, s.fixed, fast))
+    out["before"], out["after"] = seams.ghosts._border_neighbours(s, soup.uvs, tri, edge)
     locator = seams.CoverageLocator(s)
     out.update(cells=locator.cells, cell_triangles=locator.triangles, cell=np.array(locator.cell),
                columns=np.array(locator.columns))
     ghosts = seams.build_ghosts(soup, s, adjacency, 6.0, 3.0, 5000)
     for name in ghosts.__dataclass_fields__:
         out[f"ghosts.{name}"] = getattr(ghosts, name)
-    ghost_setup = RasterSetup(ghosts.chart, width, height, clip=False)
+    ghost_setup = RasterSetup(ghosts.chart, width, height, clip=False, kernels=kernels)
     out.update(ghost_box=ghost_setup.box, ghost_coef=ghost_setup.coef, ghost_bins=ghost_setup.bins.triangles)
-    for name, dtype in (("positions", np.float64), ("normals", np.float32), ("tangents", np.float32)):
-        table = _transposed(getattr(soup, name), dtype)
-        out[f"table {name}"] = table
-        out[f"tables {name}"] = np.array(_corner_tables(table))
     return out
 
 
 @pytest.mark.parametrize("name", list(SOUPS))
 def test_the_compiled_set_up_gives_the_numpy_set_ups_arrays(name):
     soup = SOUPS[name]()
-    assert accel.setup_kernels() is not None
-    compiled = setup_arrays(soup, 97, 64)
-    with accel.numpy_path():
-        assert accel.setup_kernels() is None
-        reference = setup_arrays(soup, 97, 64)
+    assert accel.loaded().setup is not None
+    compiled = setup_arrays(soup, 97, 64, accel.loaded())
+    reference = setup_arrays(soup, 97, 64, accel.NUMPY)
     assert compiled.keys() == reference.keys()
     for key, expected in reference.items():
         got = compiled[key]
@@ -170,9 +166,8 @@ def test_broken_uvs_are_skipped_alike():
     uvs[5::13, 0, 0] = 1e6
     uvs[6::13] = np.round(uvs[6::13] * 4) / 4  # texel-centre and corner coincidences
     for clip in (True, False):
-        compiled = RasterSetup(uvs, 33, 250, clip=clip)
-        with accel.numpy_path():
-            reference = RasterSetup(uvs, 33, 250, clip=clip)
+        compiled = RasterSetup(uvs, 33, 250, clip=clip, kernels=accel.loaded())
+        reference = RasterSetup(uvs, 33, 250, clip=clip)
         assert reference.skipped > 40
         for name in ("fixed", "area2", "winding", "box", "coef", "unbias", "oriented_area2", "active"):
             assert np.array_equal(getattr(compiled, name), getattr(reference, name)), name
@@ -193,15 +188,14 @@ def test_regions_find_the_same_triangles_over_many_bins():
         (x0, x1), (y0, y1) = np.sort(rng.integers(-50, 1200, size=2)), np.sort(rng.integers(-50, 800, size=2))
         regions.append((int(x0), int(y0), int(x1), int(y1)))
     for clip in (True, False):
-        compiled = RasterSetup(uvs, 1100, 700, clip=clip)
-        with accel.numpy_path():
-            reference = RasterSetup(uvs, 1100, 700, clip=clip)
+        compiled = RasterSetup(uvs, 1100, 700, clip=clip, kernels=accel.loaded())
+        reference = RasterSetup(uvs, 1100, 700, clip=clip)
+        assert compiled.kernels.setup is not None and reference.kernels.setup is None
         assert compiled.bins.columns * compiled.bins.rows > 20
         found = 0
         for x0, y0, x1, y1 in regions:
             got = region_triangles(compiled, x0, y0, x1, y1)
-            with accel.numpy_path():
-                expected = region_triangles(reference, x0, y0, x1, y1)
+            expected = region_triangles(reference, x0, y0, x1, y1)
             assert got.dtype == expected.dtype and np.array_equal(got, expected), (x0, y0, x1, y1)
             unordered = region_triangles(compiled, x0, y0, x1, y1, ordered=False)
             assert np.array_equal(np.sort(unordered), expected), (x0, y0, x1, y1)
@@ -223,12 +217,11 @@ def test_the_compiled_rasterizer_takes_candidates_in_any_order():
               "tangent": rng.normal(size=(t, 3, 4)).astype(np.float32),
               "bitangent": rng.normal(size=(t, 3, 3)).astype(np.float32)}
     islands, winding = rng.integers(0, 9, t).astype(np.int32), rng.choice([-1.0, 1.0], t).astype(np.float32)
-    kernels = accel.loaded_kernels()
+    kernels = accel.loaded().bake
     overlapped = 0
     # a region inside the map, one past its corner (the arrays reach beyond the region)
     for x0, y0, x1, y1, pad in ((0, 0, 700, 500, 0), (100, 90, 390, 330, 0), (600, 400, 700, 500, 3)):
-        with accel.numpy_path():
-            expected_tri, expected_bary = rasterize(setup, x0, y0, x1, y1)
+        expected_tri, expected_bary = rasterize(setup, x0, y0, x1, y1)  # the numpy set-up's
         expected_tri = np.pad(expected_tri, ((0, pad), (0, pad)), constant_values=-1)
         expected_bary = np.moveaxis(np.pad(expected_bary, ((0, pad), (0, pad), (0, 0))), 2, 0)
         triangle = np.where(expected_tri >= 0, expected_tri, 0)
@@ -271,10 +264,9 @@ def test_vertex_ids_number_the_distinct_positions():
     """Both paths number the distinct positions in order of first occurrence; -0.0 equals 0.0."""
     positions = np.array([[[1.0, 0.0, 0.0], [0.0, -0.0, 2.0], [0.0, 0.0, 2.0]],
                           [[-1.0, 5.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -3.0]]])
-    assert accel.setup_kernels() is not None
+    assert accel.loaded().setup is not None
+    assert seams.vertex_ids(positions, fast=accel.loaded().setup).tolist() == [[0, 1, 1], [2, 0, 3]]
     assert seams.vertex_ids(positions).tolist() == [[0, 1, 1], [2, 0, 3]]
-    with accel.numpy_path():
-        assert seams.vertex_ids(positions).tolist() == [[0, 1, 1], [2, 0, 3]]
 
 
 def test_points_within_the_tolerance_are_one_on_both_paths():
@@ -306,9 +298,8 @@ def test_points_within_the_tolerance_are_one_on_both_paths():
     exact = seams.vertex_ids(island_sphere(32, 16)[0].positions)
     rounded = rounded_island_sphere().positions
     assert np.unique(rounded.reshape(-1, 3), axis=0).shape[0] == rounded.size // 3  # no two corners equal
+    np.testing.assert_array_equal(seams.vertex_ids(rounded, fast=fast_setup), exact)
     np.testing.assert_array_equal(seams.vertex_ids(rounded), exact)
-    with accel.numpy_path():
-        np.testing.assert_array_equal(seams.vertex_ids(rounded), exact)
 
 
 @pytest.mark.bake_path("numba", setup=True)  # both bakes: the reference has the numpy set-up only
@@ -327,10 +318,16 @@ def test_a_bake_with_the_compiled_set_up_gives_the_same_maps(monkeypatch, surfac
     accel.prepare(displacement, accel.COMPILE_EXPRESSIONS_FROM)
     compiled = bake(soup, displacement, settings)
     calls = []
+
+    def numpy_set_up(texels, triangles, decide=accel.decide):
+        """The bake's own decision, but the numpy set-up."""
+        kernels = decide(texels, triangles)
+        calls.append(kernels.setup)
+        return accel.Kernels(kernels.bake, None, kernels.path, kernels.seconds)
     with monkeypatch.context() as m:
-        m.setattr(accel, "setup_kernels", lambda: calls.append(1))  # returns None: the numpy set-up
+        m.setattr(accel, "decide", numpy_set_up)
         reference = bake(soup, displacement, settings)
-    assert calls and compiled.path == reference.path and compiled.path.startswith("numba")
+    assert calls and calls[0] is not None and compiled.path == reference.path and compiled.path.startswith("numba")
     assert np.array_equal(compiled.coverage, reference.coverage) and compiled.coverage.any()
     assert compiled.maps.keys() == reference.maps.keys()
     for name in reference.maps:
@@ -377,7 +374,7 @@ def test_vertex_ids_through_the_mesh_vertices_are_the_corners_own(name, monkeypa
     at one position (equal positions must still meet), and for an index that does not describe
     the positions (two corners of one vertex apart: the set-up hashes the corners instead)."""
     soup = SOUPS[name]()
-    fast = accel.setup_kernels()
+    fast = accel.loaded().setup
     assert fast is not None
     corners = soup.positions.reshape(-1, 3) + 0.0
     expected = seams.vertex_ids(soup.positions)
@@ -396,15 +393,15 @@ def test_vertex_ids_through_the_mesh_vertices_are_the_corners_own(name, monkeypa
     monkeypatch.setattr(fast, "vertex_rows", lambda *a, _f=fast.vertex_rows: hashed.append(1) or _f(*a))
     for index in indices:
         hashed.clear()
-        assert np.array_equal(seams.vertex_ids(soup.positions, index), expected)
+        assert np.array_equal(seams.vertex_ids(soup.positions, index, fast), expected)
         assert hashed == [1]  # vertex_ids tried the vertices first
-    adjacency = seams.mesh_adjacency(soup.positions)
+    adjacency = seams.mesh_adjacency(soup.positions, None, fast)
     for index in indices:
-        with_index = seams.mesh_adjacency(soup.positions, index)
+        with_index = seams.mesh_adjacency(soup.positions, index, fast)
         assert np.array_equal(with_index.neighbour, adjacency.neighbour)
         assert np.array_equal(with_index.edge, adjacency.edge)
-    with accel.numpy_path():  # the numpy path sorts the positions; the index changes nothing
-        assert np.array_equal(seams.vertex_ids(soup.positions, wrong), seams.vertex_ids(soup.positions))
+    # the numpy path sorts the positions; the index changes nothing
+    assert np.array_equal(seams.vertex_ids(soup.positions, wrong), seams.vertex_ids(soup.positions))
 
 
 def test_the_vertex_index_check_finds_one_stray_corner():
@@ -412,24 +409,24 @@ def test_the_vertex_index_check_finds_one_stray_corner():
     and vertex_ids tells that corner apart (moved beyond tolerances.POSITION), or keeps it
     with its vertex (moved by a rounding)."""
     soup = plane_mesh(6)
-    assert soup.vertex_index is not None and accel.setup_kernels() is not None
+    fast = accel.loaded().setup
+    assert soup.vertex_index is not None and fast is not None
     positions = soup.positions.copy()
     positions[7, 1] += 1e-9
-    rounded = seams.vertex_ids(positions, soup.vertex_index)
+    rounded = seams.vertex_ids(positions, soup.vertex_index, fast)
     assert np.array_equal(rounded, seams.vertex_ids(soup.positions))
     positions[7, 1] += 1e-4
     bits = np.ascontiguousarray(positions.reshape(-1, 3) + 0.0).view(np.int64)
-    fast = accel.setup_kernels()
     count = int(soup.vertex_index.max()) + 1
     assert fast.vertex_rows(bits, soup.vertex_index.ravel(), count).size == 0
     assert fast.vertex_rows(np.ascontiguousarray(soup.positions.reshape(-1, 3) + 0.0).view(np.int64),
                             soup.vertex_index.ravel(), count).size == bits.shape[0]
-    ids = seams.vertex_ids(positions, soup.vertex_index)
+    ids = seams.vertex_ids(positions, soup.vertex_index, fast)
     assert np.array_equal(ids, seams.vertex_ids(positions))
     assert (ids == ids[7, 1]).sum() == 1  # the stray corner is alone at its position
     far = soup.vertex_index.copy()
     far[far == far[0, 0]] = 10 ** 12  # a vertex index far beyond the corners: hashed by corner
-    assert np.array_equal(seams.vertex_ids(soup.positions, far), seams.vertex_ids(soup.positions))
+    assert np.array_equal(seams.vertex_ids(soup.positions, far, fast), seams.vertex_ids(soup.positions))
 
 
 @pytest.mark.parametrize("index, words", [

@@ -129,7 +129,7 @@ def test_a_mesh_split_along_its_seams_bakes_as_the_welded_one(bpy, method, path)
     if path == "numba":
         if not compiled.available():
             pytest.skip("numba is not installed")
-        compiled.kernels()
+        compiled.load_kernels()
         compiled.load_setup()  # the compiled set-up (its hash of the positions) for this small mesh too
     welded = smart_projected_sphere(bpy)
     split, moved = split_along_seams(bpy, welded, 1e-7)
@@ -138,7 +138,7 @@ def test_a_mesh_split_along_its_seams_bakes_as_the_welded_one(bpy, method, path)
               expression="0.05*sin(9*Px)*sin(7*Py)")
     depsgraph = bpy.context.evaluated_depsgraph_get()
     with compiled.numpy_path() if path == "numpy" else contextlib.nullcontext():
-        assert (compiled.setup_kernels() is None) == (path == "numpy")
+        assert (compiled.loaded().setup is None) == (path == "numpy")
         ref, got = (bake_object(o, depsgraph, job).result for o in (welded, split))
     np.testing.assert_array_equal(got.coverage, ref.coverage)
     a, b = ref.maps["displaced_normal"], got.maps["displaced_normal"]

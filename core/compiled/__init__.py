@@ -11,10 +11,10 @@ by numba from there, so a later session reads them instead of compiling them aga
 
 ``DNB_ACCEL=numpy`` in the environment forces the numpy path.
 
-Each bake asks :func:`bake_kernels` which path it takes (the one place it is decided) and the
-answer is recorded: :func:`paths_taken` lists them since :func:`reset`, which also forgets the
-loaded kernels, so that the next bake decides as in a fresh process (the tests reset between
-modules and check the path a test means to cover).
+Each bake asks :func:`decide` which path it takes (the one place it is decided) and hands the
+:class:`Kernels` it gets to every stage. The answer is recorded: :func:`paths_taken` lists them
+since :func:`reset`, which also forgets the loaded kernels, so that the next bake decides as in a
+fresh process (the tests reset between modules and check the path a test means to cover).
 """
 
 import hashlib
@@ -151,10 +151,6 @@ def _warm_setup(k):
     k.edge_pairs(vertex, neighbour, edge)
     k.edge_flags(neighbour, edge, vertex, fixed, area2, islands, np.zeros((t, 3), bool), np.zeros((t, 3), bool))
     k.end_partners(np.flatnonzero(border), *points, islands)
-    corners = np.zeros((t, 3, 3))
-    for dtype in (np.float32, np.float64):
-        k.transpose_corners(corners, np.zeros((3, 3, t), dtype))
-    k.transpose_corners(np.zeros((t, 3, 4)), np.zeros((3, 4, t), np.float32))
 
 
 # a bake of fewer texels (sub-samples) than this does not import numba (about a second with its
@@ -162,7 +158,7 @@ def _warm_setup(k):
 LOAD_FROM = 512 * 512
 
 
-def kernels(texels=None):
+def load_kernels(texels=None):
     """(the compiled kernels module, or None on the numpy path; seconds spent importing numba and
     compiling or loading the kernels in this call, 0 after the first). ``texels``: the bake's
     size, below LOAD_FROM the kernels are used only if already loaded (None: load them)."""
@@ -187,18 +183,66 @@ def kernels(texels=None):
 SETUP_FROM = 250_000
 
 
-def bake_kernels(texels, triangles):
-    """A bake's path, decided here for every bake (core.pipeline; the UDIM tiles and every front
-    end bake through it) and recorded for :func:`paths_taken`: (the compiled kernels module, or
-    None on the numpy path; seconds spent loading them and, for a mesh of ``triangles``, the
-    compiled set-up: :func:`kernels`, :func:`load_setup`). ``texels``: the bake's size in
-    sub-samples."""
-    fast, seconds = kernels(texels)
+class Kernels:
+    """The code one bake runs, decided once by :func:`decide` and handed to every stage that has
+    a compiled twin (the rasterizer's set-up, the seams, the welding, the smooth base, the tiles,
+    the margins): where a kernel is None its numpy twin runs, and each numpy function names its
+    compiled twin in its docstring.
+
+    Attributes
+    ----------
+    bake : core.compiled.kernels, or None on the numpy path
+    setup : core.compiled.setup, or None: the per-triangle set-up by numpy (a small mesh, or the
+        numpy path)
+    path : str, the summary's words: 'numba X.Y', or 'numpy (why)'
+    seconds : float, spent importing numba and compiling or loading the kernels for this bake
+    """
+
+    __slots__ = ("bake", "setup", "path", "seconds")
+
+    def __init__(self, bake=None, setup=None, path="numpy", seconds=0.0):
+        self.bake, self.setup, self.path, self.seconds = bake, setup, path, seconds
+
+    @property
+    def compiled(self):
+        """True on the compiled path (the bake's kernels are numba's)."""
+        return self.bake is not None
+
+    def expression(self, displacement, grid=False):
+        """The compiled kernel of an expression source (:func:`expression_kernel`), or None: on
+        the numpy path, or where the expression was not compiled for this bake."""
+        return expression_kernel(displacement, grid=grid) if self.bake is not None else None
+
+    def __repr__(self):
+        setup = "compiled" if self.setup is not None else "numpy"
+        return f"Kernels({self.path!r}, set-up {setup})"
+
+
+# the numpy path: what a stage runs when no kernels are handed to it
+NUMPY = Kernels(path="numpy")
+
+
+def decide(texels, triangles):
+    """A bake's path, decided here once for every bake (core.pipeline; the UDIM tiles and every
+    front end bake through it) and recorded for :func:`paths_taken`: a :class:`Kernels` for a
+    bake of ``texels`` sub-samples of a mesh of ``triangles`` (the compiled set-up from
+    SETUP_FROM triangles, or once loaded; :func:`load_kernels`, :func:`load_setup`)."""
+    fast, seconds = load_kernels(texels)
     if fast is not None:
         seconds += load_setup(triangles)
     with _lock:
         _taken.append("numpy" if fast is None else "numba")
-    return fast, seconds
+    if fast is None:
+        return Kernels(path=f"numpy ({why_numpy(texels)})", seconds=seconds)
+    return Kernels(fast, _state.get("setup"), describe(), seconds)
+
+
+def loaded():
+    """A :class:`Kernels` of whatever is loaded now (no :class:`numpy_path` in force), without
+    deciding or loading anything: for tools and tests that call a stage directly."""
+    if "kernels" not in _state or _state.get("forced"):
+        return NUMPY
+    return Kernels(_state["kernels"], _state.get("setup"), describe())
 
 
 def paths_taken():
@@ -236,22 +280,6 @@ def load_setup(triangles=None):
         return time.perf_counter() - t0
 
 
-def loaded_kernels():
-    """:func:`setup_kernels` for the bake's own kernels (core.compiled.kernels): the module once
-    :func:`kernels` has loaded it (and no :class:`numpy_path` forces numpy), else None."""
-    if "kernels" not in _state or _state.get("forced"):
-        return None
-    return _state["kernels"]
-
-
-def setup_kernels():
-    """The compiled set-up kernels (core.compiled.setup) once :func:`load_setup` has loaded them (and
-    no :class:`numpy_path` forces numpy), else None: the set-up never loads numba."""
-    if "kernels" not in _state or _state.get("forced"):
-        return None
-    return _state.get("setup")
-
-
 class numpy_path:
     """Context manager: bakes started inside it take the numpy path (tests compare the two)."""
 
@@ -267,7 +295,7 @@ class numpy_path:
 
 
 def expression_kernel(expression, grid=False, compile=False):
-    """The numba kernel of an expression (core.expression.scalar_source, or with ``grid`` its
+    """The numba kernel of an expression (core.compiled.emit.scalar_source, or with ``grid`` its
     scalar_grid_source), shared by expressions of the same source; compiled here only with
     ``compile`` (:func:`prepare` does, for bakes large enough to pay for it; only then is numba
     loaded here). None on the numpy path, for an expression without scalar source or one not
@@ -276,7 +304,7 @@ def expression_kernel(expression, grid=False, compile=False):
     if source is None:
         return None
     if compile:
-        if kernels()[0] is None:
+        if load_kernels()[0] is None:
             return None
     elif "kernels" not in _state or _state.get("forced"):
         return None

@@ -507,16 +507,6 @@ def cell_triangles(box, ids, cell):
     return cells, triangles, columns
 
 
-@numba.njit(**_JIT)
-def transpose_corners(corners, out):
-    """out[k, c, t] = corners[t, k, c] (cast to out's dtype)."""
-    t, n, m = corners.shape
-    for i in range(t):
-        for k in range(n):
-            for c in range(m):
-                out[k, c, i] = corners[i, k, c]
-
-
 @numba.njit(inline="always")
 def _bin(v, size, top):
     return min(max(v // size, 0), top)

@@ -6,8 +6,11 @@ constant ``pi``. One value is a height along the normal; three comma-separated v
 an object-space offset vector.
 
 The text is parsed with :mod:`ast` and every node is checked against a whitelist; the
-checked tree is then compiled into a tree of numpy closures. Nothing is ever ``eval``-ed
-as Python, so an expression cannot reach attributes, imports, builtins or any other code.
+checked tree is then compiled into a tree of numpy closures. Nothing of the user's text is
+ever ``eval``-ed as Python, so an expression cannot reach attributes, imports, builtins or any
+other code. The compiled path runs source emitted from the checked tree (core.compiled.emit:
+fixed names, numbers by ``repr(float)``, operators and functions from fixed tables), which
+core.compiled executes and hands to numba.
 All arithmetic is float64 numpy; errors from bad values (division by zero, ``sqrt(-1)``)
 become non-finite numbers, which the baker refuses and counts. Parts made only of numbers
 and ``pi`` are computed once, at compile time, the same way; one that overflows or is not
@@ -26,11 +29,11 @@ import warnings
 import numpy as np
 
 from .. import compiled as accel
+from ..compiled.emit import scalar_grid_source, scalar_source
 from ..errors import BakeError
+from ..grammar import CHAINS, CONSTANTS, VARIABLES
 from . import dual
 
-VARIABLES = ("Px", "Py", "Pz", "Nx", "Ny", "Nz", "u", "v")
-CONSTANTS = {"pi": math.pi}
 MAX_LENGTH = 10_000
 MAX_NODES = 2_000
 MAX_DEPTH = 64
@@ -101,8 +104,6 @@ _BINARY = {
 }
 _BINARY_TEXT = {ast.FloorDiv: "//", ast.MatMult: "@", ast.LShift: "<<", ast.RShift: ">>",
                 ast.BitOr: "|", ast.BitAnd: "&", ast.BitXor: "^"}
-# operators of one precedence, whose left-nested runs are compiled as chains
-_CHAINS = {ast.Add: "add", ast.Sub: "add", ast.Mult: "mul", ast.Div: "mul"}
 _COMPARE = {
     ast.Lt: np.less,
     ast.LtE: np.less_equal,
@@ -270,183 +271,6 @@ def compile_expression(text):
     except RecursionError:  # nested too deeply for the emitter: the numpy closures serve
         expression.scalar_source = expression.scalar_grid_source = None
     return expression
-
-
-# the compiled path's scalar functions (numpy's scalar ufuncs under numba keep numpy's answers
-# for NaN, infinities, division by zero and negative bases)
-_SCALAR_FUNCTIONS = {
-    "sin": "np.sin", "cos": "np.cos", "tan": "np.tan", "asin": "np.arcsin", "acos": "np.arccos",
-    "atan": "np.arctan", "atan2": "np.arctan2", "sqrt": "np.sqrt", "exp": "np.exp", "log": "np.log",
-    "abs": "np.abs", "floor": "np.floor", "pow": "np.power",
-}
-_SCALAR_BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
-_SCALAR_COMPARE = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">="}
-SCALAR_ARGUMENTS = "P, N, UV, out"
-
-
-def scalar_source(parts):
-    """The source of ``kernel(P, N, UV, out)``: for every point i of (k, 3) positions and normals
-    and (k, 2) UVs, ``out[c, i]`` = part c, as scalar code for numba (core.compiled).
-
-    Emitted from a tree that compile_expression has already checked, and only from it: the
-    variables are the fixed names of VARIABLES, numbers are written by ``repr(float)``,
-    operators and functions come from fixed tables. No text of the user's reaches the source.
-    """
-    loads = "".join(f"        {name} = {array}[i, {col}]\n" for name, array, col in (
-        ("Px", "P", 0), ("Py", "P", 1), ("Pz", "P", 2), ("Nx", "N", 0), ("Ny", "N", 1), ("Nz", "N", 2),
-        ("u", "UV", 0), ("v", "UV", 1)))
-    body = "".join(f"        out[{c}, i] = {_emit(part)}\n" for c, part in enumerate(parts))
-    return f"def kernel({SCALAR_ARGUMENTS}):\n    for i in range(P.shape[0]):\n{loads}{body}"
-
-
-GRID_ARGUMENTS = "covered, pos, nor, x0, y0, width, height, halo, scale, out"
-
-# The grid kernel's sines and cosines: evaluated a row of texels at a time, each in a loop the
-# compiler vectorizes, by the reduction and polynomials of fdlibm's __kernel_sin/__kernel_cos
-# (the argument less the nearest multiple of pi/2 in three parts, exact for |x| < 2**16; within
-# 2.3e-16 of numpy's sine); larger, infinite or NaN arguments take numpy's scalar function.
-_VECTOR_CALLS = {"sin": 0, "cos": 1}  # quarter turns added to the quadrant
-_SINCOS = """
-_REDUCED = 65536.0
-
-
-@numba.njit(inline="always")
-def _sincos(x, shift):
-    n = np.rint(x * 6.36619772367581382433e-01)
-    r = ((x - n * 1.57079632673412561417e+00) - n * 6.07710050630396597660e-11) - n * 2.02226624871116645580e-21
-    z = r * r
-    s = r + (z * r) * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 + z * (
-        -1.98412698298579493134e-04 + z * (2.75573137070700676789e-06 + z * (
-            -2.50507602534068634195e-08 + z * 1.58969099521155010221e-10)))))
-    hz = 0.5 * z
-    w = 1.0 - hz
-    c = w + (((1.0 - w) - hz) + z * (z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03 + z * (
-        2.48015872894767294178e-05 + z * (-2.75573143513906633035e-07 + z * (
-            2.08757232129817482790e-09 + z * -1.13596475577881948265e-11)))))))
-    q = (np.int64(n) + shift) & 3
-    v = c if (q & 1) == 1 else s
-    return -v if (q & 2) == 2 else v
-
-
-"""
-
-
-def scalar_grid_source(parts):
-    """The source of ``grid_kernel(covered, pos, nor, x0, y0, width, height, halo, scale, out)``:
-    the offsets of a tile's covered texels (pos (3, H, W) float64, nor (3, H, W) unit normals,
-    texel-centre UVs of region texel (x0, y0) in a width x height map) times ``scale`` into
-    ``out`` (3, H, W), as core.displacement.evaluate makes them (a height along the normal);
-    texels whose offset is not finite get zero; returns how many of them lie inside the halo.
-
-    Row by row: the arguments of its sines and cosines (each distinct one once, innermost
-    first), their values in vectorized loops, then the texels. Emitted as :func:`scalar_source`
-    is, from the checked tree only; it needs ``np`` and ``numba`` in its module."""
-    calls = _vector_calls(parts)
-    pad, row = " " * 16, " " * 8
-    loads = "".join(f"{{pad}}{name} = {array}[{col}, Y, X]\n" for name, array, col in (
-        ("Px", "pos", 0), ("Py", "pos", 1), ("Pz", "pos", 2)))
-    loads += "".join(f"{{pad}}{name} = np.float64(nor[{col}, Y, X])\n"
-                     for name, col in (("Nx", 0), ("Ny", 1), ("Nz", 2)))
-    loads += "{pad}u = (x0 + X + 0.5) / width\n{pad}v = (y0 + Y + 0.5) / height\n"
-    stages = []
-    subst = {}
-    for stage in sorted({c[2] for c in calls}):
-        mine = [(i, c) for i, c in enumerate(calls) if c[2] == stage]
-        arguments = "".join(f"{row}    a{i}[X] = {_emit(node.args[0], subst)}\n" for i, (_, node, _) in mine)
-        values = "".join(f"{row}    b{i}[X] = _sincos(a{i}[X], {_VECTOR_CALLS[node.func.id]})\n"
-                         for i, (_, node, _) in mine)
-        large = "".join(f"{row}    if not abs(a{i}[X]) < _REDUCED:\n{row}        b{i}[X] = np.{node.func.id}(a{i}[X])\n"
-                        for i, (_, node, _) in mine)
-        stages.append(f"{row}for X in range(W):\n{loads.format(pad=row + '    ')}{arguments}"
-                      f"{row}for X in range(W):\n{values}{row}for X in range(W):\n{large}")
-        subst.update({key: f"b{i}[X]" for i, (key, _, _) in mine})
-    if len(parts) == 1:
-        body = (f"{pad}h = {_emit(parts[0], subst)}\n{pad}d0 = h * Nx * scale\n{pad}d1 = h * Ny * scale\n"
-                f"{pad}d2 = h * Nz * scale\n")
-    else:
-        body = "".join(f"{pad}d{c} = ({_emit(part, subst)}) * scale\n" for c, part in enumerate(parts))
-    store = (f"{pad}if np.isfinite(d0) and np.isfinite(d1) and np.isfinite(d2):\n"
-             f"{pad}    out[0, Y, X], out[1, Y, X], out[2, Y, X] = d0, d1, d2\n"
-             f"{pad}elif halo <= Y < H - halo and halo <= X < W - halo:\n{pad}    bad += 1\n")
-    buffers = "".join(f"    a{i} = np.empty(W)\n    b{i} = np.empty(W)\n" for i in range(len(calls)))
-    return (f"{_SINCOS if calls else ''}def grid_kernel({GRID_ARGUMENTS}):\n    H, W = covered.shape\n    bad = 0\n"
-            f"{buffers}    for Y in range(H):\n{''.join(stages)}        for X in range(W):\n"
-            f"            if covered[Y, X]:\n{loads.format(pad=pad)}{body}{store}    return bad\n")
-
-
-def _vector_calls(parts):
-    """The distinct sin and cos calls of the parts, as (key, node, stage) innermost first: stage
-    1 for a call whose argument holds none, else one more than the deepest it holds."""
-    found = {}
-
-    def stage_of(node):
-        """The deepest stage of the calls in ``node`` (0: none)."""
-        inner = max((stage_of(child) for child in ast.iter_child_nodes(node)), default=0)
-        if type(node) is ast.Call and node.func.id in _VECTOR_CALLS and len(node.args) == 1:
-            key = ast.dump(node)
-            if key not in found:
-                found[key] = (key, node, inner + 1)
-            return inner + 1
-        return inner
-    for part in parts:
-        stage_of(part)
-    return sorted(found.values(), key=lambda c: c[2])
-
-
-def _emit(node, subst=None):
-    """Scalar source of a checked node (chains of + - and * / iteratively, as the compiler);
-    ``subst``: source of calls already evaluated, by their ``ast.dump`` (the grid kernel's)."""
-    kind = type(node)
-    if subst and kind is ast.Call and node.func.id in _VECTOR_CALLS:
-        done = subst.get(ast.dump(node))
-        if done is not None:
-            return done
-    if kind is ast.Constant:
-        return repr(float(node.value))
-    if kind is ast.Name:
-        return node.id if node.id in VARIABLES else repr(float(CONSTANTS[node.id]))
-    if kind is ast.UnaryOp:
-        operand = _emit(node.operand, subst)
-        return f"(-{operand})" if isinstance(node.op, ast.USub) else operand
-    if kind is ast.BinOp:
-        return _emit_binary(node, subst)
-    if kind is ast.Compare:
-        terms = [_emit(t, subst) for t in [node.left, *node.comparators]]
-        tests = " & ".join(f"({a} {_SCALAR_COMPARE[type(op)]} {b})"
-                           for op, a, b in zip(node.ops, terms, terms[1:]))
-        return f"(1.0 if ({tests}) else 0.0)"
-    if kind is ast.IfExp:
-        return f"({_emit(node.body, subst)} if ({_emit(node.test, subst)}) != 0.0 else {_emit(node.orelse, subst)})"
-    return _emit_call(node.func.id, [_emit(a, subst) for a in node.args])
-
-
-def _emit_binary(node, subst=None):
-    spine = []
-    cur = node
-    group = _CHAINS.get(type(node.op))
-    while type(cur) is ast.BinOp and group is not None and _CHAINS.get(type(cur.op)) == group:
-        spine.append(cur)
-        cur = cur.left
-    if not spine:  # ** and %
-        name = "np.power" if type(node.op) is ast.Pow else "np.mod"
-        return f"{name}({_emit(node.left, subst)}, {_emit(node.right, subst)})"
-    out = _emit(cur, subst)
-    for part in reversed(spine):
-        out = f"({out} {_SCALAR_BINARY[type(part.op)]} {_emit(part.right, subst)})"
-    return out
-
-
-def _emit_call(name, args):
-    if name in ("min", "max"):
-        out = args[0]
-        for a in args[1:]:
-            out = f"np.{name}imum({out}, {a})"
-        return out
-    if name == "clamp":
-        return f"np.minimum(np.maximum({args[0]}, {args[1]}), {args[2]})"
-    if name == "mix":
-        return f"({args[0]} + ({args[1]} - {args[0]}) * {args[2]})"
-    return f"{_SCALAR_FUNCTIONS[name]}({', '.join(args)})"
 
 
 def _walk(tree):
@@ -621,8 +445,8 @@ class _Compiler:
         op = _BINARY.get(type(node.op))
         if op is None:
             self.fail(node, f"operator '{_BINARY_TEXT.get(type(node.op), '?')}' is not allowed")
-        group = _CHAINS.get(type(node.op))
-        if group is not None and type(node.left) is ast.BinOp and _CHAINS.get(type(node.left.op)) == group:
+        group = CHAINS.get(type(node.op))
+        if group is not None and type(node.left) is ast.BinOp and CHAINS.get(type(node.left.op)) == group:
             return self.chain(node, depth + 1)
         left, a = self.visit(node.left, depth + 1)
         right, b = self.visit(node.right, depth + 1)
@@ -635,10 +459,10 @@ class _Compiler:
         level evaluated left to right, so that a long sum neither counts one nesting level per
         term nor recurses per term. Same operations in the same order as the nested form.
         ``depth`` is the level of the terms."""
-        group = _CHAINS[type(node.op)]
+        group = CHAINS[type(node.op)]
         spine = []
         cur = node
-        while type(cur) is ast.BinOp and _CHAINS.get(type(cur.op)) == group:
+        while type(cur) is ast.BinOp and CHAINS.get(type(cur.op)) == group:
             spine.append(cur)
             cur = cur.left
         spine.reverse()  # innermost first
