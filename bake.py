@@ -22,7 +22,6 @@ import traceback
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _PACKAGE = "displaced_normals"
-# the options of a --jobs run; the others belong in the job file
 # the module search path before Blender's own entries: Dask's local worker processes start
 # from it (with Blender's entries first, they would find Blender's pure-Python bpy package)
 _PLAIN_PATH = list(sys.path)
@@ -47,7 +46,7 @@ def _parser():
     p.add_argument("--all", action="store_true", help="bake every mesh object with a UV map in the view layer")
     p.add_argument("--demo", action="store_true",
                    help="bake the paper's example: a 38,016-triangle sphere with its displacement, 1024x1024")
-    for option in options.AVAILABLE:
+    for option in options.SETTINGS:
         kind = {"flag": {"action": "store_true"}, "choice": {"choices": option.choices}}.get(
             option.kind, {"metavar": option.metavar})
         p.add_argument(option.flag, help=option.help, **kind)
@@ -98,7 +97,7 @@ def _values(args):
     """The bake settings given, converted (core.jobs.options); a usage error for a bad one."""
     from displaced_normals.core.errors import SettingsError
     from displaced_normals.core.jobs import options
-    given = [o for o in options.AVAILABLE if getattr(args, o.key) not in (None, False)]
+    given = [o for o in options.SETTINGS if getattr(args, o.key) not in (None, False)]
     sources = [o.flag for o in given if o.source]
     if len(sources) > 1:
         raise UsageError(f"give {' or '.join(sources)}, not both")
@@ -110,8 +109,9 @@ def _values(args):
 
 def _parse_jobs(args):
     from displaced_normals.core.jobs import options
+    # a --jobs run takes only the options of its own group (and --quiet); the others belong in the job file
     front = ("blend", "object", "all", "demo", "output")
-    given = [k for k in front + tuple(o.key for o in options.AVAILABLE) if getattr(args, k) not in (None, False)]
+    given = [k for k in front + tuple(o.key for o in options.SETTINGS) if getattr(args, k) not in (None, False)]
     if given:
         raise UsageError(f"with --jobs, only --workers, --dask, --worker-timeout, --report, --skip-existing and "
                          f"--quiet may be given: put --{given[0].replace('_', '-')} in the job file")

@@ -1,6 +1,6 @@
 """What to bake: :class:`BakeSettings`, the one source of every default and limit.
 
-The Scene settings of the panel (``operators/bridge/settings.py``), the front ends' ``Job``
+The Scene settings of the panel (``operators/bridge/props.py``), the front ends' ``Job``
 and ``bake.py`` all take their defaults and bounds from here.
 """
 

@@ -6,11 +6,11 @@ import bpy
 
 from .bake_displaced_normals import OBJECT_OT_bake_displaced_normals
 from .bake_selected import OBJECT_OT_bake_displaced_normals_selected
-from .bridge import settings, status
+from .bridge import props, status
 from .new_displacement_group import NODE_OT_dnb_new_displacement_group
 
 classes = (
-    *settings.classes,
+    *props.classes,
     OBJECT_OT_bake_displaced_normals,
     OBJECT_OT_bake_displaced_normals_selected,
     NODE_OT_dnb_new_displacement_group,
@@ -20,12 +20,12 @@ classes = (
 def register():
     for cls in classes:
         bpy.utils.register_class(cls)
-    settings.register_properties()
+    props.register_properties()
     status.register()
 
 
 def unregister():
     status.unregister()
-    settings.unregister_properties()
+    props.unregister_properties()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

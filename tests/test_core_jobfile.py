@@ -91,7 +91,6 @@ def test_values_set_a_job_through_the_table():
     ('[[job]]\nblend = "a.blend"\nall = true\nobject = "A"\noutput = "out/{object}.exr"\n', r"object or all"),
     ('[[job]]\nblend = "a.blend"\nudim = true\noutput = "out/x.exr"\n',
      r"put <UDIM> in the output name, as in x\.<UDIM>\.exr"),
-    ('[[job]]\nblend = "a.blend"\nmaterial = true\noutput = "out/x.exr"\n', r"unknown key 'material'"),
     ('[[job]]\nblend = "a.blend"\nobject = "A"\noutput = "out/x.exr"\n[[job]]\nblend = "b.blend"\n'
      'object = "B"\noutput = "out/x.exr"\n', r"job 1 and job 2 both write .*x\.exr"),
     ('[[job]]\nblend = "a.blend"\nobject = "A"\noutput = "out/x.<UDIM>.exr"\n[[job]]\nblend = "b.blend"\n'
@@ -104,8 +103,6 @@ def test_values_set_a_job_through_the_table():
 ])
 def test_refusals_before_any_job(folder, body, message):
     import re
-    if "material" in body and "MATERIAL" in options.SOURCES:
-        pytest.skip("this build has the material source")
     (folder / "out" / "plain").write_bytes(b"a file where a folder per object would go")
     before = sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
     with pytest.raises(jobfile.JobFileError) as info:

@@ -727,14 +727,14 @@ def test_where_the_bake_samples_is_measured(scene, monkeypatch):
 def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypatch):
     bpy = scene
     from displaced_normals.operators import bake_displaced_normals as module
-    from displaced_normals.operators.bridge import material_eval
+    from displaced_normals.operators.bridge import material_inspect
     from displaced_normals.ui import material_line
     obj = add_sphere(bpy)
     t = Tree(bpy, "Rock", obj)
     t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
     Tree(bpy, "Glass", obj)
     obj.data.materials.append(None)
-    assert material_eval.summary(obj) == "displacement from Rock; not displaced: Glass, empty slots"
+    assert material_inspect.summary(obj) == "displacement from Rock; not displaced: Glass, empty slots"
     props = bpy.context.scene.displaced_normals
     props.source = 'MATERIAL'
     props.width, props.height = 64, 32
@@ -745,7 +745,7 @@ def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypat
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     assert "Sphere_displaced_normal" in bpy.data.images
     bare = add_sphere(bpy, name="Bare")
-    assert material_eval.summary(bare) == "no material of this object has displacement"
+    assert material_inspect.summary(bare) == "no material of this object has displacement"
 
 
 def test_apply_to_material_keeps_the_displacement_and_warns(scene):

@@ -89,7 +89,7 @@ def _table(table, where):
 
 
 def all_keys():
-    return FRONT_KEYS + tuple(o.key for o in options.AVAILABLE)
+    return FRONT_KEYS + tuple(o.key for o in options.SETTINGS)
 
 
 def _front(key, value, where):

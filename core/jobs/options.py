@@ -3,8 +3,7 @@ job files are made from :data:`SETTINGS`, and :func:`apply` sets them on a job.
 
 A row names its key (the job-file key; the command line's option is ``--`` and the key with
 ``-`` for ``_``), the kind of value, the job attributes it sets and its help. A new bake
-setting is one more row (and, where it has limits, its check in ``core.settings``). Rows whose
-setting this build does not have (``available`` false) are neither options nor keys.
+setting is one more row (and, where it has limits, its check in ``core.settings``).
 """
 
 from dataclasses import dataclass
@@ -26,7 +25,6 @@ class Option:
     metavar : str or None
     choices : tuple of str, for 'choice' (lower case; the job holds them upper case)
     source : str, the displacement source the key selects ('' for other settings)
-    available : bool, whether this build has the setting
     stored : tuple of str or None, for 'choice': the value the job holds for each choice
         (default: the choice in upper case)
     """
@@ -38,7 +36,6 @@ class Option:
     metavar: str = None
     choices: tuple = ()
     source: str = ""
-    available: bool = True
     stored: tuple = None
 
     @property
@@ -50,15 +47,12 @@ def _lower(names):
     return tuple(n.lower() for n in names)
 
 
-SOURCES = getattr(core_settings, "SOURCES", ("EXPRESSION", "NODE_GROUP"))
-
 SETTINGS = (
     Option("expr", "text", ("expression",), "displacement expression (height, or 'x, y, z' offset)", "EXPR",
            source="EXPRESSION"),
     Option("node_group", "text", ("node_group",), "Geometry Nodes group giving Height or Offset", "NAME",
            source="NODE_GROUP"),
-    Option("material", "flag", (), "displacement from the object's material", source="MATERIAL",
-           available="MATERIAL" in SOURCES),
+    Option("material", "flag", (), "displacement from the object's material", source="MATERIAL"),
     Option("scale", "number", ("scale",), "displacement scale factor", "S"),
     Option("size", "size", ("width", "height"), "map size in texels, e.g. 2048 or 2048x1024", "N|WxH"),
     Option("uv_map", "text", ("uv_map",), "UV map (default: the active render UV map)", "NAME"),
@@ -83,9 +77,8 @@ SETTINGS = (
     Option("half", "flag", ("half",), "EXR layers as 16-bit half floats (default 32-bit)"),
     Option("udim", "flag", ("udim",), "bake every UDIM tile the UVs touch (the output name needs <UDIM>)"),
 )
-AVAILABLE = tuple(o for o in SETTINGS if o.available)
-BY_KEY = {o.key: o for o in AVAILABLE}
-SOURCE_KEYS = tuple(o.key for o in AVAILABLE if o.source)
+BY_KEY = {o.key: o for o in SETTINGS}
+SOURCE_KEYS = tuple(o.key for o in SETTINGS if o.source)
 
 
 def parse_size(value, name="--size"):

@@ -56,7 +56,7 @@ def _wire(material, image, space, uv_map):
 def displacement_warnings(obj):
     """One warning per material of ``obj`` that keeps its own displacement (which Apply to
     Material leaves as it is): renders show both it and the map."""
-    from .material_eval import displacement_link
+    from .material_inspect import displacement_link
     out = []
     for material in dict.fromkeys(s.material for s in obj.material_slots if s.material is not None):
         if displacement_link(material) is None:

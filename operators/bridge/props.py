@@ -1,4 +1,4 @@
-"""The bake settings: ``bpy.types.Scene.displaced_normals``."""
+"""The Scene properties of the panel, the bake settings: ``bpy.types.Scene.displaced_normals``."""
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
