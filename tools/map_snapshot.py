@@ -1,7 +1,7 @@
 """Snapshots of baked maps, to prove a refactor leaves them unchanged bit for bit.
 
-    python tools/map_snapshot.py bake --tree DIR --out OUTDIR [--cases a,b] [--accel numpy,numba]
-                                      [--check-path] [--keep-going]
+    python tools/map_snapshot.py bake --tree DIR --out OUTDIR [--blend REF/cases.blend]
+                                      [--cases a,b] [--accel numpy,numba] [--check-path] [--keep-going]
     python tools/map_snapshot.py compare A_DIR B_DIR [--allow-coverage-udim]
 
 ``bake`` runs the checkout at DIR (its own ``bake.py``, each bake in a fresh process of
@@ -10,7 +10,9 @@ into OUTDIR: ``<case>-numpy.exr`` (``DNB_ACCEL=numpy``: the numpy path) and
 ``<case>-numba.exr`` (without it: the compiled path, which 512 x 512 bakes take), UDIM cases
 as ``<case>-<accel>.<tile>.exr``. First it builds OUTDIR/cases.blend (Suzanne with Smart UV
 seams and a displacement material, a UV sphere, a grid whose UVs span tiles 1001 and 1002,
-and the Geometry Nodes group "Bumps"). OUTDIR/manifest.json records the tree's commit, the
+and the Geometry Nodes group "Bumps"; the sphere's faces in a canonical order, as Blender's
+UV sphere orders them differently in every process), or copies ``--blend``'s (a reference
+snapshot's, so both bake the same input). OUTDIR/manifest.json records the tree's commit, the
 command lines and the times. Any failed bake.py run ends the tool with its stderr and exit
 status 1 (``--keep-going``: after the other cases). ``--check-path`` runs bake.py without
 ``--quiet`` and checks its "path:" line: numba for the -numba cases, numpy for -numpy.
@@ -29,6 +31,7 @@ import argparse
 import glob
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -106,8 +109,30 @@ nt.links.new(noise.outputs["Fac"], disp.inputs["Height"])
 nt.links.new(disp.outputs["Displacement"], out.inputs["Displacement"])
 suzanne.data.materials.append(mat)
 
-# Sphere: 48 segments, 24 rings, its own UVs
+# Sphere: 48 segments, 24 rings, its own UVs. Blender (5.3 at least) orders the sphere's faces
+# differently in every process (its vertices alike), which moves the baked maps by a few units in
+# the last place: the faces are put in a canonical order (each face's loops from its lowest vertex
+# index, the faces sorted by their vertex indices), their UVs kept.
 bpy.ops.mesh.primitive_uv_sphere_add(segments=48, ring_count=24, calc_uvs=True)
+sphere = bpy.context.active_object
+old = sphere.data
+uv_old = old.uv_layers.active
+faces = []
+for poly in old.polygons:
+    idx = list(poly.vertices)
+    uvs = [tuple(uv_old.data[i].uv) for i in poly.loop_indices]
+    r = idx.index(min(idx))
+    faces.append((idx[r:] + idx[:r], uvs[r:] + uvs[:r]))
+faces.sort(key=lambda f: f[0])
+mesh = bpy.data.meshes.new("Sphere")
+mesh.from_pydata([tuple(v.co) for v in old.vertices], [], [f[0] for f in faces])
+uv_new = mesh.uv_layers.new(name=uv_old.name)
+for poly, (_, uvs) in zip(mesh.polygons, faces):
+    for i, uv in zip(poly.loop_indices, uvs):
+        uv_new.data[i].uv = uv
+mesh.validate()
+sphere.data = mesh
+bpy.data.meshes.remove(old)
 finish("Sphere", (3.0, 0.0, 0.0))
 
 # Tiles: a 16 x 16 grid, u scaled by 2: UDIM tiles 1001 and 1002
@@ -150,7 +175,25 @@ g.use_fake_user = True
 
 bpy.context.view_layer.objects.active = suzanne
 bpy.ops.wm.save_as_mainfile(filepath=path)
-print("built", path, bpy.app.version_string)
+
+# a digest of each object's geometry (vertices, loops, UVs, faces; as saved), to tell two
+# snapshots baked from different input apart
+import hashlib
+import json
+import numpy as np
+
+digests = {}
+for obj in sorted(bpy.data.objects, key=lambda o: o.name):
+    me, h = obj.data, hashlib.sha256()
+    for coll, attr, k, dt in ((me.vertices, "co", 3, np.float32), (me.loops, "vertex_index", 1, np.int32),
+                              (me.uv_layers.active.data, "uv", 2, np.float32),
+                              (me.polygons, "loop_start", 1, np.int32), (me.polygons, "use_smooth", 1, bool)):
+        a = np.empty(len(coll) * k, dt)
+        coll.foreach_get(attr, a)
+        h.update(a.tobytes())
+    h.update(np.array(obj.matrix_world, dtype=np.float32).tobytes())
+    digests[obj.name] = h.hexdigest()[:16]
+print("BUILT " + json.dumps({"blender": bpy.app.version_string, "geometry": digests}))
 '''
 
 
@@ -195,17 +238,32 @@ def _git_head(tree):
         return "", None
 
 
-def build_blend(python, out, cwd):
+def build_blend(python, out, cwd, reuse=None):
+    """OUTDIR/cases.blend, built (or copied from ``reuse``); returns its path and what the build
+    reported (Blender's version, a digest of each object's geometry)."""
     path = os.path.join(out, BLEND)
-    if os.path.exists(path):
-        os.remove(path)
+    if reuse is None or os.path.abspath(reuse) != path:
+        if os.path.exists(path):
+            os.remove(path)
+        if reuse is not None:
+            shutil.copyfile(reuse, path)
     cmd = [python, "-c", BUILD_SCRIPT, path]
+    if reuse is not None:
+        # digest only: open the copy instead of building
+        cmd = [python, "-c", "import bpy, sys; bpy.ops.wm.open_mainfile(filepath=sys.argv[-1], load_ui=False)\n"
+               + BUILD_SCRIPT[BUILD_SCRIPT.index("import hashlib"):], path]
     p, seconds = _run(cmd, _env(None), cwd)
-    if p.returncode != 0 or not os.path.isfile(path):
-        _report_failure("building " + BLEND, cmd, p)
+    info = {}
+    for line in p.stdout.splitlines():
+        if line.startswith("BUILT "):
+            info = json.loads(line[len("BUILT "):])
+    if p.returncode != 0 or not os.path.isfile(path) or not info:
+        _report_failure(("reading " if reuse else "building ") + BLEND, cmd, p)
         raise Failure(BLEND)
-    print(f"{BLEND:<28} built in {seconds:6.1f} s", flush=True)
-    return path
+    how = f"copied from {reuse}" if reuse else "built"
+    print(f"{BLEND:<28} {how} in {seconds:.1f} s (Blender {info['blender']}; geometry "
+          + ", ".join(f"{k} {v}" for k, v in info["geometry"].items()) + ")", flush=True)
+    return path, info
 
 
 def _outputs(out, name, udim):
@@ -274,6 +332,9 @@ def cmd_bake(args):
     if unknown:
         print(f"error: unknown case or path: {', '.join(unknown)} (cases: {', '.join(CASES)})", file=sys.stderr)
         return 2
+    if args.blend and not os.path.isfile(args.blend):
+        print(f"error: no such .blend file: {args.blend}", file=sys.stderr)
+        return 2
     os.makedirs(out, exist_ok=True)
     head, dirty = _git_head(tree)
     print(f"tree {tree} at {head or '?'}{' (with uncommitted changes)' if dirty else ''}; out {out}", flush=True)
@@ -284,9 +345,10 @@ def cmd_bake(args):
     # bake.py runs in an empty folder, so nothing depends on the caller's working directory
     with tempfile.TemporaryDirectory(prefix="map_snapshot_") as cwd:
         try:
-            blend = build_blend(args.python, out, cwd)
+            blend, info = build_blend(args.python, out, cwd, args.blend)
         except Failure:
             return 1
+        manifest["blend"] = {"reused": os.path.abspath(args.blend) if args.blend else None, **info}
         for case in cases:
             for accel in accels:
                 try:
@@ -390,6 +452,30 @@ def compare_layer(la, lb):
                    f"max abs diff {worst:.6g}" + ("; " + "; ".join(notes) if notes else ""))
 
 
+def _manifest(folder):
+    try:
+        with open(os.path.join(folder, "manifest.json")) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return {}
+
+
+def _compare_manifests(a_dir, b_dir):
+    """Notes (not differences) from the folders' manifest.json: the trees, and whether the
+    .blend files held the same geometry (else map differences may come from the input)."""
+    ma, mb = _manifest(a_dir), _manifest(b_dir)
+    for label, m in (("A", ma), ("B", mb)):
+        if m:
+            print(f"{label} baked by {m.get('tree')} at {m.get('commit') or '?'}"
+                  f"{' (with uncommitted changes)' if m.get('dirty') else ''}")
+    ga, gb = (m.get("blend", {}).get("geometry") for m in (ma, mb))
+    if ga and gb:
+        differ = sorted(k for k in set(ga) | set(gb) if ga.get(k) != gb.get(k))
+        print("the .blend files hold the same geometry" if not differ else
+              f"NOTE: the .blend files hold different geometry for {', '.join(differ)}: "
+              "their maps may differ for that reason, not the code's")
+
+
 def cmd_compare(args):
     a_dir, b_dir = os.path.abspath(args.a), os.path.abspath(args.b)
     for d in (a_dir, b_dir):
@@ -402,6 +488,7 @@ def cmd_compare(args):
         print(f"error: no .exr file in {a_dir}", file=sys.stderr)
         return 2
     print(f"A {a_dir}\nB {b_dir}")
+    _compare_manifests(a_dir, b_dir)
     failing, allowed, equal_files = [], [], 0
     for name in names_a:
         pb = os.path.join(b_dir, name)
@@ -468,6 +555,8 @@ def main(argv=None):
     b.add_argument("--tree", required=True, metavar="DIR", help="the checkout whose bake.py bakes")
     b.add_argument("--out", required=True, metavar="OUTDIR", help="folder of the .blend, the EXRs, manifest.json")
     b.add_argument("--python", default=PYTHON, help=f"the Python with bpy (default {PYTHON})")
+    b.add_argument("--blend", metavar="FILE",
+                   help=f"copy this {BLEND} (e.g. a reference snapshot's) instead of building one")
     b.add_argument("--cases", metavar="A,B", help=f"only these cases (default all: {', '.join(CASES)})")
     b.add_argument("--accel", metavar="numpy,numba", help="only these paths (default both)")
     b.add_argument("--check-path", action="store_true",
