@@ -642,43 +642,54 @@ class _Baker:
         return self.continuation.ghosts.source[g.ghost], g.bary, g.position, g.normal.astype(np.float64), g.uv
 
     def finish(self, tile):
-        """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps."""
+        """Steps 2 to 4 on a displaced tile, and the encoded texels into the output maps: in one
+        compiled kernel where the paper's method allows it (:meth:`_finish_in_one_kernel`), else
+        stage by stage (:meth:`_finish_by_stages`)."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            t0 = time.perf_counter()
-            if self.paper_in_one_kernel and tile.ghost is None:
-                self._compiled_finish(tile)
+            if self.paper_in_one_kernel:
+                self._finish_in_one_kernel(tile)
+            else:
+                self._finish_by_stages(tile)
+
+    def _finish_in_one_kernel(self, tile):
+        """The compiled paper tile (:meth:`_compiled_finish`); where the tile reads ghost samples,
+        the continued fans (core.seams) of the texels by the seams, and their colours."""
+        t0 = time.perf_counter()
+        origin = None
+        if tile.ghost is None or not self.bake_margins:
+            # without baked margins the plain kernel bakes the whole tile first, and the continued
+            # fans redo only the texels that read ghost samples
+            origin = self._compiled_finish(tile)
+            if tile.ghost is not None:
+                tile = self._near_ghosts(tile)
+            if tile is None or tile.ghost is None:
                 self.clock.add("kernel", time.perf_counter() - t0)
                 return
-            if tile.stencil is not None:
-                values = self._smooth_values(tile)
-            elif tile.ghost is None:
-                values = self._kernels(tile)
-            else:
-                # with the compiled kernels and no baked margins, the plain kernel bakes the whole
-                # tile first and the continued fans redo only the texels that read ghost samples
-                near_only = self.paper_in_one_kernel and not self.bake_margins
-                origin = None
-                if near_only:
-                    origin = self._compiled_finish(tile)
-                    tile = self._near_ghosts(tile)
-                    if tile is None:
-                        self.clock.add("kernel", time.perf_counter() - t0)
-                        return
-                values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
-                                                  self.islands, KERNEL_DTYPE, self.kernels.bake, near_only, origin)
-                if self.paper_in_one_kernel:
-                    t1 = time.perf_counter()
-                    self.clock.add("kernel", t1 - t0)
-                    self._compiled_encode(tile, values)
-                    self.clock.add("encode", time.perf_counter() - t1)
-                    return
-            vectors = self._vectors(values)
-            t1 = time.perf_counter()
-            self.clock.add("kernel", t1 - t0)
-            if self.settings.space == "TANGENT":
-                vectors = self._to_tangent_space(tile, vectors, values)
-            self._store(tile, vectors, values)
-            self.clock.add("encode", time.perf_counter() - t1)
+        values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding, self.islands,
+                                          KERNEL_DTYPE, self.kernels.bake, not self.bake_margins, origin)
+        t1 = time.perf_counter()
+        self.clock.add("kernel", t1 - t0)
+        self._compiled_encode(tile, values)
+        self.clock.add("encode", time.perf_counter() - t1)
+
+    def _finish_by_stages(self, tile):
+        """The smooth method's values, or the paper's fans (continued across the seams where the
+        tile reads ghost samples); then the vectors, tangent space and the colours."""
+        t0 = time.perf_counter()
+        if tile.stencil is not None:
+            values = self._smooth_values(tile)
+        elif tile.ghost is None:
+            values = self._kernels(tile)
+        else:
+            values = _seams.continued_kernels(tile, tile.ghost, self.halo, self.settings.blur, self.winding,
+                                              self.islands, KERNEL_DTYPE, self.kernels.bake)
+        vectors = self._vectors(values)
+        t1 = time.perf_counter()
+        self.clock.add("kernel", t1 - t0)
+        if self.settings.space == "TANGENT":
+            vectors = self._to_tangent_space(tile, vectors, values)
+        self._store(tile, vectors, values)
+        self.clock.add("encode", time.perf_counter() - t1)
 
     def _near_ghosts(self, tile):
         """The part of a tile (a :class:`_Tile` of contiguous copies, its own halo included) whose
