@@ -36,12 +36,13 @@ from . import margin as _margin
 from . import memory as _memory
 from . import seams as _seams
 from . import smooth as _smooth
-from .errors import BakeCancelled, DisplacementError, MeshError
+from .errors import NO_TEXEL, NO_TEXEL_START, BakeCancelled, DisplacementError, MeshError, NoTexelError
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize, region_triangles
 from .settings import NORMAL_MAPS, BakeSettings
 from .soup import TriangleSoup
 from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame, corner_bitangents
+from .tiles import tile_hint
 
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
@@ -51,21 +52,57 @@ KERNEL_DTYPE = np.float32
 # stencil holds the base, its normal and two directions of motion per texel)
 TILE_BYTES = 1200
 TILE_BYTES_SMOOTH = 1600
-NO_TEXEL = ("the UV map covers no texel: every triangle has zero UV area or lies outside the "
-            "0..1 UV square; unwrap the mesh into that square")
-
-
-class NoTexelError(MeshError):
-    """The UV map covers no texel of the map."""
 
 
 def _no_texel(soup):
     """The refusal of a bake that covers no texel, with the UDIM tiles the UVs touch."""
-    from .udim import tile_hint
     hint = tile_hint(soup.uvs)
     if hint:
-        return NoTexelError("the UV map covers no texel of the 0..1 UV square" + hint)
+        return NoTexelError(NO_TEXEL_START + " of the 0..1 UV square" + hint)
     return NoTexelError(NO_TEXEL)
+
+
+def check_input(soup, settings):
+    """The refusals of a bake's input before any work (core.udim's too): the soup's type, the
+    settings, tangents for tangent space. Returns the settings."""
+    if not isinstance(soup, TriangleSoup):
+        raise TypeError("soup must be a TriangleSoup")
+    settings.validate()
+    if settings.space == "TANGENT" and soup.tangents is None:
+        raise MeshError("tangent space needs tangents; bake in object space or supply them")
+    return settings
+
+
+def background(settings, name):
+    """The colour (3,) of a map's texels beyond the margin: the neutral normal, or zero."""
+    if name not in NORMAL_MAPS:
+        return np.zeros(3)
+    return NEUTRAL_TANGENT if settings.space == "TANGENT" else NEUTRAL_OBJECT
+
+
+def new_outputs(settings):
+    """A bake's outputs before any texel is covered (core.udim's blank tiles are these).
+
+    Returns
+    -------
+    maps : dict of name -> (h, w, 3) float32, holding the background (which the texels beyond
+        the margin keep); the normal maps' are views of ``rgba``
+    rgba : dict of name -> (h, w, 4) float32, the normal maps with alpha 1 (RGBA, so that
+        Blender images take the pixels without another copy)
+    coverage : (h, w) bool, False
+    fraction : (h, w) float32 zeros with more than one sample per texel, else None
+    """
+    h, w = settings.height, settings.width
+    rgba, maps = {}, {}
+    for name in settings.map_names:
+        if name in NORMAL_MAPS:
+            rgba[name] = np.ones((h, w, 4), dtype=np.float32)
+            maps[name] = rgba[name][..., :3]
+            maps[name][...] = background(settings, name)
+        else:
+            maps[name] = np.zeros((h, w, 3), dtype=np.float32)
+    fraction = np.zeros((h, w), dtype=np.float32) if settings.grid > 1 else None
+    return maps, rgba, np.zeros((h, w), dtype=bool), fraction
 
 
 def halo_of(settings):
@@ -371,20 +408,7 @@ class _Baker:
             self.surface = _smooth.SmoothSurface(soup, self.setup)
             self.step = _smooth.step_for(self.displacement)
             clock.add("smooth base", time.perf_counter() - t1)
-        h, w = settings.height, settings.width
-        self.rgba = {}
-        self.maps = {}
-        for name in settings.map_names:
-            if name in NORMAL_MAPS:
-                # RGBA, so that Blender images take the pixels without another copy; made holding
-                # the background, which the texels beyond the margin keep
-                self.rgba[name] = np.ones((h, w, 4), dtype=np.float32)
-                self.maps[name] = self.rgba[name][..., :3]
-                self.maps[name][...] = self._background(name)
-            else:
-                self.maps[name] = np.zeros((h, w, 3), dtype=np.float32)
-        self.coverage = np.zeros((h, w), dtype=bool)
-        self.fraction = np.zeros((h, w), dtype=np.float32) if self.grid > 1 else None
+        self.maps, self.rgba, self.coverage, self.fraction = new_outputs(settings)
 
     def _compiled_path(self, settings, clock, seconds):
         """The compiled path's expression kernels (core.compiled; ``self.fast``, loaded in
@@ -952,17 +976,11 @@ class _Baker:
                 o[mine] = b[mine]
         return out
 
-    def _background(self, name):
-        """The colour of a map's texels beyond the margin: the neutral normal, or zero."""
-        if name not in NORMAL_MAPS:
-            return np.zeros(3)
-        return NEUTRAL_TANGENT if self.settings.space == "TANGENT" else NEUTRAL_OBJECT
-
     def margin_tile(self, box):
         t0 = time.perf_counter()
         names = list(self.maps)
         _margin.extend_tile([self.maps[n] for n in names], self.coverage, self.settings.margin,
-                            *box, [self._background(n) for n in names], baked=self.baked, fast=self.fast,
+                            *box, [background(self.settings, n) for n in names], baked=self.baked, fast=self.fast,
                             prefilled=True)
         self.clock.add("margin", time.perf_counter() - t0)
 
@@ -1050,11 +1068,7 @@ def iter_bake(soup, displacement, settings):
 
 
 def _iter_bake(soup, displacement, settings):
-    if not isinstance(soup, TriangleSoup):
-        raise TypeError("soup must be a TriangleSoup")
-    settings.validate()
-    if settings.space == "TANGENT" and soup.tangents is None:
-        raise MeshError("tangent space needs tangents; bake in object space or supply them")
+    check_input(soup, settings)
     clock = _Clock()
     baker = _Baker(soup, displacement, settings, clock)
     try:
@@ -1092,7 +1106,7 @@ def _bake_tiles(baker, soup, displacement, settings, clock):
         done += finished
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
-                      baker.rgba, _warnings(baker), baker.fraction, baker.path)
+                      baker.rgba, warnings_of(settings, baker.setup.skipped), baker.fraction, baker.path)
 
 
 def _set_ghost_offsets(layer, offsets):
@@ -1110,13 +1124,13 @@ def _scatter(channels, mask, dtype=np.float64):
     return out
 
 
-def _warnings(baker):
-    """What the user should know about a bake that succeeded."""
+def warnings_of(settings, skipped):
+    """What the user should know about a bake that succeeded (core.udim's over its tiles), with
+    ``skipped`` triangles of zero UV area."""
     out = []
-    if baker.settings.method == "SMOOTH" and baker.settings.blur:
+    if settings.method == "SMOOTH" and settings.blur:
         out.append("blur applies to the paper method only (the smooth method's base has no facets): "
                    "it was not used")
-    skipped = baker.setup.skipped
     if skipped:
         out.append(f"{skipped} triangle{'s' if skipped != 1 else ''} with no UV area (zero or broken UVs) "
                    f"{'were' if skipped != 1 else 'was'} not baked")

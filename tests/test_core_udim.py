@@ -1,5 +1,5 @@
-"""UDIM tile sets in the core: which tiles the UVs touch, and each tile against references
-baked as ordinary maps (the same part alone, and one big map over the same UV range)."""
+"""UDIM tile sets in the core: which tiles the UVs touch (core.tiles), and each tile against
+references baked as ordinary maps (the same part alone, and one big map over the same UV range)."""
 
 import numpy as np
 import pytest
@@ -7,9 +7,10 @@ import pytest
 from displaced_normals.core import udim
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.errors import MeshError
-from displaced_normals.core.pipeline import bake
+from displaced_normals.core.pipeline import bake, drive
 from displaced_normals.core.settings import BakeSettings
 from displaced_normals.core.soup import TriangleSoup
+from displaced_normals.core.tiles import tile_cells, tile_hint, tile_number, tile_offset, tiles_of
 
 # the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
 # one with it)
@@ -58,18 +59,18 @@ def bake_udim(soup, displacement, settings):
 
 @pytest.mark.bake_path("numpy", baked=False)
 def test_tile_numbers_and_touched_tiles():
-    assert udim.tile_number(0, 0) == 1001 and udim.tile_number(9, 0) == 1010 and udim.tile_number(2, 1) == 1013
-    assert udim.tile_offset(1013) == (2, 1)
+    assert tile_number(0, 0) == 1001 and tile_number(9, 0) == 1010 and tile_number(2, 1) == 1013
+    assert tile_offset(1013) == (2, 1)
     # one triangle from u 0.5 to 2.5 along v 0.2..0.4: tiles 1001, 1002, 1003, nothing above
     uvs = np.array([[[0.5, 0.2], [2.5, 0.2], [2.5, 0.4]]])
-    assert udim.tiles_of(uvs) == [1001, 1002, 1003]
+    assert tiles_of(uvs) == [1001, 1002, 1003]
     # a thin diagonal triangle's bounding box covers four tiles, the triangle only three
     diag = np.array([[[0.1, 0.1], [1.9, 1.8], [1.95, 1.9]]])
-    assert udim.tiles_of(diag) == [1001, 1012, 1002] or udim.tiles_of(diag) == [1001, 1002, 1012]
-    cells = udim.tile_cells(diag)
+    assert tiles_of(diag) == [1001, 1012, 1002] or tiles_of(diag) == [1001, 1002, 1012]
+    cells = tile_cells(diag)
     assert sorted(map(tuple, cells)) == [(0, 0), (1, 0), (1, 1)]
     # a triangle that ends exactly on the border does not touch the next tile
-    assert udim.tiles_of(np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]])) == [1001]
+    assert tiles_of(np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]])) == [1001]
 
 
 @pytest.mark.parametrize("uv, words", [((-0.5, 0.2), "u -0.5"), ((10.5, 0.2), "to 10.8"), ((0.5, -1.0), "v -1")])
@@ -77,7 +78,7 @@ def test_tile_numbers_and_touched_tiles():
 def test_uvs_outside_the_tile_range_are_refused(uv, words):
     uvs = np.array([[[0.2, 0.2], [0.6, 0.2], [0.6, 0.6]], [[uv[0], uv[1]], [uv[0] + 0.3, uv[1]], [uv[0], uv[1] + 0.3]]])
     with pytest.raises(MeshError, match="UDIM tiles hold UVs from u 0 to 10") as info:
-        udim.tiles_of(uvs)
+        tiles_of(uvs)
     assert words in str(info.value)
 
 
@@ -147,6 +148,43 @@ def test_separate_islands_equal_each_part_baked_alone():
             assert np.abs(values - alone.maps[name]).max() < TOL, (number, name)
 
 
+def test_samples_give_a_tile_the_covered_fraction_of_an_ordinary_bake():
+    """With samples above 1 a tile carries the covered fraction of its sub-samples (the
+    coverage files store), bit for bit that of an ordinary bake of the tile: an island in tile
+    1002 whose slanted borders cut texels, against the same island moved by -1 in u."""
+    w, h = 32, 32
+    v, t, uv = grid(5, 4, lambda x, y: np.stack([1.12 + 0.7 * x + 0.09 * y, 0.1 + 0.05 * x + 0.75 * y], 1))
+    settings = BakeSettings(width=w, height=h, maps="ALL", margin=3, samples=4)
+    tiles = {}
+    run = udim.UdimBake(soup_of([(v, t, uv)]), HEIGHT, settings)
+    result = drive(run.steps(lambda n, r: tiles.__setitem__(n, (
+        {k: np.array(m) for k, m in r.maps.items()}, np.array(r.coverage), np.array(r.coverage_values),
+        None if r.fraction is None else np.array(r.fraction)))))
+    assert result.tiles == [1002] == sorted(tiles)
+    alone = bake(soup_of([(v, t, uv - np.array([1.0, 0.0]))]), HEIGHT, settings)
+    maps, coverage, values, fraction = tiles[1002]
+    assert fraction is not None and fraction.dtype == np.float32
+    border = (fraction > 0) & (fraction < 1)
+    assert border.sum() >= w  # the island's outline cuts texels
+    assert set(np.unique(fraction)) <= {0.0, 0.25, 0.5, 0.75, 1.0}
+    assert np.array_equal(fraction, alone.fraction) and np.array_equal(values, alone.coverage_values)
+    assert np.array_equal(coverage, alone.coverage)
+    for name, m in maps.items():
+        assert np.abs(m - alone.maps[name]).max() < TOL, name
+
+
+def test_a_sets_warnings_are_an_ordinary_bakes():
+    """The set warns as an ordinary bake of its UVs does: blur unused by the smooth method, and
+    triangles of no UV area (three vertices moved onto one UV point flatten three)."""
+    v, t, uv = grid(3, 3, lambda x, y: np.stack([1.1 + 0.4 * x, 0.1 + 0.4 * y], 1))
+    uv[t[0]] = uv[t[0, 0]]
+    settings = BakeSettings(width=16, height=16, method="SMOOTH", blur=1)
+    result, _ = bake_udim(soup_of([(v, t, uv)]), HEIGHT, settings)
+    alone = bake(soup_of([(v, t, uv - np.array([1.0, 0.0]))]), HEIGHT, settings)
+    assert result.skipped == alone.skipped == 3
+    assert result.warnings == alone.warnings and len(alone.warnings) == 2
+
+
 def test_a_grazed_tile_is_baked_as_background_and_a_set_without_texels_is_refused():
     # a sliver crossing into tile 1002 by less than half a texel: tile 1002 has no covered
     # texel of its own, but its margin reaches the island across the border
@@ -176,14 +214,14 @@ def test_uvs_a_rounding_error_outside_a_tile_belong_to_it():
     from displaced_normals.core.settings import MAX_SIZE
     assert tolerances.UV == 1e-5 and tolerances.UV * MAX_SIZE < 0.5
     below = np.array([[[1.2, -8.8e-8], [1.8, -8.8e-8], [1.5, 0.7]]])  # Smart UV Project's Suzanne
-    assert udim.tiles_of(below) == [1002]
-    assert udim.tiles_of(np.array([[[9.2, 0.2], [10.0 + 9.5e-7, 0.2], [9.5, 0.6]]])) == [1010]  # u near 10
-    assert udim.tiles_of(np.array([[[0.2, 0.2], [1.0 + 9e-6, 0.2], [0.5, 1.0 + 9e-6]]])) == [1001]
-    assert udim.tile_hint(np.array([[[0.2, 0.2], [1.0 + 1e-7, 0.2], [0.5, 1.0 + 1e-7]]])) == ""
+    assert tiles_of(below) == [1002]
+    assert tiles_of(np.array([[[9.2, 0.2], [10.0 + 9.5e-7, 0.2], [9.5, 0.6]]])) == [1010]  # u near 10
+    assert tiles_of(np.array([[[0.2, 0.2], [1.0 + 9e-6, 0.2], [0.5, 1.0 + 9e-6]]])) == [1001]
+    assert tile_hint(np.array([[[0.2, 0.2], [1.0 + 1e-7, 0.2], [0.5, 1.0 + 1e-7]]])) == ""
     # beyond the tolerance the next tile is touched (and below v = 0 refused)
-    assert udim.tiles_of(np.array([[[0.2, 0.2], [1.0 + 2e-5, 0.2], [0.5, 0.6]]])) == [1001, 1002]
+    assert tiles_of(np.array([[[0.2, 0.2], [1.0 + 2e-5, 0.2], [0.5, 0.6]]])) == [1001, 1002]
     with pytest.raises(MeshError, match="v -2e-05 to"):
-        udim.tiles_of(below - [0.0, 2e-5 - 8.8e-8])
+        tiles_of(below - [0.0, 2e-5 - 8.8e-8])
 
     v, t, uv = grid(6, 6, lambda x, y: np.stack([1.0 + x, y], 1))
     rounded = uv.copy()

@@ -62,6 +62,27 @@ def test_every_core_module_imports_without_bpy():
     assert run.stdout.strip() == "", f"core imported: {run.stdout.strip()}"
 
 
+def test_the_pipeline_does_not_import_udim():
+    """core.tiles is a leaf (numpy, core.tolerances, core.errors), and the pipeline, which names
+    the tiles of UVs outside the 0..1 square, imports it and not core.udim (which imports the
+    pipeline): no import circle."""
+    script = "\n".join([
+        "import importlib.util, sys",
+        f"spec = importlib.util.spec_from_file_location('_loader', {str(ROOT / 'bake.py')!r})",
+        "loader = importlib.util.module_from_spec(spec); spec.loader.exec_module(loader)",
+        "loader.load_package()",
+        "before = set(sys.modules)",
+        "import displaced_normals.core.tiles",
+        "tiles = sorted(m for m in set(sys.modules) - before if m.startswith('displaced_normals.core.'))",
+        "import displaced_normals.core.pipeline",
+        "print(','.join(tiles), 'displaced_normals.core.udim' in sys.modules)",
+    ])
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    leaf = ",".join(f"displaced_normals.core.{m}" for m in ("errors", "tiles", "tolerances"))
+    assert run.stdout.split() == [leaf, "False"]
+
+
 def long_functions(path):
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     for node in ast.walk(tree):

@@ -97,6 +97,27 @@ def test_udim_refusals_and_tiled_targets(bpy, tmp_path):
         bake_object(obj, bpy.context.evaluated_depsgraph_get(), Job(width=16, height=16))
 
 
+def test_udim_tiles_write_the_covered_fraction_of_their_samples(bpy, tmp_path):
+    """With 4 samples a tile's coverage layer holds the covered fraction (0.5 along the island's
+    borders, which cut its texels in half, 0.25 at its corners), as the same island's ordinary
+    bake writes it."""
+    from displaced_normals.core.io.files import read_exr
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    obj = add_grid(bpy, cuts=4, name="Tile")
+    move_uvs(obj, 1.0)  # u 1.1 to 1.9: at 36 texels a border lies 0.6 texel into its texel
+    job = dict(expression="0.02 * sin(9 * Px) * cos(7 * Py)", width=36, height=36, margin=2, samples=4,
+               images=False)
+    udim = bake_object(obj, bpy.context.evaluated_depsgraph_get(), Job(**job, filepath=str(tmp_path / "t.<UDIM>.exr")))
+    assert udim.result.tiles == [1002]
+    move_uvs_raw(obj, -1.0, 0.0)
+    alone = bake_object(obj, bpy.context.evaluated_depsgraph_get(), Job(**job, filepath=str(tmp_path / "a.exr")))
+    tile, ref = read_exr(str(tmp_path / "t.1002.exr")), read_exr(str(tmp_path / "a.exr"))
+    coverage = tile["coverage"][..., 0]
+    assert {0.25, 0.5} <= set(np.unique(coverage).tolist()) <= {0.0, 0.25, 0.5, 1.0}
+    assert np.array_equal(coverage, ref["coverage"][..., 0]) and np.array_equal(coverage, alone.result.fraction)
+    assert np.abs(tile["displaced_normal"] - ref["displaced_normal"]).max() < 1e-5
+
+
 def test_bake_selected_with_one_failing_object(bpy, tmp_path):
     props = bpy.context.scene.displaced_normals
     a, b = add_grid(bpy, cuts=2, name="A"), add_grid(bpy, cuts=2, name="B")
