@@ -1,7 +1,7 @@
 """Error types. Every :class:`BakeError` is a user's mistake or a condition the user can fix:
 front ends report its message in one line, without a traceback. A leaf module (it imports
 nothing), so that any module can raise them (the no-texel refusal of core.pipeline and
-core.tiles alike)."""
+core.uv_tiles alike)."""
 
 
 class BakeError(Exception):

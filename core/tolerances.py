@@ -19,7 +19,7 @@ POSITION = 1e-6
 NORMAL = 3e-4
 
 # UV coordinates within this (in UV units: a tile's side is 1) of a UDIM tile's border, or of
-# the 0..1 square's, count as inside it (core.tiles): float32 UVs round by up to 1e-6 at the
+# the 0..1 square's, count as inside it (core.uv_tiles): float32 UVs round by up to 1e-6 at the
 # tiles' far end (u near 10), and Smart UV Project leaves islands 1e-7 outside the square. A
 # triangle reaching no farther into a tile covers none of its texels, whose centres lie half a
 # texel in: 1e-5 is a third of a texel of the largest map (core.settings.MAX_SIZE, 32768), so the

@@ -1,6 +1,6 @@
 """UDIM tile sets: one map per UV tile, each baked as an ordinary bake.
 
-Which tiles the UVs touch, and the tiles' numbers, are :mod:`core.tiles`. Every tile the UVs
+Which tiles the UVs touch, and the tiles' numbers, are :mod:`core.uv_tiles`. Every tile the UVs
 touch (a triangle's UV area overlaps it) is baked at the map size through
 :func:`core.pipeline.iter_bake`, one tile at a time, so memory is that of one tile. A triangle
 that crosses a tile border is split between the tiles: each tile rasterizes its own part.
@@ -19,13 +19,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .baker import new_outputs
 from .displacement import SurfaceDirection, SurfacePoints, has_derivatives
 from .errors import NO_TEXEL, NoTexelError
-from .pipeline import BakeResult, check_input, iter_bake, new_outputs, warnings_of
+from .pipeline import BakeResult, check_input, iter_bake, warnings_of
 from .raster import RasterSetup
 from .settings import BakeSettings
 from .soup import TriangleSoup
-from .tiles import CHUNK, tile_offset, tiles_of
+from .uv_tiles import CHUNK, tile_offset, tiles_of
 
 
 class TileDisplacement:

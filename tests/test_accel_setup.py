@@ -13,9 +13,10 @@ from displaced_normals.core import seams
 from displaced_normals.core.errors import MeshError
 from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expression
 from displaced_normals.core.normals import normalize_soa
-from displaced_normals.core.pipeline import BakeSettings, _corner_tables, _interp, _transposed, bake
+from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.raster import RasterSetup, rasterize, rasterize_pairs, region_triangles
 from displaced_normals.core.soup import TriangleSoup
+from displaced_normals.core.tables import channel_tables, corner_views, interpolate
 
 from analytic import plane_mesh, sphere_mesh, torus_mesh
 from test_core_seams import island_sphere, torus
@@ -226,7 +227,7 @@ def test_the_compiled_rasterizer_takes_candidates_in_any_order():
         expected_bary = np.moveaxis(np.pad(expected_bary, ((0, pad), (0, pad), (0, 0))), 2, 0)
         triangle = np.where(expected_tri >= 0, expected_tri, 0)
         bary32 = [b.astype(np.float32) for b in expected_bary]
-        expected = {name: _interp(_corner_tables(_transposed(table, table.dtype)), triangle,
+        expected = {name: interpolate(corner_views(channel_tables(table, table.dtype)), triangle,
                                   expected_bary if name == "position" else bary32)
                     for name, table in tables.items()}
         shape = expected_tri.shape

@@ -16,7 +16,7 @@ within BORDER_RATIO of the inside texels' mean error, margins within MARGIN_RATI
 import numpy as np
 import pytest
 
-from displaced_normals.core import pipeline, seams
+from displaced_normals.core import baker, seams
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.errors import SettingsError
 from displaced_normals.core.pipeline import BakeSettings, bake
@@ -588,11 +588,11 @@ def test_ghosts_built_beside_the_tiles_give_the_same_maps(margin_type, monkeypat
             super().__init__(*args, **kw)
             built.append(threading.current_thread())
 
-    def tile(self, box, _tile=pipeline._Baker.tile):
+    def tile(self, box, _tile=baker.Baker.tile):
         _tile(self, box)
         early.append(not built)  # done before the ghosts were
     monkeypatch.setattr(seams, "Continuation", Late)
-    monkeypatch.setattr(pipeline._Baker, "tile", tile)
+    monkeypatch.setattr(baker.Baker, "tile", tile)
     r = bake(soup, HEIGHT, BakeSettings(threads=2, **settings))
     np.testing.assert_array_equal(r.coverage, ref.coverage)
     for name in ref.maps:
@@ -624,11 +624,11 @@ def test_the_helper_thread_and_the_tiles_share_the_cores(monkeypatch):
             working(0.4)
             super().__init__(*args, **kw)
 
-    def displace(self, tile, _displace=pipeline._Baker.displace):
+    def displace(self, tile, _displace=baker.Baker.displace):
         working(0.01)
         _displace(self, tile)
     monkeypatch.setattr(seams, "Continuation", Late)
-    monkeypatch.setattr(pipeline._Baker, "displace", displace)
+    monkeypatch.setattr(baker.Baker, "displace", displace)
     r = bake(soup, HEIGHT, BakeSettings(threads=2, **settings))
     assert most[0] == 2
     for name in ref.maps:

@@ -1,4 +1,4 @@
-"""UDIM tile sets in the core: which tiles the UVs touch (core.tiles), and each tile against
+"""UDIM tile sets in the core: which tiles the UVs touch (core.uv_tiles), and each tile against
 references baked as ordinary maps (the same part alone, and one big map over the same UV range)."""
 
 import numpy as np
@@ -10,7 +10,7 @@ from displaced_normals.core.errors import MeshError
 from displaced_normals.core.pipeline import bake, drive
 from displaced_normals.core.settings import BakeSettings
 from displaced_normals.core.soup import TriangleSoup
-from displaced_normals.core.tiles import tile_cells, tile_hint, tile_number, tile_offset, tiles_of
+from displaced_normals.core.uv_tiles import tile_cells, tile_hint, tile_number, tile_offset, tiles_of
 
 # the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
 # one with it)

@@ -63,7 +63,7 @@ def test_every_core_module_imports_without_bpy():
 
 
 def test_the_pipeline_does_not_import_udim():
-    """core.tiles is a leaf (numpy, core.tolerances, core.errors), and the pipeline, which names
+    """core.uv_tiles is a leaf (numpy, core.tolerances, core.errors), and the pipeline, which names
     the tiles of UVs outside the 0..1 square, imports it and not core.udim (which imports the
     pipeline): no import circle."""
     script = "\n".join([
@@ -72,14 +72,14 @@ def test_the_pipeline_does_not_import_udim():
         "loader = importlib.util.module_from_spec(spec); spec.loader.exec_module(loader)",
         "loader.load_package()",
         "before = set(sys.modules)",
-        "import displaced_normals.core.tiles",
+        "import displaced_normals.core.uv_tiles",
         "tiles = sorted(m for m in set(sys.modules) - before if m.startswith('displaced_normals.core.'))",
         "import displaced_normals.core.pipeline",
         "print(','.join(tiles), 'displaced_normals.core.udim' in sys.modules)",
     ])
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
-    leaf = ",".join(f"displaced_normals.core.{m}" for m in ("errors", "tiles", "tolerances"))
+    leaf = ",".join(f"displaced_normals.core.{m}" for m in ("errors", "tolerances", "uv_tiles"))
     assert run.stdout.split() == [leaf, "False"]
 
 

@@ -3,7 +3,7 @@
 Each kernel repeats its numpy counterpart's operations in the same order and precision
 (float32 where the numpy path works in float32; every constant cast), so that both paths
 agree to the rounding of a few operations: the rasterizer exactly
-(:func:`core.raster.rasterize`), the interpolation (``core.pipeline._interp`` and
+(:func:`core.raster.rasterize`), the interpolation (``core.tables.interpolate`` and
 :func:`core.normals.normalize_soa`), the fans with step 4 (:func:`core.normals.fan_normals_soa`,
 :func:`core.normals.displaced_normals_soa`) and the tangent-space encoding
 (:class:`core.tangent.TangentFrame`) into colours.
@@ -92,7 +92,7 @@ def raster_tile(coef, unbias, area2, box, ids, x0, y0, x1, y1, ox, oy, normals, 
                     tri[y, x] = t
                     w0, w1, w2 = _weights(coef, unbias, t, ry, px, area)
                     bary[0, y, x], bary[1, y, x], bary[2, y, x] = w0, w1, w2
-                # core.pipeline._interp's and core.normals.normalize_soa's operations
+                # core.tables.interpolate's and core.normals.normalize_soa's operations
                 f0, f1, f2 = _F32(w0), _F32(w1), _F32(w2)
                 bary32[0, y, x], bary32[1, y, x], bary32[2, y, x] = f0, f1, f2
                 v0 = _interp32(normals, t, f0, f1, f2, 0)
@@ -162,7 +162,7 @@ def _arm(P, Y, X, dy, dx, m):
 @numba.njit(inline="always")
 def _relative(pos, off, origin):
     """The positions relative to the origin and the displaced ones, in float64 (as
-    ``_Baker._kernels`` has them)."""
+    ``core.baker.Baker._kernels`` has them)."""
     base = np.empty_like(pos)
     displaced = np.empty_like(pos)
     for c in range(3):
@@ -261,7 +261,7 @@ def _to_tangent(v0, v1, v2, n0, n1, n2, t0, t1, t2, b0, b1, b2):
 
 @numba.njit(inline="always")
 def _in_frame(vx, vy, vz, n_raw, tangent, bitangent, Y, X):
-    """A texel's object-space vector in its tangent frame (``_Baker._to_tangent_space``), from
+    """A texel's object-space vector in its tangent frame (``core.baker.Baker._to_tangent_space``), from
     the texel's interpolated normal, tangent (with its sign) and bitangent ((0, 0, 0): from the
     sign and the cross product)."""
     t0, t1, t2 = tangent[0, Y, X], tangent[1, Y, X], tangent[2, Y, X]
@@ -333,7 +333,7 @@ def _wound(fan, x, wind, s0, s1, s2):
 @numba.njit(**_JIT)
 def paper_tile(pos, off, origin, weight, labels, halo, wind, normal, n_raw, tangent, bitangent, tangent_space,
                directx, out, x0, y0, x1, y1):
-    """Steps 2 to 4 of a tile that reads no ghost samples (``core.pipeline._Baker._kernels`` and
+    """Steps 2 to 4 of a tile that reads no ghost samples (``core.baker.Baker._kernels`` and
     ``_vectors``), then tangent space (``_to_tangent_space``) and the colours into ``out``.
 
     pos, off : (3, H, W) float64 positions and displacements; origin : (3,) float64
@@ -383,7 +383,7 @@ def paper_tile(pos, off, origin, weight, labels, halo, wind, normal, n_raw, tang
 
 @numba.njit(**_JIT)
 def gather(covered, triangle, bary, position, normal, x0, y0, width, height, tri, weights, points, normals, uv):
-    """The covered texels of a tile, row after row, as ``core.pipeline._Baker.points`` lists them:
+    """The covered texels of a tile, row after row, as ``core.baker.Baker.points`` lists them:
     triangles (k,), weights (k, 3), positions (k, 3), float64 normals (k, 3) and texel-centre UVs
     (k, 2); (x0, y0) is the region's first texel, ``width`` x ``height`` the map."""
     H, W = covered.shape
@@ -432,7 +432,7 @@ def fans(base, displaced, weight, winding, shading, geometric, geometric_displac
 @numba.njit(**_JIT)
 def encode(shading, geometric, geometric_displaced, written, frame_n, frame_t, frame_b, tangent_space, directx,
            out, x0, y0):
-    """Step 4, tangent space and colours of a tile's texel values (``core.pipeline._Baker``'s
+    """Step 4, tangent space and colours of a tile's texel values (``core.baker.Baker``'s
     _vectors, _to_tangent_space and _store, for tiles with ghost samples): ``out[y0 + y, x0 + x]``
     at the ``written`` texels.
 

@@ -45,7 +45,7 @@ def box_dilate(mask, radius):
 
 @dataclass
 class GhostLayer:
-    """The ghost samples of one tile's region (see ``pipeline._Tile``): at most one per
+    """The ghost samples of one tile's region (see ``core.baker.Tile``): at most one per
     (texel, island), the ghost of that island nearest to its border edge, kept only where the
     island's fans, blur or margin read it (within the halo of the island's texels, and not
     under the island's own coverage).
@@ -282,7 +282,7 @@ def continued_kernels(tile, layer, halo, blur, winding, islands, dtype, fast=Non
 
     Parameters
     ----------
-    tile : pipeline._Tile (covered, triangle, position, normal, offset)
+    tile : core.baker.Tile (covered, triangle, position, normal, offset)
     layer : GhostLayer with offsets
     halo : int, blur : int, texels
     winding : (t,) float32, the real triangles' UV windings; islands : (t,) their islands
