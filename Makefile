@@ -61,7 +61,7 @@ test-lts: $(foreach v,$(LTS),$(VENV)-$(v)/.installed)
 	@for v in $(LTS); do echo "== Blender $$v"; $(VENV)-$$v/bin/python -m pytest -q tests || exit 1; done
 
 bench: venv
-	$(PY) tests/benchmark.py
+	$(PY) tools/benchmark.py
 
 clean:
 	rm -rf out build dist .pytest_cache

@@ -1,5 +1,8 @@
-"""Analytic surfaces shared by the core tests: meshes built from exact parametric surfaces,
-and exact normals of displaced surfaces obtained by differentiation.
+"""Analytic surfaces and meshes with known normals, shared by the tests (and tools/accuracy.py):
+meshes built from exact parametric surfaces (a plane, a sphere, a torus, an ellipsoid, and a
+sphere cut into islands and a torus closed across their UV seams), exact normals of displaced
+surfaces obtained by differentiation, and the nearest-point references the two methods are
+measured against. numpy and the package's core only: no bpy.
 
 Conventions follow ``core/__init__.py``: a map is ``(h, w, k)`` with row 0 at v = 0 and
 texel ``(x, y)`` centred at ``((x + 0.5) / w, (y + 0.5) / h)``.
@@ -121,6 +124,83 @@ def boundary_mask(covered):
         for dx in (-1, 0, 1):
             full &= padded[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx]
     return covered & ~full
+
+
+# ------------------------------------------------------------ meshes closed across their UV seams
+# (test_seams.py, the compiled path's tests): one position on both sides of every seam, so that
+# the surface continues where the UV map is cut
+
+def rotation2(degrees):
+    """(2, 2) rotation by ``degrees``, counter-clockwise."""
+    a = np.radians(degrees)
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+MIRROR = np.diag([-1.0, 1.0])
+# island k holds the quarter u in [k/4, (k+1)/4] of the sphere; chart = A (u - k/4, v) + c
+LAYOUTS = [(0.42 * np.eye(2), np.array([0.06, 0.06])),
+           (0.42 * rotation2(90), np.array([0.96, 0.58])),
+           (0.42 * MIRROR, np.array([0.40, 0.06])),
+           (0.30 * rotation2(180), np.array([0.78, 0.50]))]
+
+
+def sphere_frame(u, v):
+    """Unit dS/du, dS/dv and the outward normal of :func:`sphere_point`."""
+    phi, theta = 2 * np.pi * np.asarray(u), np.pi * np.asarray(v)
+    xu = np.stack([-np.sin(phi), np.cos(phi), 0 * phi], -1)
+    xv = np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], -1)
+    return xu, xv, sphere_point(u, v)
+
+
+def chart_frame(u, v, layout):
+    """The tangent frame of an island's chart at (u, v): T along the chart's u on the sphere, the
+    sign of the chart's orientation, N the normal."""
+    xu, xv, n = sphere_frame(u, v)
+    inverse = np.linalg.inv(layout[0])
+    t = inverse[0, 0] * xu + inverse[1, 0] * xv
+    return t / np.linalg.norm(t, axis=-1, keepdims=True), np.sign(np.linalg.det(layout[0])), n
+
+
+def island_sphere(nu=64, nv=32, layouts=LAYOUTS):
+    """A closed UV sphere (the seam column and each pole one position) whose longitude is cut
+    into len(layouts) islands. Returns the soup and each triangle's island index."""
+    count = len(layouts)
+    st = grid_params(nu, nv)
+    grid = sphere_point(st[:, 0], st[:, 1]).reshape(nv + 1, nu + 1, 3)
+    grid[:, -1] = grid[:, 0]
+    grid[0, :], grid[-1, :] = grid[0, 0], grid[-1, 0]
+    tris = grid_triangles(nu, nv)
+    i, j = tris % (nu + 1), tris // (nu + 1)
+    column = i.min(axis=1)
+    parts = []
+    for k, layout in enumerate(layouts):
+        mine = (column >= k * nu // count) & (column < (k + 1) * nu // count)
+        u, v = i[mine] / nu, j[mine] / nv
+        t, sign, n = chart_frame(u, v, layout)
+        uv = np.stack([u - k / count, v], -1) @ layout[0].T + layout[1]
+        parts.append((grid[j[mine], i[mine]], n, uv, np.concatenate([t, np.full(u.shape + (1,), sign)], -1),
+                      np.full(mine.sum(), k)))
+    pos, nor, uv, tan, owner = (np.concatenate(p) for p in zip(*parts))
+    return TriangleSoup(pos, nor, uv, tan), owner
+
+
+def chart_to_sphere(x, k, layouts=LAYOUTS):
+    """The sphere's (u, v) of chart points x (..., 2) of island k, continued beyond the island."""
+    d = (x - layouts[k][1]) @ np.linalg.inv(layouts[k][0]).T
+    return d[..., 0] + k / len(layouts), d[..., 1]
+
+
+def torus(nu=48, nv=24):
+    """A torus whose UV square is one island wrapping around in u and in v (identical positions on
+    both sides of each seam); exact normals, tangents along u."""
+    st = grid_params(nu, nv)
+    grid = torus_point(st[:, 0], st[:, 1]).reshape(nv + 1, nu + 1, 3)
+    grid[:, -1] = grid[:, 0]
+    grid[-1, :] = grid[0, :]
+    a, b = 2 * np.pi * st[:, 0], 2 * np.pi * st[:, 1]
+    normal = np.stack([np.cos(a) * np.cos(b), np.sin(a) * np.cos(b), np.sin(b)], -1)
+    tangent = np.stack([-np.sin(a), np.cos(a), 0 * a, np.ones_like(a)], -1)
+    return TriangleSoup.from_indexed(grid.reshape(-1, 3), grid_triangles(nu, nv), st, normal, tangent)
 
 
 # ------------------------------------------------------------ nearest-point references

@@ -1,9 +1,16 @@
-"""Helpers shared by the tests (one module, as trimesh's ``tests/generic.py``): angles between
-vectors and between the normals that colours encode, running bake.py and judging its refusals,
-and building blocks of Blender scenes.
+"""Helpers for the tests: angles between vectors and between the normals that colours encode,
+running bake.py and judging its refusals, random expressions of the language, and building
+blocks of Blender scenes.
 
-It imports numpy and the standard library only, so the core tests use it without bpy; the functions that take ``bpy``
-get it from the ``bpy`` fixture (``conftest.py``) or from a script that imported it.
+Beside it, the tests' two other shared modules: ``analytic.py``, analytic surfaces and meshes with
+known normals, and ``cycles_reference.py``, Blender's own bakes as references. All three live in
+``tests/``, which ``conftest.py`` puts on ``sys.path`` for the tests of ``tests/core/`` and
+``tests/blender/`` (``tools/benchmark.py`` puts it there itself). Test modules import these, never
+each other.
+
+At import it loads numpy and the standard library only (:func:`valid_expression` imports the
+expression language when called), so the core tests use it without bpy; the functions that take
+``bpy`` get it from the ``bpy`` fixture (``conftest.py``) or from a script that imported it.
 """
 
 import subprocess
@@ -12,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+# the repository's root, for the tests in tests/core/ and tests/blender/ alike
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -59,6 +67,38 @@ def decode_colours(colours):
     return v / np.where(length > 0, length, 1.0)
 
 
+# --------------------------------------------------------------------------- generated expressions
+
+# the seed of the expression fuzz corpus (test_expression_fuzz.py draws from SEED and SEED + 1, the
+# compiled path's test of generated expressions from SEED + 2)
+SEED = 20240611
+
+
+def valid_expression(rng, depth=0):
+    """A random expression of the language (may be deep or give non-finite values)."""
+    from displaced_normals.core import expression as expr_module  # the package: loaded by conftest.py
+    r = rng.random()
+    if depth > 5 or r < 0.25:
+        leaf = rng.random()
+        if leaf < 0.6:
+            return rng.choice(expr_module.VARIABLES)
+        if leaf < 0.7:
+            return "pi"
+        return rng.choice(["0", "1", "2", "0.5", "3.25", "1e-3", "17", "600", ".25", "1e2"])
+    if r < 0.55:
+        op = rng.choice(["+", "-", "*", "/", "**", "%", "<", "<=", ">", ">="])
+        return f"({valid_expression(rng, depth + 1)} {op} {valid_expression(rng, depth + 1)})"
+    if r < 0.62:
+        return f"-{valid_expression(rng, depth + 1)}"
+    if r < 0.68:
+        return (f"({valid_expression(rng, depth + 1)} if {valid_expression(rng, depth + 1)} "
+                f"else {valid_expression(rng, depth + 1)})")
+    name = rng.choice(list(expr_module.FUNCTIONS))
+    lo, hi, _ = expr_module.FUNCTIONS[name]
+    n = lo if hi == lo else rng.randint(lo, lo + 3)
+    return f"{name}({', '.join(valid_expression(rng, depth + 1) for _ in range(n))})"
+
+
 # --------------------------------------------------------------------------- Blender
 
 def image_rgb(image):
@@ -84,6 +124,16 @@ def add_sphere(bpy, segments=32, rings=16, name="Sphere"):
     obj.name = name
     obj.data.shade_smooth()
     return obj
+
+
+def move_uvs_raw(obj, du, dv):
+    """Move every UV of ``obj``'s first UV map by (du, dv), as they are (into other UDIM tiles,
+    or off the 0..1 square)."""
+    layer = obj.data.uv_layers[0].uv
+    uv = np.empty(len(layer) * 2, dtype=np.float32)
+    layer.foreach_get("vector", uv)
+    uv = uv.reshape(-1, 2) + np.array([du, dv], dtype=np.float32)
+    layer.foreach_set("vector", uv.ravel())
 
 
 def enable_cycles(bpy):

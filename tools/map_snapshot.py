@@ -120,7 +120,7 @@ vs = [d.uv[1] for d in tiles.data.uv_layers.active.data]
 assert abs(min(us)) < 1e-6 and abs(max(us) - 2) < 1e-6 and abs(min(vs)) < 1e-6 and abs(max(vs) - 1) < 1e-6, \
     (min(us), max(us), min(vs), max(vs))
 
-# "Bumps": Height = 0.05 * sin(10 Px) * cos(7 Py), as tests/test_node_groups.py builds groups
+# "Bumps": Height = 0.05 * sin(10 Px) * cos(7 Py), as tests/blender/test_node_groups.py builds groups
 g = bpy.data.node_groups.new("Bumps", 'GeometryNodeTree')
 for n in ("Position", "Normal", "UV"):
     g.interface.new_socket(n, in_out='INPUT', socket_type='NodeSocketVector')

@@ -7,15 +7,13 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from helpers import add_grid, add_sphere, bake_py
+from helpers import ROOT, add_grid, add_sphere, bake_py
 
-ROOT = Path(__file__).resolve().parents[1]
-bpy = pytest.importorskip("bpy")
+pytest.importorskip("bpy")  # the tests get it from the bpy fixture
 pytest.importorskip("distributed")
 psutil = pytest.importorskip("psutil")
 
@@ -36,6 +34,9 @@ def spread_uvs(obj, factor):
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     """a.blend: Rock (a sphere), Grid; b.blend: Tile (a grid over UDIM tiles 1001-1003), Camera."""
+    # bpy itself, not the bpy fixture: that one is function-scoped, so a module-scoped fixture cannot
+    # take it (this one resets the file itself, and saves no extension data)
+    import bpy
     folder = tmp_path_factory.mktemp("scenes")
     for name, build in (("a", lambda: (add_sphere(bpy, 16, 8, "Rock"), add_grid(bpy, cuts=4, name="Grid"))),
                         ("b", lambda: (spread_uvs(add_grid(bpy, cuts=6, name="Tile"), 3.0),

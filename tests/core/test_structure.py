@@ -5,11 +5,11 @@ import ast
 import importlib.util
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
+
 MAX_FUNCTION_LINES = 60
 SHIPPED = ["__init__.py", "bake.py", "core", "operators", "ui"]
 

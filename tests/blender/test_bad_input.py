@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import add_grid, add_sphere, image_rgb
+from helpers import ROOT, add_grid, add_sphere, image_rgb
 
-ROOT = Path(__file__).resolve().parents[1]
 pytest.importorskip("bpy")  # both front ends need it; the tests get it from the bpy fixture
 
 # the baseline bake.py run, before a case's own arguments (argparse: the last value wins)

@@ -9,14 +9,12 @@ and a cancel, with no data-block left behind.
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from helpers import add_sphere, colour_angle_deg, enable_cycles
+from helpers import ROOT, add_sphere, colour_angle_deg, enable_cycles
 
-ROOT = Path(__file__).resolve().parents[1]
 MEAN_DEG = 0.01
 P99_DEG = 0.1
 W, H = 128, 64

@@ -1,7 +1,6 @@
 """core.memory: while a bake runs numpy allocates without the huge-page hint and glibc keeps
 freed memory for the next tile; both are as before once the bake ends."""
 
-import os
 import resource
 import subprocess
 import sys
@@ -10,7 +9,8 @@ import pytest
 
 from core import memory
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from helpers import ROOT
+
 MB = 1 << 20
 PAGES_PER_MB = MB // resource.getpagesize()
 

@@ -1,9 +1,9 @@
 """Benchmark: our bake of the paper's demo against Blender's own way of baking a displaced normal map.
 
-    .venv/bin/python tests/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
+    .venv/bin/python tools/benchmark.py [--sizes 1024,2048,4096] [--no-cycles] [--quick]
                                         [--no-nodes] [--no-material] [--no-quality]
                                         [--no-fragmented]
-    .venv/bin/python tests/benchmark.py --batch [--batch-size 512]   (the batch section alone)
+    .venv/bin/python tools/benchmark.py --batch [--batch-size 512]   (the batch section alone)
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (the smooth method, tangent space, the displaced normal
@@ -56,6 +56,10 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+# the tests' helpers (helpers.enable_cycles, bake_target, colour_angle_deg), imported where they are used
+TESTS = os.path.join(ROOT, "tests")
+if TESTS not in sys.path:
+    sys.path.insert(0, TESTS)
 PACKAGE = "displaced_normals"
 SUBDIVISION_LEVELS = 3
 UV_SMOOTH = 'NONE'
@@ -868,7 +872,7 @@ def report(sizes, ours, cycles, repeats, elapsed, expression=None, numpy_path=No
                      "periods of its sin(600uv) term), these are different maps by construction: we give each "
                      "texel the normal at its own displaced point, as the paper does, while Cycles casts the "
                      "texel's ray along the low-poly normal and meets some other displaced point. For heights "
-                     "the two agree (tests/test_cycles_reference.py; or try --expression with a height).")
+                     "the two agree (tests/blender/test_cycles_reference.py; or try --expression with a height).")
     if len(cycles) < len(sizes) and cycles:
         lines.append("- Cycles was not run at " + ", ".join(str(s) for s in sizes if s not in cycles) + ".")
 

@@ -14,7 +14,6 @@ import os
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,9 +21,8 @@ import pytest
 from displaced_normals.core.errors import BakeCancelled, OutputError
 from displaced_normals.core.io import files
 
-from helpers import add_sphere, image_rgb
+from helpers import ROOT, add_sphere, image_rgb
 
-ROOT = Path(__file__).resolve().parents[1]
 NO_SPACE = os.strerror(errno.ENOSPC)  # "No space left on device"
 OLD = b"the previous map, which must survive\n" * 40
 

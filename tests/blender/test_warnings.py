@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 import types
-from pathlib import Path
 
 import numpy as np
 
@@ -14,7 +13,7 @@ from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.soup import TriangleSoup
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
 
 
 def flat_soup(degenerate):

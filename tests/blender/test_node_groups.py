@@ -2,14 +2,12 @@
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from helpers import add_sphere, colour_angle_deg
+from helpers import ROOT, add_sphere, colour_angle_deg
 
-ROOT = Path(__file__).resolve().parents[1]
 # groups and expressions computing the same function agree to float32 evaluation noise
 SAME_FUNCTION_DEG = 0.01
 

@@ -26,7 +26,8 @@ import pytest
 from displaced_normals.core import expression as expr_module
 from displaced_normals.core.expression import Expression, ExpressionError, compile_expression
 
-SEED = 20240611
+from helpers import SEED, valid_expression
+
 # corpus sizes per family; about 4,000 texts in all
 SOUPS = 1500
 VALID = 600
@@ -90,30 +91,6 @@ ATTACKS = [
     "Px.real.imag",
     "sin(u).__class__",
 ]
-
-
-def valid_expression(rng, depth=0):
-    """A random expression of the language (may be deep or give non-finite values)."""
-    r = rng.random()
-    if depth > 5 or r < 0.25:
-        leaf = rng.random()
-        if leaf < 0.6:
-            return rng.choice(expr_module.VARIABLES)
-        if leaf < 0.7:
-            return "pi"
-        return rng.choice(["0", "1", "2", "0.5", "3.25", "1e-3", "17", "600", ".25", "1e2"])
-    if r < 0.55:
-        op = rng.choice(["+", "-", "*", "/", "**", "%", "<", "<=", ">", ">="])
-        return f"({valid_expression(rng, depth + 1)} {op} {valid_expression(rng, depth + 1)})"
-    if r < 0.62:
-        return f"-{valid_expression(rng, depth + 1)}"
-    if r < 0.68:
-        return (f"({valid_expression(rng, depth + 1)} if {valid_expression(rng, depth + 1)} "
-                f"else {valid_expression(rng, depth + 1)})")
-    name = rng.choice(list(expr_module.FUNCTIONS))
-    lo, hi, _ = expr_module.FUNCTIONS[name]
-    n = lo if hi == lo else rng.randint(lo, lo + 3)
-    return f"{name}({', '.join(valid_expression(rng, depth + 1) for _ in range(n))})"
 
 
 def token_soup(rng):

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
+
 MODULE = "bl_ext.user_default.displaced_normals"
 SUBPROCESS_TIMEOUT = 120
 

@@ -1,7 +1,7 @@
 """Extend margins: every uncovered texel within the margin takes the value of a nearest covered
 texel (Euclidean; checked against brute force), beyond it the background, covered texels
 untouched; tiles give the same result as one tile. (Margins baked from the surface across the
-seams, Adjacent Faces: tests/test_core_seams.py.)"""
+seams, Adjacent Faces: tests/core/test_seams.py.)"""
 
 import numpy as np
 import pytest
@@ -13,7 +13,7 @@ from displaced_normals.core.tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT
 
 from analytic import plane_mesh
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
 # one with it); a test that bakes says so
 pytestmark = pytest.mark.bake_path("numpy", baked=False)
 
@@ -167,7 +167,7 @@ def test_bake_margins(space, neutral):
     """A square island in the middle of the map: within the margin the nearest texel of the
     island, beyond it the neutral colour (zero for position maps), the same with small tiles.
     About Extend, so margin_type='EXTEND' (a plane has no seams, so Adjacent Faces would give the
-    same map: tests/test_core_seams.py checks that)."""
+    same map: tests/core/test_seams.py checks that)."""
     soup = plane_mesh(2)
     soup.uvs = soup.uvs * 0.5 + 0.25  # island [0.25, 0.75]^2
     w = h = 64

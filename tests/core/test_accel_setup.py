@@ -17,8 +17,8 @@ from displaced_normals.core.pipeline import BakeSettings, _corner_tables, _inter
 from displaced_normals.core.raster import RasterSetup, rasterize, rasterize_pairs, region_triangles
 from displaced_normals.core.soup import TriangleSoup
 
-from analytic import plane_mesh, sphere_mesh, torus_mesh
-from test_core_seams import island_sphere, torus
+from analytic import island_sphere, plane_mesh, sphere_mesh, torus, torus_mesh
+from helpers import ROOT
 
 pytestmark = [
     # the kernels and the compiled set-up loaded (skipped without numba): most tests run the set-up
@@ -357,11 +357,9 @@ print("setup" in accel._state, result.timings.get("compile", 0) > 0)
 def test_the_set_up_is_compiled_for_large_meshes_only():
     """A bake of a mesh under SETUP_FROM triangles leaves the set-up kernels unloaded (their
     first compile takes seconds); one of a mesh that large loads them, in its compile stage."""
-    import os
     import subprocess
     import sys
-    tests = os.path.dirname(os.path.abspath(__file__))
-    code = _SETUP_LOADING.format(root=os.path.dirname(tests), tests=tests)
+    code = _SETUP_LOADING.format(root=str(ROOT), tests=str(ROOT / "tests"))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "True", "True"]

@@ -5,9 +5,9 @@ page, relative links resolve, every shipped module is named in docs/development.
 import argparse
 import importlib.util
 import re
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
+
 DOCS = ROOT / "docs"
 README_MAX_LINES = 300
 # [text](target) and ![alt](target); the target ends at whitespace or ')'

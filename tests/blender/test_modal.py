@@ -6,7 +6,7 @@ import types
 
 import numpy as np
 
-from helpers import add_grid, add_sphere, image_rgb
+from helpers import add_grid, add_sphere, image_rgb, move_uvs_raw
 
 
 class _WindowManager:
@@ -166,7 +166,6 @@ def test_node_group_bakes_run_synchronously(bpy, monkeypatch):
 
 def _three_grids(bpy):
     """A, B and C selected; C's UVs lie outside the 0..1 square, so C is refused."""
-    from test_udim_blender import move_uvs_raw
     objs = [add_grid(bpy, cuts=2, name=n) for n in "ABC"]
     move_uvs_raw(objs[2], 5.0, 0.0)
     for obj in objs:

@@ -11,7 +11,7 @@ from displaced_normals.core.pipeline import bake
 from displaced_normals.core.settings import BakeSettings
 from displaced_normals.core.soup import TriangleSoup
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
 # one with it)
 pytestmark = pytest.mark.bake_path("numpy")
 

@@ -1,7 +1,7 @@
 """Neighbourhoods continued across UV seams, and margins baked from the surface across the seam
 (core/seams/__init__.py: ghost triangles).
 
-Shapes of their own, closed where the surface is: a UV sphere whose seam and pole vertices have
+Shapes closed where the surface is (from analytic.py): a UV sphere whose seam and pole vertices have
 identical positions, cut into four islands laid out rotated, mirrored and rescaled; a torus whose
 UV square wraps around in both directions; a plane (true boundaries only). References are the
 analytic surfaces, never the mesh or the baker: a margin texel of an island is compared with the
@@ -21,21 +21,23 @@ from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.errors import SettingsError
 from displaced_normals.core.pipeline import BakeSettings, bake
 from displaced_normals.core.raster import RasterSetup, rasterize
-from displaced_normals.core.soup import TriangleSoup
 from displaced_normals.core.tangent import NEUTRAL_TANGENT
 
 from analytic import (
+    LAYOUTS,
     boundary_mask,
     central_difference_normal,
-    grid_params,
-    grid_triangles,
+    chart_to_sphere,
+    island_sphere,
     plane_mesh,
     sphere_point,
     texel_centres,
+    torus,
+    torus_point,
 )
 from helpers import angle_deg, decode_colours
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
 # one with it)
 pytestmark = pytest.mark.bake_path("numpy")
 
@@ -49,86 +51,6 @@ COLOUR_EPS = 2.5e-7
 SIZE = 256
 MARGIN = 6
 SPHERE_BAND = (0.15, 0.85)  # the poles, where the (u, v) parametrization degenerates, are left out
-
-
-# =========================================================================== shapes
-
-def rotation2(degrees):
-    a = np.radians(degrees)
-    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-
-
-MIRROR = np.diag([-1.0, 1.0])
-# island k holds the quarter u in [k/4, (k+1)/4] of the sphere; chart = A (u - k/4, v) + c
-LAYOUTS = [(0.42 * np.eye(2), np.array([0.06, 0.06])),
-           (0.42 * rotation2(90), np.array([0.96, 0.58])),
-           (0.42 * MIRROR, np.array([0.40, 0.06])),
-           (0.30 * rotation2(180), np.array([0.78, 0.50]))]
-
-
-def sphere_frame(u, v):
-    """Unit dS/du, dS/dv and the outward normal of analytic.sphere_point."""
-    phi, theta = 2 * np.pi * np.asarray(u), np.pi * np.asarray(v)
-    xu = np.stack([-np.sin(phi), np.cos(phi), 0 * phi], -1)
-    xv = np.stack([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)], -1)
-    return xu, xv, sphere_point(u, v)
-
-
-def chart_frame(u, v, layout):
-    """The tangent frame of an island's chart at (u, v): T along the chart's u on the sphere, the
-    sign of the chart's orientation, N the normal."""
-    xu, xv, n = sphere_frame(u, v)
-    inverse = np.linalg.inv(layout[0])
-    t = inverse[0, 0] * xu + inverse[1, 0] * xv
-    return t / np.linalg.norm(t, axis=-1, keepdims=True), np.sign(np.linalg.det(layout[0])), n
-
-
-def island_sphere(nu=64, nv=32, layouts=LAYOUTS):
-    """A closed UV sphere (the seam column and each pole one position) whose longitude is cut
-    into len(layouts) islands. Returns the soup and each triangle's island index."""
-    count = len(layouts)
-    st = grid_params(nu, nv)
-    grid = sphere_point(st[:, 0], st[:, 1]).reshape(nv + 1, nu + 1, 3)
-    grid[:, -1] = grid[:, 0]
-    grid[0, :], grid[-1, :] = grid[0, 0], grid[-1, 0]
-    tris = grid_triangles(nu, nv)
-    i, j = tris % (nu + 1), tris // (nu + 1)
-    column = i.min(axis=1)
-    parts = []
-    for k, layout in enumerate(layouts):
-        mine = (column >= k * nu // count) & (column < (k + 1) * nu // count)
-        u, v = i[mine] / nu, j[mine] / nv
-        t, sign, n = chart_frame(u, v, layout)
-        uv = np.stack([u - k / count, v], -1) @ layout[0].T + layout[1]
-        parts.append((grid[j[mine], i[mine]], n, uv, np.concatenate([t, np.full(u.shape + (1,), sign)], -1),
-                      np.full(mine.sum(), k)))
-    pos, nor, uv, tan, owner = (np.concatenate(p) for p in zip(*parts))
-    return TriangleSoup(pos, nor, uv, tan), owner
-
-
-def chart_to_sphere(x, k, layouts=LAYOUTS):
-    """The sphere's (u, v) of chart points x (..., 2) of island k, continued beyond the island."""
-    d = (x - layouts[k][1]) @ np.linalg.inv(layouts[k][0]).T
-    return d[..., 0] + k / len(layouts), d[..., 1]
-
-
-def torus_point(u, v, big=1.0, small=0.4):
-    a, b = 2 * np.pi * np.asarray(u), 2 * np.pi * np.asarray(v)
-    ring = big + small * np.cos(b)
-    return np.stack([ring * np.cos(a), ring * np.sin(a), small * np.sin(b)], -1)
-
-
-def torus(nu=48, nv=24):
-    """A torus whose UV square is one island wrapping around in u and in v (identical positions on
-    both sides of each seam); exact normals, tangents along u."""
-    st = grid_params(nu, nv)
-    grid = torus_point(st[:, 0], st[:, 1]).reshape(nv + 1, nu + 1, 3)
-    grid[:, -1] = grid[:, 0]
-    grid[-1, :] = grid[0, :]
-    a, b = 2 * np.pi * st[:, 0], 2 * np.pi * st[:, 1]
-    normal = np.stack([np.cos(a) * np.cos(b), np.sin(a) * np.cos(b), np.sin(b)], -1)
-    tangent = np.stack([-np.sin(a), np.cos(a), 0 * a, np.ones_like(a)], -1)
-    return TriangleSoup.from_indexed(grid.reshape(-1, 3), grid_triangles(nu, nv), st, normal, tangent)
 
 
 # =========================================================================== displacement

@@ -23,8 +23,8 @@ from displaced_normals.core.expression import PAPER_EXPRESSION, compile_expressi
 from displaced_normals.core.pipeline import BakeSettings, bake, drive
 from displaced_normals.core.udim import UdimBake
 
-from analytic import plane_mesh, sphere_mesh, torus_mesh
-from test_core_seams import island_sphere
+from analytic import island_sphere, plane_mesh, sphere_mesh, torus_mesh
+from helpers import ROOT
 
 TOLERANCE = 1e-5
 
@@ -225,8 +225,7 @@ def test_numba_is_imported_by_a_large_bake_not_at_registration():
         "seen.append('numba' in sys.modules)",
         "print(seen, small.path.split(' (')[0], large.path.split(' ')[0])",
     ])
-    tests = os.path.dirname(os.path.abspath(__file__))
-    result = subprocess.run([sys.executable, "-c", code, os.path.dirname(tests), tests], capture_output=True,
+    result = subprocess.run([sys.executable, "-c", code, str(ROOT), str(ROOT / "tests")], capture_output=True,
                             text=True, timeout=300)
     assert result.stdout.strip() == "[False, False, True] numpy numba", result.stdout + result.stderr
 
@@ -267,8 +266,7 @@ def test_reset_forgets_the_kernels_and_the_record():
     """A small bake takes numba once the kernels are loaded and numpy again after reset(), as in a
     fresh process (a reset inside numpy_path leaves nothing forced after it); every bake, each
     UDIM tile's too, is recorded once."""
-    tests = os.path.dirname(os.path.abspath(__file__))
-    code = _RESET.format(root=os.path.dirname(tests), tests=tests)
+    code = _RESET.format(root=str(ROOT), tests=str(ROOT / "tests"))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.splitlines() == ["['numpy', 'numba', 'numpy']", "[] True", "['numpy', 'numpy']",
@@ -335,8 +333,7 @@ print(len(accel.expression_kernel(e).stats.cache_hits), len(accel.expression_ker
 def test_expression_kernels_are_cached_between_sessions(tmp_path):
     """The second session reads both kernels of an expression from the cache folder (numba's
     cache of the emitted module); a folder that cannot be written only costs the cache."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    code = _CACHED_EXPRESSION.format(root=root)
+    code = _CACHED_EXPRESSION.format(root=str(ROOT))
 
     def session(folder):
         env = {**os.environ, "DNB_CACHE_DIR": str(folder)}
@@ -402,7 +399,7 @@ def test_the_grid_kernel_of_generated_expressions():
     expression can multiply a last-bit difference by a lot)."""
     import random
 
-    from test_expression_fuzz import SEED, valid_expression
+    from helpers import SEED, valid_expression
     rng = random.Random(SEED + 2)
     tried = 0
     while tried < 12:

@@ -6,9 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from helpers import add_grid
-
-bpy = pytest.importorskip("bpy")
+from helpers import add_grid, move_uvs_raw
 
 
 def move_uvs(obj, du, dv=0.0):
@@ -66,14 +64,6 @@ def test_object_over_three_tiles_against_each_part_alone(bpy, tmp_path):
             assert np.abs(tile[name] - ref[name]).max() < 1e-5, (number, name)
         assert np.abs(in_image[number] - tile["displaced_normal"]).max() < 1e-6
         assert np.abs(in_image[number] - result.result.maps["displaced_normal"]).max() < 1e-5
-
-
-def move_uvs_raw(obj, du, dv):
-    layer = obj.data.uv_layers[0].uv
-    uv = np.empty(len(layer) * 2, dtype=np.float32)
-    layer.foreach_get("vector", uv)
-    uv = uv.reshape(-1, 2) + np.array([du, dv], dtype=np.float32)
-    layer.foreach_set("vector", uv.ravel())
 
 
 def test_udim_refusals_and_tiled_targets(bpy, tmp_path):
