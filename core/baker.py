@@ -444,7 +444,8 @@ class Baker:
     def points(self, tile):
         """The covered texels of a tile, then its ghost samples (points where the surface
         continues across a seam, with the UVs of the face they lie on), as a
-        :class:`~core.displacement.SurfacePoints` record."""
+        :class:`~core.displacement.SurfacePoints` record (the covered texels listed by
+        core.compiled.kernels.gather on the compiled path)."""
         covered = tile.covered
         if self.kernels.compiled:
             k = int(np.count_nonzero(covered))

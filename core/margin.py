@@ -48,7 +48,8 @@ def nearest_covered(covered, reach, wanted=None):
 def nearest_sources(covered, reach, wanted=None, fast=None):
     """The uncovered texels (of those ``wanted``) with a covered texel within ``reach``, and a
     nearest covered texel of each: columns tried in order of distance, the nearer column on
-    ties, the left one of two equally near, the row above in a column on ties.
+    ties, the left one of two equally near, the row above in a column on ties. Compiled twins
+    (``fast``): core.compiled.kernels.column_pass and margin_sources.
 
     Returns
     -------
@@ -158,7 +159,8 @@ def _row_pass(dy2, reach, todo):
 
 
 def extend_tile(maps, coverage, margin, x0, y0, x1, y1, backgrounds, baked=None, fast=None, prefilled=False):
-    """Fill the uncovered texels of one tile, in place.
+    """Fill the uncovered texels of one tile, in place (the copy compiled with ``fast``:
+    core.compiled.kernels.copy_texels).
 
     Parameters
     ----------

@@ -25,7 +25,9 @@ CANDIDATE_BUDGET = 1 << 20
 
 
 class RasterSetup:
-    """Per-triangle data shared by every region of one map.
+    """Per-triangle data shared by every region of one map (the numpy set-up; its compiled twin,
+    with the ``kernels`` of a compiled set-up, is core.compiled.setup.raster_setup and
+    active_triangles, and ``point_ids`` and ``island_labels`` for the islands).
 
     ``clip=False`` keeps the texels beyond the map's border rasterizable (regions may then
     extend past it): the ghost triangles that continue the surface across a seam use that.

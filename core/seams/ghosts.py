@@ -439,7 +439,8 @@ def _hidden(ghosts, covered, scale):
 
 class CoverageLocator:
     """Which real triangle covers a texel, for scattered texels: the real triangles binned by the
-    cells of a grid their texel boxes overlap, then the rasterizer's exact edge tests.
+    cells of a grid their texel boxes overlap, then the rasterizer's exact edge tests (the
+    binning compiled where the set-up is: core.compiled.setup.box_spans and cell_triangles).
 
     Parameters
     ----------

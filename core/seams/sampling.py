@@ -367,7 +367,9 @@ def _composite(real, ghost, own, inner):
 
 def _numpy_island_fans(tile, layer, box, mine, dense, ghost, blur, winding, dtype, out, fast):
     """The composite of :func:`_island_fans` and its fans, in numpy (the fans compiled with
-    ``fast``); returns base, displaced, geometric and geometric displaced channels."""
+    ``fast``: core.compiled.kernels.fans); returns base, displaced, geometric and geometric
+    displaced channels. :func:`_island_fans` takes core.compiled.kernels.composite instead where
+    it can."""
     sample = np.where(ghost, dense, 0)
 
     def channels(real, samples, fill=0.0):
