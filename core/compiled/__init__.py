@@ -1,6 +1,6 @@
 """The optional compiled path: numba, when its wheels are installed (the extension's zip bundles
 them per platform), else the numpy path. Both give the same maps (within 1e-5 in the encoded
-colour; tests/blender/test_accel.py).
+colour; tests/core/test_accel.py).
 
 numba is imported on the first bake that asks for it, not when the extension registers
 (importing it takes about a second). Its kernels are compiled on first use and cached on disk

@@ -13,7 +13,7 @@ from displaced_normals.core.tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT
 
 from analytic import plane_mesh
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/core/test_accel.py compares the compiled
 # one with it); a test that bakes says so
 pytestmark = pytest.mark.bake_path("numpy", baked=False)
 

@@ -10,7 +10,7 @@ import pytest
 from displaced_normals.core import raster
 from displaced_normals.core.raster import RasterSetup, rasterize
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/core/test_accel.py compares the compiled
 # one with it); a test that bakes says so
 pytestmark = pytest.mark.bake_path("numpy", baked=False)
 

@@ -21,7 +21,7 @@ from displaced_normals.core.settings import SAMPLE_COUNTS
 from analytic import plane_mesh, sphere_mesh, texel_centres
 from helpers import angle_deg, decode_colours
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/core/test_accel.py compares the compiled
 # one with it)
 pytestmark = pytest.mark.bake_path("numpy")
 

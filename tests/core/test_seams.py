@@ -37,7 +37,7 @@ from analytic import (
 )
 from helpers import angle_deg, decode_colours
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/core/test_accel.py compares the compiled
 # one with it)
 pytestmark = pytest.mark.bake_path("numpy")
 

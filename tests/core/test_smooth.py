@@ -44,7 +44,7 @@ from analytic import (
 from helpers import angle_deg, decode_colours
 
 # the compiled path, whatever ran before (conftest.bake_path): its bakes of 1024 x 1024 load the
-# kernels anyway (the numpy path takes about twice as long at that size); tests/blender/test_accel.py
+# kernels anyway (the numpy path takes about twice as long at that size); tests/core/test_accel.py
 # compares the two paths
 pytestmark = pytest.mark.bake_path("numba")
 

@@ -12,7 +12,7 @@ from displaced_normals.core.settings import BakeSettings
 from displaced_normals.core.soup import TriangleSoup
 from displaced_normals.core.uv_tiles import tile_cells, tile_hint, tile_number, tile_offset, tiles_of
 
-# the numpy path, whatever ran before (conftest.bake_path; tests/blender/test_accel.py compares the compiled
+# the numpy path, whatever ran before (conftest.bake_path; tests/core/test_accel.py compares the compiled
 # one with it)
 pytestmark = pytest.mark.bake_path("numpy")
 

@@ -1,0 +1,66 @@
+"""The compiled path against the numpy path where Blender is needed: bake.py's report and Blender's own meshes."""
+
+import os
+
+import numpy as np
+import pytest
+
+from displaced_normals.core import compiled as accel
+from displaced_normals.core.expression import PAPER_EXPRESSION
+
+TOLERANCE = 1e-5
+
+# the kernels loaded (small bakes then use them; skipped without numba) and no bake run unless a
+# test says otherwise: those comparing the two paths take both (conftest.bake_path)
+pytestmark = pytest.mark.bake_path("numba", baked=False)
+
+
+def assert_same_maps(compiled, reference):
+    assert compiled.path.startswith("numba"), compiled.path
+    assert reference.path.startswith("numpy"), reference.path
+    assert np.array_equal(compiled.coverage, reference.coverage)
+    assert compiled.maps.keys() == reference.maps.keys()
+    for name in reference.maps:
+        difference = np.abs(compiled.maps[name].astype(np.float64) - reference.maps[name])
+        assert difference.max() <= TOLERANCE, (name, float(difference.max()), int((difference > TOLERANCE).sum()))
+
+
+def test_bake_py_says_which_path_ran(tmp_path):
+    from helpers import bake_py
+    env = dict(os.environ, DNB_ACCEL="numpy")
+    out = tmp_path / "n.png"
+    code, stdout, stderr = bake_py("--demo", "--size", "512", "--method", "paper", "--output", str(out), env=env)
+    assert code == 0, stderr
+    assert "path: numpy (DNB_ACCEL=numpy)" in stdout
+    code, stdout, stderr = bake_py("--demo", "--size", "512", "--method", "paper", "--output", str(out))
+    assert code == 0, stderr
+    assert "path: numba " in stdout
+    code, stdout, stderr = bake_py("--demo", "--size", "64", "--output", str(out))
+    assert code == 0, stderr
+    assert "path: numpy (a small bake: numba is loaded by bakes of 512 x 512 texels or more)" in stdout
+
+
+@pytest.mark.bake_path("both")
+@pytest.mark.parametrize("config", [dict(method="PAPER", margin_type="EXTEND"),
+                                    dict(method="PAPER", margin_type="ADJACENT_FACES", space="OBJECT"),
+                                    dict()], ids=["paper-extend", "paper-adjacent-object", "defaults"])
+def test_blenders_own_meshes_agree(bpy, config):
+    """Blender's UV sphere and Suzanne (smart-projected: many islands), as the operator reads them."""
+    from displaced_normals.operators.bridge.job import Job, bake_object
+
+    from helpers import add_sphere
+    add_sphere(bpy, 48, 24)
+    sphere = bpy.context.active_object
+    bpy.ops.mesh.primitive_monkey_add(location=(3, 0, 0))
+    monkey = bpy.context.active_object
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.uv.smart_project(island_margin=0.02)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    monkey.data.shade_smooth()
+    for obj in (sphere, monkey):
+        job = Job(expression=PAPER_EXPRESSION, width=256, height=192, **config)
+        compiled = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job).result
+        with accel.numpy_path():
+            reference = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job).result
+        assert_same_maps(compiled, reference)
