@@ -223,6 +223,9 @@ def _bake(bpy, args):
     except BakeError as exc:
         return _refuse(exc)
     failed = sum(not _bake_one(bpy, name, job, args, several=len(names) > 1) for name in names)
+    if failed < len(names) and not job.filepath:
+        print("warning: no --output: the maps are in this session's Blender images only, and no file was "
+              "written", file=sys.stderr)
     if not failed:
         return 0
     return 3 if failed < len(names) else 2

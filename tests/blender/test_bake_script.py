@@ -170,3 +170,13 @@ def test_expression_starting_with_a_minus(tmp_path):
 def test_half_needs_an_exr_output(tmp_path):
     code, _, err = bake_py("--demo", "--size", "16", "--half", "--output", str(tmp_path / "x.png"))
     assert code == 2 and err.strip() == "error: --half applies to .exr output: give --output FILE.exr"
+
+
+def test_without_output_nothing_is_written_and_it_says_so(tmp_path):
+    """A bake without --output keeps its maps in the session's images: bake.py warns, once, and
+    leaves the folder as it was."""
+    code, _, stderr = bake_py("--demo", "--size", "16", "--quiet", cwd=tmp_path)
+    assert code == 0, stderr
+    assert stderr.strip() == ("warning: no --output: the maps are in this session's Blender images only, "
+                              "and no file was written")
+    assert list(tmp_path.iterdir()) == []
