@@ -45,16 +45,19 @@ def _parser():
                    help="object to bake (default: the active object); may be given several times")
     p.add_argument("--all", action="store_true", help="bake every mesh object with a UV map in the view layer")
     p.add_argument("--demo", action="store_true",
-                   help="bake the paper's example: a 38,016-triangle sphere with its displacement, 1024x1024")
+                   help="bake the paper's example: a 38,016-triangle sphere with its displacement, 1024x1024 "
+                        "(it bakes that sphere: --object does not apply)")
     for option in options.SETTINGS:
         kind = {"flag": {"action": "store_true"}, "choice": {"choices": option.choices}}.get(
             option.kind, {"metavar": option.metavar})
         p.add_argument(option.flag, help=option.help, **kind)
     p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced "
-                                                    "normal); {object} stands for the object's name, <UDIM> the tile")
+                                                    "normal); {object} stands for the object's name, <UDIM> the tile; "
+                                                    "without it no file is written")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     jobs = p.add_argument_group("job files")
-    jobs.add_argument("--jobs", metavar="FILE.toml", help="run the bakes of a job file")
+    jobs.add_argument("--jobs", metavar="FILE.toml",
+                      help="run the bakes of a job file (with the bpy module's Python, not under the Blender program)")
     jobs.add_argument("--workers", metavar="N", help="local worker processes (default 1)")
     jobs.add_argument("--dask", metavar="ADDRESS", help="run on a Dask scheduler (tcp://HOST:8786), or local:N")
     jobs.add_argument("--worker-timeout", metavar="SECONDS",

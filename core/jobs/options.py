@@ -52,9 +52,9 @@ SETTINGS = (
            source="EXPRESSION"),
     Option("node_group", "text", ("node_group",), "Geometry Nodes group giving Height or Offset", "NAME",
            source="NODE_GROUP"),
-    Option("material", "flag", (), "displacement from the object's material", source="MATERIAL"),
-    Option("scale", "number", ("scale",), "displacement scale factor", "S"),
-    Option("size", "size", ("width", "height"), "map size in texels, e.g. 2048 or 2048x1024", "N|WxH"),
+    Option("material", "flag", (), "displacement from the object's materials", source="MATERIAL"),
+    Option("scale", "number", ("scale",), "displacement scale factor (default 1)", "S"),
+    Option("size", "size", ("width", "height"), "map size in texels, e.g. 2048 or 2048x1024 (default 1024)", "N|WxH"),
     Option("uv_map", "text", ("uv_map",), "UV map (default: the active render UV map)", "NAME"),
     Option("space", "choice", ("space",), "normal space (default tangent)", choices=_lower(core_settings.SPACES)),
     Option("green", "choice", ("green",), "green channel convention (default opengl)",
@@ -66,8 +66,8 @@ SETTINGS = (
     Option("blur", "whole", ("blur",), "paper method: blur radius of the undisplaced positions, texels "
            "(default 0)", "R"),
     Option("method", "choice", ("method",), "smooth (default): the smooth surface the normals describe, exact "
-           "derivatives; paper: the paper's method, as baked before", choices=_lower(core_settings.METHODS)),
-    Option("maps", "choice", ("maps",), "bake only the displaced normal map, or all maps",
+           "derivatives; paper: the paper's method", choices=_lower(core_settings.METHODS)),
+    Option("maps", "choice", ("maps",), "bake only the displaced normal map (default), or all maps",
            choices=("displaced", "all")),
     Option("samples", "whole", ("samples",), "samples per texel, a square grid: "
            + ", ".join(map(str, core_settings.SAMPLE_COUNTS)) + " (default 1)", "N"),
