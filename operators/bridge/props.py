@@ -74,7 +74,7 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
         items=(('SMOOTH', "Smooth", "Displace the smooth surface the mesh's corner normals describe, and take "
                                     "each texel's normal from exact derivatives (the most accurate)"),
                ('PAPER', "Paper", "The paper's method: displace the flat triangles, normals from the position "
-                                  "maps, facets removed with the shading normal (as baked before)")),
+                                  "maps, facets removed with the shading normal")),
         default=_DEFAULTS.method)
     maps: EnumProperty(
         name="Maps", description="Which maps to bake",
