@@ -406,10 +406,9 @@ class Baker:
         # in bin order: the rasterizer lets the highest index win, as the numpy path's last
         ids = region_triangles(s, *region, ordered=False)
         compiled = self.kernels.bake
-        compiled.raster_tile(s.coef, s.unbias, s.oriented_area2, s.box, ids,
-                             *region, ox, oy, self.normal_table, self.position_table, tangents, bitangents,
-                             self.islands32, self.winding, tri, bary, b32, n_raw, normal, position, label, wind,
-                             tangent, bitangent)
+        compiled.raster_tile(s.coef, s.unbias, s.oriented_area2, s.box, ids, *region, ox, oy, self.normal_table,
+                             self.position_table, tangents, bitangents, self.islands32, self.winding, tri, bary,
+                             b32, n_raw, normal, position, label, wind, tangent, bitangent)
         return tri, bary, {"bary32": b32, "normal_raw": n_raw, "normal": normal,
                            "position": position if self.positions is not None else None, "label": label,
                            "wind": wind, "tangent": tangent if frames else None,
@@ -452,8 +451,7 @@ class Baker:
             own = (np.empty(k, dtype=np.intp),) + tuple(np.empty((k, c)) for c in (3, 3, 3, 2))
             x0, y0 = tile.box[0] * self.grid - self.halo, tile.box[1] * self.grid - self.halo
             compiled = self.kernels.bake
-            compiled.gather(covered, tile.triangle, tile.bary, tile.position,
-                            tile.normal, x0, y0, *self.size, *own)
+            compiled.gather(covered, tile.triangle, tile.bary, tile.position, tile.normal, x0, y0, *self.size, *own)
             parts = [[a] for a in own]
         else:
             parts = [[tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)],
@@ -621,8 +619,8 @@ class Baker:
         settings = self.settings
         none = np.zeros((0, 0, 0), dtype=np.float32)
         compiled = self.kernels.bake
-        compiled.paper_tile(position, np.asarray(tile.offset), origin,
-                            covered.astype(np.float32), tile.label, halo, tile.wind, np.asarray(tile.normal),
+        compiled.paper_tile(position, np.asarray(tile.offset), origin, covered.astype(np.float32), tile.label, halo,
+                            tile.wind, np.asarray(tile.normal),
                             np.asarray(tile.normal_raw), none if tile.tangent is None else tile.tangent,
                             none if tile.bitangent is None else tile.bitangent, settings.space == "TANGENT",
                             settings.green == "DIRECTX", self.maps["displaced_normal"], x0, y0, x1, y1)
