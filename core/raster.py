@@ -208,9 +208,9 @@ class TriangleBins:
         return np.sort(found[(first_x == column) & (first_y == row)])
 
 
-def uv_islands(fixed, fast=None):
-    """Connected components of triangles over shared UV edges (compiled twin:
-    core.compiled.setup.island_labels, run where ``fast``, the compiled set-up, is given).
+def uv_islands(fixed):
+    """Connected components of triangles over shared UV edges (the numpy set-up's; the compiled
+    set-up's twin, core.compiled.setup.island_labels, runs in :attr:`RasterSetup.islands`).
 
     Parameters
     ----------
@@ -221,9 +221,6 @@ def uv_islands(fixed, fast=None):
     (t,) int32 labels, the smallest triangle index of each island
     """
     t = fixed.shape[0]
-    if fast is not None:
-        return fast.island_labels(*fast.point_ids(np.ascontiguousarray(fixed, dtype=np.int64)),
-                                  np.zeros(t, dtype=np.int64))[0]
     labels = np.arange(t, dtype=np.int64)
     if t < 2:
         return labels.astype(np.int32)

@@ -162,3 +162,19 @@ def bake_target(bpy, obj, size, name):
     obj.data.materials.clear()
     obj.data.materials.append(mat)
     return image
+
+
+# the compiled path's maps against the numpy path's: within this much of the encoded colour
+PATHS_TOLERANCE = 1e-5
+
+
+def assert_same_maps(compiled, reference, tolerance=PATHS_TOLERANCE):
+    """Two bakes' results, the first by the compiled path and the second by numpy: the same
+    coverage and map names, and every map within ``tolerance``."""
+    assert compiled.path.startswith("numba"), compiled.path
+    assert reference.path.startswith("numpy"), reference.path
+    assert np.array_equal(compiled.coverage, reference.coverage)
+    assert compiled.maps.keys() == reference.maps.keys()
+    for name in reference.maps:
+        difference = np.abs(compiled.maps[name].astype(np.float64) - reference.maps[name])
+        assert difference.max() <= tolerance, (name, float(difference.max()), int((difference > tolerance).sum()))

@@ -2,27 +2,16 @@
 
 import os
 
-import numpy as np
 import pytest
 
 from displaced_normals.core import compiled as accel
 from displaced_normals.core.expression import PAPER_EXPRESSION
 
-TOLERANCE = 1e-5
+from helpers import assert_same_maps
 
 # the kernels loaded (small bakes then use them; skipped without numba) and no bake run unless a
 # test says otherwise: those comparing the two paths take both (conftest.bake_path)
 pytestmark = pytest.mark.bake_path("numba", baked=False)
-
-
-def assert_same_maps(compiled, reference):
-    assert compiled.path.startswith("numba"), compiled.path
-    assert reference.path.startswith("numpy"), reference.path
-    assert np.array_equal(compiled.coverage, reference.coverage)
-    assert compiled.maps.keys() == reference.maps.keys()
-    for name in reference.maps:
-        difference = np.abs(compiled.maps[name].astype(np.float64) - reference.maps[name])
-        assert difference.max() <= TOLERANCE, (name, float(difference.max()), int((difference > TOLERANCE).sum()))
 
 
 def test_bake_py_says_which_path_ran(tmp_path):

@@ -24,9 +24,8 @@ from displaced_normals.core.pipeline import BakeSettings, bake, drive
 from displaced_normals.core.udim import UdimBake
 
 from analytic import island_sphere, plane_mesh, sphere_mesh, torus_mesh
-from helpers import ROOT
-
-TOLERANCE = 1e-5
+from helpers import PATHS_TOLERANCE as TOLERANCE
+from helpers import ROOT, assert_same_maps
 
 # the kernels loaded (small bakes then use them; skipped without numba) and no bake run unless a
 # test says otherwise: those comparing the two paths take both (conftest.bake_path)
@@ -39,16 +38,6 @@ def both_paths(soup, displacement, settings):
     with accel.numpy_path():
         reference = bake(soup, displacement, settings)
     return compiled, reference
-
-
-def assert_same_maps(compiled, reference):
-    assert compiled.path.startswith("numba"), compiled.path
-    assert reference.path.startswith("numpy"), reference.path
-    assert np.array_equal(compiled.coverage, reference.coverage)
-    assert compiled.maps.keys() == reference.maps.keys()
-    for name in reference.maps:
-        difference = np.abs(compiled.maps[name].astype(np.float64) - reference.maps[name])
-        assert difference.max() <= TOLERANCE, (name, float(difference.max()), int((difference > TOLERANCE).sum()))
 
 
 CASES = [
