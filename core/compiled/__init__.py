@@ -223,7 +223,7 @@ NUMPY = Kernels(path="numpy")
 
 
 def decide(texels, triangles):
-    """A bake's path, decided here once for every bake (core.pipeline; the UDIM tiles and every
+    """A bake's path, decided here once for every bake (core.baker, for core.pipeline; the UDIM tiles and every
     front end bake through it) and recorded for :func:`paths_taken`: a :class:`Kernels` for a
     bake of ``texels`` sub-samples of a mesh of ``triangles`` (the compiled set-up from
     SETUP_FROM triangles, or once loaded; :func:`load_kernels`, :func:`load_setup`)."""
