@@ -43,7 +43,9 @@ class Displacement(Protocol):
     fails or is cancelled (remove it). Optional attribute ``corner_data``: a tuple of
     ``(key, kind, name)`` requests for mesh data the front end reads into the soup's
     ``attributes`` under ``key`` (see ``operators/bridge/mesh_data.py``), for the source to
-    interpolate at its points.
+    interpolate at its points. Optional attribute ``warnings``: a list of str, what the user
+    should know about the values the source gave (read when the bake ends, before
+    ``release()``; each becomes one of the bake's warnings).
 
     Optional, for the smooth method: ``precision`` : 'float64' when the source computes in
     64-bit floats (default 'float32': derivatives are then differenced over a quarter texel);
@@ -208,6 +210,11 @@ def release(displacement):
     method = getattr(displacement, "release", None)
     if method is not None:
         method()
+
+
+def source_warnings(displacement):
+    """The source's optional ``warnings``: a list of str (empty when it has none)."""
+    return [str(w) for w in getattr(displacement, "warnings", None) or ()]
 
 
 def is_thread_safe(displacement):

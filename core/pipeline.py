@@ -165,12 +165,13 @@ def _bake_tiles(baker, soup, displacement, settings, clock):
         done += finished
         yield done, total
     return BakeResult(baker.maps, baker.coverage, settings, dict(clock.totals), baker.setup.skipped,
-                      baker.rgba, warnings_of(settings, baker.setup.skipped), baker.fraction, baker.path)
+                      baker.rgba, warnings_of(settings, baker.setup.skipped, displacement), baker.fraction,
+                      baker.path)
 
 
-def warnings_of(settings, skipped):
+def warnings_of(settings, skipped, displacement=None):
     """What the user should know about a bake that succeeded (core.udim's over its tiles), with
-    ``skipped`` triangles of zero UV area."""
+    ``skipped`` triangles of zero UV area; then the displacement source's own warnings."""
     out = []
     if settings.method == "SMOOTH" and settings.blur:
         out.append("blur applies to the paper method only (the smooth method's base has no facets): "
@@ -178,6 +179,7 @@ def warnings_of(settings, skipped):
     if skipped:
         out.append(f"{skipped} triangle{'s' if skipped != 1 else ''} with no UV area (zero or broken UVs) "
                    f"{'were' if skipped != 1 else 'was'} not baked")
+    out += _displacement.source_warnings(displacement)
     return out
 
 

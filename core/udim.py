@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .baker import new_outputs
-from .displacement import SurfaceDirection, SurfacePoints, has_derivatives
+from .displacement import SurfaceDirection, SurfacePoints, has_derivatives, source_warnings
 from .errors import NO_TEXEL, NoTexelError
 from .pipeline import BakeResult, check_input, iter_bake, warnings_of
 from .raster import RasterSetup
@@ -41,6 +41,11 @@ class TileDisplacement:
         self.precision = getattr(source, "precision", "float32")
         if has_derivatives(source):
             self.derivatives = self._derivatives
+
+    @property
+    def warnings(self):
+        """The source's warnings (core.displacement.source_warnings)."""
+        return source_warnings(self.source)
 
     def _true(self, points):
         return SurfacePoints(triangle=self.ids[points.triangle], barycentric=points.barycentric,
@@ -148,7 +153,7 @@ class UdimBake:
                 yield (i + 1) * per_tile, len(self.tiles) * per_tile
         if out.covered == 0:
             raise NoTexelError(NO_TEXEL)
-        out.warnings = warnings_of(self.settings, out.skipped)
+        out.warnings = warnings_of(self.settings, out.skipped, self.displacement)
         return out
 
 

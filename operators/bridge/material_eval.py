@@ -32,7 +32,10 @@ centred there, after a first bake of the bake UV map itself has measured it (see
 :meth:`MaterialDisplacement._calibrate`). The copies' emission is not sampled as light (no light tree over millions
 of triangles). The bake runs in a throw-away scene, so the user's scene, selection,
 active object and render settings are never touched; every temporary data-block is
-removed by :meth:`MaterialDisplacement.release`, also after a failure or a cancel.
+removed by :meth:`MaterialDisplacement.release`, also after a failure or a cancel. What
+Blender prints during each Cycles bake is captured (``blender_output``): its reports ("Info:
+Baking map saved...") and status lines are dropped, and each distinct warning or error it
+logs or reports of a bake that finished becomes one of the bake's warnings.
 
 What reaches the Displacement socket, what it reads of the mesh and which values are
 refused before baking (those that depend on more than the point) is read from the node tree
@@ -42,6 +45,7 @@ by ``material_inspect``, which the panel also imports.
 import bpy
 import numpy as np
 
+from . import blender_output
 from .material_inspect import MaterialError, Needs, check_material, cycles_output, displacement_link, slot_materials
 
 _PREFIX = ".dnb_tmp_material"
@@ -107,7 +111,9 @@ class MaterialDisplacement:
     dict without the GIL while another Python thread holds it, and segfaults in
     ``BPY_context_member_get`` when that thread lets it go: 1 bake in 219 with the pipeline's
     seams helper thread beside it, within 6 with a thread calling ``time.sleep(0)``).
-    ``corner_data`` lists the mesh data the front end reads into the soup's attributes.
+    ``corner_data`` lists the mesh data the front end reads into the soup's attributes;
+    ``warnings`` what Blender warned of while Cycles evaluated (``blender_output``: its reports,
+    log and status lines are kept off the terminal), each once, since ``prepare()``.
     """
 
     thread_safe = False
@@ -156,6 +162,7 @@ class MaterialDisplacement:
         self._enabled_cycles = False
         self.sample = _SAMPLE
         self._calibrated = False
+        self.warnings = []
 
     # -- temporary data
 
@@ -164,6 +171,7 @@ class MaterialDisplacement:
         if self._data is not None:
             return
         self._data = {}
+        self.warnings = []
         try:
             self._enabled_cycles = _enable_cycles()
             self._make()
@@ -294,14 +302,16 @@ class MaterialDisplacement:
         obj.select_set(True, view_layer=layer)
         layer.objects.active = obj
         try:
-            with bpy.context.temp_override(scene=scene, view_layer=layer, active_object=obj, object=obj,
-                                           selected_objects=[obj], selected_editable_objects=[obj]):
+            with blender_output.capture() as printed, \
+                    bpy.context.temp_override(scene=scene, view_layer=layer, active_object=obj, object=obj,
+                                              selected_objects=[obj], selected_editable_objects=[obj]):
                 run_bake()
         except RuntimeError as exc:
             detail = str(exc).strip().splitlines()[-1].removeprefix("Error: ")
             raise MaterialError(f"Cycles could not evaluate the materials' displacement: {detail}") from None
         finally:
             mesh.clear_geometry()
+        self._note(printed.notes)
         pixels = np.empty(_SIDE * height * 4, dtype=np.float32)
         image.pixels.foreach_get(pixels)
         pixels = pixels.reshape(-1, 4)[:k]
@@ -315,6 +325,15 @@ class MaterialDisplacement:
             raise MaterialError(f"Cycles' bake did not reach {missed} of {k} points (this Blender's bake "
                                 "samples texels elsewhere than the material source expects): please report it")
         return pixels[:, :3].astype(np.float64)
+
+    def _note(self, notes):
+        """Blender's warnings and errors of a Cycles bake that finished: each a warning of the
+        bake, once."""
+        for note in notes:
+            said = "warned" if note.level == "warning" else "reported an error"
+            text = f"{note.source} {said} while evaluating the materials' displacement: {note.message}"
+            if text not in self.warnings:
+                self.warnings.append(text)
 
     def _build(self, points, rows, slots):
         """The throw-away mesh of one triangle per point (see the module docstring)."""

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import ROOT, add_sphere, colour_angle_deg, enable_cycles
+from helpers import ROOT, add_sphere, bake_py, colour_angle_deg, enable_cycles
 
 MEAN_DEG = 0.01
 P99_DEG = 0.1
@@ -806,3 +806,230 @@ def test_bake_script_material(scene, tmp_path):
     assert code == 2 and err.strip() == "error: give --expr or --material, not both"
     code, out, err = run("--material", "--node-group", "G")
     assert code == 2 and err.strip() == "error: give --node-group or --material, not both"
+
+
+# ----------------------------------------------------------------------------- Blender's output
+
+# what Blender 5.3 printed during one Cycles bake of a material whose image file is missing,
+# standard output a terminal (CLOG colours its levels), and Blender 4.2's status lines
+CAPTURED_5_3_TTY = (
+    "00:02.639  cycles           | \x1b[1;33mWARNING\x1b[0m Image file /tmp/m/nowhere.png does not exist.\n"
+    "00:02.648  cycles           | \x1b[1;31mERROR\x1b[0m Failed to load 1 image files\n"
+    "Info: Baking map saved to internal image, save it externally or pack it\n")
+CAPTURED_4_2 = (
+    "Fra:1 Mem:11.29M (Peak 12.14M) | Time:499463:35:26.54 | Mem:0.00M, Peak:0.00M | .dnb_tmp_material_scene "
+    "| Synchronizing object | .dnb_tmp_material_object\n"
+    "Fra:1 Mem:11.35M (Peak 12.14M) | Time:499463:35:26.54 | Mem:0.00M, Peak:0.00M | .dnb_tmp_material_scene "
+    "| Initializing\n"
+    "Info: Baking map saved to internal image, save it externally or pack it\n")
+MISSING_IMAGE_WARNINGS = [
+    "Cycles warned while evaluating the materials' displacement: Image file {} does not exist.",
+    "Cycles reported an error while evaluating the materials' displacement: Failed to load 1 image files"]
+
+
+def test_what_blender_printed_is_sorted():
+    """Reports and log records of the info level, and status lines, are dropped; warnings and
+    errors kept once per line printed; anything else passes (on text Blender printed)."""
+    from displaced_normals.operators.bridge.blender_output import Note, sort_output
+    passed, notes = sort_output(CAPTURED_5_3_TTY)
+    assert passed == [] and notes == [Note("warning", "Cycles", "Image file /tmp/m/nowhere.png does not exist."),
+                                      Note("error", "Cycles", "Failed to load 1 image files")]
+    assert sort_output(CAPTURED_4_2) == ([], [])
+    # a record's further lines (its source location), reports of each kind, and other lines
+    text = ("00:01.000  blend            | Read blend: \"/x.blend\"\n"
+            "01:02:03.004  image.io         | ERROR could not read\n"
+            "                               | image_io.cc:12 read_file\n"
+            "Warning: Modifier is disabled\nInvalid Input Error: bad value\nDebug: detail\n"
+            "my handler | says hello\nFra:1 Mem:1M\nplain line\n")
+    passed, notes = sort_output(text)
+    assert passed == ["my handler | says hello", "plain line"]
+    assert notes == [Note("error", "Blender", "could not read"), Note("warning", "Blender", "Modifier is disabled"),
+                     Note("error", "Blender", "bad value")]
+
+
+def _missing_image_material(bpy, obj, path):
+    t = Tree(bpy, "Painted", obj)
+    image = bpy.data.images.new("gone", 4, 4)
+    image.source = 'FILE'
+    image.filepath = str(path)
+    tex = t.node('ShaderNodeTexImage', image=image)
+    t.output_displacement(t.displacement(t.math('MULTIPLY', tex.outputs[0], 0.02)))
+    return t.material
+
+
+def test_a_missing_image_is_one_warning_each_and_nothing_is_printed(scene, tmp_path, monkeypatch, capfd):
+    """Cycles 5.x logs a missing image file at every Cycles bake of the evaluation (three here:
+    the calibration and two chunks); each distinct line becomes one warning of the bake, and
+    nothing of Cycles' reaches the terminal. Cycles 4.x logs nothing of it."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    missing = tmp_path / "nowhere.png"
+    _missing_image_material(bpy, obj, missing)
+    from displaced_normals.operators.bridge import material_eval
+    calls = []
+    run = material_eval.run_bake
+
+    def counted():
+        calls.append(1)
+        run()
+    monkeypatch.setattr(material_eval, "run_bake", counted)
+    capfd.readouterr()
+    outcome = bake(bpy, obj, source='MATERIAL', width=64, height=64)
+    printed = capfd.readouterr()
+    assert len(calls) >= 3
+    expected = [w.format(missing) for w in MISSING_IMAGE_WARNINGS] if bpy.app.version >= (5, 0, 0) else []
+    assert outcome.warnings == expected
+    assert printed.out == "" and printed.err == "", printed
+
+
+def test_blender_reports_in_the_evaluation_become_warnings_once(scene, monkeypatch, capfd):
+    """A warning report printed during the Cycles bakes (by an operator called there) is one
+    warning of the bake however many bakes print it; a handler's own print passes through."""
+    bpy = scene
+    from displaced_normals.operators.bridge import material_eval
+
+    class Warn(bpy.types.Operator):
+        bl_idname = "dnb_test.warn"
+        bl_label = "Warn"
+
+        def execute(self, context):
+            self.report({'WARNING'}, "the texture is half loaded")
+            return {'FINISHED'}
+
+    def handler(*args):
+        print("handler sees the bake")
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    run = material_eval.run_bake
+    calls = []
+
+    def warning_bake():
+        calls.append(1)
+        run()
+        bpy.ops.dnb_test.warn()
+        handler()
+    bpy.utils.register_class(Warn)
+    try:
+        monkeypatch.setattr(material_eval, "run_bake", warning_bake)
+        capfd.readouterr()
+        outcome = bake(bpy, obj, source='MATERIAL')
+    finally:
+        bpy.utils.unregister_class(Warn)
+    printed = capfd.readouterr()
+    assert outcome.warnings == ["Blender warned while evaluating the materials' displacement: "
+                                "the texture is half loaded"]
+    assert printed.out == "handler sees the bake\n" * len(calls) and len(calls) >= 2, printed
+    assert printed.err == ""
+
+
+def test_a_failed_cycles_bake_is_one_error_and_prints_nothing(scene, monkeypatch, capfd):
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.operators.bridge import material_eval
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    monkeypatch.setattr(material_eval, "run_bake", lambda: bpy.ops.object.bake(
+        type='EMIT', margin=0, uv_layer="no such map", target='IMAGE_TEXTURES', save_mode='INTERNAL'))
+    capfd.readouterr()
+    with pytest.raises(BakeError, match=r"^Cycles could not evaluate the materials' displacement: "
+                                        r"No UV layer named \"no such map\" found"):
+        bake(bpy, obj, source='MATERIAL')
+    printed = capfd.readouterr()
+    assert printed.out == "" and printed.err == "", printed
+
+
+def test_the_capture_is_undone_on_an_interruption(capfd):
+    """Standard output (file descriptor 1 and sys.stdout) is as before after a KeyboardInterrupt;
+    C's buffered output is taken too; lines not Blender's pass through in order."""
+    import ctypes
+    import os
+
+    from displaced_normals.operators.bridge.blender_output import capture
+    libc = ctypes.CDLL(None)
+    stream, fd = sys.stdout, os.fstat(1)
+    with pytest.raises(KeyboardInterrupt), capture() as printed:
+        print("first")
+        libc.printf(b"Fra:1 Mem:10.50M (Peak 10.50M) | Initializing\n")
+        libc.printf(b"from C\n")
+        os.write(1, b"00:00.769  cycles           | WARNING careful\nInfo: Baking map saved\n")
+        print("last")
+        raise KeyboardInterrupt
+    assert sys.stdout is stream
+    assert (os.fstat(1).st_ino, os.fstat(1).st_dev) == (fd.st_ino, fd.st_dev)
+    print("after")
+    assert capfd.readouterr().out == "first\nfrom C\nlast\nafter\n"
+    assert [n.message for n in printed.notes] == ["careful"]
+
+
+def _run_on_a_terminal(args):
+    """``bake.py -- args`` with standard output a terminal (Blender's log then has colours);
+    returns (exit status, stdout, stderr)."""
+    import os
+    import pty
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([sys.executable, str(ROOT / "bake.py"), "--", *args], stdout=follower,
+                            stderr=subprocess.PIPE)
+    os.close(follower)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(leader, 65536)
+        except OSError:  # the terminal's other end closed
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(leader)
+    err = proc.stderr.read()
+    proc.wait(timeout=300)
+    return proc.returncode, out.decode().replace("\r\n", "\n"), err.decode()
+
+
+def _untimed(text):
+    """stdout's lines without Blender's log timestamps."""
+    import re
+    return [re.sub(r"^(?:\d+:)?\d\d:\d\d\.\d{3}\s+", "", line) for line in text.splitlines()]
+
+
+def test_bake_script_material_prints_only_its_own_lines(scene, tmp_path):
+    """``bake.py --material``: none of Cycles' reports (one "Info: Baking map saved..." per
+    Cycles bake), log records or status lines on stdout, which has the lines of an expression
+    bake (with --quiet: what Blender prints starting and loading the --blend file); the missing
+    image's warnings on stderr, once each, also when stdout is a terminal."""
+    bpy = scene
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
+    missing = tmp_path / "nowhere.png"
+    _missing_image_material(bpy, add_sphere(bpy, name="Painted"), missing)
+    blend = tmp_path / "m.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    common = ("--blend", str(blend), "--size", "64", "--object")
+    printed = {}
+    for quiet in ((), ("--quiet",)):
+        for name, source in (("Sphere", ("--material",)), ("Sphere", ("--expr", "0.01 * Px")),
+                             ("Painted", ("--material",))):
+            code, out, err = bake_py(*common, name, *source, *quiet, "--output", str(tmp_path / "m.exr"))
+            assert code == 0, err
+            printed[name, source[0], bool(quiet)] = out, err
+    quiet_lines, err = printed["Sphere", "--material", True]
+    assert err == "" and _untimed(quiet_lines) == _untimed(printed["Sphere", "--expr", True][0]), quiet_lines
+    assert quiet_lines.splitlines()[-1].endswith(f'Read blend: "{blend}"'), quiet_lines
+    out, err = printed["Sphere", "--material", False]
+    assert err == ""
+
+    def shape(text):  # each line's first word (the figures differ)
+        return [line.split()[0] if line.split() else "" for line in _untimed(text)]
+    assert shape(out) == shape(printed["Sphere", "--expr", False][0]), out
+    assert not any(w in out for w in ("Info:", "Baking map", "Fra:", "cycles")), out
+    expected = [w.format(missing) for w in MISSING_IMAGE_WARNINGS] if bpy.app.version >= (5, 0, 0) else []
+    for quiet in (False, True):
+        out, err = printed["Painted", "--material", quiet]
+        assert err.splitlines() == [f"warning: {w}" for w in expected], err
+        assert shape(out) == shape(printed["Sphere", "--material", quiet][0]), out
+    code, out, err = _run_on_a_terminal((*common, "Painted", "--material", "--quiet", "--output",
+                                         str(tmp_path / "p.exr")))
+    assert code == 0 and _untimed(out) == _untimed(quiet_lines), out
+    assert err.splitlines() == [f"warning: {w}" for w in expected], err
