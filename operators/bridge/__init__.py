@@ -8,6 +8,8 @@
 - ``material_inspect``: what a material's displacement reads, from its node tree: the panel's
   summary line and the refusals
 - ``material_eval``: displacement from the object's materials, evaluated by Cycles
+- ``blender_output``: what Blender prints during the evaluation's Cycles bakes, captured and
+  sorted (its warnings and errors become the bake's)
 - ``material``: Apply to Material, the baked map wired into the object's materials
 - ``images``: the Blender images of the baked maps, made or reused in place
 - ``props``: the Scene properties of the panel (``bpy.types.Scene.displaced_normals``)

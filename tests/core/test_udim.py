@@ -185,6 +185,39 @@ def test_a_sets_warnings_are_an_ordinary_bakes():
     assert result.warnings == alone.warnings and len(alone.warnings) == 2
 
 
+class Clamping:
+    """A source that clamps its heights to 0.01 and says so, once (its ``warnings``)."""
+
+    thread_safe = True
+
+    def __init__(self):
+        self.warnings = []
+
+    def __call__(self, points):
+        h = HEIGHT(points)
+        if (h > 0.01).any() and "heights clamped to 0.01" not in self.warnings:
+            self.warnings.append("heights clamped to 0.01")
+        return np.minimum(h, 0.01)
+
+
+def test_a_sources_warnings_are_the_bakes_once():
+    """A source's own warnings follow the bake's (core.displacement.source_warnings), once,
+    in an ordinary bake and in a set of tiles; a source without any adds none."""
+    v, t, uv = grid(3, 3, lambda x, y: np.stack([1.1 + 0.4 * x, 0.1 + 0.4 * y], 1))
+    uv[t[0]] = uv[t[0, 0]]
+    settings = BakeSettings(width=16, height=16)
+    skipped = ["3 triangles with no UV area (zero or broken UVs) were not baked"]
+    alone = bake(soup_of([(v, t, uv - np.array([1.0, 0.0]))]), Clamping(), settings)
+    assert alone.warnings == skipped + ["heights clamped to 0.01"]
+    assert bake(soup_of([(v, t, uv - np.array([1.0, 0.0]))]), HEIGHT, settings).warnings == skipped
+    # the grid in tile 1002 and a copy beside it in tile 1003
+    parts = [(v, t, uv), (v + np.array([2.0, 0.0, 0.0]), t, uv + np.array([1.0, 0.0]))]
+    result, tiles = bake_udim(soup_of(parts), Clamping(), settings)
+    assert sorted(tiles) == [1002, 1003]
+    assert result.warnings == ["6 triangles with no UV area (zero or broken UVs) were not baked",
+                               "heights clamped to 0.01"]
+
+
 def test_a_grazed_tile_is_baked_as_background_and_a_set_without_texels_is_refused():
     # a sliver crossing into tile 1002 by less than half a texel: tile 1002 has no covered
     # texel of its own, but its margin reaches the island across the border
