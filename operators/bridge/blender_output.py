@@ -20,9 +20,11 @@ everything else (a handler's own ``print``, anything not Blender's) is written o
 
 import contextlib
 import ctypes
+import functools
 import io
 import os
 import re
+import signal
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -94,13 +96,32 @@ def sort_output(text):
     return passed, notes
 
 
+@functools.cache
+def _c_library():
+    return ctypes.CDLL("ucrtbase") if os.name == "nt" else ctypes.CDLL(None)
+
+
 def _c_flush():
     """Flush C's buffered standard streams (what Blender printed with printf)."""
     try:
-        libc = ctypes.CDLL("ucrtbase") if os.name == "nt" else ctypes.CDLL(None)
-        libc.fflush(None)
+        _c_library().fflush(None)
     except (OSError, AttributeError):
         pass
+
+
+@contextlib.contextmanager
+def _uninterrupted():
+    """Ctrl+C held back meanwhile (where signals can be blocked), so that putting standard
+    output back is not cut short: the interruption comes once it is back."""
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None:
+        yield
+        return
+    before = block(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        block(signal.SIG_SETMASK, before)
 
 
 def _flush(stream):
@@ -131,13 +152,14 @@ def capture():
             sys.stdout = writer
             yield captured
         finally:
-            _flush(writer)
-            _c_flush()
-            sys.stdout = saved_stream
-            if saved_fd is not None:
-                os.dup2(saved_fd, 1)
-                os.close(saved_fd)
-            writer.close()
+            with _uninterrupted():
+                _flush(writer)
+                _c_flush()
+                sys.stdout = saved_stream
+                if saved_fd is not None:
+                    os.dup2(saved_fd, 1)
+                    os.close(saved_fd)
+                writer.close()
             store.seek(0)
             passed, captured.notes = sort_output(store.read().decode("utf-8", errors="replace"))
             if passed and saved_stream is not None:

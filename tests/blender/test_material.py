@@ -963,6 +963,31 @@ def test_the_capture_is_undone_on_an_interruption(capfd):
     assert [n.message for n in printed.notes] == ["careful"]
 
 
+def test_a_ctrl_c_while_the_capture_is_undone_comes_after(monkeypatch, capfd):
+    """A Ctrl+C arriving while standard output is being put back waits until it is back."""
+    import os
+    import signal
+
+    from displaced_normals.operators.bridge import blender_output
+    stream, fd = sys.stdout, os.fstat(1)
+    flush = blender_output._c_flush
+    calls = []
+
+    def interrupted_flush():
+        calls.append(1)
+        if len(calls) == 2:  # the flush after the block
+            signal.raise_signal(signal.SIGINT)
+        flush()
+    monkeypatch.setattr(blender_output, "_c_flush", interrupted_flush)
+    with pytest.raises(KeyboardInterrupt), blender_output.capture():
+        os.write(1, b"inside\n")
+    assert len(calls) == 2
+    assert sys.stdout is stream
+    assert (os.fstat(1).st_ino, os.fstat(1).st_dev) == (fd.st_ino, fd.st_dev)
+    print("after")
+    assert capfd.readouterr().out == "after\n"
+
+
 def _run_on_a_terminal(args):
     """``bake.py -- args`` with standard output a terminal (Blender's log then has colours);
     returns (exit status, stdout, stderr)."""
