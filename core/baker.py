@@ -4,6 +4,7 @@ the seams on a helper thread), then per tile: rasterize, displace, finish (steps
 space, the colours), and the Extend margins.
 """
 
+import dataclasses
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -101,7 +102,8 @@ class Tile:
     label, wind : (H, W) int32 islands and float32 windings of the covering triangles, or None
         (the compiled path has them from its rasterizer, the numpy path takes them as needed)
     tangent, bitangent : (4, H, W) and (3, H, W) float32 interpolated tangents (with their
-        signs) and per-vertex bitangents, or None: the compiled paper kernel's frames
+        signs) and per-vertex bitangents, or None: the compiled rasterizer's frames (for the
+        paper kernel and the smooth method's encoded tiles)
     ghost : :class:`~core.seams.GhostLayer` or None, the samples of the surface continued
         across seams that the tile reads (None: the tile needs none)
     stencil : the smooth method's :class:`~core.smooth.Stencil` of the covered texels, then of
@@ -271,11 +273,16 @@ class Baker:
         texels = self.size[0] * self.size[1]
         self.path = self.kernels.path
         if self.kernels.compiled:
-            seconds += _compiled.prepare(self.displacement, texels)
+            kinds = ("point", "derivatives") if settings.method == "SMOOTH" else ("point", "grid")
+            seconds += _compiled.prepare(self.displacement, texels, kinds)
         if seconds:
             clock.add("compile", seconds)
         self.paper_in_one_kernel = (self.kernels.compiled and settings.method == "PAPER" and self.grid == 1
                            and settings.maps != "ALL")
+        # the smooth method's tiles of one map, one sample per texel: encoded by the compiled
+        # kernel (core.compiled.kernels.encode), their frames from the compiled rasterizer
+        self.smooth_encoded = (self.kernels.compiled and settings.method == "SMOOTH" and self.grid == 1
+                               and settings.maps != "ALL")
 
     def _continue_across_seams(self, soup, clock, adjacency=None):
         """The ghost triangles (core.seams) that continue the surface across the seams: within
@@ -398,7 +405,7 @@ class Baker:
         position = np.empty((3,) + shape) if self.positions is not None else np.zeros((0, 0, 0))
         label, wind = np.empty(shape, dtype=np.int32), np.empty(shape, dtype=f32)
         none = np.zeros((0, 0, 0), dtype=f32)
-        frames = self.paper_in_one_kernel and self.settings.space == "TANGENT"
+        frames = (self.paper_in_one_kernel or self.smooth_encoded) and self.settings.space == "TANGENT"
         tangents = self.tangent_table if frames else none
         bitangents = self.bitangent_table if frames else none
         tangent = np.empty((4,) + shape, dtype=f32) if frames else none
@@ -555,6 +562,15 @@ class Baker:
         t0 = time.perf_counter()
         if tile.stencil is not None:
             values = self._smooth_values(tile)
+            if self.smooth_encoded:
+                # the displaced normal is the displaced surface's own: encoded with zero shading
+                # and geometric normals, the kernel's step 4 leaves it as it is
+                t1 = time.perf_counter()
+                self.clock.add("kernel", t1 - t0)
+                zero = [np.zeros(tile.covered.shape, dtype=np.float32)] * 3
+                self._compiled_encode(tile, dataclasses.replace(values, shading=zero, geometric=zero))
+                self.clock.add("encode", time.perf_counter() - t1)
+                return
         elif tile.ghost is None:
             values = self._kernels(tile)
         else:
@@ -641,7 +657,7 @@ class Baker:
         ghost samples where those are finite."""
         covered, stencil = tile.covered, tile.stencil
         offsets, rates = tile.rates
-        normals, offsets, bad = _smooth.displaced_normals(stencil, offsets, rates)
+        normals, offsets, bad = _smooth.displaced_normals(stencil, offsets, rates, self.kernels.bake)
         count = int(covered.sum())
         self._count_nonfinite(bad[:count])
         own = np.full(covered.shape, -1, dtype=np.intp)
@@ -756,10 +772,15 @@ class Baker:
         if box is not None:
             inner = tuple(slice(i.start + b.start, i.start + b.stop) for i, b in zip(inner, box))
             own = None if own is None else own[box]
-        triangle, bary = tile.triangle[inner], [b[inner] for b in tile.bary32]
-        tan = interpolate(self.tangents, triangle, bary)
         normal = [n[inner] for n in tile.normal_raw]
-        bitangents = None if self.bitangents is None else interpolate(self.bitangents, triangle, bary)
+        if tile.tangent is not None:
+            # the compiled rasterizer interpolated them (core.compiled.kernels.raster_tile)
+            tan = [c[inner] for c in tile.tangent]
+            bitangents = None if tile.bitangent is None else [c[inner] for c in tile.bitangent]
+        else:
+            triangle, bary = tile.triangle[inner], [b[inner] for b in tile.bary32]
+            tan = interpolate(self.tangents, triangle, bary)
+            bitangents = None if self.bitangents is None else interpolate(self.bitangents, triangle, bary)
         if own is not None and (own >= 0).any():
             mask = own >= 0
             n, t, b = self.continuation.frames(tile.ghost, own[mask])

@@ -121,13 +121,15 @@ def tangent_basis(n):
     return p, np.cross(n, p)
 
 
-def corner_operators(positions, normals, fast=None):
+def corner_operators(positions, normals, kernels=None):
     """The vertex operators at each triangle's corners, in the triangle's plane.
 
     Parameters
     ----------
     positions, normals : (t, 3, 3) float64, corner positions and unit corner normals
-    fast : the compiled set-up (core.compiled.setup) for the welding, or None
+    kernels : the bake's core.compiled.Kernels, or None (numpy): its compiled set-up welds, its
+        bake kernels (core.compiled.surface: face_operators, vertex_means, neighbour_means,
+        corner_operators) do the per-triangle and per-vertex work
 
     Returns
     -------
@@ -136,10 +138,13 @@ def corner_operators(positions, normals, fast=None):
     u, w, f : the frames, (t, 3) float64 each
     ok : (t,) bool, triangles with area (the others have no operator)
     """
+    compiled = None if kernels is None else kernels.bake
+    ids, first = weld(positions, normals, None if kernels is None else kernels.setup)
+    if compiled is not None:
+        return _compiled_corner_operators(compiled, positions, normals, ids, first)
     t = positions.shape[0]
     u, w, f, ok = frames(positions, normals)
     faces = np.repeat(face_operators(positions, normals, u, w, ok), 3, axis=0)  # per corner
-    ids, first = weld(positions, normals, fast)
     ids = ids.ravel()
     vertex_normal = normals.reshape(-1, 3)[first][ids]
     p, q = tangent_basis(vertex_normal)
@@ -158,6 +163,23 @@ def corner_operators(positions, normals, fast=None):
     return operators.reshape(t, 3, 3), u, w, f, ok
 
 
+def _compiled_corner_operators(compiled, positions, normals, ids, first):
+    """:func:`corner_operators` by the compiled kernels (the same steps, per triangle and per
+    vertex instead of per array)."""
+    t = positions.shape[0]
+    P, n = np.ascontiguousarray(positions), np.ascontiguousarray(normals)
+    u, w, f = (np.empty((t, 3)) for _ in range(3))
+    ok, faces, area = np.empty(t, dtype=bool), np.empty((t, 3)), np.empty(t)
+    compiled.face_operators(P, n, u, w, f, ok, faces, area)
+    ids = np.ascontiguousarray(ids, dtype=np.int64)
+    vertex_normal = np.ascontiguousarray(normals.reshape(-1, 3)[first])
+    means, weight = compiled.vertex_means(ids, vertex_normal, u, w, f, faces, area, first.size)
+    vertex = sharpen(means, ids, vertex_normal, weight > 0, compiled)
+    operators = np.empty((t, 3, 3))
+    compiled.corner_operators(ids, vertex, vertex_normal, u, w, f, operators)
+    return operators, u, w, f, ok
+
+
 def in_basis(operators, a, b, p, q):
     """Operators (m, 3) in the orthonormal basis (a, b) of a plane, in the basis (p, q) of the
     same plane: (m, 3) (w11, w12, w22); all vectors (m, 3)."""
@@ -168,7 +190,7 @@ def in_basis(operators, a, b, p, q):
                      w11 * qa * qa + 2 * w12 * qa * qb + w22 * qb * qb], axis=1)
 
 
-def sharpen(means, ids, normals, known):
+def sharpen(means, ids, normals, known, compiled=None):
     """The vertex means plus SHARPEN times their difference to the mean of their neighbours'
     (each turned into the vertex's tangent plane), except on mesh boundaries.
 
@@ -179,6 +201,7 @@ def sharpen(means, ids, normals, known):
     normals : (v, 3) float64, unit vertex normals
     known : (v,) bool, vertices with a mean (the others, whose triangles have no area, are
         neither sharpened nor read)
+    compiled : the bake kernels (their neighbour_means), or None
 
     Returns
     -------
@@ -192,10 +215,15 @@ def sharpen(means, ids, normals, known):
     boundary = np.zeros(vertices, dtype=bool)
     boundary[pairs[uses == 1].ravel()] = True
     i, j = np.concatenate([pairs, pairs[:, ::-1]]).T
-    p, q = tangent_basis(normals)
-    theirs = in_basis(means[j], turn(p[j], normals[j], normals[i]), turn(q[j], normals[j], normals[i]), p[i], q[i])
-    total = _sums(i, theirs, vertices)
-    neighbours = np.bincount(i, minlength=vertices)
+    if compiled is not None:
+        total, neighbours = compiled.neighbour_means(np.ascontiguousarray(i), np.ascontiguousarray(j), means,
+                                                     np.ascontiguousarray(normals), vertices)
+    else:
+        p, q = tangent_basis(normals)
+        theirs = in_basis(means[j], turn(p[j], normals[j], normals[i]), turn(q[j], normals[j], normals[i]),
+                          p[i], q[i])
+        total = _sums(i, theirs, vertices)
+        neighbours = np.bincount(i, minlength=vertices)
     keep = boundary | (neighbours == 0) | ~known
     around = total / np.maximum(neighbours, 1)[:, None]
     return np.where(keep[:, None], means, means + SHARPEN * (means - around))

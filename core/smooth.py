@@ -91,6 +91,21 @@ def _monomials(x, y, degree):
     return [x ** (d - j) * y ** j for d in range(degree + 1) for j in range(d + 1)]
 
 
+def _nodes(degree):
+    """The interpolation nodes (x, y) of a polynomial of ``degree`` on the triangle."""
+    return [(i / degree, j / degree) for i in range(degree + 1) for j in range(degree + 1 - i)]
+
+
+def _vandermonde():
+    """(inverse Vandermonde matrices of degree 3 and 2, their nodes (m, 2)): what the compiled
+    twin of :func:`_height_coefficients` multiplies the nodes' values by."""
+    out = []
+    for degree in (3, 2):
+        nodes = _nodes(degree)
+        out.append(np.linalg.inv(np.array([_monomials(x, y, degree) for x, y in nodes])))
+    return out[0], out[1], np.array(_nodes(3)), np.array(_nodes(2))
+
+
 def _height_coefficients(P, n):
     """The cubic part and the quadratic q of the height t (module docstring) as polynomials in
     (x, y) = (b_1, b_2): coefficients of :func:`_monomials`, (10, t) and (6, t) float64."""
@@ -99,7 +114,7 @@ def _height_coefficients(P, n):
     c = sum(k.values())
     out = []
     for degree in (3, 2):
-        nodes = [(i / degree, j / degree) for i in range(degree + 1) for j in range(degree + 1 - i)]
+        nodes = _nodes(degree)
         vander = np.array([_monomials(x, y, degree) for x, y in nodes])
         values = []
         for x, y in nodes:
@@ -110,6 +125,9 @@ def _height_coefficients(P, n):
                 values.append(sum(k[i, j] * b[i] * b[j] for i, j in EDGES))
         out.append(np.linalg.solve(vander, np.array(values)))
     return out
+
+
+_VANDERMONDE = _vandermonde()
 
 
 class SmoothSurface:
@@ -124,11 +142,16 @@ class SmoothSurface:
     Attributes
     ----------
     packed : (rows, t) float64, every per-triangle coefficient (``tables`` names its rows)
+    by_triangle : (t, rows) float64, the same with compiled kernels (``packed`` is its
+        transpose): a texel reads its triangle's coefficients from one run of memory, in the
+        columns core.compiled.surface.COLUMNS names
     jacobian : (3, 2, t) float64, d b_i / d x and d b_i / d y in texels
     smooth : (t,) bool, triangles baked on the smooth base (False: flat, see FOLD_COS)
     extent : float, the largest absolute coordinate of the mesh (the scale of its rounding)
     curved : (t,) bool, triangles with area, whose normal turns by the vertex shape operators
         (``core/curvature.py``; on the others, as the interpolated normal does)
+    kernels : the bake's core.compiled.Kernels (the set-up's): with compiled kernels the base
+        at the texels and the set-up run in core.compiled.surface
     """
 
     def __init__(self, soup, setup):
@@ -137,10 +160,17 @@ class SmoothSurface:
         n = soup.normals / np.where(length > 0, length, 1.0)
         tables = {"P0": P[:, 0].T.copy(), "dP1": (P[:, 1] - P[:, 0]).T.copy(), "dP2": (P[:, 2] - P[:, 0]).T.copy(),
                   "n0": n[:, 0].T.copy(), "dn1": (n[:, 1] - n[:, 0]).T.copy(), "dn2": (n[:, 2] - n[:, 0]).T.copy()}
-        tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
+        self.kernels = setup.kernels
+        compiled = self.kernels.bake
+        if compiled is None:
+            tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
+        else:
+            tables["cubic"], tables["quadratic"] = np.empty((10, len(soup))), np.empty((6, len(soup)))
+            compiled.height_coefficients(np.ascontiguousarray(P), np.ascontiguousarray(n), *_VANDERMONDE,
+                                         tables["cubic"], tables["quadratic"])
         face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
         tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
-        shape, u, w, f, area = _curvature.corner_operators(P, n, setup.kernels.setup)
+        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels)
         tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
         self.curved = area
         # one (rows, t) array, so that a gather is one take
@@ -149,7 +179,14 @@ class SmoothSurface:
             self.layout[name] = (slice(start, start + int(np.prod(a.shape[:-1]))), a.shape[:-1])
             rows.append(a.reshape(-1, a.shape[-1]))
             start = self.layout[name][0].stop
-        self.packed = np.ascontiguousarray(np.concatenate(rows, axis=0))
+        if compiled is None:
+            self.packed = np.ascontiguousarray(np.concatenate(rows, axis=0))
+        else:
+            # the compiled kernels read a triangle's coefficients from one row (t, rows)
+            self.by_triangle = np.empty((len(soup), start))
+            self.packed = self.by_triangle.T
+            for (rows_of, _), a in zip(self.layout.values(), rows):
+                self.packed[rows_of] = a
         self.jacobian = self.tables["jacobian"]
         self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
         self.smooth = np.ones(len(soup), dtype=bool)
@@ -171,9 +208,13 @@ class SmoothSurface:
 
     def _followable(self):
         """Triangles whose base normal stays within FOLD_COS of the interpolated normal (CHUNK
-        triangles at a time: the gathered coefficients of a chunk stay small)."""
+        triangles at a time: the gathered coefficients of a chunk stay small; compiled twin:
+        core.compiled.surface.followable)."""
         t = self.smooth.size
         ok = np.ones(t, dtype=bool)
+        if self.kernels.bake is not None:
+            self.kernels.bake.followable(self.by_triangle, ok)
+            return ok
         for lo in range(0, t, CHUNK):
             part = np.arange(lo, min(lo + CHUNK, t))
             coeffs = self.gather(part)
@@ -342,6 +383,8 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
     -------
     Stencil
     """
+    if surface.kernels.bake is not None:
+        return _compiled_stencil(surface, soup, tri, bary, uv, size, step)
     position, normal, rates, normal_rates = _frames(surface, tri, bary)
     centre = _points(tri, bary, position, normal, uv, soup)
     jac = np.take(surface.jacobian, tri, axis=-1)  # (3, 2, k)
@@ -351,8 +394,10 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
             h = np.full(tri.size, 0.5)
         else:
             relative, most = step
+            # a tangent of (next to) no length (a pole's): no step (its normal is degenerate anyway)
             length = np.sqrt(_dot(rates[axis], rates[axis]))
-            h = np.minimum(most, relative * surface.extent / np.where(length > 0, length, np.inf))
+            real = length > DEGENERATE * surface.extent
+            h = np.minimum(most, relative * surface.extent / np.where(real, length, np.inf))
         dS, dn = 2 * h * rates[axis], 2 * h * normal_rates[axis]
         duv = np.zeros_like(uv)
         duv[:, axis] = 2 * h / size[axis]
@@ -361,6 +406,24 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
         differences.append(dS)
         directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv, barycentric=db))
     return Stencil(centre, steps, position, normal, differences, directions)
+
+
+def _compiled_stencil(surface, soup, tri, bary, uv, size, step):
+    """:func:`make_stencil` by its compiled twin (core.compiled.surface.smooth_stencil), the base
+    and its moves in one pass over the texels."""
+    k = tri.size
+    position, normal = np.empty((3, k)), np.empty((3, k))
+    differences, turns = np.empty((2, 3, k)), np.empty((2, 3, k))
+    steps, uv_moves, bary_moves = np.empty((2, k)), np.empty((2, k, 2)), np.empty((2, k, 3))
+    relative, most = step if step is not None else (0.0, 0.0)
+    surface.kernels.bake.smooth_stencil(
+        surface.by_triangle, surface.smooth, surface.curved, np.ascontiguousarray(tri, dtype=np.intp),
+        np.ascontiguousarray(bary, dtype=np.float64), float(size[0]), float(size[1]), float(relative), float(most),
+        float(surface.extent), step is None, position, normal, differences, turns, steps, uv_moves, bary_moves)
+    centre = _points(tri, bary, position, normal, uv, soup)
+    directions = [_displacement.SurfaceDirection(position=differences[a].T, normal=turns[a].T, uv=uv_moves[a],
+                                                 barycentric=bary_moves[a]) for a in (0, 1)]
+    return Stencil(centre, [steps[0], steps[1]], position, normal, [differences[0], differences[1]], directions)
 
 
 def _pair(centre, direction, part, fraction=0.5):
@@ -392,6 +455,14 @@ def _frames(surface, tri, bary):
     """
     k = tri.size
     position, normal = np.empty((3, k)), np.empty((3, k))
+    compiled = surface.kernels.bake
+    if compiled is not None:
+        # core.compiled.surface.smooth_frames, its compiled twin
+        both, turns = np.empty((2, 3, k)), np.empty((2, 3, k))
+        compiled.smooth_frames(surface.by_triangle, surface.smooth, surface.curved,
+                               np.ascontiguousarray(tri, dtype=np.intp), np.ascontiguousarray(bary, dtype=np.float64),
+                               position, normal, both, turns)
+        return position, normal, [both[0], both[1]], [turns[0], turns[1]]
     rates = [np.empty((3, k)), np.empty((3, k))]
     normal_rates = [np.empty((3, k)), np.empty((3, k))]
     for lo in range(0, k, CHUNK):
@@ -449,13 +520,14 @@ def rates(stencil, displacement, scale, want_offsets):
     return _differenced_rates(stencil, displacement, scale, want_offsets)
 
 
-def displaced_normals(stencil, offsets, rates):
+def displaced_normals(stencil, offsets, rates, compiled=None):
     """The displaced surface's unit normals at the stencil's texels.
 
     Parameters
     ----------
     stencil : Stencil
     offsets, rates : as :func:`rates` returns them
+    compiled : the bake kernels (core.compiled.surface.smooth_normals runs), or None
 
     Returns
     -------
@@ -464,6 +536,17 @@ def displaced_normals(stencil, offsets, rates):
     offsets : (3, k) float64 (zero where not finite), or None
     nonfinite : (k,) bool, texels where the displacement or its derivative is not finite
     """
+    if compiled is not None:
+        # core.compiled.surface.smooth_normals, its compiled twin
+        k = stencil.base_normal.shape[1]
+        normals, bad = np.empty((3, k)), np.empty(k, dtype=bool)
+        given = offsets is not None
+        if given:
+            offsets = np.array(offsets, dtype=np.float64, order="C")
+        compiled.smooth_normals(np.ascontiguousarray(stencil.base_differences), np.ascontiguousarray(rates),
+                                np.ascontiguousarray(stencil.base_normal), offsets if given else np.zeros((0, 0)),
+                                normals, bad)
+        return normals, offsets, bad
     tangents = [d + r for d, r in zip(stencil.base_differences, rates)]
     nonfinite = ~np.isfinite(tangents[0] + tangents[1]).all(axis=0)
     if offsets is not None:

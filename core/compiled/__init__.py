@@ -120,6 +120,27 @@ def _warm(k):
             k.paper_tile(chans64, chans64, np.zeros(3, f64), np.zeros((3, 3), f32), np.zeros((3, 3), np.int32), 1,
                          np.zeros((3, 3), f32), chans32, chans32, np.zeros((4, 3, 3), f32), bitangent, flag, flag, out,
                          0, 0, 1, 1)
+    _warm_smooth(k)
+
+
+def _warm_smooth(k):
+    """:func:`_warm` for the smooth method's kernels (core.compiled.surface), with the layouts
+    core.smooth and core.curvature pass."""
+    import numpy as np
+
+    from .. import smooth
+    from ..raster import RasterSetup
+    from ..soup import TriangleSoup
+    positions = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.1], [1.0, 1.0, 0.0]])
+    normals = positions + [0.0, 0.0, 1.0]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    uvs = positions[:, :2] * 0.8 + 0.1
+    soup = TriangleSoup.from_indexed(positions, np.array([[0, 1, 2], [1, 3, 2]]), uvs, normals)
+    surface = smooth.SmoothSurface(soup, RasterSetup(soup.uvs, 4, 4, kernels=Kernels(k)))
+    tri, bary, uv = np.zeros(1, np.intp), np.full((1, 3), 1.0 / 3.0), np.full((1, 2), 0.5)
+    smooth._frames(surface, tri, bary)
+    for step in (None, smooth.STEPS["float32"]):
+        smooth.make_stencil(surface, soup, tri, bary, uv, (4, 4), step)
 
 
 def _warm_setup(k):
@@ -294,13 +315,16 @@ class numpy_path:
             _state["forced"] = max(_state.get("forced", 0) - 1, 0)
 
 
-def expression_kernel(expression, grid=False, compile=False):
+def expression_kernel(expression, grid=False, compile=False, derivatives=False):
     """The numba kernel of an expression (core.compiled.emit.scalar_source, or with ``grid`` its
-    scalar_grid_source), shared by expressions of the same source; compiled here only with
+    scalar_grid_source, with ``derivatives`` its derivative_source), shared by expressions of the
+    same source; compiled here only with
     ``compile`` (:func:`prepare` does, for bakes large enough to pay for it; only then is numba
     loaded here). None on the numpy path, for an expression without scalar source or one not
     compiled."""
-    source = getattr(expression, "scalar_grid_source" if grid else "scalar_source", None)
+    kind = "derivatives" if derivatives else "grid" if grid else "point"
+    source = getattr(expression, {"derivatives": "derivative_source", "grid": "scalar_grid_source",
+                                  "point": "scalar_source"}[kind], None)
     if source is None:
         return None
     if compile:
@@ -311,7 +335,7 @@ def expression_kernel(expression, grid=False, compile=False):
     with _lock:
         compiled = _state.setdefault("expressions", {})
         if source not in compiled and compile:
-            compiled[source] = _compile_expression(source, grid)
+            compiled[source] = _compile_expression(source, kind)
         return compiled.get(source)
 
 
@@ -364,14 +388,14 @@ def _source_module(source):
     return module
 
 
-def _compile_expression(source, grid):
+def _compile_expression(source, kind):
     """njit the emitted source (core.expression: fixed names, numbers by repr(float), operators
     and functions from fixed tables, never the user's text) and call it once (compiles, or
     loads numba's cache of it from an earlier session)."""
     import numpy as np
     module = _source_module("import numba\nimport numpy as np\n\n\n" + source)
     options = {"nogil": True, "error_model": "numpy", "boundscheck": False}
-    name = "grid_kernel" if grid else "kernel"
+    name = {"grid": "grid_kernel", "point": "kernel", "derivatives": "derivative_kernel"}[kind]
     if module is not None:
         fn, options["cache"] = getattr(module, name), True
     else:
@@ -379,9 +403,12 @@ def _compile_expression(source, grid):
         exec(compile(source, "<displacement expression>", "exec"), namespace)  # noqa: S102
         fn = namespace[name]
     kernel = _state["numba"].njit(**options)(fn)
-    if grid:
+    if kind == "grid":
         chans = np.zeros((3, 1, 1))
         kernel(np.ones((1, 1), dtype=bool), chans, np.zeros((3, 1, 1), np.float32), 0, 0, 1, 1, 0, 1.0, chans)
+    elif kind == "derivatives":
+        f64, uv = np.zeros((3, 1)), np.zeros((2, 1))
+        kernel(f64, f64, uv, f64, f64, uv, f64, f64, uv, np.zeros((3, 1)), np.zeros((2, 3, 1)))
     else:
         f64 = np.zeros((1, 3))
         kernel(f64, f64, np.zeros((1, 2)), np.zeros((3, 1)))
@@ -393,17 +420,19 @@ def _compile_expression(source, grid):
 COMPILE_EXPRESSIONS_FROM = 1024 * 1024
 
 
-def prepare(displacement, texels):
+def prepare(displacement, texels, kinds=("point", "grid")):
     """Compile what the compiled path needs for a bake of ``texels`` texels (sub-samples) of a
     displacement source (an expression, or a source wrapping one in ``source``) before its
-    tiles run; returns the seconds spent compiling (0 when nothing was compiled)."""
+    tiles run: the kernels ``kinds`` of :func:`expression_kernel` ('point', 'grid' for the
+    paper's method, 'derivatives' for the smooth one's); returns the seconds spent compiling
+    (0 when nothing was compiled)."""
     if texels < COMPILE_EXPRESSIONS_FROM:
         return 0.0
     t0 = time.perf_counter()
     before = len(_state.get("expressions", {}))
     seen = 0
     while displacement is not None and seen < 8:
-        expression_kernel(displacement, compile=True)
-        expression_kernel(displacement, grid=True, compile=True)
+        for kind in kinds:
+            expression_kernel(displacement, grid=kind == "grid", derivatives=kind == "derivatives", compile=True)
         displacement, seen = getattr(displacement, "source", None), seen + 1
     return time.perf_counter() - t0 if len(_state.get("expressions", {})) > before else 0.0

@@ -184,3 +184,174 @@ def _emit_call(name, args):
     if name == "mix":
         return f"({args[0]} + ({args[1]} - {args[0]}) * {args[2]})"
     return f"{_SCALAR_FUNCTIONS[name]}({', '.join(args)})"
+
+
+DERIVATIVE_ARGUMENTS = "P, N, UV, dP0, dN0, dUV0, dP1, dN1, dUV1, out, rates"
+# the variables' rows in the direction records: (array of the first direction, column)
+_DIRECTION_LOADS = (("Px", "dP", 0), ("Py", "dP", 1), ("Pz", "dP", 2), ("Nx", "dN", 0), ("Ny", "dN", 1),
+                    ("Nz", "dN", 2), ("u", "dUV", 0), ("v", "dUV", 1))
+
+
+def derivative_source(parts):
+    """The source of ``derivative_kernel(P, N, UV, dP0, dN0, dUV0, dP1, dN1, dUV1, out, rates)``:
+    for every point i of (3, k) positions and normals and (2, k) UVs (SoA: the smooth method's
+    layout), ``out[c, i]`` = part c and ``rates[a, c, i]`` its derivative along the direction
+    ``a`` (0, 1) whose rates of the variables are dP_a (3, k), dN_a (3, k), dUV_a (2, k). The
+    rules and their order are core.expression.dual's (forward mode): a rate that is
+    structurally zero there (a constant's) is left out here too, so that a zero rate times an
+    infinite factor stays zero as there. Emitted from the checked tree only, as
+    :func:`scalar_source` is."""
+    lines = []
+    for name, array, col in (("Px", "P", 0), ("Py", "P", 1), ("Pz", "P", 2), ("Nx", "N", 0), ("Ny", "N", 1),
+                             ("Nz", "N", 2), ("u", "UV", 0), ("v", "UV", 1)):
+        lines.append(f"{name} = {array}[{col}, i]")
+    for name, array, col in _DIRECTION_LOADS:
+        for a in (0, 1):
+            lines.append(f"r{a}_{name} = {array}{a}[{col}, i]")
+    emitter = _Derivatives(lines)
+    for c, part in enumerate(parts):
+        value, rate = emitter.node(part)
+        lines.append(f"out[{c}, i] = {value}")
+        for a in (0, 1):
+            lines.append(f"rates[{a}, {c}, i] = {rate[a] if rate else '0.0'}")
+    body = "".join(f"        {line}\n" for line in lines)
+    helper = _SINCOS if emitter.trig else ""
+    return f"{helper}def derivative_kernel({DERIVATIVE_ARGUMENTS}):\n    for i in range(P.shape[1]):\n{body}"
+
+
+class _Derivatives:
+    """Emits a checked tree's value and rates along two directions as numbered temporaries:
+    :meth:`node` returns (value name, (rate 0, rate 1) names, or None for a zero rate)."""
+
+    def __init__(self, lines):
+        self.lines = lines
+        self.count = 0
+        self.trig = False
+
+    def let(self, expression):
+        name = f"t{self.count}"
+        self.count += 1
+        self.lines.append(f"{name} = {expression}")
+        return name
+
+    def rates(self, fn):
+        """Two rates, ``fn(a)`` giving the expression of direction ``a``'s."""
+        return tuple(self.let(fn(a)) for a in (0, 1))
+
+    def node(self, node):
+        kind = type(node)
+        if kind is ast.Constant:
+            return repr(float(node.value)), None
+        if kind is ast.Name:
+            if node.id in VARIABLES:
+                return node.id, (f"r0_{node.id}", f"r1_{node.id}")
+            return repr(float(CONSTANTS[node.id])), None
+        if kind is ast.UnaryOp:
+            value, rate = self.node(node.operand)
+            if not isinstance(node.op, ast.USub):
+                return value, rate
+            return self.let(f"-{value}"), self.scaled(rate, "-1.0")
+        if kind is ast.BinOp:
+            return self.binary(node)
+        if kind is ast.Compare:
+            terms = [self.node(t)[0] for t in [node.left, *node.comparators]]
+            tests = " & ".join(f"({a} {_SCALAR_COMPARE[type(op)]} {b})"
+                               for op, a, b in zip(node.ops, terms, terms[1:]))
+            return self.let(f"1.0 if ({tests}) else 0.0"), None
+        if kind is ast.IfExp:
+            test = self.node(node.test)[0]
+            (a, ra), (b, rb) = self.node(node.body), self.node(node.orelse)
+            chosen = self.let(f"({test}) != 0.0")
+            return self.let(f"{a} if {chosen} else {b}"), self.where(chosen, ra, rb)
+        return self.call(node.func.id, [self.node(arg) for arg in node.args])
+
+    def scaled(self, rate, factor):
+        """rate * factor (dual._scaled), None for a zero rate."""
+        return None if rate is None else self.rates(lambda a: f"{rate[a]} * ({factor})")
+
+    def sum(self, *rates):  # two rates, as dual's rules add them
+        """dual._sum: the present rates added in order."""
+        present = [r for r in rates if r is not None]
+        if len(present) < 2:
+            return present[0] if present else None
+        first, second = present
+        return self.rates(lambda a: f"{first[a]} + {second[a]}")
+
+    def where(self, condition, ra, rb):
+        """The rate of the operand chosen (dual's np.where, _choose): zero for a missing one."""
+        if ra is None and rb is None:
+            return None
+        return self.rates(lambda a: f"{ra[a] if ra else '0.0'} if {condition} else {rb[a] if rb else '0.0'}")
+
+    def binary(self, node):
+        spine, cur = [], node
+        group = CHAINS.get(type(node.op))
+        while type(cur) is ast.BinOp and group is not None and CHAINS.get(type(cur.op)) == group:
+            spine.append(cur)
+            cur = cur.left
+        if not spine:  # ** and %
+            return self.apply("pow" if type(node.op) is ast.Pow else "mod", self.node(node.left),
+                              self.node(node.right))
+        out = self.node(cur)
+        for part in reversed(spine):
+            out = self.apply(type(part.op).__name__, out, self.node(part.right))
+        return out
+
+    def apply(self, op, left, right):
+        """A binary operation's value and rates by dual's rule for it."""
+        (a, ra), (b, rb) = left, right
+        if op == "Add":
+            return self.let(f"{a} + {b}"), self.sum(ra, rb)
+        if op == "Sub":
+            return self.let(f"{a} - {b}"), self.sum(ra, self.scaled(rb, "-1.0"))
+        if op == "Mult":
+            return self.let(f"{a} * {b}"), self.sum(self.scaled(ra, b), self.scaled(rb, a))
+        if op == "Div":
+            value = self.let(f"{a} / {b}")
+            return value, self.sum(self.scaled(ra, f"1.0 / {b}"), self.scaled(rb, f"-{value} / {b}"))
+        if op == "pow":
+            value = self.let(f"np.power({a}, {b})")
+            rate_a = self.scaled(ra, f"{b} * np.power({a}, {b} - 1.0)")
+            rate_b = self.scaled(rb, f"0.0 if {value} == 0 else {value} * np.log({a} if {a} > 0 else np.nan)")
+            return value, self.sum(rate_a, rate_b)
+        if op == "mod":
+            return self.let(f"np.mod({a}, {b})"), self.sum(ra, self.scaled(rb, f"-np.floor({a} / {b})"))
+        if op in ("min", "max"):
+            value = self.let(f"np.{op}imum({a}, {b})")
+            first = self.let(f"{a} {'<=' if op == 'min' else '>='} {b}")
+            return value, self.where(first, ra, rb)
+        raise ValueError(op)
+
+    def call(self, name, args):
+        if name in ("min", "max"):
+            out = args[0]
+            for arg in args[1:]:
+                out = self.apply(name, out, arg)
+            return out
+        if name == "clamp":
+            return self.apply("min", self.apply("max", args[0], args[1]), args[2])
+        if name == "mix":
+            (a, ra), (b, rb), t = args
+            return self.apply("Add", (a, ra), self.apply("Mult", self.apply("Sub", (b, rb), (a, ra)), t))
+        if name == "pow":
+            return self.apply("pow", *args)
+        if name == "atan2":
+            (y, ry), (x, rx) = args
+            r2 = self.let(f"{x} * {x} + {y} * {y}")
+            return self.let(f"np.arctan2({y}, {x})"), self.sum(self.scaled(ry, f"{x} / {r2}"),
+                                                               self.scaled(rx, f"-{y} / {r2}"))
+        (x, rx), = args
+        if name in _VECTOR_CALLS:
+            # sine and cosine of one argument share fdlibm's reduction (the grid kernel's)
+            self.trig = True
+            small = self.let(f"abs({x}) < _REDUCED")
+            sin, cos = (self.let(f"_sincos({x}, {shift}) if {small} else np.{fn}({x})")
+                        for fn, shift in (("sin", 0), ("cos", 1)))
+            value, derivative = (sin, cos) if name == "sin" else (cos, f"-{sin}")
+            return value, self.scaled(rx, derivative)
+        value = self.let(f"{_SCALAR_FUNCTIONS[name]}({x})")
+        derivative = {"sin": f"np.cos({x})", "cos": f"-np.sin({x})", "tan": f"1.0 + {value} * {value}",
+                      "asin": f"1.0 / np.sqrt(1.0 - {x} * {x})", "acos": f"-1.0 / np.sqrt(1.0 - {x} * {x})",
+                      "atan": f"1.0 / (1.0 + {x} * {x})", "sqrt": f"0.5 / {value}", "exp": value,
+                      "log": f"1.0 / {x}", "abs": f"np.sign({x})", "floor": None}[name]
+        return value, None if derivative is None else self.scaled(rx, derivative)

@@ -596,3 +596,17 @@ def copy_texels(target_y, target_x, source_y, source_x, m):
     for i in range(target_y.size):
         for c in range(m.shape[2]):
             m[target_y[i], target_x[i], c] = m[source_y[i], source_x[i], c]
+
+
+# the smooth method's kernels live beside these, in their own module
+from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are this module
+    corner_operators,
+    face_operators,
+    followable,
+    height_coefficients,
+    neighbour_means,
+    smooth_frames,
+    smooth_normals,
+    smooth_stencil,
+    vertex_means,
+)

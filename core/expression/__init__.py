@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from .. import compiled as accel
-from ..compiled.emit import scalar_grid_source, scalar_source
+from ..compiled.emit import derivative_source, scalar_grid_source, scalar_source
 from ..errors import BakeError
 from ..grammar import CHAINS, CONSTANTS, VARIABLES
 from . import dual
@@ -139,7 +139,7 @@ class Expression:
         self._parts = parts
         self.names = frozenset(names)
         # the compiled path's kernel source (see scalar_source), or None
-        self.scalar_source = self.scalar_grid_source = None
+        self.scalar_source = self.scalar_grid_source = self.derivative_source = None
 
     @property
     def kind(self):
@@ -194,6 +194,16 @@ class Expression:
         k, m = len(points), len(directions)
         values = np.empty((self.components, k))
         rates = np.empty((m, self.components, k))
+        kernel = accel.expression_kernel(self, derivatives=True) if m == 2 else None
+        if kernel is not None:
+            # its compiled twin (core.compiled.emit.derivative_source): the same rules, per point
+            # SoA (c, k): no copy of the smooth method's records (views of (c, k) arrays)
+            f64 = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).T)
+                   for a in (points.position, points.normal, points.uv)]
+            moves = [np.ascontiguousarray(np.asarray(getattr(d, name), dtype=np.float64).T) for d in directions
+                     for name in ("position", "normal", "uv")]
+            kernel(*f64, *moves, values, rates)
+            k = 0
         for lo in range(0, k, DUAL_CHUNK):
             part = slice(lo, min(lo + DUAL_CHUNK, k))
             env = self._dual_env(points, directions, part)
@@ -268,8 +278,9 @@ def compile_expression(text):
         parts = elements if isinstance(body, ast.Tuple) else [body]
         expression.scalar_source = scalar_source(parts)
         expression.scalar_grid_source = scalar_grid_source(parts)
+        expression.derivative_source = derivative_source(parts)
     except RecursionError:  # nested too deeply for the emitter: the numpy closures serve
-        expression.scalar_source = expression.scalar_grid_source = None
+        expression.scalar_source = expression.scalar_grid_source = expression.derivative_source = None
     return expression
 
 

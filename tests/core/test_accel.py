@@ -32,8 +32,12 @@ from helpers import ROOT, assert_same_maps
 pytestmark = pytest.mark.bake_path("numba", baked=False)
 
 
+ALL_KINDS = ("point", "grid", "derivatives")
+
+
 def both_paths(soup, displacement, settings):
-    accel.prepare(displacement, accel.COMPILE_EXPRESSIONS_FROM)  # compiled whatever the map's size
+    # compiled whatever the map's size
+    accel.prepare(displacement, accel.COMPILE_EXPRESSIONS_FROM, ALL_KINDS)
     compiled = bake(soup, displacement, settings)
     with accel.numpy_path():
         reference = bake(soup, displacement, settings)
@@ -152,6 +156,87 @@ def test_compiled_expressions_give_the_closures_values(text):
     assert np.array_equal(np.isinf(fast) & (fast > 0), np.isinf(slow) & (slow > 0))
     finite = np.isfinite(slow)
     np.testing.assert_allclose(fast[finite], slow[finite], rtol=1e-12, atol=1e-300)
+
+
+@pytest.mark.parametrize("text", SPECIAL + [PAPER_EXPRESSION, "Px * sin(u * 40) + Nz, cos(v * 30) * Ny, sqrt(abs(Pz))"])
+def test_compiled_derivatives_give_the_dual_numbers(text):
+    """The derivative kernel (core.compiled.emit.derivative_source, the smooth method's) against
+    the Dual numbers of core.expression.dual on random points and directions, special values
+    included: the same values and rates, non-finite where they are (a kink's rate is what the
+    smooth method differences instead), within 1e-12 elsewhere (its sines and cosines are the
+    grid kernel's, within a last bit of numpy's)."""
+    from displaced_normals.core.displacement import SurfaceDirection, SurfacePoints
+    expression = compile_expression(text)
+    rng = np.random.default_rng(11)
+    k = 3001
+    P, N, uv = rng.normal(size=(k, 3)), rng.normal(size=(k, 3)), rng.random((k, 2))
+    uv[:5, 0] = [0.0, 0.5, 1.0, 0.3, 0.7]
+    points = SurfacePoints(triangle=np.zeros(k, np.intp), barycentric=np.full((k, 3), 1 / 3), position=P,
+                           normal=N, uv=uv, soup=None)
+    directions = [SurfaceDirection(position=rng.normal(size=(k, 3)), normal=rng.normal(size=(k, 3)),
+                                   uv=rng.normal(size=(k, 2)), barycentric=np.zeros((k, 3))) for _ in range(2)]
+    accel.prepare(expression, accel.COMPILE_EXPRESSIONS_FROM, ("derivatives",))
+    assert accel.expression_kernel(expression, derivatives=True) is not None
+    fast = expression.derivatives(points, directions)
+    with accel.numpy_path():
+        slow = expression.derivatives(points, directions)
+    for a, b in zip([fast[0], *fast[1]], [slow[0], *slow[1]]):
+        assert a.shape == b.shape
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert np.array_equal(np.isinf(a) & (a > 0), np.isinf(b) & (b > 0))
+        finite = np.isfinite(b)
+        np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("surface", ["torus", "sphere", "jittered", "ellipsoid"])
+def test_the_smooth_kernels_give_the_numpy_base(surface):
+    """core.compiled.surface against core.smooth and core.curvature: the per-triangle tables (the
+    height's polynomials, the frames, the vertex shape operators), the fold check, the base at
+    the texels and the stencil's moves, within 1e-9 (the same operations, per triangle or texel
+    instead of per array), on meshes with and without exact normals. The compiled table's
+    columns are the numpy layout's."""
+    from displaced_normals.core import smooth
+    from displaced_normals.core.compiled import surface as compiled_surface
+    from displaced_normals.core.raster import RasterSetup, rasterize
+    from displaced_normals.core.soup import TriangleSoup
+
+    from analytic import ellipsoid_mesh
+    if surface == "jittered":
+        base = torus_mesh(40, 20)
+        rng = np.random.default_rng(5)
+        normals = base.normals + rng.normal(scale=0.05, size=base.normals.shape)
+        soup = TriangleSoup(base.positions + rng.normal(scale=0.003, size=base.positions.shape),
+                            normals / np.linalg.norm(normals, axis=2, keepdims=True), base.uvs, base.tangents)
+    else:
+        soup = {"torus": lambda: torus_mesh(48, 24), "sphere": lambda: sphere_mesh(40, 20),
+                "ellipsoid": lambda: ellipsoid_mesh(40, 20)}[surface]()
+    size = 96
+    kernels = accel.loaded()
+    assert kernels.compiled
+    numpy_setup, compiled_setup = RasterSetup(soup.uvs, size, size), RasterSetup(soup.uvs, size, size, kernels=kernels)
+    reference, fast = smooth.SmoothSurface(soup, numpy_setup), smooth.SmoothSurface(soup, compiled_setup)
+    assert {name: rows.start for name, (rows, _) in fast.layout.items()} == compiled_surface.COLUMNS
+    for name, table in reference.tables.items():
+        np.testing.assert_allclose(fast.tables[name], table, rtol=0, atol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(fast.curved, reference.curved)
+    # the fold check and the base agree but on triangles without area (two corners at one point,
+    # the poles of these meshes), whose tangents' cross product is rounding on one edge
+    np.testing.assert_array_equal(fast.smooth[fast.curved], reference.smooth[fast.curved])
+    fast.smooth = reference.smooth
+    tri, bary = rasterize(numpy_setup, 0, 0, size, size)
+    covered = tri >= 0
+    tri, bary = tri[covered].astype(np.intp), bary[covered]
+    tri, bary = tri[reference.curved[tri]], bary[reference.curved[tri]]
+    uv = np.random.default_rng(2).random((tri.size, 2))
+    for step in (None, smooth.STEPS["float32"]):
+        a = smooth.make_stencil(reference, soup, tri, bary, uv, (size, size), step)
+        b = smooth.make_stencil(fast, soup, tri, bary, uv, (size, size), step)
+        pairs = [(a.base, b.base), (a.base_normal, b.base_normal), (a.step, b.step),
+                 (a.base_differences, b.base_differences)]
+        pairs += [(getattr(d, n), getattr(e, n)) for d, e in zip(a.directions, b.directions)
+                  for n in ("position", "normal", "uv", "barycentric")]
+        for x, y in pairs:
+            np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=0, atol=1e-9)
 
 
 def test_the_kernel_source_holds_no_user_text():
