@@ -88,28 +88,37 @@ def turn(x, a, b):
     return x - (np.einsum("md,md->m", b, x) / np.where(c > 1e-12, c, 1e-12))[:, None] * (a + b)
 
 
-def weld(positions, normals, fast=None):
+def weld(positions, normals, fast=None, compiled=None, vertex_index=None):
     """Vertex ids: corners with the same position and the same normal share one: positions
     within ``tolerances.POSITION`` of the mesh's size (:func:`core.weld.vertex_ids`, the seam
     matching's own ids), and normals within ``tolerances.NORMAL`` at one position, so that a
     UV seam's corners split or made by two formulas weld too and a sharp edge keeps its sides
-    apart. ``fast``: the compiled set-up (core.compiled.setup) or None.
+    apart. ``fast``: the compiled set-up (core.compiled.setup) or None; ``compiled``: the bake
+    kernels (their normal_pairs and first_corners) or None; ``vertex_index``: the soup's (t, 3)
+    mesh vertices, or None (see core.weld.exact_ids).
 
     Returns
     -------
     ids : (t, 3) int64
     first : (vertices,) int64, the flat index (corner 3 i + j) of each vertex's first corner
     """
-    vertex = _weld.vertex_ids(positions, fast=fast).ravel()
+    vertex = _weld.vertex_ids(positions, vertex_index, fast=fast).ravel()
     flat = np.ascontiguousarray(normals.reshape(-1, 3) + 0.0)
-    keys = np.ascontiguousarray(np.concatenate([vertex[:, None], flat.view(np.int64)], axis=1))
-    # the exact (vertex, normal) pairs, each row as one opaque value (a one-dimensional unique,
-    # faster than unique over rows), then their normals joined within the tolerance per vertex
-    _, first, inverse = np.unique(keys.view(np.dtype((np.void, 4 * 8))).ravel(), return_index=True,
-                                  return_inverse=True)
+    if compiled is not None:
+        # the same pairs by one pass over the corners (numbered otherwise: the same vertices)
+        first, inverse = compiled.normal_pairs(vertex, flat.view(np.int64), int(vertex.max()) + 1 if vertex.size else 0)
+    else:
+        keys = np.ascontiguousarray(np.concatenate([vertex[:, None], flat.view(np.int64)], axis=1))
+        # the exact (vertex, normal) pairs, each row as one opaque value (a one-dimensional unique,
+        # faster than unique over rows), then their normals joined within the tolerance per vertex
+        _, first, inverse = np.unique(keys.view(np.dtype((np.void, 4 * 8))).ravel(), return_index=True,
+                                      return_inverse=True)
     roots = _weld.near_roots(flat[first], tolerances.NORMAL, group=vertex[first], fast=fast)
     ids = _weld.dense_ids(roots)[inverse.ravel()]
-    _, first = np.unique(ids, return_index=True)
+    if compiled is not None:
+        first = compiled.first_corners(ids, int(ids.max()) + 1 if ids.size else 0)
+    else:
+        _, first = np.unique(ids, return_index=True)
     return ids.reshape(-1, 3), first
 
 
@@ -121,7 +130,7 @@ def tangent_basis(n):
     return p, np.cross(n, p)
 
 
-def corner_operators(positions, normals, kernels=None):
+def corner_operators(positions, normals, kernels=None, vertex_index=None):
     """The vertex operators at each triangle's corners, in the triangle's plane.
 
     Parameters
@@ -130,6 +139,7 @@ def corner_operators(positions, normals, kernels=None):
     kernels : the bake's core.compiled.Kernels, or None (numpy): its compiled set-up welds, its
         bake kernels (core.compiled.surface: face_operators, vertex_means, neighbour_means,
         corner_operators) do the per-triangle and per-vertex work
+    vertex_index : the soup's (t, 3) mesh vertices or None (:func:`weld`)
 
     Returns
     -------
@@ -139,7 +149,7 @@ def corner_operators(positions, normals, kernels=None):
     ok : (t,) bool, triangles with area (the others have no operator)
     """
     compiled = None if kernels is None else kernels.bake
-    ids, first = weld(positions, normals, None if kernels is None else kernels.setup)
+    ids, first = weld(positions, normals, None if kernels is None else kernels.setup, compiled, vertex_index)
     if compiled is not None:
         return _compiled_corner_operators(compiled, positions, normals, ids, first)
     t = positions.shape[0]

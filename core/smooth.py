@@ -128,6 +128,16 @@ def _height_coefficients(P, n):
 
 
 _VANDERMONDE = _vandermonde()
+# the per-triangle tables, in the order of their rows (core.compiled.surface.COLUMNS)
+_SHAPES = (("P0", (3,)), ("dP1", (3,)), ("dP2", (3,)), ("n0", (3,)), ("dn1", (3,)), ("dn2", (3,)), ("cubic", (10,)),
+           ("quadratic", (6,)), ("face", (3,)), ("shape", (3, 3)), ("u", (3,)), ("w", (3,)), ("f", (3,)),
+           ("jacobian", (3, 2)))
+
+
+def _face_normals(P, winding):
+    """(t, 3) unit face normals on the side the UVs wind (tiny for triangles without area)."""
+    face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]) * winding[:, None]
+    return face / np.maximum(np.linalg.norm(face, axis=1), np.finfo(np.float64).tiny)[:, None]
 
 
 class SmoothSurface:
@@ -158,39 +168,65 @@ class SmoothSurface:
         P = soup.positions
         length = np.linalg.norm(soup.normals, axis=2, keepdims=True)
         n = soup.normals / np.where(length > 0, length, 1.0)
-        tables = {"P0": P[:, 0].T.copy(), "dP1": (P[:, 1] - P[:, 0]).T.copy(), "dP2": (P[:, 2] - P[:, 0]).T.copy(),
-                  "n0": n[:, 0].T.copy(), "dn1": (n[:, 1] - n[:, 0]).T.copy(), "dn2": (n[:, 2] - n[:, 0]).T.copy()}
         self.kernels = setup.kernels
-        compiled = self.kernels.bake
-        if compiled is None:
-            tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
-        else:
-            tables["cubic"], tables["quadratic"] = np.empty((10, len(soup))), np.empty((6, len(soup)))
-            compiled.height_coefficients(np.ascontiguousarray(P), np.ascontiguousarray(n), *_VANDERMONDE,
-                                         tables["cubic"], tables["quadratic"])
-        face = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]).T * setup.winding
-        tables["face"] = face / np.maximum(np.linalg.norm(face, axis=0), np.finfo(np.float64).tiny)
-        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels)
-        tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
-        self.curved = area
-        # one (rows, t) array, so that a gather is one take
-        self.layout, rows, start = {}, [], 0
-        for name, a in tables.items():
-            self.layout[name] = (slice(start, start + int(np.prod(a.shape[:-1]))), a.shape[:-1])
-            rows.append(a.reshape(-1, a.shape[-1]))
-            start = self.layout[name][0].stop
-        if compiled is None:
-            self.packed = np.ascontiguousarray(np.concatenate(rows, axis=0))
+        self.layout, start = {}, 0
+        for name, shape in _SHAPES:
+            self.layout[name] = (slice(start, start + int(np.prod(shape))), shape)
+            start += int(np.prod(shape))
+        if self.kernels.bake is None:
+            self.packed = self._numpy_tables(soup, setup, P, n, start)
         else:
             # the compiled kernels read a triangle's coefficients from one row (t, rows)
-            self.by_triangle = np.empty((len(soup), start))
+            self.by_triangle = self._compiled_tables(soup, setup, P, n, start)
             self.packed = self.by_triangle.T
-            for (rows_of, _), a in zip(self.layout.values(), rows):
-                self.packed[rows_of] = a
         self.jacobian = self.tables["jacobian"]
         self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
         self.smooth = np.ones(len(soup), dtype=bool)
         self.smooth = self._followable()
+
+    def _numpy_tables(self, soup, setup, P, n, rows):
+        """The (rows, t) table, array by array (sets ``curved``)."""
+        tables = {"P0": P[:, 0].T, "dP1": (P[:, 1] - P[:, 0]).T, "dP2": (P[:, 2] - P[:, 0]).T,
+                  "n0": n[:, 0].T, "dn1": (n[:, 1] - n[:, 0]).T, "dn2": (n[:, 2] - n[:, 0]).T}
+        tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
+        tables["face"] = _face_normals(P, setup.winding).T
+        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index)
+        tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
+        self.curved = area
+        # one (rows, t) array, so that a gather is one take
+        packed = np.empty((rows, len(soup)))
+        for name, (where, _) in self.layout.items():
+            packed[where] = tables[name].reshape(-1, len(soup))
+        return packed
+
+    def _compiled_tables(self, soup, setup, P, n, rows):
+        """The (t, rows) table, written column by column (the compiled height coefficients and
+        shape operators: core.compiled.surface); sets ``curved``."""
+        t = len(soup)
+        table = np.empty((t, rows))
+
+        def put(name, value):
+            table[:, self.layout[name][0]] = value
+        put("P0", P[:, 0])
+        put("dP1", P[:, 1] - P[:, 0])
+        put("dP2", P[:, 2] - P[:, 0])
+        put("n0", n[:, 0])
+        put("dn1", n[:, 1] - n[:, 0])
+        put("dn2", n[:, 2] - n[:, 0])
+        cubic, quadratic = np.empty((10, t)), np.empty((6, t))
+        self.kernels.bake.height_coefficients(np.ascontiguousarray(P), np.ascontiguousarray(n), *_VANDERMONDE, cubic,
+                                              quadratic)
+        put("cubic", cubic.T)
+        put("quadratic", quadratic.T)
+        put("face", _face_normals(P, setup.winding))
+        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index)
+        put("shape", shape.reshape(t, 9))
+        put("u", u)
+        put("w", w)
+        put("f", f)
+        put("jacobian", _texel_jacobian(setup).reshape(6, t).T)
+        self.curved = area
+        return table
 
     @property
     def tables(self):

@@ -602,9 +602,11 @@ def copy_texels(target_y, target_x, source_y, source_x, m):
 from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are this module
     corner_operators,
     face_operators,
+    first_corners,
     followable,
     height_coefficients,
     neighbour_means,
+    normal_pairs,
     smooth_frames,
     smooth_normals,
     smooth_stencil,

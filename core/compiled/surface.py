@@ -420,3 +420,44 @@ def smooth_normals(differences, rates, base_normal, offsets, normals, bad):
             normals[0, i], normals[1, i], normals[2, i] = gx * s, gy * s, gz * s
         else:
             normals[0, i], normals[1, i], normals[2, i] = n[0], n[1], n[2]
+
+
+@numba.njit(**_JIT)
+def normal_pairs(vertex, bits, vertices):
+    """core.curvature.weld's exact (vertex, normal) pairs of the corners: ``vertex`` (n,) ids in
+    [0, vertices), ``bits`` (n, 3) int64 the float64 bits of their normals. Returns each pair's
+    first corner (p,) and each corner's pair (n,), the pairs numbered in order of first corner
+    (the numpy twin numbers them in sorted order: the same pairs)."""
+    n = vertex.size
+    head = np.full(vertices, -1, np.int64)
+    following = np.empty(n, np.int64)
+    first = np.empty(n, np.int64)
+    pair = np.empty(n, np.int64)
+    count = 0
+    for i in range(n):
+        v = vertex[i]
+        p = head[v]
+        while p >= 0:
+            f = first[p]
+            if bits[f, 0] == bits[i, 0] and bits[f, 1] == bits[i, 1] and bits[f, 2] == bits[i, 2]:
+                break
+            p = following[p]
+        if p < 0:
+            p = count
+            first[p] = i
+            following[p] = head[v]
+            head[v] = p
+            count += 1
+        pair[i] = p
+    return first[:count].copy(), pair
+
+
+@numba.njit(**_JIT)
+def first_corners(ids, count):
+    """The first index of each id (``ids`` (n,) in [0, count), every id present): what
+    ``np.unique(ids, return_index=True)[1]`` gives."""
+    first = np.full(count, -1, np.int64)
+    for i in range(ids.size):
+        if first[ids[i]] < 0:
+            first[ids[i]] = i
+    return first
