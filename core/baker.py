@@ -4,7 +4,6 @@ the seams on a helper thread), then per tile: rasterize, displace, finish (steps
 space, the colours), and the Extend margins.
 """
 
-import dataclasses
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -560,17 +559,15 @@ class Baker:
         """The smooth method's values, or the paper's fans (continued across the seams where the
         tile reads ghost samples); then the vectors, tangent space and the colours."""
         t0 = time.perf_counter()
+        if tile.stencil is not None and self.smooth_encoded:
+            values = self._smooth_normals(tile)
+            t1 = time.perf_counter()
+            self.clock.add("kernel", t1 - t0)
+            self._compiled_encode(tile, values)
+            self.clock.add("encode", time.perf_counter() - t1)
+            return
         if tile.stencil is not None:
             values = self._smooth_values(tile)
-            if self.smooth_encoded:
-                # the displaced normal is the displaced surface's own: encoded with zero shading
-                # and geometric normals, the kernel's step 4 leaves it as it is
-                t1 = time.perf_counter()
-                self.clock.add("kernel", t1 - t0)
-                zero = [np.zeros(tile.covered.shape, dtype=np.float32)] * 3
-                self._compiled_encode(tile, dataclasses.replace(values, shading=zero, geometric=zero))
-                self.clock.add("encode", time.perf_counter() - t1)
-                return
         elif tile.ghost is None:
             values = self._kernels(tile)
         else:
@@ -687,6 +684,33 @@ class Baker:
             geometric_displaced=texels(normals, dtype=np.float32),
             position=base, displaced=displaced, origin=[0.0, 0.0, 0.0])
 
+    def _smooth_normals(self, tile):
+        """:meth:`_smooth_values` of a tile whose one map the compiled kernel encodes: the
+        displaced normals only, as (3, H, W) float32 with zero shading and geometric normals
+        (the kernel's step 4 then leaves the displaced surface's own normal as it is)."""
+        covered, stencil = tile.covered, tile.stencil
+        offsets, rates = tile.rates
+        normals, _, bad = _smooth.displaced_normals(stencil, offsets, rates, self.kernels.bake)
+        count = int(covered.sum())
+        self._count_nonfinite(bad[:count])
+        written = covered.copy()
+        displaced = np.zeros((3,) + covered.shape, dtype=np.float32)
+        for c in range(3):
+            displaced[c][covered] = normals[c, :count]
+        own = None
+        if tile.ghost is not None:
+            valid = ~bad[count:]
+            own = np.full(covered.shape, -1, dtype=np.intp)
+            own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
+            margin = own >= 0
+            picked = own[margin]
+            for c in range(3):
+                displaced[c][margin] = normals[c, count:][picked]
+            written |= margin
+        zero = np.zeros_like(displaced)
+        return _seams.TexelValues(written=written, own=own, shading=zero, geometric=zero,
+                                  geometric_displaced=displaced, position=None, displaced=None, origin=None)
+
     def _count_nonfinite(self, bad):
         count = int(bad.sum())
         if count:
@@ -752,8 +776,9 @@ class Baker:
             if self.settings.space == "TANGENT":
                 normal, tan, bitangents = self._frames(tile, values, box)
                 frames = (np.stack(normal), np.stack(tan), none if bitangents is None else np.stack(bitangents))
-            self.kernels.bake.encode(*(np.stack([c[box] for c in chans]) for chans in
-                               (values.shading, values.geometric, values.geometric_displaced)),
+            self.kernels.bake.encode(*(np.ascontiguousarray(chans[:, box[0], box[1]]) if isinstance(chans, np.ndarray)
+                                       else np.stack([c[box] for c in chans]) for chans in
+                                       (values.shading, values.geometric, values.geometric_displaced)),
                              np.ascontiguousarray(values.written[box]), *frames, self.settings.space == "TANGENT",
                              self.settings.green == "DIRECTX", self.maps["displaced_normal"],
                              x0 + box[1].start, y0 + box[0].start)

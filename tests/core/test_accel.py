@@ -56,6 +56,9 @@ CASES = [
     ("islands", dict(samples=4)),
     ("islands", dict(method="SMOOTH", margin_type="ADJACENT_FACES")),
     ("sphere", dict(method="SMOOTH")),
+    ("torus", dict(method="SMOOTH", green="DIRECTX", bitangent="VERTEX")),
+    ("islands", dict(method="SMOOTH", space="OBJECT", margin_type="ADJACENT_FACES")),
+    ("torus", dict(method="SMOOTH", maps="ALL")),
     ("plane", dict(margin_type="ADJACENT_FACES", samples=4)),
 ]
 SOUPS = {
