@@ -4,6 +4,9 @@
                                         [--no-nodes] [--no-material] [--no-quality]
                                         [--no-fragmented]
     .venv/bin/python tools/benchmark.py --batch [--batch-size 512]   (the batch section alone)
+    .venv/bin/python tools/benchmark.py --goals [--sizes 1024,2048,4096] [--no-dense]
+                                        (the goals of fast defaults alone)
+    .venv/bin/python tools/benchmark.py --goals [--sizes ...]          (the goals of fast defaults alone)
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (the smooth method, tangent space, the displaced normal
@@ -561,6 +564,191 @@ def worker_cycles(size, save=None, expression=None):
             "triangles": triangles, "image": list(image.size)}
 
 
+# ----------------------------------------------------------------------------- the goals
+
+# "Fast by default": ours (the operator's whole job: the median of GOAL_BAKES bakes after a first
+# one, the compile stage apart) against Cycles' Selected-to-Active bake step, in one process,
+# GOAL_ROUNDS rounds each printed; the ratio is the rounds' median
+GOAL_ROUNDS = 3
+GOAL_BAKES = 3
+TARGET_DEFAULTS_SPEEDUP = 10.0
+# bake.py in fresh processes: the dense sphere's bake step against the demo's at DENSE_SIZE, and
+# the first bake after installing against the second
+TARGET_FRESH_DENSE_RATIO = 2.0
+TARGET_FIRST_BAKE_RATIO = 2.0
+TARGET_FIRST_LINE_SECONDS = 2.0
+
+
+def worker_goals(size, rounds):
+    """One process: the demo and its Cycles high-poly built once; per round the defaults and the
+    paper's configuration (median of GOAL_BAKES bakes each) and one Cycles bake step."""
+    from helpers import bake_target, enable_cycles
+    bpy, low = _scene()
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    enable_cycles(bpy)
+    scene = bpy.context.scene
+    scene.render.engine = 'CYCLES'
+    scene.cycles.device = 'CPU'
+    scene.cycles.samples = 1
+    bake_target(bpy, low, size, "cycles_bake")
+    high, _ = subdivided_high_poly(bpy, low)
+    configurations = {"defaults": {}, "paper": PAPER_CONFIGURATION}
+
+    def ours(settings):
+        job = Job(expression=PAPER_EXPRESSION, width=size, height=size, **settings)
+        t0 = time.perf_counter()
+        out = bake_object(low, bpy.context.evaluated_depsgraph_get(), job)
+        return time.perf_counter() - t0 - out.result.timings.get("compile", 0.0), dict(out.result.timings)
+    for settings in configurations.values():
+        ours(settings)  # the first bake: compiles or loads the kernels
+    out = []
+    for r in range(rounds):
+        row = {"round": r + 1}
+        for label, settings in configurations.items():
+            runs = [ours(settings) for _ in range(GOAL_BAKES)]
+            row[label] = _median([t for t, _ in runs])
+            row[label + "_stages"] = {k: _median([st.get(k, 0.0) for _, st in runs]) for k in runs[0][1]}
+        for obj in bpy.context.view_layer.objects:
+            obj.select_set(False)
+        high.select_set(True)
+        low.select_set(True)
+        bpy.context.view_layer.objects.active = low
+        t0 = time.perf_counter()
+        bpy.ops.object.bake(type='NORMAL', normal_space='TANGENT', use_selected_to_active=True, use_cage=False,
+                            cage_extrusion=CAGE_EXTRUSION, max_ray_distance=MAX_RAY_DISTANCE, margin=MARGIN,
+                            target='IMAGE_TEXTURES', use_clear=True)
+        row["cycles"] = time.perf_counter() - t0
+        print(f"# goals {size}: round {r + 1}: defaults {row['defaults']:.2f} s, paper {row['paper']:.2f} s, "
+              f"Cycles bake step {row['cycles']:.2f} s", file=sys.stderr, flush=True)
+        out.append(row)
+    return {"method": "goals", "size": size, "rounds": out}
+
+
+def report_goals(results):
+    lines = ["", f"Fast by default: ours (the operator's whole job, median of {GOAL_BAKES} bakes after a first one, "
+             "the compile stage apart) against Cycles' Selected-to-Active bake step of the 3-level high-poly, in one "
+             f"process per size; each round printed, the ratio the rounds' median (target at least "
+             f"{TARGET_DEFAULTS_SPEEDUP:.0f}x for both):", "",
+             "| size | round | defaults (s) | paper's configuration (s) | Cycles bake step (s) | defaults ratio "
+             "| paper ratio |", "|---:|---:|---:|---:|---:|---:|---:|"]
+    verdicts = []
+    for size, r in sorted(results.items()):
+        ratios = {"defaults": [], "paper": []}
+        for row in r["rounds"]:
+            for k in ratios:
+                ratios[k].append(row["cycles"] / row[k])
+            lines.append(f"| {size} | {row['round']} | {row['defaults']:.2f} | {row['paper']:.2f} | "
+                         f"{row['cycles']:.2f} | {ratios['defaults'][-1]:.1f}x | {ratios['paper'][-1]:.1f}x |")
+        med = {k: _median(v) for k, v in ratios.items()}
+        lines.append(f"| {size} | median | | | | **{med['defaults']:.1f}x** | **{med['paper']:.1f}x** |")
+        for k, v in med.items():
+            verdicts.append(f"{k} at {size}: {v:.1f}x ({'met' if v >= TARGET_DEFAULTS_SPEEDUP else 'NOT met'})")
+    lines.append("")
+    for size, r in sorted(results.items()):
+        stages = r["rounds"][-1]["defaults_stages"]
+        lines.append(f"- The defaults' stages at {size} (CPU s summed over the threads, last round): "
+                     + ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "compile") + ".")
+    lines += ["", "Goals: " + "; ".join(verdicts) + "."]
+    return "\n".join(lines)
+
+
+def _bake_py(args, env=None, cwd=None, script=None):
+    """bake.py in a fresh process: (wall s, its printed steps {mesh, bake}, seconds to its first
+    progress line or None)."""
+    cmd = [sys.executable, script or os.path.join(ROOT, "bake.py"), "--", *args]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd,
+                            env=None if env is None else {**os.environ, **env})
+    first, lines = None, []
+    for line in proc.stdout:
+        if first is None and line.startswith("bake:"):
+            first = time.perf_counter() - t0
+        lines.append(line)
+    proc.wait()
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError("".join(lines[-20:]))
+    steps = {}
+    for line in lines:
+        if line.strip().startswith("steps (s):"):
+            for part in line.split(":", 1)[1].split(","):
+                name, value = part.split()
+                steps[name] = float(value)
+    return wall, steps, first
+
+
+def worker_fresh(size, repeats):
+    """bake.py in fresh processes (as users and farm jobs run it), one warm-up process first: the
+    dense sphere (DENSE_SEGMENTS x DENSE_RINGS) against the demo, the defaults and the paper's
+    configuration; and the first bake after installing: a new copy of the project with both
+    caches empty (numba's beside the code, the expressions' in DNB_CACHE_DIR), against the same
+    command again."""
+    _load_package()
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    folder = tempfile.mkdtemp(prefix="dnb_fresh_")
+    try:
+        blend = os.path.join(folder, "dense.blend")
+        code = (f"import bpy\nbpy.ops.wm.read_homefile(app_template='')\n"
+                "[bpy.data.objects.remove(o) for o in list(bpy.data.objects)]\n"
+                f"bpy.ops.mesh.primitive_uv_sphere_add(segments={DENSE_SEGMENTS}, ring_count={DENSE_RINGS})\n"
+                "bpy.context.active_object.name = 'Dense'\nbpy.context.active_object.data.shade_smooth()\n"
+                f"bpy.ops.wm.save_as_mainfile(filepath={blend!r})\n")
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=600)
+        paper = ["--method", "paper", "--margin-type", "extend"]
+        cases = {("dense", "defaults"): ["--blend", blend, "--object", "Dense", "--expr", PAPER_EXPRESSION],
+                 ("demo", "defaults"): ["--demo"]}
+        cases[("dense", "paper")] = cases[("dense", "defaults")] + paper
+        cases[("demo", "paper")] = cases[("demo", "defaults")] + paper
+        out = {"cases": {}}
+        for (which, config), args in cases.items():
+            args = [*args, "--size", str(size), "--quiet"]
+            _bake_py(args)  # the warm-up process
+            runs = [_bake_py(args)[1] for _ in range(repeats)]
+            out["cases"][f"{which} {config}"] = {k: _median([r[k] for r in runs]) for k in ("mesh", "bake")}
+            print(f"# fresh {which} {config}: bake step {out['cases'][f'{which} {config}']['bake']:.2f} s",
+                  file=sys.stderr, flush=True)
+        copy = os.path.join(folder, "copy")
+        shutil.copytree(ROOT, copy, ignore=shutil.ignore_patterns(".git", ".venv*", "__pycache__", "out", "dist",
+                                                                  "*.pyc"))
+        env = {"DNB_CACHE_DIR": os.path.join(folder, "cache")}
+        script = os.path.join(copy, "bake.py")
+        first = _bake_py(["--demo"], env=env, script=script)
+        second = _bake_py(["--demo"], env=env, script=script)
+        out["first"] = {"wall": first[0], "line": first[2], "bake": first[1].get("bake")}
+        out["second"] = {"wall": second[0], "line": second[2], "bake": second[1].get("bake")}
+        return {"method": "fresh", "size": size, "repeats": repeats, **out}
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def report_fresh(r):
+    c = r["cases"]
+    lines = ["", f"bake.py in fresh processes at {r['size']} (one warm-up process, then the median of "
+             f"{r['repeats']}; the bake step it prints, the mesh step beside it):", "",
+             "| case | mesh step (s) | bake step (s) | against the demo |", "|---|---:|---:|---:|"]
+    verdicts = []
+    for config in ("defaults", "paper"):
+        demo = c[f"demo {config}"]["bake"]
+        for which in ("demo", "dense"):
+            case = c[f"{which} {config}"]
+            lines.append(f"| {which}, {config} | {case['mesh']:.2f} | {case['bake']:.2f} | "
+                         f"{case['bake'] / demo:.2f}x |")
+        ratio = c[f"dense {config}"]["bake"] / demo
+        verdicts.append(f"dense {config} {ratio:.2f}x ({'met' if ratio <= TARGET_FRESH_DENSE_RATIO else 'NOT met'})")
+    f, s = r["first"], r["second"]
+    ratio = f["wall"] / s["wall"]
+    late = (f["line"] or float("inf")) - (s["line"] or 0.0)
+    lines += ["", f"The first bake after installing (`bake.py -- --demo` from a new copy of the project, both caches "
+              f"empty): {f['wall']:.1f} s, its first progress line at {fmt(f['line'], 1)} s; the same command again: "
+              f"{s['wall']:.1f} s, at {fmt(s['line'], 1)} s: {ratio:.1f}x (target at most "
+              f"{TARGET_FIRST_BAKE_RATIO:.0f}x: {'met' if ratio <= TARGET_FIRST_BAKE_RATIO else 'NOT met'}), its "
+              f"first line {late:.1f} s later (target at most {TARGET_FIRST_LINE_SECONDS:.0f} s: "
+              f"{'met' if late <= TARGET_FIRST_LINE_SECONDS else 'NOT met'}).",
+              "", "Goals: " + "; ".join(verdicts) + "."]
+    return "\n".join(lines)
+
+
 # ----------------------------------------------------------------------------- driver
 
 def run_worker(args, expression=None, env=None):
@@ -648,9 +836,15 @@ def main(argv=None):
     p.add_argument("--batch", action="store_true", help="only the batch section: 16 jobs on 1 and 2 workers and Dask")
     p.add_argument("--no-batch", action="store_true", help="skip the batch section")
     p.add_argument("--batch-size", type=int, default=BATCH_SIZE, help=f"map size of the batch's jobs ({BATCH_SIZE})")
+    p.add_argument("--goals", action="store_true",
+                   help="only the goals of fast defaults: the rounds against Cycles and bake.py in fresh processes")
+    p.add_argument("--no-goals", action="store_true", help="skip the goals section")
     args = p.parse_args(argv)
     if args.batch:
         print(report_batch(run_batch(args.batch_size)))
+        return 0
+    if args.goals and not args.worker:
+        print(run_goals(args))
         return 0
 
     if args.worker:
@@ -671,6 +865,10 @@ def main(argv=None):
             result = worker_dense(size, int(args.worker[3]))
         elif kind == "memory":
             result = worker_memory(size)
+        elif kind == "goals":
+            result = worker_goals(size, int(args.worker[3]))
+        elif kind == "fresh":
+            result = worker_fresh(size, int(args.worker[3]))
         else:
             result = worker_cycles(size, save, args.expression)
         print("RESULT " + json.dumps(result), flush=True)
@@ -741,6 +939,8 @@ def main(argv=None):
     shutil.rmtree(tmp, ignore_errors=True)
     elapsed = time.perf_counter() - started
     print(report(sizes, ours, cycles, repeats, elapsed, args.expression, numpy_path))
+    if not args.no_goals:
+        print(run_goals(args))
     if dense:
         print(report_dense(dense, ours[DENSE_SIZE]))
     if memory:
@@ -758,6 +958,20 @@ def main(argv=None):
     if fragmented:
         print(report_fragmented(fragmented, repeats))
     return 0
+
+
+def run_goals(args):
+    """The goals section: the rounds at each size, then bake.py in fresh processes."""
+    sizes = [int(x) for x in (args.sizes or ("256,512" if args.quick else "1024,2048,4096")).split(",")]
+    results = {}
+    for size in sizes:
+        print(f"# goals {size}x{size} ({GOAL_ROUNDS} rounds)...", file=sys.stderr, flush=True)
+        results[size] = run_worker(["goals", str(size), "-", str(GOAL_ROUNDS)])
+    out = report_goals(results)
+    if not args.no_dense:
+        print(f"# bake.py in fresh processes at {DENSE_SIZE}...", file=sys.stderr, flush=True)
+        out += "\n" + report_fresh(run_worker(["fresh", str(DENSE_SIZE), "-", "3"]))
+    return out
 
 
 # ----------------------------------------------------------------------------- batch
