@@ -243,6 +243,8 @@ def _bake_one(bpy, name, job, args, several):
     from displaced_normals.core.jobs.progress import ProgressPrinter
     from displaced_normals.operators.bridge.job import bake_object
     progress = None if args.quiet else ProgressPrinter(f"bake '{name}':" if several else "bake:")
+    if progress is not None:
+        _say_compiling(job)
     try:
         obj = bpy.data.objects.get(name)
         if obj is None:
@@ -257,6 +259,15 @@ def _bake_one(bpy, name, job, args, several):
     if not args.quiet:
         _print_summary(obj, outcome)
     return True
+
+
+def _say_compiling(job):
+    """The line before a bake that compiles numba's kernels (DNB_ACCEL=numba, numba's cache
+    without them): the bake is silent while they compile."""
+    from displaced_normals.core import compiled
+    if compiled.compiles(job.width * job.height * job.samples):
+        print("compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba: once, "
+              "about 10 to 30 s)...", flush=True)
 
 
 def _check_outputs(path, names):

@@ -38,7 +38,7 @@ from . import memory as _memory
 from . import seams as _seams
 from .baker import TILE_BYTES, TILE_BYTES_SMOOTH, Baker, halo_of
 from .errors import NO_TEXEL, NO_TEXEL_START, BakeCancelled, DisplacementError, MeshError, NoTexelError
-from .schedule import Clock, map_tiles, run, run_split
+from .schedule import Clock, build, map_tiles, run, run_split
 from .settings import BakeSettings
 from .soup import TriangleSoup
 from .uv_tiles import tile_hint
@@ -129,22 +129,25 @@ def iter_bake(soup, displacement, settings):
 def _iter_bake(soup, displacement, settings):
     check_input(soup, settings)
     clock = Clock()
-    baker = Baker(soup, displacement, settings, clock)
+    # a tile of the map holds grid**2 sub-samples per texel: as many points as ``tile``**2
+    tiles = map_tiles(settings.width, settings.height, max(settings.tile // settings.grid, 1))
+    total = 2 * len(tiles)
+    yield 0, total
+    # the set-up (the path's kernels, the rasterizer's set-up, the smooth base) on a thread of its
+    # own: an event loop driving this generator (the interface's modal bake) keeps its ticks
+    baker = yield from build(Baker, soup, displacement, settings, clock, tick=(0, total))
     try:
-        return (yield from _bake_tiles(baker, soup, displacement, settings, clock))
+        return (yield from _bake_tiles(baker, soup, displacement, settings, clock, tiles))
     finally:
         baker.close()
 
 
-def _bake_tiles(baker, soup, displacement, settings, clock):
+def _bake_tiles(baker, soup, displacement, settings, clock, tiles):
     if baker.setup.active.size == 0:
         raise _no_texel(soup)
-    # a tile of the map holds grid**2 sub-samples per texel: as many points as ``tile``**2
-    tiles = map_tiles(settings.width, settings.height, max(settings.tile // settings.grid, 1))
     workers = min(settings.worker_count, len(tiles))
     total = 2 * len(tiles)
     done = 0
-    yield done, total
     order = baker.tile_order(tiles)
     if _displacement.is_exclusive(displacement):
         steps = run(order, baker.tile, 1)

@@ -32,13 +32,31 @@ def map_tiles(width, height, size):
 _TICK = 0.05
 
 
-def wait(future):
-    """Generator: wait for a future, yielding False at every tick; returns its result."""
+def wait(future, tick=False):
+    """Generator: wait for a future, yielding ``tick`` at every tick; returns its result."""
     while True:
         try:
             return future.result(timeout=_TICK)
         except TimeoutError:
-            yield False
+            yield tick
+
+
+def build(fn, *args, tick=False):
+    """Generator: ``fn(*args)`` on a thread of its own (the bake's set-up), yielding ``tick``
+    at every tick while it runs, so that the caller's thread (an event loop's) is never held
+    longer than a tick; returns its result. Closing it waits for ``fn`` to end (a set-up cannot
+    be stopped half-way) and hands its result, if any, to ``close``."""
+    pool = ThreadPoolExecutor(max_workers=1)
+    future = pool.submit(fn, *args)
+    try:
+        return (yield from wait(future, tick))
+    except GeneratorExit:
+        pool.shutdown(wait=True)
+        if future.exception() is None and hasattr(future.result(), "close"):
+            future.result().close()
+        raise
+    finally:
+        pool.shutdown(wait=True)
 
 
 def run(tasks, fn, workers, working=None):

@@ -25,6 +25,8 @@ def register():
 
 
 def unregister():
+    from ..core.compiled import warm_up
+    warm_up.stop()  # a warm-up of numba's kernels under way (core.compiled.warm_up) ends with the extension
     status.unregister()
     props.unregister_properties()
     for cls in reversed(classes):

@@ -34,6 +34,16 @@ def no_event_loop(context):
     return bpy.app.background or context.window is None
 
 
+def warm_up():
+    """In the interface, the first bake after installing takes the numpy path while numba's
+    kernels compile in a process of their own for the later bakes (core.compiled.start_warm_up:
+    at most once per install, ended with Blender); never in background mode (blender -b, the bpy
+    module, farm jobs), whose bakes take the numpy path until ``DNB_ACCEL=numba`` compiles them."""
+    if not bpy.app.background:
+        from ..core import compiled
+        compiled.start_warm_up()
+
+
 def _alive(datablock):
     """False once Blender has freed the data-block behind a Python reference."""
     try:
@@ -64,6 +74,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         from ..core.io import paths
         from .bridge.job import BakeRun, Job
         status.clear(context.scene)
+        warm_up()
         job = Job.from_settings(context.scene.displaced_normals)
         obj = context.active_object
         # {object} in the file's or a folder's name stands for the object's name, as in Bake Selected

@@ -55,6 +55,7 @@ class SelectedBake:
         from dataclasses import replace
 
         from .bridge.job import BakeRun
+        single.warm_up()
         while self.next < len(self.objects):
             obj = self.objects[self.next]
             self.next += 1

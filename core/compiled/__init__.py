@@ -11,6 +11,13 @@ by numba from there, so a later session reads them instead of compiling them aga
 
 ``DNB_ACCEL=numpy`` in the environment forces the numpy path.
 
+The first bake after installing (numba's cache of this copy of the code empty) takes the
+numpy path, with the same maps, instead of compiling for seconds without a word: whether the
+cache is warm is told without importing numba (:mod:`core.compiled.warm_up`), and the kernels
+are compiled into it by a process of their own (:func:`start_warm_up`: the interface starts
+it, background mode never does) or, with ``DNB_ACCEL=numba``, by the bake itself. A cache warmed
+for the bake's kernels but not the set-up's gives the compiled path with numpy's set-up.
+
 Each bake asks :func:`decide` which path it takes (the one place it is decided) and hands the
 :class:`Kernels` it gets to every stage. The answer is recorded: :func:`paths_taken` lists them
 since :func:`reset`, which also forgets the loaded kernels, so that the next bake decides as in a
@@ -23,17 +30,27 @@ import sys
 import threading
 import time
 
+from . import warm_up
+
 _lock = threading.Lock()
 _state = {}
 # the path of every bake since the last reset(), in the order they were decided
 _taken = []
 
 
+def mode():
+    """``DNB_ACCEL``: 'numpy' (the numpy path), 'numba' (the compiled path, compiling what numba's
+    cache lacks in the bake) or 'auto' (anything else: the compiled path once numba's cache holds
+    the kernels)."""
+    value = os.environ.get("DNB_ACCEL", "").strip().lower()
+    return value if value in ("numpy", "numba") else "auto"
+
+
 def _load():
     """(numba module or None, reason text); imported once per process."""
     with _lock:
         if "numba" not in _state:
-            if os.environ.get("DNB_ACCEL", "").strip().lower() == "numpy":
+            if mode() == "numpy":
                 _state["numba"], _state["reason"] = None, "DNB_ACCEL=numpy"
             else:
                 t0 = time.perf_counter()
@@ -55,7 +72,7 @@ def available():
 
 
 def path():
-    """The path bakes take: 'numba' or 'numpy'."""
+    """The path bakes take where numba's cache holds the kernels: 'numba' or 'numpy'."""
     return "numba" if available() else "numpy"
 
 
@@ -74,8 +91,62 @@ def why_numpy(texels=None):
         return _state["reason"]
     if texels is not None and texels < LOAD_FROM and "kernels" not in _state:
         return "a small bake: numba is loaded by bakes of 512 x 512 texels or more"
+    if cold():
+        return COLD + (": a background process is compiling them" if warm_up.running() else
+                       ": DNB_ACCEL=numba compiles them in the bake")
     numba, reason = _load()
     return reason if numba is None else "the numpy path was asked for"
+
+
+# why the first bake after installing takes the numpy path (why_numpy), and its compiled set-up
+COLD = "numba's kernels are not compiled yet, the first bake after installing"
+SETUP_COLD = " (the set-up by numpy: numba's set-up kernels are not compiled yet)"
+
+
+def cache_root():
+    """The extension's folder in the user's cache folder: ``DNB_CACHE_DIR``, else
+    ``displaced_normals`` under XDG_CACHE_HOME or ~/.cache, ~/Library/Caches, %LOCALAPPDATA%."""
+    folder = os.environ.get("DNB_CACHE_DIR", "").strip()
+    if folder:
+        return folder
+    if sys.platform == "win32":
+        root = os.environ.get("LOCALAPPDATA") or os.path.expanduser("~\\AppData\\Local")
+    elif sys.platform == "darwin":
+        root = os.path.expanduser("~/Library/Caches")
+    else:
+        root = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+    return os.path.join(root, "displaced_normals")
+
+
+def cold(part="bake"):
+    """True where a bake would find numba's cache without ``part``'s kernels ('bake', or
+    'setup': core.compiled.setup), none being loaded, and would take the numpy path (numpy's
+    set-up) rather than compile them: numba is installed, DNB_ACCEL is neither numpy nor numba,
+    and no process has recorded them in the cache (core.compiled.warm_up). Told without
+    importing numba."""
+    if ("kernels" if part == "bake" else "setup") in _state or mode() != "auto":
+        return False
+    if "numba" in _state and _state["numba"] is None:
+        return False
+    return warm_up.numba_version() is not None and not warm_up.is_warm(part, cache_root())
+
+
+def compiles(texels):
+    """True where a bake of ``texels`` sub-samples will compile the bake's kernels (numba's cache
+    lacks them and DNB_ACCEL=numba asks for the compiled path): a front end says so before."""
+    if "kernels" in _state or mode() != "numba" or texels < LOAD_FROM or _state.get("forced"):
+        return False
+    return warm_up.numba_version() is not None and not warm_up.is_warm("bake", cache_root())
+
+
+def start_warm_up():
+    """Start the background warm-up where numba's cache lacks the kernels (the bake's or the
+    set-up's; core.compiled.warm_up.start, at most once per install): the interface does at a
+    bake, never background mode (blender -b, the bpy module, farm jobs) nor the tests, unless
+    asked. Returns the process or None."""
+    if mode() != "auto" or not (cold("bake") or cold("setup")):
+        return None
+    return warm_up.start(cache_root(), __name__.rsplit(".", 2)[0])
 
 
 def _warm(k):
@@ -173,6 +244,7 @@ def load_kernels(texels=None):
         t0 = time.perf_counter()
         from . import kernels as compiled_kernels
         _warm(compiled_kernels)
+        warm_up.record("bake", compiled_kernels, cache_root())
         _state["kernels"] = compiled_kernels
         return compiled_kernels, time.perf_counter() - t0 + _state.pop("import_seconds", 0.0)
 
@@ -226,15 +298,19 @@ def decide(texels, triangles):
     """A bake's path, decided here once for every bake (core.baker, for core.pipeline; the UDIM tiles and every
     front end bake through it) and recorded for :func:`paths_taken`: a :class:`Kernels` for a
     bake of ``texels`` sub-samples of a mesh of ``triangles`` (the compiled set-up from
-    SETUP_FROM triangles, or once loaded; :func:`load_kernels`, :func:`load_setup`)."""
-    fast, seconds = load_kernels(texels)
-    if fast is not None:
+    SETUP_FROM triangles, or once loaded; :func:`load_kernels`, :func:`load_setup`). Where numba's
+    cache lacks the kernels (:func:`cold`) the bake takes the numpy path, and numpy's set-up where
+    it lacks the set-up's."""
+    waits = not _state.get("forced") and texels >= LOAD_FROM and cold("bake")
+    fast, seconds = (None, 0.0) if waits else load_kernels(texels)
+    setup_cold = fast is not None and triangles >= SETUP_FROM and cold("setup")
+    if fast is not None and not setup_cold:
         seconds += load_setup(triangles)
     with _lock:
         _taken.append("numpy" if fast is None else "numba")
     if fast is None:
         return Kernels(path=f"numpy ({why_numpy(texels)})", seconds=seconds)
-    return Kernels(fast, _state.get("setup"), describe(), seconds)
+    return Kernels(fast, _state.get("setup"), describe() + (SETUP_COLD if setup_cold else ""), seconds)
 
 
 def loaded():
@@ -276,6 +352,7 @@ def load_setup(triangles=None):
         t0 = time.perf_counter()
         from . import setup as compiled_setup
         _warm_setup(compiled_setup)
+        warm_up.record("setup", compiled_setup, cache_root())
         _state["setup"] = compiled_setup
         return time.perf_counter() - t0
 
@@ -316,19 +393,8 @@ def expression_kernel(expression, grid=False, compile=False):
 
 
 def cache_folder():
-    """Where expression kernels are kept between sessions: ``DNB_CACHE_DIR``, else the user's
-    cache folder (XDG_CACHE_HOME or ~/.cache, ~/Library/Caches, %LOCALAPPDATA%) under
-    ``displaced_normals/expressions``."""
-    folder = os.environ.get("DNB_CACHE_DIR", "").strip()
-    if not folder:
-        if sys.platform == "win32":
-            root = os.environ.get("LOCALAPPDATA") or os.path.expanduser("~\\AppData\\Local")
-        elif sys.platform == "darwin":
-            root = os.path.expanduser("~/Library/Caches")
-        else:
-            root = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-        folder = os.path.join(root, "displaced_normals")
-    return os.path.join(folder, "expressions")
+    """Where expression kernels are kept between sessions: ``expressions`` in :func:`cache_root`."""
+    return os.path.join(cache_root(), "expressions")
 
 
 def _source_module(source):
