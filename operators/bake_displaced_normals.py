@@ -39,9 +39,14 @@ def warm_up():
     kernels compile in a process of their own for the later bakes (core.compiled.start_warm_up:
     at most once per install, ended with Blender); never in background mode (blender -b, the bpy
     module, farm jobs), whose bakes take the numpy path until ``DNB_ACCEL=numba`` compiles them."""
-    if not bpy.app.background:
+    if not in_background():
         from ..core import compiled
         compiled.start_warm_up()
+
+
+def in_background():
+    """True in background mode (``blender -b``, the bpy module)."""
+    return bool(bpy.app.background)
 
 
 def _alive(datablock):

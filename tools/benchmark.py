@@ -564,12 +564,15 @@ def worker_cycles(size, save=None, expression=None):
 # ----------------------------------------------------------------------------- driver
 
 def run_worker(args, expression=None, env=None):
-    """Run one measurement in a fresh interpreter; returns its JSON result."""
+    """Run one measurement in a fresh interpreter; returns its JSON result. The compiled path
+    unless ``env`` says DNB_ACCEL=numpy: DNB_ACCEL=numba, so that a checkout's first run
+    compiles the kernels (a compile stage of its own) rather than bake by numpy while numba's
+    cache is cold."""
     cmd = [sys.executable, os.path.abspath(__file__)]
     if expression:
         cmd += ["--expression", expression]
     cmd += ["--worker"] + args
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=None if env is None else {**os.environ, **env})
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "DNB_ACCEL": "numba", **(env or {})})
     for line in reversed(proc.stdout.splitlines()):
         if line.startswith("RESULT "):
             return json.loads(line[len("RESULT "):])

@@ -7,7 +7,8 @@
 ``bake`` runs the checkout at DIR (its own ``bake.py``, each bake in a fresh process of
 PYTHON) over a fixed set of cases and writes every case's multi-layer EXR (``--maps all``)
 into OUTDIR: ``<case>-numpy.exr`` (``DNB_ACCEL=numpy``: the numpy path) and
-``<case>-numba.exr`` (without it: the compiled path, which 512 x 512 bakes take), UDIM cases
+``<case>-numba.exr`` (``DNB_ACCEL=numba``: the compiled path, compiling the kernels where the
+tree's numba cache lacks them), UDIM cases
 as ``<case>-<accel>.<tile>.exr``. First it builds OUTDIR/cases.blend (Suzanne with Smart UV
 seams and a displacement material, a UV sphere, a grid whose UVs span tiles 1001 and 1002,
 and the Geometry Nodes group "Bumps"; the sphere's faces in a canonical order, as Blender's
@@ -207,8 +208,9 @@ def _env(accel):
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
     env.pop("DNB_ACCEL", None)
-    if accel == "numpy":
-        env["DNB_ACCEL"] = "numpy"
+    # numba: compiled whatever numba's cache of the tree holds (by default a tree's first bakes
+    # take the numpy path until a process has compiled the kernels: core/compiled/warm_up.py)
+    env["DNB_ACCEL"] = "numpy" if accel == "numpy" else "numba"
     return env
 
 
@@ -291,7 +293,7 @@ def bake_case(python, tree, out, blend, case, accel, check_path, cwd):
     if not check_path:
         cmd.append("--quiet")
     p, seconds = _run(cmd, _env(accel), cwd)
-    record = {"case": name, "command": cmd, "DNB_ACCEL": "numpy" if accel == "numpy" else None,
+    record = {"case": name, "command": cmd, "DNB_ACCEL": "numpy" if accel == "numpy" else "numba",
               "seconds": round(seconds, 2), "returncode": p.returncode}
     if p.returncode != 0:
         _report_failure(name, cmd, p)

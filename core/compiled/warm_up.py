@@ -176,16 +176,44 @@ def _attempt_path(root, key):
 
 
 def _claim(root, key):
-    """Make the attempt file exclusively; False where another warm-up has it."""
+    """Make the attempt file exclusively (holding this process's id); False where another
+    warm-up has it. An attempt whose process has ended without a word (a crash of its parent:
+    POSIX only) is taken over."""
     path = _attempt_path(root, key)
+    for _ in range(2):
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            if not _abandoned(path):
+                return False
+            _remove(path)
+            continue
+        except OSError:
+            return False
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()}\n")
+        return True
+    return False
+
+
+def _abandoned(path):
+    """True for an attempt file naming a process that no longer runs (not one that says its
+    warm-up failed, and never on Windows, where no process is asked)."""
     try:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        with open(path, encoding="ascii") as f:
+            text = f.read().strip()
+    except (OSError, ValueError):
+        return False
+    if os.name != "posix" or not text.isdecimal():
+        return False
+    try:
+        os.kill(int(text), 0)
+    except ProcessLookupError:
+        return True
     except OSError:
         return False
-    with os.fdopen(fd, "w") as f:
-        f.write(f"{os.getpid()}\n")
-    return True
+    return False
 
 
 def _python():
@@ -231,9 +259,19 @@ def start(root, package):
 
 def _settle(process, root, key):
     """When the warm-up ends by itself: its attempt file goes where it succeeded (the marker
-    says the rest) and stays where it failed."""
-    if process.wait() == 0:
-        _remove(_attempt_path(root, key))
+    says the rest) and says so where it failed, so that this install is not tried again."""
+    code = process.wait()
+    with _lock:
+        if _running.get("process") is not process:
+            return  # stopped (stop): its attempt is freed there
+        if code == 0:
+            _remove(_attempt_path(root, key))
+            return
+        try:
+            with open(_attempt_path(root, key), "w", encoding="ascii") as f:
+                f.write(f"failed ({code})\n")
+        except OSError:
+            pass
 
 
 def _remove(path):

@@ -29,6 +29,30 @@ def test_bake_py_says_which_path_ran(tmp_path):
     assert "path: numpy (a small bake: numba is loaded by bakes of 512 x 512 texels or more)" in stdout
 
 
+def test_bake_py_after_installing_takes_the_numpy_path_until_asked(tmp_path):
+    """A cache folder whose marker says nothing of the kernels (the first bake after installing):
+    bake.py (background mode) takes the numpy path and starts no warm-up; DNB_ACCEL=numba
+    compiles them in the bake, saying so first, and records them: the next bake takes numba."""
+    from helpers import bake_py
+    env = dict(os.environ, DNB_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("DNB_ACCEL", None)
+    args = ("--demo", "--size", "512", "--method", "paper")
+    code, stdout, stderr = bake_py(*args, env=env)
+    assert code == 0, stderr
+    assert ("path: numpy (numba's kernels are not compiled yet, the first bake after installing: "
+            "DNB_ACCEL=numba compiles them in the bake)") in stdout
+    assert "compiling" not in stdout and not (tmp_path / "cache" / "kernels").exists()
+    code, stdout, stderr = bake_py(*args, env=dict(env, DNB_ACCEL="numba"))
+    assert code == 0, stderr
+    lines = stdout.splitlines()
+    assert lines[0].startswith("compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba")
+    assert f"  path: {accel.describe()}" in lines
+    assert [p.suffix for p in (tmp_path / "cache" / "kernels").iterdir()] == [".json"]
+    code, stdout, stderr = bake_py(*args, env=env)
+    assert code == 0, stderr
+    assert f"  path: {accel.describe()}" in stdout.splitlines() and "compiling" not in stdout
+
+
 @pytest.mark.bake_path("both")
 @pytest.mark.parametrize("config", [dict(method="PAPER", margin_type="EXTEND"),
                                     dict(method="PAPER", margin_type="ADJACENT_FACES", space="OBJECT"),

@@ -2,9 +2,11 @@
 the test plays it, sending timer and Esc events to the operator's own invoke() and modal()."""
 
 import os
+import time
 import types
 
 import numpy as np
+import pytest
 
 from helpers import add_grid, add_sphere, image_rgb, move_uvs_raw
 
@@ -247,3 +249,68 @@ def test_bake_selected_refusal_starts_nothing(bpy, tmp_path, monkeypatch):
     assert ctx.window_manager.timers == 0 and ctx.window_manager.handlers == 0
     assert op.reports == [({'ERROR'}, "Several objects bake into one file: put {object} in the file name")]
     assert os.listdir(tmp_path) == []
+
+
+def _cold_cache(tmp_path, monkeypatch):
+    """numba's cache told cold (a fresh cache folder for the marker), nothing loaded, the path
+    chosen as by default; skips without numba."""
+    from displaced_normals.core import compiled
+    monkeypatch.setenv("DNB_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("DNB_ACCEL", raising=False)
+    compiled.reset()
+    if not compiled.cold("bake"):
+        pytest.skip(f"no compiled path to warm up: {compiled.describe()}")
+    return compiled, tmp_path / "cache" / "kernels"
+
+
+def test_the_first_interface_bake_after_installing_holds_no_step_long(bpy, tmp_path, monkeypatch):
+    """The demo at the defaults (1024 x 1024, the smooth method), the first bake after
+    installing: numba's kernels compile in a process of their own while the bake takes the
+    numpy path, and neither invoke() nor any timer event holds the interpreter over 0.25 s.
+    invoke() reads the mesh (Blender's data, on this thread): its bound is on this thread's CPU
+    time, which a loaded machine does not stretch; a timer event's is on the wall clock."""
+    from displaced_normals.core.compiled import warm_up
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators import bake_displaced_normals as module
+    from displaced_normals.operators.bridge import demo
+    compiled, kernels = _cold_cache(tmp_path, monkeypatch)
+    demo.build_demo_object(bpy.context)
+    props = bpy.context.scene.displaced_normals
+    props.expression, props.width, props.height = PAPER_EXPRESSION, demo.DEMO_SIZE, demo.DEMO_SIZE
+    monkeypatch.setattr(module, "synchronous", lambda context: False)
+    monkeypatch.setattr(module, "in_background", lambda: False)  # the interface's case
+    ctx, op = _Context(bpy), _operator(bpy)
+    held = []
+    try:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        result = op.invoke(ctx, _event('LEFTMOUSE'))
+        start = (time.thread_time() - c0, time.perf_counter() - t0)
+        assert result == {'RUNNING_MODAL'}
+        assert warm_up.running() and [p.suffix for p in kernels.glob("*.attempt")] == [".attempt"]
+        while result == {'RUNNING_MODAL'}:
+            t0 = time.perf_counter()
+            result = op.modal(ctx, _event('TIMER'))
+            held.append(time.perf_counter() - t0)
+            assert len(held) < 5000
+    finally:
+        warm_up.stop()
+    assert result == {'FINISHED'}
+    assert compiled.paths_taken() == ["numpy"]
+    assert tuple(bpy.data.images[f"{demo.DEMO_NAME}_displaced_normal"].size) == (demo.DEMO_SIZE, demo.DEMO_SIZE)
+    assert start[0] <= 0.25, f"invoke: {start[0]:.3f} s of CPU time ({start[1]:.3f} s on the wall clock)"
+    assert max(held) <= 0.25, sorted(held)[-5:]
+    assert len(held) > 10  # the bake took many timer events
+
+
+def test_background_mode_starts_no_warm_up(bpy, tmp_path, monkeypatch):
+    """blender -b, the bpy module, the tests: the first bake after installing takes the numpy
+    path and starts no process."""
+    from displaced_normals.core.compiled import warm_up
+    compiled, kernels = _cold_cache(tmp_path, monkeypatch)
+    add_sphere(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.width = props.height = 512
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert bpy.ops.object.bake_displaced_normals_selected() == {'FINISHED'}
+    assert compiled.paths_taken() == ["numpy", "numpy"]
+    assert not warm_up.running() and not kernels.exists()

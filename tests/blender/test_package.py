@@ -245,6 +245,10 @@ def run_installed(zip_path, tmp_path, mode):
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
     env.pop("DNB_ACCEL", None)  # the path is chosen by what is installed
+    if mode == "accel":
+        # a fresh install's first bake takes the numpy path while numba's cache is cold, unless
+        # asked for the compiled path (core/compiled/warm_up.py)
+        env["DNB_ACCEL"] = "numba"
     # every user folder inside tmp_path: BLENDER_USER_RESOURCES roots them all (4.2 to 5.3), and
     # each one is also set on its own
     env["BLENDER_USER_RESOURCES"] = str(user)
