@@ -69,9 +69,12 @@ def install_key():
         return None
     if "sources" not in _memo:
         digest = hashlib.sha256()
-        for name in sorted(PARTS.values()):
-            with open(os.path.join(_HERE, name), "rb") as f:
-                digest.update(hashlib.sha256(f.read()).digest())
+        try:
+            for name in sorted(PARTS.values()):
+                # through the module's loader: the code may be imported from a zip (Dask workers)
+                digest.update(hashlib.sha256(__loader__.get_data(os.path.join(_HERE, name))).digest())
+        except OSError:
+            return None
         _memo["sources"] = digest.hexdigest()
     parts = (_HERE, _memo["sources"], sys.version, getattr(sys, "abiflags", ""), version,
              os.environ.get("NUMBA_CACHE_DIR", ""))
