@@ -243,8 +243,7 @@ def _bake_one(bpy, name, job, args, several):
     from displaced_normals.core.jobs.progress import ProgressPrinter
     from displaced_normals.operators.bridge.job import bake_object
     progress = None if args.quiet else ProgressPrinter(f"bake '{name}':" if several else "bake:")
-    if progress is not None:
-        _say_compiling(job)
+    _say_compiling(not args.quiet)
     try:
         obj = bpy.data.objects.get(name)
         if obj is None:
@@ -261,13 +260,18 @@ def _bake_one(bpy, name, job, args, several):
     return True
 
 
-def _say_compiling(job):
-    """The line before a bake that compiles numba's kernels (DNB_ACCEL=numba, numba's cache
-    without them): the bake is silent while they compile."""
+_COMPILING = {
+    "bake": "compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba: once, about 10 to 30 s)...",
+    "setup": "compiling numba's set-up kernels (the first mesh of 250,000 triangles or more after installing, "
+             "DNB_ACCEL=numba: once, about 15 to 45 s)...",
+}
+
+
+def _say_compiling(say):
+    """A line when a bake compiles numba's kernels (DNB_ACCEL=numba, numba's cache without
+    them): its progress lines stop while they compile."""
     from displaced_normals.core import compiled
-    if compiled.compiles(job.width * job.height * job.samples):
-        print("compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba: once, "
-              "about 10 to 30 s)...", flush=True)
+    compiled.announce((lambda part: print(_COMPILING[part], flush=True)) if say else None)
 
 
 def _check_outputs(path, names):

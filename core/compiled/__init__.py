@@ -133,10 +133,29 @@ def cold(part="bake"):
 
 def compiles(texels):
     """True where a bake of ``texels`` sub-samples will compile the bake's kernels (numba's cache
-    lacks them and DNB_ACCEL=numba asks for the compiled path): a front end says so before."""
-    if "kernels" in _state or mode() != "numba" or texels < LOAD_FROM or _state.get("forced"):
+    lacks them and DNB_ACCEL=numba asks for the compiled path)."""
+    return texels >= LOAD_FROM and _compiling("bake")
+
+
+def _compiling(part):
+    """True where loading ``part``'s kernels ('bake' or 'setup') will compile them: DNB_ACCEL=numba
+    and numba's cache without them (as recorded), none loaded, no numpy_path in force."""
+    if ("kernels" if part == "bake" else "setup") in _state or mode() != "numba" or _state.get("forced"):
         return False
-    return warm_up.numba_version() is not None and not warm_up.is_warm("bake", cache_root())
+    return warm_up.numba_version() is not None and not warm_up.is_warm(part, cache_root())
+
+
+def announce(say):
+    """``say(part)`` is called (on the bake's set-up thread) before a bake compiles ``part``'s
+    kernels, 'bake' or 'setup' (:func:`compiles`): a front end without a progress bar says so,
+    as the bake's progress stops while they compile. None: say nothing."""
+    _state["announce"] = say
+
+
+def _announce(part):
+    say = _state.get("announce")
+    if say is not None:
+        say(part)
 
 
 def start_warm_up():
@@ -302,9 +321,13 @@ def decide(texels, triangles):
     cache lacks the kernels (:func:`cold`) the bake takes the numpy path, and numpy's set-up where
     it lacks the set-up's."""
     waits = not _state.get("forced") and texels >= LOAD_FROM and cold("bake")
+    if not waits and compiles(texels):
+        _announce("bake")
     fast, seconds = (None, 0.0) if waits else load_kernels(texels)
     setup_cold = fast is not None and triangles >= SETUP_FROM and cold("setup")
     if fast is not None and not setup_cold:
+        if triangles >= SETUP_FROM and _compiling("setup"):
+            _announce("setup")
         seconds += load_setup(triangles)
     with _lock:
         _taken.append("numpy" if fast is None else "numba")

@@ -45,7 +45,8 @@ def test_bake_py_after_installing_takes_the_numpy_path_until_asked(tmp_path):
     code, stdout, stderr = bake_py(*args, env=dict(env, DNB_ACCEL="numba"))
     assert code == 0, stderr
     lines = stdout.splitlines()
-    assert lines[0].startswith("compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba")
+    assert lines[0].startswith("bake:   0%")  # before the set-up, which compiles the kernels
+    assert lines[1].startswith("compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba")
     assert f"  path: {accel.describe()}" in lines
     assert [p.suffix for p in (tmp_path / "cache" / "kernels").iterdir()] == [".json"]
     code, stdout, stderr = bake_py(*args, env=env)

@@ -47,7 +47,13 @@ def test_a_cold_cache_bakes_by_numpy_with_the_compiled_paths_maps(cache, monkeyp
     # DNB_ACCEL=numba: the bake compiles the kernels (or reads numba's cache) and records them
     monkeypatch.setenv("DNB_ACCEL", "numba")
     assert compiled.compiles(512 * 512) and not compiled.compiles(256 * 256)
-    second = bake(soup, compile_expression(PAPER_EXPRESSION), settings)
+    said = []
+    compiled.announce(said.append)
+    try:
+        second = bake(soup, compile_expression(PAPER_EXPRESSION), settings)
+    finally:
+        compiled.announce(None)
+    assert said == ["bake"]
     assert second.path == compiled.describe() and second.timings["compile"] > 0
     assert_same_maps(second, first)
     # a later process, by default: the cache is warm, the bake takes the compiled path
@@ -61,6 +67,17 @@ def test_a_cold_cache_bakes_by_numpy_with_the_compiled_paths_maps(cache, monkeyp
     kernels = compiled.decide(compiled.LOAD_FROM, compiled.SETUP_FROM)
     assert kernels.compiled and kernels.setup is None
     assert kernels.path == compiled.describe() + " (the set-up by numpy: numba's set-up kernels are not compiled yet)"
+    assert compiled.decide(compiled.LOAD_FROM, compiled.SETUP_FROM - 1).path == compiled.describe()
+    # ...and with DNB_ACCEL=numba the compiled set-up, said first and recorded
+    monkeypatch.setenv("DNB_ACCEL", "numba")
+    compiled.announce(said.append)
+    try:
+        kernels = compiled.decide(compiled.LOAD_FROM, compiled.SETUP_FROM)
+    finally:
+        compiled.announce(None)
+    assert said == ["bake", "setup"] and kernels.setup is not None and kernels.path == compiled.describe()
+    monkeypatch.delenv("DNB_ACCEL")
+    assert not compiled.cold("setup")
 
 
 @needs_numba
