@@ -18,10 +18,11 @@ or Python, makes it cold again.
 which compiles the kernels (the bake's and the set-up's) and writes the marker. At most one
 runs per install key: an attempt file, made exclusively, stands for it until it has ended; it is
 removed when the warm-up succeeded or was stopped by this process's exit (:func:`stop`, run at
-exit), and left where the warm-up itself failed, so that it is not tried again for this
-install. The process ends with its parent: it reads a pipe from the parent, which the system
-closes when the parent ends however it ends, and exits at the end of that pipe. Front ends
-decide when to start it (the interface only, never in background mode: operators/).
+exit), says so where the warm-up itself failed, so that it is not tried again for this install,
+and is taken over where it names a process that no longer runs (its parent crashed). The
+process ends with its parent: it reads a pipe from the parent, which the system closes when the
+parent ends however it ends, and exits at the end of that pipe. Front ends decide when to start
+it (the interface only, never in background mode: operators/).
 
 This module imports nothing of the package at import time (core.compiled imports it).
 """
@@ -113,9 +114,8 @@ def is_warm(part, root):
         return False
     marker = _read_marker(root, key)
     files = marker.get(part)
-    if not isinstance(files, list) or marker.get("numba") != numba_version():
+    if not isinstance(files, list) or not files or marker.get("numba") != numba_version():
         return False
-    # a numba whose dispatchers do not tell their index files: the marker alone counts
     return all(isinstance(p, str) and _index_written_by(p, marker["numba"]) for p in files)
 
 
@@ -133,15 +133,18 @@ def index_files(module):
 
 def record(part, module, root):
     """Write (or extend) the marker: ``part``'s kernels, the loaded ``module``, are in numba's
-    cache. Nothing where it is recorded already or the cache folder cannot be written."""
+    cache. Nothing where it is recorded already, where numba cached none of them (no cache
+    folder it could write: every process compiles them again, so the cache stays cold and bakes
+    take the numpy path) or where the cache folder cannot be written."""
     key = install_key()
-    if key is None or is_warm(part, root):
+    files = index_files(module)
+    if key is None or not files or is_warm(part, root):
         return
     with _lock:
         marker = _read_marker(root, key)
         if marker.get("numba") != numba_version():
             marker = {"numba": numba_version(), "python": sys.version, "folder": _HERE}
-        marker[part] = index_files(module)
+        marker[part] = files
         path = _marker_path(root, key)
         temporary = f"{path}.{os.getpid()}.tmp"
         try:

@@ -114,6 +114,9 @@ def test_the_marker_holds_while_numbas_index_files_do(cache, tmp_path, monkeypat
     # another numba cache folder, another install key: no marker
     index.write_bytes(b"\x8c\x06" + warm_up.numba_version().encode())
     assert warm_up.is_warm("bake", str(cache))
+    _fake_marker(cache, [])  # numba cached none of them (no folder it could write)
+    assert not warm_up.is_warm("bake", str(cache))
+    _fake_marker(cache, [index])
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))
     assert not warm_up.is_warm("bake", str(cache))
 
