@@ -44,13 +44,13 @@ def wait(future, tick=False):
 def build(fn, *args, tick=False):
     """Generator: ``fn(*args)`` on a thread of its own (the bake's set-up), yielding ``tick``
     at every tick while it runs, so that the caller's thread (an event loop's) is never held
-    longer than a tick; returns its result. Closing it waits for ``fn`` to end (a set-up cannot
-    be stopped half-way) and hands its result, if any, to ``close``."""
+    longer than a tick; returns its result. Closing it (or an interrupt while it waits) waits for
+    ``fn`` to end (a set-up cannot be stopped half-way) and closes its result, if any."""
     pool = ThreadPoolExecutor(max_workers=1)
     future = pool.submit(fn, *args)
     try:
         return (yield from wait(future, tick))
-    except GeneratorExit:
+    except BaseException:
         pool.shutdown(wait=True)
         if future.exception() is None and hasattr(future.result(), "close"):
             future.result().close()

@@ -197,3 +197,40 @@ def test_the_warm_up_does_not_outlive_its_parent(cache, tmp_path, monkeypatch, e
     assert process is not None
     warm_up.stop()
     assert process.poll() is not None and not list((cache / "kernels").glob("*.attempt"))
+
+
+def test_the_set_up_runs_beside_the_callers_ticks():
+    """core.schedule.build, the bake's set-up on a thread of its own: the caller gets a tick at
+    least every 50 ms while it runs; closed early, it waits for the set-up and closes what it
+    made, leaving no thread behind."""
+    import threading
+
+    from displaced_normals.core.schedule import build
+
+    class Made:
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    made = []
+
+    def set_up(seconds):
+        time.sleep(seconds)
+        made.append(Made())
+        return made[-1]
+
+    steps = build(set_up, 0.3, tick=(0, 9))
+    ticks, t0 = [], time.perf_counter()
+    try:
+        while True:
+            ticks.append((next(steps), time.perf_counter() - t0))
+    except StopIteration as stop:
+        assert stop.value is made[0] and not made[0].closed
+    assert len(ticks) >= 4 and {t for t, _ in ticks} == {(0, 9)}
+    assert max(b - a for (_, a), (_, b) in zip([(None, 0.0)] + ticks, ticks)) < 0.2
+    before = threading.active_count()
+    steps = build(set_up, 0.3, tick=(0, 9))
+    assert next(steps) == (0, 9)
+    steps.close()
+    assert made[1].closed and threading.active_count() <= before
