@@ -44,6 +44,15 @@ def warm_up():
         compiled.start_warm_up()
 
 
+def warming(result):
+    """The end of a bake's report while numba's kernels compile in the background (the bake took
+    the numpy path for it), else ''."""
+    from ..core.compiled import COLD, WARMING
+    if getattr(result, "path", "").endswith(f"({COLD}{WARMING})"):
+        return "; numba's kernels are compiling in the background for the next bakes"
+    return ""
+
+
 def in_background():
     """True in background mode (``blender -b``, the bpy module)."""
     return bool(bpy.app.background)
@@ -101,7 +110,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             self.report({'WARNING'}, sentence(warning))
         status.set_warnings(context.scene, outcome.warnings)
         self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}{tiles}, "
-                              f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}")
+                              f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}{warming(r)}")
         return {'FINISHED'}
 
     def execute(self, context):

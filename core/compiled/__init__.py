@@ -92,8 +92,10 @@ def why_numpy(texels=None):
     if texels is not None and texels < LOAD_FROM and "kernels" not in _state:
         return "a small bake: numba is loaded by bakes of 512 x 512 texels or more"
     if cold():
-        return COLD + (": a background process is compiling them" if warm_up.running() else
-                       ": DNB_ACCEL=numba compiles them in the bake")
+        log = warm_up.failed(cache_root())
+        if log is not None:
+            return f"numba's kernels could not be compiled in the background (see {log})"
+        return COLD + (WARMING if warm_up.running() else ": DNB_ACCEL=numba compiles them in the bake")
     numba, reason = _load()
     return reason if numba is None else "the numpy path was asked for"
 
@@ -101,6 +103,7 @@ def why_numpy(texels=None):
 # why the first bake after installing takes the numpy path (why_numpy), and its compiled set-up
 COLD = "numba's kernels are not compiled yet, the first bake after installing"
 SETUP_COLD = " (the set-up by numpy: numba's set-up kernels are not compiled yet)"
+WARMING = ": a background process is compiling them"
 
 
 def cache_root():

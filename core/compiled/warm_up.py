@@ -156,6 +156,19 @@ def record(part, module, root):
             return
 
 
+def failed(root):
+    """The log of this install's warm-up where it failed (its attempt file says so), else None."""
+    key = install_key()
+    if key is None:
+        return None
+    try:
+        with open(_attempt_path(root, key), encoding="ascii") as f:
+            text = f.read()
+    except (OSError, ValueError):
+        return None
+    return os.path.join(root, "kernels", key + ".log") if text.startswith("failed") else None
+
+
 def running():
     """True while a warm-up started by this process runs."""
     process = _running.get("process")

@@ -297,6 +297,8 @@ def test_the_first_interface_bake_after_installing_holds_no_step_long(bpy, tmp_p
     assert result == {'FINISHED'}
     assert compiled.paths_taken() == ["numpy"]
     assert tuple(bpy.data.images[f"{demo.DEMO_NAME}_displaced_normal"].size) == (demo.DEMO_SIZE, demo.DEMO_SIZE)
+    info = [text for kinds, text in op.reports if 'INFO' in kinds]
+    assert len(info) == 1 and info[0].endswith("; numba's kernels are compiling in the background for the next bakes")
     assert start[0] <= 0.25, f"invoke: {start[0]:.3f} s of CPU time ({start[1]:.3f} s on the wall clock)"
     assert max(held) <= 0.25, sorted(held)[-5:]
     assert len(held) > 10  # the bake took many timer events

@@ -140,8 +140,11 @@ def test_the_warm_up_runs_once_per_install(cache):
     assert compiled.start_warm_up() is None  # warm: never again
     # a warm-up that failed leaves its attempt: the install is not tried again
     next((cache / "kernels").glob("*.json")).unlink()
-    (cache / "kernels" / f"{warm_up.install_key()}.attempt").write_text("1\n")
+    (cache / "kernels" / f"{warm_up.install_key()}.attempt").write_text("failed (1)\n")
     assert compiled.cold("bake") and compiled.start_warm_up() is None
+    log = cache / "kernels" / f"{warm_up.install_key()}.log"
+    assert compiled.why_numpy(compiled.LOAD_FROM) == (f"numba's kernels could not be compiled in the background "
+                                                       f"(see {log})")
 
 
 PARENT = """
