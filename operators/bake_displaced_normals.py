@@ -34,6 +34,30 @@ def no_event_loop(context):
     return bpy.app.background or context.window is None
 
 
+def warm_up():
+    """In the interface, the first bake after installing takes the numpy path while numba's
+    kernels compile in a process of their own for the later bakes (core.compiled.start_warm_up:
+    at most once per install, ended with Blender); never in background mode (blender -b, the bpy
+    module, farm jobs), whose bakes take the numpy path until ``DNB_ACCEL=numba`` compiles them."""
+    if not in_background():
+        from ..core import compiled
+        compiled.start_warm_up()
+
+
+def warming(result):
+    """The end of a bake's report while numba's kernels compile in the background (the bake took
+    the numpy path for it), else ''."""
+    from ..core.compiled import COLD, WARMING
+    if getattr(result, "path", "").endswith(f"({COLD}{WARMING})"):
+        return "; numba's kernels are compiling in the background for the next bakes"
+    return ""
+
+
+def in_background():
+    """True in background mode (``blender -b``, the bpy module)."""
+    return bool(bpy.app.background)
+
+
 def _alive(datablock):
     """False once Blender has freed the data-block behind a Python reference."""
     try:
@@ -64,6 +88,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         from ..core.io import paths
         from .bridge.job import BakeRun, Job
         status.clear(context.scene)
+        warm_up()
         job = Job.from_settings(context.scene.displaced_normals)
         obj = context.active_object
         # {object} in the file's or a folder's name stands for the object's name, as in Bake Selected
@@ -85,7 +110,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             self.report({'WARNING'}, sentence(warning))
         status.set_warnings(context.scene, outcome.warnings)
         self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}{tiles}, "
-                              f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}")
+                              f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}{warming(r)}")
         return {'FINISHED'}
 
     def execute(self, context):
