@@ -658,8 +658,11 @@ def _bake_py(args, env=None, cwd=None, script=None):
     progress line or None)."""
     cmd = [sys.executable, script or os.path.join(ROOT, "bake.py"), "--", *args]
     t0 = time.perf_counter()
+    # DNB_ACCEL as a user has it (unset: the compiled path once numba's cache holds the kernels)
+    # unless ``env`` sets it
+    base = {k: v for k, v in os.environ.items() if k != "DNB_ACCEL"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd,
-                            env=None if env is None else {**os.environ, **env})
+                            env={**base, **(env or {})})
     first, lines = None, []
     for line in proc.stdout:
         if first is None and line.startswith("bake:"):
@@ -679,11 +682,12 @@ def _bake_py(args, env=None, cwd=None, script=None):
 
 
 def worker_fresh(size, repeats):
-    """bake.py in fresh processes (as users and farm jobs run it), one warm-up process first: the
-    dense sphere (DENSE_SEGMENTS x DENSE_RINGS) against the demo, the defaults and the paper's
+    """bake.py in fresh processes (as users and farm jobs run it), one warm-up process first (with
+    DNB_ACCEL=numba: it compiles what numba's cache lacks), the measured ones as a user runs them:
+    the dense sphere (DENSE_SEGMENTS x DENSE_RINGS) against the demo, the defaults and the paper's
     configuration; and the first bake after installing: a new copy of the project with both
-    caches empty (numba's beside the code, the expressions' in DNB_CACHE_DIR), against the same
-    command again."""
+    caches empty (numba's beside the code, the expressions' and the kernels' marker in
+    DNB_CACHE_DIR), against the same command again."""
     _load_package()
     from displaced_normals.core.expression import PAPER_EXPRESSION
     folder = tempfile.mkdtemp(prefix="dnb_fresh_")
@@ -703,7 +707,7 @@ def worker_fresh(size, repeats):
         out = {"cases": {}}
         for (which, config), args in cases.items():
             args = [*args, "--size", str(size), "--quiet"]
-            _bake_py(args)  # the warm-up process
+            _bake_py(args, env={"DNB_ACCEL": "numba"})  # the warm-up process: compiles what the cache lacks
             runs = [_bake_py(args)[1] for _ in range(repeats)]
             out["cases"][f"{which} {config}"] = {k: _median([r[k] for r in runs]) for k in ("mesh", "bake")}
             print(f"# fresh {which} {config}: bake step {out['cases'][f'{which} {config}']['bake']:.2f} s",

@@ -37,8 +37,9 @@ import sys
 import threading
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
-# the modules whose kernels numba caches, by the marker's part
-PARTS = {"bake": "kernels.py", "setup": "setup.py"}
+# the sources of the kernels numba caches, the bake's (kernels.py, which re-exports the smooth
+# method's of surface.py) and the set-up's: the install key changes with any of them
+SOURCES = ("kernels.py", "setup.py", "surface.py")
 _lock = threading.Lock()
 _memo = {}
 _running = {}
@@ -71,7 +72,7 @@ def install_key():
     if "sources" not in _memo:
         digest = hashlib.sha256()
         try:
-            for name in sorted(PARTS.values()):
+            for name in SOURCES:
                 # through the module's loader: the code may be imported from a zip (Dask workers)
                 digest.update(hashlib.sha256(__loader__.get_data(os.path.join(_HERE, name))).digest())
         except OSError:
