@@ -51,9 +51,9 @@ def _parser():
         kind = {"flag": {"action": "store_true"}, "choice": {"choices": option.choices}}.get(
             option.kind, {"metavar": option.metavar})
         p.add_argument(option.flag, help=option.help, **kind)
-    p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16-bit displaced "
-                                                    "normal); {object} stands for the object's name, <UDIM> the tile; "
-                                                    "without it no file is written")
+    p.add_argument("--output", metavar="PATH", help=".exr (every map as a layer) or .png (16 bits, one map: "
+                                                    "{map} stands for the map's name); {object} stands for the "
+                                                    "object's name, <UDIM> the tile; without it no file is written")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     jobs = p.add_argument_group("job files")
     jobs.add_argument("--jobs", metavar="FILE.toml",
@@ -341,7 +341,9 @@ def _print_summary(obj, outcome):
     if getattr(r, "path", ""):
         print(f"  path: {r.path}")
     for path in outcome.files:
-        print(f"  wrote {path}")
+        scale = outcome.ranges.get(path)
+        print(f"  wrote {path}" + ("" if scale is None else
+                                   f" (range {scale:.6g}: Displacement node Midlevel 0.5, Scale {2 * scale:.6g})"))
 
 
 def _remove_session_folder():

@@ -19,9 +19,9 @@ from . import smooth as _smooth
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize, region_triangles
 from .schedule import timed
-from .settings import NORMAL_MAPS
+from .settings import NORMAL_MAPS, map_channels
 from .tables import channel_tables, corner_views, interpolate, triangle_tables
-from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, TangentFrame, corner_bitangents
+from .tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT, DisplacementFrame, TangentFrame, corner_bitangents
 
 # Tiles keep positions in float64 (relative to a point of the tile) and sum the fans in
 # float32: the arms P_i - P_c are exact enough, and the sums twice as fast.
@@ -38,9 +38,9 @@ TILE_BYTES_SMOOTH = 1600
 
 
 def background(settings, name):
-    """The colour (3,) of a map's texels beyond the margin: the neutral normal, or zero."""
+    """The colour (channels,) of a map's texels beyond the margin: the neutral normal, or zero."""
     if name not in NORMAL_MAPS:
-        return np.zeros(3)
+        return np.zeros(map_channels(name))
     return NEUTRAL_TANGENT if settings.space == "TANGENT" else NEUTRAL_OBJECT
 
 
@@ -49,8 +49,8 @@ def new_outputs(settings):
 
     Returns
     -------
-    maps : dict of name -> (h, w, 3) float32, holding the background (which the texels beyond
-        the margin keep); the normal maps' are views of ``rgba``
+    maps : dict of name -> (h, w, 3) float32 ((h, w, 1) for a scalar map: height), holding the
+        background (which the texels beyond the margin keep); the normal maps' are views of ``rgba``
     rgba : dict of name -> (h, w, 4) float32, the normal maps with alpha 1 (RGBA, so that
         Blender images take the pixels without another copy)
     coverage : (h, w) bool, False
@@ -64,7 +64,7 @@ def new_outputs(settings):
             maps[name] = rgba[name][..., :3]
             maps[name][...] = background(settings, name)
         else:
-            maps[name] = np.zeros((h, w, 3), dtype=np.float32)
+            maps[name] = np.zeros((h, w, map_channels(name)), dtype=np.float32)
     fraction = np.zeros((h, w), dtype=np.float32) if settings.grid > 1 else None
     return maps, rgba, np.zeros((h, w), dtype=bool), fraction
 
@@ -275,7 +275,7 @@ class Baker:
         if seconds:
             clock.add("compile", seconds)
         self.paper_in_one_kernel = (self.kernels.compiled and settings.method == "PAPER" and self.grid == 1
-                           and settings.maps != "ALL")
+                           and settings.map_names == ("displaced_normal",))
 
     def _continue_across_seams(self, soup, clock, adjacency=None):
         """The ghost triangles (core.seams) that continue the surface across the seams: within
@@ -470,7 +470,7 @@ class Baker:
         t0 = time.perf_counter()
         if tile.stencil is not None:
             tile.rates = _smooth.rates(tile.stencil, self.displacement, float(self.settings.scale),
-                                       self.settings.maps == "ALL")
+                                       self.settings.wants_offsets)
             self.clock.add("displace", time.perf_counter() - t0)
             return
         covered = tile.covered
@@ -563,9 +563,10 @@ class Baker:
         vectors = self._vectors(values)
         t1 = time.perf_counter()
         self.clock.add("kernel", t1 - t0)
+        plain = self._displacement_maps(tile, values)
         if self.settings.space == "TANGENT":
             vectors = self._to_tangent_space(tile, vectors, values)
-        self._store(tile, vectors, values)
+        self._store(tile, vectors, values, plain)
         self.clock.add("encode", time.perf_counter() - t1)
 
     def _near_ghosts(self, tile):
@@ -712,15 +713,53 @@ class Baker:
     def _vectors(self, values):
         """Step 4 (the smooth method's displaced normal needs none): the object-space normal maps
         (name -> 3 channel arrays of unit vectors)."""
-        if self.settings.method == "SMOOTH":
-            vectors = {"displaced_normal": values.geometric_displaced}
-        else:
-            vectors = {"displaced_normal": displaced_normals_soa(values.shading, values.geometric,
-                                                                 values.geometric_displaced)}
-        if self.settings.maps == "ALL":
-            vectors.update(normal=values.shading, geometric_normal=values.geometric,
-                           geometric_displaced_normal=values.geometric_displaced)
+        wanted = self.settings.map_names
+        vectors = {}
+        if "displaced_normal" in wanted:
+            vectors["displaced_normal"] = (values.geometric_displaced if self.settings.method == "SMOOTH" else
+                                           displaced_normals_soa(values.shading, values.geometric,
+                                                                 values.geometric_displaced))
+        for name, vec in (("normal", values.shading), ("geometric_normal", values.geometric),
+                          ("geometric_displaced_normal", values.geometric_displaced)):
+            if name in wanted:
+                vectors[name] = vec
         return vectors
+
+    def _offsets(self, tile, values):
+        """The displacement D at the inner texels (3 (h, w) float64 arrays, zero where not written):
+        the smooth method's displaced minus base points; the paper's source offsets of the covered
+        texels and of the baked margin texels' own ghost samples."""
+        if self.settings.method == "SMOOTH":
+            return [d - p for d, p in zip(values.displaced, values.position)]
+        inner = self._inner(tile)
+        out = [np.ascontiguousarray(o[inner]) for o in tile.offset]
+        if values.own is not None and tile.ghost is not None:
+            mask = values.own >= 0
+            picked = values.own[mask]
+            for c in range(3):
+                out[c][mask] = tile.ghost.offset[picked, c]
+        return out
+
+    def _displacement_maps(self, tile, values):
+        """The height and displacement maps of the inner texels (name -> channel arrays), as far
+        as the bake makes them: the height is D along the base normal (the smooth patch's with the
+        smooth method, the shading normal with the paper's), the displacement D in the bake's
+        space (tangent space as Blender's Vector Displacement node reads it)."""
+        settings = self.settings
+        if not settings.wants("height", "displacement"):
+            return {}
+        offsets = self._offsets(tile, values)
+        out = {}
+        if settings.wants("height"):
+            base = values.geometric if settings.method == "SMOOTH" else values.shading
+            out["height"] = [sum(d * n.astype(np.float64) for d, n in zip(offsets, base))]
+        if settings.wants("displacement"):
+            if settings.space == "TANGENT":
+                normal, tan, _ = self._frames(tile, values)
+                sign = np.where(tan[3] < 0, np.float32(-1), np.float32(1))
+                offsets = DisplacementFrame(normal, tan[:3], sign).to_tangent(offsets)
+            out["displacement"] = offsets
+        return out
 
     def _compiled_encode(self, tile, values):
         """Step 4, tangent space and colours of a tile's texel values in one compiled kernel
@@ -782,18 +821,20 @@ class Baker:
             out[name] = ts
         return out
 
-    def _store(self, tile, vectors, values):
-        """Colours of the normal maps and the positions into the tile of the output maps (with
-        sub-samples, the normalized average of each texel's covered sub-samples; a margin
-        texel's, of its baked ones)."""
+    def _store(self, tile, vectors, values, plain=None):
+        """Colours of the normal maps, and the values of the other maps (``plain``: name -> channel
+        arrays; the positions added here), into the tile of the output maps (with sub-samples,
+        the normalized average of each texel's covered sub-samples, a margin texel's of its
+        baked ones; the plain values' average)."""
         x0, y0, x1, y1 = tile.box
         inner = self._inner(tile)
         covered, written = tile.covered[inner], values.written
         out = (slice(y0, y1), slice(x0, x1))
-        positions = {}
-        if self.settings.maps == "ALL":
-            positions = {"position": values.position,
-                         "displaced_position": [d + r for d, r in zip(values.displaced, values.origin)]}
+        positions = dict(plain or {})
+        if self.settings.wants("position"):
+            positions["position"] = values.position
+        if self.settings.wants("displaced_position"):
+            positions["displaced_position"] = [d + r for d, r in zip(values.displaced, values.origin)]
         if self.grid > 1:
             vectors, positions, covered, written = self._average(vectors, positions, covered, written, out)
         for name, vec in vectors.items():
@@ -802,7 +843,7 @@ class Baker:
                 np.copyto(view[..., i], vec[i] * 0.5 + 0.5, where=written)
         for name, chans in positions.items():
             view = self.maps[name][out]
-            for i in range(3):
+            for i in range(len(chans)):
                 np.copyto(view[..., i], chans[i], where=written, casting="unsafe")
         self.coverage[out] = covered
         if self.baked is not None:

@@ -12,11 +12,22 @@ import numpy as np
 from .errors import SettingsError
 
 NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
+# maps of the displacement itself: the height along the base normal (one channel), the offset
+# (object or tangent space, three)
+DISPLACEMENT_MAPS = ("height", "displacement")
 POSITION_MAPS = ("position", "displaced_position")
-ALL_MAPS = NORMAL_MAPS + POSITION_MAPS
+ALL_MAPS = NORMAL_MAPS + DISPLACEMENT_MAPS + POSITION_MAPS
+# the maps a bake makes Blender images of (the positions are in files only)
+IMAGE_MAPS = NORMAL_MAPS + DISPLACEMENT_MAPS
+# the maps of one channel (EXR layer ``<name>.Y``, 16-bit grey PNG); the others have three
+SCALAR_MAPS = ("height",)
+# maps that need the displacement's offsets at the texels (the smooth method evaluates them
+# only then: its normals need only the derivatives)
+OFFSET_MAPS = DISPLACEMENT_MAPS + ("displaced_position",)
 SOURCES = ("EXPRESSION", "NODE_GROUP", "MATERIAL")
 SPACES = ("TANGENT", "OBJECT")
 GREENS = ("OPENGL", "DIRECTX")
+# the two named sets of ``maps``; it may also be a tuple of map names (see :func:`parse_maps`)
 MAP_SETS = ("DISPLACED", "ALL")
 BITANGENTS = ("PIXEL", "VERTEX")
 # Blender's margin types: the surface across the nearest seam, baked (ADJACENT_FACES), or the
@@ -44,11 +55,44 @@ POSITION_MAP_BYTES = 12
 IMAGE_BYTES = 16
 
 
+def map_channels(name):
+    """Channels of a map: 1 for a scalar map, else 3."""
+    return 1 if name in SCALAR_MAPS else 3
+
+
+def map_bytes(name):
+    """Bytes per texel of a baked map."""
+    return NORMAL_MAP_BYTES if name in NORMAL_MAPS else 4 * map_channels(name)
+
+
+def parse_maps(value):
+    """The maps of a bake as :class:`BakeSettings` holds them: ``"DISPLACED"``, ``"ALL"`` or a
+    tuple of map names in file order (:data:`ALL_MAPS`). ``value``: one of those, either set's
+    name in any case, a comma-separated list of names, or a list of names; raises
+    SettingsError for anything else."""
+    if isinstance(value, str):
+        if value.strip().upper() in MAP_SETS:
+            return value.strip().upper()
+        names = [n.strip() for n in value.split(",")]
+    elif isinstance(value, (list, tuple, set, frozenset)) and all(isinstance(n, str) for n in value):
+        names = [n.strip() for n in value]
+    else:
+        raise SettingsError(f"maps must be displaced, all or a list of map names, got {value!r}")
+    names = [n.lower() for n in names if n]
+    unknown = [n for n in names if n not in ALL_MAPS]
+    if unknown or not names:
+        what = f"unknown map '{unknown[0]}'" if unknown else "no map named"
+        raise SettingsError(f"maps: {what}: choose displaced, all or names of {', '.join(ALL_MAPS)}")
+    chosen = tuple(n for n in ALL_MAPS if n in names)
+    return "DISPLACED" if chosen == ("displaced_normal",) else chosen
+
+
 @dataclass
 class BakeSettings:
     """What to bake. Sizes in texels; ``space``, ``green``, ``maps``, ``bitangent``,
     ``margin_type`` and ``method`` are upper-case names (one of SPACES, GREENS, MAP_SETS,
-    BITANGENTS, MARGIN_TYPES, METHODS)."""
+    BITANGENTS, MARGIN_TYPES, METHODS); ``maps`` may also be a tuple of map names (see
+    :func:`parse_maps`, which :meth:`validate` applies)."""
 
     width: int = DEFAULT_SIZE
     height: int = DEFAULT_SIZE
@@ -87,7 +131,8 @@ class BakeSettings:
             raise SettingsError("scale must be finite")
         if self.samples not in SAMPLE_COUNTS:
             raise SettingsError(f"samples must be one of {', '.join(map(str, SAMPLE_COUNTS))}, got {self.samples}")
-        for name, allowed in (("space", SPACES), ("green", GREENS), ("maps", MAP_SETS), ("bitangent", BITANGENTS),
+        self.maps = parse_maps(self.maps)
+        for name, allowed in (("space", SPACES), ("green", GREENS), ("bitangent", BITANGENTS),
                               ("margin_type", MARGIN_TYPES), ("method", METHODS)):
             value = getattr(self, name)
             if value not in allowed:
@@ -104,8 +149,19 @@ class BakeSettings:
     @property
     def map_names(self):
         """The maps this bake makes, in file order."""
-        return ALL_MAPS if self.maps == "ALL" else ("displaced_normal",)
+        maps = parse_maps(self.maps)
+        if maps == "ALL":
+            return ALL_MAPS
+        return ("displaced_normal",) if maps == "DISPLACED" else maps
 
+    def wants(self, *names):
+        """Whether this bake makes any of the maps ``names``."""
+        return any(n in self.map_names for n in names)
+
+    @property
+    def wants_offsets(self):
+        """Whether a map of this bake needs the displacement's offsets at the texels."""
+        return self.wants(*OFFSET_MAPS)
     @property
     def normal_map_names(self):
         return tuple(n for n in self.map_names if n in NORMAL_MAPS)
@@ -121,6 +177,5 @@ class BakeSettings:
 
     def output_bytes(self):
         """Bytes of the baked maps and the coverage mask."""
-        per_texel = sum(NORMAL_MAP_BYTES if n in NORMAL_MAPS else POSITION_MAP_BYTES
-                        for n in self.map_names) + 1 + (4 if self.samples > 1 else 0)  # + coverage
+        per_texel = sum(map_bytes(n) for n in self.map_names) + 1 + (4 if self.samples > 1 else 0)  # + coverage
         return self.width * self.height * per_texel

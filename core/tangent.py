@@ -4,6 +4,11 @@ Per texel, with the interpolated and unnormalized corner normal ``N`` and MikkTS
 ``T`` and the bitangent sign ``s``: ``B = s * cross(N, T)`` and a tangent-space normal ``ts``
 decodes to ``normalize(ts.x T + ts.y B + ts.z N)``. Encoding inverts that 3x3 matrix.
 Colours store ``n * 0.5 + 0.5``.
+
+A tangent-space displacement map is read by Blender's Vector Displacement node (Cycles) in
+another frame: the unit shading normal ``n = normalize(N)``, the same tangent ``T`` and
+``B = s * normalize(cross(n, T))``, and ``D = d.x T + d.y n + d.z B`` (R along the tangent, G
+along the normal, B along the bitangent, nothing normalized): :class:`DisplacementFrame`.
 """
 
 import numpy as np
@@ -94,6 +99,45 @@ class TangentFrame:
         ok = self.ok & (length > 0)
         inv = 1 / np.where(ok, length, 1)
         return [np.where(ok, c * inv, z) for c, z in zip(ts, (0.0, 0.0, 1.0))]
+
+
+class DisplacementFrame:
+    """Per-texel frames of Blender's Vector Displacement node in Tangent space (channel arrays
+    of any shape): ``normals`` and ``tangents`` as for :class:`TangentFrame` (interpolated,
+    unnormalized), ``signs`` +1 / -1. The node reads a vector ``d`` as the offset
+    ``d.x T + d.y n + d.z B`` with ``n = normalize(N)``, ``B = s normalize(cross(n, T))``;
+    :meth:`to_tangent` inverts that."""
+
+    def __init__(self, normals, tangents, signs):
+        normals = [np.asarray(c, dtype=np.float64) for c in normals]
+        t = [np.asarray(c, dtype=np.float64) for c in tangents]
+        length = np.sqrt(_dot(normals, normals))
+        n = [c / np.where(length > 0, length, 1) for c in normals]
+        b = _cross(n, t)
+        length = np.sqrt(_dot(b, b))
+        b = [signs * c / np.where(length > 0, length, 1) for c in b]
+        # the inverse of the columns [T n B]: rows n x B, B x T, T x n over det [T n B]
+        self.rows = (_cross(n, b), _cross(b, t), _cross(t, n))
+        det = _dot(t, self.rows[0])
+        self.ok = np.abs(det) > DEGENERATE_FRAME * np.maximum(_dot(t, t), np.finfo(np.float64).tiny)
+        self.inv_det = 1 / np.where(self.ok, det, 1)
+
+    def to_tangent(self, offsets):
+        """The node's vectors (3 float64 arrays: R, G, B) of object-space ``offsets`` (3 arrays);
+        (0, |D|, 0) where the frame is degenerate (no tangent)."""
+        offsets = [np.asarray(c, dtype=np.float64) for c in offsets]
+        d = [_dot(r, offsets) * self.inv_det for r in self.rows]
+        length = np.sqrt(_dot(offsets, offsets))
+        return [np.where(self.ok, c, z) for c, z in zip(d, (0.0, length, 0.0))]
+
+
+def from_vector_displacement(d, normals, tangents, signs):
+    """Decode tangent-space displacement vectors (k, 3) as Blender's Vector Displacement node
+    does; returns (k, 3) object-space offsets. A test oracle (the bake never decodes)."""
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    b = np.cross(n, tangents)
+    b = signs[:, None] * b / np.linalg.norm(b, axis=1, keepdims=True)
+    return d[:, 0:1] * tangents + d[:, 1:2] * n + d[:, 2:3] * b
 
 
 def from_tangent_space(ts, normals, tangents, signs):

@@ -84,7 +84,8 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         for warning in outcome.warnings:
             self.report({'WARNING'}, sentence(warning))
         status.set_warnings(context.scene, outcome.warnings)
-        self.report({'INFO'}, f"Baked {outcome.images[0].name} ({r.settings.width}x{r.settings.height}{tiles}, "
+        what = outcome.images[0].name if outcome.images else "the maps"
+        self.report({'INFO'}, f"Baked {what} ({r.settings.width}x{r.settings.height}{tiles}, "
                               f"{r.covered} texels) in {sum(outcome.seconds.values()):.2f} s{where}")
         return {'FINISHED'}
 

@@ -93,6 +93,8 @@ class VIEW3D_PT_displaced_normals_output(DisplacedNormalsPanel, bpy.types.Panel)
         row.active = props.space == 'TANGENT'
         row.prop(props, "bitangent")
         layout.prop(props, "maps")
+        if props.maps == 'CHOSEN':
+            layout.column(align=True).prop(props, "chosen_maps")
         layout.prop_search(props, "image_name", bpy.data, "images", text="Image")
         layout.prop(props, "filepath")
         layout.prop(props, "udim")

@@ -236,16 +236,19 @@ def _rows_top_first(a):
 
 FINGERPRINT_EXR = "displacedNormalsFingerprint"
 FINGERPRINT_PNG = b"DisplacedNormalsFingerprint"
+# the tEXt chunk of a PNG map of values (height, displacement...): the range of its encoding
+RANGE_PNG = b"DisplacedNormalsRange"
 
 
 def write_exr(path, layers, coverage=None, half=False, fingerprint="", staged=None):
     """Write maps as layers of one EXR file: channels ``<name>.R``, ``.G``, ``.B`` (plain
-    ``R``, ``G``, ``B`` for the name ``""``: a single-layer image).
+    ``R``, ``G``, ``B`` for the name ``""``: a single-layer image), or ``<name>.Y`` for a map
+    of one channel.
 
     Parameters
     ----------
     path : str
-    layers : dict of name -> (h, w, 3) float array
+    layers : dict of name -> (h, w, 3) or (h, w, 1) float array
     coverage : (h, w) bool or float or None, written as the single channel ``coverage.Y`` (1 or 0,
         or the covered fraction of a texel's sub-samples)
     half : bool, 16-bit half floats instead of 32-bit floats
@@ -266,7 +269,7 @@ def write_exr(path, layers, coverage=None, half=False, fingerprint="", staged=No
     channels = {}
     for name, data in layers.items():
         data = np.asarray(data)[::-1]
-        for i, c in enumerate("RGB"):
+        for i, c in enumerate("RGB" if data.shape[-1] == 3 else "Y"):
             channels[f"{name}.{c}" if name else c] = data[..., i]
     if coverage is not None:
         channels["coverage.Y"] = np.asarray(coverage)[::-1]
@@ -336,17 +339,23 @@ def _png_filter(rows, above, step):
     return out
 
 
-def _png_pieces(rgb, bits, small=False, fingerprint=""):
-    """The bytes of an RGB PNG of ``rgb``, piece by piece (the image data a block of rows at
-    a time, each compressed piece its own IDAT chunk). ``small`` picks each row's PNG filter
-    and compresses harder: smaller files, more time (for pictures, not for maps)."""
+def _png_pieces(rgb, bits, small=False, fingerprint="", texts=None):
+    """The bytes of an RGB PNG of ``rgb`` (a grey one of an (h, w, 1) array), piece by piece (the
+    image data a block of rows at a time, each compressed piece its own IDAT chunk). ``small``
+    picks each row's PNG filter and compresses harder: smaller files, more time (for pictures,
+    not for maps). ``texts``: more tEXt chunks, key (bytes) -> text."""
     if bits not in (8, 16):
         raise ValueError("bits must be 8 or 16")
     rgb = np.asarray(rgb)
     h, w = rgb.shape[:2]
-    yield b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 2, 0, 0, 0))
+    grey = rgb.ndim == 3 and rgb.shape[2] == 1
+    channels = 1 if grey else 3
+    yield b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, 0 if grey else 2,
+                                                                   0, 0, 0))
     if fingerprint:
         yield _png_chunk(b"tEXt", FINGERPRINT_PNG + b"\0" + str(fingerprint).encode("latin-1"))
+    for key, text in (texts or {}).items():
+        yield _png_chunk(b"tEXt", key + b"\0" + str(text).encode("latin-1"))
     scale, kind = (65535.0, ">u2") if bits == 16 else (255.0, np.uint8)
     z = zlib.compressobj(9 if small else 6)
     above = None
@@ -356,7 +365,7 @@ def _png_pieces(rgb, bits, small=False, fingerprint=""):
         values = np.rint(np.clip(np.asarray(block, dtype=np.float32), 0.0, 1.0) * np.float32(scale))
         data = values.astype(kind).reshape(block.shape[0], -1).view(np.uint8)
         if small:
-            raw = _png_filter(data, data[0] * 0 if above is None else above, 3 * bits // 8)
+            raw = _png_filter(data, data[0] * 0 if above is None else above, channels * bits // 8)
             above = data[-1]
         else:
             raw = np.zeros((block.shape[0], 1 + data.shape[1]), dtype=np.uint8)  # filter 0 per row
@@ -373,20 +382,59 @@ def encode_png(rgb, bits=16, small=False):
     return b"".join(_png_pieces(rgb, bits, small))
 
 
-def write_png(path, rgb, bits=16, small=False, fingerprint="", staged=None):
-    """Write one map as an RGB PNG of 16 (maps) or 8 (pictures) bits per channel, atomically,
-    a block of rows at a time; ``small``: per-row filters and harder compression, for pictures.
-    ``fingerprint`` (ASCII) is recorded in a ``tEXt`` chunk ``FINGERPRINT_PNG``; ``staged`` as
-    for :func:`write_exr`."""
+def write_png(path, rgb, bits=16, small=False, fingerprint="", staged=None, texts=None):
+    """Write one map as an RGB PNG (grey for an (h, w, 1) array) of 16 (maps) or 8 (pictures)
+    bits per channel, atomically, a block of rows at a time; ``small``: per-row filters and
+    harder compression, for pictures. ``fingerprint`` (ASCII) is recorded in a ``tEXt`` chunk
+    ``FINGERPRINT_PNG``, ``texts`` (key bytes -> text) in more; ``staged`` as for
+    :func:`write_exr`."""
     if bits not in (8, 16):
         raise ValueError("bits must be 8 or 16")
 
     def write(tmp):
         with open(tmp, "wb") as f:
-            for piece in _png_pieces(rgb, bits, small, fingerprint):
+            for piece in _png_pieces(rgb, bits, small, fingerprint, texts):
                 f.write(piece)
 
     staged.write(path, write) if staged is not None else atomic_write(path, write)
+
+
+def value_range(values):
+    """The range of a map of values in a PNG: its largest magnitude (1 for a map of zeros, or
+    where no value is finite)."""
+    values = np.asarray(values)
+    finite = values[np.isfinite(values)]
+    largest = float(np.abs(finite).max()) if finite.size else 0.0
+    return largest if largest > 0 else 1.0
+
+
+def encode_values(values, value_range):
+    """A map of values as PNG colours: ``0.5 + value / (2 range)`` (float32, in [0, 1] for values
+    within the range), so that Blender's Displacement node with Midlevel 0.5 and Scale
+    ``2 range`` (its Vector Displacement node: each component) gives the value back."""
+    return (0.5 + np.asarray(values, dtype=np.float64) / (2.0 * value_range)).astype(np.float32)
+
+
+def write_value_png(path, values, fingerprint="", staged=None):
+    """Write a map of values (height, displacement...: (h, w, 1) as 16-bit grey, (h, w, 3) as
+    16-bit RGB) as :func:`encode_values` encodes it, with its range in a ``tEXt`` chunk
+    ``RANGE_PNG``; returns the range."""
+    scale = value_range(values)
+    write_png(path, encode_values(values, scale), fingerprint=fingerprint, staged=staged,
+              texts={RANGE_PNG: repr(scale)})
+    return scale
+
+
+def read_value_range(path):
+    """The range recorded in a PNG map of values (float), or None."""
+    try:
+        with open(path, "rb") as f:
+            if f.read(8) != b"\x89PNG\r\n\x1a\n":
+                return None
+            text = _png_text(f).get(RANGE_PNG)
+    except (OSError, ValueError, struct.error):
+        return None
+    return None if text is None else float(text)
 
 
 def read_fingerprint(path):
@@ -438,8 +486,8 @@ def exr_bytes(width, height, channels, half=False):
 
 
 def read_png(path):
-    """Read an RGB PNG as :func:`write_png` writes it (8 or 16 bits, any row filter, not
-    interlaced); returns (h, w, 3) float64 in [0, 1], row 0 at the bottom."""
+    """Read an RGB or grey PNG as :func:`write_png` writes it (8 or 16 bits, any row filter, not
+    interlaced); returns (h, w, 3) (grey: (h, w, 1)) float64 in [0, 1], row 0 at the bottom."""
     with open(path, "rb") as f:
         data = f.read()
     if data[:8] != b"\x89PNG\r\n\x1a\n":
@@ -456,13 +504,14 @@ def read_png(path):
     if header is None:
         raise ValueError(f"{path} has no PNG header")
     w, h, bits, colour, _, _, interlace = header
-    if colour != 2 or bits not in (8, 16) or interlace:
-        raise ValueError(f"{path}: only non-interlaced 8- or 16-bit RGB PNG files can be read")
-    step = 3 * bits // 8
+    if colour not in (0, 2) or bits not in (8, 16) or interlace:
+        raise ValueError(f"{path}: only non-interlaced 8- or 16-bit RGB or grey PNG files can be read")
+    channels = 3 if colour == 2 else 1
+    step = channels * bits // 8
     raw = np.frombuffer(zlib.decompress(b"".join(idat)), dtype=np.uint8).reshape(h, 1 + w * step)
     rows = _png_unfilter(raw, step)
     kind = ">u2" if bits == 16 else np.uint8
-    px = rows.view(kind).reshape(h, w, 3).astype(np.float64) / (2 ** bits - 1)
+    px = rows.view(kind).reshape(h, w, channels).astype(np.float64) / (2 ** bits - 1)
     return px[::-1]
 
 

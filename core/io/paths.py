@@ -1,4 +1,5 @@
-"""Output path templates: ``{object}`` (the baked object's name) and ``<UDIM>`` (the tile number).
+"""Output path templates: ``{object}`` (the baked object's name), ``<UDIM>`` (the tile number)
+and ``{map}`` (the map's name, for PNG files: one map each).
 
 ``rock_{object}.<UDIM>.exr`` bakes object ``Tree`` into ``rock_Tree.1001.exr``,
 ``rock_Tree.1002.exr``, ... Characters that cannot stand in a file name on some system become
@@ -10,6 +11,7 @@ import os
 import re
 
 OBJECT_TOKEN = "{object}"
+MAP_TOKEN = "{map}"
 UDIM_TOKEN = "<UDIM>"
 # characters Windows, macOS or Linux refuse in a file name, and control characters
 _UNSAFE = re.compile(r'[\x00-\x1f\x7f/\\:*?"<>|]')
@@ -33,6 +35,15 @@ def has_udim_token(path):
     return UDIM_TOKEN in str(path)
 
 
+def has_map_token(path):
+    return MAP_TOKEN in str(path)
+
+
+def map_path(pattern, name):
+    """``pattern`` with every ``{map}`` replaced by the map's ``name``."""
+    return str(pattern).replace(MAP_TOKEN, name)
+
+
 def object_path(pattern, name):
     """``pattern`` with every ``{object}`` (in the file's name or a folder's) replaced by
     ``name`` made safe for a file name."""
@@ -51,7 +62,8 @@ def fixed_folder(path):
     """The deepest folder of ``path`` whose own path holds no token: the folders below it are
     one per object or per tile (``/out/{object}/maps/x.exr`` -> ``/out``)."""
     folder = os.path.dirname(str(path))
-    cut = min((i for i in (folder.find(OBJECT_TOKEN), folder.find(UDIM_TOKEN)) if i >= 0), default=-1)
+    cut = min((i for i in (folder.find(OBJECT_TOKEN), folder.find(UDIM_TOKEN), folder.find(MAP_TOKEN)) if i >= 0),
+              default=-1)
     # the parent of the folder whose name holds the token
     return folder if cut < 0 else os.path.dirname(folder[:cut] + "x")
 

@@ -19,7 +19,8 @@ class Option:
     Attributes
     ----------
     key : str, the job-file key
-    kind : str, one of 'text', 'number', 'whole', 'size', 'choice', 'flag'
+    kind : str, one of 'text', 'number', 'whole', 'size', 'choice', 'flag', 'maps' (displaced, all,
+        or map names: a comma-separated list, or a job file's list)
     fields : tuple of str, the job attributes it sets (``size``: width and height)
     help : str
     metavar : str or None
@@ -67,8 +68,8 @@ SETTINGS = (
            "(default 0)", "R"),
     Option("method", "choice", ("method",), "smooth (default): the smooth surface the normals describe, exact "
            "derivatives; paper: the paper's method", choices=_lower(core_settings.METHODS)),
-    Option("maps", "choice", ("maps",), "bake only the displaced normal map (default), or all maps",
-           choices=("displaced", "all")),
+    Option("maps", "maps", ("maps",), "the maps to bake: displaced (the displaced normal map, the default), "
+           "all, or a comma-separated list of " + ", ".join(core_settings.ALL_MAPS), "MAPS"),
     Option("samples", "whole", ("samples",), "samples per texel, a square grid: "
            + ", ".join(map(str, core_settings.SAMPLE_COUNTS)) + " (default 1)", "N"),
     Option("bitangent", "choice", ("bitangent",), "tangent space of an engine with per-pixel (Blender, Unreal) "
@@ -109,6 +110,11 @@ def convert(option, value, name=None):
         return value
     if kind in ("number", "whole"):
         return _number(value, name, float if kind == "number" else int)
+    if kind == "maps":
+        try:
+            return core_settings.parse_maps(value)
+        except SettingsError as exc:
+            raise SettingsError(f"{name}: {str(exc).removeprefix('maps: ')}") from None
     if not isinstance(value, str):
         raise SettingsError(f"{name} must be text, got {value!r}")
     if kind == "choice":

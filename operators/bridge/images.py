@@ -5,7 +5,7 @@ import numpy as np
 
 from ...core.errors import BakeError
 from ...core.io.paths import safe_file_name
-from ...core.settings import NORMAL_MAPS
+from ...core.settings import IMAGE_MAPS
 from .compat import clip_name
 
 
@@ -23,8 +23,9 @@ def target_name(object_name, map_name, image_name=""):
 
 
 def target_names(object_name, settings, image_name=""):
-    names = ["displaced_normal"] + [n for n in NORMAL_MAPS
-                                    if n != "displaced_normal" and n in settings.map_names]
+    """{map: image name} of the maps a bake makes images of (every map but the positions), the
+    displaced normal map's first."""
+    names = sorted((n for n in settings.map_names if n in IMAGE_MAPS), key=lambda n: n != "displaced_normal")
     return {n: target_name(object_name, n, image_name) for n in names}
 
 
@@ -54,8 +55,9 @@ def check_targets(names, udim=False):
 
 
 def store(name, rgb):
-    """Put ``rgb`` ((h, w, 3), or (h, w, 4) with alpha, float, row 0 at the bottom) into the
-    float, Non-Color image ``name``, made if missing, resized if needed. Returns the image."""
+    """Put ``rgb`` ((h, w, 3), or (h, w, 4) with alpha, or (h, w, 1): grey, float, row 0 at the
+    bottom) into the float, Non-Color image ``name``, made if missing, resized if needed.
+    Returns the image."""
     h, w = rgb.shape[:2]
     image = bpy.data.images.get(name)
     if image is None:
@@ -82,7 +84,7 @@ def store(name, rgb):
 
 
 def store_result(object_name, result, image_name=""):
-    """Store every baked normal map; the displaced normal map's image comes first."""
+    """Store every baked map but the positions; the displaced normal map's image comes first."""
     names = target_names(object_name, result.settings, image_name)
     return [store(name, result.rgba.get(n, result.maps[n])) for n, name in names.items()]
 

@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass, field, fields, replace
 
 import bpy
+import numpy as np
 
 from ...core import displacement as core_displacement
 from ...core.errors import OutputError, SettingsError
@@ -19,7 +20,7 @@ from ...core.expression import compile_expression
 from ...core.io import files, paths
 from ...core.io.fingerprint import recorded
 from ...core.pipeline import drive, estimate_memory, iter_bake
-from ...core.settings import DEFAULT_EXPRESSION, IMAGE_BYTES, BakeSettings
+from ...core.settings import DEFAULT_EXPRESSION, IMAGE_BYTES, NORMAL_MAPS, BakeSettings, map_channels, parse_maps
 from ...core.udim import UdimBake
 from . import images
 from .mesh_data import check_object, extract_soup
@@ -75,6 +76,9 @@ class Job:
                 value = bpy.path.abspath(value)
             elif f.name == "samples":
                 value = int(value)  # an enum of counts
+            elif f.name == "maps" and value == 'CHOSEN':
+                # the panel's multi-select (none chosen: the displaced normal map, the default)
+                value = parse_maps(sorted(props.chosen_maps) or "DISPLACED")
             values[f.name] = value
         return cls(**values)
 
@@ -103,6 +107,9 @@ class Outcome:
     uv_map : str, the UV map baked
     seconds : dict of step ("mesh", "bake", "file", "images") -> seconds
     warnings : list of str, the bake's warnings (see ``BakeResult.warnings``)
+    files : list of str, every file written (one per tile in a UDIM bake, one per map in PNG)
+    ranges : dict of path -> float, the range of each PNG map of values written (height,
+        displacement: see ``core.io.files.encode_values``)
     """
 
     result: object
@@ -111,7 +118,8 @@ class Outcome:
     uv_map: str
     seconds: dict
     warnings: list = field(default_factory=list)
-    files: list = field(default_factory=list)  # every file written (one per tile in a UDIM bake)
+    files: list = field(default_factory=list)
+    ranges: dict = field(default_factory=dict)
 
 
 def available_memory():
@@ -152,6 +160,21 @@ def check_udim_path(path, udim):
                           f"as in {stem}.{paths.UDIM_TOKEN}{ext}")
 
 
+def check_map_path(path, settings):
+    """Refuse a PNG file for several maps without ``{map}`` in its name, and ``{map}`` in an EXR
+    file's (which holds every map)."""
+    if not path:
+        return
+    if path.lower().endswith(".png"):
+        count = len(settings.map_names)
+        if count > 1 and not paths.has_map_token(path):
+            stem = os.path.splitext(os.path.basename(path))[0]
+            raise OutputError(f"a PNG file holds one map and this bake makes {count}: put {paths.MAP_TOKEN} in the "
+                              f"file name, as in {stem}_{paths.MAP_TOKEN}.png, or write an EXR file")
+    elif paths.has_map_token(path):
+        raise OutputError(f"an EXR file holds every map as a layer: {paths.MAP_TOKEN} in its name is for PNG files")
+
+
 def check_job(job, obj=None):
     """Every refusal that needs no baking. Returns (core settings, displacement, output path).
     ``obj`` is the object to bake (the material source reads its materials)."""
@@ -161,15 +184,17 @@ def check_job(job, obj=None):
     displacement = displacement_for(job, obj)
     path = files.check_output_path(job.filepath) if job.filepath else ""
     check_udim_path(path, job.is_udim)
+    check_map_path(path, settings)
     if job.is_udim:  # one tile at a time, grown by the margin and the halo
         grow = 2 * (settings.margin + 1 + 2 * settings.blur)
         settings = replace(settings, width=settings.width + grow, height=settings.height + grow)
     # and Blender's float RGBA image of each normal map, and the EXR writer's copies
     need = estimate_memory(settings)
     if job.images:
-        need += settings.width * settings.height * IMAGE_BYTES * len(settings.normal_map_names)
+        need += settings.width * settings.height * IMAGE_BYTES * len(images.target_names("", settings))
     if path.lower().endswith(".exr"):
-        need += files.exr_bytes(settings.width, settings.height, 3 * len(settings.map_names) + 1, job.half)
+        channels = sum(map_channels(n) for n in settings.map_names) + 1
+        need += files.exr_bytes(settings.width, settings.height, channels, job.half)
     free = available_memory()
     if free is not None and need > free:
         raise SettingsError(
@@ -196,14 +221,18 @@ class BakeRun:
         if job.apply_material and self.settings.green == 'DIRECTX':
             raise SettingsError("Apply to Material needs OpenGL green, the convention of Blender's "
                                 "Normal Map node: bake DirectX maps without it")
+        if job.apply_material and not self.settings.wants("displaced_normal"):
+            raise SettingsError("Apply to Material needs the displaced normal map: add displaced_normal to the maps")
         self.soup, self.uv_name = extract_soup(obj, depsgraph, job.uv_map,
                                                need_tangents=self.settings.space == 'TANGENT',
                                                extra=getattr(self.displacement, "corner_data", ()))
+        check_displacement_uv(obj, self.settings, self.uv_name)
         self.udim_bake = UdimBake(self.soup, self.displacement, self.settings) if self.udim else None
         if self.udim and self.path and os.path.dirname(self.path) != paths.fixed_folder(self.path):
             for number in self.udim_bake.tiles:  # a folder per tile: each must be possible
                 files.check_output_path(paths.tile_path(self.path, number))
         self.staged, self.image_dir = None, None
+        self.ranges = {}
         self.seconds = {"mesh": time.perf_counter() - t0, "file": 0.0}
 
     def steps(self):
@@ -238,9 +267,12 @@ class BakeRun:
         if self.path:
             # a UDIM set's files record its tiles too (core.io.fingerprint)
             mark = recorded(self.job.fingerprint, self.udim_bake.tiles) if self.job.fingerprint else ""
-            write_file(paths.tile_path(self.path, number), result, self.job.half, mark, self.staged)
-        for name in self.settings.normal_map_names if self.job.images else ():
-            files.write_exr(os.path.join(self.image_dir, f"{name}.{number}.exr"), {"": result.maps[name]})
+            self.ranges.update(write_file(paths.tile_path(self.path, number), result, self.job.half, mark,
+                                          self.staged))
+        for name in images.target_names("", self.settings) if self.job.images else ():
+            rgb = result.maps[name]
+            files.write_exr(os.path.join(self.image_dir, f"{name}.{number}.exr"),
+                            {"": np.repeat(rgb, 3, axis=2) if rgb.shape[2] == 1 else rgb})
         self.seconds["file"] += time.perf_counter() - t0
 
     def _discard(self):
@@ -267,8 +299,8 @@ class BakeRun:
                 self._discard()
         else:
             if self.path:
-                write_file(self.path, result, self.job.half, self.job.fingerprint)
-            written = [self.path] if self.path else []
+                self.ranges.update(write_file(self.path, result, self.job.half, self.job.fingerprint))
+            written = map_files(self.path, self.settings) if self.path else []
             t1 = time.perf_counter()
             made = images.store_result(self.obj.name, result, self.job.image_name) if self.job.images else []
         self.seconds["file"] += t1 - t0
@@ -278,7 +310,7 @@ class BakeRun:
             material.apply(self.obj, made[0], self.settings.space, self.uv_name)
             warnings += material.displacement_warnings(self.obj)
         self.seconds["images"] = time.perf_counter() - t1
-        return Outcome(result, made, self.path, self.uv_name, self.seconds, warnings, written)
+        return Outcome(result, made, self.path, self.uv_name, self.seconds, warnings, written, self.ranges)
 
 
 def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
@@ -290,13 +322,43 @@ def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
     return run.complete(result)
 
 
+def check_displacement_uv(obj, settings, uv_name):
+    """Refuse a tangent-space displacement map of a UV map other than the render UV map: Blender's
+    Vector Displacement node reads it in the render UV map's tangents."""
+    if settings.space != 'TANGENT' or not settings.wants("displacement"):
+        return
+    render = next((layer.name for layer in obj.data.uv_layers if layer.active_render), uv_name)
+    if uv_name != render:
+        raise SettingsError(f"a tangent-space displacement map is read in the tangents of the render UV map "
+                            f"('{render}'): bake it with that UV map, or in object space, not with '{uv_name}'")
+
+
+def map_files(path, settings):
+    """The files a bake writes to ``path``: one, or a PNG per map with ``{map}``."""
+    if path.lower().endswith(".png") and paths.has_map_token(path):
+        return [paths.map_path(path, name) for name in settings.map_names]
+    return [path]
+
+
 def write_file(path, result, half=False, fingerprint="", staged=None):
-    """The EXR (every map a layer, plus coverage) or the 16-bit PNG of the displaced normal map,
-    with the job's fingerprint; into ``staged`` (core.io.files.StagedFiles) or atomically now."""
+    """The EXR (every map a layer, plus coverage), or the 16-bit PNG of each map (one, or one per
+    map with ``{map}`` in the path), with the job's fingerprint; into ``staged``
+    (core.io.files.StagedFiles) or atomically now. Returns {path: range} of the PNG maps of
+    values written."""
     if path.lower().endswith(".exr"):
         files.write_exr(path, result.maps, result.coverage_values, half=half, fingerprint=fingerprint,
                         staged=staged)
-    else:
-        files.write_png(path, result.maps["displaced_normal"], fingerprint=fingerprint, staged=staged)
+        return {}
+    ranges = {}
+    with files.StagedFiles() as own:
+        target = staged if staged is not None else own
+        for name, target_path in zip(result.settings.map_names, map_files(path, result.settings)):
+            if name in NORMAL_MAPS:
+                files.write_png(target_path, result.maps[name], fingerprint=fingerprint, staged=target)
+            else:
+                ranges[target_path] = files.write_value_png(target_path, result.maps[name], fingerprint, target)
+        if staged is None:
+            own.commit()
+    return ranges
 
 

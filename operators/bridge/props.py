@@ -4,6 +4,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ...core.settings import (
+    ALL_MAPS,
     DEFAULT_EXPRESSION,
     DEFAULT_MARGIN,
     DEFAULT_SIZE,
@@ -13,6 +14,17 @@ from ...core.settings import (
     SAMPLE_COUNTS,
     BakeSettings,
 )
+
+_MAP_HELP = {
+    "normal": "The interpolated shading normal",
+    "geometric_normal": "The undisplaced surface's normal",
+    "geometric_displaced_normal": "The displaced surface's normal",
+    "displaced_normal": "The displaced normal map, to shade the low-poly mesh with",
+    "height": "The displacement along the base normal, times Scale (object units)",
+    "displacement": "The offset to the displaced point, in the bake's space (Vector Displacement node)",
+    "position": "The undisplaced object-space position (files only)",
+    "displaced_position": "The displaced object-space position (files only)",
+}
 
 _DEFAULTS = BakeSettings()
 
@@ -79,8 +91,14 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
     maps: EnumProperty(
         name="Maps", description="Which maps to bake",
         items=(('DISPLACED', "Displaced Normal", "Only the displaced normal map"),
-               ('ALL', "All Maps", "Also the normal, geometric normal and geometric displaced normal maps")),
+               ('ALL', "All Maps", "Every map: the four normal maps, height, displacement (and, in files, the "
+                                   "positions and the coverage)"),
+               ('CHOSEN', "Chosen Maps", "The maps chosen below")),
         default='DISPLACED')
+    chosen_maps: EnumProperty(
+        name="Chosen Maps", description="The maps to bake (shift-click to choose several)",
+        items=[(name, name.replace("_", " ").title(), _MAP_HELP[name], 1 << i) for i, name in enumerate(ALL_MAPS)],
+        options={'ENUM_FLAG'}, default={"displaced_normal"})
     samples: EnumProperty(
         name="Samples", description="Samples per texel, a square grid in each: the map holds their normalized "
                                     "average (anti-aliasing; time grows with the count)",
