@@ -53,7 +53,8 @@ def build_scene(bpy):
         bpy.data.objects.remove(obj)
     add_sphere(bpy, name="Sphere")
     # one quad, two triangles, UV = the unit square exactly
-    add_grid(bpy, size=2.0, cuts=2, name="Quad")
+    quad = add_grid(bpy, size=2.0, cuts=2, name="Quad")
+    quad.data.uv_layers.new(name="Second")  # a copy of UVMap, which stays the render UV map
     bpy.ops.object.camera_add()
     bpy.context.active_object.name = "Cam"
     bpy.ops.curve.primitive_bezier_curve_add()
@@ -179,7 +180,17 @@ CASES = {
     "blur-negative": (["--blur", "-1"], r"blur must be between 0 and 64 texels, got -1$"),
     "unknown-space": (["--space", "world"], r"argument --space: invalid choice: 'world'"),
     "unknown-green": (["--green", "up"], r"argument --green: invalid choice: 'up'"),
-    "unknown-maps": (["--maps", "some"], r"argument --maps: invalid choice: 'some'"),
+    "unknown-maps": (["--maps", "some"], r"--maps: unknown map 'some': choose displaced, all or names of normal, "),
+    "no-maps": (["--maps", ","], r"--maps: no map named: choose displaced, all or names of "),
+    "png-of-several-maps": (["--maps", "height,displacement", "--output", "{out}/map.png"],
+                            r"a PNG file holds one map and this bake makes 2: put \{map\} in the file name, as in "
+                            r"map_\{map\}\.png, or write an EXR file$"),
+    "map-token-in-exr": (["--output", "{out}/map_{{map}}.exr"],
+                         r"an EXR file holds every map as a layer: \{map\} in its name is for PNG files$"),
+    "tangent-displacement-of-another-uv-map": (
+        ["--object", "Quad", "--uv-map", "Second", "--maps", "displacement"],
+        r"a tangent-space displacement map is read in the tangents of the render UV map \('UVMap'\): bake it with "
+        r"that UV map, or in object space, not with 'Second'$"),
     "unknown-method": (["--method", "best"], r"argument --method: invalid choice: 'best'"),
     # files
     "missing-blend": (["--blend", "{missing}/scene.blend"], r"no such .blend file: .*scene\.blend$"),

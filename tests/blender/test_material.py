@@ -146,6 +146,10 @@ def test_math_on_uv_object_and_normal_matches_the_expression(scene):
         # the displaced points themselves: float32 evaluation noise only
         cov = ref.coverage
         assert np.abs(ours.maps["displaced_position"][cov] - ref.maps["displaced_position"][cov]).max() < 2e-6
+        # the height and displacement maps (in the bake's space) from the material as from the expression
+        for name in ("height", "displacement"):
+            assert np.abs(ref.maps[name]).max() > 0.01, name
+            assert np.abs(ours.maps[name][cov] - ref.maps[name][cov]).max() < 2e-6, (space, name)
 
 
 def noise_group(bpy, texspace_loc, texspace_size):

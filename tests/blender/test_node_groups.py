@@ -88,6 +88,10 @@ def test_offset_group_matches_expression(bpy):
     err = colour_angle_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
     assert err.max() < SAME_FUNCTION_DEG, err.max()
     assert np.abs(a.maps["displaced_position"] - b.maps["displaced_position"]).max() < 1e-6
+    # the height and displacement maps (tangent space) from the group as from the expression
+    for name in ("height", "displacement"):
+        assert np.abs(b.maps[name]).max() > 0.005, name
+        assert np.abs(a.maps[name] - b.maps[name]).max() < 1e-6, name
 
 
 def test_nested_group(bpy):

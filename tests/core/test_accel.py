@@ -53,6 +53,8 @@ CASES = [
     ("islands", dict(method="SMOOTH", margin_type="ADJACENT_FACES")),
     ("sphere", dict(method="SMOOTH")),
     ("plane", dict(margin_type="ADJACENT_FACES", samples=4)),
+    ("islands", dict(maps="height,displacement", margin_type="ADJACENT_FACES")),
+    ("islands", dict(method="SMOOTH", maps="height,displacement", margin_type="ADJACENT_FACES", samples=4)),
 ]
 SOUPS = {
     "torus": lambda: torus_mesh(48, 24),
