@@ -50,9 +50,19 @@ def recorded(fingerprint, tiles=None):
     return fingerprint if not tiles else f"{fingerprint};{','.join(str(t) for t in sorted(tiles))}"
 
 
-def up_to_date(output, fingerprint):
-    """Whether the files of ``output`` (a path, or a ``<UDIM>`` pattern) all exist and record
-    ``fingerprint``. Returns the list of those files, or None."""
+def up_to_date(output, fingerprint, maps=None):
+    """Whether the files of ``output`` (a path, or a ``<UDIM>`` pattern; with ``{map}``, one per
+    map of ``maps``, the job's maps setting: None, not given, takes every map whose file exists,
+    at least one) all exist and record ``fingerprint``. Returns the list of those files, or None."""
+    if paths.has_map_token(output):
+        from ..settings import ALL_MAPS, BakeSettings
+        names = BakeSettings(maps=maps).map_names if maps is not None else [
+            n for n in ALL_MAPS if glob.glob(glob.escape(paths.map_path(output, n)).replace(
+                glob.escape(paths.UDIM_TOKEN), "[0-9]" * 4)) or os.path.exists(paths.map_path(output, n))]
+        found = [up_to_date(paths.map_path(output, n), fingerprint) for n in names]
+        if not names or any(f is None for f in found):
+            return None
+        return [p for f in found for p in f]
     if not paths.has_udim_token(output):
         return [output] if files.read_fingerprint(output) == fingerprint else None
     # <UDIM> in the file's name, or a folder's (a folder per tile)

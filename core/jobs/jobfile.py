@@ -155,10 +155,27 @@ def check_output(output, objects, values, where):
                            f"output name, as in {stem}.{paths.UDIM_TOKEN}{ext}")
     if values.get("half") and not output.lower().endswith(".exr"):
         raise JobFileError(f"{where}: half applies to .exr output")
+    check_map_token(output, values.get("maps"), where)
     try:
         files.check_output_path(output)
     except BakeError as exc:
         raise JobFileError(f"{where}: {exc}") from None
+
+
+def check_map_token(output, maps, where):
+    """Refuse a PNG output for several maps (``maps`` as the job gives it, None: not given)
+    without ``{map}`` in its name, and ``{map}`` in an EXR output's."""
+    from ..settings import BakeSettings
+    png = output.lower().endswith(".png")
+    if png and maps is not None and not paths.has_map_token(output):
+        count = len(BakeSettings(maps=maps).map_names)
+        if count > 1:
+            stem = os.path.splitext(os.path.basename(output))[0]
+            raise JobFileError(f"{where}: a PNG file holds one map and this job makes {count}: put "
+                               f"{paths.MAP_TOKEN} in the output name, as in {stem}_{paths.MAP_TOKEN}.png")
+    if not png and paths.has_map_token(output):
+        raise JobFileError(f"{where}: an EXR file holds every map as a layer: {paths.MAP_TOKEN} in its name is for "
+                           "PNG files")
 
 
 def tasks(jobs, list_objects):

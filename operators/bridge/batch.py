@@ -630,7 +630,8 @@ class JobRun:
             task.update(slot=i, fingerprint=fingerprint.of_task(task, digests[task["blend"]], version))
         self.todo = []
         for task in self.tasks:
-            kept = fingerprint.up_to_date(task["output"], task["fingerprint"]) if skip_existing else None
+            kept = (fingerprint.up_to_date(task["output"], task["fingerprint"], task["values"].get("maps"))
+                    if skip_existing else None)
             if kept is None:
                 self.todo.append(task)
             else:

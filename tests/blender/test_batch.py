@@ -547,3 +547,54 @@ def test_a_farm_worker_killed_in_the_middle_of_a_job(scenes, tmp_path, scheduler
         assert proc.returncode == 3, err
         assert report[0]["status"] == "failed" and report[0]["error"].startswith("the job crashed its worker twice")
         assert sorted(os.listdir(folder / "out")) == ["rock.exr"]
+
+
+MAP_JOBS = f'''
+[defaults]
+size = 24
+expr = "{EXPR}"
+
+[[job]]
+blend = "a.blend"
+object = "Rock"
+output = "out/rock_{{map}}.png"
+maps = ["displacement", "height"]
+
+[[job]]
+blend = "b.blend"
+object = "Tile"
+output = "out/tile_{{map}}.<UDIM>.png"
+maps = "height,displaced_normal"
+'''
+
+
+def test_a_job_file_names_its_maps_in_a_list_and_writes_a_png_per_map(scenes, tmp_path):
+    """``maps`` as a list or a comma-separated string; ``{map}`` names each PNG file (with UDIM
+    tiles too); --skip-existing knows every file of the set."""
+    from displaced_normals.core.io.files import read_png, read_value_range
+    folder = job_folder(scenes, tmp_path, MAP_JOBS)
+    code, out, err = bake_py("--jobs", "jobs.toml", "--report", "report.json", cwd=folder)
+    assert code == 0, err
+    report = json.loads((folder / "report.json").read_text())["jobs"]
+    rock = [str(folder / "out" / f"rock_{n}.png") for n in ("height", "displacement")]
+    tiles = [str(folder / "out" / f"tile_{n}.{t}.png") for t in (1001, 1002, 1003)
+             for n in ("displaced_normal", "height")]
+    assert report[0]["output"] == rock
+    assert sorted(report[1]["output"]) == sorted(tiles)
+    assert read_png(rock[0]).shape == (24, 24, 1) and read_png(rock[1]).shape == (24, 24, 3)
+    assert 0.005 < read_value_range(rock[0]) <= 0.02
+    code, out, err = bake_py("--jobs", "jobs.toml", "--skip-existing", "--report", "report.json", cwd=folder)
+    assert code == 0, err
+    assert [e["status"] for e in json.loads((folder / "report.json").read_text())["jobs"]] == ["skipped", "skipped"]
+    os.remove(rock[1])  # one file of the set missing: the job bakes again
+    code, out, err = bake_py("--jobs", "jobs.toml", "--skip-existing", "--report", "report.json", cwd=folder)
+    assert [e["status"] for e in json.loads((folder / "report.json").read_text())["jobs"]] == ["done", "skipped"]
+
+
+def test_a_png_job_of_several_maps_without_the_map_token_is_refused_before_any_bake(scenes, tmp_path):
+    folder = job_folder(scenes, tmp_path, MAP_JOBS.replace("rock_{map}.png", "rock.png"))
+    code, out, err = bake_py("--jobs", "jobs.toml", cwd=folder)
+    assert code == 2
+    assert err.strip().endswith("a PNG file holds one map and this job makes 2: put {map} in the output name, "
+                                "as in rock_{map}.png"), err
+    assert os.listdir(folder / "out") == []
