@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import compiled as _compiled
+from . import curvature_map as _curvature_map
 from . import displacement as _displacement
 from . import margin as _margin
 from . import seams as _seams
@@ -262,6 +263,12 @@ class Baker:
             self.step = _smooth.step_for(self.displacement)
             clock.add("smooth base", time.perf_counter() - t1)
         self.maps, self.rgba, self.coverage, self.fraction = new_outputs(settings)
+        # the curvature map's inputs: every texel's displaced position and normal, and its island
+        self.curvature_inputs = None
+        if settings.wants("curvature"):
+            h, w = settings.height, settings.width
+            self.curvature_inputs = {"position": np.zeros((h, w, 3)), "normal": np.zeros((h, w, 3), dtype=np.float32),
+                                     "label": np.full((h, w), -1, dtype=np.int32)}
 
     def _compiled_path(self, settings, clock, seconds):
         """The compiled path's expression kernels (core.compiled; ``self.kernels``, decided in
@@ -564,9 +571,10 @@ class Baker:
         t1 = time.perf_counter()
         self.clock.add("kernel", t1 - t0)
         plain = self._displacement_maps(tile, values)
+        hidden = self._curvature_values(tile, values) if self.curvature_inputs is not None else None
         if self.settings.space == "TANGENT":
             vectors = self._to_tangent_space(tile, vectors, values)
-        self._store(tile, vectors, values, plain)
+        self._store(tile, vectors, values, plain, hidden)
         self.clock.add("encode", time.perf_counter() - t1)
 
     def _near_ghosts(self, tile):
@@ -740,6 +748,33 @@ class Baker:
                 out[c][mask] = tile.ghost.offset[picked, c]
         return out
 
+    def _curvature_values(self, tile, values):
+        """What the curvature map differences (core.curvature_map), of the inner texels: the
+        object-space displaced normal (3 channel arrays), the displaced position (3) and each
+        texel's island ((h, w) int32, -1 where not written)."""
+        if self.settings.method == "SMOOTH":
+            normal = values.geometric_displaced
+        else:
+            normal = displaced_normals_soa(values.shading, values.geometric, values.geometric_displaced)
+        inner = self._inner(tile)
+        label = np.where(tile.covered[inner], np.take(self.islands32, tile.triangle[inner]), -1).astype(np.int32)
+        if values.own is not None and tile.ghost is not None:
+            mask = values.own >= 0
+            label[mask] = tile.ghost.label[values.own[mask]]
+        label[~values.written] = -1
+        return {"normal": normal, "position": [d + r for d, r in zip(values.displaced, values.origin)],
+                "label": label}
+
+    def curvature_pass(self):
+        """The curvature map from every texel's displaced position and normal (after the tiles,
+        before the margins)."""
+        t0 = time.perf_counter()
+        inputs = self.curvature_inputs
+        self.maps["curvature"][..., 0] = _curvature_map.mean_curvature(inputs["position"], inputs["normal"],
+                                                                      inputs["label"])
+        self.curvature_inputs = None
+        self.clock.add("curvature", time.perf_counter() - t0)
+
     def _displacement_maps(self, tile, values):
         """The height and displacement maps of the inner texels (name -> channel arrays), as far
         as the bake makes them: the height is D along the base normal (the smooth patch's with the
@@ -821,11 +856,12 @@ class Baker:
             out[name] = ts
         return out
 
-    def _store(self, tile, vectors, values, plain=None):
+    def _store(self, tile, vectors, values, plain=None, hidden=None):
         """Colours of the normal maps, and the values of the other maps (``plain``: name -> channel
         arrays; the positions added here), into the tile of the output maps (with sub-samples,
         the normalized average of each texel's covered sub-samples, a margin texel's of its
-        baked ones; the plain values' average)."""
+        baked ones; the plain values' average); ``hidden``: the curvature map's inputs (see
+        :meth:`_curvature_values`), into ``curvature_inputs``."""
         x0, y0, x1, y1 = tile.box
         inner = self._inner(tile)
         covered, written = tile.covered[inner], values.written
@@ -835,8 +871,22 @@ class Baker:
             positions["position"] = values.position
         if self.settings.wants("displaced_position"):
             positions["displaced_position"] = [d + r for d, r in zip(values.displaced, values.origin)]
+        if hidden is not None:
+            vectors = dict(vectors, _curvature_normal=hidden["normal"])
+            positions = dict(positions, _curvature_position=hidden["position"])
+            label = hidden["label"]
         if self.grid > 1:
             vectors, positions, covered, written = self._average(vectors, positions, covered, written, out)
+            if hidden is not None:
+                g = self.grid
+                label = label.reshape(label.shape[0] // g, g, label.shape[1] // g, g).max(axis=(1, 3))
+        if hidden is not None:
+            inputs = self.curvature_inputs
+            normal, position = vectors.pop("_curvature_normal"), positions.pop("_curvature_position")
+            for i in range(3):
+                np.copyto(inputs["normal"][out][..., i], normal[i], where=written, casting="unsafe")
+                np.copyto(inputs["position"][out][..., i], position[i], where=written)
+            np.copyto(inputs["label"][out], label, where=written)
         for name, vec in vectors.items():
             view = self.maps[name][out]
             for i in range(3):

@@ -161,6 +161,8 @@ def _bake_tiles(baker, soup, displacement, settings, clock):
         raise DisplacementError(f"the displacement is not finite (NaN or infinite) at {baker.nonfinite} {where}")
     if not baker.coverage.any():
         raise _no_texel(soup)
+    if baker.curvature_inputs is not None:
+        baker.curvature_pass()
     for finished in run(tiles, baker.margin_tile, workers):
         done += finished
         yield done, total

@@ -13,14 +13,14 @@ from .errors import SettingsError
 
 NORMAL_MAPS = ("normal", "geometric_normal", "geometric_displaced_normal", "displaced_normal")
 # maps of the displacement itself: the height along the base normal (one channel), the offset
-# (object or tangent space, three)
-DISPLACEMENT_MAPS = ("height", "displacement")
+# (object or tangent space, three), and the displaced surface's mean curvature (one channel)
+DISPLACEMENT_MAPS = ("height", "displacement", "curvature")
 POSITION_MAPS = ("position", "displaced_position")
 ALL_MAPS = NORMAL_MAPS + DISPLACEMENT_MAPS + POSITION_MAPS
 # the maps a bake makes Blender images of (the positions are in files only)
 IMAGE_MAPS = NORMAL_MAPS + DISPLACEMENT_MAPS
 # the maps of one channel (EXR layer ``<name>.Y``, 16-bit grey PNG); the others have three
-SCALAR_MAPS = ("height",)
+SCALAR_MAPS = ("height", "curvature")
 # maps that need the displacement's offsets at the texels (the smooth method evaluates them
 # only then: its normals need only the derivatives)
 OFFSET_MAPS = DISPLACEMENT_MAPS + ("displaced_position",)
@@ -48,6 +48,9 @@ MAX_BLUR = 64
 MIN_TILE = 16
 DEFAULT_TILE = 256
 
+# bytes per texel the curvature map needs besides itself while the bake runs (the displaced
+# positions, float64, and normals, float32, of every texel, and its island)
+CURVATURE_BYTES = 40
 # bytes per texel of an output map: normal maps are float32 RGBA (so that Blender images take
 # them without a copy), position maps float32 RGB; a Blender float image is RGBA float32 too
 NORMAL_MAP_BYTES = 16
@@ -177,5 +180,6 @@ class BakeSettings:
 
     def output_bytes(self):
         """Bytes of the baked maps and the coverage mask."""
-        per_texel = sum(map_bytes(n) for n in self.map_names) + 1 + (4 if self.samples > 1 else 0)  # + coverage
+        per_texel = (sum(map_bytes(n) for n in self.map_names) + (CURVATURE_BYTES if self.wants("curvature") else 0)
+                     + 1) + (4 if self.samples > 1 else 0)  # + coverage
         return self.width * self.height * per_texel

@@ -22,6 +22,7 @@ _MAP_HELP = {
     "displaced_normal": "The displaced normal map, to shade the low-poly mesh with",
     "height": "The displacement along the base normal, times Scale (object units)",
     "displacement": "The offset to the displaced point, in the bake's space (Vector Displacement node)",
+    "curvature": "The displaced surface's mean curvature, 1 / object units, positive where it bulges outward",
     "position": "The undisplaced object-space position (files only)",
     "displaced_position": "The displaced object-space position (files only)",
 }
@@ -91,8 +92,8 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
     maps: EnumProperty(
         name="Maps", description="Which maps to bake",
         items=(('DISPLACED', "Displaced Normal", "Only the displaced normal map"),
-               ('ALL', "All Maps", "Every map: the four normal maps, height, displacement (and, in files, the "
-                                   "positions and the coverage)"),
+               ('ALL', "All Maps", "Every map: the four normal maps, height, displacement, curvature (and, in "
+                                   "files, the positions and the coverage)"),
                ('CHOSEN', "Chosen Maps", "The maps chosen below")),
         default='DISPLACED')
     chosen_maps: EnumProperty(

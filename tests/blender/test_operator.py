@@ -96,11 +96,16 @@ def test_all_maps_and_exr_file(bpy, tmp_path, method):
     path = tmp_path / "maps.exr"
     settings(bpy, width=64, height=64, maps='ALL', filepath=str(path), method=method)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
-    for name in ("displaced_normal", "normal", "geometric_normal", "geometric_displaced_normal"):
+    for name in ("displaced_normal", "normal", "geometric_normal", "geometric_displaced_normal", "height",
+                 "displacement", "curvature"):
         assert f"{obj.name}_{name}" in bpy.data.images
+    assert f"{obj.name}_position" not in bpy.data.images  # the positions are in files only
     layers = read_exr(str(path))
     assert set(layers) == {"displaced_normal", "normal", "geometric_normal", "geometric_displaced_normal",
-                           "position", "displaced_position", "coverage"}
+                           "height", "displacement", "curvature", "position", "displaced_position", "coverage"}
+    for name in ("height", "displacement", "curvature"):
+        image = image_rgb(bpy.data.images[f"{obj.name}_{name}"])
+        assert np.array_equal(np.broadcast_to(layers[name], image.shape), image), name
     image = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"])
     assert np.abs(layers["displaced_normal"] - image).max() < FLOAT_TOL
     # undisplaced positions of a unit sphere: the paper's on its facets, within the sphere;

@@ -55,6 +55,8 @@ CASES = [
     ("plane", dict(margin_type="ADJACENT_FACES", samples=4)),
     ("islands", dict(maps="height,displacement", margin_type="ADJACENT_FACES")),
     ("islands", dict(method="SMOOTH", maps="height,displacement", margin_type="ADJACENT_FACES", samples=4)),
+    ("torus", dict(maps="curvature")),
+    ("islands", dict(method="SMOOTH", maps="curvature", margin_type="ADJACENT_FACES")),
 ]
 SOUPS = {
     "torus": lambda: torus_mesh(48, 24),

@@ -49,7 +49,7 @@ def test_bad_map_names_are_refused(value, words):
 
 def test_all_holds_every_map():
     assert BakeSettings(maps="ALL").map_names == ALL_MAPS
-    assert {"height", "displacement", "position", "coverage"} - set(ALL_MAPS) == {"coverage"}
+    assert {"height", "displacement", "curvature", "position", "coverage"} - set(ALL_MAPS) == {"coverage"}
 
 
 def _sphere_bake(expression, method, space="OBJECT", maps=("height", "displacement", "position")):
@@ -177,4 +177,78 @@ def test_the_exr_holds_one_layer_per_map(tmp_path):
     assert sorted(layers) == sorted(ALL_MAPS + ("coverage",))
     assert layers["height"].shape == (48, 96, 1)
     assert layers["displacement"].shape == (48, 96, 3)
+    assert layers["curvature"].shape == (48, 96, 1)
     assert np.array_equal(layers["height"], r.maps["height"])
+
+
+# the curvature map against closed forms: relative error, mean and 99th percentile, on meshes of
+# 10,000 triangles (the displaced plane's relative to its largest |H|: its H crosses zero)
+CURVATURE_MEAN, CURVATURE_P99 = 0.05, 0.20
+
+
+def _relative(curvature, reference, mask, scale=None):
+    error = np.abs(curvature - reference)[mask] / (np.abs(reference[mask]) if scale is None else scale)
+    print(f"\ncurvature: mean {error.mean():.5f}, 99th pct {np.percentile(error, 99):.5f}, max {error.max():.4f}")
+    return error
+
+
+@BAKES
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
+def test_the_curvature_of_a_unit_sphere_is_one(method):
+    """The outside of a sphere of radius r holds 1 / r; here r = 1.5 (the mesh scaled). The two
+    rows of triangles at the poles have a corner of no area (the poles' vertices are repeated
+    per column): they hold 0, and are left out."""
+    soup = sphere_mesh(100, 50)
+    soup.positions *= 1.5
+    r = bake(soup, compile_expression("0"),
+             BakeSettings(width=512, height=256, method=method, maps="curvature", margin=0))
+    u, v = texel_centres(512, 256)
+    surface = r.coverage & (np.abs(v - 0.5) < 0.5 - 1 / 50)
+    error = _relative(r.maps["curvature"][..., 0], np.full(u.shape, 1 / 1.5), surface)
+    assert error.mean() < CURVATURE_MEAN and np.percentile(error, 99) < CURVATURE_P99
+
+
+@BAKES
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
+def test_the_curvature_of_a_torus_is_its_closed_form(method):
+    """H = (R + 2 r cos t) / (2 r (R + r cos t)) at the tube angle t (outer equator 0)."""
+    from analytic import TORUS_R, TORUS_r, torus_mesh
+    r = bake(torus_mesh(100, 50), compile_expression("0"),
+             BakeSettings(width=512, height=256, method=method, maps="curvature,position", margin=0))
+    p = r.maps["position"].astype(np.float64)
+    cos_t = (np.hypot(p[..., 0], p[..., 1]) - TORUS_R) / TORUS_r
+    reference = (TORUS_R + 2 * TORUS_r * cos_t) / (2 * TORUS_r * (TORUS_R + TORUS_r * cos_t))
+    error = _relative(r.maps["curvature"][..., 0], reference, r.coverage)
+    assert error.mean() < CURVATURE_MEAN and np.percentile(error, 99) < CURVATURE_P99
+
+
+@BAKES
+@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
+def test_the_curvature_of_a_displaced_plane_is_its_closed_form(method):
+    """z = f(x, y) = a sin(k x) sin(k y) over the unit square (UV = xy): with the normal up,
+    H = -((1 + f_y^2) f_xx - 2 f_x f_y f_xy + (1 + f_x^2) f_yy) / (2 (1 + f_x^2 + f_y^2)^1.5)."""
+    a, k = 0.02, 12.0
+    r = bake(plane_mesh(71), compile_expression(f"{a} * sin({k} * u) * sin({k} * v)"),
+             BakeSettings(width=512, height=512, method=method, maps="curvature", margin=0))
+    x, y = texel_centres(512, 512)
+    fx, fy = a * k * np.cos(k * x) * np.sin(k * y), a * k * np.sin(k * x) * np.cos(k * y)
+    fxx = fyy = -a * k * k * np.sin(k * x) * np.sin(k * y)
+    fxy = a * k * k * np.cos(k * x) * np.cos(k * y)
+    reference = -((1 + fy ** 2) * fxx - 2 * fx * fy * fxy + (1 + fx ** 2) * fyy) / (2 * (1 + fx ** 2 + fy ** 2) ** 1.5)
+    error = _relative(r.maps["curvature"][..., 0], reference, r.coverage, scale=np.abs(reference).max())
+    assert error.mean() < CURVATURE_MEAN and np.percentile(error, 99) < CURVATURE_P99
+    assert np.abs(reference).max() > 2  # the displacement's own curvature, not the plane's 0
+
+
+@BAKES
+def test_curvature_with_samples_and_margins_is_the_texels_average():
+    """Four samples per texel: the curvature of the texels' averaged positions and normals; baked
+    margins hold the surface's curvature across the seams (a torus continues across both)."""
+    from analytic import torus_mesh
+    soup = torus_mesh(100, 50)
+    one = bake(soup, compile_expression("0"), BakeSettings(width=256, height=128, maps="curvature", margin=4))
+    four = bake(soup, compile_expression("0"), BakeSettings(width=256, height=128, maps="curvature", margin=4,
+                                                            samples=4))
+    c1, c4 = one.maps["curvature"][..., 0], four.maps["curvature"][..., 0]
+    assert np.abs(c1 - c4).max() < 0.05 * np.abs(c1).max()
+    assert np.all(c1[one.coverage] > 0.4)
