@@ -183,6 +183,11 @@ QUALITY_CASES = (("demo", "the paper's configuration", PAPER_CONFIGURATION),
                  ("demo", "the defaults (smooth, Adjacent Faces, 1 sample)", {}),
                  ("demo", "4 samples per texel", {**PAPER_CONFIGURATION, "samples": 4}),
                  ("demo", "16 samples per texel", {**PAPER_CONFIGURATION, "samples": 16}),
+                 # each further map beside the displaced normal one, with the defaults
+                 ("demo", "the defaults + height", {"maps": ("displaced_normal", "height")}),
+                 ("demo", "the defaults + displacement", {"maps": ("displaced_normal", "displacement")}),
+                 ("demo", "the defaults + curvature", {"maps": ("displaced_normal", "curvature")}),
+                 ("demo", "the defaults, all maps", {"maps": "ALL"}),
                  ("islands", "the paper's configuration", PAPER_CONFIGURATION),
                  ("islands", "Adjacent Faces margins", {**PAPER_CONFIGURATION, "margin_type": "ADJACENT_FACES"}),
                  ("islands", "the defaults (smooth, Adjacent Faces, 1 sample)", {}))
