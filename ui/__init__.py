@@ -69,8 +69,16 @@ def status_lines(context):
     if reason:
         lines = [(status.sentence(reason), 'ERROR')]
     else:
-        image = target_name(obj.name, "displaced_normal", _settings(context).image_name)
-        lines = [(f"Bakes '{obj.name}' into '{image}'", 'IMAGE_DATA')]
+        props = _settings(context)
+        first = "displaced_normal"
+        if props.maps == 'CHOSEN' and props.chosen_maps and first not in props.chosen_maps:
+            from ..core.settings import IMAGE_MAPS
+            first = next((n for n in IMAGE_MAPS if n in props.chosen_maps), None)
+        if first is None:
+            lines = [(f"Bakes '{obj.name}' into files only (the positions)", 'IMAGE_DATA')]
+        else:
+            image = target_name(obj.name, first, props.image_name)
+            lines = [(f"Bakes '{obj.name}' into '{image}'", 'IMAGE_DATA')]
     return lines + [(status.sentence(w), 'ERROR') for w in status.warnings(context.scene)]
 
 

@@ -124,6 +124,11 @@ def test_the_panels_chosen_maps_make_their_images(bpy):
     props.width, props.height, props.margin = 32, 16, 2
     props.maps = 'CHOSEN'
     props.chosen_maps = {"height", "displacement"}
+    import types
+
+    from displaced_normals.ui import status_lines
+    context = types.SimpleNamespace(active_object=obj, scene=bpy.context.scene)
+    assert status_lines(context)[0] == (f"Bakes '{obj.name}' into '{obj.name}_height'", 'IMAGE_DATA')
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     assert f"{obj.name}_height" in bpy.data.images and f"{obj.name}_displacement" in bpy.data.images
     assert f"{obj.name}_displaced_normal" not in bpy.data.images

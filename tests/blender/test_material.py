@@ -150,6 +150,9 @@ def test_math_on_uv_object_and_normal_matches_the_expression(scene):
         for name in ("height", "displacement"):
             assert np.abs(ref.maps[name]).max() > 0.01, name
             assert np.abs(ours.maps[name][cov] - ref.maps[name][cov]).max() < 2e-6, (space, name)
+        curvature = np.abs(ours.maps["curvature"] - ref.maps["curvature"])[cov] / np.abs(ref.maps["curvature"]).max()
+        print(f"curvature, material against expression: mean {curvature.mean():.5f}, max {curvature.max():.5f}")
+        assert curvature.mean() < 2e-4 and np.percentile(curvature, 99) < 2e-3, space
 
 
 def noise_group(bpy, texspace_loc, texspace_size):

@@ -75,6 +75,10 @@ def test_height_group_matches_expression(bpy):
         assert colour_angle_deg(a.maps["displaced_normal"], flat.maps["displaced_normal"])[b.coverage].max() > 5
 
 
+# the curvature maps of a node group and of the same expression, relative to the largest curvature
+CURVATURE_AGREEMENT = 1e-4
+
+
 def test_offset_group_matches_expression(bpy):
     obj = add_sphere(bpy)
     g, gin, gout = new_group(bpy, "Shift", inputs=("Position",), output=("Offset", 'NodeSocketVector'))
@@ -92,6 +96,10 @@ def test_offset_group_matches_expression(bpy):
     for name in ("height", "displacement"):
         assert np.abs(b.maps[name]).max() > 0.005, name
         assert np.abs(a.maps[name] - b.maps[name]).max() < 1e-6, name
+    # the curvature (from the texels' displaced normals: the group's differenced, the expression's exact)
+    curvature = np.abs(a.maps["curvature"] - b.maps["curvature"])[b.coverage] / np.abs(b.maps["curvature"]).max()
+    print(f"\ncurvature, group against expression: mean {curvature.mean():.5f}, max {curvature.max():.5f}")
+    assert curvature.mean() < CURVATURE_AGREEMENT and np.percentile(curvature, 99) < 5 * CURVATURE_AGREEMENT
 
 
 def test_nested_group(bpy):
