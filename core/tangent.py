@@ -6,9 +6,10 @@ decodes to ``normalize(ts.x T + ts.y B + ts.z N)``. Encoding inverts that 3x3 ma
 Colours store ``n * 0.5 + 0.5``.
 
 A tangent-space displacement map is read by Blender's Vector Displacement node (Cycles) in
-another frame: the unit shading normal ``n = normalize(N)``, the same tangent ``T`` and
-``B = s * normalize(cross(n, T))``, and ``D = d.x T + d.y n + d.z B`` (R along the tangent, G
-along the normal, B along the bitangent, nothing normalized): :class:`DisplacementFrame`.
+another frame: ``D = d.x t + d.y n + d.z b`` (R along the tangent, G along the normal, B along
+the bitangent) with the unit shading normal ``n = normalize(N)``, the tangent made unit and
+perpendicular to it and ``b = s * cross(n, t)``, as at the vertices of the subdivided mesh
+Cycles displaces: :class:`DisplacementFrame`.
 """
 
 import numpy as np
@@ -105,39 +106,41 @@ class DisplacementFrame:
     """Per-texel frames of Blender's Vector Displacement node in Tangent space (channel arrays
     of any shape): ``normals`` and ``tangents`` as for :class:`TangentFrame` (interpolated,
     unnormalized), ``signs`` +1 / -1. The node reads a vector ``d`` as the offset
-    ``d.x T + d.y n + d.z B`` with ``n = normalize(N)``, ``B = s normalize(cross(n, T))``;
-    :meth:`to_tangent` inverts that."""
+    ``d.x t + d.y n + d.z b`` in the frame of the vertices of the subdivided mesh Cycles displaces:
+    the unit normal ``n = normalize(N)``, the tangent made unit and perpendicular to it,
+    ``t = normalize(T - (T . n) n)``, and ``b = s cross(n, t)``. The frame is orthonormal:
+    :meth:`to_tangent` takes the offset's components along it."""
 
     def __init__(self, normals, tangents, signs):
-        normals = [np.asarray(c, dtype=np.float64) for c in normals]
-        t = [np.asarray(c, dtype=np.float64) for c in tangents]
-        length = np.sqrt(_dot(normals, normals))
-        n = [c / np.where(length > 0, length, 1) for c in normals]
-        b = _cross(n, t)
-        length = np.sqrt(_dot(b, b))
-        b = [signs * c / np.where(length > 0, length, 1) for c in b]
-        # the inverse of the columns [T n B]: rows n x B, B x T, T x n over det [T n B]
-        self.rows = (_cross(n, b), _cross(b, t), _cross(t, n))
-        det = _dot(t, self.rows[0])
-        self.ok = np.abs(det) > DEGENERATE_FRAME * np.maximum(_dot(t, t), np.finfo(np.float64).tiny)
-        self.inv_det = 1 / np.where(self.ok, det, 1)
+        n = [np.asarray(c, dtype=np.float64) for c in normals]
+        length = np.sqrt(_dot(n, n))
+        n = [c / np.where(length > 0, length, 1) for c in n]
+        raw = [np.asarray(c, dtype=np.float64) for c in tangents]
+        along = _dot(raw, n)
+        t = [c - along * m for c, m in zip(raw, n)]
+        length = np.sqrt(_dot(t, t))
+        # a tangent of (next to) no length, or along the normal, gives no frame
+        self.ok = length > np.sqrt(DEGENERATE_FRAME * _dot(raw, raw))
+        t = [c / np.where(self.ok, length, 1) for c in t]
+        self.frame = (t, n, [signs * c for c in _cross(n, t)])
 
     def to_tangent(self, offsets):
         """The node's vectors (3 float64 arrays: R, G, B) of object-space ``offsets`` (3 arrays);
-        (0, |D|, 0) where the frame is degenerate (no tangent)."""
+        (0, D . n, 0) where the texel has no tangent (a degenerate frame)."""
         offsets = [np.asarray(c, dtype=np.float64) for c in offsets]
-        d = [_dot(r, offsets) * self.inv_det for r in self.rows]
-        length = np.sqrt(_dot(offsets, offsets))
-        return [np.where(self.ok, c, z) for c, z in zip(d, (0.0, length, 0.0))]
+        t, n, b = self.frame
+        return [np.where(self.ok, _dot(t, offsets), 0.0), _dot(n, offsets), np.where(self.ok, _dot(b, offsets), 0.0)]
 
 
 def from_vector_displacement(d, normals, tangents, signs):
     """Decode tangent-space displacement vectors (k, 3) as Blender's Vector Displacement node
-    does; returns (k, 3) object-space offsets. A test oracle (the bake never decodes)."""
+    does at the vertices of a subdivided mesh (the tangent unit and perpendicular to the unit
+    normal); returns (k, 3) object-space offsets. A test oracle (the bake never decodes)."""
     n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    b = np.cross(n, tangents)
-    b = signs[:, None] * b / np.linalg.norm(b, axis=1, keepdims=True)
-    return d[:, 0:1] * tangents + d[:, 1:2] * n + d[:, 2:3] * b
+    t = tangents - n * (tangents * n).sum(1, keepdims=True)
+    t = t / np.linalg.norm(t, axis=1, keepdims=True)
+    b = signs[:, None] * np.cross(n, t)
+    return d[:, 0:1] * t + d[:, 1:2] * n + d[:, 2:3] * b
 
 
 def from_tangent_space(ts, normals, tangents, signs):

@@ -119,9 +119,9 @@ def test_tangent_space_displacement_is_read_in_the_vector_displacement_nodes_fra
 
 
 def test_the_displacement_frame_inverts_the_nodes_reading_on_skew_frames():
-    """Interpolated tangents are neither unit nor orthogonal to the normal: the node's reading
-    (``from_vector_displacement``, written from its definition) of the encoded vectors gives the
-    offsets back."""
+    """Interpolated tangents are neither unit nor orthogonal to the normal: the node's reading at
+    a subdivided mesh's vertices (``from_vector_displacement``, the tangent made unit and
+    perpendicular to the normal there) of the encoded vectors gives the offsets back."""
     rng = np.random.default_rng(5)
     k = 1000
     normals = rng.normal(size=(k, 3)) * rng.uniform(0.5, 1.5, (k, 1))
@@ -139,7 +139,7 @@ def test_a_texel_without_tangent_keeps_its_offset_along_the_normal():
     frame = DisplacementFrame([np.array([0.0]), np.array([0.0]), np.array([2.0])],
                               [np.zeros(1)] * 3, np.ones(1))
     assert not frame.ok.any()
-    d = frame.to_tangent([np.array([0.0]), np.array([0.0]), np.array([0.5])])
+    d = frame.to_tangent([np.array([0.3]), np.array([0.0]), np.array([0.5])])
     assert [float(c[0]) for c in d] == [0.0, 0.5, 0.0]
 
 
