@@ -9,6 +9,7 @@ import pytest
 from displaced_normals.core.displacement import PointFunction
 from displaced_normals.core.margin import extend_tile, nearest_covered
 from displaced_normals.core.pipeline import BakeSettings, bake
+from displaced_normals.core.settings import NORMAL_MAPS
 from displaced_normals.core.tangent import NEUTRAL_OBJECT, NEUTRAL_TANGENT
 
 from analytic import plane_mesh
@@ -165,7 +166,7 @@ def test_maps_without_whole_rows_fill_as_contiguous_ones():
 @pytest.mark.bake_path("numpy")
 def test_bake_margins(space, neutral):
     """A square island in the middle of the map: within the margin the nearest texel of the
-    island, beyond it the neutral colour (zero for position maps), the same with small tiles.
+    island, beyond it the neutral colour (zero for the other maps), the same with small tiles.
     About Extend, so margin_type='EXTEND' (a plane has no seams, so Adjacent Faces would give the
     same map: tests/core/test_seams.py checks that)."""
     soup = plane_mesh(2)
@@ -182,9 +183,10 @@ def test_bake_margins(space, neutral):
     assert cov.sum() == 32 * 32
     best, nearest, cy, cx = brute_nearest(cov)
     for name, m in r.maps.items():
-        bg = np.zeros(3) if "position" in name else neutral
+        # zero for the maps of values (positions, height, displacement, curvature)
+        bg = neutral if name in NORMAL_MAPS else np.zeros(m.shape[-1])
         far = ~cov & (best > margin * margin)
-        np.testing.assert_array_equal(m[far], np.broadcast_to(bg, (far.sum(), 3)).astype(np.float32))
+        np.testing.assert_array_equal(m[far], np.broadcast_to(bg, (far.sum(), m.shape[-1])).astype(np.float32))
         near = ~cov & ~far
         unique = nearest.sum(axis=-1) == 1
         src = nearest.argmax(axis=-1)
