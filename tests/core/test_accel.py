@@ -60,6 +60,10 @@ CASES = [
     ("islands", dict(method="SMOOTH", space="OBJECT", margin_type="ADJACENT_FACES")),
     ("torus", dict(method="SMOOTH", maps="ALL")),
     ("plane", dict(margin_type="ADJACENT_FACES", samples=4)),
+    ("islands", dict(maps="height,displacement", margin_type="ADJACENT_FACES")),
+    ("islands", dict(method="SMOOTH", maps="height,displacement", margin_type="ADJACENT_FACES", samples=4)),
+    ("torus", dict(maps="curvature")),
+    ("islands", dict(method="SMOOTH", maps="curvature", margin_type="ADJACENT_FACES")),
 ]
 SOUPS = {
     "torus": lambda: torus_mesh(48, 24),
