@@ -34,6 +34,32 @@ def _dot(ax, ay, az, bx, by, bz):
 
 
 @numba.njit(inline="always")
+def _height(table, t, b1, b2, L, La0, La1):
+    """core.smooth._height: the height t(b) and its derivatives along e1, e2 at (b1, b2)."""
+    x, y = b1, b2
+    xx, xy, yy = x * x, x * y, y * y
+    c0, c1, c2, c3, c4 = (table[t, _CUBIC], table[t, _CUBIC + 1], table[t, _CUBIC + 2], table[t, _CUBIC + 3],
+                          table[t, _CUBIC + 4])
+    c5, c6, c7, c8, c9 = (table[t, _CUBIC + 5], table[t, _CUBIC + 6], table[t, _CUBIC + 7], table[t, _CUBIC + 8],
+                          table[t, _CUBIC + 9])
+    cub = (c0 + c1 * x + c2 * y + c3 * xx + c4 * xy + c5 * yy
+           + (c6 * x + c7 * y) * xx + (c8 * x + c9 * y) * yy)
+    cx = c1 + 2 * c3 * x + c4 * y + 3 * c6 * xx + 2 * c7 * xy + c8 * yy
+    cy = c2 + c4 * x + 2 * c5 * y + c7 * xx + 2 * c8 * xy + 3 * c9 * yy
+    d0, d1, d2 = table[t, _QUAD], table[t, _QUAD + 1], table[t, _QUAD + 2]
+    d3, d4, d5 = table[t, _QUAD + 3], table[t, _QUAD + 4], table[t, _QUAD + 5]
+    q = d0 + d1 * x + d2 * y + d3 * xx + d4 * xy + d5 * yy
+    qx = d1 + 2 * d3 * x + d4 * y
+    qy = d2 + d4 * x + 2 * d5 * y
+    g = (1 - L) / (1 + L)
+    g1 = -2 / ((1 + L) * (1 + L))
+    height = cub + q * g
+    ta0 = cx + qx * g + q * g1 * La0
+    ta1 = cy + qy * g + q * g1 * La1
+    return height, ta0, ta1
+
+
+@numba.njit(inline="always")
 def _base(table, t, smooth, b1, b2):
     """core.smooth.evaluate at one point (b1, b2) of triangle ``t`` (its row of ``table``, in
     COLUMNS; indexed in place, not as a row view: a view's reference count is an atomic
@@ -57,27 +83,7 @@ def _base(table, t, smooth, b1, b2):
     La1 = _dot(nx, ny, nz, dn2[0], dn2[1], dn2[2])
     na0 = ((dn1[0] - nx * La0) / L, (dn1[1] - ny * La0) / L, (dn1[2] - nz * La0) / L)
     na1 = ((dn2[0] - nx * La1) / L, (dn2[1] - ny * La1) / L, (dn2[2] - nz * La1) / L)
-    # core.smooth._height
-    x, y = b1, b2
-    xx, xy, yy = x * x, x * y, y * y
-    c0, c1, c2, c3, c4 = (table[t, _CUBIC], table[t, _CUBIC + 1], table[t, _CUBIC + 2], table[t, _CUBIC + 3],
-                          table[t, _CUBIC + 4])
-    c5, c6, c7, c8, c9 = (table[t, _CUBIC + 5], table[t, _CUBIC + 6], table[t, _CUBIC + 7], table[t, _CUBIC + 8],
-                          table[t, _CUBIC + 9])
-    cub = (c0 + c1 * x + c2 * y + c3 * xx + c4 * xy + c5 * yy
-           + (c6 * x + c7 * y) * xx + (c8 * x + c9 * y) * yy)
-    cx = c1 + 2 * c3 * x + c4 * y + 3 * c6 * xx + 2 * c7 * xy + c8 * yy
-    cy = c2 + c4 * x + 2 * c5 * y + c7 * xx + 2 * c8 * xy + 3 * c9 * yy
-    d0, d1, d2 = table[t, _QUAD], table[t, _QUAD + 1], table[t, _QUAD + 2]
-    d3, d4, d5 = table[t, _QUAD + 3], table[t, _QUAD + 4], table[t, _QUAD + 5]
-    q = d0 + d1 * x + d2 * y + d3 * xx + d4 * xy + d5 * yy
-    qx = d1 + 2 * d3 * x + d4 * y
-    qy = d2 + d4 * x + 2 * d5 * y
-    g = (1 - L) / (1 + L)
-    g1 = -2 / ((1 + L) * (1 + L))
-    height = cub + q * g
-    ta0 = cx + qx * g + q * g1 * La0
-    ta1 = cy + qy * g + q * g1 * La1
+    height, ta0, ta1 = _height(table, t, b1, b2, L, La0, La1)
     if not smooth:
         height = 0.0
     px = table[t, _P0] + b1 * dP1[0] + b2 * dP2[0] + height * nx
