@@ -69,10 +69,17 @@ def new_outputs(settings):
     return maps, rgba, np.zeros((h, w), dtype=bool), fraction
 
 
-def halo_of(settings):
+def halo_of(settings, displacement=None):
     """Texels of halo a tile needs around it: the paper's fan reads one texel beyond, the blur
-    twice its radius more; the smooth method reads none."""
-    return 0 if settings.method == "SMOOTH" else 1 + 2 * settings.blur
+    twice its radius more; the smooth method reads none, but for a source without derivatives
+    (``displacement``, when given), whose texels are differenced between the texels of their
+    rows: the values of core.smooth.NEIGHBOURS texels beyond (so that the maps do not depend on
+    the tiles)."""
+    if settings.method != "SMOOTH":
+        return 1 + 2 * settings.blur
+    if displacement is None or _displacement.has_derivatives(displacement):
+        return 0
+    return _smooth.NEIGHBOURS
 
 
 @dataclass
@@ -138,7 +145,7 @@ class Baker:
         self.displacement = displacement
         self.settings = settings
         self.clock = clock
-        self.halo = halo_of(settings)
+        self.halo = halo_of(settings, displacement)
         # the sub-sample grid: ``grid`` x ``grid`` points in every texel, baked as a map that
         # many times as large (fans and blur then work at the sub-sample spacing)
         self.grid = settings.grid
@@ -177,6 +184,7 @@ class Baker:
                 self._continuation = self._continue_across_seams(soup, clock)
         self.nonfinite = 0
         self.lock = threading.Lock()
+        self._probed = None
 
     @property
     def continuation(self):
@@ -308,7 +316,10 @@ class Baker:
         continuation = self.continuation
         if continuation is None:
             return None
-        return continuation.layer(region, np.where(covered, label, -1), self.halo, self.bake_margins)
+        # the smooth method's halo (a source without derivatives) is read for its values: its
+        # margin texels too
+        return continuation.layer(region, np.where(covered, label, -1), self.halo, self.bake_margins,
+                                  halo_margins=self.surface is not None and self.halo > 0)
 
     def working(self, fn, *args):
         """``fn(*args)`` on one of the cores the helper thread leaves while it works (see
@@ -431,14 +442,26 @@ class Baker:
         covered = tile.covered
         tri, bary = [tile.triangle[covered]], [np.stack([b[covered] for b in tile.bary], axis=1)]
         uv = [np.stack([c[covered] for c in tile.uv], axis=1)]
+        cell = [np.flatnonzero(covered)]
         if tile.ghost is not None:
             tile.ghost = tile.ghost.take(tile.ghost.primary)
             g = tile.ghost
             tri.append(self.continuation.ghosts.source[g.ghost])
             bary.append(g.bary)
             uv.append(g.uv)
+            cell.append(g.index)
         tile.stencil = _smooth.make_stencil(self.surface, self.soup, np.concatenate(tri), np.concatenate(bary),
                                             np.concatenate(uv), self.size, self.step)
+        if self.halo:
+            # a source without derivatives is differenced between the region's neighbouring
+            # texels (core.smooth.rates): the points' texels in the region (a margin texel holds
+            # one sample), and those of the tile itself, whose rates the tile bakes (the halo's
+            # points give their values only)
+            stencil = tile.stencil
+            stencil.cell, stencil.shape, stencil.ghosts = np.concatenate(cell), covered.shape, cell[0].size
+            inner = np.zeros(covered.shape, dtype=bool)
+            inner[self._inner(tile)] = True
+            stencil.wanted = inner.ravel()[stencil.cell]
 
     def points(self, tile):
         """The covered texels of a tile, then its ghost samples (points where the surface
@@ -469,6 +492,8 @@ class Baker:
         """Evaluate the displacement of a prepared tile (the only step that calls user code)."""
         t0 = time.perf_counter()
         if tile.stencil is not None:
+            if self.halo:
+                tile.stencil.sensitivity = self._sensitivity()
             tile.rates = _smooth.rates(tile.stencil, self.displacement, float(self.settings.scale),
                                        self.settings.maps == "ALL")
             self.clock.add("displace", time.perf_counter() - t0)
@@ -490,6 +515,15 @@ class Baker:
             offsets[bad] = 0.0
         tile.offset = _scatter(offsets.T, covered)
         self.clock.add("displace", time.perf_counter() - t0)
+
+    def _sensitivity(self):
+        """The source's rates in the normal and the UVs (core.smooth.sensitivities), probed once
+        per bake (the first tile to need them probes them)."""
+        with self.lock:
+            if self._probed is None:
+                self._probed = _smooth.sensitivities(self.surface, self.soup, self.displacement,
+                                                     float(self.settings.scale), self.size)
+            return self._probed
 
     def _grid_displace(self, tile):
         """A compiled expression on the tile's grid of covered texels (and, as points, on its
@@ -635,38 +669,43 @@ class Baker:
         return slice(self.halo, H - self.halo), slice(self.halo, W - self.halo)
 
     def _smooth_values(self, tile):
-        """The smooth method's texel values of a tile (halo 0: its region is the tile), from the
-        displacement's rates over the stencil: the base's normal as the geometric normal, the
-        displaced surface's as the geometric displaced one; baked margin texels from their own
-        ghost samples where those are finite."""
+        """The smooth method's texel values of a tile, from the displacement's rates over the
+        stencil: the base's normal as the geometric normal, the displaced surface's as the
+        geometric displaced one; baked margin texels from their own ghost samples where those
+        are finite. The region is the tile (halo 0), or the tile and the halo whose values a
+        source without derivatives is differenced with: the values are the tile's."""
         covered, stencil = tile.covered, tile.stencil
         offsets, rates = tile.rates
         normals, offsets, bad = _smooth.displaced_normals(stencil, offsets, rates)
         count = int(covered.sum())
-        self._count_nonfinite(bad[:count])
+        inner = self._inner(tile)
+        wanted = np.zeros(covered.shape, dtype=bool)
+        wanted[inner] = True
+        self._count_nonfinite(bad[:count] & wanted[covered])
         own = np.full(covered.shape, -1, dtype=np.intp)
         ghost_normals = np.zeros((0, 3), dtype=np.float32)
         if tile.ghost is not None:
             valid = ~bad[count:]
             own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
             ghost_normals = tile.ghost.normal
+        own = np.where(wanted, own, -1)
         margin = own >= 0
         picked = own[margin]
 
         def texels(values, dtype=np.float64):
-            """3 (H, W) arrays of (3, k) stencil values: the covered texels', then the baked
-            margin texels'."""
+            """3 (H, W) arrays of the tile of (3, k) stencil values: the covered texels', then the
+            baked margin texels'."""
             out = _scatter([v[:count] for v in values], covered, dtype)
             for c in range(3):
                 out[c][margin] = values[c][count:][picked]
-            return out
+            return [c[inner] for c in out]
         shading = [n.copy() for n in tile.normal]
         for c in range(3):
             shading[c][margin] = ghost_normals[picked, c]
         base = texels(stencil.base)
         displaced = base if offsets is None else [b + d for b, d in zip(base, texels(offsets))]
         return _seams.TexelValues(
-            written=covered | margin, own=own, shading=shading,
+            written=(covered | margin)[inner], own=own[inner], shading=[c[inner] for c in shading],
             geometric=texels(stencil.base_normal, dtype=np.float32),
             geometric_displaced=texels(normals, dtype=np.float32),
             position=base, displaced=displaced, origin=[0.0, 0.0, 0.0])

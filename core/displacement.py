@@ -162,9 +162,10 @@ def evaluate_derivatives(displacement, points, directions, scale=1.0):
                             f"expected ({k},) heights or ({k}, 3) offsets")
 
 
-def evaluate(displacement, points, scale=1.0):
+def evaluate(displacement, points, scale=1.0, heights=False):
     """Call ``displacement`` on ``points``; returns (k, 3) float64 object-space offsets
-    (heights are turned into offsets along the normal), times ``scale``.
+    (heights are turned into offsets along the normal), times ``scale``; with ``heights``,
+    (offsets, the (k,) heights times ``scale``, or None for a source of offsets).
 
     Raises DisplacementError when the source answers with values of another shape. Values
     that are not finite are kept (the caller counts and refuses them).
@@ -175,9 +176,10 @@ def evaluate(displacement, points, scale=1.0):
         out = np.full(k, float(out))
     with np.errstate(invalid="ignore", over="ignore"):
         if out.shape == (k,):
-            return out[:, None] * points.normal * scale
+            offsets = out[:, None] * points.normal * scale
+            return (offsets, out * scale) if heights else offsets
         if out.shape == (k, 3):
-            return out * scale
+            return (out * scale, None) if heights else out * scale
     raise DisplacementError(f"the displacement gave values of shape {out.shape} for {k} points; "
                             f"expected ({k},) heights or ({k}, 3) offsets")
 

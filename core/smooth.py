@@ -76,6 +76,35 @@ POINT_CHUNK = 16384
 # where an exact derivative is not finite (a kink), the fraction of the stencil's direction
 # (one texel) it is differenced over instead
 KINK_STEP = 1.0 / 64.0
+# Between neighbours (a source without derivatives, on a tile's texels: :func:`rates`): the
+# source is evaluated once per texel and its rate in x (and y) is the sixth-order central
+# difference of the values at the texels 1, 2 and 3 either way, which lie on the base along
+# the texel's step; the fourth- and second-order differences estimate its error, and where
+# that is more than NEIGHBOUR_ANGLE (radians: against the base's step over a texel),
+# the texel is differenced on the stencil (+- h) after all: detail near the texel size, kinks
+# and jumps of the source (a face attribute's step across an edge), and texels whose rows hold
+# no three neighbours of the surface either way in x and in y (island and tile borders).
+NEIGHBOURS = 3  # (the differences' weights below are for 3; 0: the stencil only, core.baker)
+NEIGHBOUR_ANGLE = 1e-3
+# a texel of the row is the surface's neighbour where its base point lies within this fraction
+# of the step's length (times its distance in texels) of the line the step gives...
+NEIGHBOUR_BEND = 0.25
+# ... and its UV within this many texels per texel of distance (a sample across a seam carries
+# its own face's UV: a source of the UVs may jump there)
+NEIGHBOUR_UV = 2.0
+# the source's rates in the normal and in the UVs (:func:`sensitivities`): probed at the centres
+# of this many triangles, with the normal turned by PROBE_TURN radians and the UVs moved by
+# PROBE_UV texels, the largest change times PROBE_MARGIN
+PROBES = 64
+PROBE_TURN = 1e-2
+PROBE_UV = 0.1
+PROBE_MARGIN = 2.0
+# the sixth-, fourth- and second-order differences converge where each step of order cuts the
+# difference to the next by at least this (:func:`_converged`)
+CONVERGENCE = 0.5
+# the central differences' weights of D[+m] - D[-m], m = 1, 2, 3
+FOURTH_ORDER = (8 / 12, -1 / 12, 0.0)
+SIXTH_ORDER = (45 / 60, -9 / 60, 1 / 60)
 
 
 def _dot(a, b):
@@ -306,6 +335,17 @@ class Stencil:
         and weights over ``2 h`` texels in x and in y (a differenced source is called at the
         texels moved by half of it either way: along the base's tangent plane, with the normal,
         UV and weights moved to first order)
+    cell : (k,) intp, each point's texel in its tile (flat index into ``shape``), or None: a
+        source without derivatives is then differenced at the points +- h, not between
+        neighbouring texels (:func:`rates`)
+    shape : (H, W) of the tile, or None
+    size : (width, height) of the map in texels
+    wanted : (k,) bool, the points whose rates are wanted (the others' values only serve their
+        neighbours: a tile's halo), or None: all
+    sensitivity : the source's (by_normal, by_uv) from :func:`sensitivities`, or None (then
+        probed with ``surface``, the SmoothSurface, when needed)
+    ghosts : int, the points from this index on are samples across seams (their directions
+        follow their own faces' texels, not the tile's)
     """
 
     centre: object
@@ -314,6 +354,13 @@ class Stencil:
     base_normal: np.ndarray
     base_differences: list
     directions: list
+    cell: np.ndarray = None
+    shape: tuple = None
+    ghosts: int = None
+    size: tuple = None
+    wanted: np.ndarray = None
+    sensitivity: tuple = None
+    surface: object = None
 
 
 def step_for(displacement):
@@ -360,7 +407,7 @@ def make_stencil(surface, soup, tri, bary, uv, size, step):
         steps.append(h)
         differences.append(dS)
         directions.append(_displacement.SurfaceDirection(position=dS.T, normal=dn.T, uv=duv, barycentric=db))
-    return Stencil(centre, steps, position, normal, differences, directions)
+    return Stencil(centre, steps, position, normal, differences, directions, size=tuple(size), surface=surface)
 
 
 def _pair(centre, direction, part, fraction=0.5):
@@ -435,7 +482,12 @@ def rates(stencil, displacement, scale, want_offsets):
     stencil : Stencil
     displacement : the source (core.displacement protocol)
     scale : float, the displacement's scale
-    want_offsets : bool, also evaluate the displacement at the texels themselves
+    want_offsets : bool, also return the displacement at the texels themselves
+
+    A source without derivatives is differenced between neighbouring texels where the stencil
+    knows the texels' places in their tile (``cell``; NEIGHBOURS), at the points +- h elsewhere;
+    a sample across a seam differenced between neighbours gets its tile's steps in
+    ``base_differences`` (its own are along its face's texels).
 
     Returns
     -------
@@ -446,6 +498,8 @@ def rates(stencil, displacement, scale, want_offsets):
     """
     if _displacement.has_derivatives(displacement):
         return _exact_rates(stencil, displacement, scale)
+    if stencil.cell is not None:
+        return _neighbour_rates(stencil, displacement, scale, want_offsets)
     return _differenced_rates(stencil, displacement, scale, want_offsets)
 
 
@@ -515,10 +569,191 @@ def _exact_rates(stencil, displacement, scale):
 def _kink_rate(stencil, displacement, scale, axis, ids):
     """The rate over the direction ``axis`` at the texels ``ids``, by the central difference of
     the source at +- KINK_STEP of the direction: (len(ids), 3) float64."""
+    return _subset_difference(stencil, displacement, scale, axis, ids, KINK_STEP) / (2 * KINK_STEP)
+
+
+def _subset_difference(stencil, displacement, scale, axis, ids, fraction):
+    """D(+ fraction) - D(- fraction) of the direction ``axis`` at the points ``ids`` of the
+    stencil: (len(ids), 3) float64 (POINT_CHUNK points per call)."""
     c, d = stencil.centre, stencil.directions[axis]
-    subset = _displacement.SurfacePoints(triangle=c.triangle[ids], barycentric=c.barycentric[ids],
-                                         position=c.position[ids], normal=c.normal[ids], uv=c.uv[ids], soup=c.soup)
-    moves = _displacement.SurfaceDirection(position=d.position[ids], normal=d.normal[ids], uv=d.uv[ids],
-                                           barycentric=d.barycentric[ids])
-    both = _displacement.evaluate(displacement, _pair(subset, moves, slice(0, ids.size), KINK_STEP), scale)
-    return (both[:ids.size] - both[ids.size:]) / (2 * KINK_STEP)
+    out = np.empty((ids.size, 3))
+    for lo in range(0, ids.size, POINT_CHUNK):
+        part = ids[lo:lo + POINT_CHUNK]
+        subset = _displacement.SurfacePoints(triangle=c.triangle[part], barycentric=c.barycentric[part],
+                                             position=c.position[part], normal=c.normal[part], uv=c.uv[part],
+                                             soup=c.soup)
+        moves = _displacement.SurfaceDirection(position=d.position[part], normal=d.normal[part], uv=d.uv[part],
+                                               barycentric=d.barycentric[part])
+        both = _displacement.evaluate(displacement, _pair(subset, moves, slice(0, part.size), fraction), scale)
+        out[lo:lo + part.size] = both[:part.size] - both[part.size:]
+    return out
+
+
+def _neighbour_rates(stencil, displacement, scale, want_offsets):
+    """Offsets at the points (or None) and their rates over the stencil's differences in x and
+    y, from the source evaluated once at every point and differenced between neighbouring
+    texels where that holds in both axes (NEIGHBOURS), on the stencil (+- h) elsewhere.
+
+    A point differenced between neighbours takes the steps of its rows (the base points'
+    differences, with the offsets' differences as its rates), turned so that the base normal
+    is its own again (:func:`_turned`): ``stencil.base_differences`` is updated there."""
+    k = len(stencil.centre)
+    offsets, heights = _displacement.evaluate(displacement, stencil.centre, scale, heights=True)
+    offsets = offsets.T
+    finite = np.isfinite(offsets).all(axis=0)
+    found = _neighbour_differences(stencil, offsets)
+    good = found[0][1] & found[1][1]
+    if good.any():
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            good, differences = _rows_kept(stencil, displacement, scale, good, found, heights)
+            steps, differences = _turned(stencil.base_normal, [f[2] for f in found], differences)
+    rest = np.flatnonzero(~good if stencil.wanted is None else ~good & stencil.wanted)
+    rates = []
+    for axis in (0, 1):
+        twice = 2 * stencil.step[axis]
+        rate = np.zeros((3, k))
+        if good.any():
+            np.copyto(rate, twice * differences[axis], where=good)
+            np.copyto(stencil.base_differences[axis], twice * steps[axis], where=good)
+        if rest.size:
+            rate[:, rest] = _subset_difference(stencil, displacement, scale, axis, rest, 0.5).T
+        rate[:, ~finite] = np.nan
+        rates.append(rate)
+    return (offsets if want_offsets else None), rates
+
+
+def _rows_kept(stencil, displacement, scale, good, found, heights):
+    """Of the points ``good`` ((k,) bool) whose rows are complete, those whose rows' differences
+    stand for their own steps' ((k,) bool), with those differences ((3, k) each, x and y).
+
+    A row's step ``t`` is written in the texel's own steps ``t = a S_x + b S_y``: its normal turn
+    by the vertex shape operators is then ``a n_x + b n_y``; the base normals' own turn along the
+    row differs from it by a gap, and the texel-centre UVs move by ``e - (a, b)`` texels off
+    the surface's UVs where the row crosses an edge at which the texels' steps turn. A height's
+    offsets ``h n`` are corrected for the gap of their ``n``; what remains (the source's own
+    rate in the normal, and its rate in the UVs, probed on the mesh: :func:`sensitivities`)
+    times the gap and the UVs' lag must stay within NEIGHBOUR_ANGLE of the step."""
+    own = [d / (2 * h) for d, h in zip(stencil.base_differences, stencil.step)]
+    turns = [d.normal.T / (2 * h) for d, h in zip(stencil.directions, stencil.step)]
+    g00, g01, g11 = _dot(own[0], own[0]), _dot(own[0], own[1]), _dot(own[1], own[1])
+    det = g00 * g11 - g01 * g01
+    keep = good & (np.abs(det) > DEGENERATE * (g00 * g11))
+    inv = 1.0 / np.where(keep, det, 1.0)
+    by_normal, by_uv = stencil.sensitivity or sensitivities(stencil.surface, stencil.centre.soup, displacement,
+                                                            scale, stencil.size)
+    ghost = np.arange(good.size) >= (good.size if stencil.ghosts is None else stencil.ghosts)
+    out = []
+    for axis, (difference, _, step, turn) in enumerate(found):
+        r0, r1 = _dot(own[0], step), _dot(own[1], step)
+        a, b = (g11 * r0 - g01 * r1) * inv, (g00 * r1 - g01 * r0) * inv
+        gap = a * turns[0] + b * turns[1] - turn
+        if heights is not None:
+            difference = difference + heights * gap
+        # a sample across a seam carries its own face's UVs, which follow the surface
+        lag = np.where(ghost, 0.0, np.hypot(a - (axis == 0), b - (axis == 1)))
+        length = np.sqrt(_dot(step, step))
+        keep &= by_normal * np.sqrt(_dot(gap, gap)) + by_uv * lag <= NEIGHBOUR_ANGLE * length
+        out.append(difference)
+    return keep, out
+
+
+def sensitivities(surface, soup, displacement, scale, size):
+    """The source's largest rates in the normal (per radian; a height's own, without the turn
+    of its ``h n``) and in the UVs (per texel of a map of ``size``), probed at the base's points
+    at the centres of PROBES triangles spread over the mesh, times PROBE_MARGIN: (by_normal,
+    by_uv) floats, the same whatever the tiles (core.baker probes once per bake)."""
+    tri = np.unique(np.linspace(0, len(soup) - 1, min(PROBES, len(soup))).astype(np.intp))
+    bary = np.full((tri.size, 3), 1.0 / 3.0)
+    position, normal, _, _ = _frames(surface, tri, bary)
+    n = normal.T
+    side = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    uv = soup.uvs[tri].mean(axis=1)
+    texel = 1.0 / np.asarray(size, dtype=np.float64)
+    moved = [(n, uv)]
+    for tilt in (side, np.cross(n, side)):
+        turned = n + PROBE_TURN * tilt
+        moved.append((turned / np.linalg.norm(turned, axis=1, keepdims=True), uv))
+    for axis in (0, 1):
+        moved.append((n, uv + PROBE_UV * texel * np.eye(2)[axis]))
+    points = _displacement.SurfacePoints(
+        triangle=np.tile(tri, 5), barycentric=np.tile(bary, (5, 1)), position=np.tile(position.T, (5, 1)),
+        normal=np.concatenate([m[0] for m in moved]), uv=np.concatenate([m[1] for m in moved]), soup=soup)
+    values, heights = _displacement.evaluate(displacement, points, scale, heights=True)
+    values = (values if heights is None else heights[:, None]).reshape(5, tri.size, -1)
+    with np.errstate(invalid="ignore"):
+        change = np.linalg.norm(values[1:] - values[0], axis=2)
+    change = np.where(np.isfinite(change), change, 0.0)
+    return (PROBE_MARGIN * float(change[:2].max()) / PROBE_TURN,
+            PROBE_MARGIN * float(change[2:].max()) / PROBE_UV)
+
+
+def _turned(normal, steps, differences):
+    """The rows' steps and the offsets' differences along them ([x, y], (3, k) each), turned by
+    the least rotation that takes the normal of the steps (on the side of ``normal``) to the
+    base normal ``normal``: the rows' steps are averages of the texels' steps across the edges
+    they cross, whose plane may lean from the base's tangent plane there; the turn keeps the
+    displaced normal's lean from the rows' plane and the base normal of the texel itself."""
+    plane = _cross(*steps)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        plane = plane * (np.sign(_dot(plane, normal)) / np.sqrt(_dot(plane, plane)))
+    axis, c = _cross(plane, normal), _dot(plane, normal)
+    # Rodrigues' formula for the rotation of ``plane`` onto ``normal``: v c + a x v + a (a . v) / (1 + c)
+    factor = 1.0 / np.maximum(1.0 + c, DEGENERATE)
+
+    def turn(v):
+        return v * c + _cross(axis, v) + axis * (_dot(axis, v) * factor)
+    return [turn(v) for v in steps], [turn(v) for v in differences]
+
+
+def _neighbour_differences(stencil, offsets):
+    """Per axis (x, y): the sixth-order difference of the offsets along the points' rows (per
+    texel, (3, k)), where it holds ((k,) bool: the neighbours are the surface's and the
+    difference's estimated error is within NEIGHBOUR_ANGLE of the step), and the same
+    differences of the base points (the row's step) and of the base normals (the row's turn).
+    The values are laid on the tile's grid (NaN where no finite point is), so that a row is a
+    shifted view of it."""
+    P, (H, W) = NEIGHBOURS, stencil.shape
+    rows, cols = np.divmod(stencil.cell, W)
+    values = np.concatenate([stencil.base, stencil.base_normal, offsets,
+                             (stencil.centre.uv * np.asarray(stencil.size, dtype=np.float64)).T])
+    grid = np.full((values.shape[0], H + 2 * P, W + 2 * P), np.nan)
+    grid.reshape(values.shape[0], -1)[:, (rows + P) * (W + 2 * P) + cols + P] = np.where(
+        np.isfinite(values).all(axis=0), values, np.nan)
+    centre = grid[:, P:P + H, P:P + W]
+    seams = stencil.ghosts is not None and stencil.ghosts < len(stencil.centre)
+    out = []
+    with np.errstate(invalid="ignore", over="ignore"):
+        for axis in (0, 1):
+            def shifted(m, axis=axis):
+                return grid[:, P:P + H, P + m:P + m + W] if axis == 0 else grid[:, P + m:P + m + H, P:P + W]
+            spans = [shifted(m)[:9] - shifted(-m)[:9] for m in range(1, P + 1)]
+            step = 0.5 * spans[0][:3]
+            length = np.sqrt(_dot(step, step))
+            good = length > 0
+            for m in (1, -1, P, -P):
+                beside = shifted(m)
+                bend = beside[:3] - centre[:3] - m * step
+                good &= _dot(bend, bend) <= (NEIGHBOUR_BEND * m) ** 2 * (length * length)
+                if seams:
+                    good &= np.hypot(*(beside[9:] - centre[9:])) <= NEIGHBOUR_UV * abs(m)
+            # (a texel between without a finite value leaves the differences NaN: not converged)
+            sixth = sum(w * d for w, d in zip(SIXTH_ORDER, spans))
+            fourth = sum(w * d[6:9] for w, d in zip(FOURTH_ORDER, spans))
+            good &= _converged(sixth[6:9], fourth, 0.5 * spans[0][6:9], length)
+            picked = np.take(good.reshape(-1), stencil.cell)
+            sixth = np.take(sixth.reshape(9, -1), stencil.cell, axis=1)
+            out.append((sixth[6:9], picked, sixth[:3], sixth[3:6]))
+    return out
+
+
+def _converged(sixth, fourth, second, length):
+    """(H, W) bool: the sixth-order difference's error is within NEIGHBOUR_ANGLE of the step:
+    the fourth-order one's is (about |D6 - D4|), or, where the three converge (|D6 - D4| <=
+    CONVERGENCE |D4 - D2|; a jump or a kink of the source does not), the sixth's own estimate
+    is (for a wave of k radians per texel the successive errors shrink by k^2 / 5 and k^2 / 4.7:
+    the sixth's error is about |D6 - D4|^2 / |D4 - D2|)."""
+    a, b = sixth - fourth, fourth - second
+    a, b = np.sqrt(_dot(a, a)), np.sqrt(_dot(b, b))
+    bound = NEIGHBOUR_ANGLE * length
+    return (a <= bound) | ((a * a <= bound * b) & (a <= CONVERGENCE * b))

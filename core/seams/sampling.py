@@ -197,7 +197,7 @@ class Continuation:
     def __len__(self):
         return len(self.ghosts)
 
-    def layer(self, region, real_label, halo, margins):
+    def layer(self, region, real_label, halo, margins, halo_margins=False):
         """The :class:`GhostLayer` of a tile's region, or None when no ghost sample is needed.
 
         Parameters
@@ -207,6 +207,8 @@ class Continuation:
         real_label : (H, W) int64, the island of the real triangle covering each texel (-1: none)
         halo : int, texels, the tile's halo (the reach of fans and blur)
         margins : bool, whether uncovered texels of the tile get their own sample (baked margins)
+        halo_margins : bool, the uncovered texels of the halo too (the smooth method's rows of
+            neighbours read their values)
         """
         pairs = rasterize_pairs(self.setup, *region)
         if pairs[0].size == 0:
@@ -223,7 +225,7 @@ class Continuation:
         primary = np.zeros(index.size, dtype=bool)
         if margins:
             uncovered = real_label.ravel()[index] < 0
-            primary = _primary(index, distance, tie, uncovered) & inner
+            primary = _primary(index, distance, tie, uncovered) & (inner | halo_margins)
         keep = _read_by_fans(index, label, primary, real_label, halo)
         if not keep.any():
             return None

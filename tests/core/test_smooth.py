@@ -287,22 +287,127 @@ def test_corner_normals_the_base_cannot_follow_bake_flat():
 
 # ------------------------------------------------------------------ derivatives
 
-def test_exact_and_differenced_derivatives_agree():
+def test_exact_and_differenced_derivatives_agree(monkeypatch):
     """The same displacement through the expression's forward-mode derivatives, differenced in
     64-bit steps (a numpy function), and differenced over 32-bit steps (a source that does not
-    say it computes in 64-bit floats, such as a node group)."""
+    say it computes in 64-bit floats, such as a node group): on the stencil (+- h), and between
+    neighbouring texels where that holds (the default: within NEIGHBOUR_ANGLE, 0.057 degree,
+    of the step)."""
     soup = torus_mesh(24, 16)
     text = "0.02 * sin(7 * Px + 1) * sin(8 * Py + 2) * sin(9 * Pz + 3) + 0.01 * sin(6 * Nz + 1)"
     expression = compile_expression(text)
     s = BakeSettings(width=256, height=256, space="OBJECT", margin=0)
     exact = decode_colours(bake(soup, expression, s).maps["displaced_normal"])
     rows = []
-    for label, precision, bound in (("64-bit differences", "float64", 1e-3), ("32-bit steps", "float32", 2e-3)):
+    for label, precision, bound, neighbours in (("64-bit differences", "float64", 1e-3, 0),
+                                                ("32-bit steps", "float32", 2e-3, 0),
+                                                ("32-bit, neighbours", "float32", 0.03, smooth.NEIGHBOURS)):
+        monkeypatch.setattr(smooth, "NEIGHBOURS", neighbours)
         source = PointFunction(lambda P, N, u, v: height_pn(P, N, u, v), precision=precision)
         err = angle_deg(decode_colours(bake(soup, source, s).maps["displaced_normal"]), exact)
         rows.append(f"{label}: max {err.max():.5f}")
         assert err.max() < bound
     report("torus 768, height: differenced against exact derivatives (degrees)", rows)
+
+
+class Counted(PointFunction):
+    """A source without derivatives (as a node group or a material is) that counts the points
+    it is called on."""
+
+    def __init__(self, fn):
+        super().__init__(fn, precision="float32")
+        self.points = 0
+
+    def __call__(self, points):
+        self.points += len(points)
+        return super().__call__(points)
+
+
+def _differenced_bake(soup, text, settings, monkeypatch, stencil_only=False):
+    """A bake of the expression ``text`` as a source without derivatives: (result, points it was
+    called on per covered texel); ``stencil_only``: differenced at +- h only (no neighbours)."""
+    expression = compile_expression(text)
+    source = Counted(lambda P, N, u, v: expression.evaluate(P, N, u, v))
+    with monkeypatch.context() as m:
+        if stencil_only:
+            m.setattr(smooth, "NEIGHBOURS", 0)
+        result = bake(soup, source, settings)
+    return result, source.points / int(result.coverage.sum())
+
+
+POSITION_HEIGHT = "0.02 * sin(7 * Px + 1) * sin(8 * Py + 2) * sin(9 * Pz + 3)"
+
+
+def test_neighbours_meet_the_stencils_bound(monkeypatch):
+    """A source without derivatives evaluated once per texel and differenced between the
+    texels of its rows (core.smooth.NEIGHBOURS) on a 12,000-triangle torus: against the exact
+    normals of the displaced surface (the nearest-point reference) the map errs as the stencil's
+    (four evaluations per texel) within 5 % (mean) and 10 % (99th percentile), and it is
+    within 0.02 degree (mean 0.002; measured 0.011 and 0.0011) of the bake with the
+    expression's exact derivatives."""
+    from analytic import COMPARISON_SURFACES
+    mesh, nearest = COMPARISON_SURFACES["torus"]
+    soup = mesh(100, 60)
+    size = 512
+    settings = BakeSettings(width=size, height=size, space="OBJECT", margin=0)
+    covered, ref = analytic_reference(soup, nearest, POSITION_HEIGHT, size)
+    exact = decode_colours(bake(soup, compile_expression(POSITION_HEIGHT), settings).maps["displaced_normal"])
+    rows, errors = [], {}
+    for label, only in (("stencil", True), ("neighbours", False)):
+        result, per_texel = _differenced_bake(soup, POSITION_HEIGHT, settings, monkeypatch, only)
+        normals = decode_colours(result.maps["displaced_normal"])
+        e = angle_deg(normals, ref)[covered]
+        errors[label] = (e.mean(), np.percentile(e, 99), angle_deg(normals, exact)[result.coverage])
+        rows.append(f"{label}: {per_texel:.2f} evaluations per texel, mean {e.mean():.4f} p99 "
+                    f"{np.percentile(e, 99):.4f}; against exact derivatives max {errors[label][2].max():.4f}")
+    report("torus 12,000, position height, 512^2: differenced sources against the reference (degrees)", rows)
+    (sm, sp, _), (nm, np99, against) = errors["stencil"], errors["neighbours"]
+    assert nm <= 1.05 * sm and np99 <= 1.10 * sp, (sm, sp, nm, np99)
+    assert against.mean() < 2e-3 and against.max() < 0.02, (against.mean(), against.max())
+
+
+def analytic_reference(soup, nearest, text, size):
+    """(covered (size, size) bool, (size, size, 3) exact normals) of the nearest-point reference."""
+    from analytic import nearest_point_reference
+    covered, ref = nearest_point_reference(soup, nearest, compile_expression(text).evaluate, size, size)
+    return covered & np.isfinite(ref).all(axis=-1), ref
+
+
+def test_neighbours_evaluate_a_source_about_once_per_texel(monkeypatch):
+    """The source's evaluations per covered texel: 4 on the stencil (x and y, +- h), about 1 when
+    differenced between neighbours (plus PROBES points per tile and the stencil at the texels
+    whose rows leave the tile or the island); where the neighbours cannot stand for the
+    texel's own steps (a source of the normal on a coarse torus, whose base normal turns
+    otherwise than the vertex shape operators), the stencil after all, and the same map."""
+    settings = BakeSettings(width=512, height=512, space="OBJECT", margin=0)
+    fine = torus_mesh(100, 60)
+    _, stencil = _differenced_bake(fine, POSITION_HEIGHT, settings, monkeypatch, stencil_only=True)
+    _, neighbours = _differenced_bake(fine, POSITION_HEIGHT, settings, monkeypatch)
+    assert stencil == pytest.approx(4.0)
+    assert neighbours < 1.5, neighbours
+    coarse = torus_mesh(24, 16)
+    normal_source = "0.01 * sin(6 * Nz + 1)"
+    a, fallback = _differenced_bake(coarse, normal_source, settings, monkeypatch)
+    b, _ = _differenced_bake(coarse, normal_source, settings, monkeypatch, stencil_only=True)
+    assert fallback > 4.5, fallback
+    err = angle_deg(decode_colours(a.maps["displaced_normal"]), decode_colours(b.maps["displaced_normal"]))
+    assert err[a.coverage].mean() < 1e-3 and err[a.coverage].max() < 0.05, (err.mean(), err.max())
+    report("evaluations per texel, 512^2", [f"torus 12,000, position height: stencil {stencil:.2f}, "
+                                            f"neighbours {neighbours:.2f}",
+                                            f"torus 768, 0.01 sin(6 Nz + 1): {fallback:.2f}"])
+
+
+def test_a_jump_is_not_differenced_between_neighbours(monkeypatch):
+    """A source with steps (floor: the texels either side of a step lie on two levels): the rows
+    that straddle a step do not converge, so those texels are differenced on the stencil and
+    lean no more than the stencil's (which sees no step within +- h)."""
+    soup = plane_mesh(8)
+    settings = BakeSettings(width=256, height=256, space="OBJECT", margin=0)
+    text = "0.002 * floor(6 * Px) + 0.01 * sin(5 * Py)"
+    a, _ = _differenced_bake(soup, text, settings, monkeypatch)
+    b, _ = _differenced_bake(soup, text, settings, monkeypatch, stencil_only=True)
+    err = angle_deg(decode_colours(a.maps["displaced_normal"]), decode_colours(b.maps["displaced_normal"]))
+    assert err[a.coverage].max() < 0.05, err[a.coverage].max()
 
 
 @pytest.mark.parametrize("text", [
