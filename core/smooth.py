@@ -33,11 +33,13 @@ with ``S_x`` the cubic's exact tangent and ``n_x = W S_x`` the normal's turn fro
 shape operators of ``core/curvature.py`` (on a thin triangle the cubic's own curvature is
 poorly determined by its corners; the operators averaged over each vertex's triangles are
 not, and they vary continuously from one triangle to the next). ``D_x`` is exact for sources
-that give derivatives (the expression language, by forward-mode derivatives), or the central
-difference of the source at points ``+- h`` along that step (any other source). The texel's
-normal is ``X_x x X_y``: no position map is differentiated, so there are no facets to remove
-(the paper's step 4), no halo, no island or map border where a fan would be one-sided, and no
-crease of the UV mapping straddled.
+that give derivatives (the expression language, by forward-mode derivatives). Any other source
+is evaluated once per texel and differenced between the texels of its row (NEIGHBOURS: the
+rows' steps of the base go with it, turned onto the texel's base normal), or, where that
+difference does not hold, by the central difference of the source at points ``+- h`` along
+the texel's own step (the stencil). The texel's normal is ``X_x x X_y``: no position map is
+differentiated, so there are no facets to remove (the paper's step 4), no island or map border
+where a fan would be one-sided, and no crease of the UV mapping straddled.
 
 Arrays are SoA: a vector field over ``k`` points is a ``(3, k)`` float64 array.
 """
@@ -100,7 +102,8 @@ PROBE_TURN = 1e-2
 PROBE_UV = 0.1
 PROBE_MARGIN = 2.0
 # the sixth-, fourth- and second-order differences converge where each step of order cuts the
-# difference to the next by at least this (:func:`_converged`)
+# difference to the next by at least this (:func:`_converged`: a wave of up to 1.6 radians per
+# texel)
 CONVERGENCE = 0.5
 # the central differences' weights of D[+m] - D[-m], m = 1, 2, 3
 FOURTH_ORDER = (8 / 12, -1 / 12, 0.0)
@@ -750,9 +753,12 @@ def _neighbour_differences(stencil, offsets):
 def _converged(sixth, fourth, second, length):
     """(H, W) bool: the sixth-order difference's error is within NEIGHBOUR_ANGLE of the step:
     the fourth-order one's is (about |D6 - D4|), or, where the three converge (|D6 - D4| <=
-    CONVERGENCE |D4 - D2|; a jump or a kink of the source does not), the sixth's own estimate
-    is (for a wave of k radians per texel the successive errors shrink by k^2 / 5 and k^2 / 4.7:
-    the sixth's error is about |D6 - D4|^2 / |D4 - D2|)."""
+    CONVERGENCE |D4 - D2|), the sixth's own estimate is (for a wave of k radians per texel the
+    successive errors shrink by k^2 / 5 and k^2 / 4.7: the sixth's error is about
+    |D6 - D4|^2 / |D4 - D2|). A jump J of the source beyond the next texel does not converge
+    (3/5 and more); one between the texel and the next (D2, D4, D6 = J (1/2, 7/12, 37/60))
+    passes up to 7.5 % of the step and shows as a slope over the texel, as on a mesh displaced
+    at the texels."""
     a, b = sixth - fourth, fourth - second
     a, b = np.sqrt(_dot(a, a)), np.sqrt(_dot(b, b))
     bound = NEIGHBOUR_ANGLE * length

@@ -21,8 +21,13 @@ W, H = 128, 64
 
 
 @pytest.fixture
-def scene(bpy):
+def scene(bpy, monkeypatch):
+    """Cycles on; the materials differenced on the stencil (+- h; core.smooth.NEIGHBOURS = 0), as
+    the expressions' exact derivatives are taken: the tests of the material's evaluation (the
+    render path's test bakes the default, between neighbouring texels)."""
+    from displaced_normals.core import smooth
     enable_cycles(bpy)
+    monkeypatch.setattr(smooth, "NEIGHBOURS", 0)
     return bpy
 
 
@@ -455,7 +460,7 @@ def test_two_slots_one_without_displacement(scene):
 
 # ----------------------------------------------------------------------------- Cycles' render path
 
-def test_true_displacement_matches_cycles_selected_to_active(scene):
+def test_true_displacement_matches_cycles_selected_to_active(scene, monkeypatch):
     """Our bake of the material's displacement against Cycles' own render path: a copy
     subdivided by Catmull-Clark, its material displacing for real (Displacement Only),
     baked Selected to Active onto the low-poly sphere.
@@ -479,6 +484,9 @@ def test_true_displacement_matches_cycles_selected_to_active(scene):
         if owner is not None and hasattr(owner, "displacement_method"):
             owner.displacement_method = 'DISPLACEMENT'
     size = 256
+    from displaced_normals.core import smooth
+    on_the_stencil = bake(bpy, low, source='MATERIAL', width=size, height=size, space='TANGENT').result
+    monkeypatch.setattr(smooth, "NEIGHBOURS", 3)
     ours = bake(bpy, low, source='MATERIAL', width=size, height=size, space='TANGENT').result
     high = low.copy()
     high.data = low.data.copy()
@@ -493,8 +501,13 @@ def test_true_displacement_matches_cycles_selected_to_active(scene):
     tilt = colour_angle_deg(theirs[mask], np.broadcast_to((0.5, 0.5, 1.0), (int(mask.sum()), 3)))
     print(f"\ntrue displacement, ours vs Cycles: mean {errors.mean():.3f}, 99th pct "
           f"{np.percentile(errors, 99):.3f}, max {errors.max():.3f} deg; Cycles' tilt mean {tilt.mean():.1f}")
+    before = colour_angle_deg(on_the_stencil.maps["displaced_normal"][mask], theirs[mask])
+    print(f"the same on the stencil: mean {before.mean():.3f}, 99th pct {np.percentile(before, 99):.3f}, "
+          f"max {before.max():.3f} deg")
     assert tilt.mean() > 3.0  # Cycles did displace the copy
     assert errors.mean() < 0.3
+    # the neighbours' differences cost no accuracy here (measured: 0.069 / 0.116 against 0.071 / 0.155)
+    assert errors.mean() <= 1.1 * before.mean() and np.percentile(errors, 99) <= 1.1 * np.percentile(before, 99)
 
 
 # ----------------------------------------------------------------------------- refusals

@@ -8,8 +8,20 @@ import pytest
 
 from helpers import ROOT, add_sphere, colour_angle_deg
 
-# groups and expressions computing the same function agree to float32 evaluation noise
+# groups and expressions computing the same function agree to float32 evaluation noise, with
+# the group differenced on the stencil (+- h; core.smooth.NEIGHBOURS = 0)...
 SAME_FUNCTION_DEG = 0.01
+# ... and within this between neighbouring texels (the default: its error on this 96 x 48 map,
+# detail of 4 to 9 texels per wave, measured 0.13 degree at most; docs/accuracy.md)
+NEIGHBOURS_DEG = 0.25
+
+
+@pytest.fixture
+def stencil(monkeypatch):
+    """Groups differenced on the stencil, as the expressions' exact derivatives are taken: the
+    tests of the group's evaluation."""
+    from displaced_normals.core import smooth
+    monkeypatch.setattr(smooth, "NEIGHBOURS", 0)
 
 
 def bake(bpy, obj, **job):
@@ -62,7 +74,7 @@ def height_group(bpy, name="Wave"):
 HEIGHT_EXPR = "0.02 * sin(10 * Px) * cos(7 * Py) + 0.01 * sin(20 * u) * Nz"
 
 
-def test_height_group_matches_expression(bpy):
+def test_height_group_matches_expression(bpy, stencil):
     obj = add_sphere(bpy)
     height_group(bpy)
     for space in ('TANGENT', 'OBJECT'):
@@ -75,7 +87,20 @@ def test_height_group_matches_expression(bpy):
         assert colour_angle_deg(a.maps["displaced_normal"], flat.maps["displaced_normal"])[b.coverage].max() > 5
 
 
-def test_offset_group_matches_expression(bpy):
+def test_height_group_between_neighbours(bpy):
+    """The default: the group evaluated once per texel and differenced between neighbouring
+    texels where that holds, against the expression's exact derivatives."""
+    obj = add_sphere(bpy)
+    height_group(bpy)
+    a = bake(bpy, obj, source='NODE_GROUP', node_group="Wave", space='OBJECT', scale=2.0)
+    b = bake(bpy, obj, expression=HEIGHT_EXPR, space='OBJECT', scale=2.0)
+    err = colour_angle_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+    print(f"\nheight group between neighbours: mean {err.mean():.4f}, 99th pct {np.percentile(err, 99):.4f}, "
+          f"max {err.max():.4f} deg")
+    assert err.max() < NEIGHBOURS_DEG and err.mean() < 0.1 * NEIGHBOURS_DEG, (err.mean(), err.max())
+
+
+def test_offset_group_matches_expression(bpy, stencil):
     obj = add_sphere(bpy)
     g, gin, gout = new_group(bpy, "Shift", inputs=("Position",), output=("Offset", 'NodeSocketVector'))
     p = xyz(g, gin.outputs["Position"])
@@ -90,7 +115,7 @@ def test_offset_group_matches_expression(bpy):
     assert np.abs(a.maps["displaced_position"] - b.maps["displaced_position"]).max() < 1e-6
 
 
-def test_nested_group(bpy):
+def test_nested_group(bpy, stencil):
     obj = add_sphere(bpy)
     inner = height_group(bpy, "Inner")
     g, gin, gout = new_group(bpy, "Outer")
