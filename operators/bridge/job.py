@@ -182,6 +182,9 @@ def check_job(job, obj=None):
     if job.source == 'MATERIAL':
         check_object(obj)
     displacement = displacement_for(job, obj)
+    if job.source == 'MATERIAL' and job.images:
+        from .material_inspect import check_not_reading
+        check_not_reading(displacement.displaced, images.target_names(obj.name, settings, job.image_name).values())
     path = files.check_output_path(job.filepath) if job.filepath else ""
     check_udim_path(path, job.is_udim)
     check_map_path(path, settings)
@@ -218,11 +221,8 @@ class BakeRun:
         self.settings, self.displacement, self.path = check_job(job, obj)
         check_object(obj)
         images.check_targets(images.target_names(obj.name, self.settings, job.image_name).values(), self.udim)
-        if job.apply_material and self.settings.green == 'DIRECTX':
-            raise SettingsError("Apply to Material needs OpenGL green, the convention of Blender's "
-                                "Normal Map node: bake DirectX maps without it")
-        if job.apply_material and not self.settings.wants("displaced_normal"):
-            raise SettingsError("Apply to Material needs the displaced normal map: add displaced_normal to the maps")
+        if job.apply_material:
+            check_apply(self.settings)
         self.soup, self.uv_name = extract_soup(obj, depsgraph, job.uv_map,
                                                need_tangents=self.settings.space == 'TANGENT',
                                                extra=getattr(self.displacement, "corner_data", ()))
@@ -307,8 +307,8 @@ class BakeRun:
         warnings = list(result.warnings)
         if self.job.apply_material:
             from . import material
-            material.apply(self.obj, made[0], self.settings.space, self.uv_name)
-            warnings += material.displacement_warnings(self.obj)
+            made_by_map = dict(zip(images.target_names(self.obj.name, self.settings, self.job.image_name), made))
+            warnings += material.apply(self.obj, made_by_map, self.settings.space, self.uv_name)
         self.seconds["images"] = time.perf_counter() - t1
         return Outcome(result, made, self.path, self.uv_name, self.seconds, warnings, written, self.ranges)
 
@@ -320,6 +320,19 @@ def bake_object(obj, depsgraph, job, progress=None, cancelled=None):
     run = BakeRun(obj, depsgraph, job)
     result = drive(run.steps(), progress, cancelled)
     return run.complete(result)
+
+
+def check_apply(settings):
+    """Refuse an Apply to Material that has nothing to wire, or a normal map Blender's Normal Map
+    node would read wrongly."""
+    from .material import applied_map
+    wired = applied_map(settings.map_names)
+    if wired is None:
+        raise SettingsError("Apply to Material needs the displaced normal map, the displacement map or the "
+                            "height map: add displaced_normal, displacement or height to the maps")
+    if wired == "displaced_normal" and settings.green == 'DIRECTX':
+        raise SettingsError("Apply to Material needs OpenGL green, the convention of Blender's "
+                            "Normal Map node: bake DirectX maps without it")
 
 
 def check_displacement_uv(obj, settings, uv_name):

@@ -234,3 +234,18 @@ def check_material(material, obj, needs):
                 f"mesh), which {', '.join(repr(d) for d in deformers[:3])} of '{obj.name}' "
                 "deform(s): use Object coordinates, or apply the modifier")
     return needs
+
+
+def check_not_reading(displaced, image_names):
+    """Refuse a bake whose materials' displacement (``displaced``: [(slot index, material)])
+    reads, through an Image Texture, one of the images the bake writes (``image_names``): the
+    map would be baked from itself (as after Apply to Material wired it into the material)."""
+    names = set(image_names)
+    for material in dict.fromkeys(m for _, m in displaced):
+        link = displacement_link(material)
+        for node, _ in _upstream(link.to_socket):
+            if node.bl_idname == 'ShaderNodeTexImage' and node.image is not None and node.image.name in names:
+                raise MaterialError(
+                    f"the displacement of {_where(material, node)} reads the image '{node.image.name}', which this "
+                    "bake writes: a map cannot be baked from itself; link the material's own displacement into its "
+                    "Material Output again, or rename the image")

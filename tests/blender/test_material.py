@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import ROOT, add_sphere, bake_py, colour_angle_deg, enable_cycles
+from helpers import ROOT, add_sphere, bake_py, colour_angle_deg, enable_cycles, image_rgb
 
 MEAN_DEG = 0.01
 P99_DEG = 0.1
@@ -764,6 +764,65 @@ def test_apply_to_material_keeps_the_displacement_and_warns(scene):
     assert t.output.inputs["Displacement"].is_linked
     assert any("'Rock' keeps its own displacement" in w and "both the displacement and the map" in w
                for w in outcome.warnings), outcome.warnings
+
+
+def test_apply_the_displacement_map_replaces_the_materials_and_a_bake_reading_its_own_map_is_refused(scene):
+    """Apply to Material with the displacement map links the baked map into the Material Output's
+    Displacement in place of the material's own (whose nodes stay) and says so; the same bake then
+    reads the image it would write: refused in one line before any work, nothing changed. A bake
+    that reads the map but writes others is not refused."""
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    from displaced_normals.operators.bridge import material as M
+    obj = add_sphere(bpy)
+    t = Tree(bpy, "Rock", obj)
+    own = t.displacement(wave(t, t.coords("Object"))).node
+    t.output_displacement(own.outputs[0])
+    nodes = {n.name for n in t.nt.nodes}
+    outcome = bake(bpy, obj, source='MATERIAL', apply_material=True, maps=("displaced_normal", "displacement"))
+    assert outcome.warnings == [
+        f"the baked displacement map replaces the displacement of 'Rock' (its node '{own.name}', left in the tree "
+        "unlinked from the Material Output)", M.SUBDIVISION_WARNING]
+    assert t.output.inputs["Displacement"].links[0].from_node.name == M.DISPLACEMENT_NODE
+    assert nodes <= {n.name for n in t.nt.nodes} and own.inputs["Height"].is_linked
+    before = user_state(bpy)
+    pixels = image_rgb(bpy.data.images["Sphere_displacement"]).copy()
+    message = (r"^the displacement of 'Rock' \(node 'Displaced Normals Displacement Texture'\) reads the image "
+               r"'Sphere_displacement', which this bake writes: a map cannot be baked from itself; link the "
+               r"material's own displacement into its Material Output again, or rename the image$")
+    for maps in (("displacement",), "ALL"):
+        with pytest.raises(BakeError, match=message):
+            bake(bpy, obj, source='MATERIAL', apply_material=True, maps=maps)
+        assert user_state(bpy) == before
+        assert np.array_equal(image_rgb(bpy.data.images["Sphere_displacement"]), pixels)
+    # a bake that writes other maps reads the displacement map as any image
+    outcome = bake(bpy, obj, source='MATERIAL', maps=("displaced_normal", "height"))
+    assert np.abs(outcome.result.maps["height"]).max() > 0.005
+
+
+def test_a_bake_reading_its_own_map_inside_a_node_group_is_refused(scene):
+    """The image read inside a shader node group, through a reroute: the height map's image."""
+    bpy = scene
+    from displaced_normals.core.errors import BakeError
+    obj = add_sphere(bpy)
+    bake(bpy, obj, expression="0.01 * sin(9 * u)", maps=("height",))
+    group = bpy.data.node_groups.new("Read", 'ShaderNodeTree')
+    group.interface.new_socket("Height", in_out='OUTPUT', socket_type='NodeSocketFloat')
+    tex = group.nodes.new('ShaderNodeTexImage')
+    tex.image = bpy.data.images["Sphere_height"]
+    reroute = group.nodes.new('NodeReroute')
+    group.links.new(tex.outputs["Color"], reroute.inputs[0])
+    group.links.new(reroute.outputs[0], group.nodes.new('NodeGroupOutput').inputs[0])
+    t = Tree(bpy, "Grouped", obj)
+    node = t.node('ShaderNodeGroup')
+    node.node_tree = group
+    t.output_displacement(t.displacement(node.outputs[0]))
+    before = user_state(bpy)
+    with pytest.raises(BakeError, match=r"^the displacement of 'Grouped' \(node 'Image Texture'\) reads the image "
+                                        r"'Sphere_height', which this bake writes"):
+        bake(bpy, obj, source='MATERIAL', maps=("displaced_normal", "height"))
+    assert user_state(bpy) == before
+    assert bake(bpy, obj, source='MATERIAL').result.covered > 0  # the displaced normal map alone: baked
 
 
 @pytest.mark.parametrize("method", ['SMOOTH', 'PAPER'])

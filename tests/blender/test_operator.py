@@ -279,6 +279,130 @@ def test_apply_to_material_makes_a_material_when_there_is_none(bpy):
     assert shader.inputs["Normal"].links[0].from_node.bl_idname == 'ShaderNodeNormalMap'
 
 
+def _user_material(bpy, obj):
+    """A user's material with a tree of its own: a value feeding the roughness."""
+    from displaced_normals.operators.bridge.compat import material_node_tree
+    mat = bpy.data.materials.new("Stone")
+    tree = material_node_tree(mat)
+    value = tree.nodes.new('ShaderNodeValue')
+    tree.links.new(value.outputs[0], tree.nodes["Principled BSDF"].inputs["Roughness"])
+    obj.data.materials.append(mat)
+    return mat, tree
+
+
+def _links(tree):
+    return {(link.from_node.name, link.from_socket.name, link.to_node.name, link.to_socket.name)
+            for link in tree.links}
+
+
+def _apply(bpy, maps, **values):
+    from displaced_normals.operators.bridge import status
+    settings(bpy, width=32, height=16, apply_material=True, maps='CHOSEN', chosen_maps=set(maps), **values)
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    return status.warnings(bpy.context.scene)
+
+
+@pytest.mark.parametrize("space", ['TANGENT', 'OBJECT'])
+def test_apply_to_material_wires_the_displacement_map_not_the_normal_map(bpy, space):
+    """With the displacement map among the maps, Apply to Material wires it as true displacement:
+    Image Texture (of the baked image, on the baked UV map) -> Vector Displacement (the bake's
+    space, Midlevel 0, Scale 1) -> the output's Displacement; the normal map is not wired."""
+    from displaced_normals.operators.bridge import material as M
+    obj = add_sphere(bpy)
+    mat, tree = _user_material(bpy, obj)
+    before = _links(tree)
+    assert mat.displacement_method == 'BUMP'
+    warnings = _apply(bpy, {"displaced_normal", "displacement", "height"}, space=space,
+                      expression="0.02 * sin(6 * u), 0.01 * Nz, 0")
+    assert warnings == [M.SUBDIVISION_WARNING]  # once, and nothing else
+    output = tree.nodes["Material Output"]
+    vector = output.inputs["Displacement"].links[0].from_node
+    assert vector.name == M.DISPLACEMENT_NODE and vector.bl_idname == 'ShaderNodeVectorDisplacement'
+    assert vector.space == space
+    assert vector.inputs["Midlevel"].default_value == 0.0 and vector.inputs["Scale"].default_value == 1.0
+    tex = vector.inputs["Vector"].links[0].from_node
+    assert tex.bl_idname == 'ShaderNodeTexImage' and vector.inputs["Vector"].links[0].from_socket.name == "Color"
+    image = bpy.data.images[f"{obj.name}_displacement"]
+    assert tex.image == image and image.colorspace_settings.name == 'Non-Color' and image.is_float
+    # the image holds the baked offsets as they are: what the node's Midlevel 0 and Scale 1 read
+    offsets = image_rgb(image)
+    assert np.abs(offsets).max() > 0.005 and (offsets < 0).any()
+    uv = tex.inputs["Vector"].links[0].from_node
+    assert uv.bl_idname == 'ShaderNodeUVMap' and uv.uv_map == "UVMap"
+    assert mat.displacement_method == 'DISPLACEMENT'
+    bsdf = tree.nodes["Principled BSDF"]
+    assert not bsdf.inputs["Normal"].is_linked
+    assert M.TEXTURE_NODE not in tree.nodes and M.NORMAL_MAP_NODE not in tree.nodes
+    assert before <= _links(tree)  # nothing of the user's was unlinked
+    # baking again finds the same nodes
+    count = len(tree.nodes)
+    _apply(bpy, {"displacement"}, space=space)
+    assert len(tree.nodes) == count and output.inputs["Displacement"].links[0].from_node == vector
+
+
+def test_apply_to_material_wires_the_height_map_and_switches_between_maps(bpy):
+    from displaced_normals.operators.bridge import material as M
+    obj = add_sphere(bpy)
+    mat, tree = _user_material(bpy, obj)
+    warnings = _apply(bpy, {"displaced_normal", "height", "curvature"}, expression="0.02 * sin(6 * u)")
+    assert warnings == [M.SUBDIVISION_WARNING]
+    output = tree.nodes["Material Output"]
+    node = output.inputs["Displacement"].links[0].from_node
+    assert node.name == M.DISPLACEMENT_NODE and node.bl_idname == 'ShaderNodeDisplacement'
+    assert node.space == 'OBJECT'
+    assert node.inputs["Midlevel"].default_value == 0.0 and node.inputs["Scale"].default_value == 1.0
+    tex = node.inputs["Height"].links[0].from_node
+    assert tex.image == bpy.data.images[f"{obj.name}_height"]
+    assert mat.displacement_method == 'DISPLACEMENT'
+    assert not tree.nodes["Principled BSDF"].inputs["Normal"].is_linked
+    kinds = sorted(n.bl_idname for n in tree.nodes)
+    # the displacement map after the height: the node becomes a Vector Displacement, none added
+    _apply(bpy, {"displacement"})
+    node = output.inputs["Displacement"].links[0].from_node
+    assert node.bl_idname == 'ShaderNodeVectorDisplacement' and node.name == M.DISPLACEMENT_NODE
+    assert tree.nodes[M.DISPLACEMENT_TEXTURE_NODE].image == bpy.data.images[f"{obj.name}_displacement"]
+    assert len(tree.nodes) == len(kinds)
+    # the normal map alone: this feature's displacement goes, the normal map is wired
+    assert _apply(bpy, {"displaced_normal"}) == []
+    assert not output.inputs["Displacement"].is_linked
+    assert all(name not in tree.nodes for name in (M.DISPLACEMENT_NODE, M.DISPLACEMENT_TEXTURE_NODE))
+    nmap = tree.nodes["Principled BSDF"].inputs["Normal"].links[0].from_node
+    assert nmap.name == M.NORMAL_MAP_NODE
+    assert [n.bl_idname for n in tree.nodes].count('ShaderNodeUVMap') == 1
+    # the user's choice Both (true displacement and bump) stays Both
+    mat.displacement_method = 'BOTH'
+    _apply(bpy, {"height"})
+    assert mat.displacement_method == 'BOTH'
+    assert M.NORMAL_MAP_NODE not in tree.nodes and not tree.nodes["Principled BSDF"].inputs["Normal"].is_linked
+
+
+def test_a_subdivision_surface_modifier_needs_no_warning(bpy):
+    obj = add_sphere(bpy, segments=16, rings=8)
+    modifier = obj.modifiers.new("Subdivision", 'SUBSURF')
+    modifier.levels = 0
+    assert _apply(bpy, {"height"}) == []
+
+
+def test_directx_green_is_no_matter_for_the_displacement_map(bpy):
+    """The displacement map does not depend on the green channel's convention: DirectX is
+    refused only when the normal map is the one wired."""
+    obj = add_sphere(bpy)
+    _apply(bpy, {"displaced_normal", "displacement"}, green='DIRECTX')
+    assert obj.material_slots[0].material.node_tree.nodes["Material Output"].inputs["Displacement"].is_linked
+
+
+def test_apply_to_material_with_no_map_it_can_wire_is_refused(bpy):
+    obj = add_sphere(bpy)
+    materials = len(bpy.data.materials)
+    settings(bpy, width=16, height=16, apply_material=True, maps='CHOSEN', chosen_maps={"curvature", "normal"})
+    with pytest.raises(RuntimeError, match=r"^Error: Apply to Material needs the displaced normal map, the "
+                                           r"displacement map or the height map: add displaced_normal, "
+                                           r"displacement or height to the maps\n$"):
+        bpy.ops.object.bake_displaced_normals()
+    assert len(bpy.data.materials) == materials and len(obj.material_slots) == 0
+    assert not [i for i in bpy.data.images if i.name.startswith(obj.name)]
+
+
 def test_user_images_are_never_touched(bpy):
     obj = add_sphere(bpy)
     mine = bpy.data.images.new("Mine", 8, 8)
