@@ -128,7 +128,8 @@ class DisplacedNormalsSettings(bpy.types.PropertyGroup):
         name="Image", description="Image to bake into; empty: '<object>_displaced_normal'", default="")
     apply_material: BoolProperty(
         name="Apply to Material",
-        description="Wire the baked map into the object's material through a Normal Map node",
+        description="Wire the baked map into the object's materials: the displacement (or height) map as true "
+                    "displacement into the Material Output, else the displaced normal map through a Normal Map node",
         default=False)
 
 

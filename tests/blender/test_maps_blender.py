@@ -138,3 +138,24 @@ def test_the_panels_chosen_maps_make_their_images(bpy):
     assert Job.from_settings(props).maps == ("height", "displacement")
     props.chosen_maps = set()
     assert Job.from_settings(props).maps == "DISPLACED"
+
+
+@pytest.mark.parametrize(("name", "space"), [("displacement", 'TANGENT'), ("displacement", 'OBJECT'),
+                                            ("height", 'TANGENT')])
+def test_the_map_apply_to_material_wires_gives_the_expressions_normal_map(bpy, name, space):
+    """Apply to Material's own wiring of the displacement map (tangent or object space) or of the height map,
+    read back by Cycles (Source: Material), gives the expression's own displaced normal map: the
+    nodes, their space, Midlevel and Scale, and the UV map it reads are the right ones."""
+    from displaced_normals.operators.bridge import material as M
+    enable_cycles(bpy)
+    obj = add_torus(bpy)
+    expression = EXPRESSION if name == "displacement" else HEIGHT_EXPRESSION
+    reference = bake(bpy, obj, expression=expression, maps=("displaced_normal", name), space=space,
+                     apply_material=True)
+    assert reference.warnings == [M.SUBDIVISION_WARNING]
+    tree = obj.material_slots[0].material.node_tree
+    output = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
+    assert output.inputs["Displacement"].links[0].from_node == tree.nodes[M.DISPLACEMENT_NODE]
+    # the Source: Material bake writes the displaced normal map only: it may read the wired image
+    ours = bake(bpy, obj, source='MATERIAL', space=space)
+    compare(ours.result, reference.result)

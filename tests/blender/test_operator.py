@@ -376,6 +376,21 @@ def test_apply_to_material_wires_the_height_map_and_switches_between_maps(bpy):
     assert M.NORMAL_MAP_NODE not in tree.nodes and not tree.nodes["Principled BSDF"].inputs["Normal"].is_linked
 
 
+@pytest.mark.parametrize("maps", [{"height"}, {"displaced_normal"}])
+def test_apply_to_material_reads_the_baked_uv_map(bpy, maps):
+    """Baked into a UV map that is not the render one, the wired Image Texture reads that UV map
+    (an unlinked Vector would read the render UV map)."""
+    from displaced_normals.operators.bridge import material as M
+    obj = add_sphere(bpy)
+    obj.data.uv_layers.new(name="Second")
+    assert obj.data.uv_layers["UVMap"].active_render
+    _apply(bpy, maps, uv_map="Second")
+    tree = obj.material_slots[0].material.node_tree
+    name = M.DISPLACEMENT_TEXTURE_NODE if "height" in maps else M.TEXTURE_NODE
+    uv = tree.nodes[name].inputs["Vector"].links[0].from_node
+    assert uv.name == M.UV_NODE and uv.uv_map == "Second"
+
+
 def test_a_subdivision_surface_modifier_needs_no_warning(bpy):
     obj = add_sphere(bpy, segments=16, rings=8)
     modifier = obj.modifiers.new("Subdivision", 'SUBSURF')
