@@ -735,13 +735,17 @@ class Baker:
 
     def _smooth_normals(self, tile):
         """:meth:`_smooth_values` of a tile whose one map the compiled kernel encodes: the
-        displaced normals only, as (3, H, W) float32 with zero shading and geometric normals
-        (the kernel's step 4 then leaves the displaced surface's own normal as it is)."""
+        displaced normals only, of the tile's texels (its region less the halo a source without
+        derivatives reads), as (3, h, w) float32 with zero shading and geometric normals (the
+        kernel's step 4 then leaves the displaced surface's own normal as it is)."""
         covered, stencil = tile.covered, tile.stencil
         offsets, rates = tile.rates
         normals, _, bad = _smooth.displaced_normals(stencil, offsets, rates, self.kernels.bake)
         count = int(covered.sum())
-        self._count_nonfinite(bad[:count])
+        inner = self._inner(tile)
+        wanted = np.zeros(covered.shape, dtype=bool)
+        wanted[inner] = True
+        self._count_nonfinite(bad[:count] & wanted[covered])
         written = covered.copy()
         displaced = np.zeros((3,) + covered.shape, dtype=np.float32)
         for c in range(3):
@@ -751,13 +755,16 @@ class Baker:
             valid = ~bad[count:]
             own = np.full(covered.shape, -1, dtype=np.intp)
             own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
+            own = np.where(wanted, own, -1)
             margin = own >= 0
             picked = own[margin]
             for c in range(3):
                 displaced[c][margin] = normals[c, count:][picked]
             written |= margin
+            own = own[inner]
+        displaced = np.ascontiguousarray(displaced[(slice(None),) + inner])
         zero = np.zeros_like(displaced)
-        return _seams.TexelValues(written=written, own=own, shading=zero, geometric=zero,
+        return _seams.TexelValues(written=written[inner], own=own, shading=zero, geometric=zero,
                                   geometric_displaced=displaced, position=None, displaced=None, origin=None)
 
     def _count_nonfinite(self, bad):
@@ -881,6 +888,9 @@ class Baker:
         (core.compiled.kernels.encode), as _vectors, _to_tangent_space and _store do."""
         x0, y0, x1, y1 = tile.box
         out = (slice(y0, y1), slice(x0, x1))
+        # the kernel writes without bounds checks: the values must be the tile's own texels
+        if values.written.shape != (y1 - y0, x1 - x0):
+            raise ValueError(f"texel values of shape {values.written.shape} for a tile of {(y1 - y0, x1 - x0)}")
         # only the written texels' bounding box (near the seams, when the plain kernel did the rest)
         rows, cols = np.nonzero(values.written.any(axis=1))[0], np.nonzero(values.written.any(axis=0))[0]
         if rows.size:

@@ -509,7 +509,8 @@ def _compiled_stencil(surface, soup, tri, bary, uv, size, step):
     centre = _points(tri, bary, position, normal, uv, soup)
     directions = [_displacement.SurfaceDirection(position=differences[a].T, normal=turns[a].T, uv=uv_moves[a],
                                                  barycentric=bary_moves[a]) for a in (0, 1)]
-    return Stencil(centre, [steps[0], steps[1]], position, normal, [differences[0], differences[1]], directions)
+    return Stencil(centre, [steps[0], steps[1]], position, normal, [differences[0], differences[1]], directions,
+                   size=tuple(size), surface=surface)
 
 
 def _pair(centre, direction, part, fraction=0.5):

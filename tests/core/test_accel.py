@@ -94,6 +94,17 @@ def test_other_sources_and_heights_agree_too():
 
 
 @pytest.mark.bake_path("both")
+@pytest.mark.parametrize("margin_type", ["EXTEND", "ADJACENT_FACES"])
+def test_a_source_without_derivatives_agrees_with_the_smooth_method(margin_type):
+    """The smooth method's neighbour differences (a halo of values around each tile) on the
+    compiled encoder: the tiles' own texels only, as the numpy path bakes them."""
+    soup = island_sphere(32, 16)[0]
+    settings = BakeSettings(width=160, height=160, margin_type=margin_type, tile=48)
+    function = PointFunction(lambda P, N, u, v: 0.03 * np.sin(9 * P[:, 0]) * np.cos(7 * u))
+    assert_same_maps(*both_paths(soup, function, settings))
+
+
+@pytest.mark.bake_path("both")
 def test_udim_tiles_agree():
     soup = torus_mesh(32, 16)
     soup.uvs[:, :, 0] = soup.uvs[:, :, 0] * 2.0  # two tiles side by side: 1001 and 1002
