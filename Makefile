@@ -33,7 +33,7 @@ demo: venv
 	$(PY) bake.py -- --demo --maps all --space object --method paper --output out/demo_object.exr --quiet
 	$(PY) tools/figure.py out/demo_object.exr out/
 	$(PY) tools/render_figure.py out/figure.png
-	@echo "out/demo.exr: the four normal maps in tangent space (displaced_normal, normal, geometric_normal, geometric_displaced_normal), position and displaced_position in object space, coverage"
+	@echo "out/demo.exr: the four normal maps in tangent space (displaced_normal, normal, geometric_normal, geometric_displaced_normal), height, displacement (tangent space) and curvature, position and displaced_position in object space, coverage"
 	@echo "out/maps.png: the four object-space maps side by side (the paper's Figure 2, bottom row)"
 	@echo "out/figure.png: Cycles renders with the original normals, the geometric displaced and the displaced normal maps, over the four maps"
 

@@ -711,7 +711,7 @@ def worker_fresh(size, repeats):
         cases[("demo", "paper")] = cases[("demo", "defaults")] + paper
         out = {"cases": {}}
         for (which, config), args in cases.items():
-            args = [*args, "--size", str(size), "--quiet"]
+            args = [*args, "--size", str(size)]
             _bake_py(args, env={"DNB_ACCEL": "numba"})  # the warm-up process: compiles what the cache lacks
             runs = [_bake_py(args)[1] for _ in range(repeats)]
             out["cases"][f"{which} {config}"] = {k: _median([r[k] for r in runs]) for k in ("mesh", "bake")}
@@ -981,8 +981,9 @@ def run_goals(args):
         results[size] = run_worker(["goals", str(size), "-", str(GOAL_ROUNDS)])
     out = report_goals(results)
     if not args.no_dense:
+        print(out, flush=True)
         print(f"# bake.py in fresh processes at {DENSE_SIZE}...", file=sys.stderr, flush=True)
-        out += "\n" + report_fresh(run_worker(["fresh", str(DENSE_SIZE), "-", "3"]))
+        out = report_fresh(run_worker(["fresh", str(DENSE_SIZE), "-", "3"]))
     return out
 
 
