@@ -4,7 +4,7 @@ background process that compiles them into it.
 numba caches a kernel beside its module (``core/compiled/__pycache__``, or numba's own cache
 folder where that cannot be written), stamped with the module's source and numba's version: a
 new copy of the extension (an install, an update) starts with an empty cache, and its first
-bake would compile for seconds (about 9 s for the bake's kernels on a 2-core machine, 14 s
+bake would compile for seconds (20 to 30 s for the bake's kernels on a 2-core machine, 14 s
 more for the set-up's). Whether that cache is warm can only be learnt from numba by importing
 it (about a second) and loading the kernels, so a process that loaded them writes a marker
 (:func:`record`) into the user's cache folder: a JSON file named by this install's key (the
