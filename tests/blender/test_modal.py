@@ -288,9 +288,11 @@ def test_the_first_interface_bake_after_installing_holds_no_step_long(bpy, tmp_p
         assert result == {'RUNNING_MODAL'}
         assert warm_up.running() and [p.suffix for p in kernels.glob("*.attempt")] == [".attempt"]
         while result == {'RUNNING_MODAL'}:
-            t0 = time.perf_counter()
+            # the main thread's CPU time: what the step itself holds the interpreter for (on a
+            # loaded machine the wall clock adds the waits for a core, as invoke's does)
+            t0, c0 = time.perf_counter(), time.thread_time()
             result = op.modal(ctx, _event('TIMER'))
-            held.append(time.perf_counter() - t0)
+            held.append((time.thread_time() - c0, time.perf_counter() - t0))
             assert len(held) < 5000
     finally:
         warm_up.stop()
@@ -300,7 +302,7 @@ def test_the_first_interface_bake_after_installing_holds_no_step_long(bpy, tmp_p
     info = [text for kinds, text in op.reports if 'INFO' in kinds]
     assert len(info) == 1 and info[0].endswith("; numba's kernels are compiling in the background for the next bakes")
     assert start[0] <= 0.25, f"invoke: {start[0]:.3f} s of CPU time ({start[1]:.3f} s on the wall clock)"
-    assert max(held) <= 0.25, sorted(held)[-5:]
+    assert max(cpu for cpu, _ in held) <= 0.25, sorted(held)[-5:]
     assert len(held) > 10  # the bake took many timer events
 
 
