@@ -7,6 +7,8 @@
     .venv/bin/python tools/benchmark.py --goals [--sizes 1024,2048,4096] [--no-dense]
                                         (the goals of fast defaults alone)
     .venv/bin/python tools/benchmark.py --goals [--sizes ...]          (the goals of fast defaults alone)
+    .venv/bin/python tools/benchmark.py --sources-goals [--sizes 1024,2048]
+                                        (the node group's and the material's goals alone)
 
 Ours: the demo sphere (192 x 100 UV sphere, 38,016 triangles) with the paper's displacement,
 baked as the operator bakes by default (the smooth method, tangent space, the displaced normal
@@ -34,6 +36,13 @@ Two further sections price the displacement sources Blender evaluates, at the tw
 sizes: a Geometry Nodes group (``--no-nodes`` skips it) and a material evaluated by Cycles
 (``--no-material`` skips it: the bake's displace stage per million texels, and one call on a
 million random points of the mesh, per million points).
+
+The goals section (in the default run and ``--goals``) adds the displacement sources against
+Cycles at the sizes up to 2048 (``--no-sources-goals`` skips them, ``--sources-goals`` runs them
+alone; ``worker_sources``): the starter node group on the demo sphere against a 3-level copy
+displaced by the group through a Set Position modifier (Cycles' bake step alone), and
+``_material`` on a 96 x 48 UV sphere against a Catmull-Clark copy of about a vertex per texel
+with the material's true displacement (Cycles' build plus bake step).
 
 The machine is whatever runs it: on a shared one, run it twice and compare.
 
@@ -658,6 +667,201 @@ def report_goals(results):
     return "\n".join(lines)
 
 
+# the displacement sources Blender evaluates (the starter node group, a material) against Cycles
+# baking a high-poly displaced the same way, in one process per size: GOAL_ROUNDS rounds each
+# printed, the ratio the rounds' median
+TARGET_SOURCES_SPEEDUP = 2.0
+SOURCES_MAX_SIZE = 2048
+MATERIAL_SEGMENTS, MATERIAL_RINGS = 96, 48
+
+
+def material_levels(size):
+    """Catmull-Clark levels giving the 96 x 48 sphere about a vertex per texel (4 at 1024, 5 at 2048)."""
+    import math
+    return max(1, round(math.log(size * size / (MATERIAL_SEGMENTS * MATERIAL_RINGS), 4)))
+
+
+def _set_position_group(bpy, group):
+    """A modifier's tree: Set Position with offset Normal * Height, the group fed the position,
+    the normal and the UV map of the mesh it modifies."""
+    tree = bpy.data.node_groups.new("BenchSetPosition", 'GeometryNodeTree')
+    tree.interface.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
+    tree.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
+    n, links = tree.nodes, tree.links
+    gin, gout = n.new('NodeGroupInput'), n.new('NodeGroupOutput')
+    user = n.new('GeometryNodeGroup')
+    user.node_tree = group
+    normal = n.new('GeometryNodeInputNormal')
+    links.new(n.new('GeometryNodeInputPosition').outputs[0], user.inputs["Position"])
+    links.new(normal.outputs[0], user.inputs["Normal"])
+    uv = n.new('GeometryNodeInputNamedAttribute')
+    uv.data_type = 'FLOAT_VECTOR'
+    uv.inputs["Name"].default_value = "UVMap"
+    links.new(uv.outputs["Attribute"], user.inputs["UV"])
+    scale = n.new('ShaderNodeVectorMath')
+    scale.operation = 'SCALE'
+    links.new(normal.outputs[0], scale.inputs[0])
+    links.new(user.outputs["Height"], scale.inputs["Scale"])
+    setpos = n.new('GeometryNodeSetPosition')
+    links.new(gin.outputs[0], setpos.inputs["Geometry"])
+    links.new(scale.outputs[0], setpos.inputs["Offset"])
+    links.new(setpos.outputs[0], gout.inputs[0])
+    return tree
+
+
+def _applied_copy(bpy, low, name, modifiers):
+    """A copy of ``low`` with ``modifiers`` [(type, {attribute: value})] applied through
+    ``new_from_object`` of the evaluated copy (its materials kept)."""
+    copy = low.copy()
+    copy.data = low.data.copy()
+    bpy.context.scene.collection.objects.link(copy)
+    for kind, settings in modifiers:
+        mod = copy.modifiers.new(kind, kind)
+        for k, v in settings.items():
+            setattr(mod, k, v)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    mesh = bpy.data.meshes.new_from_object(copy.evaluated_get(depsgraph), preserve_all_data_layers=True,
+                                           depsgraph=depsgraph)
+    old = copy.data
+    copy.modifiers.clear()
+    copy.data = mesh
+    bpy.data.meshes.remove(old)
+    copy.name = mesh.name = name
+    return copy
+
+
+def _cycles_bake_step(bpy, low, high):
+    """Cycles' Selected-to-Active bake of ``high`` onto ``low`` (worker_cycles' settings), every
+    other object hidden from the render so that Cycles syncs only these two; its seconds."""
+    hidden = []
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(False)
+        if obj not in (low, high) and not obj.hide_render:
+            obj.hide_render = True
+            hidden.append(obj)
+    high.select_set(True)
+    low.select_set(True)
+    bpy.context.view_layer.objects.active = low
+    t0 = time.perf_counter()
+    bpy.ops.object.bake(type='NORMAL', normal_space='TANGENT', use_selected_to_active=True, use_cage=False,
+                        cage_extrusion=CAGE_EXTRUSION, max_ray_distance=MAX_RAY_DISTANCE, margin=MARGIN,
+                        target='IMAGE_TEXTURES', use_clear=True)
+    seconds = time.perf_counter() - t0
+    for obj in hidden:
+        obj.hide_render = False
+    return seconds
+
+
+def worker_sources(size, rounds):
+    """One process: the node-group case (the demo sphere and the starter group; Cycles' 3-level
+    high-poly displaced by the group through a Set Position modifier, applied, built once) and
+    the material case (a 96 x 48 sphere with ``_material``; Cycles' high-poly a Catmull-Clark
+    copy of about a vertex per texel with the material's true displacement, built again in each
+    round). Per round: ours (median of GOAL_BAKES bakes, the compile stage apart) and Cycles."""
+    from helpers import bake_target, enable_cycles
+    bpy, demo = _scene()
+    from displaced_normals.operators.bridge.job import Job, bake_object
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    enable_cycles(bpy)
+    scene = bpy.context.scene
+    scene.render.engine = 'CYCLES'
+    scene.cycles.device = 'CPU'
+    scene.cycles.samples = 1
+    group = new_displacement_group()
+    group.use_fake_user = True
+    bake_target(bpy, demo, size, "cycles_bake_nodes")
+    t0 = time.perf_counter()
+    high_nodes = _applied_copy(bpy, demo, "DemoSphereGroupHighPoly", [
+        ('SUBSURF', {"levels": SUBDIVISION_LEVELS, "render_levels": SUBDIVISION_LEVELS, "uv_smooth": UV_SMOOTH}),
+        ('NODES', {"node_group": _set_position_group(bpy, group)})])
+    nodes_build = time.perf_counter() - t0
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=MATERIAL_SEGMENTS, ring_count=MATERIAL_RINGS)
+    sphere = bpy.context.active_object
+    sphere.data.shade_smooth()
+    material = _material(bpy, sphere)
+    for owner in (material, getattr(material, "cycles", None)):  # true displacement (4.2+: the material's)
+        if owner is not None and hasattr(owner, "displacement_method"):
+            owner.displacement_method = 'DISPLACEMENT'
+    image = bpy.data.images.new("cycles_bake_material", width=size, height=size, alpha=False, float_buffer=True)
+    image.colorspace_settings.name = 'Non-Color'
+    target = material.node_tree.nodes.new("ShaderNodeTexImage")
+    target.image = image
+    material.node_tree.nodes.active = target
+    levels = material_levels(size)
+    jobs = {"nodes": (demo, Job(source='NODE_GROUP', node_group=group.name, width=size, height=size)),
+            "material": (sphere, Job(source='MATERIAL', width=size, height=size))}
+
+    def ours(case):
+        obj, job = jobs[case]
+        t0 = time.perf_counter()
+        out = bake_object(obj, bpy.context.evaluated_depsgraph_get(), job)
+        return time.perf_counter() - t0 - out.result.timings.get("compile", 0.0)
+    for case in jobs:
+        ours(case)  # the first bake: compiles or loads the kernels
+    out = []
+    vertices = triangles = 0
+    for r in range(rounds):
+        row = {"round": r + 1}
+        row["nodes"] = _median([ours("nodes") for _ in range(GOAL_BAKES)])
+        row["nodes_cycles_bake"] = _cycles_bake_step(bpy, demo, high_nodes)
+        row["material"] = _median([ours("material") for _ in range(GOAL_BAKES)])
+        t0 = time.perf_counter()
+        high = _applied_copy(bpy, sphere, "MaterialSphereHighPoly", [
+            ('SUBSURF', {"levels": levels, "render_levels": levels, "uv_smooth": UV_SMOOTH})])
+        row["material_cycles_build"] = time.perf_counter() - t0
+        vertices, triangles = len(high.data.vertices), triangle_count(high.data)
+        row["material_cycles_bake"] = _cycles_bake_step(bpy, sphere, high)
+        mesh = high.data
+        bpy.data.objects.remove(high)
+        bpy.data.meshes.remove(mesh)
+        print(f"# sources {size}: round {r + 1}: node group ours {row['nodes']:.2f} s, Cycles bake step "
+              f"{row['nodes_cycles_bake']:.2f} s (built once in {nodes_build:.2f} s); material ours "
+              f"{row['material']:.2f} s, Cycles build {row['material_cycles_build']:.2f} s + bake "
+              f"{row['material_cycles_bake']:.2f} s", file=sys.stderr, flush=True)
+        out.append(row)
+    return {"method": "sources", "size": size, "rounds": out, "nodes_build": nodes_build,
+            "nodes_triangles": triangle_count(high_nodes.data), "levels": levels,
+            "material_vertices": vertices, "material_triangles": triangles, "texels": size * size}
+
+
+def report_sources(results):
+    lines = ["", "The displacement sources Blender evaluates, with the defaults: ours (the operator's whole job, "
+             f"median of {GOAL_BAKES} bakes after a first one, the compile stage apart) against Cycles baking "
+             "Selected to Active a high-poly displaced the same way, in one process per size; each round "
+             "printed, the ratio the rounds' median (target at least "
+             f"{TARGET_SOURCES_SPEEDUP:.0f}x for both). Node group: the starter group (a Noise Texture of the "
+             f"position into Height) on the demo sphere, against a {SUBDIVISION_LEVELS}-level copy displaced by "
+             "a Set Position modifier driven by the group's Height along the normal (applied, built once): "
+             "Cycles' bake step alone. Material: a Noise Texture into a Displacement node on a "
+             f"{MATERIAL_SEGMENTS} x {MATERIAL_RINGS} UV sphere, against a Catmull-Clark copy (applied, built "
+             "in each round) with the material's true displacement (displacement method Displacement): "
+             "Cycles' build plus bake step.", "",
+             "| size | round | group: ours (s) | group: Cycles bake step (s) | group ratio | material: ours (s) "
+             "| material: Cycles build (s) | material: Cycles bake step (s) | material ratio |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    verdicts, notes = [], []
+    for size, r in sorted(results.items()):
+        ratios = {"node group": [], "material": []}
+        for row in r["rounds"]:
+            cycles_material = row["material_cycles_build"] + row["material_cycles_bake"]
+            ratios["node group"].append(row["nodes_cycles_bake"] / row["nodes"])
+            ratios["material"].append(cycles_material / row["material"])
+            lines.append(f"| {size} | {row['round']} | {row['nodes']:.2f} | {row['nodes_cycles_bake']:.2f} | "
+                         f"{ratios['node group'][-1]:.1f}x | {row['material']:.2f} | "
+                         f"{row['material_cycles_build']:.2f} | {row['material_cycles_bake']:.2f} | "
+                         f"{ratios['material'][-1]:.1f}x |")
+        med = {k: _median(v) for k, v in ratios.items()}
+        lines.append(f"| {size} | median | | | **{med['node group']:.1f}x** | | | | **{med['material']:.1f}x** |")
+        for k, v in med.items():
+            verdicts.append(f"{k} at {size}: {v:.1f}x ({'met' if v >= TARGET_SOURCES_SPEEDUP else 'NOT met'})")
+        notes.append(f"- At {size}: the group's high-poly {r['nodes_triangles']:,} triangles, built (subdivided, "
+                     f"displaced, applied) in {r['nodes_build']:.2f} s; the material's {r['levels']} levels, "
+                     f"{r['material_vertices']:,} vertices for {r['texels']:,} texels, {r['material_triangles']:,} "
+                     "triangles.")
+    lines += [""] + notes + ["", "Sources' goals: " + "; ".join(verdicts) + "."]
+    return "\n".join(lines)
+
+
 def _bake_py(args, env=None, cwd=None, script=None):
     """bake.py in a fresh process: (wall s, its printed steps {mesh, bake}, seconds to its first
     progress line or None)."""
@@ -851,9 +1055,17 @@ def main(argv=None):
     p.add_argument("--goals", action="store_true",
                    help="only the goals of fast defaults: the rounds against Cycles and bake.py in fresh processes")
     p.add_argument("--no-goals", action="store_true", help="skip the goals section")
+    p.add_argument("--no-sources-goals", action="store_true",
+                   help="skip the goals of the node group and the material against Cycles (in the goals section)")
+    p.add_argument("--sources-goals", action="store_true",
+                   help=f"only the goals of the node group and the material against Cycles (sizes up to "
+                        f"{SOURCES_MAX_SIZE})")
     args = p.parse_args(argv)
     if args.batch:
         print(report_batch(run_batch(args.batch_size)))
+        return 0
+    if args.sources_goals and not args.worker:
+        print(run_sources(args))
         return 0
     if args.goals and not args.worker:
         print(run_goals(args))
@@ -879,6 +1091,8 @@ def main(argv=None):
             result = worker_memory(size)
         elif kind == "goals":
             result = worker_goals(size, int(args.worker[3]))
+        elif kind == "sources":
+            result = worker_sources(size, int(args.worker[3]))
         elif kind == "fresh":
             result = worker_fresh(size, int(args.worker[3]))
         else:
@@ -980,11 +1194,24 @@ def run_goals(args):
         print(f"# goals {size}x{size} ({GOAL_ROUNDS} rounds)...", file=sys.stderr, flush=True)
         results[size] = run_worker(["goals", str(size), "-", str(GOAL_ROUNDS)])
     out = report_goals(results)
+    if not args.no_sources_goals:
+        print(out, flush=True)
+        out = run_sources(args)
     if not args.no_dense:
         print(out, flush=True)
         print(f"# bake.py in fresh processes at {DENSE_SIZE}...", file=sys.stderr, flush=True)
         out = report_fresh(run_worker(["fresh", str(DENSE_SIZE), "-", "3"]))
     return out
+
+
+def run_sources(args):
+    """The sources' goals at each size up to SOURCES_MAX_SIZE (1024 and 2048 by default)."""
+    sizes = [int(x) for x in (args.sizes or ("256,512" if args.quick else "1024,2048")).split(",")]
+    results = {}
+    for size in [s for s in sizes if s <= SOURCES_MAX_SIZE]:
+        print(f"# sources {size}x{size} ({GOAL_ROUNDS} rounds)...", file=sys.stderr, flush=True)
+        results[size] = run_worker(["sources", str(size), "-", str(GOAL_ROUNDS)])
+    return report_sources(results) if results else ""
 
 
 # ----------------------------------------------------------------------------- batch
