@@ -691,12 +691,11 @@ class Baker:
         H, W = tile.covered.shape
         return slice(self.halo, H - self.halo), slice(self.halo, W - self.halo)
 
-    def _smooth_values(self, tile):
-        """The smooth method's texel values of a tile, from the displacement's rates over the
-        stencil: the base's normal as the geometric normal, the displaced surface's as the
-        geometric displaced one; baked margin texels from their own ghost samples where those
-        are finite. The region is the tile (halo 0), or the tile and the halo whose values a
-        source without derivatives is differenced with: the values are the tile's."""
+    def _smooth_texels(self, tile):
+        """What both kinds of smooth tile start from: the displaced normals of the stencil's
+        points (3, k), their offsets (or None), how many are covered texels, the tile's own
+        slices of its region and each texel's ghost sample (own (H, W): its baked margin sample,
+        -1 elsewhere and in the halo); the non-finite texels of the tile counted."""
         covered, stencil = tile.covered, tile.stencil
         offsets, rates = tile.rates
         normals, offsets, bad = _smooth.displaced_normals(stencil, offsets, rates, self.kernels.bake)
@@ -706,12 +705,21 @@ class Baker:
         wanted[inner] = True
         self._count_nonfinite(bad[:count] & wanted[covered])
         own = np.full(covered.shape, -1, dtype=np.intp)
-        ghost_normals = np.zeros((0, 3), dtype=np.float32)
         if tile.ghost is not None:
             valid = ~bad[count:]
             own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
-            ghost_normals = tile.ghost.normal
-        own = np.where(wanted, own, -1)
+            own[~wanted] = -1
+        return normals, offsets, count, inner, own
+
+    def _smooth_values(self, tile):
+        """The smooth method's texel values of a tile, from the displacement's rates over the
+        stencil: the base's normal as the geometric normal, the displaced surface's as the
+        geometric displaced one; baked margin texels from their own ghost samples where those
+        are finite. The region is the tile (halo 0), or the tile and the halo whose values a
+        source without derivatives is differenced with: the values are the tile's."""
+        covered, stencil = tile.covered, tile.stencil
+        normals, offsets, count, inner, own = self._smooth_texels(tile)
+        ghost_normals = np.zeros((0, 3), dtype=np.float32) if tile.ghost is None else tile.ghost.normal
         margin = own >= 0
         picked = own[margin]
 
@@ -738,33 +746,16 @@ class Baker:
         displaced normals only, of the tile's texels (its region less the halo a source without
         derivatives reads), as (3, h, w) float32 with zero shading and geometric normals (the
         kernel's step 4 then leaves the displaced surface's own normal as it is)."""
-        covered, stencil = tile.covered, tile.stencil
-        offsets, rates = tile.rates
-        normals, _, bad = _smooth.displaced_normals(stencil, offsets, rates, self.kernels.bake)
-        count = int(covered.sum())
-        inner = self._inner(tile)
-        wanted = np.zeros(covered.shape, dtype=bool)
-        wanted[inner] = True
-        self._count_nonfinite(bad[:count] & wanted[covered])
-        written = covered.copy()
+        covered = tile.covered
+        normals, _, count, inner, own = self._smooth_texels(tile)
+        margin = own >= 0
         displaced = np.zeros((3,) + covered.shape, dtype=np.float32)
         for c in range(3):
             displaced[c][covered] = normals[c, :count]
-        own = None
-        if tile.ghost is not None:
-            valid = ~bad[count:]
-            own = np.full(covered.shape, -1, dtype=np.intp)
-            own.ravel()[tile.ghost.index[valid]] = np.flatnonzero(valid)
-            own = np.where(wanted, own, -1)
-            margin = own >= 0
-            picked = own[margin]
-            for c in range(3):
-                displaced[c][margin] = normals[c, count:][picked]
-            written |= margin
-            own = own[inner]
+            displaced[c][margin] = normals[c, count:][own[margin]]
         displaced = np.ascontiguousarray(displaced[(slice(None),) + inner])
         zero = np.zeros_like(displaced)
-        return _seams.TexelValues(written=written[inner], own=own, shading=zero, geometric=zero,
+        return _seams.TexelValues(written=(covered | margin)[inner], own=own[inner], shading=zero, geometric=zero,
                                   geometric_displaced=displaced, position=None, displaced=None, origin=None)
 
     def _count_nonfinite(self, bad):

@@ -558,16 +558,7 @@ def worker_cycles(size, save=None, expression=None):
     high, parts = subdivided_high_poly(bpy, low, expression=expression)
     build = time.perf_counter() - t0
     triangles = triangle_count(high.data)
-    for obj in bpy.context.view_layer.objects:
-        obj.select_set(False)
-    high.select_set(True)
-    low.select_set(True)
-    bpy.context.view_layer.objects.active = low
-    t0 = time.perf_counter()
-    bpy.ops.object.bake(type='NORMAL', normal_space='TANGENT', use_selected_to_active=True, use_cage=False,
-                        cage_extrusion=CAGE_EXTRUSION, max_ray_distance=MAX_RAY_DISTANCE, margin=MARGIN,
-                        target='IMAGE_TEXTURES', use_clear=True)
-    bake = time.perf_counter() - t0
+    bake = _cycles_bake_step(bpy, low, high)
     peak = _maxrss_mb()
     if save:
         pixels = np.empty(size * size * 4, dtype=np.float32)
@@ -623,16 +614,7 @@ def worker_goals(size, rounds):
             runs = [ours(settings) for _ in range(GOAL_BAKES)]
             row[label] = _median([t for t, _ in runs])
             row[label + "_stages"] = {k: _median([st.get(k, 0.0) for _, st in runs]) for k in runs[0][1]}
-        for obj in bpy.context.view_layer.objects:
-            obj.select_set(False)
-        high.select_set(True)
-        low.select_set(True)
-        bpy.context.view_layer.objects.active = low
-        t0 = time.perf_counter()
-        bpy.ops.object.bake(type='NORMAL', normal_space='TANGENT', use_selected_to_active=True, use_cage=False,
-                            cage_extrusion=CAGE_EXTRUSION, max_ray_distance=MAX_RAY_DISTANCE, margin=MARGIN,
-                            target='IMAGE_TEXTURES', use_clear=True)
-        row["cycles"] = time.perf_counter() - t0
+        row["cycles"] = _cycles_bake_step(bpy, low, high)
         print(f"# goals {size}: round {r + 1}: defaults {row['defaults']:.2f} s, paper {row['paper']:.2f} s, "
               f"Cycles bake step {row['cycles']:.2f} s", file=sys.stderr, flush=True)
         out.append(row)

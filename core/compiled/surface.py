@@ -288,6 +288,16 @@ def _in_basis(w11, w12, w22, a, b, p, q):
             w11 * qa * qa + 2 * w12 * qa * qb + w22 * qb * qb)
 
 
+@numba.njit(inline="always")
+def _corner_bases(vertex_normal, u, w, f, t, v):
+    """A corner's two bases (core.curvature.corner_operators): its vertex's tangent basis (p, q)
+    and its triangle's frame (u, w) turned into the vertex's tangent plane (a, b)."""
+    nv = (vertex_normal[v, 0], vertex_normal[v, 1], vertex_normal[v, 2])
+    fv = (f[t, 0], f[t, 1], f[t, 2])
+    p, q = _basis(nv)
+    return p, q, _turn((u[t, 0], u[t, 1], u[t, 2]), fv, nv), _turn((w[t, 0], w[t, 1], w[t, 2]), fv, nv)
+
+
 @numba.njit(**_JIT)
 def vertex_means(ids, vertex_normal, u, w, f, faces, area, vertices):
     """core.curvature.corner_operators' vertex means: each corner's face operator turned into
@@ -296,14 +306,9 @@ def vertex_means(ids, vertex_normal, u, w, f, faces, area, vertices):
     total = np.zeros((vertices, 3))
     weight = np.zeros(vertices)
     for t in range(ids.shape[0]):
-        fv = (f[t, 0], f[t, 1], f[t, 2])
-        uv = (u[t, 0], u[t, 1], u[t, 2])
-        wv = (w[t, 0], w[t, 1], w[t, 2])
         for j in range(3):
             v = ids[t, j]
-            nv = (vertex_normal[v, 0], vertex_normal[v, 1], vertex_normal[v, 2])
-            p, q = _basis(nv)
-            a, b = _turn(uv, fv, nv), _turn(wv, fv, nv)
+            p, q, a, b = _corner_bases(vertex_normal, u, w, f, t, v)
             o = _in_basis(faces[t, 0], faces[t, 1], faces[t, 2], a, b, p, q)
             for c in range(3):
                 total[v, c] += o[c] * area[t]
@@ -339,14 +344,9 @@ def corner_operators(ids, vertex, vertex_normal, u, w, f, out):
     """core.curvature.corner_operators' last step: each corner's vertex operator ``vertex``
     (v, 3) turned back into its triangle's plane, in its frame (u, w): ``out`` (t, 3, 3)."""
     for t in range(ids.shape[0]):
-        fv = (f[t, 0], f[t, 1], f[t, 2])
-        uv = (u[t, 0], u[t, 1], u[t, 2])
-        wv = (w[t, 0], w[t, 1], w[t, 2])
         for j in range(3):
             v = ids[t, j]
-            nv = (vertex_normal[v, 0], vertex_normal[v, 1], vertex_normal[v, 2])
-            p, q = _basis(nv)
-            a, b = _turn(uv, fv, nv), _turn(wv, fv, nv)
+            p, q, a, b = _corner_bases(vertex_normal, u, w, f, t, v)
             o = _in_basis(vertex[v, 0], vertex[v, 1], vertex[v, 2], p, q, a, b)
             out[t, j, 0], out[t, j, 1], out[t, j, 2] = o[0], o[1], o[2]
 
