@@ -184,7 +184,8 @@ class Expression:
     def derivatives(self, points, directions):
         """Values at ``points`` and their exact derivatives along ``directions`` (records with
         ``position`` (k, 3), ``normal`` (k, 3) and ``uv`` (k, 2) rates), by evaluating the same
-        closures on :class:`~core.expression.dual.Dual` numbers, DUAL_CHUNK points at a time.
+        closures on :class:`~core.expression.dual.Dual` numbers, DUAL_CHUNK points at a time
+        (or by the compiled derivative kernel where this bake compiled it, for two directions).
 
         Returns
         -------
@@ -203,13 +204,13 @@ class Expression:
             moves = [np.ascontiguousarray(np.asarray(getattr(d, name), dtype=np.float64).T) for d in directions
                      for name in ("position", "normal", "uv")]
             kernel(*f64, *moves, values, rates)
-            k = 0
-        for lo in range(0, k, DUAL_CHUNK):
-            part = slice(lo, min(lo + DUAL_CHUNK, k))
-            env = self._dual_env(points, directions, part)
-            with np.errstate(all="ignore"):
-                for c, closure in enumerate(self._parts):
-                    values[c, part], rates[:, c, part] = dual.split(closure(env), part.stop - lo, m)
+        else:
+            for lo in range(0, k, DUAL_CHUNK):
+                part = slice(lo, min(lo + DUAL_CHUNK, k))
+                env = self._dual_env(points, directions, part)
+                with np.errstate(all="ignore"):
+                    for c, closure in enumerate(self._parts):
+                        values[c, part], rates[:, c, part] = dual.split(closure(env), part.stop - lo, m)
         if self.components == 1:
             return values[0], list(rates[:, 0])
         return values.T, [r.T for r in rates]
