@@ -17,6 +17,7 @@ from . import displacement as _displacement
 from . import margin as _margin
 from . import seams as _seams
 from . import smooth as _smooth
+from . import smooth_curvature as _smooth_curvature
 from .normals import blur_soa, displaced_normals_soa, fan_normals_soa, normalize_soa
 from .raster import RasterSetup, rasterize, region_triangles
 from .schedule import timed
@@ -274,7 +275,12 @@ class Baker:
         self.maps, self.rgba, self.coverage, self.fraction = new_outputs(settings)
         # the curvature map's inputs: every texel's displaced position and normal, and its island
         self.curvature_inputs = None
-        if settings.wants("curvature"):
+        # the smooth method's curvature of a source with second derivatives (the expression
+        # language) comes per tile from them (core.smooth_curvature); any other is differenced
+        # from every texel's displaced position and normal after the tiles (core.curvature_map)
+        self.exact_curvature = (settings.wants("curvature") and settings.method == "SMOOTH"
+                                and _smooth_curvature.has_second_derivatives(self.displacement))
+        if settings.wants("curvature") and not self.exact_curvature:
             h, w = settings.height, settings.width
             self.curvature_inputs = {"position": np.zeros((h, w, 3)), "normal": np.zeros((h, w, 3), dtype=np.float32),
                                      "label": np.full((h, w), -1, dtype=np.int32)}
@@ -288,6 +294,8 @@ class Baker:
         self.path = self.kernels.path
         if self.kernels.compiled:
             kinds = ("point", "derivatives") if settings.method == "SMOOTH" else ("point", "grid")
+            if settings.method == "SMOOTH" and settings.wants("curvature") and _smooth_curvature.EXACT:
+                kinds += ("second",)
             seconds += _compiled.prepare(self.displacement, texels, kinds)
         if seconds:
             clock.add("compile", seconds)
@@ -619,6 +627,8 @@ class Baker:
         t1 = time.perf_counter()
         self.clock.add("kernel", t1 - t0)
         plain = self._displacement_maps(tile, values)
+        if self.exact_curvature and tile.stencil is not None:
+            plain["curvature"] = [self._exact_curvature(tile, values)]
         hidden = self._curvature_values(tile, values) if self.curvature_inputs is not None else None
         if self.settings.space == "TANGENT":
             vectors = self._to_tangent_space(tile, vectors, values)
@@ -842,6 +852,22 @@ class Baker:
         label[~values.written] = -1
         return {"normal": normal, "position": [d + r for d, r in zip(values.displaced, values.origin)],
                 "label": label}
+
+    def _exact_curvature(self, tile, values):
+        """The mean curvature (h, w) float64 of a smooth tile's inner texels from the source's
+        second derivatives (core.smooth_curvature): the covered texels', then the baked margin
+        texels' from their own ghost samples (0 where not written)."""
+        stencil, covered = tile.stencil, tile.covered
+        c = stencil.centre
+        curvature, _ = _smooth_curvature.mean_curvature(self.surface, c.triangle, c.barycentric, c.uv, stencil.size,
+                                                        self.displacement, float(self.settings.scale))
+        count = int(covered.sum())
+        out = np.zeros(covered.shape)
+        out[covered] = curvature[:count]
+        out = out[self._inner(tile)]
+        margin = values.own >= 0
+        out[margin] = curvature[count:][values.own[margin]]
+        return np.where(values.written, out, 0.0)
 
     def curvature_pass(self):
         """The curvature map from every texel's displaced position and normal (after the tiles,

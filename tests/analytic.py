@@ -371,3 +371,30 @@ def method_errors(surface, segments, case, size, every=1, methods=("SMOOTH", "PA
         r = bake(soup, expression, BakeSettings(width=size, height=size, space="OBJECT", margin=0, method=method))
         out[method] = angle_deg(decode_colours(r.maps["displaced_normal"]), ref)[mask]
     return len(soup), out
+
+
+def displaced_mean_curvature(surface, expression, u, v, step=1e-4):
+    """The mean curvature of X(u, v) = T(u, v) + D(T, n, u, v) (``surface``: "torus" or
+    "sphere", their analytic points T and normals n at the UVs of their meshes here; D the
+    expression's offset, or its height along n), by central differences of X in (u, v) over
+    ``step``: positive where X bulges toward its normal (the outside of T's)."""
+    def X(du, dv):
+        uu, vv = u + du, v + dv
+        if surface == "torus":
+            T, n = torus_point(uu, vv), torus_normal(uu, vv)
+        else:
+            T = sphere_point(uu, vv)
+            n = T
+        value = expression.evaluate(T, n, uu, vv)
+        return T + (value[:, None] * n if value.ndim == 1 else value), n
+    h = step
+    x0, n0 = X(0, 0)
+    xu, xv = (X(h, 0)[0] - X(-h, 0)[0]) / (2 * h), (X(0, h)[0] - X(0, -h)[0]) / (2 * h)
+    xuu = (X(h, 0)[0] - 2 * x0 + X(-h, 0)[0]) / h ** 2
+    xvv = (X(0, h)[0] - 2 * x0 + X(0, -h)[0]) / h ** 2
+    xuv = (X(h, h)[0] - X(h, -h)[0] - X(-h, h)[0] + X(-h, -h)[0]) / (4 * h * h)
+    N = np.cross(xu, xv)
+    N *= np.sign(np.einsum("kc,kc->k", N, n0))[:, None] / np.linalg.norm(N, axis=1, keepdims=True)
+    E, F, G = (np.einsum("kc,kc->k", a, b) for a, b in ((xu, xu), (xu, xv), (xv, xv)))
+    L, M, Q = (np.einsum("kc,kc->k", a, N) for a in (xuu, xuv, xvv))
+    return -(G * L - 2 * F * M + E * Q) / (2 * (E * G - F * F))

@@ -164,7 +164,10 @@ def bake_target(bpy, obj, size, name):
     return image
 
 
-# the compiled path's maps against the numpy path's: within this much of the encoded colour
+# the compiled path's maps against the numpy path's: within this much of the encoded colour (of
+# the value, for maps of values; relative to the value where its magnitude is over 1 for the
+# curvature, whose values grow as 1 / the detail's size: the compiled path takes the smooth
+# base's second derivatives by differences of its exact first ones, core.smooth_curvature)
 PATHS_TOLERANCE = 1e-5
 
 
@@ -177,4 +180,6 @@ def assert_same_maps(compiled, reference, tolerance=PATHS_TOLERANCE):
     assert compiled.maps.keys() == reference.maps.keys()
     for name in reference.maps:
         difference = np.abs(compiled.maps[name].astype(np.float64) - reference.maps[name])
+        if name == "curvature":
+            difference /= np.maximum(np.abs(reference.maps[name]), 1.0)
         assert difference.max() <= tolerance, (name, float(difference.max()), int((difference > tolerance).sum()))

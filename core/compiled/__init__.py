@@ -418,16 +418,16 @@ class numpy_path:
             _state["forced"] = max(_state.get("forced", 0) - 1, 0)
 
 
-def expression_kernel(expression, grid=False, compile=False, derivatives=False):
+def expression_kernel(expression, grid=False, compile=False, derivatives=False, second=False):
     """The numba kernel of an expression (core.compiled.emit.scalar_source, or with ``grid`` its
-    scalar_grid_source, with ``derivatives`` its derivative_source), shared by expressions of the
-    same source; compiled here only with
+    scalar_grid_source, with ``derivatives`` its derivative_source, with ``second`` its
+    second_derivative_source), shared by expressions of the same source; compiled here only with
     ``compile`` (:func:`prepare` does, for bakes large enough to pay for it; only then is numba
     loaded here). None on the numpy path, for an expression without scalar source or one not
     compiled."""
-    kind = "derivatives" if derivatives else "grid" if grid else "point"
+    kind = "second" if second else "derivatives" if derivatives else "grid" if grid else "point"
     source = getattr(expression, {"derivatives": "derivative_source", "grid": "scalar_grid_source",
-                                  "point": "scalar_source"}[kind], None)
+                                  "point": "scalar_source", "second": "second_source"}[kind], None)
     if source is None:
         return None
     if compile:
@@ -487,7 +487,8 @@ def _compile_expression(source, kind):
     import numpy as np
     module = _source_module("import numba\nimport numpy as np\n\n\n" + source)
     options = {"nogil": True, "error_model": "numpy", "boundscheck": False}
-    name = {"grid": "grid_kernel", "point": "kernel", "derivatives": "derivative_kernel"}[kind]
+    name = {"grid": "grid_kernel", "point": "kernel", "derivatives": "derivative_kernel",
+            "second": "second_kernel"}[kind]
     if module is not None:
         fn, options["cache"] = getattr(module, name), True
     else:
@@ -501,6 +502,10 @@ def _compile_expression(source, kind):
     elif kind == "derivatives":
         f64, uv = np.zeros((3, 1)), np.zeros((2, 1))
         kernel(f64, f64, uv, f64, f64, uv, f64, f64, uv, np.zeros((3, 1)), np.zeros((2, 3, 1)))
+    elif kind == "second":
+        f64, uv = np.zeros((3, 1)), np.zeros((2, 1))
+        kernel(f64, f64, uv, np.zeros((2, 3, 1)), np.zeros((2, 3, 1)), np.zeros((2, 2, 1)), np.zeros((3, 3, 1)),
+               np.zeros((3, 3, 1)), np.zeros((3, 2, 1)), np.zeros((3, 1)), np.zeros((2, 3, 1)), np.zeros((3, 3, 1)))
     else:
         f64 = np.zeros((1, 3))
         kernel(f64, f64, np.zeros((1, 2)), np.zeros((3, 1)))
@@ -516,7 +521,8 @@ def prepare(displacement, texels, kinds=("point", "grid")):
     """Compile what the compiled path needs for a bake of ``texels`` texels (sub-samples) of a
     displacement source (an expression, or a source wrapping one in ``source``) before its
     tiles run: the kernels ``kinds`` of :func:`expression_kernel` ('point', 'grid' for the
-    paper's method, 'derivatives' for the smooth one's); returns the seconds spent compiling
+    paper's method, 'derivatives' for the smooth one's, 'second' for its curvature map); returns
+    the seconds spent compiling
     (0 when nothing was compiled)."""
     if texels < COMPILE_EXPRESSIONS_FROM:
         return 0.0
@@ -525,6 +531,7 @@ def prepare(displacement, texels, kinds=("point", "grid")):
     seen = 0
     while displacement is not None and seen < 8:
         for kind in kinds:
-            expression_kernel(displacement, grid=kind == "grid", derivatives=kind == "derivatives", compile=True)
+            expression_kernel(displacement, grid=kind == "grid", derivatives=kind == "derivatives",
+                              second=kind == "second", compile=True)
         displacement, seen = getattr(displacement, "source", None), seen + 1
     return time.perf_counter() - t0 if len(_state.get("expressions", {})) > before else 0.0

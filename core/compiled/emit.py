@@ -355,3 +355,248 @@ class _Derivatives:
                       "atan": f"1.0 / (1.0 + {x} * {x})", "sqrt": f"0.5 / {value}", "exp": value,
                       "log": f"1.0 / {x}", "abs": f"np.sign({x})", "floor": None}[name]
         return value, None if derivative is None else self.scaled(rx, derivative)
+
+
+SECOND_ARGUMENTS = "P, N, UV, dP, dN, dUV, ddP, ddN, ddUV, out, first, second"
+
+
+def second_derivative_source(parts):
+    """The source of ``second_kernel(P, N, UV, dP, dN, dUV, ddP, ddN, ddUV, out, first,
+    second)``: for every point i of (3, k) positions and normals and (2, k) UVs, their first
+    rates along x and y ``dP[a, :, i]`` (a = 0, 1) and second rates ``ddP[j, :, i]`` (j: xx,
+    xy, yy; likewise dN, ddN, dUV, ddUV), ``out[c, i]`` = part c, ``first[a, c, i]`` its first
+    and ``second[j, c, i]`` its second derivatives. The rules and their order are
+    core.expression.jet's (second-order forward mode), a structurally zero rate left out as
+    there. Emitted from the checked tree only, as :func:`scalar_source` is."""
+    lines = []
+    for name, array, col in (("Px", "P", 0), ("Py", "P", 1), ("Pz", "P", 2), ("Nx", "N", 0), ("Ny", "N", 1),
+                             ("Nz", "N", 2), ("u", "UV", 0), ("v", "UV", 1)):
+        lines.append(f"{name} = {array}[{col}, i]")
+        for a in (0, 1):
+            lines.append(f"d{a}_{name} = d{array}[{a}, {col}, i]")
+        for j in (0, 1, 2):
+            lines.append(f"s{j}_{name} = dd{array}[{j}, {col}, i]")
+    emitter = _Jets(lines)
+    for c, part in enumerate(parts):
+        value, first, second = emitter.node(part)
+        lines.append(f"out[{c}, i] = {value}")
+        for a in (0, 1):
+            lines.append(f"first[{a}, {c}, i] = {first[a] if first else '0.0'}")
+        for j in (0, 1, 2):
+            lines.append(f"second[{j}, {c}, i] = {second[j] if second else '0.0'}")
+    body = "".join(f"        {line}\n" for line in lines)
+    helper = _SINCOS if emitter.trig else ""
+    return f"{helper}def second_kernel({SECOND_ARGUMENTS}):\n    for i in range(P.shape[1]):\n{body}"
+
+
+class _Jets:
+    """Emits a checked tree's value, first rates (x, y) and second rates (xx, xy, yy) as numbered
+    temporaries: :meth:`node` returns (value, first names or None, second names or None), by
+    the rules of core.expression.jet in their order."""
+
+    def __init__(self, lines):
+        self.lines = lines
+        self.count = 0
+        self.trig = False
+
+    def let(self, expression):
+        name = f"t{self.count}"
+        self.count += 1
+        self.lines.append(f"{name} = {expression}")
+        return name
+
+    def each(self, width, fn):
+        return tuple(self.let(fn(j)) for j in range(width))
+
+    def scaled(self, rate, factor):
+        """jet._scaled: rate * factor, None for a zero rate (a factor of 1.0 leaves it)."""
+        if rate is None:
+            return None
+        if factor == "1.0":
+            return rate
+        return self.each(len(rate), lambda j: f"{rate[j]} * ({factor})")
+
+    def add(self, *rates):
+        """jet._add: the present rates added left to right."""
+        present = [r for r in rates if r is not None]
+        if not present:
+            return None
+        out = present[0]
+        for r in present[1:]:
+            out = self.each(len(out), lambda j, out=out, r=r: f"{out[j]} + {r[j]}")
+        return out
+
+    def square(self, d, factor):
+        """jet._square(d) times factor."""
+        terms = (f"{d[0]} * {d[0]}", f"{d[0]} * {d[1]}", f"{d[1]} * {d[1]}")
+        return self.each(3, lambda j: f"({terms[j]}) * ({factor})")
+
+    def product(self, p, q, factor):
+        """jet._product(p, q) times factor."""
+        terms = (f"2 * {p[0]} * {q[0]}", f"{p[0]} * {q[1]} + {p[1]} * {q[0]}", f"2 * {p[1]} * {q[1]}")
+        return self.each(3, lambda j: f"({terms[j]}) * ({factor})")
+
+    def select(self, condition, a, b):
+        """jet._select: the rates of the operand chosen (zero for a missing one)."""
+        out = []
+        for ra, rb, width in ((a[1], b[1], 2), (a[2], b[2], 3)):
+            if ra is None and rb is None:
+                out.append(None)
+            else:
+                out.append(self.each(width, lambda j, ra=ra, rb=rb: f"{ra[j] if ra else '0.0'} if {condition} else "
+                                                                    f"{rb[j] if rb else '0.0'}"))
+        return out
+
+    def binary(self, value, a, b, fa, fb, faa=None, fab=None, fbb=None):
+        """jet._binary: partial derivatives as source text (callables of no arguments, emitted
+        only when the rates they multiply are not zero)."""
+        first, second = [], []
+        if a[1] is not None or a[2] is not None:
+            ga = fa() if callable(fa) else fa
+            first.append(self.scaled(a[1], ga))
+            second.append(self.scaled(a[2], ga))
+        if b[1] is not None or b[2] is not None:
+            gb = fb() if callable(fb) else fb
+            first.append(self.scaled(b[1], gb))
+            second.append(self.scaled(b[2], gb))
+        for mixed, f, p, q in ((False, faa, a[1], a[1]), (True, fab, a[1], b[1]), (False, fbb, b[1], b[1])):
+            if f is not None and p is not None and q is not None:
+                g = f() if callable(f) else f
+                second.append(self.product(p, q, g) if mixed else self.square(p, g))
+        return value, self.add(*first), self.add(*second)
+
+    def node(self, node):
+        kind = type(node)
+        if kind is ast.Constant:
+            return repr(float(node.value)), None, None
+        if kind is ast.Name:
+            if node.id in VARIABLES:
+                n = node.id
+                return n, (f"d0_{n}", f"d1_{n}"), (f"s0_{n}", f"s1_{n}", f"s2_{n}")
+            return repr(float(CONSTANTS[node.id])), None, None
+        if kind is ast.UnaryOp:
+            x = self.node(node.operand)
+            if not isinstance(node.op, ast.USub):
+                return x
+            return self.let(f"-{x[0]}"), self.scaled(x[1], "-1.0"), self.scaled(x[2], "-1.0")
+        if kind is ast.BinOp:
+            return self.binop(node)
+        if kind is ast.Compare:
+            terms = [self.node(t)[0] for t in [node.left, *node.comparators]]
+            tests = " & ".join(f"({a} {_SCALAR_COMPARE[type(op)]} {b})"
+                               for op, a, b in zip(node.ops, terms, terms[1:]))
+            return self.let(f"1.0 if ({tests}) else 0.0"), None, None
+        if kind is ast.IfExp:
+            test = self.node(node.test)[0]
+            a, b = self.node(node.body), self.node(node.orelse)
+            chosen = self.let(f"({test}) != 0.0")
+            return (self.let(f"{a[0]} if {chosen} else {b[0]}"), *self.select(chosen, a, b))
+        return self.call(node.func.id, [self.node(arg) for arg in node.args])
+
+    def binop(self, node):
+        spine, cur = [], node
+        group = CHAINS.get(type(node.op))
+        while type(cur) is ast.BinOp and group is not None and CHAINS.get(type(cur.op)) == group:
+            spine.append(cur)
+            cur = cur.left
+        if not spine:  # ** and %
+            return self.apply("pow" if type(node.op) is ast.Pow else "mod", self.node(node.left),
+                              self.node(node.right))
+        out = self.node(cur)
+        for part in reversed(spine):
+            out = self.apply(type(part.op).__name__, out, self.node(part.right))
+        return out
+
+    def apply(self, op, a, b):
+        """A binary operation by jet's rule for it."""
+        x, y = a[0], b[0]
+        if op == "Add":
+            return self.let(f"{x} + {y}"), self.add(a[1], b[1]), self.add(a[2], b[2])
+        if op == "Sub":
+            return (self.let(f"{x} - {y}"), self.add(a[1], self.scaled(b[1], "-1.0")),
+                    self.add(a[2], self.scaled(b[2], "-1.0")))
+        if op == "Mult":
+            return self.binary(self.let(f"{x} * {y}"), a, b, y, x, fab="1.0")
+        if op == "Div":
+            value = self.let(f"{x} / {y}")
+            inv = self.let(f"1.0 / {y}")
+            return self.binary(value, a, b, inv, lambda: self.let(f"-{value} * {inv}"),
+                               fab=lambda: self.let(f"-{inv} * {inv}"),
+                               fbb=lambda: self.let(f"2.0 * {value} * {inv} * {inv}"))
+        if op == "pow":
+            value = self.let(f"np.power({x}, {y})")
+            def fa():
+                return self.let(f"{y} * np.power({x}, {y} - 1.0)")
+
+            def faa():
+                return self.let(f"{y} * ({y} - 1.0) * np.power({x}, {y} - 2.0)")
+            if b[1] is None and b[2] is None:
+                return self.binary(value, a, b, fa, None, faa=faa)
+            log = self.let(f"np.log({x} if {x} > 0 else np.nan)")
+            zero = self.let(f"{value} == 0")
+            fb = self.let(f"0.0 if {zero} else {value} * {log}")
+            fbb = self.let(f"0.0 if {zero} else {value} * {log} * {log}")
+            mixed = f"0.0 if {zero} else np.power({x}, {y} - 1.0) * (1.0 + {y} * {log})"
+            return self.binary(value, a, b, fa, fb, faa=faa, fab=lambda: self.let(mixed), fbb=fbb)
+        if op == "mod":
+            return self.binary(self.let(f"np.mod({x}, {y})"), a, b, "1.0",
+                               lambda: self.let(f"-np.floor({x} / {y})"))
+        if op in ("min", "max"):
+            value = self.let(f"np.{op}imum({x}, {y})")
+            chosen = self.let(f"{x} {'<=' if op == 'min' else '>='} {y}")
+            return (value, *self.select(chosen, a, b))
+        raise ValueError(op)
+
+    def call(self, name, args):
+        if name in ("min", "max"):
+            out = args[0]
+            for arg in args[1:]:
+                out = self.apply(name, out, arg)
+            return out
+        if name == "clamp":
+            return self.apply("min", self.apply("max", args[0], args[1]), args[2])
+        if name == "mix":
+            a, b, t = args
+            return self.apply("Add", a, self.apply("Mult", self.apply("Sub", b, a), t))
+        if name == "pow":
+            return self.apply("pow", *args)
+        if name == "atan2":
+            (y, x) = args
+            r2 = self.let(f"{x[0]} * {x[0]} + {y[0]} * {y[0]}")
+            r4 = self.let(f"{r2} * {r2}")
+            return self.binary(self.let(f"np.arctan2({y[0]}, {x[0]})"), y, x, lambda: self.let(f"{x[0]} / {r2}"),
+                               lambda: self.let(f"-{y[0]} / {r2}"),
+                               faa=lambda: self.let(f"-2.0 * {x[0]} * {y[0]} / {r4}"),
+                               fab=lambda: self.let(f"({y[0]} * {y[0]} - {x[0]} * {x[0]}) / {r4}"),
+                               fbb=lambda: self.let(f"2.0 * {x[0]} * {y[0]} / {r4}"))
+        (x,) = args
+        v = x[0]
+        if name in _VECTOR_CALLS:
+            # sine and cosine of one argument share fdlibm's reduction (the grid kernel's)
+            self.trig = True
+            small = self.let(f"abs({v}) < _REDUCED")
+            sin, cos = (self.let(f"_sincos({v}, {shift}) if {small} else np.{fn}({v})")
+                        for fn, shift in (("sin", 0), ("cos", 1)))
+            value, f1 = (sin, cos) if name == "sin" else (cos, f"-{sin}")
+            return self.unary(value, x, f1, f"-{value}")
+        if name in ("floor",):
+            return self.let(f"np.floor({v})"), None, None
+        value = self.let(f"{_SCALAR_FUNCTIONS[name]}({v})")
+        f1, f2 = {"tan": (f"1.0 + {value} * {value}", f"2.0 * {value} * (1.0 + {value} * {value})"),
+                  "asin": (f"1.0 / np.sqrt(1.0 - {v} * {v})", f"{v} / (1.0 - {v} * {v}) ** 1.5"),
+                  "acos": (f"-1.0 / np.sqrt(1.0 - {v} * {v})", f"-{v} / (1.0 - {v} * {v}) ** 1.5"),
+                  "atan": (f"1.0 / (1.0 + {v} * {v})", f"-2.0 * {v} / (1.0 + {v} * {v}) ** 2"),
+                  "sqrt": (f"0.5 / {value}", f"-0.25 / ({value} * {value} * {value})"),
+                  "exp": (value, value), "log": (f"1.0 / {v}", f"-1.0 / ({v} * {v})"),
+                  "abs": (f"np.sign({v})", None)}[name]
+        return self.unary(value, x, f1, f2)
+
+    def unary(self, value, x, f1, f2):
+        """jet._unary: first f1 x', second f1 x'' + f2 x'^2 (f2 None: zero)."""
+        if x[1] is None and x[2] is None:
+            return value, None, None
+        g1 = self.let(f1)
+        curve = None
+        if f2 is not None and x[1] is not None:
+            curve = self.square(x[1], self.let(f2))
+        return value, self.scaled(x[1], g1), self.add(self.scaled(x[2], g1), curve)

@@ -29,10 +29,10 @@ import warnings
 import numpy as np
 
 from .. import compiled as accel
-from ..compiled.emit import derivative_source, scalar_grid_source, scalar_source
+from ..compiled.emit import derivative_source, scalar_grid_source, scalar_source, second_derivative_source
 from ..errors import BakeError
 from ..grammar import CHAINS, CONSTANTS, VARIABLES
-from . import dual
+from . import dual, jet
 
 MAX_LENGTH = 10_000
 MAX_NODES = 2_000
@@ -139,7 +139,7 @@ class Expression:
         self._parts = parts
         self.names = frozenset(names)
         # the compiled path's kernel source (see scalar_source), or None
-        self.scalar_source = self.scalar_grid_source = self.derivative_source = None
+        self.scalar_source = self.scalar_grid_source = self.derivative_source = self.second_source = None
 
     @property
     def kind(self):
@@ -215,6 +215,41 @@ class Expression:
             return values[0], list(rates[:, 0])
         return values.T, [r.T for r in rates]
 
+    def second_derivatives(self, position, normal, uv):
+        """The expression's values and their first and second derivatives along two directions
+        x and y, from its inputs as :class:`~core.expression.jet.Jet` numbers (forward mode of
+        second order, by the same closures as :meth:`evaluate`).
+
+        Parameters
+        ----------
+        position, normal : Jet of value (3, k): P and N and their rates along x and y
+        uv : Jet of value (2, k)
+
+        Returns
+        -------
+        list of ``components`` Jets of value (k,) (a height, or the offset's x, y and z)
+        """
+        k = np.shape(position.value)[-1]
+        kernel = accel.expression_kernel(self, second=True)
+        if kernel is not None:
+            # its compiled twin (core.compiled.emit.second_derivative_source): the same rules
+            values, first, second = np.empty((self.components, k)), np.empty((2, self.components, k)), \
+                np.empty((3, self.components, k))
+            arrays = [jet.parts(x, (width, k)) for x, width in ((position, 3), (normal, 3), (uv, 2))]
+            kernel(*(np.ascontiguousarray(a[0]) for a in arrays),
+                   *(np.ascontiguousarray(np.moveaxis(a[1], -1, 0)) for a in arrays),
+                   *(np.ascontiguousarray(np.moveaxis(a[2], -1, 0)) for a in arrays), values, first, second)
+            return [jet.Jet(values[c], np.ascontiguousarray(first[:, c].T), np.ascontiguousarray(second[:, c].T))
+                    for c in range(self.components)]
+        env = {"P" + axis: position[i] for i, axis in enumerate("xyz")}
+        env.update({"N" + axis: normal[i] for i, axis in enumerate("xyz")})
+        env.update({"u": uv[0], "v": uv[1]})
+        out = []
+        with np.errstate(all="ignore"):
+            for closure in self._parts:
+                out.append(jet.Jet(*jet.parts(closure(env), (k,))))
+        return out
+
     @staticmethod
     def _dual_env(points, directions, part):
         """The variables of the points ``part`` as Dual numbers."""
@@ -280,8 +315,10 @@ def compile_expression(text):
         expression.scalar_source = scalar_source(parts)
         expression.scalar_grid_source = scalar_grid_source(parts)
         expression.derivative_source = derivative_source(parts)
+        expression.second_source = second_derivative_source(parts)
     except RecursionError:  # nested too deeply for the emitter: the numpy closures serve
         expression.scalar_source = expression.scalar_grid_source = expression.derivative_source = None
+        expression.second_source = None
     return expression
 
 

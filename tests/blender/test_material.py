@@ -23,11 +23,13 @@ W, H = 128, 64
 @pytest.fixture
 def scene(bpy, monkeypatch):
     """Cycles on; the materials differenced on the stencil (+- h; core.smooth.NEIGHBOURS = 0), as
-    the expressions' exact derivatives are taken: the tests of the material's evaluation (the
+    the expressions' exact derivatives are taken, and the expressions' curvature differenced as
+    the materials' is (core.smooth_curvature.EXACT): the tests of the material's evaluation (the
     render path's test bakes the default, between neighbouring texels)."""
-    from displaced_normals.core import smooth
+    from displaced_normals.core import smooth, smooth_curvature
     enable_cycles(bpy)
     monkeypatch.setattr(smooth, "NEIGHBOURS", 0)
+    monkeypatch.setattr(smooth_curvature, "EXACT", False)
     return bpy
 
 

@@ -89,6 +89,10 @@ def test_height_group_matches_expression(bpy, stencil):
 
 # the curvature maps of a node group and of the same expression, relative to the largest curvature
 CURVATURE_AGREEMENT = 1e-4
+# ... and between the group's differenced curvature and the expression's exact one, on this 96 x 48
+# map between 30 degrees south and north (the differences' error over a texel: measured 1.0 %
+# mean, 2.6 % at the 99th percentile)
+CURVATURE_DIFFERENCED = 0.02
 
 
 def test_height_group_between_neighbours(bpy):
@@ -104,7 +108,7 @@ def test_height_group_between_neighbours(bpy):
     assert err.max() < NEIGHBOURS_DEG and err.mean() < 0.1 * NEIGHBOURS_DEG, (err.mean(), err.max())
 
 
-def test_offset_group_matches_expression(bpy, stencil):
+def test_offset_group_matches_expression(bpy, stencil, monkeypatch):
     obj = add_sphere(bpy)
     g, gin, gout = new_group(bpy, "Shift", inputs=("Position",), output=("Offset", 'NodeSocketVector'))
     p = xyz(g, gin.outputs["Position"])
@@ -121,9 +125,23 @@ def test_offset_group_matches_expression(bpy, stencil):
     for name in ("height", "displacement"):
         assert np.abs(b.maps[name]).max() > 0.005, name
         assert np.abs(a.maps[name] - b.maps[name]).max() < 1e-6, name
-    # the curvature (from the texels' displaced normals: the group's differenced, the expression's exact)
-    curvature = np.abs(a.maps["curvature"] - b.maps["curvature"])[b.coverage] / np.abs(b.maps["curvature"]).max()
-    print(f"\ncurvature, group against expression: mean {curvature.mean():.5f}, max {curvature.max():.5f}")
+    # the curvature: the group's is differenced from the texels' displaced positions and normals,
+    # the expression's comes from its second derivatives (core.smooth_curvature)...
+    # the rows between 30 degrees south and north (nearer the poles the differences of this coarse
+    # map err by up to half the curvature, and the pole fans' texels hold 0 where differenced)
+    largest = np.abs(b.maps["curvature"]).max()
+    middle = b.coverage.copy()
+    middle[:8], middle[40:] = False, False
+    exact = np.abs(a.maps["curvature"] - b.maps["curvature"])[..., 0][middle] / largest
+    print(f"\ncurvature, group against the expression's exact: mean {exact.mean():.5f}, "
+          f"99th pct {np.percentile(exact, 99):.5f}, max {exact.max():.5f}")
+    assert exact.mean() < CURVATURE_DIFFERENCED and np.percentile(exact, 99) < 3 * CURVATURE_DIFFERENCED
+    # ... and like with like, the expression's differenced too: float32 evaluation noise
+    from displaced_normals.core import smooth_curvature
+    monkeypatch.setattr(smooth_curvature, "EXACT", False)
+    c = bake(bpy, obj, expression="0.01 * sin(9 * Pz), 0, 0.02 * cos(5 * Px)", maps='ALL')
+    curvature = np.abs(a.maps["curvature"] - c.maps["curvature"])[b.coverage] / largest
+    print(f"curvature, group against expression: mean {curvature.mean():.5f}, max {curvature.max():.5f}")
     assert curvature.mean() < CURVATURE_AGREEMENT and np.percentile(curvature, 99) < 5 * CURVATURE_AGREEMENT
 
 

@@ -64,6 +64,7 @@ CASES = [
     ("islands", dict(method="SMOOTH", maps="height,displacement", margin_type="ADJACENT_FACES", samples=4)),
     ("torus", dict(maps="curvature")),
     ("islands", dict(method="SMOOTH", maps="curvature", margin_type="ADJACENT_FACES")),
+    ("torus", dict(method="SMOOTH", maps="curvature", samples=4)),
 ]
 SOUPS = {
     "torus": lambda: torus_mesh(48, 24),
@@ -204,6 +205,37 @@ def test_compiled_derivatives_give_the_dual_numbers(text):
         assert np.array_equal(np.isinf(a) & (a > 0), np.isinf(b) & (b > 0))
         finite = np.isfinite(b)
         np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("text", SPECIAL + [PAPER_EXPRESSION, "Px * sin(u * 40) + Nz, cos(v * 30) * Ny, sqrt(abs(Pz))",
+                                  "atan2(Py, Px) * pow(abs(Pz) + 1, Nx) % 0.3 + (1 if Px < Py else 0.5 * Px)"])
+def test_compiled_second_derivatives_give_the_jets(text):
+    """The second-order kernel (core.compiled.emit.second_derivative_source, the curvature
+    map's) against the Jets of core.expression.jet on random points and first and second rates,
+    special values included: non-finite where they are, within 1e-12 elsewhere."""
+    from displaced_normals.core.expression.jet import Jet
+    expression = compile_expression(text)
+    rng = np.random.default_rng(12)
+    k = 3001
+
+    def variable(width):
+        return Jet(rng.normal(size=(width, k)), rng.normal(size=(width, k, 2)), rng.normal(size=(width, k, 3)))
+    P, N, uv = variable(3), variable(3), variable(2)
+    uv.value[0, :5] = [0.0, 0.5, 1.0, 0.3, 0.7]
+    accel.prepare(expression, accel.COMPILE_EXPRESSIONS_FROM, ("second",))
+    assert accel.expression_kernel(expression, second=True) is not None
+    fast = expression.second_derivatives(P, N, uv)
+    with accel.numpy_path():
+        slow = expression.second_derivatives(P, N, uv)
+    assert len(fast) == len(slow) == expression.components
+    for f, s in zip(fast, slow):
+        for a, b in ((f.value, s.value), (f.first, s.first), (f.second, s.second)):
+            a, b = np.broadcast_to(a, np.shape(b) if b is not None else np.shape(a)), b
+            b = np.zeros(np.shape(a)) if b is None else np.broadcast_to(b, np.shape(a))
+            assert np.array_equal(np.isnan(a), np.isnan(b))
+            assert np.array_equal(np.isinf(a) & (a > 0), np.isinf(b) & (b > 0))
+            finite = np.isfinite(b)
+            np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("surface", ["torus", "sphere", "jittered", "ellipsoid"])

@@ -186,6 +186,17 @@ def test_the_exr_holds_one_layer_per_map(tmp_path):
 CURVATURE_MEAN, CURVATURE_P99 = 0.05, 0.20
 
 
+def _first_derivatives_only(expression):
+    return _FirstDerivativesOnly(expression)
+
+
+# the smooth method from the expression's second derivatives, the smooth method differenced
+# (sources without them: node groups, materials), the paper's method (always differenced)
+CURVATURE_PATHS = [pytest.param("SMOOTH", lambda e: e, id="smooth-exact"),
+                   pytest.param("SMOOTH", _first_derivatives_only, id="smooth-differenced"),
+                   pytest.param("PAPER", lambda e: e, id="paper")]
+
+
 def _relative(curvature, reference, mask, scale=None):
     error = np.abs(curvature - reference)[mask] / (np.abs(reference[mask]) if scale is None else scale)
     print(f"\ncurvature: mean {error.mean():.5f}, 99th pct {np.percentile(error, 99):.5f}, max {error.max():.4f}")
@@ -193,14 +204,14 @@ def _relative(curvature, reference, mask, scale=None):
 
 
 @BAKES
-@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
-def test_the_curvature_of_a_unit_sphere_is_one(method):
+@pytest.mark.parametrize("method,source", CURVATURE_PATHS)
+def test_the_curvature_of_a_unit_sphere_is_one(method, source):
     """The outside of a sphere of radius r holds 1 / r; here r = 1.5 (the mesh scaled). The two
     rows of triangles at the poles have a corner of no area (the poles' vertices are repeated
     per column): they hold 0, and are left out."""
     soup = sphere_mesh(100, 50)
     soup.positions *= 1.5
-    r = bake(soup, compile_expression("0"),
+    r = bake(soup, source(compile_expression("0")),
              BakeSettings(width=512, height=256, method=method, maps="curvature", margin=0))
     u, v = texel_centres(512, 256)
     surface = r.coverage & (np.abs(v - 0.5) < 0.5 - 1 / 50)
@@ -209,11 +220,11 @@ def test_the_curvature_of_a_unit_sphere_is_one(method):
 
 
 @BAKES
-@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
-def test_the_curvature_of_a_torus_is_its_closed_form(method):
+@pytest.mark.parametrize("method,source", CURVATURE_PATHS)
+def test_the_curvature_of_a_torus_is_its_closed_form(method, source):
     """H = (R + 2 r cos t) / (2 r (R + r cos t)) at the tube angle t (outer equator 0)."""
     from analytic import TORUS_R, TORUS_r, torus_mesh
-    r = bake(torus_mesh(100, 50), compile_expression("0"),
+    r = bake(torus_mesh(100, 50), source(compile_expression("0")),
              BakeSettings(width=512, height=256, method=method, maps="curvature,position", margin=0))
     p = r.maps["position"].astype(np.float64)
     cos_t = (np.hypot(p[..., 0], p[..., 1]) - TORUS_R) / TORUS_r
@@ -223,12 +234,12 @@ def test_the_curvature_of_a_torus_is_its_closed_form(method):
 
 
 @BAKES
-@pytest.mark.parametrize("method", ["SMOOTH", "PAPER"])
-def test_the_curvature_of_a_displaced_plane_is_its_closed_form(method):
+@pytest.mark.parametrize("method,source", CURVATURE_PATHS)
+def test_the_curvature_of_a_displaced_plane_is_its_closed_form(method, source):
     """z = f(x, y) = a sin(k x) sin(k y) over the unit square (UV = xy): with the normal up,
     H = -((1 + f_y^2) f_xx - 2 f_x f_y f_xy + (1 + f_x^2) f_yy) / (2 (1 + f_x^2 + f_y^2)^1.5)."""
     a, k = 0.02, 12.0
-    r = bake(plane_mesh(71), compile_expression(f"{a} * sin({k} * u) * sin({k} * v)"),
+    r = bake(plane_mesh(71), source(compile_expression(f"{a} * sin({k} * u) * sin({k} * v)")),
              BakeSettings(width=512, height=512, method=method, maps="curvature", margin=0))
     x, y = texel_centres(512, 512)
     fx, fy = a * k * np.cos(k * x) * np.sin(k * y), a * k * np.sin(k * x) * np.cos(k * y)
@@ -252,3 +263,68 @@ def test_curvature_with_samples_and_margins_is_the_texels_average():
     c1, c4 = one.maps["curvature"][..., 0], four.maps["curvature"][..., 0]
     assert np.abs(c1 - c4).max() < 0.05 * np.abs(c1).max()
     assert np.all(c1[one.coverage] > 0.4)
+
+
+class _FirstDerivativesOnly:
+    """An expression without its second derivatives: the curvature map is then differenced (as
+    for node groups and materials), the normals the same."""
+
+    thread_safe = True
+    precision = "float64"
+
+    def __init__(self, expression):
+        self.expression = expression
+
+    def __call__(self, points):
+        return self.expression(points)
+
+    def derivatives(self, points, directions):
+        return self.expression.derivatives(points, directions)
+
+
+# displaced surfaces whose curvature the smooth method takes from the expression's second
+# derivatives (core/smooth_curvature.py), against the analytic surface displaced by the same
+# expression (tests/analytic.py): relative to the 99th percentile of |H|, the pole rows left out
+EXACT_CASES = [
+    ("torus", "0.03 * sin(12 * u) * sin(6 * v)"),
+    ("torus", "0.02 * Nz + 0.02 * sin(5 * Px)"),
+    ("sphere", "(0.03 * sin(7 * Py), 0.02 * cos(5 * Pz), 0.01 * Px * Py)"),
+]
+
+
+def _against_the_surface(surface, text, source, **settings):
+    from analytic import displaced_mean_curvature, torus_mesh
+    expression = compile_expression(text)
+    soup = torus_mesh(100, 50) if surface == "torus" else sphere_mesh(100, 50)
+    r = bake(soup, source(expression), BakeSettings(width=512, height=256, method="SMOOTH", maps="curvature",
+                                                     **settings))
+    u, v = texel_centres(512, 256)
+    reference = displaced_mean_curvature(surface, expression, u.ravel(), v.ravel()).reshape(u.shape)
+    mask = r.coverage & (np.abs(v - 0.5) < 0.5 - 2 / 50)
+    error = np.abs(r.maps["curvature"][..., 0] - reference)[mask] / np.percentile(np.abs(reference[mask]), 99)
+    print(f"\n{surface} {text}: mean {error.mean():.5f}, 99th pct {np.percentile(error, 99):.5f}")
+    return error
+
+
+@BAKES
+@pytest.mark.parametrize("surface,text", EXACT_CASES)
+def test_an_expression_s_curvature_comes_from_its_second_derivatives(surface, text):
+    """Within 1 % mean and 3 % at the 99th percentile (measured: torus 0.56 % / 1.95 %, the torus
+    reading the normal 0.08 % / 0.32 %, the sphere's offsets 0.01 % / 0.09 %); the differenced
+    curvature of the same bake misses that on the tori (2.2 % / 10 % and 0.6 % / 1.9 %: the
+    second case's bound is its own)."""
+    exact = _against_the_surface(surface, text, lambda e: e, margin=0)
+    assert exact.mean() < 0.01 and np.percentile(exact, 99) < 0.03
+    differenced = _against_the_surface(surface, text, _FirstDerivativesOnly, margin=0)
+    assert differenced.mean() > exact.mean()
+    if text == EXACT_CASES[0][1]:
+        assert not (differenced.mean() < 0.01 and np.percentile(differenced, 99) < 0.03)
+
+
+@BAKES
+def test_exact_curvature_with_samples_and_baked_margins():
+    """Four samples per texel and Adjacent Faces margins (baked across the torus' seams, from the
+    ghost samples' own faces): the same accuracy, and the margins hold values."""
+    error = _against_the_surface("torus", EXACT_CASES[0][1], lambda e: e, samples=4, margin=4,
+                                 margin_type="ADJACENT_FACES")
+    assert error.mean() < 0.01 and np.percentile(error, 99) < 0.03
