@@ -35,7 +35,7 @@ import numpy as np
 
 from . import curvature as _curvature
 from . import smooth as _smooth
-from .expression.jet import Jet
+from .expression.jet import Jet, parts
 
 # False: every source's curvature differenced (core.curvature_map), so that two sources' maps
 # compare like with like (tests of a node group or a material against the same expression)
@@ -45,7 +45,7 @@ EXACT = True
 CHUNK = 2048
 COMPILED_CHUNK = 16384
 # the compiled base's rates are differenced over this fraction of a texel (see _compiled_base)
-STEP = 1e-3
+STEP = 1e-6
 # a metric whose determinant is below this fraction of its squared trace is degenerate: 0
 DEGENERATE = 1e-6
 
@@ -84,7 +84,8 @@ def mean_curvature(surface, tri, bary, uv, size, displacement, scale):
             part = slice(lo, min(lo + chunk, k))
             t, b = np.ascontiguousarray(tri[part], dtype=np.intp), np.ascontiguousarray(bary[part], dtype=np.float64)
             base = _compiled_base(surface, t, b) if compiled else _base(surface, t, b)
-            out[part], bad[part] = _curvature_of(base, uv[part], steps, displacement, scale)
+            out[part], bad[part] = _curvature_of(base, uv[part], steps, displacement, scale,
+                                                 surface.kernels.bake)
     return out, bad
 
 
@@ -120,9 +121,11 @@ def _base(surface, tri, bary):
 
 def _compiled_base(surface, tri, bary):
     """:func:`_base` by the compiled frames (core.compiled.surface.smooth_frames, exact first
-    derivatives): their rates by central differences over STEP of a texel (the frames are
-    polynomial and rational in the weights: the differences err by about STEP^2 of the
-    next term, and by rounding of 1e-16 / STEP of the rates)."""
+    derivatives): their rates by forward differences over STEP of a texel. The frames are
+    polynomial and rational in the weights over a triangle: the differences err by about STEP
+    / 2 of the next derivative (a rate's change over a texel, against its own: below 1e-6), and
+    by rounding of about 1e-16 / STEP of the frames' size (1e-7 of a rate on a 1024 map where
+    the base turns by a thousandth of its tangent per texel, 1e-6 at 8192)."""
     k = tri.size
     jac = np.take(surface.jacobian, tri, axis=-1)  # (3, 2, k)
 
@@ -135,17 +138,17 @@ def _compiled_base(surface, tri, bary):
     position, normal, tangents, turns = frames(bary)
     rates = []
     for axis in (0, 1):
-        move = STEP * jac[:, axis].T
-        plus, minus = frames(bary + move), frames(bary - move)
-        rates.append([(p - m) / (2 * STEP) for p, m in ((plus[2], minus[2]), (plus[3], minus[3]))])
+        moved = frames(bary + STEP * jac[:, axis].T)
+        rates.append([(moved[2] - tangents) / STEP, (moved[3] - turns) / STEP])
     # (S_x)_x, ((S_x)_y + (S_y)_x) / 2, (S_y)_y, likewise for the normal's rates
     second = [np.stack([rates[0][i][0], 0.5 * (rates[1][i][0] + rates[0][i][1]), rates[1][i][1]]) for i in (0, 1)]
     return position, normal, tangents, second[0], turns, second[1], np.take(surface.curved, tri)
 
 
-def _curvature_of(base, uv, steps, displacement, scale):
+def _curvature_of(base, uv, steps, displacement, scale, compiled=None):
     """The mean curvature of the displaced surface over the base (:func:`_base`): (curvature,
-    nonfinite)."""
+    nonfinite); with ``compiled`` (the bake kernels), the displaced surface's algebra by
+    core.compiled.surface.displaced_curvature, its twin."""
     dot, cross = _smooth._dot, _smooth._cross
     position, normal, plain, second, turns, turned, curved = base
     k = normal.shape[1]
@@ -161,6 +164,17 @@ def _curvature_of(base, uv, steps, displacement, scale):
     UV = Jet(np.ascontiguousarray(uv.T), np.broadcast_to(steps.T[:, None, :], (2, k, 2)))
     # the displaced surface X = S + D and its unit normal on the base normal's side
     components = displacement.second_derivatives(P, N, UV)
+    if compiled is not None:
+        c = len(components)
+        values, first, rates = np.empty((c, k)), np.empty((2, c, k)), np.empty((3, c, k))
+        for i, x in enumerate(components):
+            value, d, dd = parts(x, (k,))
+            values[i], first[:, i], rates[:, i] = value, d.T, dd.T
+        out, bad = np.empty(k), np.empty(k, dtype=bool)
+        compiled.displaced_curvature(normal, np.ascontiguousarray(plain), second, np.ascontiguousarray(turns),
+                                     np.ascontiguousarray(turned), np.ascontiguousarray(curved), values, first, rates,
+                                     float(scale), out, bad)
+        return out, bad
     D = components[0] * N if len(components) == 1 else np.stack(components)
     X = P + D * float(scale)
     first = np.broadcast_to(X.first, (3, k, 2))

@@ -234,6 +234,10 @@ def _warm_smooth(k):
     smooth._frames(surface, tri, bary)
     for step in (None, smooth.STEPS["float32"]):
         smooth.make_stencil(surface, soup, tri, bary, uv, (4, 4), step)
+    from .. import smooth_curvature
+    from ..expression import compile_expression
+    for text in ("0.01 * Px", "0, 0, 0.01 * Px"):  # a height and an offset
+        smooth_curvature.mean_curvature(surface, tri, bary, uv, (4, 4), compile_expression(text), 1.0)
 
 
 def _warm_setup(k):

@@ -601,6 +601,7 @@ def copy_texels(target_y, target_x, source_y, source_x, m):
 # the smooth method's kernels live beside these, in their own module
 from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are this module
     corner_operators,
+    displaced_curvature,
     face_operators,
     first_corners,
     followable,

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..curvature import DEGENERATE as _FACE_DEGENERATE
 from ..smooth import DEGENERATE, FOLD_COS
+from ..smooth_curvature import DEGENERATE as _METRIC_DEGENERATE
 
 _JIT = {"nogil": True, "cache": True, "boundscheck": False, "error_model": "numpy"}
 # the columns of the per-triangle table (core.smooth.SmoothSurface.by_triangle, (t, ROWS)): a
@@ -426,6 +427,62 @@ def smooth_normals(differences, rates, base_normal, offsets, normals, bad):
             normals[0, i], normals[1, i], normals[2, i] = gx * s, gy * s, gz * s
         else:
             normals[0, i], normals[1, i], normals[2, i] = n[0], n[1], n[2]
+
+
+@numba.njit(**_JIT)
+def displaced_curvature(normal, tangents, second, turns, turned, curved, values, first, rates, scale, out, bad):
+    """core.smooth_curvature._curvature_of after the source: the mean curvature ``out`` (k,) of
+    X = S + scale D from the base (its normal (3, k), tangents S_x, S_y (2, 3, k), their rates
+    S_xx, S_xy, S_yy (3, 3, k), the normal's rates (2, 3, k) and theirs (3, 3, k), ``curved``
+    (k,) the triangles with area) and the source's ``values`` (c, k), ``first`` (2, c, k) and
+    second ``rates`` (3, c, k) (a height along the normal for c = 1, an offset for c = 3); 0
+    where not defined, ``bad`` where not finite."""
+    height = values.shape[0] == 1
+    for i in range(normal.shape[1]):
+        n = (normal[0, i], normal[1, i], normal[2, i])
+        xa = np.empty((2, 3))
+        xj = np.empty((3, 3))
+        for c in range(3):
+            if height:
+                h, hx, hy = values[0, i], first[0, 0, i], first[1, 0, i]
+                hxx, hxy, hyy = rates[0, 0, i], rates[1, 0, i], rates[2, 0, i]
+                nx, ny = turns[0, c, i], turns[1, c, i]
+                dx, dy = hx * n[c] + h * nx, hy * n[c] + h * ny
+                dxx = hxx * n[c] + h * turned[0, c, i] + 2 * hx * nx
+                dxy = hxy * n[c] + h * turned[1, c, i] + (hx * ny + hy * nx)
+                dyy = hyy * n[c] + h * turned[2, c, i] + 2 * hy * ny
+            else:
+                dx, dy = first[0, c, i], first[1, c, i]
+                dxx, dxy, dyy = rates[0, c, i], rates[1, c, i], rates[2, c, i]
+            xa[0, c] = tangents[0, c, i] + dx * scale
+            xa[1, c] = tangents[1, c, i] + dy * scale
+            xj[0, c] = second[0, c, i] + dxx * scale
+            xj[1, c] = second[1, c, i] + dxy * scale
+            xj[2, c] = second[2, c, i] + dyy * scale
+        gx = xa[0, 1] * xa[1, 2] - xa[0, 2] * xa[1, 1]
+        gy = xa[0, 2] * xa[1, 0] - xa[0, 0] * xa[1, 2]
+        gz = xa[0, 0] * xa[1, 1] - xa[0, 1] * xa[1, 0]
+        bx = tangents[0, 1, i] * tangents[1, 2, i] - tangents[0, 2, i] * tangents[1, 1, i]
+        by = tangents[0, 2, i] * tangents[1, 0, i] - tangents[0, 0, i] * tangents[1, 2, i]
+        bz = tangents[0, 0, i] * tangents[1, 1, i] - tangents[0, 1, i] * tangents[1, 0, i]
+        base_side = bx * n[0] + by * n[1] + bz * n[2]
+        side = 1.0 if base_side > 0 else -1.0 if base_side < 0 else 0.0
+        length = np.sqrt(gx * gx + gy * gy + gz * gz)
+        s = side / (length if length > 0 else 1.0)
+        ux, uy, uz = gx * s, gy * s, gz * s
+        gxx = _dot(xa[0, 0], xa[0, 1], xa[0, 2], xa[0, 0], xa[0, 1], xa[0, 2])
+        gxy = _dot(xa[0, 0], xa[0, 1], xa[0, 2], xa[1, 0], xa[1, 1], xa[1, 2])
+        gyy = _dot(xa[1, 0], xa[1, 1], xa[1, 2], xa[1, 0], xa[1, 1], xa[1, 2])
+        bxx = -_dot(xj[0, 0], xj[0, 1], xj[0, 2], ux, uy, uz)
+        bxy = -_dot(xj[1, 0], xj[1, 1], xj[1, 2], ux, uy, uz)
+        byy = -_dot(xj[2, 0], xj[2, 1], xj[2, 2], ux, uy, uz)
+        det = gxx * gyy - gxy * gxy
+        curvature = (gyy * bxx - 2 * gxy * bxy + gxx * byy) / (2 * det)
+        finite = np.isfinite(curvature)
+        bad[i] = not finite
+        good = (finite and curved[i] and det > _METRIC_DEGENERATE * (gxx + gyy) ** 2 and length > 0
+                and side != 0)
+        out[i] = curvature if good else 0.0
 
 
 @numba.njit(**_JIT)

@@ -2,6 +2,8 @@
 the same functions along a curved path: every function and operator of the expression language,
 and the vector formulas of the smooth base (Jets of (3, k) values with (k,) ones)."""
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -31,17 +33,29 @@ def _path(rng, k, width):
 
 
 def _differences(fn, at):
+    """Central differences of fn along the path, and the points where fn is smooth over the
+    stencil (no kink or step of min, max, clamp, abs, floor or a comparison within it: where the
+    values at the stencil's points all lie within 1e-8 of their second-order Taylor prediction
+    from the differences themselves)."""
     h = STEP
     f = {(i, j): fn(at(i * h, j * h)) for i in (-1, 0, 1) for j in (-1, 0, 1)}
-    return ((f[1, 0] - f[-1, 0]) / (2 * h), (f[0, 1] - f[0, -1]) / (2 * h),
-            (f[1, 0] - 2 * f[0, 0] + f[-1, 0]) / h ** 2,
-            (f[1, 1] - f[1, -1] - f[-1, 1] + f[-1, -1]) / (4 * h * h),
-            (f[0, 1] - 2 * f[0, 0] + f[0, -1]) / h ** 2)
+    d = ((f[1, 0] - f[-1, 0]) / (2 * h), (f[0, 1] - f[0, -1]) / (2 * h),
+         (f[1, 0] - 2 * f[0, 0] + f[-1, 0]) / h ** 2,
+         (f[1, 1] - f[1, -1] - f[-1, 1] + f[-1, -1]) / (4 * h * h),
+         (f[0, 1] - 2 * f[0, 0] + f[0, -1]) / h ** 2)
+    smooth = np.ones(np.shape(f[0, 0]), dtype=bool)
+    for (i, j), value in f.items():
+        s, t = i * h, j * h
+        taylor = f[0, 0] + s * d[0] + t * d[1] + 0.5 * s * s * d[2] + s * t * d[3] + 0.5 * t * t * d[4]
+        with np.errstate(invalid="ignore"):
+            smooth &= np.abs(value - taylor) <= 1e-8 * (1 + np.abs(f[0, 0]))
+    return d, smooth
 
 
 def _close(jet_parts, differenced, tolerance):
-    for exact, approx in zip(jet_parts, differenced):
-        ok = np.isfinite(exact) & np.isfinite(approx) & (np.abs(approx) < 1e3)
+    d, smooth = differenced
+    for exact, approx in zip(jet_parts, d):
+        ok = smooth & np.isfinite(exact) & np.isfinite(approx)
         assert ok.mean() > 0.8
         error = np.abs(exact[ok] - approx[ok]) / (1 + np.abs(approx[ok]))
         assert error.max() < tolerance
@@ -50,7 +64,7 @@ def _close(jet_parts, differenced, tolerance):
 @pytest.mark.parametrize("text", EXPRESSIONS)
 def test_second_derivatives_of_an_expression_are_its_differences(text):
     expression = compile_expression(text)
-    rng = np.random.default_rng(abs(hash(text)) % 2 ** 32)
+    rng = np.random.default_rng(zlib.crc32(text.encode()))
     k = 200
     at, x = _path(rng, k, 8)
     out = expression.second_derivatives(x[0:3], x[3:6], x[6:8])
@@ -58,13 +72,13 @@ def test_second_derivatives_of_an_expression_are_its_differences(text):
     def values(p):
         v = expression.evaluate(p[0:3].T, p[3:6].T, p[6], p[7])
         return np.atleast_2d(v.T)
-    differenced = _differences(values, at)
+    differences, smooth = _differences(values, at)
     assert len(out) == expression.components
     for c, jet in enumerate(out):
         first = np.broadcast_to(jet.first, (k, 2))
         second = np.broadcast_to(jet.second if jet.second is not None else 0.0, (k, 3))
         _close([first[:, 0], first[:, 1], second[:, 0], second[:, 1], second[:, 2]],
-               [d[c] for d in differenced], 2e-4 if "floor" not in text and "if" not in text else 2e-3)
+               ([d[c] for d in differences], smooth[c]), 2e-4)
 
 
 def test_jets_of_vectors_broadcast_against_jets_of_scalars():
@@ -81,13 +95,7 @@ def test_jets_of_vectors_broadcast_against_jets_of_scalars():
         g = cross(p, q) * (2 + w[0])
         return g / np.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
     out = formula(a, b, s)
-    h = STEP
-    f = {(i, j): formula(at_a(i * h, j * h), at_b(i * h, j * h), at_s(i * h, j * h))
-         for i in (-1, 0, 1) for j in (-1, 0, 1)}
-    differenced = ((f[1, 0] - f[-1, 0]) / (2 * h), (f[0, 1] - f[0, -1]) / (2 * h),
-                   (f[1, 0] - 2 * f[0, 0] + f[-1, 0]) / h ** 2,
-                   (f[1, 1] - f[1, -1] - f[-1, 1] + f[-1, -1]) / (4 * h * h),
-                   (f[0, 1] - 2 * f[0, 0] + f[0, -1]) / h ** 2)
+    differenced = _differences(lambda p: formula(*p), lambda s, t: (at_a(s, t), at_b(s, t), at_s(s, t)))
     assert out.value.shape == (3, 100) and out.first.shape == (3, 100, 2) and out.second.shape == (3, 100, 3)
     _close([out.first[..., 0], out.first[..., 1], out.second[..., 0], out.second[..., 1], out.second[..., 2]],
            differenced, 2e-4)
