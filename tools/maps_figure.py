@@ -6,7 +6,8 @@ displacement and curvature maps, side by side as 8-bit colours.
 
 Height and displacement are shown as their PNG files encode them (``0.5 + value / (2 range)``);
 the curvature on a diverging scale (blue where the surface is hollow, white 0, red where it
-bulges), clipped at its 99th percentile magnitude.
+bulges), clipped at its 90th percentile magnitude (detail finer than the texels has curvatures
+far larger than the rest: a wider scale would show only those).
 """
 
 import argparse
@@ -32,7 +33,7 @@ def colours(result):
         rgb = encode_values(values, value_range(values))
         out.append(np.repeat(rgb, 3, axis=2) if rgb.shape[2] == 1 else rgb)
     curvature = result.maps["curvature"][..., 0].astype(np.float64)
-    scale = max(float(np.percentile(np.abs(curvature[result.coverage]), 99)), 1e-9)
+    scale = max(float(np.percentile(np.abs(curvature[result.coverage]), 90)), 1e-9)
     t = np.clip(curvature / scale, -1.0, 1.0)[..., None]
     red, white, blue = np.array([0.8, 0.1, 0.1]), np.ones(3), np.array([0.1, 0.25, 0.85])
     out.append(np.where(t > 0, white + t * (red - white), white - t * (blue - white)))
