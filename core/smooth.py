@@ -845,6 +845,14 @@ def _neighbour_differences(stencil, offsets):
         np.isfinite(values).all(axis=0), values, np.nan)
     centre = grid[:, P:P + H, P:P + W]
     seams = stencil.ghosts is not None and stencil.ghosts < len(stencil.centre)
+    compiled = None if stencil.surface is None else stencil.surface.kernels.bake
+    if compiled is not None:
+        # core.compiled.surface.neighbour_differences, its compiled twin
+        k = rows.size
+        differences, good = np.empty((2, 9, k)), np.empty((2, k), dtype=bool)
+        compiled.neighbour_differences(grid, rows, cols, P, seams, NEIGHBOUR_BEND, NEIGHBOUR_UV, NEIGHBOUR_ANGLE,
+                                       CONVERGENCE, np.array(SIXTH_ORDER), np.array(FOURTH_ORDER), differences, good)
+        return [(differences[a, 6:9], good[a], differences[a, :3], differences[a, 3:6]) for a in (0, 1)]
     out = []
     with np.errstate(invalid="ignore", over="ignore"):
         for axis in (0, 1):

@@ -234,6 +234,10 @@ def _warm_smooth(k):
     smooth._frames(surface, tri, bary)
     for step in (None, smooth.STEPS["float32"]):
         smooth.make_stencil(surface, soup, tri, bary, uv, (4, 4), step)
+    differences, good = np.empty((2, 9, 1)), np.empty((2, 1), dtype=bool)
+    k.neighbour_differences(np.zeros((11, 7, 7)), np.zeros(1, np.intp), np.zeros(1, np.intp), smooth.NEIGHBOURS, True,
+                            smooth.NEIGHBOUR_BEND, smooth.NEIGHBOUR_UV, smooth.NEIGHBOUR_ANGLE, smooth.CONVERGENCE,
+                            np.array(smooth.SIXTH_ORDER), np.array(smooth.FOURTH_ORDER), differences, good)
     from .. import smooth_curvature
     from ..expression import compile_expression
     for text in ("0.01 * Px", "0, 0, 0.01 * Px"):  # a height and an offset

@@ -606,6 +606,7 @@ from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are
     first_corners,
     followable,
     height_coefficients,
+    neighbour_differences,
     neighbour_means,
     normal_pairs,
     smooth_frames,

@@ -486,6 +486,56 @@ def displaced_curvature(normal, tangents, second, turns, turned, curved, values,
 
 
 @numba.njit(**_JIT)
+def neighbour_differences(grid, rows, cols, reach, seams, bend, uv_limit, angle, convergence, sixth_w, fourth_w,
+                          differences, good):
+    """core.smooth._neighbour_differences on the tile's grid ``grid`` (11, H + 2 reach, W + 2
+    reach) of base points, base normals, offsets and texel UVs (NaN where no finite point is):
+    for each point i at (rows[i], cols[i]) of the tile and each axis (x, y), the sixth-order
+    differences of the first 9 channels along its row into ``differences`` (2, 9, k), and
+    whether they hold into ``good`` (2, k) (the neighbours the surface's, within ``bend`` of
+    the row's step and ``uv_limit`` texels of UV per texel when ``seams``; the estimated error
+    within ``angle`` of the step: core.smooth._converged)."""
+    spans = np.empty((3, 9))
+    for i in range(rows.size):
+        r, c = rows[i] + reach, cols[i] + reach
+        for axis in range(2):
+            dr, dc = (0, 1) if axis == 0 else (1, 0)
+            for m in range(1, 4):
+                for ch in range(9):
+                    spans[m - 1, ch] = grid[ch, r + m * dr, c + m * dc] - grid[ch, r - m * dr, c - m * dc]
+            sx, sy, sz = 0.5 * spans[0, 0], 0.5 * spans[0, 1], 0.5 * spans[0, 2]
+            length2 = sx * sx + sy * sy + sz * sz
+            length = np.sqrt(length2)
+            ok = length > 0
+            for m in (1, -1, reach, -reach):
+                bx = grid[0, r + m * dr, c + m * dc] - grid[0, r, c] - m * sx
+                by = grid[1, r + m * dr, c + m * dc] - grid[1, r, c] - m * sy
+                bz = grid[2, r + m * dr, c + m * dc] - grid[2, r, c] - m * sz
+                # (NaN, a neighbour without a value, fails the test)
+                if not (bx * bx + by * by + bz * bz <= (bend * m) ** 2 * length2):
+                    ok = False
+                if seams:
+                    du = grid[9, r + m * dr, c + m * dc] - grid[9, r, c]
+                    dv = grid[10, r + m * dr, c + m * dc] - grid[10, r, c]
+                    if not (np.hypot(du, dv) <= uv_limit * abs(m)):
+                        ok = False
+            for ch in range(9):
+                differences[axis, ch, i] = (sixth_w[0] * spans[0, ch] + sixth_w[1] * spans[1, ch]
+                                            + sixth_w[2] * spans[2, ch])
+            a2 = b2 = 0.0
+            for ch in range(6, 9):
+                fourth = fourth_w[0] * spans[0, ch] + fourth_w[1] * spans[1, ch] + fourth_w[2] * spans[2, ch]
+                da = differences[axis, ch, i] - fourth
+                db = fourth - 0.5 * spans[0, ch]
+                a2 += da * da
+                b2 += db * db
+            a, b = np.sqrt(a2), np.sqrt(b2)
+            bound = angle * length
+            converged = (a <= bound) or ((a * a <= bound * b) and (a <= convergence * b))
+            good[axis, i] = ok and converged
+
+
+@numba.njit(**_JIT)
 def normal_pairs(vertex, bits, vertices):
     """core.curvature.weld's exact (vertex, normal) pairs of the corners: ``vertex`` (n,) ids in
     [0, vertices), ``bits`` (n, 3) int64 the float64 bits of their normals. Returns each pair's

@@ -94,6 +94,41 @@ def test_other_sources_and_heights_agree_too():
         assert_same_maps(*both_paths(soup, source, settings))
 
 
+@pytest.mark.bake_path("numba")
+def test_the_compiled_neighbour_differences_give_the_numpy_ones(monkeypatch):
+    """core.compiled.surface.neighbour_differences against core.smooth._neighbour_differences on
+    every tile of a compiled bake (a source without derivatives, baked margins: ghost samples
+    and seams): the same rows kept, their differences within 1e-12 of the values' size."""
+    import dataclasses
+    import types
+
+    from displaced_normals.core import smooth
+    original = smooth._neighbour_differences
+    seen = {"tiles": 0, "kept": 0, "points": 0}
+
+    def both(stencil, offsets):
+        fast = original(stencil, offsets)
+        numpy_surface = types.SimpleNamespace(kernels=types.SimpleNamespace(bake=None))
+        slow = original(dataclasses.replace(stencil, surface=numpy_surface), offsets)
+        for (d, g, s, t), (d2, g2, s2, t2) in zip(fast, slow):
+            assert np.array_equal(g, g2)
+            for a, b in ((d, d2), (s, s2), (t, t2)):
+                finite = np.isfinite(b)
+                assert np.array_equal(finite, np.isfinite(a))
+                assert np.abs(a[finite] - b[finite]).max(initial=0) <= 1e-12 * (1 + np.abs(b[finite]).max(initial=0))
+            seen["kept"] += int(g.sum())
+            seen["points"] += g.size
+        seen["tiles"] += 1
+        return fast
+    monkeypatch.setattr(smooth, "_neighbour_differences", both)
+    soup = island_sphere(32, 16)[0]
+    function = PointFunction(lambda P, N, u, v: 0.03 * np.sin(9 * P[:, 0]) * np.cos(7 * u))
+    accel.prepare(function, accel.COMPILE_EXPRESSIONS_FROM, ALL_KINDS)
+    result = bake(soup, function, BakeSettings(width=160, height=160, margin_type="ADJACENT_FACES", tile=48))
+    assert result.path.startswith("numba")
+    assert seen["tiles"] > 4 and 0.5 * seen["points"] < seen["kept"] < seen["points"]
+
+
 @pytest.mark.bake_path("both")
 @pytest.mark.parametrize("margin_type", ["EXTEND", "ADJACENT_FACES"])
 def test_a_source_without_derivatives_agrees_with_the_smooth_method(margin_type):
