@@ -249,6 +249,64 @@ def worker_quality(size, repeats, cases=None):
     return {"method": "quality", "size": size, "cases": out}
 
 
+# each map beside the displaced normal map, with the defaults on the demo: (label, settings,
+# the curvature from the expression's second derivatives (else differenced, as a node group's))
+MAPS_CASES = (("the displaced normal map (the default)", {}, True),
+              ("+ height", {"maps": ("displaced_normal", "height")}, True),
+              ("+ displacement (tangent space)", {"maps": ("displaced_normal", "displacement")}, True),
+              ("+ curvature (from the expression's second derivatives)",
+               {"maps": ("displaced_normal", "curvature")}, True),
+              ("+ curvature, differenced (as a node group's or a material's)",
+               {"maps": ("displaced_normal", "curvature")}, False),
+              ("all maps (9 layers)", {"maps": "ALL"}, True))
+
+
+def worker_maps(size, rounds):
+    """The cost of each map (MAPS_CASES) on the demo with the paper's displacement: one bake of
+    each first, then ``rounds`` rounds of one bake each, the cases alternating; medians."""
+    bpy, demo = _scene()
+    from displaced_normals.core import smooth_curvature
+    from displaced_normals.core.expression import PAPER_EXPRESSION
+    from displaced_normals.operators.bridge.job import Job, bake_object
+
+    def bake(settings, exact):
+        smooth_curvature.EXACT = exact
+        try:
+            t0 = time.perf_counter()
+            r = bake_object(demo, bpy.context.evaluated_depsgraph_get(),
+                            Job(expression=PAPER_EXPRESSION, width=size, height=size, **settings))
+            return time.perf_counter() - t0, r.result
+        finally:
+            smooth_curvature.EXACT = True
+    for _, settings, exact in MAPS_CASES:
+        bake(settings, exact)
+    runs = {label: [] for label, _, _ in MAPS_CASES}
+    for _ in range(rounds):
+        for label, settings, exact in MAPS_CASES:
+            wall, result = bake(settings, exact)
+            runs[label].append({"wall": wall, "stages": dict(result.timings)})
+    out = []
+    for label, _, _ in MAPS_CASES:
+        stages = {k: _median([run["stages"].get(k, 0.0) for run in runs[label]]) for k in runs[label][0]["stages"]}
+        out.append({"label": label, "wall": _median([run["wall"] for run in runs[label]]), "stages": stages})
+    return {"size": size, "rounds": rounds, "path": result.path, "cases": out}
+
+
+def report_maps(result):
+    base, size = result["cases"][0]["wall"], result["size"]
+    lines = ["", f"Each map beside the displaced normal map: the demo, the defaults, {size}x{size}, "
+             f"the paper's displacement; the median of {result['rounds']} rounds of one bake each, the cases "
+             f"alternating, through the operator's code path ({result['path']}), stages in CPU seconds summed over "
+             "the threads.", "",
+             "| maps | ours (s) | against the displaced normal map alone | encode stage (s) | curvature stage (s) |",
+             "|---|---:|---:|---:|---:|"]
+    for case in result["cases"]:
+        curvature = case["stages"].get("curvature", 0.0)
+        lines.append(f"| {case['label']} | {case['wall']:.2f} | {case['wall'] / base:.2f}x | "
+                     f"{case['stages'].get('encode', 0.0):.2f} | {fmt(curvature) if curvature else ''} |")
+    return "\n".join(lines)
+
+
 def report_fragmented(result, repeats):
     """The margin's share of the bake on fragmented UVs (the islands object, Extend margins)."""
     case = result["cases"][0]
@@ -1039,12 +1097,18 @@ def main(argv=None):
     p.add_argument("--no-goals", action="store_true", help="skip the goals section")
     p.add_argument("--no-sources-goals", action="store_true",
                    help="skip the goals of the node group and the material against Cycles (in the goals section)")
+    p.add_argument("--maps-cost", action="store_true",
+                   help="only the cost of each map beside the displaced normal map (the demo at 1024, 5 rounds)")
     p.add_argument("--sources-goals", action="store_true",
                    help=f"only the goals of the node group and the material against Cycles (sizes up to "
                         f"{SOURCES_MAX_SIZE})")
     args = p.parse_args(argv)
     if args.batch:
         print(report_batch(run_batch(args.batch_size)))
+        return 0
+    if args.maps_cost and not args.worker:
+        size = int((args.sizes or "1024").split(",")[0])
+        print(report_maps(run_worker(["maps", str(size), "-", str(args.repeats or 5)])))
         return 0
     if args.sources_goals and not args.worker:
         print(run_sources(args))
@@ -1073,6 +1137,8 @@ def main(argv=None):
             result = worker_memory(size)
         elif kind == "goals":
             result = worker_goals(size, int(args.worker[3]))
+        elif kind == "maps":
+            result = worker_maps(size, int(args.worker[3]))
         elif kind == "sources":
             result = worker_sources(size, int(args.worker[3]))
         elif kind == "fresh":
