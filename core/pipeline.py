@@ -36,6 +36,7 @@ import numpy as np
 from . import displacement as _displacement
 from . import memory as _memory
 from . import seams as _seams
+from . import smooth_curvature as _smooth_curvature
 from .baker import TILE_BYTES, TILE_BYTES_SMOOTH, Baker, halo_of
 from .errors import NO_TEXEL, NO_TEXEL_START, BakeCancelled, DisplacementError, MeshError, NoTexelError
 from .schedule import Clock, build, map_tiles, run, run_split
@@ -63,14 +64,17 @@ def check_input(soup, settings):
     return settings
 
 
-def estimate_memory(settings):
+def estimate_memory(settings, displacement=None):
     """Bytes the bake will allocate at its peak (outputs, the tiles in flight, and at most the
-    ghost faces' budget)."""
+    ghost faces' budget); a curvature map from the source's second derivatives (``displacement``
+    gives them, with the smooth method) holds no copy of the texels (core.smooth_curvature)."""
     grid = settings.grid
     tile = min(max(settings.tile // grid, 1), max(settings.width, settings.height)) * grid + 2 * halo_of(settings)
     per_texel = TILE_BYTES_SMOOTH if settings.method == "SMOOTH" else TILE_BYTES
     ghosts = _seams.ghost_budget(settings.width, settings.height) * _seams.GHOST_BYTES
-    return int(settings.output_bytes() + settings.worker_count * tile * tile * per_texel + ghosts)
+    exact = settings.method == "SMOOTH" and _smooth_curvature.has_second_derivatives(displacement)
+    return int(settings.output_bytes(curvature_inputs=not exact) + settings.worker_count * tile * tile * per_texel
+               + ghosts)
 
 
 @dataclass

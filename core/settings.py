@@ -178,8 +178,9 @@ class BakeSettings:
     def worker_count(self):
         return self.threads or os.cpu_count() or 1
 
-    def output_bytes(self):
-        """Bytes of the baked maps and the coverage mask."""
-        per_texel = (sum(map_bytes(n) for n in self.map_names) + (CURVATURE_BYTES if self.wants("curvature") else 0)
-                     + 1) + (4 if self.samples > 1 else 0)  # + coverage
+    def output_bytes(self, curvature_inputs=True):
+        """Bytes of the baked maps and the coverage mask (and, with ``curvature_inputs``, what a
+        differenced curvature map holds until the tiles are done)."""
+        inputs = CURVATURE_BYTES if curvature_inputs and self.wants("curvature") else 0
+        per_texel = (sum(map_bytes(n) for n in self.map_names) + inputs + 1) + (4 if self.samples > 1 else 0)
         return self.width * self.height * per_texel

@@ -192,7 +192,7 @@ def check_job(job, obj=None):
         grow = 2 * (settings.margin + 1 + 2 * settings.blur)
         settings = replace(settings, width=settings.width + grow, height=settings.height + grow)
     # and Blender's float RGBA image of each normal map, and the EXR writer's copies
-    need = estimate_memory(settings)
+    need = estimate_memory(settings, displacement)
     if job.images:
         need += settings.width * settings.height * IMAGE_BYTES * len(images.target_names("", settings))
     if path.lower().endswith(".exr"):

@@ -328,3 +328,18 @@ def test_exact_curvature_with_samples_and_baked_margins():
     error = _against_the_surface("torus", EXACT_CASES[0][1], lambda e: e, samples=4, margin=4,
                                  margin_type="ADJACENT_FACES")
     assert error.mean() < 0.01 and np.percentile(error, 99) < 0.03
+
+
+def test_the_memory_estimate_holds_the_curvature_s_copy_only_when_differenced():
+    """A differenced curvature map keeps every texel's displaced position and normal until the
+    tiles are done (CURVATURE_BYTES a texel); one from an expression's second derivatives does
+    not, and the estimate before the bake says so."""
+    from displaced_normals.core.pipeline import estimate_memory
+    from displaced_normals.core.settings import CURVATURE_BYTES
+    settings = BakeSettings(width=1024, height=1024, maps="curvature").validate()
+    expression = compile_expression("0.01 * sin(9 * u)")
+    differenced = estimate_memory(settings, _FirstDerivativesOnly(expression))
+    assert differenced - estimate_memory(settings, expression) == 1024 * 1024 * CURVATURE_BYTES
+    assert estimate_memory(settings) == differenced
+    paper = BakeSettings(width=1024, height=1024, maps="curvature", method="PAPER").validate()
+    assert estimate_memory(paper, expression) == estimate_memory(paper)
