@@ -2,8 +2,10 @@
 
 In the user interface the bake runs as a modal operator: the thread pool works while
 Blender stays responsive, the status bar shows progress and Esc cancels, leaving the
-previous image as it was. In background mode (no event loop) it runs synchronously and
-prints progress on long bakes.
+previous image as it was; an undo, redo or file load (and, for a node group, whose temporary
+data-blocks live while it runs, a file save or an edit of the group) stops it the same way
+(``bridge.guard``). Material bakes, and every bake in background mode (no event loop), run
+synchronously; background bakes print progress when long.
 """
 
 import time
@@ -24,10 +26,23 @@ _SLICE = 0.05
 
 def synchronous(context):
     """True where no event loop will drive a modal bake (background mode, no window), and for
-    node groups and materials: their evaluation needs temporary data-blocks (an object in the
-    scene; a scene baked by Cycles, whose bake operator must run in one go), which must not
-    live on while the interface lets the user edit, undo or load files."""
-    return no_event_loop(context) or context.scene.displaced_normals.source in ('NODE_GROUP', 'MATERIAL')
+    materials: their evaluation bakes a temporary scene with Cycles, whose bake operator runs in
+    one go. A node group's bake is modal like an expression's: its temporary data-blocks (an
+    object in the scene) are guarded against the user's undo, redo, file load and save, and its
+    group's edits (bridge.guard)."""
+    return no_event_loop(context) or context.scene.displaced_normals.source == 'MATERIAL'
+
+
+def guard(run, halt):
+    """The BakeGuard of a modal bake: a node group's stops for undo, redo, file load and save
+    and for edits of its group; an expression's for undo, redo and file load (the object it
+    bakes is then another)."""
+    from .bridge.guard import BakeGuard
+    source, group = run.displacement, None
+    while source is not None and group is None:  # (a source may wrap another in ``source``)
+        group, source = getattr(source, "group", None), getattr(source, "source", None)
+    actions = None if group is not None else ("undo_pre", "redo_pre", "load_pre")
+    return BakeGuard(halt, group, actions)
 
 
 def no_event_loop(context):
@@ -142,6 +157,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         except BakeError as exc:
             return self._refuse(exc)
         self._steps = self._run.steps()
+        self._guard = guard(self._run, self._steps.close)
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         self._timer = wm.event_timer_add(0.02, window=context.window)
@@ -150,6 +166,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         return {'RUNNING_MODAL'}
 
     def _end(self, context):
+        self._guard.remove()
         wm = context.window_manager
         wm.event_timer_remove(self._timer)
         wm.progress_end()
@@ -163,6 +180,9 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
         return {'CANCELLED'}
 
     def modal(self, context, event):
+        if self._guard.reason is not None:
+            return self._stop(context, 'WARNING', f"Bake stopped by {self._guard.reason} during it; "
+                                                  "the previous image is unchanged")
         if event.type == 'ESC':
             return self._stop(context, 'WARNING', "Bake cancelled; the previous image is unchanged")
         if event.type != 'TIMER':

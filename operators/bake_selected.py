@@ -4,8 +4,9 @@
 An object that cannot be baked is reported and the others are baked. In the user interface
 the bakes run one after the other as a modal operator: the status bar shows the object under
 way and the progress over all of them, and Esc stops; the objects already finished keep their
-images and files, the one under way is abandoned as it was before the bake. In background
-mode (no event loop), and for node group and material sources (see
+images and files, the one under way is abandoned as it was before the bake; an undo, redo, file
+load or save (and, for a node group, an edit of the group) stops it the same way
+(``bridge.guard``). In background mode (no event loop), and for material sources (see
 ``bake_displaced_normals.synchronous``), the bakes run synchronously.
 """
 
@@ -163,14 +164,20 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
         self._batch = self._begin(context)
         if self._batch is None:
             return {'CANCELLED'}
-        self._run = self._steps = None
+        self._run = self._steps = self._guard = None
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         self._timer = wm.event_timer_add(0.02, window=context.window)
         wm.modal_handler_add(self)
         return {'RUNNING_MODAL'}
 
+    def _unguard(self):
+        if self._guard is not None:
+            self._guard.remove()
+            self._guard = None
+
     def _end(self, context, cancelled=()):
+        self._unguard()
         if self._steps is not None:
             self._steps.close()  # the bake under way: abandoned, nothing of it written
             self._run = self._steps = None
@@ -187,16 +194,22 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
             context.window_manager.progress_update(1000)  # every object ended, baked or failed
             return False
         self._steps = self._run.steps()
+        # (its node group's temporary data-blocks guarded, as a single bake's)
+        self._guard = single.guard(self._run, self._steps.close)
         context.workspace.status_text_set(f"Baking displaced normals: {self._batch.name} ({self._batch.next} of "
                                           f"{len(self._batch.objects)})... (Esc to cancel)")
         return True
 
     def modal(self, context, event):
+        if self._guard is not None and self._guard.reason is not None:
+            self.report({'WARNING'}, f"Bake stopped by {self._guard.reason} during it")
+            return self._end(context, self._batch.cancelled_names(self._run is not None))
         if event.type == 'ESC':
             return self._end(context, self._batch.cancelled_names(self._run is not None))
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
         if self._run is not None and not single._alive(self._run.obj):
+            self._unguard()
             self._steps.close()
             self._run = self._steps = None
             self._batch.fail(BakeError("the object was deleted while it was baked; its bake was stopped"))
@@ -217,10 +230,12 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
             done, total = next(self._steps)
         except StopIteration as stop:
             run, self._run, self._steps = self._run, None, None
+            self._unguard()
             self._batch.finish(run, stop.value)
             return
         except BakeError as exc:
             self._run = self._steps = None
+            self._unguard()
             self._batch.fail(exc)
             return
         context.window_manager.progress_update(self._batch.fraction(done, total))

@@ -74,7 +74,7 @@ def _operator(bpy, cls=None, names=("invoke", "modal", "execute", "_start", "_fi
 
 def _selected_operator(bpy):
     return _operator(bpy, bpy.types.OBJECT_OT_bake_displaced_normals_selected,
-                     ("invoke", "modal", "execute", "_begin", "_end", "_advance", "_step"))
+                     ("invoke", "modal", "execute", "_begin", "_end", "_advance", "_step", "_unguard"))
 
 
 def _event(kind):
@@ -154,16 +154,187 @@ def test_deleting_the_object_stops_the_modal_bake(bpy, monkeypatch):
     assert any("deleted" in text for kinds, text in op.reports if 'ERROR' in kinds)
 
 
-def test_node_group_bakes_run_synchronously(bpy, monkeypatch):
+def test_material_bakes_run_synchronously_and_node_groups_modally(bpy, monkeypatch):
     from displaced_normals.operators import bake_displaced_normals as module
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     synchronous = module.synchronous
     ctx = _Context(bpy)
     props = bpy.context.scene.displaced_normals
-    props.source = 'EXPRESSION'
-    assert not synchronous(ctx)
-    props.source = 'NODE_GROUP'
-    assert synchronous(ctx)
+    for source, expected in (('EXPRESSION', False), ('NODE_GROUP', False), ('MATERIAL', True)):
+        props.source = source
+        assert synchronous(ctx) == expected, source
+
+
+def _temporary(bpy):
+    """The node-group evaluation's temporary data-blocks (operators/bridge/node_eval.py)."""
+    from displaced_normals.operators.bridge import node_eval
+    return ([o.name for o in bpy.data.objects if o.name.startswith(node_eval._PREFIX)]
+            + [m.name for m in bpy.data.meshes if m.name.startswith(node_eval._PREFIX)]
+            + [g.name for g in bpy.data.node_groups if g.name.startswith(node_eval._PREFIX)])
+
+
+def _our_handlers(bpy):
+    from displaced_normals.operators.bridge import guard
+    names = [name for name, _ in guard._ACTIONS] + ["depsgraph_update_post"]
+    return sum(1 for name in names for fn in getattr(bpy.app.handlers, name) if fn.__module__ == guard.__name__)
+
+
+def _node_group_scene(bpy, size):
+    """The sphere with the starter group, its map baked once at 64 x 64 (the previous image);
+    then ``size``: (object, group, the image, its pixels)."""
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    obj = add_sphere(bpy)
+    group = new_displacement_group("Wave")
+    props = bpy.context.scene.displaced_normals
+    props.source, props.node_group = 'NODE_GROUP', group
+    props.width = props.height = 64
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    image = bpy.data.images[f"{obj.name}_displaced_normal"]
+    props.width = props.height = size
+    return obj, group, image, image_rgb(image).copy()
+
+
+def test_a_node_group_bakes_modally_with_short_steps(bpy, monkeypatch):
+    """At 2048, no step of the modal bake holds the interpreter longer than 0.25 s (its main
+    thread's CPU time: the group is evaluated on it between events); the map is the synchronous
+    bake's; nothing temporary and no handler is left."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, group, image, _ = _node_group_scene(bpy, 2048)
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert _our_handlers(bpy) == 5
+    result, steps = {'RUNNING_MODAL'}, []
+    while result == {'RUNNING_MODAL'}:
+        t0 = time.thread_time()
+        result = op.modal(ctx, _event('TIMER'))
+        steps.append(time.thread_time() - t0)
+        assert len(steps) < 2000
+    print(f"\n{len(steps)} steps, the longest {max(steps):.3f} s of CPU")
+    assert result == {'FINISHED'} and len(steps) > 10
+    assert max(steps) <= 0.25
+    assert _temporary(bpy) == [] and _our_handlers(bpy) == 0
+    modal = image_rgb(image).copy()
+    monkeypatch.setattr(module, "no_event_loop", lambda context: True)
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert np.array_equal(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]), modal)
+
+
+@pytest.mark.parametrize("handler,action", [("undo_pre", "an undo"), ("redo_pre", "a redo"),
+                                            ("load_pre", "a file load"), ("save_pre", "a file save")])
+def test_undo_redo_load_and_save_stop_a_node_group_bake_first(bpy, monkeypatch, handler, action):
+    """Blender calls these handlers before the action (the bpy module has no undo of its own to
+    call: the handlers are called as Blender would): the bake stops there and then (its
+    temporary data-blocks removed, so that the action sees the file as it was); the operator
+    ends at its next event with one warning, the previous image unchanged."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, group, image, before = _node_group_scene(bpy, 1024)
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+    assert _temporary(bpy)  # under way: the group is evaluated on them
+    for fn in list(getattr(bpy.app.handlers, handler)):
+        fn(bpy.context.scene, None)
+    assert _temporary(bpy) == []
+    assert op.modal(ctx, _event('MOUSEMOVE')) == {'CANCELLED'}
+    assert ctx.window_manager.timers == 0 and ctx.workspace.status[-1] is None and _our_handlers(bpy) == 0
+    warnings = [text for kinds, text in op.reports if 'WARNING' in kinds]
+    assert len(warnings) == 1 and action in warnings[0] and "unchanged" in warnings[0]
+    assert tuple(image.size) == (64, 64) and np.array_equal(image_rgb(image), before)
+
+
+def test_a_real_save_and_load_during_a_node_group_bake(bpy, monkeypatch, tmp_path):
+    """A real save during the bake writes a file without its temporary data-blocks and stops
+    it; a real load stops it too, and Blender drops the guard's handlers with the old file."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, group, image, before = _node_group_scene(bpy, 1024)
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'} and _temporary(bpy)
+    saved = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(saved), copy=True)
+    assert _temporary(bpy) == []
+    assert op.modal(ctx, _event('TIMER')) == {'CANCELLED'} and _our_handlers(bpy) == 0
+    assert any("a file save" in text for kinds, text in op.reports if 'WARNING' in kinds)
+    copy = tmp_path / "copy.blend"
+    copy.write_bytes(saved.read_bytes())
+    with bpy.data.libraries.load(str(copy)) as (data, _):
+        names = list(data.objects) + list(data.meshes) + list(data.node_groups)
+    assert "Wave" in names and not [n for n in names if n.startswith(".dnb")]
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'} and _temporary(bpy)
+    bpy.ops.wm.open_mainfile(filepath=str(saved))
+    assert _temporary(bpy) == [] and _our_handlers(bpy) == 0
+    assert op.modal(ctx, _event('TIMER')) == {'CANCELLED'}
+    assert any("a file load" in text for kinds, text in op.reports if 'WARNING' in kinds)
+
+
+def test_an_edit_of_the_group_stops_the_bake(bpy, monkeypatch):
+    """An edit of the group (or of a group inside it) during the bake: the map would be half of
+    each; the bake stops at its next event, nothing changed."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, group, image, before = _node_group_scene(bpy, 1024)
+    inner = bpy.data.node_groups.new("Inner", 'GeometryNodeTree')
+    inner.interface.new_socket("Value", in_out='OUTPUT', socket_type='NodeSocketFloat')
+    value = inner.nodes.new('ShaderNodeValue')
+    out = inner.nodes.new('NodeGroupOutput')
+    inner.links.new(value.outputs[0], out.inputs[0])
+    node = group.nodes.new('GeometryNodeGroup')
+    node.node_tree = inner
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    for edit in (lambda: setattr(group.nodes["Noise Texture"].inputs["Scale"], "default_value", 3.0),
+                 lambda: setattr(value.outputs[0], "default_value", 0.5)):
+        ctx, op = _Context(bpy), _operator(bpy)
+        assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+        assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+        edit()
+        result, ticks = {'RUNNING_MODAL'}, 0
+        while result == {'RUNNING_MODAL'} and ticks < 5:
+            result, ticks = op.modal(ctx, _event('TIMER')), ticks + 1
+        assert result == {'CANCELLED'}, ticks
+        assert _temporary(bpy) == [] and _our_handlers(bpy) == 0
+        warnings = [text for kinds, text in op.reports if 'WARNING' in kinds]
+        assert len(warnings) == 1 and "edit of the node group 'Wave'" in warnings[0]
+        assert tuple(image.size) == (64, 64) and np.array_equal(image_rgb(image), before)
+
+
+def test_deleting_the_object_stops_a_node_group_bake(bpy, monkeypatch):
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, group, image, before = _node_group_scene(bpy, 1024)
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+    bpy.data.objects.remove(obj)
+    assert op.modal(ctx, _event('TIMER')) == {'CANCELLED'}
+    assert _temporary(bpy) == [] and _our_handlers(bpy) == 0
+    assert any("deleted" in text for kinds, text in op.reports if 'ERROR' in kinds)
+
+
+def test_an_undo_stops_an_expression_bake_too(bpy, monkeypatch):
+    """An expression's bake has no temporary data-blocks, but after an undo its object is
+    another: it stops (a save does not stop it)."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    add_sphere(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.width = props.height = 2048
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    from displaced_normals.operators.bridge import guard
+    assert _our_handlers(bpy) == 3
+    assert not any(fn.__module__ == guard.__name__ for fn in bpy.app.handlers.save_pre)
+    for fn in list(bpy.app.handlers.save_pre):
+        fn(bpy.context.scene, None)
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+    for fn in list(bpy.app.handlers.undo_pre):
+        fn(bpy.context.scene, None)
+    assert op.modal(ctx, _event('TIMER')) == {'CANCELLED'}
+    assert any("an undo" in text for kinds, text in op.reports if 'WARNING' in kinds)
+    assert _our_handlers(bpy) == 0
 
 
 def _three_grids(bpy):
@@ -237,6 +408,39 @@ def test_escape_in_bake_selected_keeps_the_finished_objects(bpy, tmp_path, monke
     assert sorted(os.listdir(tmp_path)) == ["m_A.exr", "m_B.exr"]  # no temporary left
     assert ({'WARNING'}, "Bake cancelled: 1 baked, 0 failed, 2 cancelled (B, C); the objects baked keep "
                          "their maps") in op.reports
+
+
+def test_a_file_save_during_bake_selected_of_a_node_group_keeps_the_finished_objects(bpy, tmp_path, monkeypatch):
+    """Bake Selected with a node group: modal, guarded per object as a single bake; a save while B
+    is under way stops it first (its temporary data-blocks removed), A keeps its new map, B its
+    old one."""
+    from displaced_normals.operators import bake_selected as module
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    monkeypatch.setattr(module.single, "no_event_loop", lambda context: False)
+    a, b, c = _three_grids(bpy)
+    props = bpy.context.scene.displaced_normals
+    props.source, props.node_group = 'NODE_GROUP', new_displacement_group("Wave")
+    props.width = props.height = 32
+    monkeypatch.setattr(module.single, "no_event_loop", lambda context: True)
+    assert bpy.ops.object.bake_displaced_normals_selected() == {'FINISHED'}  # A and B at 32x32
+    monkeypatch.setattr(module.single, "no_event_loop", lambda context: False)
+    image_b = bpy.data.images["B_displaced_normal"]
+    before_b = image_rgb(image_b).copy()
+    props.width = props.height = 1024
+    ctx, op = _Context(bpy), _selected_operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    _tick(op, ctx, lambda: op._run is not None and op._batch.name == "B")
+    assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}  # B under way
+    assert _temporary(bpy) and _our_handlers(bpy) == 5
+    for fn in list(bpy.app.handlers.save_pre):
+        fn(bpy.context.scene, None)
+    assert _temporary(bpy) == []
+    assert op.modal(ctx, _event('TIMER')) == {'FINISHED'}  # A is baked
+    assert _our_handlers(bpy) == 0 and ctx.window_manager.timers == 0
+    assert tuple(bpy.data.images["A_displaced_normal"].size) == (1024, 1024)
+    assert tuple(image_b.size) == (32, 32) and np.array_equal(image_rgb(image_b), before_b)
+    assert ({'WARNING'}, "Bake stopped by a file save during it") in op.reports
+    assert any("2 cancelled (B, C)" in text for kinds, text in op.reports if 'WARNING' in kinds)
 
 
 def test_bake_selected_refusal_starts_nothing(bpy, tmp_path, monkeypatch):

@@ -1,0 +1,103 @@
+"""What a modal bake of a Geometry Nodes group stops for.
+
+The group is evaluated on a temporary object, mesh and wrapper group (``node_eval``) that live
+while the bake runs, between the interface's events. They must not outlive the user's actions
+on the file, nor be part of them: an undo or redo would restore a file without them under the
+bake's feet, a save would write them, a file load would drop them. And an edit of the group
+during the bake would leave a map half of the old group and half of the new. So, while the bake
+runs, a :class:`BakeGuard` watches:
+
+- undo, redo, file load and file save: the bake is stopped in the handler itself, before the
+  action (its temporary data-blocks removed, its image untouched), and the operator ends at its
+  next event;
+- an edit of the group, or of a group inside it (a depsgraph update of one of them that the
+  bake's own evaluation did not make): the bake stops at its next event.
+"""
+
+import bpy
+
+# the handlers that stop the bake before the action: (handler list name, what the user did)
+_ACTIONS = (("undo_pre", "an undo"), ("redo_pre", "a redo"), ("load_pre", "a file load"),
+            ("save_pre", "a file save"))
+
+
+def groups_inside(group):
+    """The group and every node group it uses, at any depth (pointers of the originals)."""
+    seen, todo = set(), [group]
+    while todo:
+        tree = todo.pop()
+        if tree is None or tree.as_pointer() in seen:
+            continue
+        seen.add(tree.as_pointer())
+        for node in tree.nodes:
+            inner = getattr(node, "node_tree", None)
+            if inner is not None:
+                todo.append(inner)
+    return seen
+
+
+class BakeGuard:
+    """Watches the interface for a modal bake (see the module's docstring) until :meth:`remove`.
+
+    Parameters
+    ----------
+    stop : callable of no arguments: stops the bake under way (closes its generator, which
+        removes its temporary data-blocks); called at most once, from a handler
+    group : the node group the bake evaluates (its edits stop the bake), or None
+    actions : the names of the handlers of _ACTIONS to watch (None: all)
+
+    Attributes
+    ----------
+    reason : str, what stopped the bake ("an undo", "an edit of the node group 'Wave'"...), or
+        None while nothing has
+    """
+
+    def __init__(self, stop, group=None, actions=None):
+        self.reason = None
+        self._stop = stop
+        self._group_name = None if group is None else group.name
+        self._watched = set() if group is None else groups_inside(group)
+        self._handlers = []
+        for name, action in _ACTIONS:
+            if actions is None or name in actions:
+                self._add(name, self._action(action))
+        if self._watched:
+            self._add("depsgraph_update_post", self._updated)
+
+    def _add(self, name, method):
+        # not persistent: a file load calls load_pre, then drops every handler that is not (the
+        # bake's operator gets no event after a load to remove them)
+        def fn(*args):
+            method(*args)
+        getattr(bpy.app.handlers, name).append(fn)
+        self._handlers.append((name, fn))
+
+    def _action(self, action):
+        def handler(*args):
+            self._stopped(action, now=True)
+        return handler
+
+    def _updated(self, scene, depsgraph=None):
+        if depsgraph is None or self.reason is not None:
+            return
+        for update in depsgraph.updates:
+            original = getattr(update.id, "original", None) or update.id
+            if isinstance(original, bpy.types.NodeTree) and original.as_pointer() in self._watched:
+                # (the bake's own evaluation runs inside its steps: it is stopped at the next event)
+                self._stopped(f"an edit of the node group '{self._group_name}'", now=False)
+                return
+
+    def _stopped(self, reason, now):
+        if self.reason is None:
+            self.reason = reason
+        if now and self._stop is not None:
+            stop, self._stop = self._stop, None
+            stop()
+
+    def remove(self):
+        """Stop watching (every handler removed; called again, nothing happens)."""
+        for name, fn in self._handlers:
+            handlers = getattr(bpy.app.handlers, name)
+            if fn in handlers:
+                handlers.remove(fn)
+        self._handlers = []
