@@ -101,6 +101,8 @@ def run_split(baker, tiles, workers):
                 if tile is not None:
                     baker.displace(tile)
                     finishing.append(pool.submit(baker.working, baker.finish, tile))
+                    # one tile's evaluation per step: an event loop's step holds at most one
+                    yield False
                 else:
                     yield True
                 while finishing and (finishing[0].done() or len(finishing) > ahead):

@@ -191,8 +191,12 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             return self._stop(context, 'ERROR', "The object being baked was deleted; the bake was stopped")
         until = time.perf_counter() + _SLICE
         try:
-            while time.perf_counter() < until:
+            # another step only while the last one's time fits in the slice (a step of a node
+            # group's bake evaluates the group on a tile: up to about 0.2 s at 2048)
+            now = last = 0.0
+            while (now := time.perf_counter()) + last < until:
                 done, total = next(self._steps)
+                last = time.perf_counter() - now
                 context.window_manager.progress_update(int(1000 * done / max(total, 1)))
         except StopIteration as stop:
             self._end(context)

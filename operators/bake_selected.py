@@ -215,10 +215,13 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
             self._batch.fail(BakeError("the object was deleted while it was baked; its bake was stopped"))
         until = time.perf_counter() + _SLICE
         try:
-            while time.perf_counter() < until:
+            # another step only while the last one's time fits in the slice (single.modal)
+            now = last = 0.0
+            while (now := time.perf_counter()) + last < until:
                 if self._run is None and not self._advance(context):
                     return self._end(context)
                 self._step(context)
+                last = time.perf_counter() - now
         except BaseException:
             self._end(context)
             raise

@@ -54,6 +54,7 @@ class BakeGuard:
 
     def __init__(self, stop, group=None, actions=None):
         self.reason = None
+        self._acted = False
         self._stop = stop
         self._group_name = None if group is None else group.name
         self._watched = set() if group is None else groups_inside(group)
@@ -78,7 +79,7 @@ class BakeGuard:
         return handler
 
     def _updated(self, scene, depsgraph=None):
-        if depsgraph is None or self.reason is not None:
+        if depsgraph is None or self.reason is not None or self._stop is None:
             return
         for update in depsgraph.updates:
             original = getattr(update.id, "original", None) or update.id
@@ -88,8 +89,11 @@ class BakeGuard:
                 return
 
     def _stopped(self, reason, now):
-        if self.reason is None:
+        # an action on the file names the stop (Blender 4.5 may report the group updated by a
+        # save or a load just before)
+        if self.reason is None or (now and not self._acted):
             self.reason = reason
+        self._acted = self._acted or now
         if now and self._stop is not None:
             stop, self._stop = self._stop, None
             stop()
