@@ -389,21 +389,11 @@ def second_derivative_source(parts):
     return f"{helper}def second_kernel({SECOND_ARGUMENTS}):\n    for i in range(P.shape[1]):\n{body}"
 
 
-class _Jets:
+class _Jets(_Derivatives):
     """Emits a checked tree's value, first rates (x, y) and second rates (xx, xy, yy) as numbered
     temporaries: :meth:`node` returns (value, first names or None, second names or None), by
-    the rules of core.expression.jet in their order."""
-
-    def __init__(self, lines):
-        self.lines = lines
-        self.count = 0
-        self.trig = False
-
-    def let(self, expression):
-        name = f"t{self.count}"
-        self.count += 1
-        self.lines.append(f"{name} = {expression}")
-        return name
+    the rules of core.expression.jet in their order (the tree's walk and temporaries are
+    :class:`_Derivatives`')."""
 
     def each(self, width, fn):
         return tuple(self.let(fn(j)) for j in range(width))
@@ -447,7 +437,7 @@ class _Jets:
                                                                     f"{rb[j] if rb else '0.0'}"))
         return out
 
-    def binary(self, value, a, b, fa, fb, faa=None, fab=None, fbb=None):
+    def rule(self, value, a, b, fa, fb, faa=None, fab=None, fbb=None):
         """jet._binary: partial derivatives as source text (callables of no arguments, emitted
         only when the rates they multiply are not zero)."""
         first, second = [], []
@@ -480,7 +470,7 @@ class _Jets:
                 return x
             return self.let(f"-{x[0]}"), self.scaled(x[1], "-1.0"), self.scaled(x[2], "-1.0")
         if kind is ast.BinOp:
-            return self.binop(node)
+            return self.binary(node)
         if kind is ast.Compare:
             terms = [self.node(t)[0] for t in [node.left, *node.comparators]]
             tests = " & ".join(f"({a} {_SCALAR_COMPARE[type(op)]} {b})"
@@ -493,20 +483,6 @@ class _Jets:
             return (self.let(f"{a[0]} if {chosen} else {b[0]}"), *self.select(chosen, a, b))
         return self.call(node.func.id, [self.node(arg) for arg in node.args])
 
-    def binop(self, node):
-        spine, cur = [], node
-        group = CHAINS.get(type(node.op))
-        while type(cur) is ast.BinOp and group is not None and CHAINS.get(type(cur.op)) == group:
-            spine.append(cur)
-            cur = cur.left
-        if not spine:  # ** and %
-            return self.apply("pow" if type(node.op) is ast.Pow else "mod", self.node(node.left),
-                              self.node(node.right))
-        out = self.node(cur)
-        for part in reversed(spine):
-            out = self.apply(type(part.op).__name__, out, self.node(part.right))
-        return out
-
     def apply(self, op, a, b):
         """A binary operation by jet's rule for it."""
         x, y = a[0], b[0]
@@ -516,11 +492,11 @@ class _Jets:
             return (self.let(f"{x} - {y}"), self.add(a[1], self.scaled(b[1], "-1.0")),
                     self.add(a[2], self.scaled(b[2], "-1.0")))
         if op == "Mult":
-            return self.binary(self.let(f"{x} * {y}"), a, b, y, x, fab="1.0")
+            return self.rule(self.let(f"{x} * {y}"), a, b, y, x, fab="1.0")
         if op == "Div":
             value = self.let(f"{x} / {y}")
             inv = self.let(f"1.0 / {y}")
-            return self.binary(value, a, b, inv, lambda: self.let(f"-{value} * {inv}"),
+            return self.rule(value, a, b, inv, lambda: self.let(f"-{value} * {inv}"),
                                fab=lambda: self.let(f"-{inv} * {inv}"),
                                fbb=lambda: self.let(f"2.0 * {value} * {inv} * {inv}"))
         if op == "pow":
@@ -531,15 +507,15 @@ class _Jets:
             def faa():
                 return self.let(f"{y} * ({y} - 1.0) * np.power({x}, {y} - 2.0)")
             if b[1] is None and b[2] is None:
-                return self.binary(value, a, b, fa, None, faa=faa)
+                return self.rule(value, a, b, fa, None, faa=faa)
             log = self.let(f"np.log({x} if {x} > 0 else np.nan)")
             zero = self.let(f"{value} == 0")
             fb = self.let(f"0.0 if {zero} else {value} * {log}")
             fbb = self.let(f"0.0 if {zero} else {value} * {log} * {log}")
             mixed = f"0.0 if {zero} else np.power({x}, {y} - 1.0) * (1.0 + {y} * {log})"
-            return self.binary(value, a, b, fa, fb, faa=faa, fab=lambda: self.let(mixed), fbb=fbb)
+            return self.rule(value, a, b, fa, fb, faa=faa, fab=lambda: self.let(mixed), fbb=fbb)
         if op == "mod":
-            return self.binary(self.let(f"np.mod({x}, {y})"), a, b, "1.0",
+            return self.rule(self.let(f"np.mod({x}, {y})"), a, b, "1.0",
                                lambda: self.let(f"-np.floor({x} / {y})"))
         if op in ("min", "max"):
             value = self.let(f"np.{op}imum({x}, {y})")
@@ -564,7 +540,7 @@ class _Jets:
             (y, x) = args
             r2 = self.let(f"{x[0]} * {x[0]} + {y[0]} * {y[0]}")
             r4 = self.let(f"{r2} * {r2}")
-            return self.binary(self.let(f"np.arctan2({y[0]}, {x[0]})"), y, x, lambda: self.let(f"{x[0]} / {r2}"),
+            return self.rule(self.let(f"np.arctan2({y[0]}, {x[0]})"), y, x, lambda: self.let(f"{x[0]} / {r2}"),
                                lambda: self.let(f"-{y[0]} / {r2}"),
                                faa=lambda: self.let(f"-2.0 * {x[0]} * {y[0]} / {r4}"),
                                fab=lambda: self.let(f"({y[0]} * {y[0]} - {x[0]} * {x[0]}) / {r4}"),

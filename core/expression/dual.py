@@ -12,7 +12,41 @@ non-finite derivative there, which the caller may test.
 import numpy as np
 
 
-class Dual:
+class Arithmetic:
+    """The operators of Python numbers, through numpy's ufuncs (which dispatch to the
+    subclass's ``__array_ufunc__``): shared by :class:`Dual` and ``jet.Jet``."""
+
+    __slots__ = ()
+
+    def __add__(self, other):
+        return np.add(self, other)
+
+    def __radd__(self, other):
+        return np.add(other, self)
+
+    def __sub__(self, other):
+        return np.subtract(self, other)
+
+    def __rsub__(self, other):
+        return np.subtract(other, self)
+
+    def __mul__(self, other):
+        return np.multiply(self, other)
+
+    def __rmul__(self, other):
+        return np.multiply(other, self)
+
+    def __truediv__(self, other):
+        return np.divide(self, other)
+
+    def __rtruediv__(self, other):
+        return np.divide(other, self)
+
+    def __neg__(self):
+        return np.negative(self)
+
+
+class Dual(Arithmetic):
     """A value ``(k,)`` float64 and its derivatives ``(m, k)`` float64 (None: all zero)."""
 
     __slots__ = ("value", "rates")
@@ -43,34 +77,6 @@ class Dual:
         if ra is None and rb is None:
             return Dual(value, None)
         return Dual(value, np.where(condition, 0.0 if ra is None else ra, 0.0 if rb is None else rb))
-
-    # the operators of Python numbers, through the ufuncs above
-    def __add__(self, other):
-        return np.add(self, other)
-
-    def __radd__(self, other):
-        return np.add(other, self)
-
-    def __sub__(self, other):
-        return np.subtract(self, other)
-
-    def __rsub__(self, other):
-        return np.subtract(other, self)
-
-    def __mul__(self, other):
-        return np.multiply(self, other)
-
-    def __rmul__(self, other):
-        return np.multiply(other, self)
-
-    def __truediv__(self, other):
-        return np.divide(self, other)
-
-    def __rtruediv__(self, other):
-        return np.divide(other, self)
-
-    def __neg__(self):
-        return np.negative(self)
 
 
 def _value(x):

@@ -22,8 +22,10 @@ where ``(d a)^2`` holds ``(a_x a_x, a_x a_y, a_y a_y)``.
 
 import numpy as np
 
+from .dual import Arithmetic
 
-class Jet:
+
+class Jet(Arithmetic):
     """A value (float64 array or scalar), its first derivatives ``(..., 2)`` and second
     derivatives ``(..., 3)`` (xx, xy, yy); None for a derivative that is zero. ``order`` 1: a
     number whose second derivatives are not wanted (they are left out of everything computed
@@ -65,30 +67,6 @@ class Jet:
         if func is np.stack:
             return _stack(*args, **kwargs)
         return NotImplemented
-
-    def __add__(self, other):
-        return np.add(self, other)
-
-    def __radd__(self, other):
-        return np.add(other, self)
-
-    def __sub__(self, other):
-        return np.subtract(self, other)
-
-    def __rsub__(self, other):
-        return np.subtract(other, self)
-
-    def __mul__(self, other):
-        return np.multiply(self, other)
-
-    def __rmul__(self, other):
-        return np.multiply(other, self)
-
-    def __truediv__(self, other):
-        return np.divide(self, other)
-
-    def __rtruediv__(self, other):
-        return np.divide(other, self)
 
     def __pow__(self, other):
         return np.power(self, other)
