@@ -598,16 +598,21 @@ def triangle_count(mesh):
     return int((sizes - 2).sum())
 
 
-def worker_cycles(size, save=None, expression=None):
-    import numpy as np
-
-    from helpers import bake_target, enable_cycles
-    bpy, low = _scene()
+def _cycles_scene(bpy, enable_cycles):
+    """Cycles on the CPU with one sample, as every Cycles bake of this benchmark runs."""
     enable_cycles(bpy)
     scene = bpy.context.scene
     scene.render.engine = 'CYCLES'
     scene.cycles.device = 'CPU'
     scene.cycles.samples = 1
+
+
+def worker_cycles(size, save=None, expression=None):
+    import numpy as np
+
+    from helpers import bake_target, enable_cycles
+    bpy, low = _scene()
+    _cycles_scene(bpy, enable_cycles)
     image = bake_target(bpy, low, size, "cycles_bake")
     bpy.context.evaluated_depsgraph_get()
     baseline = _rss_mb()
@@ -649,11 +654,7 @@ def worker_goals(size, rounds):
     bpy, low = _scene()
     from displaced_normals.core.expression import PAPER_EXPRESSION
     from displaced_normals.operators.bridge.job import Job, bake_object
-    enable_cycles(bpy)
-    scene = bpy.context.scene
-    scene.render.engine = 'CYCLES'
-    scene.cycles.device = 'CPU'
-    scene.cycles.samples = 1
+    _cycles_scene(bpy, enable_cycles)
     bake_target(bpy, low, size, "cycles_bake")
     high, _ = subdivided_high_poly(bpy, low)
     configurations = {"defaults": {}, "paper": PAPER_CONFIGURATION}
@@ -802,11 +803,7 @@ def worker_sources(size, rounds):
     bpy, demo = _scene()
     from displaced_normals.operators.bridge.job import Job, bake_object
     from displaced_normals.operators.bridge.node_eval import new_displacement_group
-    enable_cycles(bpy)
-    scene = bpy.context.scene
-    scene.render.engine = 'CYCLES'
-    scene.cycles.device = 'CPU'
-    scene.cycles.samples = 1
+    _cycles_scene(bpy, enable_cycles)
     group = new_displacement_group()
     group.use_fake_user = True
     bake_target(bpy, demo, size, "cycles_bake_nodes")

@@ -23,6 +23,7 @@ where ``(d a)^2`` holds ``(a_x a_x, a_x a_y, a_y a_y)``.
 import numpy as np
 
 from .dual import Arithmetic
+from .dual import _sum as _add  # the present terms added in order
 
 
 class Jet(Arithmetic):
@@ -138,16 +139,6 @@ def _product(p, q):
     """(2 p_x q_x, p_x q_y + p_y q_x, 2 p_y q_y): the symmetric product of two first rates."""
     return np.stack([2 * p[..., 0] * q[..., 0], p[..., 0] * q[..., 1] + p[..., 1] * q[..., 0],
                      2 * p[..., 1] * q[..., 1]], axis=-1)
-
-
-def _add(*terms):
-    present = [t for t in terms if t is not None]
-    if not present:
-        return None
-    out = present[0]
-    for t in present[1:]:
-        out = out + t
-    return out
 
 
 def _scaled(rate, factor):
