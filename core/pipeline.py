@@ -39,7 +39,7 @@ from . import seams as _seams
 from . import smooth_curvature as _smooth_curvature
 from .baker import TILE_BYTES, TILE_BYTES_SMOOTH, Baker, halo_of
 from .errors import NO_TEXEL, NO_TEXEL_START, BakeCancelled, DisplacementError, MeshError, NoTexelError
-from .schedule import Clock, build, map_tiles, run, run_split
+from .schedule import Clock, Served, build, map_tiles, run, run_served
 from .settings import BakeSettings
 from .soup import TriangleSoup
 from .uv_tiles import tile_hint
@@ -157,8 +157,13 @@ def _bake_tiles(baker, soup, displacement, settings, clock, tiles):
         steps = run(order, baker.tile, 1)
     elif _displacement.is_thread_safe(displacement):
         steps = run(order, baker.tile, workers, baker.working)
+    elif workers <= 1:
+        steps = run(order, baker.tile, 1)
     else:
-        steps = run_split(baker, order, workers)
+        # the source stays on this thread: the pool runs the tiles whole, their calls to the
+        # source made here (core.schedule.Served)
+        baker.displacement = Served(displacement)
+        steps = run_served(order, baker.tile, workers, baker.working, baker.displacement)
     for finished in steps:
         done += finished
         yield done, total

@@ -2,9 +2,12 @@
 calling thread where the source must stay there), and the clock of the stages' seconds.
 """
 
+import queue
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from .errors import BakeCancelled
 
 
 class Clock:
@@ -80,39 +83,92 @@ def run(tasks, fn, workers, working=None):
             raise
 
 
-def run_split(baker, tiles, workers):
-    """Generator for tiles whose displacement must stay on this thread: the pool rasterizes
-    and finishes tiles while this thread evaluates the displacement, a few tiles ahead (the
-    pool on the cores the helper thread leaves: :meth:`Baker.working`; this thread is Blender's
-    and not counted)."""
-    if workers <= 1:
-        yield from run(tiles, baker.tile, 1)
-        return
-    ahead = workers + 1
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        prepared = [pool.submit(baker.working, baker.prepare, box) for box in tiles[:ahead]]
-        finishing = []
+class Served:
+    """A displacement source that must stay on one thread (``thread_safe`` False: Blender's node
+    evaluation), callable from any thread: a call from another thread waits while the owner's
+    loop (:func:`run_served`) makes it. The tiles then run whole on the pool, and the owner's
+    thread does nothing but the source's own calls. The source's other attributes read through;
+    its methods are served the same way."""
+
+    thread_safe = True
+
+    def __init__(self, source):
+        self._source = source
+        self._owner = threading.get_ident()
+        self._requests = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        value = getattr(self._source, name)
+        if callable(value):
+            def method(*args, **kwargs):
+                return self._call(value, args, kwargs)
+            return method
+        return value
+
+    def __call__(self, points):
+        return self._call(self._source, (points,), {})
+
+    def _call(self, fn, args, kwargs):
+        if threading.get_ident() == self._owner:
+            return fn(*args, **kwargs)
+        future = Future()
+        with self._lock:
+            if self._closed:
+                raise BakeCancelled()
+            self._requests.put((future, fn, args, kwargs))
+        return future.result()
+
+    def serve(self, timeout):
+        """Make one waiting call (waiting up to ``timeout`` s for one): whether one was made."""
         try:
-            for i in range(len(tiles)):
-                tile = yield from wait(prepared[i])
-                prepared[i] = None
-                if i + ahead < len(tiles):
-                    prepared.append(pool.submit(baker.working, baker.prepare, tiles[i + ahead]))
-                if tile is not None:
-                    baker.displace(tile)
-                    finishing.append(pool.submit(baker.working, baker.finish, tile))
-                    # one tile's evaluation per step: an event loop's step holds at most one
+            future, fn, args, kwargs = self._requests.get(timeout=timeout)
+        except queue.Empty:
+            return False
+        try:
+            result = fn(*args, **kwargs)
+        except BaseException as error:
+            future.set_exception(error if isinstance(error, Exception) else BakeCancelled())
+            if not isinstance(error, Exception):
+                raise
+        else:
+            future.set_result(result)
+        return True
+
+    def close(self):
+        """Refuse further calls and fail the waiting ones (their threads then end their tiles)."""
+        with self._lock:
+            self._closed = True
+        while True:
+            try:
+                future, *_ = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            future.set_exception(BakeCancelled())
+
+
+def run_served(tasks, fn, workers, working, served):
+    """Generator: :func:`run` for a :class:`Served` source: the pool runs the tasks whole and
+    this thread (the source's) makes their calls to the source, one call per step; yields
+    True per task done and False after each call or tick. Closing it fails the calls waiting
+    and cancels the tasks not yet started."""
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(working, fn, task) for task in tasks]
+        try:
+            for f in futures:
+                while not f.done():
+                    # one call of the source per step: an event loop's step holds at most one
+                    served.serve(_TICK)
                     yield False
-                else:
-                    yield True
-                while finishing and (finishing[0].done() or len(finishing) > ahead):
-                    yield from wait(finishing.pop(0))
-                    yield True
-            for f in finishing:
-                yield from wait(f)
+                f.result()
                 yield True
         except BaseException:
-            for f in prepared + finishing:
-                if f is not None:
-                    f.cancel()
+            for f in futures:
+                f.cancel()
+            served.close()
             raise
+        finally:
+            served.close()

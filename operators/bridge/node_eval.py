@@ -66,7 +66,18 @@ def check_group(group, name=None):
     return out
 
 
-def _build_wrapper(group, output):
+def _used_inputs(group):
+    """The contract's inputs the group reads: declared, and linked from one of its Group Input
+    nodes (an input nothing reads is not filled in)."""
+    declared = {s.name for s in _sockets(group, 'INPUT')} & set(INPUTS)
+    used = set()
+    for node in group.nodes:
+        if node.bl_idname == 'NodeGroupInput':
+            used |= {s.name for s in node.outputs if s.is_linked and s.name in declared}
+    return used
+
+
+def _build_wrapper(group, output, wanted):
     wrapper = bpy.data.node_groups.new(_PREFIX + "_wrapper", 'GeometryNodeTree')
     wrapper.interface.new_socket("Geometry", in_out='INPUT', socket_type='NodeSocketGeometry')
     wrapper.interface.new_socket("Geometry", in_out='OUTPUT', socket_type='NodeSocketGeometry')
@@ -75,7 +86,6 @@ def _build_wrapper(group, output):
     gout = nodes.new('NodeGroupOutput')
     user = nodes.new('GeometryNodeGroup')
     user.node_tree = group
-    wanted = {s.name for s in _sockets(group, 'INPUT')}
     if "Position" in wanted:
         links.new(nodes.new('GeometryNodeInputPosition').outputs[0], user.inputs["Position"])
     for name, attr in (("Normal", _NORMAL), ("UV", _UV)):
@@ -108,6 +118,7 @@ class NodeGroupDisplacement:
         self.kind = "height" if self.output == "Height" else "offset"
         self._wrapper = self._mesh = self._object = None
         self._collection = None
+        self._inputs = set()
 
     @classmethod
     def from_name(cls, name):
@@ -122,7 +133,8 @@ class NodeGroupDisplacement:
         if self._object is not None:
             return
         try:
-            self._wrapper = _build_wrapper(self.group, self.output)
+            self._inputs = _used_inputs(self.group)
+            self._wrapper = _build_wrapper(self.group, self.output, self._inputs)
             self._mesh = bpy.data.meshes.new(_PREFIX + "_points")
             self._object = bpy.data.objects.new(_PREFIX + "_points", self._mesh)
             mod = self._object.modifiers.new("Displacement", 'NODES')
@@ -152,12 +164,15 @@ class NodeGroupDisplacement:
         mesh = self._mesh
         mesh.clear_geometry()
         mesh.vertices.add(k)
-        mesh.vertices.foreach_set("co", np.ascontiguousarray(positions, dtype=np.float32).ravel())
-        nattr = mesh.attributes.new(_NORMAL, 'FLOAT_VECTOR', 'POINT')
-        nattr.data.foreach_set("vector", np.ascontiguousarray(normals, dtype=np.float32).ravel())
-        uv = np.zeros((k, 3), dtype=np.float32)
-        uv[:, 0], uv[:, 1] = u, v
-        mesh.attributes.new(_UV, 'FLOAT_VECTOR', 'POINT').data.foreach_set("vector", uv.ravel())
+        # the position attribute itself: MeshVertex.co goes through RNA vertex by vertex
+        mesh.attributes["position"].data.foreach_set("vector", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+        if "Normal" in self._inputs:
+            nattr = mesh.attributes.new(_NORMAL, 'FLOAT_VECTOR', 'POINT')
+            nattr.data.foreach_set("vector", np.ascontiguousarray(normals, dtype=np.float32).ravel())
+        if "UV" in self._inputs:
+            uv = np.zeros((k, 3), dtype=np.float32)
+            uv[:, 0], uv[:, 1] = u, v
+            mesh.attributes.new(_UV, 'FLOAT_VECTOR', 'POINT').data.foreach_set("vector", uv.ravel())
         mesh.update()
         depsgraph = bpy.context.evaluated_depsgraph_get()
         depsgraph.update()

@@ -145,6 +145,24 @@ def test_offset_group_matches_expression(bpy, stencil, monkeypatch):
     assert curvature.mean() < CURVATURE_AGREEMENT and np.percentile(curvature, 99) < 5 * CURVATURE_AGREEMENT
 
 
+def test_inputs_read_through_any_group_input_node_and_unread_ones(bpy, stencil):
+    """Only the inputs the group reads are filled in (core of its speed): one read through a
+    second Group Input node still is, and an input declared but unread changes nothing."""
+    obj = add_sphere(bpy)
+    g, gin, gout = new_group(bpy, "Two inputs")
+    second = g.nodes.new('NodeGroupInput')
+    p, uv = xyz(g, gin.outputs["Position"]), xyz(g, second.outputs["UV"])
+    total = math(g, 'ADD', math(g, 'MULTIPLY', math(g, 'SINE', math(g, 'MULTIPLY', p[0], 10.0)), 0.02),
+                 math(g, 'MULTIPLY', math(g, 'SINE', math(g, 'MULTIPLY', uv[0], 20.0)), 0.01))
+    g.links.new(total, gout.inputs["Height"])
+    from displaced_normals.operators.bridge.node_eval import _used_inputs
+    assert _used_inputs(g) == {"Position", "UV"}
+    a = bake(bpy, obj, source='NODE_GROUP', node_group="Two inputs")
+    b = bake(bpy, obj, expression="0.02 * sin(10 * Px) + 0.01 * sin(20 * u)")
+    err = colour_angle_deg(a.maps["displaced_normal"], b.maps["displaced_normal"])[b.coverage]
+    assert err.max() < SAME_FUNCTION_DEG, err.max()
+
+
 def test_nested_group(bpy, stencil):
     obj = add_sphere(bpy)
     inner = height_group(bpy, "Inner")

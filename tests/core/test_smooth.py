@@ -505,13 +505,22 @@ def test_all_maps_mean_what_the_smooth_method_does():
     assert np.abs(m["displaced_position"] - (P + expected)).max() < 1e-6
 
 
-def test_a_source_that_must_stay_on_one_thread_bakes_the_same():
+@pytest.mark.parametrize("method, margin", [("SMOOTH", 0), ("SMOOTH", 8), ("PAPER", 8)])
+def test_a_source_that_must_stay_on_one_thread_bakes_the_same(method, margin):
+    """Its calls all on the thread that started the bake (the workers' calls made there:
+    core.schedule.Served), the same maps as a shared source's."""
+    import threading
     soup = sphere_mesh(16, 8)
-    s = BakeSettings(width=128, height=64, margin=0, threads=2, tile=32)
-    fn = offset_n
-    a = bake(soup, PointFunction(fn), s)
+    s = BakeSettings(width=128, height=64, margin=margin, threads=2, tile=32, method=method)
+    threads = []
+
+    def fn(P, N, u, v):
+        threads.append(threading.get_ident())
+        return offset_n(P, N, u, v)
+    a = bake(soup, PointFunction(offset_n), s)
     b = bake(soup, PointFunction(fn, thread_safe=False), s)
     np.testing.assert_array_equal(a.maps["displaced_normal"], b.maps["displaced_normal"])
+    assert len(threads) >= 8 and set(threads) == {threading.get_ident()}
 
 
 @pytest.mark.parametrize("method, margin", [("SMOOTH", 0), ("SMOOTH", 8), ("PAPER", 0), ("PAPER", 8)])
