@@ -45,7 +45,8 @@ by ``material_inspect``, which the panel also imports.
 import bpy
 import numpy as np
 
-from . import blender_output
+from ...core.displacement import SurfacePoints
+from . import blender_output, material_twin
 from .material_inspect import MaterialError, Needs, check_material, cycles_output, displacement_link, slot_materials
 
 _PREFIX = ".dnb_tmp_material"
@@ -70,6 +71,9 @@ _UV_SPAN = 0.01
 # corner offsets of the triangle in its own plane: the centroid is at the origin
 _LOCAL = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) - 1.0 / 3.0
 MATERIAL_KEY = "material_index"
+# evaluate by the materials' Geometry Nodes twins where every displaced material has one
+# (material_twin); False: always by Cycles
+TWINS = True
 _BUILT_IN = {"position", "material_index", "sharp_face", "sharp_edge", "normal", "custom_normal"}
 
 
@@ -158,6 +162,16 @@ class MaterialDisplacement:
                             *(("uv:" + n, 'UV', n) for n in self.uv_maps),
                             *(("tangent:" + n, 'TANGENT', n) for n in self.tangent_maps),
                             *(("attribute:" + n, 'ATTRIBUTE', n) for n in self.attributes))
+        # every displaced material's Geometry Nodes twin, or why Cycles evaluates them
+        self.twin_reason = "" if TWINS else "the twins are turned off"
+        for material in dict.fromkeys(m for _, m in displaced):
+            if not self.twin_reason:
+                why = material_twin.why_not(material, self.default_uv)
+                self.twin_reason = f"'{material.name}': {why}" if why else ""
+        self.by_twins = not self.twin_reason
+        # Cycles' bake must run alone (see the class docstring); the twins' evaluation need not
+        self.exclusive = not self.by_twins
+        self._twins = None
         self._data = None
         self._enabled_cycles = False
         self.sample = _SAMPLE
@@ -168,10 +182,13 @@ class MaterialDisplacement:
 
     def prepare(self):
         """Make the throw-away scene, object, mesh, image and material copies."""
-        if self._data is not None:
+        if self._data is not None or self._twins is not None:
+            return
+        self.warnings = []
+        if self.by_twins:
+            self._prepare_twins()
             return
         self._data = {}
-        self.warnings = []
         try:
             self._enabled_cycles = _enable_cycles()
             self._make()
@@ -216,8 +233,27 @@ class MaterialDisplacement:
         source = self.obj.evaluated_get(depsgraph).data
         self.texspace = (tuple(source.texspace_location), tuple(source.texspace_size))
 
+    def _prepare_twins(self):
+        from . import node_eval
+        self._twins = {}
+        try:
+            source = self.obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+            texspace = (tuple(source.texspace_location), tuple(source.texspace_size))
+            for _, material in self.displaced:
+                if material.name not in self._twins:
+                    group = material_twin.build(material, self.default_uv, texspace)
+                    self._twins[material.name] = evaluator = node_eval.NodeGroupDisplacement(group)
+                    evaluator.prepare()
+        except BaseException:
+            self.release()
+            raise
+
     def release(self):
         """Remove every temporary data-block (safe to call more than once)."""
+        twins, self._twins = self._twins, None
+        for evaluator in (twins or {}).values():
+            evaluator.release()
+            bpy.data.node_groups.remove(evaluator.group)
         d, self._data = self._data, None
         if d:
             if d.get("object") is not None:
@@ -252,6 +288,8 @@ class MaterialDisplacement:
         displaced = np.zeros(max(len(self.slots), 1), dtype=bool)
         displaced[[i for i, _ in self.displaced]] = True
         chosen = np.flatnonzero(displaced[index])
+        if self.by_twins:
+            return self._by_twins(points, chosen, index, out)
         if chosen.size and not self._calibrated:
             self._calibrate(points, chosen[:_SIDE])
         step = _SIDE * _ROWS
@@ -261,6 +299,24 @@ class MaterialDisplacement:
             # Cycles' displacement is a world-space offset; the bake's is the object's
             world = self._bake(points, rows, index[rows])
             out[rows] = np.linalg.solve(linear, world.T).T
+        return out
+
+    def _by_twins(self, points, chosen, index, out):
+        """The offsets at the points ``chosen`` by their materials' Geometry Nodes twins (each
+        reads the default UV map as its UV)."""
+        if self._twins is None:
+            self.prepare()
+        uv_key = "uv:" + self.default_uv
+        for slot, material in self.displaced:
+            rows = chosen[index[chosen] == slot]
+            if rows.size == 0:
+                continue
+            uv = (points.interpolate(uv_key)[rows] if points.soup is not None and uv_key in points.soup.attributes
+                  else points.uv[rows])
+            subset = SurfacePoints(triangle=points.triangle[rows], barycentric=points.barycentric[rows],
+                                   position=points.position[rows], normal=points.normal[rows], uv=uv,
+                                   soup=points.soup)
+            out[rows] = self._twins[material.name](subset)
         return out
 
     def _calibrate(self, points, rows):
