@@ -235,6 +235,12 @@ class _Twin:
         return self._vector_math('ADD', scaled, (0.5, 0.5, 0.5))
 
     def _vector_math(self, operation, a, b):
+        if operation == 'SCALE_NEGATIVE':
+            node = self.tree.nodes.new('ShaderNodeVectorMath')
+            node.operation = 'SCALE'
+            self.tree.links.new(a, node.inputs[0])
+            node.inputs["Scale"].default_value = -1.0
+            return node.outputs["Vector"]
         node = self.tree.nodes.new('ShaderNodeVectorMath')
         node.operation = operation
         for socket, value in zip(node.inputs[:2], (a, b)):
@@ -288,12 +294,36 @@ class _Twin:
             return turned
         return self._vector_math('ADD', turned, value_of("Location"))
 
-    def _offset(self, root):
-        """The object-space offset that reaches the Material Output's Displacement socket."""
-        found = self._source(root, ())
-        if found is None or found[0] != 'link':
-            raise Untranslatable("the Displacement socket is fed a constant")
+    def _offset(self, root, path=()):
+        """The object-space offset that reaches the shader input ``root`` on its way to the
+        Material Output's Displacement socket (None: none). Cycles' Displacement nodes give
+        world-space vectors, which the Cycles evaluation turns into object space: the twin gives
+        their object-space offsets, and so only where the vectors between them and the socket
+        are added, subtracted or scaled (which the turn commutes with)."""
+        found = self._source(root, path)
+        if found is None or (found[0] == 'value' and not any(found[1].default_value)):
+            return None
+        if found[0] != 'link':
+            raise Untranslatable("the displacement is a constant vector (in world space)")
         _, node, out, path = found
+        inputs = [s for s in node.inputs if s.enabled]
+        if node.bl_idname == 'ShaderNodeVectorMath' and node.operation in ('ADD', 'SUBTRACT', 'SCALE'):
+            a = self._offset(inputs[0], path)
+            if node.operation == 'SCALE':
+                if a is None or not self.build:
+                    self._value(node.inputs["Scale"], path)
+                    return a
+                scaled = self.tree.nodes.new('ShaderNodeVectorMath')
+                scaled.operation = 'SCALE'
+                self.tree.links.new(a, scaled.inputs[0])
+                self._feed(scaled.inputs["Scale"], node.inputs["Scale"], path)
+                return scaled.outputs["Vector"]
+            b = self._offset(inputs[1], path)
+            if a is None or b is None or not self.build:
+                if b is not None and node.operation == 'SUBTRACT' and self.build:
+                    return self._vector_math('SCALE_NEGATIVE', b, None)
+                return a if a is not None else b
+            return self._vector_math(node.operation, a, b)
         inputs = {s.name: s for s in node.inputs}
         if node.bl_idname == 'ShaderNodeDisplacement':
             if node.space != 'OBJECT':
@@ -328,8 +358,8 @@ class _Twin:
             self.tree.links.new(vector.outputs["Vector"], scale.inputs[0])
             self._feed(scale.inputs["Scale"], inputs["Scale"], path)
             return scale.outputs["Vector"]
-        raise Untranslatable(f"the Displacement socket is fed by {node.bl_label} '{node.name}', "
-                             "not a Displacement or Vector Displacement node")
+        raise Untranslatable(f"the displacement goes through {node.bl_label} '{node.name}' (only Displacement "
+                             "and Vector Displacement nodes, added, subtracted or scaled, have twins)")
 
     def _math(self, operation, a, b, path, first=None):
         """A Math node of the shader inputs ``a`` and ``b`` (None: 0), or of ``first`` and ``b``."""

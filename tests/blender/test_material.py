@@ -27,10 +27,38 @@ def scene(bpy, monkeypatch):
     the materials' is (core.smooth_curvature.EXACT): the tests of the material's evaluation (the
     render path's test bakes the default, between neighbouring texels)."""
     from displaced_normals.core import smooth, smooth_curvature
+    from displaced_normals.operators.bridge import material_eval
     enable_cycles(bpy)
     monkeypatch.setattr(smooth, "NEIGHBOURS", 0)
     monkeypatch.setattr(smooth_curvature, "EXACT", False)
+    # Cycles' evaluation (the Geometry Nodes twins: the fixture ``both``, test_material_twin.py)
+    monkeypatch.setattr(material_eval, "TWINS", False)
     return bpy
+
+
+@pytest.fixture(params=["cycles", "twins"])
+def both(request, scene, monkeypatch):
+    """``scene``, the materials evaluated by Cycles and then by their Geometry Nodes twins
+    (operators/bridge/material_twin.py; the test's materials all have one: checked)."""
+    from displaced_normals.operators.bridge import material_eval
+    monkeypatch.setattr(material_eval, "TWINS", request.param == "twins")
+    calls = {"twins": 0, "cycles": 0}
+    by_twins, by_cycles = material_eval.MaterialDisplacement._by_twins, material_eval.MaterialDisplacement._bake
+
+    def twins(self, *args):
+        calls["twins"] += 1
+        return by_twins(self, *args)
+
+    def cycles(self, *args, **kwargs):
+        calls["cycles"] += 1
+        return by_cycles(self, *args, **kwargs)
+    monkeypatch.setattr(material_eval.MaterialDisplacement, "_by_twins", twins)
+    monkeypatch.setattr(material_eval.MaterialDisplacement, "_bake", cycles)
+    yield scene
+    # a World or Tangent space node has no twin: Cycles then evaluates, twins or not
+    space = getattr(request.node, "callspec", None) and request.node.callspec.params.get("space", "OBJECT")
+    expected = "twins" if request.param == "twins" and space in (None, "OBJECT") else "cycles"
+    assert calls[expected] > 0 and calls["twins" if expected == "cycles" else "cycles"] == 0, calls
 
 
 def bake(bpy, obj, **job):
@@ -133,9 +161,9 @@ WAVE = "0.02 * sin(10 * Px) * cos(7 * Py)"
 
 # ----------------------------------------------------------------------------- equivalences
 
-def test_math_on_uv_object_and_normal_matches_the_expression(scene):
+def test_math_on_uv_object_and_normal_matches_the_expression(both):
     """Texture Coordinate UV, Object and Normal through Math nodes = the expression."""
-    bpy = scene
+    bpy = both
     obj = add_sphere(bpy)
     t = Tree(bpy, "Mix", obj)
     uv = t.xyz(t.coords("UV"))
@@ -190,10 +218,10 @@ def noise_group(bpy, texspace_loc, texspace_size):
     return g
 
 
-def test_noise_texture_matches_the_node_group(scene):
+def test_noise_texture_matches_the_node_group(both):
     """A Noise Texture on its default vector (Generated coordinates) = the same noise in
     Geometry Nodes on the Generated coordinates computed from the texture space."""
-    bpy = scene
+    bpy = both
     obj = add_sphere(bpy)
     obj.data.vertices[0].co.z += 0.3  # the texture space is the bounding box: not the unit cube
     t = Tree(bpy, "Noise", obj)
@@ -247,11 +275,11 @@ def _wave(P):
 
 
 @pytest.mark.parametrize("space", ['OBJECT', 'WORLD'])
-def test_displacement_node_on_a_non_uniformly_scaled_object(scene, monkeypatch, space):
+def test_displacement_node_on_a_non_uniformly_scaled_object(both, monkeypatch, space):
     """Displacement in Object space moves along the object's normal (object_dir_transform
     of the object normal), in World space along the world normal: each turned into object
     space. Midlevel and scale as Cycles applies them."""
-    bpy = scene
+    bpy = both
     from displaced_normals.operators.bridge import job as J
     obj = scaled_sphere(bpy)
     t = Tree(bpy, "Scaled", obj)
@@ -269,11 +297,11 @@ def test_displacement_node_on_a_non_uniformly_scaled_object(scene, monkeypatch, 
 
 
 @pytest.mark.parametrize("space", ['TANGENT', 'OBJECT', 'WORLD'])
-def test_vector_displacement(scene, monkeypatch, space):
+def test_vector_displacement(both, monkeypatch, space):
     """Vector Displacement: (x, y, z) along (tangent, normal, bitangent) in Tangent space
     (the default UV map's interpolated MikkTSpace tangent), object axes in Object space,
     world axes in World space; midlevel and scale."""
-    bpy = scene
+    bpy = both
     from displaced_normals.operators.bridge import job as J
     obj = scaled_sphere(bpy) if space != 'TANGENT' else add_sphere(bpy)
     t = Tree(bpy, "Vector", obj)
@@ -313,10 +341,10 @@ def test_vector_displacement(scene, monkeypatch, space):
     agree(ours, ref)
 
 
-def test_two_displacements_added_through_groups_and_reroutes(scene):
+def test_two_displacements_added_through_groups_and_reroutes(both):
     """Two Displacement nodes added with Vector Math, one inside a shader node group, and a
     reroute and a muted node on the way."""
-    bpy = scene
+    bpy = both
     obj = add_sphere(bpy)
     t = Tree(bpy, "Sum", obj)
     first = t.displacement(wave(t, t.coords("Object")))
@@ -443,10 +471,10 @@ def test_animated_values_at_the_current_frame(scene):
     agree(ours, ref)
 
 
-def test_two_slots_one_without_displacement(scene):
+def test_two_slots_one_without_displacement(both):
     """Faces of the upper half take the displaced material, the lower half a material
     without displacement: the lower half is not displaced."""
-    bpy = scene
+    bpy = both
     obj = add_sphere(bpy)
     t = Tree(bpy, "Displaced", obj)
     t.output_displacement(t.displacement(wave(t, t.coords("Object"))))
