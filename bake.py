@@ -355,6 +355,8 @@ def _print_summary(obj, outcome):
     print(f"  bake stages (s, summed over threads): {stages}")
     if getattr(r, "path", ""):
         print(f"  path: {r.path}")
+    if getattr(outcome, "evaluation", ""):
+        print(f"  displacement: {outcome.evaluation}")
     for path in outcome.files:
         scale = outcome.ranges.get(path)
         print(f"  wrote {path}" + ("" if scale is None else

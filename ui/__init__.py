@@ -51,10 +51,12 @@ class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
 
 def material_line(context):
     """(text, icon): the materials whose displacement the bake takes, and those without."""
-    from ..operators.bridge import material_inspect, status
+    from ..operators.bridge import material_eval, material_inspect, status
     obj = context.active_object
     text = material_inspect.summary(obj)
     ok = obj is not None and obj.type == 'MESH' and any(d for _, _, d in material_inspect.slot_materials(obj))
+    if ok:
+        text += f"; evaluated {material_eval.evaluation_of(obj)}"
     return status.sentence(text), ('MATERIAL' if ok else 'ERROR')
 
 

@@ -110,6 +110,8 @@ class Outcome:
     files : list of str, every file written (one per tile in a UDIM bake, one per map in PNG)
     ranges : dict of path -> float, the range of each PNG map of values written (height,
         displacement: see ``core.io.files.encode_values``)
+    evaluation : str, how the source was evaluated where it says ("" otherwise: the materials
+        by Geometry Nodes twins or by Cycles)
     """
 
     result: object
@@ -120,6 +122,7 @@ class Outcome:
     warnings: list = field(default_factory=list)
     files: list = field(default_factory=list)
     ranges: dict = field(default_factory=dict)
+    evaluation: str = ""
 
 
 def available_memory():
@@ -310,7 +313,8 @@ class BakeRun:
             made_by_map = dict(zip(images.target_names(self.obj.name, self.settings, self.job.image_name), made))
             warnings += material.apply(self.obj, made_by_map, self.settings.space, self.uv_name)
         self.seconds["images"] = time.perf_counter() - t1
-        return Outcome(result, made, self.path, self.uv_name, self.seconds, warnings, written, self.ranges)
+        return Outcome(result, made, self.path, self.uv_name, self.seconds, warnings, written, self.ranges,
+                       getattr(self.displacement, "evaluation", ""))
 
 
 def bake_object(obj, depsgraph, job, progress=None, cancelled=None):

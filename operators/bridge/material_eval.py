@@ -94,6 +94,20 @@ def _default_color(mesh):
     return attrs[index].name if 0 <= index < len(attrs) else attrs[0].name
 
 
+def evaluation_of(obj):
+    """How the bake would evaluate ``obj``'s materials' displacement, for the panel: 'by
+    Geometry Nodes', or 'by Cycles' with the node that keeps a material there."""
+    displaced = list(dict.fromkeys(m for _, m, d in slot_materials(obj) if d))
+    if not displaced:
+        return ""
+    uv = _default_uv(obj.data)
+    for material in displaced:
+        why = material_twin.why_not(material, uv)
+        if why:
+            return f"by Cycles: '{material.name}': {why}"
+    return "by Geometry Nodes"
+
+
 def _enable_cycles():
     """Enable the bundled Cycles add-on where it is off; returns True when this did."""
     if "cycles" in bpy.context.preferences.addons:
@@ -177,6 +191,13 @@ class MaterialDisplacement:
         self.sample = _SAMPLE
         self._calibrated = False
         self.warnings = []
+
+    @property
+    def evaluation(self):
+        """How the displacement is evaluated, for the bake's summary."""
+        if self.by_twins:
+            return "materials by their Geometry Nodes twins"
+        return f"materials by Cycles ({self.twin_reason})"
 
     # -- temporary data
 

@@ -35,6 +35,12 @@ TWINS = ('ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'Sha
          'ShaderNodeClamp', 'ShaderNodeMix', 'ShaderNodeValToRGB', 'ShaderNodeFloatCurve',
          'ShaderNodeRGBCurve', 'ShaderNodeVectorCurve', 'ShaderNodeSeparateXYZ', 'ShaderNodeCombineXYZ',
          'ShaderNodeVectorRotate', 'ShaderNodeValue')
+# twins that match Cycles only from a version on (tests/blender/test_material_twin.py): before
+# Blender 5.3 the Geometry Nodes Gradient Texture did not clamp (Linear, Quadratic, Diagonal off
+# by up to 1.8); on 4.2 Cycles' tables of the Color Ramp and the curves were coarser (off by
+# 2e-3 and 1e-3)
+_SINCE = {'ShaderNodeTexGradient': (5, 3, 0), 'ShaderNodeValToRGB': (4, 5, 0), 'ShaderNodeFloatCurve': (4, 5, 0),
+          'ShaderNodeRGBCurve': (4, 5, 0), 'ShaderNodeVectorCurve': (4, 5, 0)}
 # the shader's colour nodes and their Geometry Nodes counterparts (the same modes)
 _RENAMED = {'ShaderNodeSeparateColor': 'FunctionNodeSeparateColor',
             'ShaderNodeCombineColor': 'FunctionNodeCombineColor'}
@@ -194,11 +200,18 @@ class _Twin:
             raise Untranslatable(f"UV Map {where} reads the UV map '{node.uv_map}'")
         if kind == 'ShaderNodeMapping':
             return self._mapping(node, path)
+        if kind == 'ShaderNodeValToRGB' and (node.color_ramp.color_mode != 'RGB'
+                                             or node.color_ramp.interpolation == 'CONSTANT'):
+            # Cycles looks the ramp up in a table of 256 colours: off by up to 0.06 from the exact
+            # ramp in these modes, within 3e-4 in the others
+            raise Untranslatable(f"Color Ramp {where} in {node.color_ramp.color_mode} mode with "
+                                 f"{node.color_ramp.interpolation.title()} interpolation is a table in Cycles")
         if kind in TWINS or kind in _RENAMED:
             twin = _RENAMED.get(kind, kind)
-            if not _available(twin):
-                raise Untranslatable(f"{node.bl_label} {where}: this Blender has no Geometry Nodes twin")
-            if kind in _PROCEDURAL and not _identity_mapping(node.texture_mapping):
+            if not _available(twin) or bpy.app.version < _SINCE.get(kind, (0, 0, 0)):
+                raise Untranslatable(f"{node.bl_label} {where} has no Geometry Nodes twin in this Blender")
+            mapping = getattr(node, "texture_mapping", None)
+            if mapping is not None and not _identity_mapping(mapping):
                 raise Untranslatable(f"{node.bl_label} {where} has its own texture mapping")
             return self._copy(node, out, path, twin)
         raise Untranslatable(f"{node.bl_label} {where} has no Geometry Nodes twin")

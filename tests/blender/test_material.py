@@ -786,7 +786,14 @@ def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypat
     props = bpy.context.scene.displaced_normals
     props.source = 'MATERIAL'
     props.width, props.height = 64, 32
-    assert material_line(bpy.context) == ("Displacement from Rock; not displaced: Glass, empty slots", 'MATERIAL')
+    # (the scene fixture turns the twins off: the line says what a bake would do with them on)
+    assert material_line(bpy.context) == ("Displacement from Rock; not displaced: Glass, empty slots; "
+                                          "evaluated by Geometry Nodes", 'MATERIAL')
+    image = t.node('ShaderNodeTexImage')
+    t.link(image.outputs["Color"], t.nt.nodes["Displacement"].inputs["Scale"])
+    assert material_line(bpy.context)[0].endswith(
+        "evaluated by Cycles: 'Rock': Image Texture 'Image Texture' has no Geometry Nodes twin")
+    t.nt.nodes.remove(image)
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     assert module.synchronous(bpy.context)
     monkeypatch.undo()
@@ -1154,9 +1161,14 @@ def test_bake_script_material_prints_only_its_own_lines(scene, tmp_path):
     out, err = printed["Sphere", "--material", False]
     assert err == ""
 
-    def shape(text):  # each line's first word (the figures differ)
-        return [line.split()[0] if line.split() else "" for line in _untimed(text)]
+    def shape(text):  # each line's first word (the figures differ), but the evaluation's line
+        return [line.split()[0] if line.split() else "" for line in _untimed(text)
+                if not line.startswith("  displacement: ")]
     assert shape(out) == shape(printed["Sphere", "--expr", False][0]), out
+    # the summary says which evaluation ran: the Rock's twins, the Painted's image by Cycles
+    assert "  displacement: materials by their Geometry Nodes twins" in out.splitlines(), out
+    assert any(line.startswith("  displacement: materials by Cycles ('Painted': Image Texture")
+               for line in printed["Painted", "--material", False][0].splitlines())
     assert not any(w in out for w in ("Info:", "Baking map", "Fra:", "cycles")), out
     expected = [w.format(missing) for w in MISSING_IMAGE_WARNINGS] if bpy.app.version >= (5, 0, 0) else []
     for quiet in (False, True):
