@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 
 from ...core.errors import BakeError
 
-# textures whose unlinked Vector input reads the Generated coordinates
+# textures whose unlinked Vector input reads the Generated coordinates (White Noise's reads its
+# own value: tests/blender/test_material_twin.py)
 _PROCEDURAL = {'ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
                'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick',
-               'ShaderNodeTexMusgrave', 'ShaderNodeTexWhiteNoise', 'ShaderNodeTexGabor'}
+               'ShaderNodeTexMusgrave', 'ShaderNodeTexGabor'}
 # modifiers after which the Generated coordinates (the undeformed mesh) still are the
 # evaluated positions: they only build, cut or renormal the surface
 _SHAPE_KEEPING = {'SUBSURF', 'TRIANGULATE', 'EDGE_SPLIT', 'WEIGHTED_NORMAL', 'NORMAL_EDIT', 'UV_PROJECT',

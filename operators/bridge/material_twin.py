@@ -10,7 +10,7 @@ inputs in for what Cycles reads of the shading point:
 - Texture Coordinate: Object (no object chosen) is the position, Normal the object-space
   normal, UV the default UV map, Generated the position in the mesh's texture space
   ``(P - location) / (2 size) + 0.5``, as Cycles computes it (and a procedural texture's
-  unlinked Vector reads Generated, as in Cycles); UV Map of the default UV map;
+  unlinked Vector reads Generated, as in Cycles, but White Noise's); UV Map of the default UV map;
 - Mapping (no Geometry Nodes twin) as Vector Rotate and Vector Math nodes, by Cycles' formulas;
 - the Displacement node (Object space, its Normal unlinked): ``(Height - Midlevel) Scale N``,
   and the Vector Displacement node (Object space): ``(Vector - Midlevel) Scale``: object-space
@@ -44,9 +44,10 @@ _SINCE = {'ShaderNodeTexGradient': (5, 3, 0), 'ShaderNodeValToRGB': (4, 5, 0), '
 # the shader's colour nodes and their Geometry Nodes counterparts (the same modes)
 _RENAMED = {'ShaderNodeSeparateColor': 'FunctionNodeSeparateColor',
             'ShaderNodeCombineColor': 'FunctionNodeCombineColor'}
-_PROCEDURAL = {'ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
-               'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick',
-               'ShaderNodeTexWhiteNoise', 'ShaderNodeTexGabor'}
+# textures whose unlinked Vector reads the Generated coordinates in Cycles (White Noise's reads
+# its own value, 0)
+_GENERATED = {'ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
+              'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick', 'ShaderNodeTexGabor'}
 # properties of a node that are not its function
 _NOT_COPIED = {"rna_type", "name", "label", "location", "width", "height", "dimensions", "select", "hide",
                "mute", "parent", "color", "use_custom_color", "show_options", "show_preview", "show_texture",
@@ -220,7 +221,18 @@ class _Twin:
         new = self._new(twin)
         if self.build:
             _copy_properties(node, new)
-        generated = self._generated if node.bl_idname in _PROCEDURAL else None
+        if node.bl_idname in _GENERATED:
+            generated = self._generated
+        elif node.bl_idname.startswith('ShaderNodeTex'):
+            # Geometry Nodes would read the position into an unlinked Vector: its own value here
+            def generated(socket=next((s for s in node.inputs if s.name == "Vector"), None)):
+                if not self.build:
+                    return None
+                holder = self.tree.nodes.new('FunctionNodeInputVector')
+                holder.vector = tuple(socket.default_value)[:3]
+                return holder.outputs[0]
+        else:
+            generated = None
         for socket in node.inputs:
             if not socket.enabled and not socket.is_linked:
                 continue

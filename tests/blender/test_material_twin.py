@@ -47,8 +47,8 @@ def _enabled(node, name):
 class Case:
     """A material slot whose displacement is ``build(t)``'s vector."""
 
-    def __init__(self, name, build, jumps=False, kinks=False):
-        self.name, self.build, self.jumps, self.kinks = name, build, jumps, kinks
+    def __init__(self, name, build, jumps=False, kinks=False, constant=False):
+        self.name, self.build, self.jumps, self.kinks, self.constant = name, build, jumps, kinks, constant
 
 
 class T:
@@ -117,7 +117,7 @@ class T:
         return total
 
 
-def _texture(kind, props, vector=True, w=True, quantize=False, jumps=False):
+def _texture(kind, props, vector=True, w=True, quantize=False, jumps=False, constant=False):
     def build(t):
         n = t.node(kind, **props)
         if vector and "Vector" in n.inputs:
@@ -130,7 +130,7 @@ def _texture(kind, props, vector=True, w=True, quantize=False, jumps=False):
         return t.outputs(n)
     name = kind.replace("ShaderNodeTex", "") + "".join(f" {v}" for v in props.values()) + \
         ("" if vector else " generated")
-    return Case(name, build, jumps)
+    return Case(name, build, jumps, constant=constant)
 
 
 def texture_cases():
@@ -167,6 +167,8 @@ def texture_cases():
         cases.append(_texture(kind, {}, vector=False, jumps=True))
     for dims in _items('ShaderNodeTexWhiteNoise', 'noise_dimensions'):
         cases.append(_texture('ShaderNodeTexWhiteNoise', {"noise_dimensions": dims}, quantize=True, jumps=True))
+    # White Noise's unlinked Vector is its own value (0), not Generated as the others': one value
+    cases.append(_texture('ShaderNodeTexWhiteNoise', {}, vector=False, w=False, constant=True))
     if _has('ShaderNodeTexGabor'):
         for gabor in _items('ShaderNodeTexGabor', 'gabor_type'):
             cases.append(_texture('ShaderNodeTexGabor', {"gabor_type": gabor}))
@@ -492,8 +494,8 @@ def test_every_node_and_mode_matches_cycles(bpy, cases_object, monkeypatch):
         elif share < (JUMP_SHARE if case.jumps else 1.0):
             failures.append(f"{case.name}: {share:.3f} within, largest error {np.nanmax(error):.3g}")
         # the case is a real one: its value changes over the surface (or is the constant it must be)
-        if varied == 0 and case.name != "Value":
-            failures.append(f"{case.name}: constant {b[0]}")
+        if (varied == 0) != case.constant:
+            failures.append(f"{case.name}: {'constant' if varied == 0 else 'varies'} {b[0]}")
     print(f"\n{len(cases)} cases, {len(failures)} failing")
     assert not failures, "\n".join(failures)
 
