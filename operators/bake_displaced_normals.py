@@ -24,25 +24,36 @@ _PRINT_AFTER = 1.0
 _SLICE = 0.05
 
 
-def synchronous(context):
+def synchronous(context, objects=None):
     """True where no event loop will drive a modal bake (background mode, no window), and for
-    materials: their evaluation bakes a temporary scene with Cycles, whose bake operator runs in
-    one go. A node group's bake is modal like an expression's: its temporary data-blocks (an
-    object in the scene) are guarded against the user's undo, redo, file load and save, and its
-    group's edits (bridge.guard)."""
-    return no_event_loop(context) or context.scene.displaced_normals.source == 'MATERIAL'
+    materials that Cycles evaluates (``objects``: those baked, default the active one): it bakes
+    a temporary scene, and its bake operator runs in one go. A node group's bake, and a
+    material's by its Geometry Nodes twins (material_twin), is modal like an expression's: its
+    temporary data-blocks (an object in the scene) are guarded against the user's undo, redo,
+    file load and save, and edits of its group or materials (bridge.guard)."""
+    if no_event_loop(context):
+        return True
+    if context.scene.displaced_normals.source != 'MATERIAL':
+        return False
+    from .bridge import material_eval
+    objects = [context.active_object] if objects is None else objects
+    return not all(obj is not None and obj.type == 'MESH' and material_eval.evaluation_of(obj) == "by Geometry Nodes"
+                   for obj in objects)
 
 
 def guard(run, halt):
-    """The BakeGuard of a modal bake: a node group's stops for undo, redo, file load and save
-    and for edits of its group; an expression's for undo, redo and file load (the object it
-    bakes is then another)."""
+    """The BakeGuard of a modal bake: a node group's (and twinned materials') stops for undo,
+    redo, file load and save and for edits of its group (its materials); an expression's for
+    undo, redo and file load (the object it bakes is then another)."""
     from .bridge.guard import BakeGuard
-    source, group = run.displacement, None
-    while source is not None and group is None:  # (a source may wrap another in ``source``)
-        group, source = getattr(source, "group", None), getattr(source, "source", None)
-    actions = None if group is not None else ("undo_pre", "redo_pre", "load_pre")
-    return BakeGuard(halt, group, actions)
+    source, group, materials = run.displacement, None, ()
+    while source is not None and group is None and not materials:  # (a source may wrap another in ``source``)
+        group = getattr(source, "group", None)
+        if getattr(source, "by_twins", False):
+            materials = list(dict.fromkeys(m for _, m in source.displaced))
+        source = getattr(source, "source", None)
+    actions = None if group is not None or materials else ("undo_pre", "redo_pre", "load_pre")
+    return BakeGuard(halt, group, actions, materials)
 
 
 def no_event_loop(context):

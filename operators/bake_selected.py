@@ -159,7 +159,7 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
         return batch.end()
 
     def invoke(self, context, event):
-        if single.synchronous(context):
+        if single.synchronous(context, selected_meshes(context)):
             return self.execute(context)
         self._batch = self._begin(context)
         if self._batch is None:

@@ -1,7 +1,9 @@
-"""What a modal bake of a Geometry Nodes group stops for.
+"""What a modal bake of a Geometry Nodes group (or of materials by their Geometry Nodes twins)
+stops for.
 
 The group is evaluated on a temporary object, mesh and wrapper group (``node_eval``) that live
-while the bake runs, between the interface's events. They must not outlive the user's actions
+while the bake runs, between the interface's events (a material's twin is such a group too:
+``material_twin``). They must not outlive the user's actions
 on the file, nor be part of them: an undo or redo would restore a file without them under the
 bake's feet, a save would write them, a file load would drop them. And an edit of the group
 during the bake would leave a map half of the old group and half of the new. So, while the bake
@@ -10,8 +12,9 @@ runs, a :class:`BakeGuard` watches:
 - undo, redo, file load and file save: the bake is stopped in the handler itself, before the
   action (its temporary data-blocks removed, its image untouched), and the operator ends at its
   next event;
-- an edit of the group, or of a group inside it (a depsgraph update of one of them that the
-  bake's own evaluation did not make): the bake stops at its next event.
+- an edit of the group, or of a group inside it, or of a material evaluated by its twin or a
+  group inside it (a depsgraph update of one of them that the bake's own evaluation did not
+  make): the bake stops at its next event.
 """
 
 import bpy
@@ -45,6 +48,7 @@ class BakeGuard:
         removes its temporary data-blocks); called at most once, from a handler
     group : the node group the bake evaluates (its edits stop the bake), or None
     actions : the names of the handlers of _ACTIONS to watch (None: all)
+    materials : the materials the bake evaluates by their twins (their edits stop the bake)
 
     Attributes
     ----------
@@ -52,12 +56,19 @@ class BakeGuard:
         None while nothing has
     """
 
-    def __init__(self, stop, group=None, actions=None):
+    def __init__(self, stop, group=None, actions=None, materials=()):
         self.reason = None
         self._acted = False
         self._stop = stop
-        self._group_name = None if group is None else group.name
-        self._watched = set() if group is None else groups_inside(group)
+        # pointer of a watched data-block -> what its edit is called
+        self._watched = {}
+        for material in materials:
+            what = f"an edit of the material '{material.name}'"
+            self._watched[material.as_pointer()] = what
+            if material.node_tree is not None:
+                self._watched.update(dict.fromkeys(groups_inside(material.node_tree), what))
+        if group is not None:
+            self._watched.update(dict.fromkeys(groups_inside(group), f"an edit of the node group '{group.name}'"))
         self._handlers = []
         for name, action in _ACTIONS:
             if actions is None or name in actions:
@@ -83,9 +94,10 @@ class BakeGuard:
             return
         for update in depsgraph.updates:
             original = getattr(update.id, "original", None) or update.id
-            if isinstance(original, bpy.types.NodeTree) and original.as_pointer() in self._watched:
+            what = self._watched.get(original.as_pointer())
+            if what is not None and isinstance(original, (bpy.types.NodeTree, bpy.types.Material)):
                 # (the bake's own evaluation runs inside its steps: it is stopped at the next event)
-                self._stopped(f"an edit of the node group '{self._group_name}'", now=False)
+                self._stopped(what, now=False)
                 return
 
     def _stopped(self, reason, now):

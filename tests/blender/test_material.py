@@ -772,7 +772,7 @@ def test_where_the_bake_samples_is_measured(scene, monkeypatch):
     assert user_state(bpy) == before
 
 
-def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypatch):
+def test_operator_bakes_and_panel_names_materials(scene, monkeypatch):
     bpy = scene
     from displaced_normals.operators import bake_displaced_normals as module
     from displaced_normals.operators.bridge import material_inspect
@@ -793,9 +793,11 @@ def test_operator_bakes_synchronously_and_panel_names_materials(scene, monkeypat
     t.link(image.outputs["Color"], t.nt.nodes["Displacement"].inputs["Scale"])
     assert material_line(bpy.context)[0].endswith(
         "evaluated by Cycles: 'Rock': Image Texture 'Image Texture' has no Geometry Nodes twin")
-    t.nt.nodes.remove(image)
+    # in the interface a material Cycles evaluates bakes in one go, a twinned one modally
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     assert module.synchronous(bpy.context)
+    t.nt.nodes.remove(image)
+    assert not module.synchronous(bpy.context)
     monkeypatch.undo()
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     assert "Sphere_displaced_normal" in bpy.data.images

@@ -154,15 +154,123 @@ def test_deleting_the_object_stops_the_modal_bake(bpy, monkeypatch):
     assert any("deleted" in text for kinds, text in op.reports if 'ERROR' in kinds)
 
 
-def test_material_bakes_run_synchronously_and_node_groups_modally(bpy, monkeypatch):
+def test_material_bakes_by_cycles_run_synchronously_and_the_others_modally(bpy, monkeypatch):
+    """Node groups and materials by their Geometry Nodes twins modally; materials Cycles
+    evaluates (an Image Texture has no twin) in one go, and Bake Selected with any of them."""
     from displaced_normals.operators import bake_displaced_normals as module
+    from helpers import enable_cycles
+    enable_cycles(bpy)
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
-    synchronous = module.synchronous
-    ctx = _Context(bpy)
+    twinned, cycled = _material_object(bpy, "Rock"), _material_object(bpy, "Painted", image=True)
     props = bpy.context.scene.displaced_normals
-    for source, expected in (('EXPRESSION', False), ('NODE_GROUP', False), ('MATERIAL', True)):
+    for source, active, expected in (('EXPRESSION', twinned, False), ('NODE_GROUP', twinned, False),
+                                     ('MATERIAL', twinned, False), ('MATERIAL', cycled, True)):
         props.source = source
-        assert synchronous(ctx) == expected, source
+        bpy.context.view_layer.objects.active = active
+        assert module.synchronous(_Context(bpy)) == expected, (source, active.name)
+    props.source = 'MATERIAL'
+    assert not module.synchronous(_Context(bpy), [twinned])
+    assert module.synchronous(_Context(bpy), [twinned, cycled])
+
+
+def _material_object(bpy, name, image=False):
+    """A sphere with a material of a Noise Texture into a Displacement node (and an Image
+    Texture's colour into its Scale: Cycles then evaluates it)."""
+    from displaced_normals.operators.bridge.compat import material_node_tree
+    obj = add_sphere(bpy, name=name)
+    material = bpy.data.materials.new(name)
+    nt = material_node_tree(material)
+    out = next(n for n in nt.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
+    noise = nt.nodes.new('ShaderNodeTexNoise')
+    noise.inputs["Scale"].default_value = 6.0
+    disp = nt.nodes.new('ShaderNodeDisplacement')
+    disp.space = 'OBJECT'
+    disp.inputs["Scale"].default_value = 0.05
+    nt.links.new(noise.outputs["Fac"], disp.inputs["Height"])
+    nt.links.new(disp.outputs[0], out.inputs["Displacement"])
+    if image:
+        texture = nt.nodes.new('ShaderNodeTexImage')
+        texture.image = bpy.data.images.new(name + " colours", 4, 4)
+        nt.links.new(texture.outputs["Color"], disp.inputs["Scale"])
+    obj.data.materials.append(material)
+    return obj
+
+
+def _material_scene(bpy, size):
+    """A sphere with a material its twin evaluates, its map baked once at 64 x 64 (the previous
+    image); then ``size``: (object, material, the image, its pixels)."""
+    from helpers import enable_cycles
+    enable_cycles(bpy)
+    obj = _material_object(bpy, "Rock")
+    props = bpy.context.scene.displaced_normals
+    props.source = 'MATERIAL'
+    props.width = props.height = 64
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    image = bpy.data.images[f"{obj.name}_displaced_normal"]
+    props.width = props.height = size
+    return obj, obj.data.materials[0], image, image_rgb(image).copy()
+
+
+def _twin_temporary(bpy):
+    from displaced_normals.operators.bridge import material_twin
+    return _temporary(bpy) + [g.name for g in bpy.data.node_groups if g.name.startswith(material_twin._PREFIX)]
+
+
+def test_a_twinned_material_bakes_modally_with_short_steps(bpy, monkeypatch):
+    """At 2048 no step holds the interpreter longer than 0.25 s; the map is the synchronous
+    bake's; nothing temporary and no handler is left."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, material, image, _ = _material_scene(bpy, 2048)
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert _our_handlers(bpy) == 5
+    result, steps = {'RUNNING_MODAL'}, []
+    while result == {'RUNNING_MODAL'}:
+        t0 = time.thread_time()
+        result = op.modal(ctx, _event('TIMER'))
+        steps.append(time.thread_time() - t0)
+        assert len(steps) < 2000
+    print(f"\n{len(steps)} steps, the longest {max(steps):.3f} s of CPU")
+    assert result == {'FINISHED'} and len(steps) > 10 and max(steps) <= 0.25
+    assert _twin_temporary(bpy) == [] and _our_handlers(bpy) == 0
+    modal = image_rgb(image).copy()
+    monkeypatch.setattr(module, "no_event_loop", lambda context: True)
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert np.array_equal(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]), modal)
+
+
+def test_an_edit_of_the_material_or_an_undo_stops_a_twinned_material_bake(bpy, monkeypatch):
+    """An edit of the material (a node's value, or a node group inside it) stops the bake at
+    its next event; an undo before the action; nothing changed either way."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    obj, material, image, before = _material_scene(bpy, 1024)
+    inner = bpy.data.node_groups.new("Inner", 'ShaderNodeTree')
+    inner.interface.new_socket("Value", in_out='OUTPUT', socket_type='NodeSocketFloat')
+    value = inner.nodes.new('ShaderNodeValue')
+    value.outputs[0].default_value = 6.0
+    inner.links.new(value.outputs[0], inner.nodes.new('NodeGroupOutput').inputs[0])
+    node = material.node_tree.nodes.new('ShaderNodeGroup')
+    node.node_tree = inner
+    material.node_tree.links.new(node.outputs[0], material.node_tree.nodes["Noise Texture"].inputs["Scale"])
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    edits = (lambda: setattr(material.node_tree.nodes["Displacement"].inputs["Scale"], "default_value", 0.2),
+             lambda: setattr(value.outputs[0], "default_value", 3.0),
+             lambda: [fn(bpy.context.scene, None) for fn in list(bpy.app.handlers.undo_pre)])
+    for edit, said in zip(edits, ("edit of the material 'Rock'", "edit of the material 'Rock'", "an undo")):
+        ctx, op = _Context(bpy), _operator(bpy)
+        assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+        assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+        assert _twin_temporary(bpy)
+        edit()
+        result, ticks = {'RUNNING_MODAL'}, 0
+        while result == {'RUNNING_MODAL'} and ticks < 5:
+            result, ticks = op.modal(ctx, _event('TIMER')), ticks + 1
+        assert result == {'CANCELLED'}, ticks
+        assert _twin_temporary(bpy) == [] and _our_handlers(bpy) == 0
+        warnings = [text for kinds, text in op.reports if 'WARNING' in kinds]
+        assert len(warnings) == 1 and said in warnings[0], warnings
+        assert tuple(image.size) == (64, 64) and np.array_equal(image_rgb(image), before)
 
 
 def _temporary(bpy):
@@ -358,7 +466,7 @@ def _tick(op, ctx, until):
 def test_modal_bake_selected_reports_progress_per_object(bpy, tmp_path, monkeypatch):
     from displaced_normals.operators import bake_selected as module
     from displaced_normals.operators.bridge import status
-    monkeypatch.setattr(module.single, "synchronous", lambda context: False)
+    monkeypatch.setattr(module.single, "synchronous", lambda context, objects=None: False)
     _three_grids(bpy)
     props = bpy.context.scene.displaced_normals
     props.width, props.height, props.filepath = 256, 128, str(tmp_path / "m_{object}.png")
@@ -384,7 +492,7 @@ def test_modal_bake_selected_reports_progress_per_object(bpy, tmp_path, monkeypa
 
 def test_escape_in_bake_selected_keeps_the_finished_objects(bpy, tmp_path, monkeypatch):
     from displaced_normals.operators import bake_selected as module
-    monkeypatch.setattr(module.single, "synchronous", lambda context: False)
+    monkeypatch.setattr(module.single, "synchronous", lambda context, objects=None: False)
     a, b, c = _three_grids(bpy)
     props = bpy.context.scene.displaced_normals
     props.width = props.height = 32
@@ -445,7 +553,7 @@ def test_a_file_save_during_bake_selected_of_a_node_group_keeps_the_finished_obj
 
 def test_bake_selected_refusal_starts_nothing(bpy, tmp_path, monkeypatch):
     from displaced_normals.operators import bake_selected as module
-    monkeypatch.setattr(module.single, "synchronous", lambda context: False)
+    monkeypatch.setattr(module.single, "synchronous", lambda context, objects=None: False)
     _three_grids(bpy)
     bpy.context.scene.displaced_normals.filepath = str(tmp_path / "one.png")
     ctx, op = _Context(bpy), _selected_operator(bpy)
