@@ -724,6 +724,28 @@ def _neighbour_rates(stencil, displacement, scale, want_offsets):
     offsets, heights = _displacement.evaluate(displacement, stencil.centre, scale, heights=True)
     offsets = offsets.T
     finite = np.isfinite(offsets).all(axis=0)
+    compiled = None if stencil.surface is None else stencil.surface.kernels.bake
+    if compiled is not None:
+        # core.compiled.surface.neighbour_rates: _rows_kept, _turned and the rates below in one pass
+        raw, found = _compiled_differences(stencil, offsets, compiled)
+        good = found[0] & found[1]
+        by_normal, by_uv = stencil.sensitivity or sensitivities(stencil.surface, stencil.centre.soup, displacement,
+                                                                scale, stencil.size)
+        rates = [np.zeros((3, k)), np.zeros((3, k))]
+        keep = np.empty(k, dtype=bool)
+        compiled.neighbour_rates(raw, good, np.ascontiguousarray(stencil.base_normal),
+                                 *stencil.base_differences,
+                                 *(np.ascontiguousarray(d.normal) for d in stencil.directions),
+                                 np.ascontiguousarray(np.broadcast_to(stencil.step, (2, k)), dtype=np.float64),
+                                 np.empty(0) if heights is None else np.ascontiguousarray(heights, dtype=np.float64),
+                                 k if stencil.ghosts is None else stencil.ghosts, float(by_normal), float(by_uv),
+                                 NEIGHBOUR_ANGLE, DEGENERATE, *rates, *stencil.base_differences, keep)
+        rest = np.flatnonzero(~keep if stencil.wanted is None else ~keep & stencil.wanted)
+        for axis in (0, 1):
+            if rest.size:
+                rates[axis][:, rest] = _subset_difference(stencil, displacement, scale, axis, rest, 0.5).T
+            rates[axis][:, ~finite] = np.nan
+        return (offsets if want_offsets else None), rates
     found = _neighbour_differences(stencil, offsets)
     good = found[0][1] & found[1][1]
     if good.any():
@@ -836,23 +858,18 @@ def _neighbour_differences(stencil, offsets):
     differences of the base points (the row's step) and of the base normals (the row's turn).
     The values are laid on the tile's grid (NaN where no finite point is), so that a row is a
     shifted view of it."""
+    compiled = None if stencil.surface is None else stencil.surface.kernels.bake
+    if compiled is not None:
+        differences, good = _compiled_differences(stencil, offsets, compiled)
+        return [(differences[a, 6:9], good[a], differences[a, :3], differences[a, 3:6]) for a in (0, 1)]
     P, (H, W) = NEIGHBOURS, stencil.shape
     rows, cols = np.divmod(stencil.cell, W)
-    values = np.concatenate([stencil.base, stencil.base_normal, offsets,
-                             (stencil.centre.uv * np.asarray(stencil.size, dtype=np.float64)).T])
+    values = _row_values(stencil, offsets)
+    seams = stencil.ghosts is not None and stencil.ghosts < len(stencil.centre)
     grid = np.full((values.shape[0], H + 2 * P, W + 2 * P), np.nan)
     grid.reshape(values.shape[0], -1)[:, (rows + P) * (W + 2 * P) + cols + P] = np.where(
         np.isfinite(values).all(axis=0), values, np.nan)
     centre = grid[:, P:P + H, P:P + W]
-    seams = stencil.ghosts is not None and stencil.ghosts < len(stencil.centre)
-    compiled = None if stencil.surface is None else stencil.surface.kernels.bake
-    if compiled is not None:
-        # core.compiled.surface.neighbour_differences, its compiled twin
-        k = rows.size
-        differences, good = np.empty((2, 9, k)), np.empty((2, k), dtype=bool)
-        compiled.neighbour_differences(grid, rows, cols, P, seams, NEIGHBOUR_BEND, NEIGHBOUR_UV, NEIGHBOUR_ANGLE,
-                                       CONVERGENCE, np.array(SIXTH_ORDER), np.array(FOURTH_ORDER), differences, good)
-        return [(differences[a, 6:9], good[a], differences[a, :3], differences[a, 3:6]) for a in (0, 1)]
     out = []
     with np.errstate(invalid="ignore", over="ignore"):
         for axis in (0, 1):
@@ -865,9 +882,10 @@ def _neighbour_differences(stencil, offsets):
             for m in (1, -1, P, -P):
                 beside = shifted(m)
                 bend = beside[:3] - centre[:3] - m * step
-                good &= _dot(bend, bend) <= (NEIGHBOUR_BEND * m) ** 2 * (length * length)
+                good &= _dot(bend, bend) <= NEIGHBOUR_BEND * NEIGHBOUR_BEND * (m * m) * (length * length)
                 if seams:
-                    good &= np.hypot(*(beside[9:] - centre[9:])) <= NEIGHBOUR_UV * abs(m)
+                    du, dv = beside[9:] - centre[9:]
+                    good &= du * du + dv * dv <= NEIGHBOUR_UV * NEIGHBOUR_UV * (m * m)
             # (a texel between without a finite value leaves the differences NaN: not converged)
             sixth = sum(w * d for w, d in zip(SIXTH_ORDER, spans))
             fourth = sum(w * d[6:9] for w, d in zip(FOURTH_ORDER, spans))
@@ -876,6 +894,27 @@ def _neighbour_differences(stencil, offsets):
             sixth = np.take(sixth.reshape(9, -1), stencil.cell, axis=1)
             out.append((sixth[6:9], picked, sixth[:3], sixth[3:6]))
     return out
+
+
+def _row_values(stencil, offsets):
+    """(11, k): the points' base points, base normals, offsets and UVs in texels."""
+    return np.concatenate([stencil.base, stencil.base_normal, offsets,
+                           (stencil.centre.uv * np.asarray(stencil.size, dtype=np.float64)).T])
+
+
+def _compiled_differences(stencil, offsets, compiled):
+    """:func:`_neighbour_differences` by its compiled twin (core.compiled.surface.
+    neighbour_differences, which lays the values on the tile's grid side by side): the
+    differences (2, 9, k: x and y; the base points', the base normals', the offsets') and
+    whether they hold (2, k)."""
+    rows, cols = np.divmod(stencil.cell, stencil.shape[1])
+    k = rows.size
+    differences, good = np.empty((2, 9, k)), np.empty((2, k), dtype=bool)
+    seams = stencil.ghosts is not None and stencil.ghosts < len(stencil.centre)
+    compiled.neighbour_differences(_row_values(stencil, offsets), rows, cols, tuple(stencil.shape), NEIGHBOURS,
+                                   seams, NEIGHBOUR_BEND, NEIGHBOUR_UV, NEIGHBOUR_ANGLE, CONVERGENCE,
+                                   np.array(SIXTH_ORDER), np.array(FOURTH_ORDER), differences, good)
+    return differences, good
 
 
 def _converged(sixth, fourth, second, length):

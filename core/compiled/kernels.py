@@ -607,6 +607,7 @@ from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are
     followable,
     height_coefficients,
     neighbour_differences,
+    neighbour_rates,
     neighbour_means,
     normal_pairs,
     smooth_frames,

@@ -486,15 +486,25 @@ def displaced_curvature(normal, tangents, second, turns, turned, curved, values,
 
 
 @numba.njit(**_JIT)
-def neighbour_differences(grid, rows, cols, reach, seams, bend, uv_limit, angle, convergence, sixth_w, fourth_w,
-                          differences, good):
-    """core.smooth._neighbour_differences on the tile's grid ``grid`` (11, H + 2 reach, W + 2
-    reach) of base points, base normals, offsets and texel UVs (NaN where no finite point is):
+def neighbour_differences(values, rows, cols, shape, reach, seams, bend, uv_limit, angle, convergence, sixth_w,
+                          fourth_w, differences, good):
+    """core.smooth._neighbour_differences of the points' ``values`` (11, k: base points, base
+    normals, offsets and texel UVs) laid on the tile's grid (``shape`` (H, W); the values side
+    by side in a grid (H + 2 reach, W + 2 reach, 11), NaN where no finite point is):
     for each point i at (rows[i], cols[i]) of the tile and each axis (x, y), the sixth-order
     differences of the first 9 channels along its row into ``differences`` (2, 9, k), and
     whether they hold into ``good`` (2, k) (the neighbours the surface's, within ``bend`` of
     the row's step and ``uv_limit`` texels of UV per texel when ``seams``; the estimated error
     within ``angle`` of the step: core.smooth._converged)."""
+    channels = values.shape[0]
+    grid = np.full((shape[0] + 2 * reach, shape[1] + 2 * reach, channels), np.nan)
+    for i in range(rows.size):
+        finite = True
+        for ch in range(channels):
+            finite = finite and np.isfinite(values[ch, i])
+        if finite:
+            for ch in range(channels):
+                grid[rows[i] + reach, cols[i] + reach, ch] = values[ch, i]
     spans = np.empty((3, 9))
     for i in range(rows.size):
         r, c = rows[i] + reach, cols[i] + reach
@@ -502,22 +512,22 @@ def neighbour_differences(grid, rows, cols, reach, seams, bend, uv_limit, angle,
             dr, dc = (0, 1) if axis == 0 else (1, 0)
             for m in range(1, 4):
                 for ch in range(9):
-                    spans[m - 1, ch] = grid[ch, r + m * dr, c + m * dc] - grid[ch, r - m * dr, c - m * dc]
+                    spans[m - 1, ch] = grid[r + m * dr, c + m * dc, ch] - grid[r - m * dr, c - m * dc, ch]
             sx, sy, sz = 0.5 * spans[0, 0], 0.5 * spans[0, 1], 0.5 * spans[0, 2]
             length2 = sx * sx + sy * sy + sz * sz
             length = np.sqrt(length2)
             ok = length > 0
             for m in (1, -1, reach, -reach):
-                bx = grid[0, r + m * dr, c + m * dc] - grid[0, r, c] - m * sx
-                by = grid[1, r + m * dr, c + m * dc] - grid[1, r, c] - m * sy
-                bz = grid[2, r + m * dr, c + m * dc] - grid[2, r, c] - m * sz
+                bx = grid[r + m * dr, c + m * dc, 0] - grid[r, c, 0] - m * sx
+                by = grid[r + m * dr, c + m * dc, 1] - grid[r, c, 1] - m * sy
+                bz = grid[r + m * dr, c + m * dc, 2] - grid[r, c, 2] - m * sz
                 # (NaN, a neighbour without a value, fails the test)
-                if not (bx * bx + by * by + bz * bz <= (bend * m) ** 2 * length2):
+                if not (bx * bx + by * by + bz * bz <= bend * bend * (m * m) * length2):
                     ok = False
                 if seams:
-                    du = grid[9, r + m * dr, c + m * dc] - grid[9, r, c]
-                    dv = grid[10, r + m * dr, c + m * dc] - grid[10, r, c]
-                    if not (np.hypot(du, dv) <= uv_limit * abs(m)):
+                    du = grid[r + m * dr, c + m * dc, 9] - grid[r, c, 9]
+                    dv = grid[r + m * dr, c + m * dc, 10] - grid[r, c, 10]
+                    if not (du * du + dv * dv <= uv_limit * uv_limit * (m * m)):
                         ok = False
             for ch in range(9):
                 differences[axis, ch, i] = (sixth_w[0] * spans[0, ch] + sixth_w[1] * spans[1, ch]
@@ -533,6 +543,92 @@ def neighbour_differences(grid, rows, cols, reach, seams, bend, uv_limit, angle,
             bound = angle * length
             converged = (a <= bound) or ((a * a <= bound * b) and (a <= convergence * b))
             good[axis, i] = ok and converged
+
+
+@numba.njit(**_JIT)
+def neighbour_rates(differences, good, normal, own_x, own_y, turn_x, turn_y, step, heights, ghosts, by_normal, by_uv,
+                    angle, degenerate, rate_x, rate_y, base_x, base_y, keep):
+    """core.smooth._rows_kept, _turned and the rates of _neighbour_rates, per point: of the
+    points ``good`` (k,) whose rows are complete, those whose rows' differences stand for their
+    own steps into ``keep`` (k,); for them, the offsets' differences and the rows' steps turned
+    onto the base normal, times ``2 h`` of the axis, into ``rate_x``, ``rate_y`` and the base's
+    differences ``base_x``, ``base_y`` (3, k each, in place). ``differences`` (2, 9, k): the
+    rows' sixth-order differences (neighbour_differences: the base points', the base normals',
+    the offsets'); ``normal`` (3, k) the base normals; ``own_x``, ``own_y`` the base's differences (3, k: 2 h times its derivatives,
+    h = ``step``, (2, k)), ``turn_x``, ``turn_y`` (k, 3) the base normal's moves; ``heights`` (k,) the
+    heights of a height source (empty otherwise); points from ``ghosts`` on are across a seam."""
+    k = good.size
+    has_heights = heights.size == k
+    o = np.empty((2, 3))
+    t = np.empty((2, 3))
+    steps = np.empty((2, 3))
+    diffs = np.empty((2, 3))
+    for i in range(k):
+        keep[i] = False
+        if not good[i]:
+            continue
+        for j in range(3):
+            o[0, j] = own_x[j, i] / (2.0 * step[0, i])
+            o[1, j] = own_y[j, i] / (2.0 * step[1, i])
+            t[0, j] = turn_x[i, j] / (2.0 * step[0, i])
+            t[1, j] = turn_y[i, j] / (2.0 * step[1, i])
+        g00 = o[0, 0] * o[0, 0] + o[0, 1] * o[0, 1] + o[0, 2] * o[0, 2]
+        g01 = o[0, 0] * o[1, 0] + o[0, 1] * o[1, 1] + o[0, 2] * o[1, 2]
+        g11 = o[1, 0] * o[1, 0] + o[1, 1] * o[1, 1] + o[1, 2] * o[1, 2]
+        det = g00 * g11 - g01 * g01
+        if not (abs(det) > degenerate * (g00 * g11)):
+            continue
+        inv = 1.0 / det
+        ok = True
+        for axis in range(2):
+            r0 = r1 = 0.0
+            for j in range(3):
+                steps[axis, j] = differences[axis, j, i]
+                r0 += o[0, j] * steps[axis, j]
+                r1 += o[1, j] * steps[axis, j]
+            a = (g11 * r0 - g01 * r1) * inv
+            b = (g00 * r1 - g01 * r0) * inv
+            gap2 = 0.0
+            length2 = 0.0
+            for j in range(3):
+                gap = a * t[0, j] + b * t[1, j] - differences[axis, 3 + j, i]
+                d = differences[axis, 6 + j, i]
+                if has_heights:
+                    d = d + heights[i] * gap
+                diffs[axis, j] = d
+                gap2 += gap * gap
+                length2 += steps[axis, j] * steps[axis, j]
+            lag = 0.0 if i >= ghosts else np.sqrt((a - (axis == 0)) ** 2 + (b - (axis == 1)) ** 2)
+            if not (by_normal * np.sqrt(gap2) + by_uv * lag <= angle * np.sqrt(length2)):
+                ok = False
+        if not ok:
+            continue
+        # the least rotation taking the rows' plane (on the side of the base normal) to it
+        nx, ny, nz = normal[0, i], normal[1, i], normal[2, i]
+        px = steps[0, 1] * steps[1, 2] - steps[0, 2] * steps[1, 1]
+        py = steps[0, 2] * steps[1, 0] - steps[0, 0] * steps[1, 2]
+        pz = steps[0, 0] * steps[1, 1] - steps[0, 1] * steps[1, 0]
+        side = px * nx + py * ny + pz * nz
+        norm = np.sqrt(px * px + py * py + pz * pz)
+        sign = 1.0 if side > 0 else (-1.0 if side < 0 else (0.0 if side == 0 else np.nan))
+        px, py, pz = px * sign / norm, py * sign / norm, pz * sign / norm
+        ax, ay, az = py * nz - pz * ny, pz * nx - px * nz, px * ny - py * nx
+        c = px * nx + py * ny + pz * nz
+        factor = 1.0 / max(1.0 + c, degenerate)
+        keep[i] = True
+        for axis in range(2):
+            twice = 2.0 * step[axis, i]
+            rate = rate_x if axis == 0 else rate_y
+            base = base_x if axis == 0 else base_y
+            for which in range(2):
+                vx, vy, vz = (steps[axis, 0], steps[axis, 1], steps[axis, 2]) if which == 0 else \
+                    (diffs[axis, 0], diffs[axis, 1], diffs[axis, 2])
+                dot = ax * vx + ay * vy + az * vz
+                wx = vx * c + (ay * vz - az * vy) + ax * dot * factor
+                wy = vy * c + (az * vx - ax * vz) + ay * dot * factor
+                wz = vz * c + (ax * vy - ay * vx) + az * dot * factor
+                target = base if which == 0 else rate
+                target[0, i], target[1, i], target[2, i] = twice * wx, twice * wy, twice * wz
 
 
 @numba.njit(**_JIT)

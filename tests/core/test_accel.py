@@ -103,13 +103,14 @@ def test_the_compiled_neighbour_differences_give_the_numpy_ones(monkeypatch):
     import types
 
     from displaced_normals.core import smooth
-    original = smooth._neighbour_differences
+    original = smooth._compiled_differences
     seen = {"tiles": 0, "kept": 0, "points": 0}
 
-    def both(stencil, offsets):
-        fast = original(stencil, offsets)
+    def both(stencil, offsets, compiled):
+        differences, good = original(stencil, offsets, compiled)
+        fast = [(differences[a, 6:9], good[a], differences[a, :3], differences[a, 3:6]) for a in (0, 1)]
         numpy_surface = types.SimpleNamespace(kernels=types.SimpleNamespace(bake=None))
-        slow = original(dataclasses.replace(stencil, surface=numpy_surface), offsets)
+        slow = smooth._neighbour_differences(dataclasses.replace(stencil, surface=numpy_surface), offsets)
         for (d, g, s, t), (d2, g2, s2, t2) in zip(fast, slow):
             assert np.array_equal(g, g2)
             for a, b in ((d, d2), (s, s2), (t, t2)):
@@ -119,14 +120,55 @@ def test_the_compiled_neighbour_differences_give_the_numpy_ones(monkeypatch):
             seen["kept"] += int(g.sum())
             seen["points"] += g.size
         seen["tiles"] += 1
-        return fast
-    monkeypatch.setattr(smooth, "_neighbour_differences", both)
+        return differences, good
+    monkeypatch.setattr(smooth, "_compiled_differences", both)
     soup = island_sphere(32, 16)[0]
     function = PointFunction(lambda P, N, u, v: 0.03 * np.sin(9 * P[:, 0]) * np.cos(7 * u))
     accel.prepare(function, accel.COMPILE_EXPRESSIONS_FROM, ALL_KINDS)
     result = bake(soup, function, BakeSettings(width=160, height=160, margin_type="ADJACENT_FACES", tile=48))
     assert result.path.startswith("numba")
     assert seen["tiles"] > 4 and 0.5 * seen["points"] < seen["kept"] < seen["points"]
+
+
+@pytest.mark.bake_path("numba")
+@pytest.mark.parametrize("height", [False, True])
+def test_the_compiled_neighbour_rates_give_the_numpy_ones(monkeypatch, height):
+    """core.compiled.surface.neighbour_rates (the rows kept, turned, as rates) against
+    core.smooth's numpy path on every tile of a compiled bake (a source without derivatives, an
+    offset and a height, baked margins): the same texels kept, the rates and the base's
+    differences within 1e-12 of their size."""
+    import dataclasses
+    import types
+
+    from displaced_normals.core import smooth
+    original = smooth._neighbour_rates
+    seen = {"tiles": 0}
+
+    def both(stencil, displacement, scale, want_offsets):
+        numpy_surface = types.SimpleNamespace(kernels=types.SimpleNamespace(bake=None))
+        copy = dataclasses.replace(stencil, surface=numpy_surface,
+                                   base_differences=[d.copy() for d in stencil.base_differences])
+        if copy.sensitivity is None:
+            copy.sensitivity = smooth.sensitivities(stencil.surface, stencil.centre.soup, displacement, scale,
+                                                    stencil.size)
+        slow = original(copy, displacement, scale, want_offsets)
+        fast = original(stencil, displacement, scale, want_offsets)
+        for a, b in list(zip(fast[1], slow[1])) + list(zip(stencil.base_differences, copy.base_differences)):
+            finite = np.isfinite(b)
+            assert np.array_equal(finite, np.isfinite(a))
+            assert np.abs(a[finite] - b[finite]).max(initial=0) <= 1e-12 * (1 + np.abs(b[finite]).max(initial=0))
+        seen["tiles"] += 1
+        return fast
+    monkeypatch.setattr(smooth, "_neighbour_rates", both)
+    soup = island_sphere(32, 16)[0]
+    if height:
+        function = PointFunction(lambda P, N, u, v: 0.03 * np.sin(9 * P[:, 0]) * np.cos(7 * u))
+    else:
+        function = PointFunction(lambda P, N, u, v: 0.02 * np.stack([np.sin(8 * P[:, 1]), np.cos(5 * v),
+                                                                     P[:, 0] * P[:, 2]], 1))
+    accel.prepare(function, accel.COMPILE_EXPRESSIONS_FROM, ALL_KINDS)
+    result = bake(soup, function, BakeSettings(width=160, height=160, margin_type="ADJACENT_FACES", tile=48))
+    assert result.path.startswith("numba") and seen["tiles"] > 4
 
 
 @pytest.mark.bake_path("both")
