@@ -497,7 +497,7 @@ def test_two_slots_one_without_displacement(both):
 
 # ----------------------------------------------------------------------------- Cycles' render path
 
-def test_true_displacement_matches_cycles_selected_to_active(scene, monkeypatch):
+def test_true_displacement_matches_cycles_selected_to_active(both, monkeypatch):
     """Our bake of the material's displacement against Cycles' own render path: a copy
     subdivided by Catmull-Clark, its material displacing for real (Displacement Only),
     baked Selected to Active onto the low-poly sphere.
@@ -506,7 +506,7 @@ def test_true_displacement_matches_cycles_selected_to_active(scene, monkeypatch)
     low-poly's shading normals (step 4), Cycles' the Catmull-Clark limit surface, whose
     normals ripple with the mesh. On a 32 x 16 sphere that alone costs 0.35 degree mean
     (growing toward the poles); on this 64 x 32 one 0.07 (measured, bpy 5.3)."""
-    bpy = scene
+    bpy = both
     import cycles_reference as ref
     low = ref.build_low_poly(bpy, 64, 32, radial_normals=True)
     t = Tree(bpy, "True", low)
