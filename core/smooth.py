@@ -73,6 +73,8 @@ DEGENERATE = 1e-9
 STEPS = {"float32": (1e-3, 0.25), "float64": (1e-7, 1.0 / 64.0)}
 # texels evaluated at a time: the temporaries of a chunk fit in a processor's cache
 CHUNK = 4096
+# rows of the per-triangle table written at a time (SmoothSurface: 4 MB of it)
+_TABLE_BLOCK = 8192
 # texels whose moved points a differenced source is called on at a time (bounds the memory)
 POINT_CHUNK = 16384
 # where an exact derivative is not finite (a kink), the fraction of the stencil's direction
@@ -235,28 +237,23 @@ class SmoothSurface:
         """The (t, rows) table, written column by column (the compiled height coefficients and
         shape operators: core.compiled.surface); sets ``curved``."""
         t = len(soup)
-        table = np.empty((t, rows))
-
-        def put(name, value):
-            table[:, self.layout[name][0]] = value
-        put("P0", P[:, 0])
-        put("dP1", P[:, 1] - P[:, 0])
-        put("dP2", P[:, 2] - P[:, 0])
-        put("n0", n[:, 0])
-        put("dn1", n[:, 1] - n[:, 0])
-        put("dn2", n[:, 2] - n[:, 0])
         cubic, quadratic = np.empty((10, t)), np.empty((6, t))
         self.kernels.bake.height_coefficients(np.ascontiguousarray(P), np.ascontiguousarray(n), *_VANDERMONDE, cubic,
                                               quadratic)
-        put("cubic", cubic.T)
-        put("quadratic", quadratic.T)
-        put("face", _face_normals(P, setup.winding))
         shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index)
-        put("shape", shape.reshape(t, 9))
-        put("u", u)
-        put("w", w)
-        put("f", f)
-        put("jacobian", _texel_jacobian(setup).reshape(6, t).T)
+        columns = {"P0": P[:, 0], "dP1": lambda s: P[s, 1] - P[s, 0], "dP2": lambda s: P[s, 2] - P[s, 0],
+                   "n0": n[:, 0], "dn1": lambda s: n[s, 1] - n[s, 0], "dn2": lambda s: n[s, 2] - n[s, 0],
+                   "cubic": cubic.T, "quadratic": quadratic.T, "face": _face_normals(P, setup.winding),
+                   "shape": shape.reshape(t, 9), "u": u, "w": w, "f": f,
+                   "jacobian": _texel_jacobian(setup).reshape(6, t).T}
+        table = np.empty((t, rows))
+        # a block of rows at a time, every column of it while it is in the cache (a column at a
+        # time over the whole table passed over its memory once per column)
+        for lo in range(0, t, _TABLE_BLOCK):
+            part = slice(lo, min(lo + _TABLE_BLOCK, t))
+            block = table[part]
+            for name, value in columns.items():
+                block[:, self.layout[name][0]] = value(part) if callable(value) else value[part]
         self.curved = area
         return table
 
