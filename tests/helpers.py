@@ -183,3 +183,25 @@ def assert_same_maps(compiled, reference, tolerance=PATHS_TOLERANCE):
         if name == "curvature":
             difference /= np.maximum(np.abs(reference.maps[name]), 1.0)
         assert difference.max() <= tolerance, (name, float(difference.max()), int((difference > tolerance).sum()))
+
+
+def math_node(tree, op, a=None, b=None):
+    """A Math node ``op`` in the node tree ``tree`` of the sockets or numbers ``a`` and ``b``
+    (None: left as they are): its output socket."""
+    n = tree.nodes.new('ShaderNodeMath')
+    n.operation = op
+    for i, x in enumerate((a, b)):
+        if x is None:
+            continue
+        if isinstance(x, (int, float)):
+            n.inputs[i].default_value = x
+        else:
+            tree.links.new(x, n.inputs[i])
+    return n.outputs[0]
+
+
+def xyz_node(tree, vector_socket):
+    """A Separate XYZ node of ``vector_socket`` in ``tree``: its outputs."""
+    sep = tree.nodes.new('ShaderNodeSeparateXYZ')
+    tree.links.new(vector_socket, sep.inputs[0])
+    return sep.outputs

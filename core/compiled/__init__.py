@@ -235,14 +235,15 @@ def _warm_smooth(k):
     for step in (None, smooth.STEPS["float32"]):
         smooth.make_stencil(surface, soup, tri, bary, uv, (4, 4), step)
     differences, good = np.empty((2, 9, 1)), np.empty((2, 1), dtype=bool)
-    k.neighbour_differences(np.zeros((11, 1)), np.zeros(1, np.intp), np.zeros(1, np.intp), (1, 1), smooth.NEIGHBOURS, True,
-                            smooth.NEIGHBOUR_BEND, smooth.NEIGHBOUR_UV, smooth.NEIGHBOUR_ANGLE, smooth.CONVERGENCE,
-                            np.array(smooth.SIXTH_ORDER), np.array(smooth.FOURTH_ORDER), differences, good)
+    k.neighbour_differences(np.zeros((11, 1)), np.zeros(1, np.intp), np.zeros(1, np.intp), (1, 1), smooth.NEIGHBOURS,
+                            True, smooth.NEIGHBOUR_BEND, smooth.NEIGHBOUR_UV, smooth.NEIGHBOUR_ANGLE,
+                            smooth.CONVERGENCE, np.array(smooth.SIXTH_ORDER), np.array(smooth.FOURTH_ORDER),
+                            differences, good)
     v3, n3 = np.zeros((3, 1)), np.zeros((1, 3))
     for heights in (np.zeros(0), np.zeros(1)):  # an offset source and a height source
-        k.neighbour_rates(np.zeros((2, 9, 1)), np.ones(1, dtype=bool), v3, v3, v3.copy(), n3, n3, np.ones((2, 1)), heights,
-                          1, 0.0, 0.0, smooth.NEIGHBOUR_ANGLE, smooth.DEGENERATE, v3.copy(), v3.copy(), v3.copy(),
-                          v3.copy(), np.empty(1, dtype=bool))
+        k.neighbour_rates(np.zeros((2, 9, 1)), np.ones(1, dtype=bool), v3, v3, v3.copy(), n3, n3, np.ones((2, 1)),
+                          heights, 1, 0.0, 0.0, smooth.NEIGHBOUR_ANGLE, smooth.DEGENERATE, v3.copy(), v3.copy(),
+                          v3.copy(), v3.copy(), np.empty(1, dtype=bool))
     from .. import smooth_curvature
     from ..expression import compile_expression
     for text in ("0.01 * Px", "0, 0, 0.01 * Px"):  # a height and an offset

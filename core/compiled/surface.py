@@ -554,11 +554,11 @@ def neighbour_rates(differences, good, normal, own_x, own_y, turn_x, turn_y, ste
     onto the base normal, times ``2 h`` of the axis, into ``rate_x``, ``rate_y`` and the base's
     differences ``base_x``, ``base_y`` (3, k each, in place). ``differences`` (2, 9, k): the
     rows' sixth-order differences (neighbour_differences: the base points', the base normals',
-    the offsets'); ``normal`` (3, k) the base normals; ``own_x``, ``own_y`` the base's differences (3, k: 2 h times its derivatives,
-    h = ``step``, (2, k)), ``turn_x``, ``turn_y`` (k, 3) the base normal's moves; ``heights`` (k,) the
-    heights of a height source (empty otherwise); points from ``ghosts`` on are across a seam."""
+    the offsets'); ``normal`` (3, k) the base normals; ``own_x``, ``own_y`` the base's differences
+    (3, k: 2 h times its derivatives, h = ``step``, (2, k)), ``turn_x``, ``turn_y`` (k, 3) the base
+    normal's moves; ``heights`` (k,) the heights of a height source (empty otherwise); points
+    from ``ghosts`` on are across a seam."""
     k = good.size
-    has_heights = heights.size == k
     o = np.empty((2, 3))
     t = np.empty((2, 3))
     steps = np.empty((2, 3))
@@ -572,63 +572,78 @@ def neighbour_rates(differences, good, normal, own_x, own_y, turn_x, turn_y, ste
             o[1, j] = own_y[j, i] / (2.0 * step[1, i])
             t[0, j] = turn_x[i, j] / (2.0 * step[0, i])
             t[1, j] = turn_y[i, j] / (2.0 * step[1, i])
-        g00 = o[0, 0] * o[0, 0] + o[0, 1] * o[0, 1] + o[0, 2] * o[0, 2]
-        g01 = o[0, 0] * o[1, 0] + o[0, 1] * o[1, 1] + o[0, 2] * o[1, 2]
-        g11 = o[1, 0] * o[1, 0] + o[1, 1] * o[1, 1] + o[1, 2] * o[1, 2]
-        det = g00 * g11 - g01 * g01
-        if not (abs(det) > degenerate * (g00 * g11)):
-            continue
-        inv = 1.0 / det
-        ok = True
-        for axis in range(2):
-            r0 = r1 = 0.0
-            for j in range(3):
-                steps[axis, j] = differences[axis, j, i]
-                r0 += o[0, j] * steps[axis, j]
-                r1 += o[1, j] * steps[axis, j]
-            a = (g11 * r0 - g01 * r1) * inv
-            b = (g00 * r1 - g01 * r0) * inv
-            gap2 = 0.0
-            length2 = 0.0
-            for j in range(3):
-                gap = a * t[0, j] + b * t[1, j] - differences[axis, 3 + j, i]
-                d = differences[axis, 6 + j, i]
-                if has_heights:
-                    d = d + heights[i] * gap
-                diffs[axis, j] = d
-                gap2 += gap * gap
-                length2 += steps[axis, j] * steps[axis, j]
-            lag = 0.0 if i >= ghosts else np.sqrt((a - (axis == 0)) ** 2 + (b - (axis == 1)) ** 2)
-            if not (by_normal * np.sqrt(gap2) + by_uv * lag <= angle * np.sqrt(length2)):
-                ok = False
-        if not ok:
-            continue
-        # the least rotation taking the rows' plane (on the side of the base normal) to it
-        nx, ny, nz = normal[0, i], normal[1, i], normal[2, i]
-        px = steps[0, 1] * steps[1, 2] - steps[0, 2] * steps[1, 1]
-        py = steps[0, 2] * steps[1, 0] - steps[0, 0] * steps[1, 2]
-        pz = steps[0, 0] * steps[1, 1] - steps[0, 1] * steps[1, 0]
-        side = px * nx + py * ny + pz * nz
-        norm = np.sqrt(px * px + py * py + pz * pz)
-        sign = 1.0 if side > 0 else (-1.0 if side < 0 else (0.0 if side == 0 else np.nan))
-        px, py, pz = px * sign / norm, py * sign / norm, pz * sign / norm
-        ax, ay, az = py * nz - pz * ny, pz * nx - px * nz, px * ny - py * nx
-        c = px * nx + py * ny + pz * nz
-        factor = 1.0 / max(1.0 + c, degenerate)
-        keep[i] = True
-        for axis in range(2):
-            twice = 2.0 * step[axis, i]
-            rate = rate_x if axis == 0 else rate_y
-            base = base_x if axis == 0 else base_y
-            for which in range(2):
-                vx, vy, vz = (steps[axis, 0], steps[axis, 1], steps[axis, 2]) if which == 0 else \
-                    (diffs[axis, 0], diffs[axis, 1], diffs[axis, 2])
-                dot = ax * vx + ay * vy + az * vz
-                wx = vx * c + (ay * vz - az * vy) + ax * dot * factor
-                wy = vy * c + (az * vx - ax * vz) + ay * dot * factor
-                wz = vz * c + (ax * vy - ay * vx) + az * dot * factor
-                target = base if which == 0 else rate
-                target[0, i], target[1, i], target[2, i] = twice * wx, twice * wy, twice * wz
+        if _rows_stand(differences, i, o, t, heights, i >= ghosts, by_normal, by_uv, angle, degenerate, steps, diffs):
+            keep[i] = True
+            _turned_rates(steps, diffs, normal[0, i], normal[1, i], normal[2, i], 2.0 * step[0, i],
+                          2.0 * step[1, i], degenerate, i, rate_x, rate_y, base_x, base_y)
+
+
+@numba.njit(**_JIT)
+def _rows_stand(differences, i, o, t, heights, ghost, by_normal, by_uv, angle, degenerate, steps, diffs):
+    """core.smooth._rows_kept at point i (``o``, ``t``: its own steps and normal turns per unit,
+    (2, 3) each): whether its rows stand for its own steps; their steps and the offsets'
+    differences (corrected for a height's normal turn) into ``steps`` and ``diffs`` (2, 3)."""
+    g00 = o[0, 0] * o[0, 0] + o[0, 1] * o[0, 1] + o[0, 2] * o[0, 2]
+    g01 = o[0, 0] * o[1, 0] + o[0, 1] * o[1, 1] + o[0, 2] * o[1, 2]
+    g11 = o[1, 0] * o[1, 0] + o[1, 1] * o[1, 1] + o[1, 2] * o[1, 2]
+    det = g00 * g11 - g01 * g01
+    if not (abs(det) > degenerate * (g00 * g11)):
+        return False
+    inv = 1.0 / det
+    ok = True
+    for axis in range(2):
+        r0 = r1 = 0.0
+        for j in range(3):
+            steps[axis, j] = differences[axis, j, i]
+            r0 += o[0, j] * steps[axis, j]
+            r1 += o[1, j] * steps[axis, j]
+        a = (g11 * r0 - g01 * r1) * inv
+        b = (g00 * r1 - g01 * r0) * inv
+        gap2 = 0.0
+        length2 = 0.0
+        for j in range(3):
+            gap = a * t[0, j] + b * t[1, j] - differences[axis, 3 + j, i]
+            d = differences[axis, 6 + j, i]
+            if heights.size > 0:
+                d = d + heights[i] * gap
+            diffs[axis, j] = d
+            gap2 += gap * gap
+            length2 += steps[axis, j] * steps[axis, j]
+        lag = 0.0 if ghost else np.sqrt((a - (axis == 0)) ** 2 + (b - (axis == 1)) ** 2)
+        if not (by_normal * np.sqrt(gap2) + by_uv * lag <= angle * np.sqrt(length2)):
+            ok = False
+    return ok
+
+
+@numba.njit(**_JIT)
+def _turned_rates(steps, diffs, nx, ny, nz, twice_x, twice_y, degenerate, i, rate_x, rate_y, base_x, base_y):
+    """core.smooth._turned at point i: the rows' steps and differences turned by the least
+    rotation taking the rows' plane (on the side of the base normal n) to n, times ``2 h``, into
+    the point's column of the base's differences and of the rates."""
+    px = steps[0, 1] * steps[1, 2] - steps[0, 2] * steps[1, 1]
+    py = steps[0, 2] * steps[1, 0] - steps[0, 0] * steps[1, 2]
+    pz = steps[0, 0] * steps[1, 1] - steps[0, 1] * steps[1, 0]
+    side = px * nx + py * ny + pz * nz
+    norm = np.sqrt(px * px + py * py + pz * pz)
+    sign = 1.0 if side > 0 else (-1.0 if side < 0 else (0.0 if side == 0 else np.nan))
+    px, py, pz = px * sign / norm, py * sign / norm, pz * sign / norm
+    ax, ay, az = py * nz - pz * ny, pz * nx - px * nz, px * ny - py * nx
+    c = px * nx + py * ny + pz * nz
+    factor = 1.0 / max(1.0 + c, degenerate)
+    for axis in range(2):
+        twice = twice_x if axis == 0 else twice_y
+        for which in range(2):
+            vx, vy, vz = (steps[axis, 0], steps[axis, 1], steps[axis, 2]) if which == 0 else \
+                (diffs[axis, 0], diffs[axis, 1], diffs[axis, 2])
+            dot = ax * vx + ay * vy + az * vz
+            wx = vx * c + (ay * vz - az * vy) + ax * dot * factor
+            wy = vy * c + (az * vx - ax * vz) + ay * dot * factor
+            wz = vz * c + (ax * vy - ay * vx) + az * dot * factor
+            if which == 0:
+                target = base_x if axis == 0 else base_y
+            else:
+                target = rate_x if axis == 0 else rate_y
+            target[0, i], target[1, i], target[2, i] = twice * wx, twice * wy, twice * wz
 
 
 @numba.njit(**_JIT)

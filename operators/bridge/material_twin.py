@@ -225,7 +225,9 @@ class _Twin:
             generated = self._generated
         elif node.bl_idname.startswith('ShaderNodeTex'):
             # Geometry Nodes would read the position into an unlinked Vector: its own value here
-            def generated(socket=next((s for s in node.inputs if s.name == "Vector"), None)):
+            vector = next((s for s in node.inputs if s.name == "Vector"), None)
+
+            def generated(socket=vector):
                 if not self.build:
                     return None
                 holder = self.tree.nodes.new('FunctionNodeInputVector')
@@ -331,24 +333,35 @@ class _Twin:
         if found[0] != 'link':
             raise Untranslatable("the displacement is a constant vector (in world space)")
         _, node, out, path = found
-        inputs = [s for s in node.inputs if s.enabled]
         if node.bl_idname == 'ShaderNodeVectorMath' and node.operation in ('ADD', 'SUBTRACT', 'SCALE'):
-            a = self._offset(inputs[0], path)
-            if node.operation == 'SCALE':
-                if a is None or not self.build:
-                    self._value(node.inputs["Scale"], path)
-                    return a
-                scaled = self.tree.nodes.new('ShaderNodeVectorMath')
-                scaled.operation = 'SCALE'
-                self.tree.links.new(a, scaled.inputs[0])
-                self._feed(scaled.inputs["Scale"], node.inputs["Scale"], path)
-                return scaled.outputs["Vector"]
-            b = self._offset(inputs[1], path)
-            if a is None or b is None or not self.build:
-                if b is not None and node.operation == 'SUBTRACT' and self.build:
-                    return self._vector_math('SCALE_NEGATIVE', b, None)
-                return a if a is not None else b
-            return self._vector_math(node.operation, a, b)
+            return self._offsets_combined(node, path)
+        if node.bl_idname in ('ShaderNodeDisplacement', 'ShaderNodeVectorDisplacement'):
+            return self._displacement_node(node, path)
+        raise Untranslatable(f"the displacement goes through {node.bl_label} '{node.name}' (only Displacement "
+                             "and Vector Displacement nodes, added, subtracted or scaled, have twins)")
+
+    def _offsets_combined(self, node, path):
+        """The offsets of a Vector Math node's Add, Subtract or Scale of offsets."""
+        inputs = [s for s in node.inputs if s.enabled]
+        a = self._offset(inputs[0], path)
+        if node.operation == 'SCALE':
+            if a is None or not self.build:
+                self._value(node.inputs["Scale"], path)
+                return a
+            scaled = self.tree.nodes.new('ShaderNodeVectorMath')
+            scaled.operation = 'SCALE'
+            self.tree.links.new(a, scaled.inputs[0])
+            self._feed(scaled.inputs["Scale"], node.inputs["Scale"], path)
+            return scaled.outputs["Vector"]
+        b = self._offset(inputs[1], path)
+        if a is None or b is None or not self.build:
+            if b is not None and node.operation == 'SUBTRACT' and self.build:
+                return self._vector_math('SCALE_NEGATIVE', b, None)
+            return a if a is not None else b
+        return self._vector_math(node.operation, a, b)
+
+    def _displacement_node(self, node, path):
+        """The object-space offset of a Displacement or Vector Displacement node."""
         inputs = {s.name: s for s in node.inputs}
         if node.bl_idname == 'ShaderNodeDisplacement':
             if node.space != 'OBJECT':
@@ -383,8 +396,6 @@ class _Twin:
             self.tree.links.new(vector.outputs["Vector"], scale.inputs[0])
             self._feed(scale.inputs["Scale"], inputs["Scale"], path)
             return scale.outputs["Vector"]
-        raise Untranslatable(f"the displacement goes through {node.bl_label} '{node.name}' (only Displacement "
-                             "and Vector Displacement nodes, added, subtracted or scaled, have twins)")
 
     def _math(self, operation, a, b, path, first=None):
         """A Math node of the shader inputs ``a`` and ``b`` (None: 0), or of ``first`` and ``b``."""

@@ -165,7 +165,8 @@ class NodeGroupDisplacement:
         mesh.clear_geometry()
         mesh.vertices.add(k)
         # the position attribute itself: MeshVertex.co goes through RNA vertex by vertex
-        mesh.attributes["position"].data.foreach_set("vector", np.ascontiguousarray(positions, dtype=np.float32).ravel())
+        position = np.ascontiguousarray(positions, dtype=np.float32).ravel()
+        mesh.attributes["position"].data.foreach_set("vector", position)
         if "Normal" in self._inputs:
             nattr = mesh.attributes.new(_NORMAL, 'FLOAT_VECTOR', 'POINT')
             nattr.data.foreach_set("vector", np.ascontiguousarray(normals, dtype=np.float32).ravel())

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import ROOT, add_sphere, bake_py, colour_angle_deg, enable_cycles, image_rgb
+from helpers import ROOT, add_sphere, bake_py, colour_angle_deg, enable_cycles, image_rgb, math_node, xyz_node
 
 MEAN_DEG = 0.01
 P99_DEG = 0.1
@@ -102,20 +102,10 @@ class Tree:
         self.nt.links.new(a, b)
 
     def math(self, op, a, b=None):
-        n = self.node('ShaderNodeMath', operation=op)
-        for i, x in enumerate((a, b)):
-            if x is None:
-                continue
-            if isinstance(x, (int, float)):
-                n.inputs[i].default_value = x
-            else:
-                self.link(x, n.inputs[i])
-        return n.outputs[0]
+        return math_node(self.nt, op, a, b)
 
     def xyz(self, socket):
-        sep = self.node('ShaderNodeSeparateXYZ')
-        self.link(socket, sep.inputs[0])
-        return sep.outputs
+        return xyz_node(self.nt, socket)
 
     def combine(self, x, y, z):
         c = self.node('ShaderNodeCombineXYZ')

@@ -12,7 +12,7 @@ All cases are evaluated in one Cycles bake.
 import numpy as np
 import pytest
 
-from helpers import add_sphere, enable_cycles
+from helpers import add_sphere, enable_cycles, math_node, xyz_node
 
 # float32 evaluation on both sides, by Blender's own implementation of each node
 TOLERANCE = 2e-4
@@ -83,20 +83,10 @@ class T:
         return n.outputs["Vector"]
 
     def math(self, op, a, b=None):
-        n = self.node('ShaderNodeMath', operation=op)
-        for i, x in enumerate((a, b)):
-            if x is None:
-                continue
-            if isinstance(x, (int, float)):
-                n.inputs[i].default_value = x
-            else:
-                self.link(x, n.inputs[i])
-        return n.outputs[0]
+        return math_node(self.nt, op, a, b)
 
     def xyz(self, v):
-        s = self.node('ShaderNodeSeparateXYZ')
-        self.link(v, s.inputs[0])
-        return s.outputs
+        return xyz_node(self.nt, v)
 
     @property
     def P(self):
@@ -252,7 +242,8 @@ def converter_cases():
             n = t.node('ShaderNodeClamp', clamp_type=kind)
             t.link(t.math('MULTIPLY', t.xyz(t.P)[0], 3.0), n.inputs["Value"])
             # Range also swaps a minimum above the maximum
-            n.inputs["Min"].default_value, n.inputs["Max"].default_value = (-0.5, 0.7) if kind == 'MINMAX' else (0.7, -0.5)
+            low, high = (-0.5, 0.7) if kind == 'MINMAX' else (0.7, -0.5)
+            n.inputs["Min"].default_value, n.inputs["Max"].default_value = low, high
             return t.outputs(n)
         cases.append(Case(f"Clamp {kind}", build))
     for data in ('FLOAT', 'VECTOR', 'RGBA'):  # a shader's (ROTATION is Geometry Nodes')
@@ -413,6 +404,7 @@ def other_cases():
 def all_cases():
     """The cases of the nodes that have twins in this Blender (material_twin._SINCE)."""
     import bpy
+
     from displaced_normals.operators.bridge.material_twin import _SINCE
     cases = texture_cases() + math_cases() + converter_cases() + other_cases()
     left = [kind for kind, version in _SINCE.items() if bpy.app.version < version]

@@ -158,6 +158,7 @@ def test_material_bakes_by_cycles_run_synchronously_and_the_others_modally(bpy, 
     """Node groups and materials by their Geometry Nodes twins modally; materials Cycles
     evaluates (an Image Texture has no twin) in one go, and Bake Selected with any of them."""
     from displaced_normals.operators import bake_displaced_normals as module
+
     from helpers import enable_cycles
     enable_cycles(bpy)
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
@@ -214,30 +215,6 @@ def _material_scene(bpy, size):
 def _twin_temporary(bpy):
     from displaced_normals.operators.bridge import material_twin
     return _temporary(bpy) + [g.name for g in bpy.data.node_groups if g.name.startswith(material_twin._PREFIX)]
-
-
-def test_a_twinned_material_bakes_modally_with_short_steps(bpy, monkeypatch):
-    """At 2048 no step holds the interpreter longer than 0.25 s; the map is the synchronous
-    bake's; nothing temporary and no handler is left."""
-    from displaced_normals.operators import bake_displaced_normals as module
-    obj, material, image, _ = _material_scene(bpy, 2048)
-    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
-    ctx, op = _Context(bpy), _operator(bpy)
-    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
-    assert _our_handlers(bpy) == 5
-    result, steps = {'RUNNING_MODAL'}, []
-    while result == {'RUNNING_MODAL'}:
-        t0 = time.thread_time()
-        result = op.modal(ctx, _event('TIMER'))
-        steps.append(time.thread_time() - t0)
-        assert len(steps) < 2000
-    print(f"\n{len(steps)} steps, the longest {max(steps):.3f} s of CPU")
-    assert result == {'FINISHED'} and len(steps) > 10 and max(steps) <= 0.25
-    assert _twin_temporary(bpy) == [] and _our_handlers(bpy) == 0
-    modal = image_rgb(image).copy()
-    monkeypatch.setattr(module, "no_event_loop", lambda context: True)
-    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
-    assert np.array_equal(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]), modal)
 
 
 def test_an_edit_of_the_material_or_an_undo_stops_a_twinned_material_bake(bpy, monkeypatch):
@@ -302,12 +279,14 @@ def _node_group_scene(bpy, size):
     return obj, group, image, image_rgb(image).copy()
 
 
-def test_a_node_group_bakes_modally_with_short_steps(bpy, monkeypatch):
+@pytest.mark.parametrize("scene", ["node group", "material"])
+def test_a_node_group_or_twinned_material_bakes_modally_with_short_steps(bpy, monkeypatch, scene):
     """At 2048, no step of the modal bake holds the interpreter longer than 0.25 s (its main
-    thread's CPU time: the group is evaluated on it between events); the map is the synchronous
-    bake's; nothing temporary and no handler is left."""
+    thread's CPU time: the group, or the material's Geometry Nodes twin, is evaluated on it
+    between events); the map is the synchronous bake's; nothing temporary and no handler is
+    left."""
     from displaced_normals.operators import bake_displaced_normals as module
-    obj, group, image, _ = _node_group_scene(bpy, 2048)
+    obj, _, image, _ = (_node_group_scene if scene == "node group" else _material_scene)(bpy, 2048)
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     ctx, op = _Context(bpy), _operator(bpy)
     assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
@@ -321,7 +300,7 @@ def test_a_node_group_bakes_modally_with_short_steps(bpy, monkeypatch):
     print(f"\n{len(steps)} steps, the longest {max(steps):.3f} s of CPU")
     assert result == {'FINISHED'} and len(steps) > 10
     assert max(steps) <= 0.25
-    assert _temporary(bpy) == [] and _our_handlers(bpy) == 0
+    assert _twin_temporary(bpy) == [] and _our_handlers(bpy) == 0
     modal = image_rgb(image).copy()
     monkeypatch.setattr(module, "no_event_loop", lambda context: True)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}

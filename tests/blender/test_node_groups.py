@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import ROOT, add_sphere, colour_angle_deg
+from helpers import ROOT, add_sphere, colour_angle_deg, math_node, xyz_node
 
 # groups and expressions computing the same function agree to float32 evaluation noise, with
 # the group differenced on the stencil (+- h; core.smooth.NEIGHBOURS = 0)...
@@ -38,23 +38,7 @@ def new_group(bpy, name, inputs=("Position", "Normal", "UV"), output=("Height", 
     return g, g.nodes.new('NodeGroupInput'), g.nodes.new('NodeGroupOutput')
 
 
-def math(g, op, a, b=None, value=None):
-    n = g.nodes.new('ShaderNodeMath')
-    n.operation = op
-    for i, x in enumerate((a, b)):
-        if x is None:
-            continue
-        if isinstance(x, (int, float)):
-            n.inputs[i].default_value = x
-        else:
-            g.links.new(x, n.inputs[i])
-    return n.outputs[0]
-
-
-def xyz(g, vector_socket):
-    sep = g.nodes.new('ShaderNodeSeparateXYZ')
-    g.links.new(vector_socket, sep.inputs[0])
-    return sep.outputs
+math, xyz = math_node, xyz_node
 
 
 def height_group(bpy, name="Wave"):

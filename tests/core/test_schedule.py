@@ -90,7 +90,7 @@ def test_a_stopped_bake_leaves_no_thread_waiting():
     source = PointFunction(height, thread_safe=False)
     steps = iter_bake(sphere_mesh(16, 8), source, SETTINGS)
     seen = 0
-    for step in steps:
+    for _ in steps:
         seen += 1
         if seen == 12:
             break
