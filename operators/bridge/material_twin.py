@@ -1,9 +1,9 @@
 """A material's displacement evaluated by Geometry Nodes instead of Cycles, where every node
 under its Displacement socket has a twin there (the twin of the material).
 
-Blender's procedural textures, math, vector, colour and curve nodes are the same node types
-in a Geometry Nodes tree (``TWINS``); the twin is a throw-away Geometry Nodes group built
-from the material's nodes (properties, unlinked values, colour ramps and curves copied;
+Blender's procedural textures, math, vector and colour nodes are the same node types in a
+Geometry Nodes tree (``TWINS``); the twin is a throw-away Geometry Nodes group built from the
+material's nodes (properties and unlinked values copied;
 reroutes, muted nodes and node groups followed as Cycles follows them), with the points'
 inputs in for what Cycles reads of the shading point:
 
@@ -32,15 +32,16 @@ _PREFIX = ".dnb_tmp_twin"
 TWINS = ('ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
          'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick', 'ShaderNodeTexWhiteNoise',
          'ShaderNodeTexGabor', 'ShaderNodeMath', 'ShaderNodeVectorMath', 'ShaderNodeMapRange',
-         'ShaderNodeClamp', 'ShaderNodeMix', 'ShaderNodeValToRGB', 'ShaderNodeFloatCurve',
-         'ShaderNodeRGBCurve', 'ShaderNodeVectorCurve', 'ShaderNodeSeparateXYZ', 'ShaderNodeCombineXYZ',
+         'ShaderNodeClamp', 'ShaderNodeMix', 'ShaderNodeSeparateXYZ', 'ShaderNodeCombineXYZ',
          'ShaderNodeVectorRotate', 'ShaderNodeValue')
+# not twins: the Color Ramp and the curves, which Cycles looks up in tables of 256 values (their
+# values within 5e-3 of the exact ones, but their slopes not: at a linear ramp's corner the
+# table's slope is off by all of its change over a 255th; a Voronoi-edge material through a
+# ramp baked by the exact ramp differed from Cycles' by 12 degrees at the 99th percentile)
 # twins that match Cycles only from a version on (tests/blender/test_material_twin.py): before
 # Blender 5.3 the Geometry Nodes Gradient Texture did not clamp (Linear, Quadratic, Diagonal off
-# by up to 1.8); on 4.2 Cycles' tables of the Color Ramp and the curves were coarser (off by
-# 2e-3 and 1e-3)
-_SINCE = {'ShaderNodeTexGradient': (5, 3, 0), 'ShaderNodeValToRGB': (4, 5, 0), 'ShaderNodeFloatCurve': (4, 5, 0),
-          'ShaderNodeRGBCurve': (4, 5, 0), 'ShaderNodeVectorCurve': (4, 5, 0)}
+# by up to 1.8)
+_SINCE = {'ShaderNodeTexGradient': (5, 3, 0)}
 # the shader's colour nodes and their Geometry Nodes counterparts (the same modes)
 _RENAMED = {'ShaderNodeSeparateColor': 'FunctionNodeSeparateColor',
             'ShaderNodeCombineColor': 'FunctionNodeCombineColor'}
@@ -201,12 +202,6 @@ class _Twin:
             raise Untranslatable(f"UV Map {where} reads the UV map '{node.uv_map}'")
         if kind == 'ShaderNodeMapping':
             return self._mapping(node, path)
-        if kind == 'ShaderNodeValToRGB' and (node.color_ramp.color_mode != 'RGB'
-                                             or node.color_ramp.interpolation == 'CONSTANT'):
-            # Cycles looks the ramp up in a table of 256 colours: off by up to 0.06 from the exact
-            # ramp in these modes, within 3e-4 in the others
-            raise Untranslatable(f"Color Ramp {where} in {node.color_ramp.color_mode} mode with "
-                                 f"{node.color_ramp.interpolation.title()} interpolation is a table in Cycles")
         if kind in TWINS or kind in _RENAMED:
             twin = _RENAMED.get(kind, kind)
             if not _available(twin) or bpy.app.version < _SINCE.get(kind, (0, 0, 0)):
@@ -447,44 +442,5 @@ def _copy_properties(node, new):
             setattr(new, name, getattr(node, name))
         except (AttributeError, TypeError, ValueError):
             pass
-    if node.bl_idname == 'ShaderNodeValToRGB':
-        _copy_ramp(node.color_ramp, new.color_ramp)
-    if node.bl_idname in ('ShaderNodeFloatCurve', 'ShaderNodeRGBCurve', 'ShaderNodeVectorCurve'):
-        _copy_curves(node.mapping, new.mapping)
     if node.bl_idname == 'ShaderNodeValue':
         new.outputs[0].default_value = node.outputs[0].default_value
-
-
-def _copy_ramp(ramp, into):
-    into.color_mode = ramp.color_mode
-    into.interpolation = ramp.interpolation
-    into.hue_interpolation = ramp.hue_interpolation
-    while len(into.elements) < len(ramp.elements):
-        into.elements.new(1.0)
-    while len(into.elements) > len(ramp.elements):
-        into.elements.remove(into.elements[-1])
-    # positions in order (elements keep themselves sorted)
-    for element, source in zip(into.elements, ramp.elements):
-        element.position = source.position
-        element.color = tuple(source.color)
-    if hasattr(ramp.elements[0], "alpha"):
-        for element, source in zip(into.elements, ramp.elements):
-            element.alpha = source.alpha
-
-
-def _copy_curves(mapping, into):
-    for name in ("use_clip", "clip_min_x", "clip_min_y", "clip_max_x", "clip_max_y", "extend", "tone"):
-        if hasattr(mapping, name):
-            setattr(into, name, getattr(mapping, name))
-    for name in ("black_level", "white_level"):
-        if hasattr(mapping, name):
-            setattr(into, name, tuple(getattr(mapping, name)))
-    for curve, target in zip(mapping.curves, into.curves):
-        while len(target.points) < len(curve.points):
-            target.points.new(0.5, 0.5)
-        while len(target.points) > len(curve.points):
-            target.points.remove(target.points[-1])
-        for p, q in zip(curve.points, target.points):
-            q.location = tuple(p.location)
-            q.handle_type = p.handle_type
-    into.update()

@@ -19,12 +19,6 @@ TOLERANCE = 2e-4
 # cases with jumps (cells, steps, hashes): points within a float32 rounding of a jump may fall
 # on either side; at least this share agrees
 JUMP_SHARE = 0.97
-# the Color Ramp and the curves: Cycles looks them up in tables of 256 values, linearly
-# interpolated, which cut their corners: by up to a quarter of a table step (1/255) times the
-# change of slope at a corner (up to 5 per unit in these cases' ramps and curves), 5e-3, and by
-# about their curvature / 8 / 255^2 (2e-4) between: every point within this (a ramp or curve
-# copied wrong is off by tenths)
-KINK_TOLERANCE = 5e-3
 POINTS_PER_CASE = 48
 
 
@@ -47,8 +41,8 @@ def _enabled(node, name):
 class Case:
     """A material slot whose displacement is ``build(t)``'s vector."""
 
-    def __init__(self, name, build, jumps=False, kinks=False, constant=False):
-        self.name, self.build, self.jumps, self.kinks, self.constant = name, build, jumps, kinks, constant
+    def __init__(self, name, build, jumps=False, constant=False):
+        self.name, self.build, self.jumps, self.constant = name, build, jumps, constant
 
 
 class T:
@@ -266,61 +260,11 @@ def converter_cases():
                                else t.math('ADD', x, 0.3), b)
                         return t.outputs(n)
                     cases.append(Case(f"Mix {data} {blend or ''} {mode or ''} {clamp}", build))
-    # (the modes Cycles looks up in a table, HSV, HSL and Constant, are left to Cycles: UNTWINNED)
-    for interpolation in [i for i in _items('ColorRamp', 'interpolation') if i != 'CONSTANT']:
-        def build(t, interpolation=interpolation):
-            n = t.node('ShaderNodeValToRGB')
-            ramp = n.color_ramp
-            ramp.interpolation = interpolation
-            ramp.elements[0].position, ramp.elements[0].color = 0.2, (0.9, 0.1, 0.2, 1.0)
-            ramp.elements[1].position, ramp.elements[1].color = 0.8, (0.1, 0.3, 0.9, 0.5)
-            middle = ramp.elements.new(0.55)
-            middle.color = (0.2, 0.95, 0.4, 0.8)
-            t.link(t.math('ADD', t.math('MULTIPLY', t.xyz(t.P)[0], 0.5), 0.5), n.inputs["Fac"])
-            return t.outputs(n)
-        cases.append(Case(f"Color Ramp {interpolation}", build, kinks=True))
     return cases
-
-
-def _bend(curve, points):
-    while len(curve.points) < len(points):
-        curve.points.new(0.5, 0.5)
-    for p, (x, y) in zip(curve.points, points):
-        p.location = (x, y)
-    curve.points[1].handle_type = 'VECTOR'
 
 
 def other_cases():
     cases = []
-
-    def float_curve(t):
-        n = t.node('ShaderNodeFloatCurve')
-        _bend(n.mapping.curves[0], [(0.0, 0.2), (0.4, 0.9), (1.0, 0.1)])
-        n.mapping.update()
-        t.link(t.math('ADD', t.math('MULTIPLY', t.xyz(t.P)[0], 0.5), 0.5), n.inputs["Value"])
-        n.inputs["Factor"].default_value = 0.8
-        return t.outputs(n)
-    # (curves are tables of 256 values in Cycles, as linear ramps are: ``kinks``)
-    cases.append(Case("Float Curve", float_curve, kinks=True))
-
-    def vector_curve(t):
-        n = t.node('ShaderNodeVectorCurve')
-        for i, c in enumerate(n.mapping.curves):
-            _bend(c, [(-1.0, -0.5 + 0.1 * i), (0.2, 0.6), (1.0, -0.3)])
-        n.mapping.update()
-        t.link(t.P, n.inputs["Vector"])
-        return t.outputs(n)
-    cases.append(Case("Vector Curves", vector_curve, kinks=True))
-
-    def rgb_curve(t):
-        n = t.node('ShaderNodeRGBCurve')
-        for i, c in enumerate(n.mapping.curves):
-            _bend(c, [(0.0, 0.1 * i), (0.3, 0.8), (1.0, 0.4)])
-        n.mapping.black_level = (0.05, 0.0, 0.1)
-        n.mapping.update()
-        t.link(t.tc.outputs["Generated"], n.inputs["Color"])
-        return t.outputs(n)
-    cases.append(Case("RGB Curves", rgb_curve, kinks=True))
 
     def xyz(t):
         x, y, z = t.xyz(t.P)
@@ -408,9 +352,7 @@ def all_cases():
     from displaced_normals.operators.bridge.material_twin import _SINCE
     cases = texture_cases() + math_cases() + converter_cases() + other_cases()
     left = [kind for kind, version in _SINCE.items() if bpy.app.version < version]
-    words = {'ShaderNodeTexGradient': "Gradient", 'ShaderNodeValToRGB': "Color Ramp",
-             'ShaderNodeFloatCurve': "Float Curve", 'ShaderNodeRGBCurve': "RGB Curves",
-             'ShaderNodeVectorCurve': "Vector Curves"}
+    words = {'ShaderNodeTexGradient': "Gradient"}
     return [c for c in cases if not any(c.name.startswith(words[kind]) for kind in left)]
 
 
@@ -480,10 +422,7 @@ def test_every_node_and_mode_matches_cycles(bpy, cases_object, monkeypatch):
         within = (np.nan_to_num(error, nan=np.inf) <= TOLERANCE).all(axis=1)
         share = within.mean()
         varied = np.ptp(np.nan_to_num(b), axis=0).max()
-        if case.kinks:
-            if np.nanmax(error) > KINK_TOLERANCE or np.isnan(error).any():
-                failures.append(f"{case.name}: largest error {np.nanmax(error):.3g}")
-        elif share < (JUMP_SHARE if case.jumps else 1.0):
+        if share < (JUMP_SHARE if case.jumps else 1.0):
             failures.append(f"{case.name}: {share:.3f} within, largest error {np.nanmax(error):.3g}")
         # the case is a real one: its value changes over the surface (or is the constant it must be)
         if (varied == 0) != case.constant:
@@ -544,8 +483,8 @@ UNTWINNED = [
     ("a world-space vector", lambda t: t.node("ShaderNodeCombineXYZ").outputs[0], "goes through Combine XYZ"),
     ("normalized", lambda t: t.vm('NORMALIZE', _displacement(t, t.xyz(t.P)[0])), "goes through Vector Math"),
     ("texture mapping", lambda t: _displacement(t, _textured(t)), "has its own texture mapping"),
-    ("hsv ramp", lambda t: _displacement(t, _ramp(t, 'HSV', 'LINEAR')), "in HSV mode with Linear interpolation"),
-    ("constant ramp", lambda t: _displacement(t, _ramp(t, 'RGB', 'CONSTANT')), "in RGB mode with Constant"),
+    ("color ramp", lambda t: _displacement(t, _ramp(t, 'RGB', 'LINEAR')), "Color Ramp 'Color Ramp' has no"),
+    ("float curve", lambda t: _displacement(t, _curve(t)), "Float Curve 'Float Curve' has no"),
     ("gradient before 5.3", lambda t: _displacement(t, _gradient(t)), "Gradient Texture"),
     ("object coordinates of an object", lambda t: _vector_displacement(t, _on_object(t)), "Object output"),
 ]
@@ -563,6 +502,12 @@ def _ramp(t, mode, interpolation):
     n.color_ramp.color_mode, n.color_ramp.interpolation = mode, interpolation
     t.link(t.xyz(t.P)[0], n.inputs["Fac"])
     return n.outputs["Color"]
+
+
+def _curve(t):
+    n = t.node('ShaderNodeFloatCurve')
+    t.link(t.xyz(t.P)[0], n.inputs["Value"])
+    return n.outputs[0]
 
 
 def _link_normal(t):
