@@ -205,3 +205,25 @@ def xyz_node(tree, vector_socket):
     sep = tree.nodes.new('ShaderNodeSeparateXYZ')
     tree.links.new(vector_socket, sep.inputs[0])
     return sep.outputs
+
+
+class NodeTree:
+    """Shorthands to build a node tree ``nt``: nodes with settings, links, Math and Separate XYZ."""
+
+    def __init__(self, nt):
+        self.nt = nt
+
+    def node(self, kind, **props):
+        n = self.nt.nodes.new(kind)
+        for k, v in props.items():
+            setattr(n, k, v)
+        return n
+
+    def link(self, a, b):
+        self.nt.links.new(a, b)
+
+    def math(self, op, a, b=None):
+        return math_node(self.nt, op, a, b)
+
+    def xyz(self, socket):
+        return xyz_node(self.nt, socket)

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import ROOT, add_sphere, bake_py, colour_angle_deg, enable_cycles, image_rgb, math_node, xyz_node
+from helpers import ROOT, NodeTree, add_sphere, bake_py, colour_angle_deg, enable_cycles, image_rgb
 
 MEAN_DEG = 0.01
 P99_DEG = 0.1
@@ -81,31 +81,16 @@ def agree(a, b, mean=MEAN_DEG, p99=P99_DEG):
 
 # ----------------------------------------------------------------------------- node building
 
-class Tree:
+class Tree(NodeTree):
     """A material's node tree, with shorthands to wire functions."""
 
     def __init__(self, bpy, name, obj=None):
         from displaced_normals.operators.bridge.compat import material_node_tree
         self.material = bpy.data.materials.new(name)
-        self.nt = material_node_tree(self.material)
+        super().__init__(material_node_tree(self.material))
         self.output = next(n for n in self.nt.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
         if obj is not None:
             obj.data.materials.append(self.material)
-
-    def node(self, kind, **props):
-        n = self.nt.nodes.new(kind)
-        for k, v in props.items():
-            setattr(n, k, v)
-        return n
-
-    def link(self, a, b):
-        self.nt.links.new(a, b)
-
-    def math(self, op, a, b=None):
-        return math_node(self.nt, op, a, b)
-
-    def xyz(self, socket):
-        return xyz_node(self.nt, socket)
 
     def combine(self, x, y, z):
         c = self.node('ShaderNodeCombineXYZ')

@@ -12,7 +12,7 @@ All cases are evaluated in one Cycles bake.
 import numpy as np
 import pytest
 
-from helpers import add_sphere, enable_cycles, math_node, xyz_node
+from helpers import NodeTree, add_sphere, enable_cycles
 
 # float32 evaluation on both sides, by Blender's own implementation of each node
 TOLERANCE = 2e-4
@@ -45,23 +45,14 @@ class Case:
         self.name, self.build, self.jumps, self.constant = name, build, jumps, constant
 
 
-class T:
+class T(NodeTree):
     """Node building on one material's tree."""
 
     def __init__(self, material):
         from displaced_normals.operators.bridge.compat import material_node_tree
-        self.nt = material_node_tree(material)
+        super().__init__(material_node_tree(material))
         self.out = next(n for n in self.nt.nodes if n.bl_idname == 'ShaderNodeOutputMaterial')
         self.tc = self.nt.nodes.new('ShaderNodeTexCoord')
-
-    def node(self, kind, **props):
-        n = self.nt.nodes.new(kind)
-        for k, v in props.items():
-            setattr(n, k, v)
-        return n
-
-    def link(self, a, b):
-        self.nt.links.new(a, b)
 
     def vm(self, op, a, b=None, scale=None):
         n = self.node('ShaderNodeVectorMath', operation=op)
@@ -75,12 +66,6 @@ class T:
         if scale is not None:
             n.inputs["Scale"].default_value = scale
         return n.outputs["Vector"]
-
-    def math(self, op, a, b=None):
-        return math_node(self.nt, op, a, b)
-
-    def xyz(self, v):
-        return xyz_node(self.nt, v)
 
     @property
     def P(self):
