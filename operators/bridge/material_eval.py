@@ -207,8 +207,13 @@ class MaterialDisplacement:
             return
         self.warnings = []
         if self.by_twins:
-            self._prepare_twins()
-            return
+            try:
+                self._prepare_twins()
+                return
+            except material_twin.Untranslatable as why:
+                # a setting the twin could not take (found only in building it): Cycles, as for a
+                # node without a twin
+                self.by_twins, self.exclusive, self.twin_reason = False, True, str(why)
         self._data = {}
         try:
             self._enabled_cycles = _enable_cycles()

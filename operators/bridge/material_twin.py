@@ -440,7 +440,7 @@ def _copy_properties(node, new):
             continue
         try:
             setattr(new, name, getattr(node, name))
-        except (AttributeError, TypeError, ValueError):
-            pass
+        except (AttributeError, TypeError, ValueError) as error:
+            raise Untranslatable(f"{node.bl_label} '{node.name}': its setting '{name}' has no twin ({error})") from None
     if node.bl_idname == 'ShaderNodeValue':
         new.outputs[0].default_value = node.outputs[0].default_value

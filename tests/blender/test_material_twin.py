@@ -511,3 +511,27 @@ def test_nodes_without_a_twin_are_left_to_cycles(bpy, monkeypatch, name, build, 
     assert not source.by_twins and source.exclusive
     assert reason in source.twin_reason, source.twin_reason
     assert source.twin_reason.startswith("'Untwinned': ")
+
+
+def test_a_setting_the_twin_cannot_take_leaves_the_material_to_cycles(bpy, monkeypatch):
+    """A setting found only in building the twin (its copy refused): the bake evaluates the
+    material by Cycles after all, says so, and leaves nothing of the twin behind."""
+    from displaced_normals.operators.bridge import material_eval, material_twin
+    enable_cycles(bpy)
+    obj = _single(bpy, lambda t: _displacement(t, t.node('ShaderNodeTexNoise').outputs["Fac"]))
+    source = material_eval.MaterialDisplacement(obj)
+    assert source.by_twins and not source.exclusive
+
+    def refused(node, new):
+        raise material_twin.Untranslatable(f"{node.bl_label} '{node.name}': its setting 'x' has no twin")
+    monkeypatch.setattr(material_twin, "_copy_properties", refused)
+    groups = len(bpy.data.node_groups)
+    points, _ = _points(bpy, obj, source, 16)
+    source.prepare()
+    try:
+        assert not source.by_twins and source.exclusive
+        assert "Noise Texture 'Noise Texture': its setting 'x' has no twin" in source.evaluation
+        assert np.isfinite(source(points)).all()
+    finally:
+        source.release()
+    assert len(bpy.data.node_groups) == groups
