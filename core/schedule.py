@@ -168,7 +168,7 @@ def run_served(tasks, fn, workers, working, served):
         except BaseException:
             for f in futures:
                 f.cancel()
-            served.close()
             raise
         finally:
+            # (before the pool waits for its threads: those waiting on a call are failed)
             served.close()

@@ -97,15 +97,21 @@ def _default_color(mesh):
 def evaluation_of(obj):
     """How the bake would evaluate ``obj``'s materials' displacement, for the panel: 'by
     Geometry Nodes', or 'by Cycles' with the node that keeps a material there."""
-    displaced = list(dict.fromkeys(m for _, m, d in slot_materials(obj) if d))
+    displaced = [m for _, m, d in slot_materials(obj) if d]
     if not displaced:
         return ""
-    uv = _default_uv(obj.data)
-    for material in displaced:
-        why = material_twin.why_not(material, uv)
+    why = _twin_reason(displaced, _default_uv(obj.data))
+    return f"by Cycles: {why}" if why else "by Geometry Nodes"
+
+
+def _twin_reason(materials, default_uv):
+    """Why the first of ``materials`` without a Geometry Nodes twin has none ("'Rock': ..."),
+    or "" when all have one."""
+    for material in dict.fromkeys(materials):
+        why = material_twin.why_not(material, default_uv)
         if why:
-            return f"by Cycles: '{material.name}': {why}"
-    return "by Geometry Nodes"
+            return f"'{material.name}': {why}"
+    return ""
 
 
 def _enable_cycles():
@@ -177,11 +183,8 @@ class MaterialDisplacement:
                             *(("tangent:" + n, 'TANGENT', n) for n in self.tangent_maps),
                             *(("attribute:" + n, 'ATTRIBUTE', n) for n in self.attributes))
         # every displaced material's Geometry Nodes twin, or why Cycles evaluates them
-        self.twin_reason = "" if TWINS else "the twins are turned off"
-        for material in dict.fromkeys(m for _, m in displaced):
-            if not self.twin_reason:
-                why = material_twin.why_not(material, self.default_uv)
-                self.twin_reason = f"'{material.name}': {why}" if why else ""
+        self.twin_reason = _twin_reason([m for _, m in displaced], self.default_uv) if TWINS \
+            else "the twins are turned off"
         self.by_twins = not self.twin_reason
         # Cycles' bake must run alone (see the class docstring); the twins' evaluation need not
         self.exclusive = not self.by_twins
