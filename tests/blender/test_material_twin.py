@@ -86,11 +86,11 @@ class T(NodeTree):
         return total
 
 
-def _texture(kind, props, vector=True, w=True, quantize=False, jumps=False, constant=False):
+def _texture(kind, props, vector=True, w=True, quantize=False, jumps=False, constant=False, reach=1.0):
     def build(t):
         n = t.node(kind, **props)
         if vector and "Vector" in n.inputs:
-            v = t.vm('MULTIPLY', t.P, (1.3, 1.1, 0.9))
+            v = t.vm('MULTIPLY', t.P, (1.3 * reach, 1.1 * reach, 0.9 * reach))
             t.link(t.vm('FLOOR', t.vm('SCALE', v, scale=4.0)) if quantize else v, n.inputs["Vector"])
         if w and "W" in n.inputs and n.inputs["W"].enabled:
             x = t.xyz(t.P)[0]
@@ -129,7 +129,8 @@ def texture_cases():
         cases.append(_texture('ShaderNodeTexMagic', {"turbulence_depth": depth}))
     cases.append(_texture('ShaderNodeTexMagic', {}, vector=False))
     for gradient in _items('ShaderNodeTexGradient', 'gradient_type'):
-        cases.append(_texture('ShaderNodeTexGradient', {"gradient_type": gradient}))
+        # (within the unit ball: the spherical gradient is 0 outside it)
+        cases.append(_texture('ShaderNodeTexGradient', {"gradient_type": gradient}, reach=0.6))
     cases.append(_texture('ShaderNodeTexGradient', {}, vector=False))
     for kind in ('ShaderNodeTexChecker', 'ShaderNodeTexBrick'):
         cases.append(_texture(kind, {}, jumps=True))
