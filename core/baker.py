@@ -166,21 +166,21 @@ class Baker:
         # ghosts are then built here, before the first tile, and no helper thread is started
         if self._continuing and settings.worker_count > 1 and not _displacement.is_exclusive(displacement):
             # on a helper thread: the mesh's edge matching (it needs only the positions) while this
-            # one sets up the rasterizer, its islands and the corner tables; then the ghosts, while
-            # the tiles that read none begin (:meth:`_ghost_layer`). The helper holds one of the
-            # worker_count cores until it is done, the tiles the others (:meth:`working`): more
-            # threads than cores at work would only take turns, evicting each other's caches.
+            # one sets up the rasterizer, its islands and the corner tables; then the ghosts (from
+            # the rasterizer's set-up on), while this thread sets up the smooth base (which takes
+            # the matching's vertex ids) and the tiles that read none begin (:meth:`_ghost_layer`).
+            # The helper holds one of the worker_count cores until it is done, the tiles the others
+            # (:meth:`working`): more threads than cores at work would only take turns, evicting
+            # each other's caches.
             self._cores = threading.Semaphore(settings.worker_count - 1)
             self._helper = ThreadPoolExecutor(max_workers=1)
             adjacency = self._helper.submit(timed, _seams.mesh_adjacency, soup.positions, soup.vertex_index,
                                              self.kernels.setup)
             try:
-                self._set_up(soup, settings, clock, seconds)
+                self._set_up(soup, settings, clock, seconds, adjacency)
             except BaseException:
                 self.close()
                 raise
-            self._continuation = self._helper.submit(self._continue_across_seams, soup, clock, adjacency)
-            self._continuation.add_done_callback(lambda _: self._cores.release())
         else:
             self._set_up(soup, settings, clock, seconds)
             if self._continuing:
@@ -239,11 +239,19 @@ class Baker:
             self._helper.shutdown(wait=True, cancel_futures=True)
             self._helper = None
 
-    def _set_up(self, soup, settings, clock, seconds):
+    def _set_up(self, soup, settings, clock, seconds, adjacency=None):
         """The rasterizer's set-up, the corner tables, the compiled path, the smooth method's
-        base and the output maps."""
+        base and the output maps. ``adjacency``: None, or the helper thread's future of the
+        mesh's edge matching (the ghosts then follow it there, from the rasterizer's set-up on)."""
         t0 = time.perf_counter()
         self.setup = RasterSetup(soup.uvs, *self.size, kernels=self.kernels)
+        welded = None
+        if adjacency is not None:
+            self._continuation = self._helper.submit(self._continue_across_seams, soup, clock, adjacency)
+            self._continuation.add_done_callback(lambda _: self._cores.release())
+
+            def welded():
+                return adjacency.result()[0].vertex
         self.winding = self.setup.winding.astype(np.float32)
         self.islands = self.setup.islands
         self.islands32 = np.asarray(self.islands, dtype=np.int32)
@@ -269,7 +277,7 @@ class Baker:
         self._compiled_path(settings, clock, seconds)
         t1 = time.perf_counter()
         if settings.method == "SMOOTH":
-            self.surface = _smooth.SmoothSurface(soup, self.setup)
+            self.surface = _smooth.SmoothSurface(soup, self.setup, welded)
             self.step = _smooth.step_for(self.displacement)
             clock.add("smooth base", time.perf_counter() - t1)
         self.maps, self.rgba, self.coverage, self.fraction = new_outputs(settings)

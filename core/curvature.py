@@ -88,7 +88,7 @@ def turn(x, a, b):
     return x - (np.einsum("md,md->m", b, x) / np.where(c > 1e-12, c, 1e-12))[:, None] * (a + b)
 
 
-def weld(positions, normals, fast=None, compiled=None, vertex_index=None):
+def weld(positions, normals, fast=None, compiled=None, vertex_index=None, positions_welded=None):
     """Vertex ids: corners with the same position and the same normal share one: positions
     within ``tolerances.POSITION`` of the mesh's size (:func:`core.weld.vertex_ids`, the seam
     matching's own ids), and normals within ``tolerances.NORMAL`` at one position, so that a
@@ -102,7 +102,10 @@ def weld(positions, normals, fast=None, compiled=None, vertex_index=None):
     ids : (t, 3) int64
     first : (vertices,) int64, the flat index (corner 3 i + j) of each vertex's first corner
     """
-    vertex = _weld.vertex_ids(positions, vertex_index, fast=fast).ravel()
+    if positions_welded is not None:
+        vertex = np.ascontiguousarray(positions_welded(), dtype=np.int64).ravel()
+    else:
+        vertex = _weld.vertex_ids(positions, vertex_index, fast=fast).ravel()
     flat = np.ascontiguousarray(normals.reshape(-1, 3) + 0.0)
     if compiled is not None:
         # the same pairs by one pass over the corners (numbered otherwise: the same vertices)
@@ -130,7 +133,7 @@ def tangent_basis(n):
     return p, np.cross(n, p)
 
 
-def corner_operators(positions, normals, kernels=None, vertex_index=None):
+def corner_operators(positions, normals, kernels=None, vertex_index=None, positions_welded=None, into=None):
     """The vertex operators at each triangle's corners, in the triangle's plane.
 
     Parameters
@@ -140,6 +143,9 @@ def corner_operators(positions, normals, kernels=None, vertex_index=None):
         bake kernels (core.compiled.surface: face_operators, vertex_means, neighbour_means,
         corner_operators) do the per-triangle and per-vertex work
     vertex_index : the soup's (t, 3) mesh vertices or None (:func:`weld`)
+    positions_welded : None, or a callable giving the positions' vertex ids (:func:`weld`)
+    into : None, or (operators, u, w, f) arrays (views) the compiled kernels write the results
+        into (the smooth base's table: core.smooth)
 
     Returns
     -------
@@ -149,9 +155,10 @@ def corner_operators(positions, normals, kernels=None, vertex_index=None):
     ok : (t,) bool, triangles with area (the others have no operator)
     """
     compiled = None if kernels is None else kernels.bake
-    ids, first = weld(positions, normals, None if kernels is None else kernels.setup, compiled, vertex_index)
+    ids, first = weld(positions, normals, None if kernels is None else kernels.setup, compiled, vertex_index,
+                      positions_welded)
     if compiled is not None:
-        return _compiled_corner_operators(compiled, positions, normals, ids, first)
+        return _compiled_corner_operators(compiled, positions, normals, ids, first, into)
     t = positions.shape[0]
     u, w, f, ok = frames(positions, normals)
     faces = np.repeat(face_operators(positions, normals, u, w, ok), 3, axis=0)  # per corner
@@ -173,19 +180,18 @@ def corner_operators(positions, normals, kernels=None, vertex_index=None):
     return operators.reshape(t, 3, 3), u, w, f, ok
 
 
-def _compiled_corner_operators(compiled, positions, normals, ids, first):
+def _compiled_corner_operators(compiled, positions, normals, ids, first, into=None):
     """:func:`corner_operators` by the compiled kernels (the same steps, per triangle and per
-    vertex instead of per array)."""
+    vertex instead of per array), into the arrays ``into`` where given."""
     t = positions.shape[0]
     P, n = np.ascontiguousarray(positions), np.ascontiguousarray(normals)
-    u, w, f = (np.empty((t, 3)) for _ in range(3))
+    operators, u, w, f = into if into is not None else (np.empty((t, 3, 3)), *(np.empty((t, 3)) for _ in range(3)))
     ok, faces, area = np.empty(t, dtype=bool), np.empty((t, 3)), np.empty(t)
     compiled.face_operators(P, n, u, w, f, ok, faces, area)
     ids = np.ascontiguousarray(ids, dtype=np.int64)
     vertex_normal = np.ascontiguousarray(normals.reshape(-1, 3)[first])
     means, weight = compiled.vertex_means(ids, vertex_normal, u, w, f, faces, area, first.size)
     vertex = sharpen(means, ids, vertex_normal, weight > 0, compiled)
-    operators = np.empty((t, 3, 3))
     compiled.corner_operators(ids, vertex, vertex_normal, u, w, f, operators)
     return operators, u, w, f, ok
 
@@ -211,20 +217,15 @@ def sharpen(means, ids, normals, known, compiled=None):
     normals : (v, 3) float64, unit vertex normals
     known : (v,) bool, vertices with a mean (the others, whose triangles have no area, are
         neither sharpened nor read)
-    compiled : the bake kernels (their neighbour_means), or None
+    compiled : the bake kernels (their mesh_edges and neighbour_means), or None
 
     Returns
     -------
     (v, 3) float64
     """
-    edges = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)
-    edges = edges[(edges[:, 0] != edges[:, 1]) & known[edges].all(axis=1)]
     vertices = len(means)
-    keys, uses = np.unique(edges[:, 0] * vertices + edges[:, 1], return_counts=True)
-    pairs = np.stack([keys // vertices, keys % vertices], axis=1)
-    boundary = np.zeros(vertices, dtype=bool)
-    boundary[pairs[uses == 1].ravel()] = True
-    i, j = np.concatenate([pairs, pairs[:, ::-1]]).T
+    lo, hi, boundary = mesh_edges(ids, known, vertices, compiled)
+    i, j = np.concatenate([lo, hi]), np.concatenate([hi, lo])
     if compiled is not None:
         total, neighbours = compiled.neighbour_means(np.ascontiguousarray(i), np.ascontiguousarray(j), means,
                                                      np.ascontiguousarray(normals), vertices)
@@ -237,6 +238,26 @@ def sharpen(means, ids, normals, known, compiled=None):
     keep = boundary | (neighbours == 0) | ~known
     around = total / np.maximum(neighbours, 1)[:, None]
     return np.where(keep[:, None], means, means + SHARPEN * (means - around))
+
+
+def mesh_edges(ids, known, vertices, compiled=None):
+    """The distinct edges between known vertices of the triangles ``ids`` ((t, 3) int64 ids
+    below ``vertices``; ``known`` (vertices,) bool) and the vertices on an edge of one triangle.
+
+    Returns
+    -------
+    lo, hi : (e,) int64, each edge's two vertices (lo < hi), in the order of ``lo * vertices + hi``
+    boundary : (vertices,) bool
+    """
+    if compiled is not None:
+        return compiled.mesh_edges(np.ascontiguousarray(ids, dtype=np.int64), np.ascontiguousarray(known), vertices)
+    edges = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)
+    edges = edges[(edges[:, 0] != edges[:, 1]) & known[edges].all(axis=1)]
+    keys, uses = np.unique(edges[:, 0] * vertices + edges[:, 1], return_counts=True)
+    pairs = np.stack([keys // vertices, keys % vertices], axis=1)
+    boundary = np.zeros(vertices, dtype=bool)
+    boundary[pairs[uses == 1].ravel()] = True
+    return pairs[:, 0], pairs[:, 1], boundary
 
 
 def _sums(ids, values, size):

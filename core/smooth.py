@@ -182,6 +182,8 @@ class SmoothSurface:
     soup : TriangleSoup
     setup : RasterSetup of the map (its snapped UVs give each triangle's texel-to-barycentric
         Jacobian, consistent with the rasterizer's weights)
+    positions_welded : None, or a callable giving core.weld.vertex_ids of the soup's positions
+        (made by the seams' matching of the same bake: core.curvature.weld)
 
     Attributes
     ----------
@@ -198,8 +200,9 @@ class SmoothSurface:
         at the texels and the set-up run in core.compiled.surface
     """
 
-    def __init__(self, soup, setup):
+    def __init__(self, soup, setup, positions_welded=None):
         P = soup.positions
+        self._positions_welded = positions_welded
         length = np.linalg.norm(soup.normals, axis=2, keepdims=True)
         n = soup.normals / np.where(length > 0, length, 1.0)
         self.kernels = setup.kernels
@@ -224,7 +227,8 @@ class SmoothSurface:
                   "n0": n[:, 0].T, "dn1": (n[:, 1] - n[:, 0]).T, "dn2": (n[:, 2] - n[:, 0]).T}
         tables["cubic"], tables["quadratic"] = _height_coefficients(P, n)
         tables["face"] = _face_normals(P, setup.winding).T
-        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index)
+        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index,
+                                                           self._positions_welded)
         tables.update(shape=np.transpose(shape, (1, 2, 0)), u=u.T, w=w.T, f=f.T, jacobian=_texel_jacobian(setup))
         self.curved = area
         # one (rows, t) array, so that a gather is one take
@@ -234,27 +238,38 @@ class SmoothSurface:
         return packed
 
     def _compiled_tables(self, soup, setup, P, n, rows):
-        """The (t, rows) table, written column by column (the compiled height coefficients and
-        shape operators: core.compiled.surface); sets ``curved``."""
+        """The (t, rows) table, a triangle's row at a time, each kernel writing its columns (the
+        compiled height coefficients, shape operators and frames; core.compiled.surface's
+        triangle_table the others, :meth:`fill_table` its numpy twin); sets ``curved``."""
         t = len(soup)
-        cubic, quadratic = np.empty((10, t)), np.empty((6, t))
-        self.kernels.bake.height_coefficients(np.ascontiguousarray(P), np.ascontiguousarray(n), *_VANDERMONDE, cubic,
-                                              quadratic)
-        shape, u, w, f, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index)
+        P, n = np.ascontiguousarray(P), np.ascontiguousarray(n)
+        table = np.empty((t, rows))
+        column = {name: table[:, where] for name, (where, _) in self.layout.items()}
+        self.kernels.bake.height_coefficients(P, n, *_VANDERMONDE, column["cubic"].T, column["quadratic"].T)
+        shape = column["shape"].reshape(t, 3, 3)
+        if not np.may_share_memory(shape, table):  # (a row's 9 columns are contiguous: a view)
+            raise RuntimeError("the corner operators' columns are not a view of the table")
+        *_, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index, self._positions_welded,
+                                               (shape, column["u"], column["w"], column["f"]))
+        self.kernels.bake.triangle_table(P, n, np.ascontiguousarray(setup.winding, dtype=np.float64),
+                                         np.ascontiguousarray(setup.coef), np.ascontiguousarray(setup.oriented_area2),
+                                         float(ONE), table)
+        self.curved = area
+        return table
+
+    def fill_table(self, soup, setup, P, n, table):
+        """The numpy twin of core.compiled.surface.triangle_table: the columns of ``table`` (t,
+        rows) of the corners (P0, dP1, dP2, n0, dn1, dn2), the face normal and the Jacobian, a
+        block of rows at a time (each column of a block while it is in the cache)."""
+        t = len(soup)
         columns = {"P0": P[:, 0], "dP1": lambda s: P[s, 1] - P[s, 0], "dP2": lambda s: P[s, 2] - P[s, 0],
                    "n0": n[:, 0], "dn1": lambda s: n[s, 1] - n[s, 0], "dn2": lambda s: n[s, 2] - n[s, 0],
-                   "cubic": cubic.T, "quadratic": quadratic.T, "face": _face_normals(P, setup.winding),
-                   "shape": shape.reshape(t, 9), "u": u, "w": w, "f": f,
-                   "jacobian": _texel_jacobian(setup).reshape(6, t).T}
-        table = np.empty((t, rows))
-        # a block of rows at a time, every column of it while it is in the cache (a column at a
-        # time over the whole table passed over its memory once per column)
+                   "face": _face_normals(P, setup.winding), "jacobian": _texel_jacobian(setup).reshape(6, t).T}
         for lo in range(0, t, _TABLE_BLOCK):
             part = slice(lo, min(lo + _TABLE_BLOCK, t))
             block = table[part]
             for name, value in columns.items():
                 block[:, self.layout[name][0]] = value(part) if callable(value) else value[part]
-        self.curved = area
         return table
 
     @property

@@ -113,11 +113,19 @@ def near_roots(values, tol, group=None, fast=None):
     if n < 2 or not (tol > 0 and np.isfinite(tol)):
         return np.arange(n, dtype=np.int64)
     group = np.zeros(n, dtype=np.int64) if group is None else np.ascontiguousarray(group, dtype=np.int64)
-    lo = values.min(axis=0)
+    lo = column_extremes(values)[0]
     cell = CELL_WIDTH * float(tol)
     if fast is not None:
         return fast.near_roots(values, group, lo, cell, float(tol))
     return near_roots_numpy(values, group, lo, cell, float(tol))
+
+
+def column_extremes(values):
+    """(lo, hi): each column's smallest and largest value of ``values`` ((n, c) float), one column
+    at a time (a reduction over the rows of a C-ordered (n, 3) array takes six times as long)."""
+    lo = np.array([values[:, c].min() for c in range(values.shape[1])], dtype=values.dtype)
+    hi = np.array([values[:, c].max() for c in range(values.shape[1])], dtype=values.dtype)
+    return lo, hi
 
 
 def dense_ids(roots):
@@ -161,7 +169,8 @@ def position_tolerance(flat):
     """``tolerances.POSITION`` of the bounding-box diagonal of points ``flat`` ((n, 3))."""
     if flat.shape[0] == 0:
         return 0.0
-    return tolerances.POSITION * float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
+    lo, hi = column_extremes(flat)
+    return tolerances.POSITION * float(np.linalg.norm(hi - lo))
 
 
 def vertex_ids(positions, vertex_index=None, fast=None):

@@ -606,6 +606,7 @@ from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are
     first_corners,
     followable,
     height_coefficients,
+    mesh_edges,
     neighbour_differences,
     neighbour_means,
     neighbour_rates,
@@ -613,5 +614,6 @@ from .surface import (  # noqa: E402, F401 - re-exported: the bake's kernels are
     smooth_frames,
     smooth_normals,
     smooth_stencil,
+    triangle_table,
     vertex_means,
 )

@@ -160,6 +160,35 @@ def smooth_frames(table, smooth, curved, tri, bary, position, normal, rates, nor
 
 
 @numba.njit(**_JIT)
+def triangle_table(P, n, winding, coef, oriented, one, table):
+    """core.smooth.SmoothSurface's (t, ROWS) table (COLUMNS), a triangle's row at a time, but for
+    the columns other kernels write there (the height's polynomials, the corner operators and
+    frames): the corners' positions and normals and their edges, the face normal on the side
+    the UVs wind (core.smooth._face_normals) and the texel-to-barycentric Jacobian from the
+    rasterizer's edge coefficients (core.smooth._texel_jacobian)."""
+    for t in range(P.shape[0]):
+        for d in range(3):
+            table[t, _P0 + d] = P[t, 0, d]
+            table[t, _DP1 + d] = P[t, 1, d] - P[t, 0, d]
+            table[t, _DP2 + d] = P[t, 2, d] - P[t, 0, d]
+            table[t, _N0 + d] = n[t, 0, d]
+            table[t, _DN1 + d] = n[t, 1, d] - n[t, 0, d]
+            table[t, _DN2 + d] = n[t, 2, d] - n[t, 0, d]
+        e1 = (table[t, _DP1], table[t, _DP1 + 1], table[t, _DP1 + 2])
+        e2 = (table[t, _DP2], table[t, _DP2 + 1], table[t, _DP2 + 2])
+        fx = (e1[1] * e2[2] - e1[2] * e2[1]) * winding[t]
+        fy = (e1[2] * e2[0] - e1[0] * e2[2]) * winding[t]
+        fz = (e1[0] * e2[1] - e1[1] * e2[0]) * winding[t]
+        length = max(np.sqrt(fx * fx + fy * fy + fz * fz), _TINY)
+        table[t, _FACE], table[t, _FACE + 1], table[t, _FACE + 2] = fx / length, fy / length, fz / length
+        area = np.float64(oriented[t])
+        inv = one / area if area != 0 else 0.0
+        for axis in range(2):
+            j0, j1 = coef[0, t, axis] * inv, coef[1, t, axis] * inv
+            table[t, _JAC + axis], table[t, _JAC + 2 + axis], table[t, _JAC + 4 + axis] = j0, j1, -j0 - j1
+
+
+@numba.njit(**_JIT)
 def followable(table, ok):
     """core.smooth.SmoothSurface._followable: ``ok`` (t,) False where the base normal turns more
     than FOLD_COS from the interpolated normal at a sample point (triangles taken as smooth)."""
@@ -319,6 +348,53 @@ def vertex_means(ids, vertex_normal, u, w, f, faces, area, vertices):
         for c in range(3):
             total[v, c] /= s
     return total, weight
+
+
+@numba.njit(**_JIT)
+def mesh_edges(ids, known, vertices):
+    """core.curvature.mesh_edges: the distinct edges (lo, hi), lo < hi, between known vertices of
+    the triangles ``ids`` (t, 3), in the order of ``lo * vertices + hi``, and the vertices on an
+    edge of one triangle (``boundary``); by a counting sort on ``lo``, then each vertex's few
+    edges sorted in place."""
+    count = np.zeros(vertices + 1, dtype=np.int64)
+    for t in range(ids.shape[0]):
+        for k in range(3):
+            a, b = ids[t, k], ids[t, (k + 1) % 3]
+            if a != b and known[a] and known[b]:
+                count[min(a, b) + 1] += 1
+    for v in range(vertices):
+        count[v + 1] += count[v]
+    fill = count[:-1].copy()
+    other = np.empty(count[vertices], dtype=np.int64)
+    for t in range(ids.shape[0]):
+        for k in range(3):
+            a, b = ids[t, k], ids[t, (k + 1) % 3]
+            if a != b and known[a] and known[b]:
+                other[fill[min(a, b)]] = max(a, b)
+                fill[min(a, b)] += 1
+    lo, hi = np.empty(other.size, dtype=np.int64), np.empty(other.size, dtype=np.int64)
+    boundary = np.zeros(vertices, dtype=np.bool_)
+    n = 0
+    for v in range(vertices):
+        s, e = count[v], count[v + 1]
+        for x in range(s + 1, e):  # insertion sort: a vertex has a few edges
+            y, z = other[x], x
+            while z > s and other[z - 1] > y:
+                other[z] = other[z - 1]
+                z -= 1
+            other[z] = y
+        x = s
+        while x < e:
+            z = x
+            while z < e and other[z] == other[x]:
+                z += 1
+            lo[n], hi[n] = v, other[x]
+            n += 1
+            if z - x == 1:
+                boundary[v] = True
+                boundary[other[x]] = True
+            x = z
+    return lo[:n], hi[:n], boundary
 
 
 @numba.njit(**_JIT)

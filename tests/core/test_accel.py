@@ -366,6 +366,60 @@ def test_the_smooth_kernels_give_the_numpy_base(surface):
             np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=0, atol=1e-9)
 
 
+def test_the_compiled_table_is_its_numpy_twins():
+    """core.compiled.surface.triangle_table writes the columns of the (t, ROWS) table that core.smooth's
+    numpy twin (SmoothSurface.fill_table) writes from the same inputs (a jittered mesh, mirrored
+    UVs among them), within the rounding of the face normal's length; and the compiled table's
+    other columns are what the compiled kernels give in arrays of their own."""
+    from displaced_normals.core import curvature, smooth
+    from displaced_normals.core.raster import RasterSetup
+    from displaced_normals.core.soup import TriangleSoup
+    base = torus_mesh(30, 16)
+    rng = np.random.default_rng(8)
+    uvs = base.uvs.copy()
+    uvs[::3, :, 0] = 1.0 - uvs[::3, :, 0]  # every third triangle mirrored
+    soup = TriangleSoup(base.positions + rng.normal(scale=0.01, size=base.positions.shape), base.normals, uvs)
+    kernels = accel.loaded()
+    setup = RasterSetup(soup.uvs, 64, 64, kernels=kernels)
+    assert (setup.winding < 0).any() and (setup.winding > 0).any()
+    surface = smooth.SmoothSurface(soup, setup)
+    P, n = soup.positions, soup.normals / np.linalg.norm(soup.normals, axis=2, keepdims=True)
+    twin = surface.fill_table(soup, setup, P, n, np.full_like(surface.by_triangle, np.nan))
+    mine = ("P0", "dP1", "dP2", "n0", "dn1", "dn2", "face", "jacobian")
+    for name in mine:
+        where = surface.layout[name][0]
+        np.testing.assert_allclose(surface.by_triangle[:, where], twin[:, where], rtol=1e-14, atol=1e-15,
+                                   err_msg=name)
+    assert np.abs(twin[:, surface.layout["jacobian"][0]]).max() > 0.1  # not all zero
+    cubic, quadratic = np.empty((10, len(soup))), np.empty((6, len(soup)))
+    kernels.bake.height_coefficients(np.ascontiguousarray(P), np.ascontiguousarray(n), *smooth._VANDERMONDE, cubic,
+                                     quadratic)
+    shape, u, w, f, _ = curvature.corner_operators(P, n, kernels)
+    own = {"cubic": cubic.T, "quadratic": quadratic.T, "shape": shape.reshape(-1, 9), "u": u, "w": w, "f": f}
+    assert set(own) | set(mine) == set(surface.layout)
+    for name, value in own.items():
+        np.testing.assert_array_equal(surface.by_triangle[:, surface.layout[name][0]], value, err_msg=name)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_compiled_mesh_edges_are_numpys(seed):
+    """core.compiled.surface.mesh_edges against core.curvature.mesh_edges' numpy twin: the same
+    edges in the same order and the same boundary, on random triangles over few vertices (edges
+    of one, two and more triangles, triangles with two equal corners, vertices without a mean)."""
+    from displaced_normals.core import curvature
+    rng = np.random.default_rng(seed)
+    vertices = 40
+    ids = rng.integers(0, vertices, size=(150, 3))
+    ids[::7, 1] = ids[::7, 0]  # two corners at one vertex
+    known = rng.random(vertices) > 0.1
+    kernels = accel.loaded()
+    a = curvature.mesh_edges(ids, known, vertices)
+    b = curvature.mesh_edges(ids, known, vertices, kernels.bake)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(y, x)
+    assert a[2].any() and not a[2].all() and a[0].size > 100
+
+
 def test_the_kernel_source_holds_no_user_text():
     """Numbers are re-written by repr(float) and names come from the fixed tables: a number
     written oddly or a long expression leaves nothing of its text in the source."""
