@@ -277,7 +277,8 @@ class Baker:
         self._compiled_path(settings, clock, seconds)
         t1 = time.perf_counter()
         if settings.method == "SMOOTH":
-            self.surface = _smooth.SmoothSurface(soup, self.setup, welded)
+            threads = 1 if _displacement.is_exclusive(self.displacement) else settings.worker_count
+            self.surface = _smooth.SmoothSurface(soup, self.setup, welded, threads)
             self.step = _smooth.step_for(self.displacement)
             clock.add("smooth base", time.perf_counter() - t1)
         self.maps, self.rgba, self.coverage, self.fraction = new_outputs(settings)

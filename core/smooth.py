@@ -44,6 +44,7 @@ where a fan would be one-sided, and no crease of the UV mapping straddled.
 Arrays are SoA: a vector field over ``k`` points is a ``(3, k)`` float64 array.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 
@@ -184,6 +185,7 @@ class SmoothSurface:
         Jacobian, consistent with the rasterizer's weights)
     positions_welded : None, or a callable giving core.weld.vertex_ids of the soup's positions
         (made by the seams' matching of the same bake: core.curvature.weld)
+    threads : the threads the compiled set-up may use (2 or more: two)
 
     Attributes
     ----------
@@ -200,9 +202,9 @@ class SmoothSurface:
         at the texels and the set-up run in core.compiled.surface
     """
 
-    def __init__(self, soup, setup, positions_welded=None):
+    def __init__(self, soup, setup, positions_welded=None, threads=1):
         P = soup.positions
-        self._positions_welded = positions_welded
+        self._positions_welded, self._threads = positions_welded, threads
         length = np.linalg.norm(soup.normals, axis=2, keepdims=True)
         n = soup.normals / np.where(length > 0, length, 1.0)
         self.kernels = setup.kernels
@@ -214,12 +216,13 @@ class SmoothSurface:
             self.packed = self._numpy_tables(soup, setup, P, n, start)
         else:
             # the compiled kernels read a triangle's coefficients from one row (t, rows)
-            self.by_triangle = self._compiled_tables(soup, setup, P, n, start)
+            self.by_triangle, self.smooth = self._compiled_tables(soup, setup, P, n, start)
             self.packed = self.by_triangle.T
         self.jacobian = self.tables["jacobian"]
         self.extent = max(float(np.abs(P).max()), np.finfo(np.float64).tiny)
-        self.smooth = np.ones(len(soup), dtype=bool)
-        self.smooth = self._followable()
+        if self.kernels.bake is None:
+            self.smooth = np.ones(len(soup), dtype=bool)
+            self.smooth = self._followable()
 
     def _numpy_tables(self, soup, setup, P, n, rows):
         """The (rows, t) table, array by array (sets ``curved``)."""
@@ -240,22 +243,39 @@ class SmoothSurface:
     def _compiled_tables(self, soup, setup, P, n, rows):
         """The (t, rows) table, a triangle's row at a time, each kernel writing its columns (the
         compiled height coefficients, shape operators and frames; core.compiled.surface's
-        triangle_table the others, :meth:`fill_table` its numpy twin); sets ``curved``."""
+        triangle_table the others, :meth:`fill_table` its numpy twin), and the fold check
+        (:meth:`_followable`); sets ``curved``."""
         t = len(soup)
         P, n = np.ascontiguousarray(P), np.ascontiguousarray(n)
         table = np.empty((t, rows))
         column = {name: table[:, where] for name, (where, _) in self.layout.items()}
-        self.kernels.bake.height_coefficients(P, n, *_VANDERMONDE, column["cubic"].T, column["quadratic"].T)
         shape = column["shape"].reshape(t, 3, 3)
         if not np.may_share_memory(shape, table):  # (a row's 9 columns are contiguous: a view)
             raise RuntimeError("the corner operators' columns are not a view of the table")
-        *_, area = _curvature.corner_operators(P, n, self.kernels, soup.vertex_index, self._positions_welded,
-                                               (shape, column["u"], column["w"], column["f"]))
-        self.kernels.bake.triangle_table(P, n, np.ascontiguousarray(setup.winding, dtype=np.float64),
-                                         np.ascontiguousarray(setup.coef), np.ascontiguousarray(setup.oriented_area2),
-                                         float(ONE), table)
-        self.curved = area
-        return table
+        bake = self.kernels.bake
+        followable = np.ones(t, dtype=bool)
+
+        def per_triangle():
+            bake.height_coefficients(P, n, *_VANDERMONDE, column["cubic"].T, column["quadratic"].T)
+            bake.triangle_table(P, n, np.ascontiguousarray(setup.winding, dtype=np.float64),
+                                np.ascontiguousarray(setup.coef), np.ascontiguousarray(setup.oriented_area2),
+                                float(ONE), table)
+            bake.followable(table, followable)  # (it reads the columns above)
+
+        def operators():
+            return _curvature.corner_operators(P, n, self.kernels, soup.vertex_index, self._positions_welded,
+                                               (shape, column["u"], column["w"], column["f"]))[-1]
+        if self._threads > 1:
+            # the per-triangle columns on a second thread while this one welds and sharpens (the
+            # kernels release the GIL; each writes its own columns)
+            with ThreadPoolExecutor(max_workers=1) as beside:
+                done = beside.submit(per_triangle)
+                self.curved = operators()
+                done.result()
+        else:
+            per_triangle()
+            self.curved = operators()
+        return table, followable
 
     def fill_table(self, soup, setup, P, n, table):
         """The numpy twin of core.compiled.surface.triangle_table: the columns of ``table`` (t,
@@ -292,9 +312,6 @@ class SmoothSurface:
         core.compiled.surface.followable)."""
         t = self.smooth.size
         ok = np.ones(t, dtype=bool)
-        if self.kernels.bake is not None:
-            self.kernels.bake.followable(self.by_triangle, ok)
-            return ok
         for lo in range(0, t, CHUNK):
             part = np.arange(lo, min(lo + CHUNK, t))
             coeffs = self.gather(part)

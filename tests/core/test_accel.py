@@ -399,6 +399,11 @@ def test_the_compiled_table_is_its_numpy_twins():
     assert set(own) | set(mine) == set(surface.layout)
     for name, value in own.items():
         np.testing.assert_array_equal(surface.by_triangle[:, surface.layout[name][0]], value, err_msg=name)
+    # the set-up on two threads (the per-triangle columns beside the weld) writes the same table
+    two = smooth.SmoothSurface(soup, setup, threads=2)
+    np.testing.assert_array_equal(two.by_triangle, surface.by_triangle)
+    np.testing.assert_array_equal(two.smooth, surface.smooth)
+    np.testing.assert_array_equal(two.curved, surface.curved)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
