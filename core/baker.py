@@ -153,10 +153,6 @@ class Baker:
         # many times as large (fans and blur then work at the sub-sample spacing)
         self.grid = settings.grid
         self.size = (settings.width * self.grid, settings.height * self.grid)
-        # the bake's path, decided once here: every stage below takes these kernels (or, where
-        # one is None, its numpy twin)
-        self.kernels = _compiled.decide(self.size[0] * self.size[1], len(soup))
-        seconds = self.kernels.seconds
         self.bake_margins = settings.margin_type == "ADJACENT_FACES" and settings.margin > 0
         self.baked = np.zeros((settings.height, settings.width), dtype=bool) if self.bake_margins else None
         self._continuing = settings.method == "PAPER" or self.bake_margins
@@ -164,18 +160,34 @@ class Baker:
         self._thread = threading.local()
         # an exclusive source (Cycles' bake) runs with no other thread of the bake alive: the
         # ghosts are then built here, before the first tile, and no helper thread is started
-        if self._continuing and settings.worker_count > 1 and not _displacement.is_exclusive(displacement):
-            # on a helper thread: the mesh's edge matching (it needs only the positions) while this
-            # one sets up the rasterizer, its islands and the corner tables; then the ghosts (from
-            # the rasterizer's set-up on), while this thread sets up the smooth base (which takes
-            # the matching's vertex ids) and the tiles that read none begin (:meth:`_ghost_layer`).
-            # The helper holds one of the worker_count cores until it is done, the tiles the others
-            # (:meth:`working`): more threads than cores at work would only take turns, evicting
-            # each other's caches.
+        helped = self._continuing and settings.worker_count > 1 and not _displacement.is_exclusive(displacement)
+        adjacency = []
+
+        def match_edges(setup_kernels):
+            # on a helper thread: the mesh's edge matching (it needs only the positions; begun as
+            # soon as the compiled set-up is loaded, while this thread loads the bake's kernels)
+            # while this one sets up the rasterizer, its islands and the corner tables; then the
+            # ghosts (from the rasterizer's set-up on), while this thread sets up the smooth base
+            # (which takes the matching's vertex ids) and the tiles that read none begin
+            # (:meth:`_ghost_layer`). The helper holds one of the worker_count cores until it is
+            # done, the tiles the others (:meth:`working`): more threads than cores at work would
+            # only take turns, evicting each other's caches.
             self._cores = threading.Semaphore(settings.worker_count - 1)
             self._helper = ThreadPoolExecutor(max_workers=1)
-            adjacency = self._helper.submit(timed, _seams.mesh_adjacency, soup.positions, soup.vertex_index,
-                                             self.kernels.setup)
+            adjacency.append(self._helper.submit(timed, _seams.mesh_adjacency, soup.positions, soup.vertex_index,
+                                                 setup_kernels))
+        # the bake's path, decided once here: every stage below takes these kernels (or, where
+        # one is None, its numpy twin)
+        try:
+            self.kernels = _compiled.decide(self.size[0] * self.size[1], len(soup), match_edges if helped else None)
+        except BaseException:
+            self.close()
+            raise
+        seconds = self.kernels.seconds
+        if helped:
+            if not adjacency:
+                match_edges(self.kernels.setup)
+            adjacency = adjacency[0]
             try:
                 self._set_up(soup, settings, clock, seconds, adjacency)
             except BaseException:

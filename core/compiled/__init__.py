@@ -351,27 +351,49 @@ class Kernels:
 NUMPY = Kernels(path="numpy")
 
 
-def decide(texels, triangles):
+def decide(texels, triangles, early=None):
     """A bake's path, decided here once for every bake (core.baker, for core.pipeline; the UDIM tiles and every
     front end bake through it) and recorded for :func:`paths_taken`: a :class:`Kernels` for a
     bake of ``texels`` sub-samples of a mesh of ``triangles`` (the compiled set-up from
     SETUP_FROM triangles, or once loaded; :func:`load_kernels`, :func:`load_setup`). Where numba's
     cache lacks the kernels (:func:`cold`) the bake takes the numpy path, and numpy's set-up where
-    it lacks the set-up's."""
+    it lacks the set-up's. ``early``: None, or a callable given the compiled set-up as soon as
+    it is loaded, before the bake's kernels are (work on the set-up kernels, which release the
+    GIL, may then run beside their loading); not called when the set-up is numpy's."""
     waits = not _state.get("forced") and texels >= LOAD_FROM and cold("bake")
     if not waits and compiles(texels):
         _announce("bake")
-    fast, seconds = (None, 0.0) if waits else load_kernels(texels)
+    seconds, called = 0.0, False
+    if early is not None and not waits and triangles >= SETUP_FROM and _loads_kernels(texels) and not cold("setup"):
+        seconds += _load_setup_for(triangles)
+        if _state.get("setup") is not None:
+            early(_state["setup"])
+            called = True
+    fast, loading = (None, 0.0) if waits else load_kernels(texels)
+    seconds += loading
     setup_cold = fast is not None and triangles >= SETUP_FROM and cold("setup")
-    if fast is not None and not setup_cold:
-        if triangles >= SETUP_FROM and _compiling("setup"):
-            _announce("setup")
-        seconds += load_setup(triangles)
+    if fast is not None and not setup_cold and not called:
+        seconds += _load_setup_for(triangles)
     with _lock:
         _taken.append("numpy" if fast is None else "numba")
     if fast is None:
         return Kernels(path=f"numpy ({why_numpy(texels)})", seconds=seconds)
     return Kernels(fast, _state.get("setup"), describe() + (SETUP_COLD if setup_cold else ""), seconds)
+
+
+def _loads_kernels(texels):
+    """True where :func:`load_kernels` will give the bake's kernels (numba imports: it is
+    imported here)."""
+    if _state.get("forced") or (texels < LOAD_FROM and "kernels" not in _state):
+        return False
+    return _load()[0] is not None
+
+
+def _load_setup_for(triangles):
+    """:func:`load_setup` for a bake of ``triangles``, announced where it compiles."""
+    if triangles >= SETUP_FROM and _compiling("setup"):
+        _announce("setup")
+    return load_setup(triangles, after_kernels=False)
 
 
 def loaded():
@@ -400,12 +422,15 @@ def reset():
         _taken.clear()
 
 
-def load_setup(triangles=None):
-    """Load the compiled set-up kernels (once the bake's kernels are loaded) for a mesh of
-    ``triangles`` (None: whatever its size); returns the seconds spent compiling or reading
-    them (0 when they were loaded already or are not wanted). Once loaded they serve every
-    later bake: their arrays are the numpy set-up's."""
-    if "kernels" not in _state or (triangles is not None and triangles < SETUP_FROM):
+def load_setup(triangles=None, after_kernels=True):
+    """Load the compiled set-up kernels (once the bake's kernels are loaded, unless not
+    ``after_kernels``: :func:`decide` loads them first for a bake that will load both) for a
+    mesh of ``triangles`` (None: whatever its size); returns the seconds spent compiling or
+    reading them (0 when they were loaded already or are not wanted). Once loaded they serve
+    every later bake: their arrays are the numpy set-up's."""
+    if (after_kernels and "kernels" not in _state) or (triangles is not None and triangles < SETUP_FROM):
+        return 0.0
+    if _load()[0] is None or _state.get("forced"):
         return 0.0
     with _lock:
         if "setup" in _state:

@@ -507,6 +507,31 @@ print(accel.paths_taken())
 """
 
 
+@pytest.mark.bake_path("both", baked=False)  # decisions on both paths, no bake
+def test_a_large_mesh_gets_the_set_up_kernels_before_the_bake_kernels(monkeypatch):
+    """decide() hands the compiled set-up to ``early`` before it loads the bake's kernels (the
+    seams' matching then runs beside their loading), for a mesh of SETUP_FROM triangles, and
+    not for a smaller one; the bake's Kernels hold that same set-up."""
+    if not accel.available():
+        pytest.skip(accel.describe())
+    monkeypatch.setenv("DNB_ACCEL", "numba")  # whatever numba's cache holds
+    seen = []
+
+    def early(setup):
+        seen.append((setup, "kernels" in accel._state))
+    small = accel.decide(accel.LOAD_FROM, accel.SETUP_FROM - 1, early)
+    assert seen == [] and small.compiled and small.setup is None
+    accel.reset()
+    large = accel.decide(accel.LOAD_FROM, accel.SETUP_FROM, early)
+    assert large.compiled and large.setup is not None
+    assert seen == [(large.setup, False)]
+    seen.clear()
+    assert accel.decide(accel.LOAD_FROM, accel.SETUP_FROM, early).setup is large.setup and seen == [(large.setup, True)]
+    with accel.numpy_path():
+        assert not accel.decide(accel.LOAD_FROM, accel.SETUP_FROM, early).compiled
+    assert len(seen) == 1
+
+
 def test_reset_forgets_the_kernels_and_the_record():
     """A small bake takes numba once the kernels are loaded and numpy again after reset(), as in a
     fresh process (a reset inside numpy_path leaves nothing forced after it); every bake, each

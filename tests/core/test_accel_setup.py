@@ -320,8 +320,9 @@ def test_a_bake_with_the_compiled_set_up_gives_the_same_maps(monkeypatch, surfac
     compiled = bake(soup, displacement, settings)
     calls = []
 
-    def numpy_set_up(texels, triangles, decide=accel.decide):
-        """The bake's own decision, but the numpy set-up."""
+    def numpy_set_up(texels, triangles, early=None, decide=accel.decide):
+        """The bake's own decision, but the numpy set-up (``early`` not called: the seams' matching
+        too by numpy's set-up)."""
         kernels = decide(texels, triangles)
         calls.append(kernels.setup)
         return accel.Kernels(kernels.bake, None, kernels.path, kernels.seconds)
