@@ -265,8 +265,6 @@ class Baker:
             def welded():
                 return adjacency.result()[0].vertex
         self.winding = self.setup.winding.astype(np.float32)
-        self.islands = self.setup.islands
-        self.islands32 = np.asarray(self.islands, dtype=np.int32)
         self.surface = self.positions = None
         none = np.zeros((0, 0, 0), dtype=np.float32)
         # the compiled kernels' tables hold a triangle's corners together, numpy's a channel of a
@@ -293,6 +291,11 @@ class Baker:
             self.surface = _smooth.SmoothSurface(soup, self.setup, welded, threads)
             self.step = _smooth.step_for(self.displacement)
             clock.add("smooth base", time.perf_counter() - t1)
+        # the UV islands (computed by the seams' helper thread where it runs, meanwhile)
+        t1 = time.perf_counter()
+        self.islands = self.setup.islands
+        self.islands32 = np.asarray(self.islands, dtype=np.int32)
+        clock.add("raster", time.perf_counter() - t1)
         self.maps, self.rgba, self.coverage, self.fraction = new_outputs(settings)
         # the curvature map's inputs: every texel's displaced position and normal, and its island
         self.curvature_inputs = None

@@ -11,10 +11,16 @@ bounding boxes of the triangles that touch a region, in chunks of at most
 ``CANDIDATE_BUDGET`` pairs so that memory stays bounded.
 """
 
+import threading
+
 import numpy as np
 
 from .compiled import NUMPY
 from .fixed import HALF, MAX_TEXEL_COORD, ONE, SUBPIXEL_BITS  # noqa: F401 - SUBPIXEL_BITS: part of the rasterizer's API
+
+# the islands and UV points are computed on first use, by whichever of a bake's threads needs
+# them first (the seams' helper, or the bake's own): once
+_LAZY = threading.RLock()
 
 # triangles are binned on a grid of square bins of at least BIN_TEXELS texels, and at most
 # MAX_BINS bins along each side, so that a region finds its candidates without a pass over
@@ -120,26 +126,29 @@ class RasterSetup:
     def islands(self):
         """(t,) int32 UV island of each triangle: triangles sharing a UV edge (the same two
         snapped UV points) are in the same island. Computed on first use."""
-        if getattr(self, "_islands", None) is None:
-            fast = self.kernels.setup
-            if fast is None:
-                self._islands = uv_islands(self.fixed)
-            else:
-                self._islands, self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)
-        return self._islands
+        with _LAZY:
+            if getattr(self, "_islands", None) is None:
+                fast = self.kernels.setup
+                if fast is None:
+                    self._islands = uv_islands(self.fixed)
+                else:
+                    self._islands, self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)
+            return self._islands
 
     def uv_border(self, fast):
         """The compiled set-up's UV-border edges (``fast.island_labels``), with the islands."""
-        if getattr(self, "_uv_border", None) is None:
-            self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)[1]
-        return self._uv_border
+        with _LAZY:
+            if getattr(self, "_uv_border", None) is None:
+                self._uv_border = fast.island_labels(*self.uv_points(fast), self.area2)[1]
+            return self._uv_border
 
     def uv_points(self, fast):
         """The compiled set-up's ids of the snapped UV points (``fast.point_ids`` of ``fixed``:
         (3 t,) int64 per corner, and their number), computed on first use."""
-        if getattr(self, "_points", None) is None:
-            self._points = fast.point_ids(np.ascontiguousarray(self.fixed, dtype=np.int64))
-        return self._points
+        with _LAZY:
+            if getattr(self, "_points", None) is None:
+                self._points = fast.point_ids(np.ascontiguousarray(self.fixed, dtype=np.int64))
+            return self._points
 
     @property
     def skipped(self):

@@ -2,10 +2,10 @@
 
 In the user interface the bake runs as a modal operator: the thread pool works while
 Blender stays responsive, the status bar shows progress and Esc cancels, leaving the
-previous image as it was; an undo, redo or file load (and, for a node group, whose temporary
-data-blocks live while it runs, a file save or an edit of the group) stops it the same way
-(``bridge.guard``). Material bakes, and every bake in background mode (no event loop), run
-synchronously; background bakes print progress when long.
+previous image as it was; an undo, redo or file load (and, for a node group or a material,
+whose temporary data-blocks live while it runs, a file save or an edit of the group, the
+materials or their images) stops it the same way (``bridge.guard``). Bakes in background mode
+(no event loop) run synchronously; they print progress when long.
 """
 
 import time
@@ -25,31 +25,24 @@ _SLICE = 0.05
 
 
 def synchronous(context, objects=None):
-    """True where no event loop will drive a modal bake (background mode, no window), and for
-    materials that Cycles evaluates (``objects``: those baked, default the active one): it bakes
-    a temporary scene, and its bake operator runs in one go. A node group's bake, and a
-    material's by its Geometry Nodes twins (material_twin), is modal like an expression's: its
-    temporary data-blocks (an object in the scene) are guarded against the user's undo, redo,
-    file load and save, and edits of its group or materials (bridge.guard)."""
-    if no_event_loop(context):
-        return True
-    if context.scene.displaced_normals.source != 'MATERIAL':
-        return False
-    from .bridge import material_eval
-    objects = [context.active_object] if objects is None else objects
-    return not all(obj is not None and obj.type == 'MESH' and material_eval.evaluation_of(obj) == "by Geometry Nodes"
-                   for obj in objects)
+    """True where no event loop will drive a modal bake (background mode, no window). Every
+    other bake is modal, whatever its source: an expression's; a node group's and a material's
+    (by its Geometry Nodes twins, or by Cycles on tiles small enough for short steps:
+    ``BakeRun.steps``), whose temporary data-blocks are guarded against the user's undo, redo,
+    file load and save, and edits of the group or materials (bridge.guard). ``objects``: those
+    baked (Bake Selected), default the active one."""
+    return no_event_loop(context)
 
 
 def guard(run, halt):
-    """The BakeGuard of a modal bake: a node group's (and twinned materials') stops for undo,
-    redo, file load and save and for edits of its group (its materials); an expression's for
-    undo, redo and file load (the object it bakes is then another)."""
+    """The BakeGuard of a modal bake: a node group's (and a material's) stops for undo, redo,
+    file load and save and for edits of its group (its materials, and the images they read);
+    an expression's for undo, redo and file load (the object it bakes is then another)."""
     from .bridge.guard import BakeGuard
     source, group, materials = run.displacement, None, ()
     while source is not None and group is None and not materials:  # (a source may wrap another in ``source``)
         group = getattr(source, "group", None)
-        if getattr(source, "by_twins", False):
+        if getattr(source, "displaced", None):
             materials = list(dict.fromkeys(m for _, m in source.displaced))
         source = getattr(source, "source", None)
     actions = None if group is not None or materials else ("undo_pre", "redo_pre", "load_pre")
@@ -167,7 +160,7 @@ class OBJECT_OT_bake_displaced_normals(bpy.types.Operator):
             self._run = self._start(context)
         except BakeError as exc:
             return self._refuse(exc)
-        self._steps = self._run.steps()
+        self._steps = self._run.steps(interactive=True)
         self._guard = guard(self._run, self._steps.close)
         wm = context.window_manager
         wm.progress_begin(0, 1000)

@@ -5,9 +5,9 @@ An object that cannot be baked is reported and the others are baked. In the user
 the bakes run one after the other as a modal operator: the status bar shows the object under
 way and the progress over all of them, and Esc stops; the objects already finished keep their
 images and files, the one under way is abandoned as it was before the bake; an undo, redo, file
-load or save (and, for a node group, an edit of the group) stops it the same way
-(``bridge.guard``). In background mode (no event loop), and for material sources (see
-``bake_displaced_normals.synchronous``), the bakes run synchronously.
+load or save (and, for a node group or a material, an edit of the group, the materials or their
+images) stops it the same way (``bridge.guard``). In background mode (no event loop) the bakes
+run synchronously.
 """
 
 import time
@@ -193,8 +193,8 @@ class OBJECT_OT_bake_displaced_normals_selected(bpy.types.Operator):
         if self._run is None:
             context.window_manager.progress_update(1000)  # every object ended, baked or failed
             return False
-        self._steps = self._run.steps()
-        # (its node group's temporary data-blocks guarded, as a single bake's)
+        self._steps = self._run.steps(interactive=True)
+        # (its node group's or materials' temporary data-blocks guarded, as a single bake's)
         self._guard = single.guard(self._run, self._steps.close)
         context.workspace.status_text_set(f"Baking displaced normals: {self._batch.name} ({self._batch.next} of "
                                           f"{len(self._batch.objects)})... (Esc to cancel)")

@@ -1,5 +1,5 @@
-"""What a modal bake of a Geometry Nodes group (or of materials by their Geometry Nodes twins)
-stops for.
+"""What a modal bake of a Geometry Nodes group (or of materials, by their Geometry Nodes twins
+or by Cycles) stops for.
 
 The group is evaluated on a temporary object, mesh and wrapper group (``node_eval``) that live
 while the bake runs, between the interface's events (a material's twin is such a group too:
@@ -12,9 +12,9 @@ runs, a :class:`BakeGuard` watches:
 - undo, redo, file load and file save: the bake is stopped in the handler itself, before the
   action (its temporary data-blocks removed, its image untouched), and the operator ends at its
   next event;
-- an edit of the group, or of a group inside it, or of a material evaluated by its twin or a
-  group inside it (a depsgraph update of one of them that the bake's own evaluation did not
-  make): the bake stops at its next event.
+- an edit of the group, or of a group inside it, or of a material evaluated (by its twin or by
+  Cycles) or a group inside it or an image its nodes read (a depsgraph update of one of them
+  that the bake's own evaluation did not make): the bake stops at its next event.
 """
 
 import bpy
@@ -39,6 +39,25 @@ def groups_inside(group):
     return seen
 
 
+def images_inside(tree):
+    """The images the nodes of ``tree`` and of the groups inside it read (Image and
+    Environment Texture nodes)."""
+    seen, todo, out = set(), [tree], {}
+    while todo:
+        tree = todo.pop()
+        if tree is None or tree.as_pointer() in seen:
+            continue
+        seen.add(tree.as_pointer())
+        for node in tree.nodes:
+            image = getattr(node, "image", None)
+            if isinstance(image, bpy.types.Image):
+                out[image.as_pointer()] = image
+            inner = getattr(node, "node_tree", None)
+            if inner is not None:
+                todo.append(inner)
+    return list(out.values())
+
+
 class BakeGuard:
     """Watches the interface for a modal bake (see the module's docstring) until :meth:`remove`.
 
@@ -48,7 +67,8 @@ class BakeGuard:
         removes its temporary data-blocks); called at most once, from a handler
     group : the node group the bake evaluates (its edits stop the bake), or None
     actions : the names of the handlers of _ACTIONS to watch (None: all)
-    materials : the materials the bake evaluates by their twins (their edits stop the bake)
+    materials : the materials the bake evaluates (their edits, and those of the images they
+        read, stop the bake)
 
     Attributes
     ----------
@@ -66,7 +86,11 @@ class BakeGuard:
             what = f"an edit of the material '{material.name}'"
             self._watched[material.as_pointer()] = what
             if material.node_tree is not None:
-                self._watched.update(dict.fromkeys(groups_inside(material.node_tree), what))
+                trees = groups_inside(material.node_tree)
+                self._watched.update(dict.fromkeys(trees, what))
+                # the images its nodes read (Cycles reads them at each of its bakes)
+                for image in images_inside(material.node_tree):
+                    self._watched.setdefault(image.as_pointer(), f"an edit of the image '{image.name}'")
         if group is not None:
             self._watched.update(dict.fromkeys(groups_inside(group), f"an edit of the node group '{group.name}'"))
         self._handlers = []
@@ -92,13 +116,16 @@ class BakeGuard:
     def _updated(self, scene, depsgraph=None):
         if depsgraph is None or self.reason is not None or self._stop is None:
             return
+        found = []
         for update in depsgraph.updates:
             original = getattr(update.id, "original", None) or update.id
             what = self._watched.get(original.as_pointer())
-            if what is not None and isinstance(original, (bpy.types.NodeTree, bpy.types.Material)):
-                # (the bake's own evaluation runs inside its steps: it is stopped at the next event)
-                self._stopped(what, now=False)
-                return
+            if what is not None and isinstance(original, (bpy.types.NodeTree, bpy.types.Material, bpy.types.Image)):
+                found.append((not isinstance(original, bpy.types.Image), what))
+        if found:
+            # (the bake's own evaluation runs inside its steps: it is stopped at the next event;
+            # an image's edit updates the materials that read it too: the image is named)
+            self._stopped(min(found)[1], now=False)
 
     def _stopped(self, reason, now):
         # an action on the file names the stop (Blender 4.5 may report the group updated by a

@@ -209,6 +209,12 @@ def check_job(job, obj=None):
     return job.core_settings().validate(), displacement, path
 
 
+# the tiles of a bake driven between the interface's events whose source runs alone on the
+# interface's thread (Cycles' bake of a material: one Cycles bake per tile), texels a side: a
+# tile of 256 took up to 0.41 s at 2048, one of 128 about a quarter of that
+INTERACTIVE_TILE = 128
+
+
 class BakeRun:
     """One bake in three phases, so that a modal operator can drive the middle one:
 
@@ -238,13 +244,19 @@ class BakeRun:
         self.ranges = {}
         self.seconds = {"mesh": time.perf_counter() - t0, "file": 0.0}
 
-    def steps(self):
+    def steps(self, interactive=False):
         """The bake generator (``core.pipeline.iter_bake``, or one per UDIM tile): yields
         ``(done, total)`` and returns the BakeResult (a UdimResult). The displacement's
-        temporary data lives only while it runs; closing it removes every temporary file."""
+        temporary data lives only while it runs; closing it removes every temporary file.
+        ``interactive``: the steps are driven between the interface's events, where a source
+        that runs alone on this thread (Cycles' bake of a material) bakes tiles of at most
+        INTERACTIVE_TILE texels a side, so that no step holds the interface long (the same
+        maps; more, smaller Cycles bakes)."""
         t0 = time.perf_counter()
         try:
             core_displacement.prepare(self.displacement)
+            if interactive and core_displacement.is_exclusive(self.displacement):
+                self._smaller_tiles()
             if self.udim:
                 result = yield from self._udim_steps()
             else:
@@ -253,6 +265,12 @@ class BakeRun:
             core_displacement.release(self.displacement)
         self.seconds["bake"] = time.perf_counter() - t0 - self.seconds["file"]
         return result
+
+    def _smaller_tiles(self):
+        if self.settings.tile > INTERACTIVE_TILE:
+            self.settings = replace(self.settings, tile=INTERACTIVE_TILE)
+            if self.udim_bake is not None:
+                self.udim_bake.settings = replace(self.udim_bake.settings, tile=INTERACTIVE_TILE)
 
     def _udim_steps(self):
         # the Blender image's tiles go through files: a folder only when the bake makes images

@@ -154,24 +154,120 @@ def test_deleting_the_object_stops_the_modal_bake(bpy, monkeypatch):
     assert any("deleted" in text for kinds, text in op.reports if 'ERROR' in kinds)
 
 
-def test_material_bakes_by_cycles_run_synchronously_and_the_others_modally(bpy, monkeypatch):
-    """Node groups and materials by their Geometry Nodes twins modally; materials Cycles
-    evaluates (an Image Texture has no twin) in one go, and Bake Selected with any of them."""
+def test_every_source_bakes_modally_where_an_event_loop_runs(bpy, monkeypatch):
+    """Expressions, node groups and materials (by their Geometry Nodes twins, or by Cycles: an
+    Image Texture has no twin) bake modally in the interface, Bake Selected too; in one go
+    where no event loop runs."""
     from displaced_normals.operators import bake_displaced_normals as module
 
     from helpers import enable_cycles
     enable_cycles(bpy)
-    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     twinned, cycled = _material_object(bpy, "Rock"), _material_object(bpy, "Painted", image=True)
     props = bpy.context.scene.displaced_normals
-    for source, active, expected in (('EXPRESSION', twinned, False), ('NODE_GROUP', twinned, False),
-                                     ('MATERIAL', twinned, False), ('MATERIAL', cycled, True)):
-        props.source = source
-        bpy.context.view_layer.objects.active = active
-        assert module.synchronous(_Context(bpy)) == expected, (source, active.name)
-    props.source = 'MATERIAL'
-    assert not module.synchronous(_Context(bpy), [twinned])
-    assert module.synchronous(_Context(bpy), [twinned, cycled])
+    for loop in (True, False):
+        monkeypatch.setattr(module, "no_event_loop", lambda context, loop=loop: not loop)
+        for source, active in (('EXPRESSION', twinned), ('NODE_GROUP', twinned), ('MATERIAL', twinned),
+                               ('MATERIAL', cycled)):
+            props.source = source
+            bpy.context.view_layer.objects.active = active
+            assert module.synchronous(_Context(bpy)) is not loop, (source, active.name)
+        assert module.synchronous(_Context(bpy), [twinned, cycled]) is not loop
+
+
+def _material_temporary(bpy):
+    """The Cycles evaluation's temporary data-blocks (operators/bridge/material_eval.py)."""
+    from displaced_normals.operators.bridge import material_eval
+    kinds = (bpy.data.scenes, bpy.data.objects, bpy.data.meshes, bpy.data.images, bpy.data.materials)
+    return [d.name for kind in kinds for d in kind if d.name.startswith(material_eval._PREFIX)]
+
+
+def test_a_cycles_material_bakes_modally_on_small_tiles(bpy, monkeypatch):
+    """A material Cycles evaluates bakes modally on tiles of at most INTERACTIVE_TILE texels a
+    side (each step one tile: its Cycles bakes of at most a tile and its halo of points), the
+    same map as the bake in one go on the default tiles; nothing temporary and no handler is
+    left. The steps' wall time is printed (at 2048 the longest measured 0.16 to 0.18 s)."""
+    from displaced_normals.core.baker import halo_of
+    from displaced_normals.operators import bake_displaced_normals as module
+    from displaced_normals.operators.bridge import job, material_eval
+
+    from helpers import enable_cycles
+    enable_cycles(bpy)
+    obj = _material_object(bpy, "Painted", image=True)
+    props = bpy.context.scene.displaced_normals
+    props.source, props.width, props.height = 'MATERIAL', 512, 512
+    calls = []
+    real = material_eval.MaterialDisplacement._bake
+
+    def counted(self, points, rows, slots, strict=True):
+        calls.append(rows.size)
+        return real(self, points, rows, slots, strict)
+    monkeypatch.setattr(material_eval.MaterialDisplacement, "_bake", counted)
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    assert _our_handlers(bpy) == 5  # the guard watches the material and its image too
+    result, steps, largest = {'RUNNING_MODAL'}, [], 0
+    while result == {'RUNNING_MODAL'}:
+        calls.clear()
+        t0 = time.perf_counter()
+        result = op.modal(ctx, _event('TIMER'))
+        steps.append(time.perf_counter() - t0)
+        largest = max([largest, *calls])
+        if op._steps is not None and _material_temporary(bpy):
+            settings, halo = op._run.settings, halo_of(op._run.settings, op._run.displacement)
+        assert len(steps) < 500
+    print(f"\n{len(steps)} steps, the longest {max(steps):.3f} s on the wall clock, the largest Cycles bake "
+          f"{largest} points")
+    assert result == {'FINISHED'}, op.reports
+    assert settings.tile == job.INTERACTIVE_TILE and len(steps) >= (512 // job.INTERACTIVE_TILE) ** 2
+    assert 0 < largest <= (job.INTERACTIVE_TILE + 2 * halo) ** 2
+    assert _material_temporary(bpy) == [] and _our_handlers(bpy) == 0
+    modal = image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]).copy()
+    monkeypatch.setattr(module, "no_event_loop", lambda context: True)
+    calls.clear()
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    assert max(calls) > (job.INTERACTIVE_TILE + 2 * halo) ** 2  # the default tiles in one go
+    assert np.array_equal(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]), modal)
+
+
+def test_an_edit_of_the_material_its_image_or_an_undo_stops_a_cycles_material_bake(bpy, monkeypatch):
+    """A material Cycles evaluates: an edit of it or of the image it reads stops the bake at its
+    next event, an undo before the action; the previous image unchanged, nothing temporary
+    left."""
+    from displaced_normals.operators import bake_displaced_normals as module
+
+    from helpers import enable_cycles
+    enable_cycles(bpy)
+    obj = _material_object(bpy, "Painted", image=True)
+    material = obj.data.materials[0]
+    props = bpy.context.scene.displaced_normals
+    props.source, props.width, props.height = 'MATERIAL', 64, 64
+    assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
+    image = bpy.data.images[f"{obj.name}_displaced_normal"]
+    before = image_rgb(image).copy()
+    props.width = props.height = 1024
+    colours = bpy.data.images["Painted colours"]
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    edits = (lambda: setattr(material.node_tree.nodes["Displacement"].inputs["Scale"], "default_value", 0.2),
+             lambda: (colours.pixels.foreach_set(np.full(len(colours.pixels), 0.5, dtype=np.float32)),
+                      colours.update_tag()),
+             lambda: [fn(bpy.context.scene, None) for fn in list(bpy.app.handlers.undo_pre)])
+    for edit, said in zip(edits, ("edit of the material 'Painted'", "edit of the image 'Painted colours'",
+                                  "an undo")):
+        ctx, op = _Context(bpy), _operator(bpy)
+        assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+        assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+        assert _material_temporary(bpy)
+        edit()
+        bpy.context.evaluated_depsgraph_get()  # (the interface's next redraw evaluates it)
+        result, ticks = {'RUNNING_MODAL'}, 0
+        while result == {'RUNNING_MODAL'} and ticks < 5:
+            result, ticks = op.modal(ctx, _event('TIMER')), ticks + 1
+        assert result == {'CANCELLED'}, (said, ticks)
+        assert _material_temporary(bpy) == [] and _our_handlers(bpy) == 0
+        warnings = [text for kinds, text in op.reports if 'WARNING' in kinds]
+        assert len(warnings) == 1 and said in warnings[0], warnings
+        assert tuple(image.size) == (64, 64) and np.array_equal(image_rgb(image), before)
 
 
 def _material_object(bpy, name, image=False):
