@@ -24,37 +24,33 @@ _ACTIONS = (("undo_pre", "an undo"), ("redo_pre", "a redo"), ("load_pre", "a fil
             ("save_pre", "a file save"))
 
 
-def groups_inside(group):
-    """The group and every node group it uses, at any depth (pointers of the originals)."""
-    seen, todo = set(), [group]
+def _walk(tree):
+    """Every node of ``tree`` and of the node groups it uses, at any depth, and the pointers of
+    those trees (the originals'): (nodes, pointers)."""
+    seen, todo, nodes = set(), [tree], []
     while todo:
         tree = todo.pop()
         if tree is None or tree.as_pointer() in seen:
             continue
         seen.add(tree.as_pointer())
-        for node in tree.nodes:
-            inner = getattr(node, "node_tree", None)
-            if inner is not None:
-                todo.append(inner)
-    return seen
+        nodes += tree.nodes
+        todo += [inner for node in tree.nodes if (inner := getattr(node, "node_tree", None)) is not None]
+    return nodes, seen
+
+
+def groups_inside(group):
+    """The group and every node group it uses, at any depth (pointers of the originals)."""
+    return _walk(group)[1]
 
 
 def images_inside(tree):
     """The images the nodes of ``tree`` and of the groups inside it read (Image and
     Environment Texture nodes)."""
-    seen, todo, out = set(), [tree], {}
-    while todo:
-        tree = todo.pop()
-        if tree is None or tree.as_pointer() in seen:
-            continue
-        seen.add(tree.as_pointer())
-        for node in tree.nodes:
-            image = getattr(node, "image", None)
-            if isinstance(image, bpy.types.Image):
-                out[image.as_pointer()] = image
-            inner = getattr(node, "node_tree", None)
-            if inner is not None:
-                todo.append(inner)
+    out = {}
+    for node in _walk(tree)[0]:
+        image = getattr(node, "image", None)
+        if isinstance(image, bpy.types.Image):
+            out[image.as_pointer()] = image
     return list(out.values())
 
 

@@ -768,9 +768,9 @@ def test_operator_bakes_and_panel_names_materials(scene, monkeypatch):
     t.link(image.outputs["Color"], t.nt.nodes["Displacement"].inputs["Scale"])
     assert material_line(bpy.context)[0].endswith(
         "evaluated by Cycles: 'Rock': Image Texture 'Image Texture' has no Geometry Nodes twin")
-    # in the interface a material Cycles evaluates bakes in one go, a twinned one modally
+    # in the interface a material bakes modally, whichever evaluation runs
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
-    assert module.synchronous(bpy.context)
+    assert not module.synchronous(bpy.context)
     t.nt.nodes.remove(image)
     assert not module.synchronous(bpy.context)
     monkeypatch.undo()
