@@ -12,11 +12,14 @@ inputs in for what Cycles reads of the shading point:
   ``(P - location) / (2 size) + 0.5``, as Cycles computes it (and a procedural texture's
   unlinked Vector reads Generated, as in Cycles, but White Noise's); UV Map of the default UV map;
 - Mapping (no Geometry Nodes twin) as Vector Rotate and Vector Math nodes, by Cycles' formulas;
+- Image Texture, flat, of a still image in the Non-Color space (height maps are data), as
+  Geometry Nodes' Image Texture (its unlinked Vector the default UV map, as Cycles'), with its
+  interpolation (Linear, Closest, Cubic) and extension;
 - the Displacement node (Object space, its Normal unlinked): ``(Height - Midlevel) Scale N``,
   and the Vector Displacement node (Object space): ``(Vector - Midlevel) Scale``: object-space
   offsets, as the Cycles evaluation's.
 
-Any other node (images, attributes, the Geometry node, ...), another space, a texture's own
+Any other node (attributes, the Geometry node, images in a colour space, ...), another space, a texture's own
 texture mapping, or a node this Blender cannot add to a Geometry Nodes tree leaves the
 material to Cycles (:func:`why_not`). The tests prove each node type and mode against Cycles'
 own evaluation (tests/blender/test_material_twin.py).
@@ -47,6 +50,12 @@ _RENAMED = {'ShaderNodeSeparateColor': 'FunctionNodeSeparateColor',
             'ShaderNodeCombineColor': 'FunctionNodeCombineColor'}
 # textures whose unlinked Vector reads the Generated coordinates in Cycles (White Noise's reads
 # its own value, 0)
+# an Image Texture's twin: still images in the Non-Color space (data, as height maps are; Cycles
+# and Geometry Nodes convert the others' colours differently: sRGB images 0.29 apart), an alpha
+# mode other than None (whose Color differs by up to 0.5), flat, these interpolations (Cycles'
+# Smart picks between them by the view)
+_STILL_IMAGES = ('FILE', 'GENERATED')
+_IMAGE_INTERPOLATIONS = ('Linear', 'Closest', 'Cubic')
 _GENERATED = {'ShaderNodeTexNoise', 'ShaderNodeTexVoronoi', 'ShaderNodeTexWave', 'ShaderNodeTexMagic',
               'ShaderNodeTexGradient', 'ShaderNodeTexChecker', 'ShaderNodeTexBrick', 'ShaderNodeTexGabor'}
 # properties of a node that are not its function
@@ -202,6 +211,8 @@ class _Twin:
             raise Untranslatable(f"UV Map {where} reads the UV map '{node.uv_map}'")
         if kind == 'ShaderNodeMapping':
             return self._mapping(node, path)
+        if kind == 'ShaderNodeTexImage':
+            return self._image(node, out, path)
         if kind in TWINS or kind in _RENAMED:
             twin = _RENAMED.get(kind, kind)
             if not _available(twin) or bpy.app.version < _SINCE.get(kind, (0, 0, 0)):
@@ -211,6 +222,44 @@ class _Twin:
                 raise Untranslatable(f"{node.bl_label} {where} has its own texture mapping")
             return self._copy(node, out, path, twin)
         raise Untranslatable(f"{node.bl_label} {where} has no Geometry Nodes twin")
+
+    def _image(self, node, out, path):
+        """An Image Texture of a still image, flat, as Geometry Nodes' Image Texture (its unlinked
+        Vector the UV, as Cycles' is)."""
+        where = f"Image Texture '{node.name}'"
+        image = node.image
+        if image is None:
+            raise Untranslatable(f"{where} has no image")
+        if image.source not in _STILL_IMAGES:
+            raise Untranslatable(f"{where}: its image is a {image.source.lower()} source")
+        space = image.colorspace_settings
+        if not getattr(space, "is_data", space.name == "Non-Color"):
+            # (Cycles and Geometry Nodes convert other colour spaces differently)
+            raise Untranslatable(f"{where}: its image's colour space is {space.name}, not Non-Color")
+        if image.alpha_mode == 'NONE':
+            raise Untranslatable(f"{where}: its image's alpha mode is None")
+        if node.projection != 'FLAT':
+            raise Untranslatable(f"{where}'s {node.projection.title()} projection")
+        if node.interpolation not in _IMAGE_INTERPOLATIONS:
+            raise Untranslatable(f"{where}'s {node.interpolation} interpolation")
+        if node.interpolation == 'Closest' and node.extension == 'CLIP':
+            # (the two cut at the image's edge differently: 6 % of the points of a case apart)
+            raise Untranslatable(f"{where}'s Closest interpolation with Clip extension")
+        mapping = getattr(node, "texture_mapping", None)
+        if mapping is not None and not _identity_mapping(mapping):
+            raise Untranslatable(f"{where} has its own texture mapping")
+        new = self._new('GeometryNodeImageTexture')
+        if self.build:
+            try:
+                new.interpolation, new.extension = node.interpolation, node.extension
+            except (TypeError, ValueError):
+                raise Untranslatable(f"{where}'s {node.extension.title()} extension has no twin") from None
+            new.inputs["Image"].default_value = image
+        vector = node.inputs["Vector"]
+        self._feed(None if new is None else new.inputs["Vector"], vector, path, lambda: self._input("UV"))
+        if not self.build:
+            return None
+        return new.outputs["Alpha" if out.name == "Alpha" else "Color"]
 
     def _copy(self, node, out, path, twin):
         new = self._new(twin)

@@ -388,6 +388,28 @@ def test_image_texture_on_a_second_uv_map(scene):
     agree(ours, ref)
 
 
+def test_image_texture_height_map_on_the_default_uv_map(both):
+    """A Non-Color float height image read by an unlinked Image Texture (the default UV map),
+    linear interpolation: the expression of the same function of (u, v), by Cycles and by the
+    Image Texture's Geometry Nodes twin."""
+    bpy = both
+    obj = add_sphere(bpy)
+    size = 1024
+    image = bpy.data.images.new("Heights", size, size, float_buffer=True)
+    image.colorspace_settings.name = 'Non-Color'
+    c = (np.arange(size) + 0.5) / size
+    X, Y = np.meshgrid(c, c)  # image x = u, y = v
+    px = np.ones((size, size, 4), np.float32)
+    px[..., :3] = (0.5 + 0.5 * np.sin(6 * X) * np.cos(9 * Y))[..., None]
+    image.pixels.foreach_set(px.ravel())
+    t = Tree(bpy, "Image", obj)
+    tex = t.node('ShaderNodeTexImage', image=image, interpolation='Linear', extension='EXTEND')
+    t.output_displacement(t.displacement(tex.outputs["Color"], midlevel=0.5, scale=0.04))
+    ours = bake(bpy, obj, source='MATERIAL').result
+    ref = bake(bpy, obj, expression="0.04 * 0.5 * sin(6 * u) * cos(9 * v)").result
+    agree(ours, ref)
+
+
 def test_attribute_and_color_attribute(scene, monkeypatch):
     """An Attribute node (a float on the points) and a Color Attribute node (the default,
     byte colours on the corners), interpolated at the point as Cycles interpolates them."""
@@ -765,9 +787,10 @@ def test_operator_bakes_and_panel_names_materials(scene, monkeypatch):
     assert material_line(bpy.context) == ("Displacement from Rock; not displaced: Glass, empty slots; "
                                           "evaluated by Geometry Nodes", 'MATERIAL')
     image = t.node('ShaderNodeTexImage')
+    image.image = bpy.data.images.new("Colours", 4, 4)  # (sRGB: no twin)
     t.link(image.outputs["Color"], t.nt.nodes["Displacement"].inputs["Scale"])
     assert material_line(bpy.context)[0].endswith(
-        "evaluated by Cycles: 'Rock': Image Texture 'Image Texture' has no Geometry Nodes twin")
+        "evaluated by Cycles: 'Rock': Image Texture 'Image Texture': its image's colour space is sRGB, not Non-Color")
     # in the interface a material bakes modally, whichever evaluation runs
     monkeypatch.setattr(module, "no_event_loop", lambda context: False)
     assert not module.synchronous(bpy.context)

@@ -146,6 +146,47 @@ def texture_cases():
     return cases
 
 
+def _height_image(name, float_buffer, alpha_mode='STRAIGHT', colorspace="Non-Color", seed=4):
+    """A 17 x 13 image of random pixels (alpha too), in ``colorspace``."""
+    import bpy
+    image = bpy.data.images.new(name, 17, 13, alpha=True, float_buffer=float_buffer)
+    image.colorspace_settings.name = colorspace
+    image.alpha_mode = alpha_mode
+    image.pixels.foreach_set(np.random.default_rng(seed).random(17 * 13 * 4).astype(np.float32))
+    return image
+
+
+def image_cases():
+    """Image Textures of float and byte Non-Color images: every interpolation but Smart, every
+    extension, the Vector linked (partly beyond the image: the extensions differ there) or the
+    UV; and the alpha modes but None."""
+    cases = []
+    images = {}
+
+    def build(t, key, interpolation, extension, linked):
+        if key not in images:
+            images[key] = _height_image(f"Height {key[0]} {key[1]}", key[0] == "float", key[1])
+        n = t.node('ShaderNodeTexImage', interpolation=interpolation, extension=extension)
+        n.image = images[key]
+        if linked:
+            t.link(t.vm('ADD', t.vm('MULTIPLY', t.P, (0.7, 0.6, 1.0)), (0.5, 0.5, 0.0)), n.inputs["Vector"])
+        return t.outputs(n)
+    for kind in ("float", "byte"):
+        for interpolation in (i for i in _items('ShaderNodeTexImage', 'interpolation') if i != 'Smart'):
+            for extension in _items('ShaderNodeTexImage', 'extension'):
+                if (interpolation, extension) == ('Closest', 'CLIP'):
+                    continue  # (left to Cycles: UNTWINNED)
+                for linked in (True, False):
+                    # (Closest steps between pixels; Clip cuts at the image's edge)
+                    cases.append(Case(f"Image {kind} {interpolation} {extension} {linked}",
+                                      lambda t, a=(kind, 'STRAIGHT'), b=interpolation, c=extension, d=linked:
+                                      build(t, a, b, c, d), jumps=interpolation == 'Closest' or extension == 'CLIP'))
+    for mode in ('PREMUL', 'CHANNEL_PACKED'):
+        cases.append(Case(f"Image float {mode}", lambda t, mode=mode: build(t, ("float", mode), 'Linear', 'REPEAT',
+                                                                             True)))
+    return cases
+
+
 _MATH_JUMPS = {'FLOOR', 'CEIL', 'ROUND', 'TRUNC', 'MODULO', 'FLOORED_MODULO', 'WRAP', 'SNAP', 'COMPARE',
                'LESS_THAN', 'GREATER_THAN', 'SIGN', 'FRACT', 'PINGPONG'}
 
@@ -336,7 +377,7 @@ def all_cases():
     import bpy
 
     from displaced_normals.operators.bridge.material_twin import _SINCE
-    cases = texture_cases() + math_cases() + converter_cases() + other_cases()
+    cases = texture_cases() + image_cases() + math_cases() + converter_cases() + other_cases()
     left = [kind for kind, version in _SINCE.items() if bpy.app.version < version]
     words = {'ShaderNodeTexGradient': "Gradient"}
     return [c for c in cases if not any(c.name.startswith(words[kind]) for kind in left)]
@@ -438,10 +479,9 @@ def _displacement(t, height, space='OBJECT'):
     return d.outputs[0]
 
 
-def _image(t):
-    import bpy
-    n = t.node('ShaderNodeTexImage')
-    n.image = bpy.data.images.new("Twinless", 4, 4)
+def _image(t, colorspace="sRGB", alpha_mode='STRAIGHT', **props):
+    n = t.node('ShaderNodeTexImage', **props)
+    n.image = _height_image("Twinless", False, alpha_mode, colorspace)
     return n.outputs["Color"]
 
 
@@ -458,7 +498,16 @@ def _on_object(t):
 
 
 UNTWINNED = [
-    ("image", lambda t: _displacement(t, _image(t)), "Image Texture 'Image Texture' has no Geometry Nodes twin"),
+    ("image in sRGB", lambda t: _displacement(t, _image(t)), "its image's colour space is sRGB, not Non-Color"),
+    ("image of alpha None", lambda t: _displacement(t, _image(t, "Non-Color", 'NONE')), "alpha mode is None"),
+    ("image of Box projection", lambda t: _displacement(t, _image(t, "Non-Color", projection='BOX')),
+     "Box projection"),
+    ("image of Smart interpolation", lambda t: _displacement(t, _image(t, "Non-Color", interpolation='Smart')),
+     "Smart interpolation"),
+    ("image Closest and Clip", lambda t: _displacement(t, _image(t, "Non-Color", interpolation='Closest',
+                                                                 extension='CLIP')), "Closest interpolation with Clip"),
+    ("image node without image", lambda t: _displacement(t, t.node('ShaderNodeTexImage').outputs["Color"]),
+     "has no image"),
     ("attribute", lambda t: _displacement(t, t.node('ShaderNodeAttribute', attribute_name="x").outputs["Fac"]),
      "Attribute 'Attribute' has no Geometry Nodes twin"),
     ("geometry", lambda t: _vector_displacement(t, t.node('ShaderNodeNewGeometry').outputs["Position"]),

@@ -565,6 +565,42 @@ def test_modal_bake_selected_reports_progress_per_object(bpy, tmp_path, monkeypa
     assert any(w.startswith("C: the UV map covers no texel") for w in status.warnings(bpy.context.scene))
 
 
+def test_modal_bake_selected_of_materials_cycles_evaluates(bpy, monkeypatch):
+    """Bake Selected of two objects whose material Cycles evaluates: modal, each on the small
+    tiles and guarded by its own material, both maps the headless bake's, nothing temporary
+    and no handler left."""
+    from displaced_normals.operators import bake_displaced_normals as single
+    from displaced_normals.operators.bridge import job
+
+    from helpers import enable_cycles
+    enable_cycles(bpy)
+    objects = [_material_object(bpy, name, image=True) for name in ("Painted", "Stained")]
+    objects[1].location.x = 3.0
+    for obj in objects:
+        obj.select_set(True)
+    props = bpy.context.scene.displaced_normals
+    props.source, props.width, props.height = 'MATERIAL', 256, 256
+    monkeypatch.setattr(single, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _selected_operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    tiles, guarded = set(), set()
+
+    def watch():
+        if op._run is not None and op._steps is not None:
+            tiles.add(op._run.settings.tile)
+            guarded.add(op._run.obj.name if _our_handlers(bpy) == 5 else None)
+        return False
+    assert _tick(op, ctx, watch) == {'FINISHED'}, op.reports
+    assert ({'INFO'}, "Baked 2 of 2 objects") in op.reports
+    assert tiles == {job.INTERACTIVE_TILE} and guarded == {"Painted", "Stained"}
+    assert _material_temporary(bpy) == [] and _our_handlers(bpy) == 0
+    modal = [image_rgb(bpy.data.images[f"{o.name}_displaced_normal"]).copy() for o in objects]
+    monkeypatch.setattr(single, "no_event_loop", lambda context: True)
+    assert bpy.ops.object.bake_displaced_normals_selected() == {'FINISHED'}
+    for obj, pixels in zip(objects, modal):
+        assert np.array_equal(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]), pixels), obj.name
+
+
 def test_escape_in_bake_selected_keeps_the_finished_objects(bpy, tmp_path, monkeypatch):
     from displaced_normals.operators import bake_selected as module
     monkeypatch.setattr(module.single, "synchronous", lambda context, objects=None: False)
