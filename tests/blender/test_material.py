@@ -1083,16 +1083,21 @@ def test_a_ctrl_c_while_the_capture_is_undone_comes_after(monkeypatch, capfd):
     """A Ctrl+C arriving while standard output is being put back waits until it is back."""
     import os
     import signal
+    import threading
 
     from displaced_normals.operators.bridge import blender_output
     stream, fd = sys.stdout, os.fstat(1)
     flush = blender_output._c_flush
     calls = []
+    # (Ctrl+C not held back before the test; only this thread's flushes counted)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
     def interrupted_flush():
-        calls.append(1)
-        if len(calls) == 2:  # the flush after the block
-            signal.raise_signal(signal.SIGINT)
+        if threading.current_thread() is threading.main_thread():
+            calls.append(1)
+            if len(calls) == 2:  # the flush after the block
+                signal.raise_signal(signal.SIGINT)
         flush()
     monkeypatch.setattr(blender_output, "_c_flush", interrupted_flush)
     with pytest.raises(KeyboardInterrupt), blender_output.capture():
