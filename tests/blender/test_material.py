@@ -1089,9 +1089,10 @@ def test_a_ctrl_c_while_the_capture_is_undone_comes_after(monkeypatch, capfd):
     stream, fd = sys.stdout, os.fstat(1)
     flush = blender_output._c_flush
     calls = []
-    # (Ctrl+C not held back before the test; only this thread's flushes counted)
+    # Python's own Ctrl+C, not held back, whatever the process started with (a shell's
+    # background job ignores SIGINT); only this thread's flushes counted
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def interrupted_flush():
         if threading.current_thread() is threading.main_thread():
@@ -1100,8 +1101,11 @@ def test_a_ctrl_c_while_the_capture_is_undone_comes_after(monkeypatch, capfd):
                 signal.raise_signal(signal.SIGINT)
         flush()
     monkeypatch.setattr(blender_output, "_c_flush", interrupted_flush)
-    with pytest.raises(KeyboardInterrupt), blender_output.capture():
-        os.write(1, b"inside\n")
+    try:
+        with pytest.raises(KeyboardInterrupt), blender_output.capture():
+            os.write(1, b"inside\n")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert len(calls) == 2
     assert sys.stdout is stream
     assert (os.fstat(1).st_ino, os.fstat(1).st_dev) == (fd.st_ino, fd.st_dev)
