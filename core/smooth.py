@@ -74,8 +74,6 @@ DEGENERATE = 1e-9
 STEPS = {"float32": (1e-3, 0.25), "float64": (1e-7, 1.0 / 64.0)}
 # texels evaluated at a time: the temporaries of a chunk fit in a processor's cache
 CHUNK = 4096
-# rows of the per-triangle table written at a time (SmoothSurface: 4 MB of it)
-_TABLE_BLOCK = 8192
 # texels whose moved points a differenced source is called on at a time (bounds the memory)
 POINT_CHUNK = 16384
 # where an exact derivative is not finite (a kink), the fraction of the stencil's direction
@@ -243,7 +241,7 @@ class SmoothSurface:
     def _compiled_tables(self, soup, setup, P, n, rows):
         """The (t, rows) table, a triangle's row at a time, each kernel writing its columns (the
         compiled height coefficients, shape operators and frames; core.compiled.surface's
-        triangle_table the others, :meth:`fill_table` its numpy twin), and the fold check
+        triangle_table the others; :meth:`_numpy_tables` their numpy twin), and the fold check
         (:meth:`_followable`); sets ``curved``."""
         t = len(soup)
         P, n = np.ascontiguousarray(P), np.ascontiguousarray(n)
@@ -276,21 +274,6 @@ class SmoothSurface:
             per_triangle()
             self.curved = operators()
         return table, followable
-
-    def fill_table(self, soup, setup, P, n, table):
-        """The numpy twin of core.compiled.surface.triangle_table: the columns of ``table`` (t,
-        rows) of the corners (P0, dP1, dP2, n0, dn1, dn2), the face normal and the Jacobian, a
-        block of rows at a time (each column of a block while it is in the cache)."""
-        t = len(soup)
-        columns = {"P0": P[:, 0], "dP1": lambda s: P[s, 1] - P[s, 0], "dP2": lambda s: P[s, 2] - P[s, 0],
-                   "n0": n[:, 0], "dn1": lambda s: n[s, 1] - n[s, 0], "dn2": lambda s: n[s, 2] - n[s, 0],
-                   "face": _face_normals(P, setup.winding), "jacobian": _texel_jacobian(setup).reshape(6, t).T}
-        for lo in range(0, t, _TABLE_BLOCK):
-            part = slice(lo, min(lo + _TABLE_BLOCK, t))
-            block = table[part]
-            for name, value in columns.items():
-                block[:, self.layout[name][0]] = value(part) if callable(value) else value[part]
-        return table
 
     @property
     def tables(self):

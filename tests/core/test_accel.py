@@ -367,10 +367,10 @@ def test_the_smooth_kernels_give_the_numpy_base(surface):
 
 
 def test_the_compiled_table_is_its_numpy_twins():
-    """core.compiled.surface.triangle_table writes the columns of the (t, ROWS) table that core.smooth's
-    numpy twin (SmoothSurface.fill_table) writes from the same inputs (a jittered mesh, mirrored
-    UVs among them), within the rounding of the face normal's length; and the compiled table's
-    other columns are what the compiled kernels give in arrays of their own."""
+    """core.compiled.surface.triangle_table writes the columns of the (t, ROWS) table that the
+    numpy path's set-up (SmoothSurface._numpy_tables) computes from the same mesh (a jittered
+    one, mirrored UVs among them), within the rounding of the face normal's length; and the
+    compiled table's other columns are what the compiled kernels give in arrays of their own."""
     from displaced_normals.core import curvature, smooth
     from displaced_normals.core.raster import RasterSetup
     from displaced_normals.core.soup import TriangleSoup
@@ -383,8 +383,8 @@ def test_the_compiled_table_is_its_numpy_twins():
     setup = RasterSetup(soup.uvs, 64, 64, kernels=kernels)
     assert (setup.winding < 0).any() and (setup.winding > 0).any()
     surface = smooth.SmoothSurface(soup, setup)
+    twin = smooth.SmoothSurface(soup, RasterSetup(soup.uvs, 64, 64)).packed.T
     P, n = soup.positions, soup.normals / np.linalg.norm(soup.normals, axis=2, keepdims=True)
-    twin = surface.fill_table(soup, setup, P, n, np.full_like(surface.by_triangle, np.nan))
     mine = ("P0", "dP1", "dP2", "n0", "dn1", "dn2", "face", "jacobian")
     for name in mine:
         where = surface.layout[name][0]
