@@ -8,6 +8,13 @@ core.compiled writes it to a module in its cache folder and compiles it with num
 import ast
 
 from ..grammar import CHAINS, CONSTANTS, VARIABLES
+from ..noise import SCALAR_SOURCE as _NOISE_SOURCE
+
+# noise()'s defaults after the vector (core.expression.NOISE_SETTINGS: Blender's Noise Texture's)
+NOISE_DEFAULTS = (5.0, 2.0, 0.5, 2.0, 0.0)
+# core.noise's scalar code, each function compiled by numba where the kernel calls it
+_NOISE = "import math\n\n" + _NOISE_SOURCE.replace(
+    "\ndef ", "\n@numba.njit(inline='always', nogil=True, error_model='numpy')\ndef ")
 
 # the compiled path's scalar functions (numpy's scalar ufuncs under numba keep numpy's answers
 # for NaN, infinities, division by zero and negative bases)
@@ -33,7 +40,7 @@ def scalar_source(parts):
         ("Px", "P", 0), ("Py", "P", 1), ("Pz", "P", 2), ("Nx", "N", 0), ("Ny", "N", 1), ("Nz", "N", 2),
         ("u", "UV", 0), ("v", "UV", 1)))
     body = "".join(f"        out[{c}, i] = {_emit(part)}\n" for c, part in enumerate(parts))
-    return f"def kernel({SCALAR_ARGUMENTS}):\n    for i in range(P.shape[0]):\n{loads}{body}"
+    return f"{_noise_helper(parts)}def kernel({SCALAR_ARGUMENTS}):\n    for i in range(P.shape[0]):\n{loads}{body}"
 
 
 GRID_ARGUMENTS = "covered, pos, nor, x0, y0, width, height, halo, scale, out"
@@ -106,9 +113,32 @@ def scalar_grid_source(parts):
              f"{pad}    out[0, Y, X], out[1, Y, X], out[2, Y, X] = d0, d1, d2\n"
              f"{pad}elif halo <= Y < H - halo and halo <= X < W - halo:\n{pad}    bad += 1\n")
     buffers = "".join(f"    a{i} = np.empty(W)\n    b{i} = np.empty(W)\n" for i in range(len(calls)))
-    return (f"{_SINCOS if calls else ''}def grid_kernel({GRID_ARGUMENTS}):\n    H, W = covered.shape\n    bad = 0\n"
+    helper = (_SINCOS if calls else "") + _noise_helper(parts)
+    return (f"{helper}def grid_kernel({GRID_ARGUMENTS}):\n    H, W = covered.shape\n    bad = 0\n"
             f"{buffers}    for Y in range(H):\n{''.join(stages)}        for X in range(W):\n"
             f"            if covered[Y, X]:\n{loads.format(pad=pad)}{body}{store}    return bad\n")
+
+
+def uses_noise(parts):
+    """Whether the checked parts call noise() (an explicit walk: ast.walk imports a module when
+    first used, and an expression's compilation imports nothing)."""
+    stack = list(parts)
+    while stack:
+        node = stack.pop()
+        if type(node) is ast.Call and node.func.id == "noise":
+            return True
+        stack.extend(ast.iter_child_nodes(node))
+    return False
+
+
+def _noise_helper(parts):
+    """core.noise's scalar code for a kernel whose parts call noise(), else nothing."""
+    return _NOISE + "\n\n" if uses_noise(parts) else ""
+
+
+def _noise_arguments(args):
+    """noise()'s emitted arguments with the defaults of those not given."""
+    return ", ".join(list(args) + [repr(d) for d in NOISE_DEFAULTS[len(args) - 3:]])
 
 
 def _vector_calls(parts):
@@ -174,6 +204,8 @@ def _emit_binary(node, subst=None):
 
 
 def _emit_call(name, args):
+    if name == "noise":
+        return f"_noise_fbm({_noise_arguments(args)})[0]"
     if name in ("min", "max"):
         out = args[0]
         for a in args[1:]:
@@ -215,7 +247,7 @@ def derivative_source(parts):
         for a in (0, 1):
             lines.append(f"rates[{a}, {c}, i] = {rate[a] if rate else '0.0'}")
     body = "".join(f"        {line}\n" for line in lines)
-    helper = _SINCOS if emitter.trig else ""
+    helper = (_SINCOS if emitter.trig else "") + _noise_helper(parts)
     return f"{helper}def derivative_kernel({DERIVATIVE_ARGUMENTS}):\n    for i in range(P.shape[1]):\n{body}"
 
 
@@ -330,6 +362,13 @@ class _Derivatives:
             return out
         if name == "clamp":
             return self.apply("min", self.apply("max", args[0], args[1]), args[2])
+        if name == "noise":
+            # core.noise's value and gradient: the rates are the gradient times the vector's
+            both = self.let(f"_noise_fbm({_noise_arguments([a for a, _ in args])})")
+            rate = None
+            for i, (_, r) in enumerate(args[:3]):
+                rate = self.sum(rate, self.scaled(r, self.let(f"{both}[{i + 1}]")))
+            return self.let(f"{both}[0]"), rate
         if name == "mix":
             (a, ra), (b, rb), t = args
             return self.apply("Add", (a, ra), self.apply("Mult", self.apply("Sub", (b, rb), (a, ra)), t))
@@ -367,7 +406,10 @@ def second_derivative_source(parts):
     xy, yy; likewise dN, ddN, dUV, ddUV), ``out[c, i]`` = part c, ``first[a, c, i]`` its first
     and ``second[j, c, i]`` its second derivatives. The rules and their order are
     core.expression.jet's (second-order forward mode), a structurally zero rate left out as
-    there. Emitted from the checked tree only, as :func:`scalar_source` is."""
+    there. Emitted from the checked tree only, as :func:`scalar_source` is. None for parts that
+    call noise(), which has no second derivatives here."""
+    if uses_noise(parts):
+        return None
     lines = []
     for name, array, col in (("Px", "P", 0), ("Py", "P", 1), ("Pz", "P", 2), ("Nx", "N", 0), ("Ny", "N", 1),
                              ("Nz", "N", 2), ("u", "UV", 0), ("v", "UV", 1)):

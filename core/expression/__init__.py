@@ -29,6 +29,7 @@ import warnings
 import numpy as np
 
 from .. import compiled as accel
+from .. import noise as _noise_module
 from ..compiled.emit import derivative_source, scalar_grid_source, scalar_source, second_derivative_source
 from ..errors import BakeError
 from ..grammar import CHAINS, CONSTANTS, VARIABLES
@@ -63,6 +64,24 @@ def _mix(a, b, t):
     return a + (b - a) * t
 
 
+# noise()'s arguments after the vector, with the defaults of Blender's Noise Texture node
+NOISE_SETTINGS = (("scale", 5.0), ("detail", 2.0), ("roughness", 0.5), ("lacunarity", 2.0), ("distortion", 0.0))
+
+
+def _noise(x, y, z, *settings):
+    """Blender's Noise Texture (3D, fBM, normalized: its Fac) of the vector (x, y, z), the other
+    arguments numbers (core.noise); on Dual numbers its exact derivatives too."""
+    settings = [float(np.asarray(s)) for s in settings]
+    args = (x, y, z)
+    if not any(isinstance(a, dual.Dual) for a in args):
+        x, y, z = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+        return _noise_module.noise(x, y, z, *settings)
+    values = np.broadcast_arrays(*(np.asarray(dual._value(a), dtype=np.float64) for a in args))
+    value, gradient = _noise_module.noise_gradient(*values, *settings)
+    rates = dual._sum(*(dual._scaled(dual._rates(a), g) for a, g in zip(args, gradient)))
+    return dual.Dual(value, rates)
+
+
 def _variadic(fn):
     def reduce(*args):
         out = args[0]
@@ -92,6 +111,7 @@ FUNCTIONS = {
     "clamp": (3, 3, _clamp),
     "mix": (3, 3, _mix),
     "pow": (2, 2, np.power),
+    "noise": (3, 3 + len(NOISE_SETTINGS), _noise),
 }
 
 _BINARY = {
@@ -310,6 +330,9 @@ def compile_expression(text):
     except RecursionError:
         raise ExpressionError("the expression is nested too deeply") from None
     expression = Expression(text, len(parts), parts, compiler.names)
+    if compiler.noise:
+        # noise() has exact first derivatives, not second ones: a curvature map is differenced
+        expression.second_derivatives = None
     try:
         parts = elements if isinstance(body, ast.Tuple) else [body]
         expression.scalar_source = scalar_source(parts)
@@ -361,6 +384,7 @@ class _Compiler:
         self.names = set()
         self.shared = {}
         self.repeats = {}
+        self.noise = False  # whether noise() is called
 
     def count_repeats(self, tree):
         """How often each sub-expression occurs (by structure, positions aside)."""
@@ -571,6 +595,11 @@ class _Compiler:
     def _compile_Call(self, node, depth):
         fn = self._function(node)
         compiled = [self.visit(arg, depth + 1) for arg in node.args]
+        if fn is _noise:
+            for arg, (_, value), (name, _) in zip(node.args[3:], compiled[3:], NOISE_SETTINGS):
+                if value is None:
+                    self.fail(arg, f"noise()'s {name} must be a number")
+            self.noise = True
         args = [closure for closure, _ in compiled]
         pairwise = getattr(fn, "pairwise", None)
         if pairwise is not None:

@@ -234,7 +234,12 @@ SPECIAL = [
 ]
 
 
-@pytest.mark.parametrize("text", SPECIAL + [PAPER_EXPRESSION])
+# Blender's noise (core.noise): its scalar code in the kernels against its numpy twin
+NOISE = ["(noise(Px, Py, Pz, 8) - 0.5) * 0.05", "noise(2 * Px + u, Py * Py, sin(Pz), 3.3, 2.5, 0.7, 2.2, 0.8) * Nx",
+         "0.01 * noise(Px, Py, Pz), 0.02 * noise(Px + 5, Py, Pz, 4, 1), noise(u * 1e5, v, 0, 10, 0)"]
+
+
+@pytest.mark.parametrize("text", SPECIAL + NOISE + [PAPER_EXPRESSION])
 def test_compiled_expressions_give_the_closures_values(text):
     expression = compile_expression(text)
     rng = np.random.default_rng(7)
@@ -254,7 +259,8 @@ def test_compiled_expressions_give_the_closures_values(text):
     np.testing.assert_allclose(fast[finite], slow[finite], rtol=1e-12, atol=1e-300)
 
 
-@pytest.mark.parametrize("text", SPECIAL + [PAPER_EXPRESSION, "Px * sin(u * 40) + Nz, cos(v * 30) * Ny, sqrt(abs(Pz))"])
+@pytest.mark.parametrize("text", SPECIAL + NOISE + [PAPER_EXPRESSION,
+                                                   "Px * sin(u * 40) + Nz, cos(v * 30) * Ny, sqrt(abs(Pz))"])
 def test_compiled_derivatives_give_the_dual_numbers(text):
     """The derivative kernel (core.compiled.emit.derivative_source, the smooth method's) against
     the Dual numbers of core.expression.dual on random points and directions, special values
@@ -627,7 +633,7 @@ def _grid_against_closures(text, rtol, atol, seed=11):
     assert not out[:, ~covered].any()
 
 
-@pytest.mark.parametrize("text", SPECIAL + VECTOR + [PAPER_EXPRESSION])
+@pytest.mark.parametrize("text", SPECIAL + VECTOR + NOISE + [PAPER_EXPRESSION])
 def test_the_grid_kernel_gives_the_closures_offsets(text):
     """The grid kernel (sines and cosines a row at a time, vectorized; numpy's for arguments of
     2**16 or more, infinite or NaN) against the numpy closures on a tile's texels: the same

@@ -9,6 +9,7 @@ import pytest
 
 from displaced_normals.core import expression as expr_module
 from displaced_normals.core.expression import ExpressionError, compile_expression
+from displaced_normals.core.noise import scalar_noise
 from displaced_normals.core.pipeline import BakeSettings, DisplacementError, bake
 
 from analytic import plane_mesh
@@ -73,6 +74,11 @@ def per_texel(fn, *names):
     ("Px >= 0", lambda: per_texel(lambda a: float(a >= 0), "Px")),
     ("0.2 < u <= 0.7", lambda: per_texel(lambda a: float(0.2 < a <= 0.7), "u")),
     ("Nx if u > 0.5 else Nz", lambda: per_texel(lambda a, b, c: a if b > 0.5 else c, "Nx", "u", "Nz")),
+    # Blender's Noise Texture: core.noise's scalar code run point by point (tests/core/test_noise.py
+    # and tests/blender/test_node_twin.py check it against Blender's own)
+    ("noise(Px, Py, Pz)", lambda: per_texel(lambda a, b, c: scalar_noise(a, b, c)[0], "Px", "Py", "Pz")),
+    ("noise(Px, u, 2, 3.5, 4.5, 0.6, 1.9, 0.4)",
+     lambda: per_texel(lambda a, b: scalar_noise(a, b, 2, 3.5, 4.5, 0.6, 1.9, 0.4)[0], "Px", "u")),
 ])
 def test_function_values(text, reference):
     got = evaluate(text)
@@ -83,7 +89,7 @@ def test_function_values(text, reference):
 def test_every_whitelisted_function_is_covered_above():
     """Adding a function to the whitelist must come with a value test."""
     tested = {"sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sqrt", "exp", "log", "abs",
-              "floor", "min", "max", "clamp", "mix", "pow"}
+              "floor", "min", "max", "clamp", "mix", "pow", "noise"}
     assert set(expr_module.FUNCTIONS) == tested
 
 
@@ -196,6 +202,10 @@ def test_non_finite_expression_is_refused_by_the_bake():
     ("u and v", "'and'/'or' not allowed", 1),
     ("(x := 1)", "assignments not allowed", 2),
     ("(u, v, (1, 2, 3))", "a group of values is only allowed as the whole expression", 8),
+    ("noise(Px, Py)", "noise() takes 3 to 8 arguments, got 2", 1),
+    ("noise(Px, Py, Pz, 1, 2, 3, 4, 5, 6)", "noise() takes 3 to 8 arguments, got 9", 1),
+    ("noise(Px, Py, Pz, 2 * u)", "noise()'s scale must be a number", 19),
+    ("1 + noise(Px, Py, Pz, 5, 2, 0.5, 2, Nx)", "noise()'s distortion must be a number", 37),
 ])
 def test_error_messages_and_columns(text, message, column):
     with pytest.raises(ExpressionError) as info:
