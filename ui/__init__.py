@@ -39,6 +39,9 @@ class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
             row = layout.row(align=True)
             row.prop(props, "node_group")
             row.operator("node.dnb_new_displacement_group", text="", icon='ADD')
+            text = node_group_line(props.node_group)
+            if text:
+                layout.label(text=text, icon='NODETREE')
         layout.prop(props, "scale")
         layout.separator()
         col = layout.column()
@@ -47,6 +50,17 @@ class VIEW3D_PT_displaced_normals(DisplacedNormalsPanel, bpy.types.Panel):
         layout.operator("object.bake_displaced_normals_selected", icon='SELECT_EXTEND')
         for text, icon in status_lines(context):
             layout.label(text=text, icon=icon)
+
+
+def node_group_line(group):
+    """How the bake would evaluate ``group``: by its compiled twin, or by Blender and why."""
+    from ..operators.bridge import node_eval, node_twin, status
+    try:
+        output = node_eval.check_group(group)
+    except node_eval.NodeGroupError:
+        return ""
+    why = node_twin.twin_reason(group, output)
+    return status.sentence("Evaluated by Blender: " + why if why else "Evaluated by its compiled twin")
 
 
 def material_line(context):

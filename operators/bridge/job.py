@@ -147,8 +147,15 @@ def displacement_for(job, obj=None):
     if job.source == 'EXPRESSION':
         return compile_expression(job.expression)
     if job.source == 'NODE_GROUP':
-        from . import node_eval
-        return node_eval.NodeGroupDisplacement.from_name(job.node_group)
+        from . import node_eval, node_twin
+        source = node_eval.NodeGroupDisplacement.from_name(job.node_group)
+        # every node with a compiled twin: the group as an expression, evaluated by the bake
+        twin = node_twin.twin_of(source.group, source.output)
+        if twin is not None:
+            return twin
+        source.evaluation = (f"the node group '{source.group.name}' by Blender "
+                             f"({node_twin.twin_reason(source.group, source.output)})")
+        return source
     if job.source == 'MATERIAL':
         from . import material_eval
         return material_eval.MaterialDisplacement(obj)

@@ -1,4 +1,5 @@
-"""Displacement from Geometry Nodes groups, evaluated by Blender on the texels."""
+"""Displacement from Geometry Nodes groups, evaluated by Blender on the texels (the groups'
+compiled twins are off here: tests/blender/test_node_twin.py tests them against this path)."""
 
 import subprocess
 import sys
@@ -14,6 +15,13 @@ SAME_FUNCTION_DEG = 0.01
 # ... and within this between neighbouring texels (the default: its error on this 96 x 48 map,
 # detail of 4 to 9 texels per wave, measured 0.13 degree at most; docs/accuracy.md)
 NEIGHBOURS_DEG = 0.25
+
+
+@pytest.fixture(autouse=True)
+def by_blender(monkeypatch):
+    """Every group evaluated by Blender, as a group without a compiled twin is."""
+    from displaced_normals.operators.bridge import node_twin
+    monkeypatch.setattr(node_twin, "twin_of", lambda group, output: None)
 
 
 @pytest.fixture
