@@ -360,12 +360,20 @@ def _our_handlers(bpy):
     return sum(1 for name in names for fn in getattr(bpy.app.handlers, name) if fn.__module__ == guard.__name__)
 
 
-def _node_group_scene(bpy, size):
-    """The sphere with the starter group, its map baked once at 64 x 64 (the previous image);
-    then ``size``: (object, group, the image, its pixels)."""
+def _blender_group(name="Wave"):
+    """The starter group with its noise in 4D (W 0): a group Blender evaluates, on the
+    temporary data-blocks the guard watches (a 4D noise has no compiled twin)."""
     from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    group = new_displacement_group(name)
+    group.nodes["Noise Texture"].noise_dimensions = '4D'
+    return group
+
+
+def _node_group_scene(bpy, size, group=None):
+    """The sphere with a group Blender evaluates (or ``group``), its map baked once at 64 x 64
+    (the previous image); then ``size``: (object, group, the image, its pixels)."""
     obj = add_sphere(bpy)
-    group = new_displacement_group("Wave")
+    group = group or _blender_group()
     props = bpy.context.scene.displaced_normals
     props.source, props.node_group = 'NODE_GROUP', group
     props.width = props.height = 64
@@ -401,6 +409,34 @@ def test_a_node_group_or_twinned_material_bakes_modally_with_short_steps(bpy, mo
     monkeypatch.setattr(module, "no_event_loop", lambda context: True)
     assert bpy.ops.object.bake_displaced_normals() == {'FINISHED'}
     assert np.array_equal(image_rgb(bpy.data.images[f"{obj.name}_displaced_normal"]), modal)
+
+
+def test_a_group_baked_by_its_twin_is_modal_and_its_edit_stops_it(bpy, monkeypatch):
+    """The starter group (its compiled twin, no temporary data-block) bakes modally in short
+    steps, as an expression does; an edit of the group during the bake stops it at its next
+    event, the previous image unchanged."""
+    from displaced_normals.operators import bake_displaced_normals as module
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    obj, group, image, before = _node_group_scene(bpy, 2048, new_displacement_group("Twin"))
+    monkeypatch.setattr(module, "no_event_loop", lambda context: False)
+    ctx, op = _Context(bpy), _operator(bpy)
+    assert op.invoke(ctx, _event('LEFTMOUSE')) == {'RUNNING_MODAL'}
+    steps = []
+    for _ in range(3):
+        t0 = time.thread_time()
+        assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
+        steps.append(time.thread_time() - t0)
+    assert _temporary(bpy) == [] and max(steps) <= 0.25
+    group.nodes["Noise Texture"].inputs["Scale"].default_value = 3.0
+    bpy.context.evaluated_depsgraph_get().update()  # as the interface evaluates it after an edit
+    result, ticks = {'RUNNING_MODAL'}, 0
+    while result == {'RUNNING_MODAL'} and ticks < 5:
+        result, ticks = op.modal(ctx, _event('TIMER')), ticks + 1
+    assert result == {'CANCELLED'}, ticks
+    warnings = [text for kinds, text in op.reports if 'WARNING' in kinds]
+    assert len(warnings) == 1 and "an edit of the node group 'Twin'" in warnings[0]
+    assert tuple(image.size) == (64, 64) and np.array_equal(image_rgb(image), before)
+    assert _our_handlers(bpy) == 0
 
 
 @pytest.mark.parametrize("handler,action", [("undo_pre", "an undo"), ("redo_pre", "a redo"),
@@ -634,11 +670,10 @@ def test_a_file_save_during_bake_selected_of_a_node_group_keeps_the_finished_obj
     is under way stops it first (its temporary data-blocks removed), A keeps its new map, B its
     old one."""
     from displaced_normals.operators import bake_selected as module
-    from displaced_normals.operators.bridge.node_eval import new_displacement_group
     monkeypatch.setattr(module.single, "no_event_loop", lambda context: False)
     a, b, c = _three_grids(bpy)
     props = bpy.context.scene.displaced_normals
-    props.source, props.node_group = 'NODE_GROUP', new_displacement_group("Wave")
+    props.source, props.node_group = 'NODE_GROUP', _blender_group()
     props.width = props.height = 32
     monkeypatch.setattr(module.single, "no_event_loop", lambda context: True)
     assert bpy.ops.object.bake_displaced_normals_selected() == {'FINISHED'}  # A and B at 32x32
