@@ -227,6 +227,63 @@ for _r in range(3):
         SCALAR_SOURCE = SCALAR_SOURCE.replace(f"OFFSET_{_r}{_c}", repr(float(OFFSETS[_r, _c])))
 
 
+def _settings(scale, detail, roughness, lacunarity, distortion):
+    """The octaves as ``_noise_fbm`` runs them: (scale, the clamped detail's whole octaves as
+    (frequency, amplitude) pairs, the fractional octave's (frequency, amplitude, rmd) or None,
+    the amplitudes' sum, distortion), each number the double the loop computes."""
+    detail = min(max(float(detail), 0.0), MAX_DETAIL)
+    roughness = max(float(roughness), 0.0)
+    fscale, amp, maxamp, octaves = 1.0, 1.0, 0.0, []
+    for _ in range(int(detail) + 1):
+        octaves.append((fscale, amp))
+        maxamp += amp
+        amp *= roughness
+        fscale *= float(lacunarity)
+    rmd = detail - np.floor(detail)
+    last = (fscale, amp, float(rmd)) if rmd != 0.0 else None
+    return float(scale), octaves, last, maxamp, float(distortion)
+
+
+def fbm_source(name, scale=5.0, detail=2.0, roughness=0.5, lacunarity=2.0, distortion=0.0):
+    """The source of ``name(x, y, z) -> (value, d/dx, d/dy, d/dz)``: ``_noise_fbm`` with these
+    settings written in (its octaves unrolled, the distortion left out when 0), the same
+    operations in the same order, so the same numbers; the compiled kernels call it (it calls
+    ``_noise_signed`` of SCALAR_SOURCE)."""
+    scale, octaves, last, maxamp, distortion = _settings(scale, detail, roughness, lacunarity, distortion)
+    r = repr
+    lines = [f"def {name}(x, y, z):", f"    px, py, pz = x * {r(scale)}, y * {r(scale)}, z * {r(scale)}",
+             f"    jxx, jxy, jxz, jyx, jyy, jyz, jzx, jzy, jzz = {r(scale)}, 0.0, 0.0, 0.0, {r(scale)}, 0.0, 0.0, 0.0, "
+             f"{r(scale)}"]
+    if distortion != 0.0:
+        s = distortion * scale
+        for i in range(3):
+            off = [r(float(OFFSETS[i, c])) for c in range(3)]
+            lines.append(f"    d{i}, a{i}, b{i}, c{i} = _noise_signed(px + {off[0]}, py + {off[1]}, pz + {off[2]})")
+        lines += [f"    jxx, jxy, jxz = {r(scale)} + {r(s)} * a0, {r(s)} * b0, {r(s)} * c0",
+                  f"    jyx, jyy, jyz = {r(s)} * a1, {r(scale)} + {r(s)} * b1, {r(s)} * c1",
+                  f"    jzx, jzy, jzz = {r(s)} * a2, {r(s)} * b2, {r(scale)} + {r(s)} * c2",
+                  f"    px, py, pz = px + d0 * {r(distortion)}, py + d1 * {r(distortion)}, pz + d2 * {r(distortion)}"]
+    lines.append("    total = 0.0\n    tx = 0.0\n    ty = 0.0\n    tz = 0.0")
+    for fscale, amp in octaves:
+        f, a = r(fscale), r(amp)
+        lines += [f"    t, ax, ay, az = _noise_signed({f} * px, {f} * py, {f} * pz)", f"    total += t * {a}",
+                  f"    tx += ax * {a} * {f}", f"    ty += ay * {a} * {f}", f"    tz += az * {a} * {f}"]
+    if last is not None:
+        fscale, amp, rmd = last
+        f, a = r(fscale), r(amp)
+        k1, k2 = (1.0 - rmd) * 0.5 / maxamp, rmd * 0.5 / (maxamp + amp)
+        both = r(k1 + k2)
+        lines += [f"    t, ax, ay, az = _noise_signed({f} * px, {f} * py, {f} * pz)",
+                  f"    total2 = total + t * {a}", f"    value = {r(k1)} * total + {r(k2)} * total2 + 0.5",
+                  *(f"    g{c} = {both} * t{c} + {r(k2)} * a{c} * {a} * {f}" for c in "xyz")]
+    else:
+        k1 = r(0.5 / maxamp)
+        lines += [f"    value = {k1} * total + 0.5", f"    gx, gy, gz = {k1} * tx, {k1} * ty, {k1} * tz"]
+    lines.append("    return (value, gx * jxx + gy * jyx + gz * jzx, gx * jxy + gy * jyy + gz * jzy,\n"
+                 "            gx * jxz + gy * jyz + gz * jzz)")
+    return "\n".join(lines) + "\n"
+
+
 def _scalar_namespace():
     import math
     namespace = {"math": math, "np": np}

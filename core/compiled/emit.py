@@ -6,15 +6,17 @@ core.compiled writes it to a module in its cache folder and compiles it with num
 """
 
 import ast
+import hashlib
 
 from ..grammar import CHAINS, CONSTANTS, VARIABLES
 from ..noise import SCALAR_SOURCE as _NOISE_SOURCE
+from ..noise import fbm_source as _fbm_source
 
-# noise()'s defaults after the vector (core.expression.NOISE_SETTINGS: Blender's Noise Texture's)
-NOISE_DEFAULTS = (5.0, 2.0, 0.5, 2.0, 0.0)
-# core.noise's scalar code, each function compiled by numba where the kernel calls it
-_NOISE = "import math\n\n" + _NOISE_SOURCE.replace(
-    "\ndef ", "\n@numba.njit(inline='always', nogil=True, error_model='numpy')\ndef ")
+# how the noise's functions are compiled where a kernel calls them: each its own function (inlined
+# into the kernels, a noise of three octaves took 10 to 14 s to compile into two kernels, against
+# 3 s, for 97 against 135 ns a point; measured on a million points)
+_NUMBA = "@numba.njit(nogil=True, error_model='numpy')\n"
+_NOISE = "import math\n\n" + _NOISE_SOURCE.replace("\ndef ", "\n" + _NUMBA + "def ")
 
 # the compiled path's scalar functions (numpy's scalar ufuncs under numba keep numpy's answers
 # for NaN, infinities, division by zero and negative bases)
@@ -119,26 +121,41 @@ def scalar_grid_source(parts):
             f"            if covered[Y, X]:\n{loads.format(pad=pad)}{body}{store}    return bad\n")
 
 
-def uses_noise(parts):
-    """Whether the checked parts call noise() (an explicit walk: ast.walk imports a module when
-    first used, and an expression's compilation imports nothing)."""
-    stack = list(parts)
+def _noise_settings(parts):
+    """The settings of the parts' noise() calls (core.expression records them on each call
+    node), distinct, in the order met (an explicit walk: ast.walk imports a module when first
+    used, and an expression's compilation imports nothing)."""
+    found, stack = {}, list(parts)
     while stack:
         node = stack.pop()
         if type(node) is ast.Call and node.func.id == "noise":
-            return True
+            found.setdefault(node.noise_settings, None)
         stack.extend(ast.iter_child_nodes(node))
-    return False
+    return list(found)
+
+
+def uses_noise(parts):
+    """Whether the checked parts call noise()."""
+    return bool(_noise_settings(parts))
+
+
+def _noise_name(settings):
+    """The kernel module's function of the noise of these settings."""
+    return "_noise_" + hashlib.sha256(repr(settings).encode()).hexdigest()[:12]
 
 
 def _noise_helper(parts):
-    """core.noise's scalar code for a kernel whose parts call noise(), else nothing."""
-    return _NOISE + "\n\n" if uses_noise(parts) else ""
+    """core.noise's scalar code and a function per noise() settings (core.noise.fbm_source), for
+    a kernel whose parts call noise(), else nothing."""
+    settings = _noise_settings(parts)
+    if not settings:
+        return ""
+    return _NOISE + "".join(f"\n\n{_NUMBA}{_fbm_source(_noise_name(s), *s)}" for s in settings) + "\n\n"
 
 
-def _noise_arguments(args):
-    """noise()'s emitted arguments with the defaults of those not given."""
-    return ", ".join(list(args) + [repr(d) for d in NOISE_DEFAULTS[len(args) - 3:]])
+def _emit_noise(node, subst=None):
+    x, y, z = (_emit(a, subst) for a in node.args[:3])
+    return f"{_noise_name(node.noise_settings)}({x}, {y}, {z})"
 
 
 def _vector_calls(parts):
@@ -184,6 +201,8 @@ def _emit(node, subst=None):
         return f"(1.0 if ({tests}) else 0.0)"
     if kind is ast.IfExp:
         return f"({_emit(node.body, subst)} if ({_emit(node.test, subst)}) != 0.0 else {_emit(node.orelse, subst)})"
+    if node.func.id == "noise":
+        return f"{_emit_noise(node, subst)}[0]"
     return _emit_call(node.func.id, [_emit(a, subst) for a in node.args])
 
 
@@ -204,8 +223,6 @@ def _emit_binary(node, subst=None):
 
 
 def _emit_call(name, args):
-    if name == "noise":
-        return f"_noise_fbm({_noise_arguments(args)})[0]"
     if name in ("min", "max"):
         out = args[0]
         for a in args[1:]:
@@ -259,6 +276,7 @@ class _Derivatives:
         self.lines = lines
         self.count = 0
         self.trig = False
+        self.noises = {}
 
     def let(self, expression):
         name = f"t{self.count}"
@@ -295,7 +313,26 @@ class _Derivatives:
             (a, ra), (b, rb) = self.node(node.body), self.node(node.orelse)
             chosen = self.let(f"({test}) != 0.0")
             return self.let(f"{a} if {chosen} else {b}"), self.where(chosen, ra, rb)
+        if node.func.id == "noise":
+            return self.noise(node)
         return self.call(node.func.id, [self.node(arg) for arg in node.args])
+
+    def noise(self, node):
+        """core.noise's value and gradient: the rates are the gradient times the vector's. A
+        noise() written more than once (a height in each of an offset's components) is
+        evaluated once."""
+        key = ast.dump(node)
+        if key not in self.noises:
+            self.noises[key] = self._noise(node)
+        return self.noises[key]
+
+    def _noise(self, node):
+        args = [self.node(arg) for arg in node.args[:3]]
+        both = self.let(f"{_noise_name(node.noise_settings)}({', '.join(a for a, _ in args)})")
+        rate = None
+        for i, (_, r) in enumerate(args):
+            rate = self.sum(rate, self.scaled(r, self.let(f"{both}[{i + 1}]")))
+        return self.let(f"{both}[0]"), rate
 
     def scaled(self, rate, factor):
         """rate * factor (dual._scaled), None for a zero rate."""
@@ -362,13 +399,6 @@ class _Derivatives:
             return out
         if name == "clamp":
             return self.apply("min", self.apply("max", args[0], args[1]), args[2])
-        if name == "noise":
-            # core.noise's value and gradient: the rates are the gradient times the vector's
-            both = self.let(f"_noise_fbm({_noise_arguments([a for a, _ in args])})")
-            rate = None
-            for i, (_, r) in enumerate(args[:3]):
-                rate = self.sum(rate, self.scaled(r, self.let(f"{both}[{i + 1}]")))
-            return self.let(f"{both}[0]"), rate
         if name == "mix":
             (a, ra), (b, rb), t = args
             return self.apply("Add", (a, ra), self.apply("Mult", self.apply("Sub", (b, rb), (a, ra)), t))

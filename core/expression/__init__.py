@@ -599,6 +599,10 @@ class _Compiler:
             for arg, (_, value), (name, _) in zip(node.args[3:], compiled[3:], NOISE_SETTINGS):
                 if value is None:
                     self.fail(arg, f"noise()'s {name} must be a number")
+            # the settings' numbers, for the compiled kernels' noise of these settings (an
+            # attribute of the node, outside its fields: ast.dump, the sharing's key, ignores it)
+            given = [float(value) for _, value in compiled[3:]]
+            node.noise_settings = tuple(given + [d for _, d in NOISE_SETTINGS[len(given):]])
             self.noise = True
         args = [closure for closure, _ in compiled]
         pairwise = getattr(fn, "pairwise", None)

@@ -237,3 +237,28 @@ def test_the_starter_group_bakes_by_its_twin_as_by_blender(bpy, monkeypatch):
     angle = colour_angle_deg(twin.result.maps["displaced_normal"], blender.result.maps["displaced_normal"])[covered]
     print(f"\ntwin against Blender's evaluation: mean {angle.mean():.4f}, max {angle.max():.4f} degrees")
     assert angle.mean() < 0.05 and angle.max() < 0.25
+
+
+def test_the_starter_groups_twin_displaces_as_blender_displaces_a_mesh(bpy):
+    """test_node_groups' comparison with Blender displacing a mesh whose vertices sit on the
+    texel centres by the same group (Set Position), by the twin: the same positions to 1e-5."""
+    import test_node_groups as groups
+
+    from displaced_normals.operators.bridge import node_twin
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    assert node_twin.twin_of(new_displacement_group("Probe"), "Height") is not None
+    groups.test_noise_group_against_blenders_own_displaced_mesh(bpy)
+
+
+def test_a_twinned_group_bakes_as_its_expression(bpy):
+    """test_node_groups' height group (Math of the position, normal and UV) by its twin against
+    its expression: the same function with the same exact derivatives, so the same normals
+    (the group's neighbours' differences were 0.0021 degree apart on average, 0.13 at most)."""
+    import test_node_groups as groups
+    obj = add_sphere(bpy)
+    groups.height_group(bpy)
+    twin = groups.bake(bpy, obj, source='NODE_GROUP', node_group="Wave")
+    expression = groups.bake(bpy, obj, expression=groups.HEIGHT_EXPR)
+    angle = colour_angle_deg(twin.maps["displaced_normal"], expression.maps["displaced_normal"])[expression.coverage]
+    print(f"\nthe twin against the expression: max {angle.max():.2e} degrees")
+    assert angle.max() < 1e-4

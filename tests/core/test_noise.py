@@ -91,3 +91,15 @@ def test_noise_expressions_have_first_derivatives_and_no_second_ones():
     diff = (e(moved[0]) - e(moved[1])) / (2 * h)
     np.testing.assert_allclose(values, e(pts), atol=1e-15)
     np.testing.assert_allclose(rates[0], diff, atol=1e-6)
+
+
+@pytest.mark.parametrize("settings", SETTINGS)
+def test_the_kernels_noise_of_fixed_settings_is_the_scalar_code(settings):
+    """fbm_source (the compiled kernels' noise, its settings written in and its octaves
+    unrolled) run as plain Python gives the general scalar code's numbers, bit for bit."""
+    import math
+    namespace = {"np": np, "math": math}
+    exec(N.SCALAR_SOURCE, namespace)  # noqa: S102 - core.noise's own source
+    exec(N.fbm_source("fixed", *settings), namespace)  # noqa: S102
+    for p in points(150, seed=5):
+        assert namespace["fixed"](*p) == namespace["_noise_fbm"](*p, *map(float, settings))
