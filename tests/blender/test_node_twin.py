@@ -262,3 +262,34 @@ def test_a_twinned_group_bakes_as_its_expression(bpy):
     angle = colour_angle_deg(twin.maps["displaced_normal"], expression.maps["displaced_normal"])[expression.coverage]
     print(f"\nthe twin against the expression: max {angle.max():.2e} degrees")
     assert angle.max() < 1e-4
+
+
+def test_the_panel_says_how_the_group_is_evaluated(bpy):
+    """The line under the group field: by the compiled twin, or by Blender with the node that
+    keeps it there; nothing for a group the contract refuses (the bake says why)."""
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    from displaced_normals.ui import node_group_line
+    assert node_group_line(new_displacement_group("Starter")) == "Evaluated by its compiled twin"
+    g = _untwinned(bpy, "voronoi")
+    assert node_group_line(g) == (f"Evaluated by Blender: the node '{g.nodes['Voronoi Texture'].name}' "
+                                  "(Voronoi Texture) has no compiled twin")
+    assert node_group_line(None) == ""
+    shader = bpy.data.node_groups.new("Shader", 'ShaderNodeTree')
+    assert node_group_line(shader) == ""
+
+
+def test_bake_script_prints_the_twin(bpy, tmp_path):
+    """bake.py's summary names the evaluation: the starter group by its twin."""
+    import subprocess
+    import sys
+
+    from helpers import ROOT
+    from displaced_normals.operators.bridge.node_eval import new_displacement_group
+    add_sphere(bpy)
+    new_displacement_group("Starter").use_fake_user = True
+    path = tmp_path / "g.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    run = subprocess.run([sys.executable, str(ROOT / "bake.py"), "--", "--blend", str(path), "--node-group", "Starter",
+                          "--size", "64"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "displacement: the node group 'Starter' by its compiled twin" in run.stdout
