@@ -201,9 +201,9 @@ def _untwinned(bpy, kind):
 def test_nodes_without_a_twin_stay_with_blender(bpy, kind, reason):
     from displaced_normals.operators.bridge import node_twin
     from displaced_normals.operators.bridge.job import Job, displacement_for
-    if kind == "ridged" and not hasattr(bpy.types.ShaderNodeTexNoise, "bl_rna") or (
-            kind in ("ridged", "normalize") and not hasattr(bpy.types.ShaderNodeTexNoise, "noise_type")):
-        pytest.skip("this Blender's Noise Texture has no noise type")
+    needs = {"ridged": "noise_type", "normalize": "normalize"}.get(kind)
+    if needs and needs not in bpy.types.ShaderNodeTexNoise.bl_rna.properties:
+        pytest.skip(f"this Blender's Noise Texture has no {needs}")
     g = _untwinned(bpy, kind)
     assert reason in node_twin.twin_reason(g, "Height")
     assert node_twin.twin_of(g, "Height") is None
