@@ -283,8 +283,9 @@ def test_bake_script_prints_the_twin(bpy, tmp_path):
     import subprocess
     import sys
 
-    from helpers import ROOT
     from displaced_normals.operators.bridge.node_eval import new_displacement_group
+
+    from helpers import ROOT
     add_sphere(bpy)
     new_displacement_group("Starter").use_fake_user = True
     path = tmp_path / "g.blend"
