@@ -558,7 +558,8 @@ COMPILE_EXPRESSIONS_FROM = 1024 * 1024
 
 def prepare(displacement, texels, kinds=("point", "grid")):
     """Compile what the compiled path needs for a bake of ``texels`` texels (sub-samples) of a
-    displacement source (an expression, or a source wrapping one in ``source``) before its
+    displacement source (an expression, a source wrapping one in ``source``, or one listing the
+    expressions it calls in ``sources``) before its
     tiles run: the kernels ``kinds`` of :func:`expression_kernel` ('point', 'grid' for the
     paper's method, 'derivatives' for the smooth one's, 'second' for its curvature map); returns
     the seconds spent compiling
@@ -569,8 +570,10 @@ def prepare(displacement, texels, kinds=("point", "grid")):
     before = len(_state.get("expressions", {}))
     seen = 0
     while displacement is not None and seen < 8:
-        for kind in kinds:
-            expression_kernel(displacement, grid=kind == "grid", derivatives=kind == "derivatives",
-                              second=kind == "second", compile=True)
+        # a source that evaluates by several expressions (a material's compiled twins) lists them
+        for source in [displacement, *getattr(displacement, "sources", ())]:
+            for kind in kinds:
+                expression_kernel(source, grid=kind == "grid", derivatives=kind == "derivatives",
+                                  second=kind == "second", compile=True)
         displacement, seen = getattr(displacement, "source", None), seen + 1
     return time.perf_counter() - t0 if len(_state.get("expressions", {})) > before else 0.0

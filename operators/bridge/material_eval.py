@@ -45,7 +45,7 @@ by ``material_inspect``, which the panel also imports.
 import bpy
 import numpy as np
 
-from ...core.displacement import SurfacePoints
+from ...core.displacement import SurfaceDirection, SurfacePoints
 from . import blender_output, material_twin
 from .material_inspect import MaterialError, Needs, check_material, cycles_output, displacement_link, slot_materials
 
@@ -140,7 +140,6 @@ class MaterialDisplacement:
     log and status lines are kept off the terminal), each once, since ``prepare()``.
     """
 
-    thread_safe = False
     exclusive = True
 
     def __init__(self, obj):
@@ -189,6 +188,8 @@ class MaterialDisplacement:
         # Cycles' bake must run alone (see the class docstring); the twins' evaluation need not
         self.exclusive = not self.by_twins
         self._twins = None
+        # every twin compiled (after prepare()): the source is thread safe and has exact derivatives
+        self.compiled_twins = False
         self._data = None
         self._enabled_cycles = False
         self.sample = _SAMPLE
@@ -196,10 +197,32 @@ class MaterialDisplacement:
         self.warnings = []
 
     @property
+    def thread_safe(self):
+        """Worker threads may call the source once every twin is compiled (numpy and the
+        compiled kernels, no Blender call)."""
+        return self.compiled_twins
+
+    @property
+    def precision(self):
+        return "float64" if self.compiled_twins else "float32"
+
+    @property
+    def sources(self):
+        """The compiled twins (core.compiled.prepare compiles their kernels)."""
+        return [e for e in (self._twins or {}).values() if not hasattr(e, "release")]
+
+    @property
+    def derivatives(self):
+        """``derivatives(points, directions)`` (core.displacement) once every twin is compiled,
+        else None (the bake then differences the values)."""
+        return self._derivatives if self.compiled_twins else None
+
+    @property
     def evaluation(self):
         """How the displacement is evaluated, for the bake's summary."""
         if self.by_twins:
-            return "materials by their Geometry Nodes twins"
+            how = ", compiled" if self.compiled_twins else ""
+            return f"materials by their Geometry Nodes twins{how}"
         return f"materials by Cycles ({self.twin_reason})"
 
     # -- temporary data
@@ -263,7 +286,7 @@ class MaterialDisplacement:
         self.texspace = (tuple(source.texspace_location), tuple(source.texspace_size))
 
     def _prepare_twins(self):
-        from . import node_eval
+        from . import node_eval, node_twin
         self._twins = {}
         try:
             source = self.obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
@@ -271,8 +294,14 @@ class MaterialDisplacement:
             for _, material in self.displaced:
                 if material.name not in self._twins:
                     group = material_twin.build(material, self.default_uv, texspace)
-                    self._twins[material.name] = evaluator = node_eval.NodeGroupDisplacement(group)
-                    evaluator.prepare()
+                    # the twin group's own compiled twin where its nodes have one (node_twin):
+                    # an expression with exact derivatives; else Blender evaluates the group
+                    evaluator = node_twin.twin_of(group, "Offset")
+                    if evaluator is None:
+                        evaluator = node_eval.NodeGroupDisplacement(group)
+                        evaluator.prepare()
+                    self._twins[material.name] = evaluator
+            self.compiled_twins = all(not hasattr(e, "release") for e in self._twins.values())
         except BaseException:
             self.release()
             raise
@@ -281,7 +310,8 @@ class MaterialDisplacement:
         """Remove every temporary data-block (safe to call more than once)."""
         twins, self._twins = self._twins, None
         for evaluator in (twins or {}).values():
-            evaluator.release()
+            if hasattr(evaluator, "release"):  # a compiled twin holds no data-block of its own
+                evaluator.release()
             bpy.data.node_groups.remove(evaluator.group)
         d, self._data = self._data, None
         if d:
@@ -312,11 +342,7 @@ class MaterialDisplacement:
         out = np.zeros((k, 3), dtype=np.float64)
         if k == 0:
             return out
-        index = np.rint(points.interpolate(MATERIAL_KEY)[:, 0]).astype(np.int64)
-        index = np.clip(index, 0, max(len(self.slots) - 1, 0))
-        displaced = np.zeros(max(len(self.slots), 1), dtype=bool)
-        displaced[[i for i, _ in self.displaced]] = True
-        chosen = np.flatnonzero(displaced[index])
+        index, chosen = self._slots_at(points)
         if self.by_twins:
             return self._by_twins(points, chosen, index, out)
         if chosen.size and not self._calibrated:
@@ -329,6 +355,47 @@ class MaterialDisplacement:
             world = self._bake(points, rows, index[rows])
             out[rows] = np.linalg.solve(linear, world.T).T
         return out
+
+    def _slots_at(self, points):
+        """The material slot of each point, and the points whose slot has displacement."""
+        index = np.rint(points.interpolate(MATERIAL_KEY)[:, 0]).astype(np.int64)
+        index = np.clip(index, 0, max(len(self.slots) - 1, 0))
+        displaced = np.zeros(max(len(self.slots), 1), dtype=bool)
+        displaced[[i for i, _ in self.displaced]] = True
+        return index, np.flatnonzero(displaced[index])
+
+    def _derivatives(self, points, directions):
+        """The offsets (k, 3) and their exact derivatives along ``directions`` by the compiled
+        twins, each at the points of its material (each reads the default UV map as its UV:
+        its rates those of its corners' UVs along the directions' barycentric rates)."""
+        k = len(points)
+        values, rates = np.zeros((k, 3)), [np.zeros((k, 3)) for _ in directions]
+        if k == 0:
+            return values, rates
+        index, chosen = self._slots_at(points)
+        uv_key = "uv:" + self.default_uv
+        corners = (points.soup.attributes[uv_key] if points.soup is not None and uv_key in points.soup.attributes
+                   else None)
+        for slot, material in self.displaced:
+            rows = chosen[index[chosen] == slot]
+            if rows.size == 0:
+                continue
+            if corners is None:
+                uv, moves = points.uv[rows], [d.uv[rows] for d in directions]
+            else:
+                at = corners[points.triangle[rows]]
+                uv = np.einsum("kj,kjc->kc", points.barycentric[rows], at)
+                moves = [np.einsum("kj,kjc->kc", d.barycentric[rows], at) for d in directions]
+            subset = SurfacePoints(triangle=points.triangle[rows], barycentric=points.barycentric[rows],
+                                   position=points.position[rows], normal=points.normal[rows], uv=uv,
+                                   soup=points.soup)
+            steps = [SurfaceDirection(position=d.position[rows], normal=d.normal[rows], uv=move,
+                                      barycentric=d.barycentric[rows]) for d, move in zip(directions, moves)]
+            value, rate = self._twins[material.name].derivatives(subset, steps)
+            values[rows] = value
+            for a, r in enumerate(rate):
+                rates[a][rows] = r
+        return values, rates
 
     def _by_twins(self, points, chosen, index, out):
         """The offsets at the points ``chosen`` by their materials' Geometry Nodes twins (each

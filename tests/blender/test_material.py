@@ -39,16 +39,22 @@ def scene(bpy, monkeypatch):
 @pytest.fixture(params=["cycles", "twins"])
 def both(request, scene, monkeypatch):
     """``scene``, the materials evaluated by Cycles and then by their Geometry Nodes twins
-    (operators/bridge/material_twin.py; the test's materials all have one: checked)."""
+    (operators/bridge/material_twin.py; the test's materials all have one: checked), compiled
+    where the twins' nodes have compiled twins."""
     from displaced_normals.operators.bridge import material_eval
     monkeypatch.setattr(material_eval, "TWINS", request.param == "twins")
     calls = {"twins": 0, "cycles": 0}
-    by_twins, by_cycles = material_eval.MaterialDisplacement._by_twins, material_eval.MaterialDisplacement._bake
+    source = material_eval.MaterialDisplacement
+    by_twins, by_cycles, by_compiled = source._by_twins, source._bake, source._derivatives
 
     def twins(self, *args):
         calls["twins"] += 1
         return by_twins(self, *args)
 
+    def compiled(self, *args):  # the twins compiled (operators/bridge/node_twin.py): with derivatives
+        calls["twins"] += 1
+        return by_compiled(self, *args)
+    monkeypatch.setattr(material_eval.MaterialDisplacement, "_derivatives", compiled)
     def cycles(self, *args, **kwargs):
         calls["cycles"] += 1
         return by_cycles(self, *args, **kwargs)
@@ -1174,8 +1180,9 @@ def test_bake_script_material_prints_only_its_own_lines(scene, tmp_path):
         return [line.split()[0] if line.split() else "" for line in _untimed(text)
                 if not line.startswith("  displacement: ")]
     assert shape(out) == shape(printed["Sphere", "--expr", False][0]), out
-    # the summary says which evaluation ran: the Rock's twins, the Painted's image by Cycles
-    assert "  displacement: materials by their Geometry Nodes twins" in out.splitlines(), out
+    # the summary says which evaluation ran: the Rock's twins (compiled: operators/bridge/node_twin.py),
+    # the Painted's image by Cycles
+    assert "  displacement: materials by their Geometry Nodes twins, compiled" in out.splitlines(), out
     assert any(line.startswith("  displacement: materials by Cycles ('Painted': Image Texture")
                for line in printed["Painted", "--material", False][0].splitlines())
     assert not any(w in out for w in ("Info:", "Baking map", "Fra:", "cycles")), out

@@ -336,6 +336,9 @@ def test_an_edit_of_the_material_or_an_undo_stops_a_twinned_material_bake(bpy, m
         assert op.modal(ctx, _event('TIMER')) == {'RUNNING_MODAL'}
         assert _twin_temporary(bpy)
         edit()
+        # as the interface evaluates the file after an edit (a compiled twin's bake evaluates
+        # nothing of Blender's meanwhile)
+        bpy.context.evaluated_depsgraph_get().update()
         result, ticks = {'RUNNING_MODAL'}, 0
         while result == {'RUNNING_MODAL'} and ticks < 5:
             result, ticks = op.modal(ctx, _event('TIMER')), ticks + 1
