@@ -264,6 +264,8 @@ _COMPILING = {
     "bake": "compiling numba's kernels (the first bake after installing, DNB_ACCEL=numba: once, about 10 to 30 s)...",
     "setup": "compiling numba's set-up kernels (the first mesh of 250,000 triangles or more after installing, "
              "DNB_ACCEL=numba: once, about 15 to 45 s)...",
+    "expression": "compiling the displacement's kernels (its first bake on this machine: once, up to a few "
+                  "seconds)...",
 }
 
 

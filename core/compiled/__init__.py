@@ -150,8 +150,9 @@ def _compiling(part):
 
 def announce(say):
     """``say(part)`` is called (on the bake's set-up thread) before a bake compiles ``part``'s
-    kernels, 'bake' or 'setup' (:func:`compiles`): a front end without a progress bar says so,
-    as the bake's progress stops while they compile. None: say nothing."""
+    kernels, 'bake' or 'setup' (:func:`compiles`), or an expression's never compiled on this
+    machine ('expression'): a front end without a progress bar says so, as the bake's progress
+    stops while they compile. None: say nothing."""
     _state["announce"] = say
 
 
@@ -465,8 +466,7 @@ def expression_kernel(expression, grid=False, compile=False, derivatives=False, 
     loaded here). None on the numpy path, for an expression without scalar source or one not
     compiled."""
     kind = "second" if second else "derivatives" if derivatives else "grid" if grid else "point"
-    source = getattr(expression, {"derivatives": "derivative_source", "grid": "scalar_grid_source",
-                                  "point": "scalar_source", "second": "second_source"}[kind], None)
+    source = getattr(expression, _SOURCES[kind], None)
     if source is None:
         return None
     if compile:
@@ -486,15 +486,36 @@ def cache_folder():
     return os.path.join(cache_root(), "expressions")
 
 
+_HEADER = "import numba\nimport numpy as np\n\n\n"
+_SOURCES = {"derivatives": "derivative_source", "grid": "scalar_grid_source", "point": "scalar_source",
+            "second": "second_source"}
+
+
+def _module_path(source):
+    """The module name and file of an emitted source in :func:`cache_folder`."""
+    name = "dnb_expression_" + hashlib.sha256(source.encode()).hexdigest()[:24]
+    return name, os.path.join(cache_folder(), name + ".py")
+
+
+def _never_compiled(expression, kinds):
+    """Whether a kernel of ``expression`` of one of ``kinds`` has no module file in the cache
+    folder yet (never compiled on this machine: numba compiles it now, not from its cache)."""
+    for kind in kinds:
+        source = getattr(expression, _SOURCES[kind], None)
+        if source is not None and source not in _state.get("expressions", {}) and \
+                not os.path.exists(_module_path(_HEADER + source)[1]):
+            return True
+    return False
+
+
 def _source_module(source):
     """The emitted source as a module file in :func:`cache_folder` (numba caches only functions
     read from a file), imported; None where the folder cannot be written (then the kernel is
     compiled in every session). The file is named by the source's hash and rewritten only when
     its content differs, so numba's cache of it stays valid."""
     import importlib.util
-    name = "dnb_expression_" + hashlib.sha256(source.encode()).hexdigest()[:24]
+    name, path = _module_path(source)
     folder = cache_folder()
-    path = os.path.join(folder, name + ".py")
     try:
         with open(path, encoding="utf-8") as f:
             current = f.read()
@@ -524,7 +545,7 @@ def _compile_expression(source, kind):
     and functions from fixed tables, never the user's text) and call it once (compiles, or
     loads numba's cache of it from an earlier session)."""
     import numpy as np
-    module = _source_module("import numba\nimport numpy as np\n\n\n" + source)
+    module = _source_module(_HEADER + source)
     options = {"nogil": True, "error_model": "numpy", "boundscheck": False}
     name = {"grid": "grid_kernel", "point": "kernel", "derivatives": "derivative_kernel",
             "second": "second_kernel"}[kind]
@@ -572,6 +593,11 @@ def prepare(displacement, texels, kinds=("point", "grid")):
     while displacement is not None and seen < 8:
         # a source that evaluates by several expressions (a material's compiled twins) lists them
         for source in [displacement, *getattr(displacement, "sources", ())]:
+            said = _state.setdefault("announced", set())
+            key = getattr(source, "text", id(source))
+            if key not in said and load_kernels()[0] is not None and _never_compiled(source, kinds):
+                _announce("expression")  # seconds without progress (a noise() compiles for about 3 s)
+                said.add(key)
             for kind in kinds:
                 expression_kernel(source, grid=kind == "grid", derivatives=kind == "derivatives",
                                   second=kind == "second", compile=True)

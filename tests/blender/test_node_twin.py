@@ -294,3 +294,20 @@ def test_bake_script_prints_the_twin(bpy, tmp_path):
                           "--size", "64"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert "displacement: the node group 'Starter' by its compiled twin" in run.stdout
+
+
+def test_bake_script_says_when_it_compiles_a_new_expression(tmp_path):
+    """A bake whose expression was never compiled on this machine says so before compiling it
+    (seconds without progress with a noise()); the next bake reads numba's cache, silently."""
+    import os
+
+    from helpers import bake_py
+    env = dict(os.environ, DNB_CACHE_DIR=str(tmp_path / "cache"), DNB_ACCEL="numba")
+    args = ("--demo", "--size", "1024", "--expr", "0.02 * noise(Px, Py, Pz, 6.5, 1.5)")
+    said = "compiling the displacement's kernels"
+    code, first, err = bake_py(*args, env=env)
+    assert code == 0, err
+    assert sum(said in line for line in first.splitlines()) == 1, first
+    code, second, err = bake_py(*args, env=env)
+    assert code == 0, err
+    assert said not in second, second
