@@ -21,6 +21,18 @@ import numpy as np
 MAX_DETAIL = 15.0
 
 
+# lookup3's final mix of three words: each step ``first ^= second; first -= rotate(second, k)``
+_FINAL = (("c", "b", 14), ("a", "c", 11), ("b", "a", 25), ("c", "b", 16), ("a", "c", 4), ("b", "a", 14),
+          ("c", "b", 24))
+
+
+def _final_mix(words, mask, rot):
+    """The final mix of the words a, b, c (Python ints or numpy uint64 arrays below 2**32); c."""
+    for first, second, k in _FINAL:
+        words[first] = ((words[first] ^ words[second]) - rot(words[second], k)) & mask
+    return words["c"]
+
+
 def _float32_offsets():
     """The distortion's three offsets (Blender's random_float3_offset(seed) for seeds 0, 1, 2:
     100 + 100 hash_float_to_float(seed, i)), in Blender's 32-bit floats."""
@@ -30,24 +42,8 @@ def _float32_offsets():
         return ((x << k) | (x >> (32 - k))) & mask
 
     def hash2(kx, ky):
-        a = b = c = (0xDEADBEEF + (2 << 2) + 13) & mask
-        b = (b + ky) & mask
-        a = (a + kx) & mask
-        c ^= b
-        c = (c - rot(b, 14)) & mask
-        a ^= c
-        a = (a - rot(c, 11)) & mask
-        b ^= a
-        b = (b - rot(a, 25)) & mask
-        c ^= b
-        c = (c - rot(b, 16)) & mask
-        a ^= c
-        a = (a - rot(c, 4)) & mask
-        b ^= a
-        b = (b - rot(a, 14)) & mask
-        c ^= b
-        c = (c - rot(b, 24)) & mask
-        return c
+        seed = (0xDEADBEEF + (2 << 2) + 13) & mask
+        return _final_mix({"a": (seed + kx) & mask, "b": (seed + ky) & mask, "c": seed}, mask, rot)
 
     def bits(f):
         return int(np.array(f, dtype=np.float32).view(np.uint32))
@@ -91,20 +87,7 @@ def _noise_hash(kx, ky, kz):
     a = (SEED + kx) & m
     b = (SEED + ky) & m
     c = (SEED + kz) & m
-    c ^= b
-    c = (c - (((b << 14) | (b >> 18)) & m)) & m
-    a ^= c
-    a = (a - (((c << 11) | (c >> 21)) & m)) & m
-    b ^= a
-    b = (b - (((a << 25) | (a >> 7)) & m)) & m
-    c ^= b
-    c = (c - (((b << 16) | (b >> 16)) & m)) & m
-    a ^= c
-    a = (a - (((c << 4) | (c >> 28)) & m)) & m
-    b ^= a
-    b = (b - (((a << 14) | (a >> 18)) & m)) & m
-    c ^= b
-    c = (c - (((b << 24) | (b >> 8)) & m)) & m
+HASH_STEPS
     return c & 15
 
 
@@ -219,7 +202,8 @@ def _noise_fbm(x, y, z, scale, detail, roughness, lacunarity, distortion):
     return (value, gx * jxx + gy * jyx + gz * jzx, gx * jxy + gy * jyy + gz * jzy,
             gx * jxz + gy * jyz + gz * jzz)
 '''
-SCALAR_SOURCE = SCALAR_SOURCE.replace("SEED_VALUE", repr(SEED))
+SCALAR_SOURCE = SCALAR_SOURCE.replace("SEED_VALUE", repr(SEED)).replace("HASH_STEPS\n", "".join(
+    f"    {a} ^= {b}\n    {a} = ({a} - ((({b} << {k}) | ({b} >> {32 - k})) & m)) & m\n" for a, b, k in _FINAL))
 for _c, _axis in enumerate("XYZ"):
     SCALAR_SOURCE = SCALAR_SOURCE.replace(f"G{_axis}_VALUES", repr([float(g) for g in GRADIENTS[:, _c]]))
 for _r in range(3):
@@ -312,13 +296,7 @@ def _rot(x, k):
 def _hash3(kx, ky, kz):
     """Jenkins' lookup3 final mix of three (k,) uint64 words below 2**32 (Blender's hash)."""
     seed = np.uint64(SEED)
-    words = {"a": (kx + seed) & _MASK, "b": (ky + seed) & _MASK, "c": (kz + seed) & _MASK}
-    # each step: first ^= second; first -= rotate(second, k)
-    for first, second, k in (("c", "b", 14), ("a", "c", 11), ("b", "a", 25), ("c", "b", 16), ("a", "c", 4),
-                             ("b", "a", 14), ("c", "b", 24)):
-        x = words[first] ^ words[second]
-        words[first] = (x - _rot(words[second], k)) & _MASK
-    return words["c"]
+    return _final_mix({"a": (kx + seed) & _MASK, "b": (ky + seed) & _MASK, "c": (kz + seed) & _MASK}, _MASK, _rot)
 
 
 def _signed(x, y, z):
