@@ -589,11 +589,10 @@ def prepare(displacement, texels, kinds=("point", "grid")):
         return 0.0
     t0 = time.perf_counter()
     before = len(_state.get("expressions", {}))
-    seen = 0
+    seen, said = 0, _state.setdefault("announced", set())
     while displacement is not None and seen < 8:
         # a source that evaluates by several expressions (a material's compiled twins) lists them
         for source in [displacement, *getattr(displacement, "sources", ())]:
-            said = _state.setdefault("announced", set())
             key = getattr(source, "text", id(source))
             if key not in said and load_kernels()[0] is not None and _never_compiled(source, kinds):
                 _announce("expression")  # seconds without progress (a noise() compiles for about 3 s)

@@ -209,7 +209,7 @@ class MaterialDisplacement:
     @property
     def sources(self):
         """The compiled twins (core.compiled.prepare compiles their kernels)."""
-        return [e for e in (self._twins or {}).values() if not hasattr(e, "release")]
+        return list((self._twins or {}).values()) if self.compiled_twins else []
 
     @property
     def derivatives(self):
@@ -301,7 +301,8 @@ class MaterialDisplacement:
                         evaluator = node_eval.NodeGroupDisplacement(group)
                         evaluator.prepare()
                     self._twins[material.name] = evaluator
-            self.compiled_twins = all(not hasattr(e, "release") for e in self._twins.values())
+            self.compiled_twins = not any(isinstance(e, node_eval.NodeGroupDisplacement)
+                                          for e in self._twins.values())
         except BaseException:
             self.release()
             raise
@@ -310,8 +311,8 @@ class MaterialDisplacement:
         """Remove every temporary data-block (safe to call more than once)."""
         twins, self._twins = self._twins, None
         for evaluator in (twins or {}).values():
-            if hasattr(evaluator, "release"):  # a compiled twin holds no data-block of its own
-                evaluator.release()
+            # a compiled twin (an expression) holds no data-block of its own but its group
+            getattr(evaluator, "release", lambda: None)()
             bpy.data.node_groups.remove(evaluator.group)
         d, self._data = self._data, None
         if d:
@@ -373,46 +374,42 @@ class MaterialDisplacement:
         if k == 0:
             return values, rates
         index, chosen = self._slots_at(points)
-        uv_key = "uv:" + self.default_uv
-        corners = (points.soup.attributes[uv_key] if points.soup is not None and uv_key in points.soup.attributes
-                   else None)
         for slot, material in self.displaced:
             rows = chosen[index[chosen] == slot]
             if rows.size == 0:
                 continue
-            if corners is None:
-                uv, moves = points.uv[rows], [d.uv[rows] for d in directions]
-            else:
-                at = corners[points.triangle[rows]]
-                uv = np.einsum("kj,kjc->kc", points.barycentric[rows], at)
-                moves = [np.einsum("kj,kjc->kc", d.barycentric[rows], at) for d in directions]
-            subset = SurfacePoints(triangle=points.triangle[rows], barycentric=points.barycentric[rows],
-                                   position=points.position[rows], normal=points.normal[rows], uv=uv,
-                                   soup=points.soup)
-            steps = [SurfaceDirection(position=d.position[rows], normal=d.normal[rows], uv=move,
-                                      barycentric=d.barycentric[rows]) for d, move in zip(directions, moves)]
+            subset, steps = self._subset(points, rows, directions)
             value, rate = self._twins[material.name].derivatives(subset, steps)
             values[rows] = value
             for a, r in enumerate(rate):
                 rates[a][rows] = r
         return values, rates
 
+    def _subset(self, points, rows, directions=()):
+        """The points ``rows`` as the twins read them (the default UV map as their UV), and the
+        ``directions`` there (the UV's rates those of its corners along the barycentric rates)."""
+        uv_key = "uv:" + self.default_uv
+        if points.soup is not None and uv_key in points.soup.attributes:
+            at = points.soup.attributes[uv_key][points.triangle[rows]]
+            uv = np.einsum("kj,kjc->kc", points.barycentric[rows], at, dtype=np.float64)
+            moves = [np.einsum("kj,kjc->kc", d.barycentric[rows], at, dtype=np.float64) for d in directions]
+        else:
+            uv, moves = points.uv[rows], [d.uv[rows] for d in directions]
+        subset = SurfacePoints(triangle=points.triangle[rows], barycentric=points.barycentric[rows],
+                               position=points.position[rows], normal=points.normal[rows], uv=uv, soup=points.soup)
+        steps = [SurfaceDirection(position=d.position[rows], normal=d.normal[rows], uv=move,
+                                  barycentric=d.barycentric[rows]) for d, move in zip(directions, moves)]
+        return subset, steps
+
     def _by_twins(self, points, chosen, index, out):
         """The offsets at the points ``chosen`` by their materials' Geometry Nodes twins (each
         reads the default UV map as its UV)."""
         if self._twins is None:
             self.prepare()
-        uv_key = "uv:" + self.default_uv
         for slot, material in self.displaced:
             rows = chosen[index[chosen] == slot]
-            if rows.size == 0:
-                continue
-            uv = (points.interpolate(uv_key)[rows] if points.soup is not None and uv_key in points.soup.attributes
-                  else points.uv[rows])
-            subset = SurfacePoints(triangle=points.triangle[rows], barycentric=points.barycentric[rows],
-                                   position=points.position[rows], normal=points.normal[rows], uv=uv,
-                                   soup=points.soup)
-            out[rows] = self._twins[material.name](subset)
+            if rows.size:
+                out[rows] = self._twins[material.name](self._subset(points, rows)[0])
         return out
 
     def _calibrate(self, points, rows):

@@ -211,25 +211,26 @@ def expression_text(group, output):
     return ", ".join(reader.input(node.inputs[output], 'VECTOR'))
 
 
+def translate(group, output):
+    """(the compiled twin of ``group``, "") or (None, why it has none). The twin is an
+    Expression naming the group in ``group`` (which the modal bake's guard watches) and its
+    ``evaluation`` for the summary."""
+    try:
+        expression = compile_expression(expression_text(group, output))
+    except Untwinned as exc:
+        return None, str(exc)
+    except Exception as exc:  # noqa: BLE001 - a group the expression language cannot hold
+        return None, f"its expression is refused ({exc})"
+    expression.group = group
+    expression.evaluation = f"the node group '{group.name}' by its compiled twin"
+    return expression, ""
+
+
 def twin_reason(group, output):
     """Why ``group`` has no compiled twin, or "" when it has one."""
-    try:
-        compile_expression(expression_text(group, output))
-    except Untwinned as exc:
-        return str(exc)
-    except Exception as exc:  # noqa: BLE001 - a group the expression language cannot hold
-        return f"its expression is refused ({exc})"
-    return ""
+    return translate(group, output)[1]
 
 
 def twin_of(group, output):
-    """The compiled twin of ``group`` (an Expression naming the group in ``group``, which the
-    modal bake's guard watches, and its ``evaluation`` for the summary), or None with the
-    reason in :func:`twin_reason`."""
-    try:
-        expression = compile_expression(expression_text(group, output))
-    except Exception:  # noqa: BLE001 - Untwinned, or an expression refused: Blender evaluates it
-        return None
-    expression.group = group
-    expression.evaluation = f"the node group '{group.name}' by its compiled twin"
-    return expression
+    """The compiled twin of ``group`` (:func:`translate`), or None."""
+    return translate(group, output)[0]
